@@ -1,0 +1,5 @@
+//! Name resolution and type checking: AST → [`Problem`].
+
+pub mod problem;
+
+pub use problem::*;

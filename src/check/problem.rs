@@ -1,0 +1,294 @@
+//! The checked problem: every name resolved to an index, every type known.
+//!
+//! This is the contract between the front end (`syntax`, `check`) and everything after it
+//! (`graph`, `features`, `project`, `learn`). Indices are positions in the `Problem`'s vectors.
+
+use std::path::PathBuf;
+
+use serde::Serialize;
+
+use crate::syntax::Span;
+
+/// Index of a robot in [`Problem::robots`].
+pub type RobotId = usize;
+/// Index of a scene entity in [`Problem::entities`].
+pub type EntityId = usize;
+/// Index of a variable in [`Problem::variables`].
+pub type VarId = usize;
+
+/// A compiled `.cg` file.
+#[derive(Debug, Clone, Serialize)]
+pub struct Problem {
+    pub name: String,
+    /// The `.cg` file it came from.
+    pub source: PathBuf,
+    /// The scene distribution (YAML), resolved relative to the `.cg` file.
+    pub scene: PathBuf,
+    pub robots: Vec<RobotDecl>,
+    pub entities: Vec<Entity>,
+    pub variables: Vec<Variable>,
+    pub constraints: Vec<Constraint>,
+    /// Samplers in the order the file declares them, which is the sampling order.
+    pub samplers: Vec<Sampler>,
+}
+
+/// A robot model the problem uses.
+#[derive(Debug, Clone, Serialize)]
+pub struct RobotDecl {
+    pub name: String,
+    /// URDF file, resolved relative to the `.cg` file.
+    pub urdf: PathBuf,
+    /// Mobile robots have a planar base placed by an `SE2` variable.
+    pub mobile: bool,
+    /// Number of movable joints in the URDF (the dimension of `joints(robot)`).
+    pub dof: usize,
+    /// Named frames: (alias used in the `.cg`, URDF link name).
+    pub frames: Vec<(String, String)>,
+    pub span: Span,
+}
+
+/// What kind of scene entity a name denotes. A scene generator randomizes these.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum EntityKind {
+    /// The table top; the scene's world frame sits at its centre, on its surface.
+    Table,
+    /// A movable box with a size and a start pose.
+    Object,
+    /// A rectangular goal/placement region on the table.
+    Region,
+    /// A varying number of box obstacles.
+    Obstacles,
+    /// A rectangular area where a mobile robot's base may stand.
+    BaseArea,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct Entity {
+    pub name: String,
+    pub kind: EntityKind,
+    pub span: Span,
+}
+
+/// The type of a variable; it fixes the variable's dimension and manifold.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(tag = "type", rename_all = "snake_case")]
+pub enum VarType {
+    /// Rigid pose, stored as x y z qw qx qy qz (unit quaternion).
+    Se3,
+    /// Planar pose, stored as x y θ.
+    Se2,
+    /// Euclidean vector of the given dimension.
+    R { n: usize },
+    /// The movable joints of a robot.
+    Joints { robot: RobotId },
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct Variable {
+    pub name: String,
+    pub ty: VarType,
+    /// Number of stored coordinates (7 for SE3, 3 for SE2, n, or the robot's dof).
+    pub dim: usize,
+    /// Position of the first coordinate in the full assignment vector x.
+    pub offset: usize,
+    pub span: Span,
+}
+
+/// Whether a constraint row must vanish or be non-positive.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Sense {
+    Eq,
+    Ineq,
+}
+
+/// A named constraint of the problem.
+#[derive(Debug, Clone, Serialize)]
+pub struct Constraint {
+    pub name: String,
+    pub kind: ConstraintKind,
+    /// The variables it depends on, in first-use order, without repeats.
+    pub variables: Vec<VarId>,
+    pub span: Span,
+}
+
+/// A pose-valued term: composition of variables, scene poses and robot frames.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+#[serde(tag = "pose", rename_all = "snake_case")]
+pub enum PoseExpr {
+    /// An `SE3` variable, or an `SE2` variable lifted to a planar pose on the floor.
+    Var {
+        var: VarId,
+    },
+    /// The start pose of a scene object (part of τ).
+    Start {
+        object: EntityId,
+    },
+    /// A robot frame by forward kinematics at joints `q` (and base `base` for mobile robots).
+    Frame {
+        robot: RobotId,
+        /// URDF link name.
+        link: String,
+        q: VarId,
+        base: Option<VarId>,
+    },
+    Compose {
+        a: Box<PoseExpr>,
+        b: Box<PoseExpr>,
+    },
+    Inverse {
+        a: Box<PoseExpr>,
+    },
+}
+
+/// Comparison of an algebraic constraint. `>=` is stored as `<=` with sides swapped.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Cmp {
+    Eq,
+    Le,
+}
+
+/// Built-in scalar functions of the algebraic language.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Func {
+    Sqrt,
+    Sin,
+    Cos,
+    Abs,
+    Min,
+    Max,
+    Norm,
+    Dot,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum BinOp {
+    Add,
+    Sub,
+    Mul,
+    Div,
+}
+
+/// A scalar-or-vector algebraic expression; `dim` is checked at compile time.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+#[serde(tag = "expr", rename_all = "snake_case")]
+pub enum Expr {
+    Const {
+        value: f64,
+    },
+    /// Coordinates `start..start+len` of a variable (`p.x`, `p.pos`, `q1[3]`, `q1`).
+    Slice {
+        var: VarId,
+        start: usize,
+        len: usize,
+    },
+    /// A scalar property of the scene (`box.size.x`, `goal.center.y`, `table.height`).
+    SceneValue {
+        entity: EntityId,
+        field: String,
+    },
+    Vector {
+        items: Vec<Expr>,
+    },
+    Neg {
+        a: Box<Expr>,
+    },
+    Binary {
+        op: BinOp,
+        a: Box<Expr>,
+        b: Box<Expr>,
+    },
+    Call {
+        func: Func,
+        args: Vec<Expr>,
+    },
+}
+
+/// Something that can collide.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+#[serde(tag = "body", rename_all = "snake_case")]
+pub enum Body {
+    /// A robot's collision spheres at joints `q` (and base `base`).
+    Robot {
+        robot: RobotId,
+        q: VarId,
+        base: Option<VarId>,
+    },
+    /// A scene object (box) placed at a pose.
+    Object { object: EntityId, pose: PoseExpr },
+    /// All obstacle boxes of the scene.
+    Obstacles { entity: EntityId },
+    /// The table top (robots may not go below it).
+    Table { entity: EntityId },
+}
+
+/// The built-in constraint kinds and their resolved arguments.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+#[serde(tag = "kind", rename_all = "snake_case")]
+pub enum ConstraintKind {
+    /// Kinematic coupling: two poses are equal (6 equality rows: position and rotation).
+    Pose { lhs: PoseExpr, rhs: PoseExpr },
+    /// Two-finger grasp: `rel` is the object's pose in the gripper frame.
+    Grasp { rel: VarId, object: EntityId },
+    /// The object rests upright on the table inside the region at pose `pose`.
+    Place {
+        pose: VarId,
+        object: EntityId,
+        region: EntityId,
+    },
+    /// Joint limits of the robot whose joints `q` are.
+    JointLimits { q: VarId },
+    /// Every pair of listed bodies keeps `margin` metres apart (scene-scene pairs are skipped).
+    CollisionFree { bodies: Vec<Body>, margin: f64 },
+    /// Assembly: object `a` at `pose_a` and `b` at `pose_b` are perpendicular and in stable
+    /// face contact (a T shape).
+    Assembly {
+        pose_a: VarId,
+        object_a: EntityId,
+        pose_b: VarId,
+        object_b: EntityId,
+    },
+    /// A mobile base stands inside a base area.
+    InArea { base: VarId, area: EntityId },
+    /// An algebraic equality or inequality, row-wise over the sides' common dimension.
+    Algebraic { lhs: Expr, cmp: Cmp, rhs: Expr },
+}
+
+/// Image channels a sampler may receive, in the image's channel order.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Channel {
+    Depth = 0,
+    Start = 1,
+    Goal = 2,
+    Obstacles = 3,
+}
+
+/// One step of the sampling order: which variables it samples, from what.
+#[derive(Debug, Clone, Serialize)]
+pub struct Sampler {
+    pub outputs: Vec<VarId>,
+    pub given: Vec<VarId>,
+    /// Sorted, without repeats.
+    pub channels: Vec<Channel>,
+    pub span: Span,
+}
+
+impl Problem {
+    /// Total dimension of the assignment vector x.
+    pub fn dim(&self) -> usize {
+        self.variables.iter().map(|v| v.dim).sum()
+    }
+
+    pub fn variable(&self, name: &str) -> Option<VarId> {
+        self.variables.iter().position(|v| v.name == name)
+    }
+
+    pub fn entity(&self, name: &str) -> Option<EntityId> {
+        self.entities.iter().position(|e| e.name == name)
+    }
+}

@@ -1,0 +1,72 @@
+//! The `dgcs` command line: one file per subcommand, each a thin layer over the library.
+
+use std::path::PathBuf;
+
+use clap::{Parser, Subcommand};
+
+mod check_features;
+mod compile;
+mod data;
+mod demo;
+mod features;
+mod sample;
+mod scene;
+mod solve;
+mod train;
+
+/// Structured deep generative models for sampling on constraint manifolds.
+#[derive(Debug, Parser)]
+#[command(name = "dgcs", version, about, long_about = None)]
+pub struct Cli {
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+pub enum Command {
+    /// Compile a .cg file and print its factor graph (plan).
+    Compile(compile::Args),
+    /// Generate scene S of a problem's scene distribution; print it or draw its image.
+    Scene(scene::Args),
+    /// Compare Jacobians with finite differences and the f64 with the candle features.
+    CheckFeatures(check_features::Args),
+    /// Print each named constraint's violation for an assignment.
+    Features(features::Args),
+    /// Run Algorithm 1 on one scene with a baseline or model seeder.
+    Solve(solve::Args),
+    /// Generate a dataset of scenes and diverse solutions (resumable).
+    Data(data::Args),
+    /// Train the conditional WGAN sampler modules (resumable).
+    Train(train::Args),
+    /// Sample seeds from a trained model, project them, report the feasible ones.
+    Sample(sample::Args),
+    /// The main job: data, training and Deep vs Rand vs Rand Data on the built-in problem.
+    Demo(demo::Args),
+}
+
+/// Runs one parsed command line.
+pub fn run(cli: Cli) -> miette::Result<()> {
+    match cli.command {
+        Command::Compile(a) => compile::run(a),
+        Command::Scene(a) => scene::run(a),
+        Command::CheckFeatures(a) => check_features::run(a),
+        Command::Features(a) => features::run(a),
+        Command::Solve(a) => solve::run(a),
+        Command::Data(a) => data::run(a),
+        Command::Train(a) => train::run(a),
+        Command::Sample(a) => sample::run(a),
+        Command::Demo(a) => demo::run(a),
+    }
+}
+
+/// The built-in default problem, shipped with the crate.
+pub fn default_problem() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("problems/pick_place.cg")
+}
+
+/// Error for a subcommand whose implementation has not landed yet.
+fn not_built(command: &str, issue: u32) -> miette::Result<()> {
+    Err(miette::miette!(
+        "`dgcs {command}` is not built yet (issue {issue})"
+    ))
+}

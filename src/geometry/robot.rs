@@ -1,0 +1,252 @@
+//! Robot models read from URDF: the kinematic tree, joint limits and forward kinematics.
+//!
+//! Our own small FK over urdf-rs joints (the `k` crate pins other nalgebra/urdf-rs versions).
+
+use std::path::{Path, PathBuf};
+
+use nalgebra::{Isometry3, Translation3, Unit, UnitQuaternion, Vector3};
+
+/// Why a robot model could not be loaded.
+#[derive(Debug, thiserror::Error)]
+pub enum RobotError {
+    #[error("cannot read URDF {path}: {message}")]
+    Read { path: PathBuf, message: String },
+    #[error("URDF {path}: {message}")]
+    Invalid { path: PathBuf, message: String },
+}
+
+/// How a joint moves its child link.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum JointMotion {
+    Fixed,
+    /// Rotation about the unit axis (revolute and continuous joints).
+    Revolute {
+        axis: Unit<Vector3<f64>>,
+    },
+    /// Translation along the unit axis.
+    Prismatic {
+        axis: Unit<Vector3<f64>>,
+    },
+}
+
+/// A link of the kinematic tree and the joint that attaches it to its parent.
+#[derive(Debug, Clone)]
+pub struct Link {
+    pub name: String,
+    /// Parent link index; `None` for the root.
+    pub parent: Option<usize>,
+    /// Joint origin in the parent link frame.
+    pub origin: Isometry3<f64>,
+    pub motion: JointMotion,
+    /// Index into the joint vector q for movable joints.
+    pub q_index: Option<usize>,
+}
+
+/// A robot: links in topological order (parents before children) and movable joints.
+#[derive(Debug, Clone)]
+pub struct Robot {
+    pub name: String,
+    pub source: PathBuf,
+    pub links: Vec<Link>,
+    /// Names of the movable joints, in q order.
+    pub joint_names: Vec<String>,
+    /// (lower, upper) of each movable joint; continuous joints get ±π.
+    pub limits: Vec<(f64, f64)>,
+}
+
+fn vec3(v: &urdf_rs::Vec3) -> Vector3<f64> {
+    Vector3::new(v[0], v[1], v[2])
+}
+
+/// A URDF `<origin xyz rpy>` as an isometry (rpy is fixed-axis roll, pitch, yaw).
+pub fn origin_isometry(pose: &urdf_rs::Pose) -> Isometry3<f64> {
+    let r = UnitQuaternion::from_euler_angles(pose.rpy[0], pose.rpy[1], pose.rpy[2]);
+    Isometry3::from_parts(Translation3::from(vec3(&pose.xyz)), r)
+}
+
+impl Robot {
+    /// Reads a URDF file.
+    pub fn from_urdf_file(path: &Path) -> Result<Robot, RobotError> {
+        let text = std::fs::read_to_string(path).map_err(|e| RobotError::Read {
+            path: path.to_path_buf(),
+            message: e.to_string(),
+        })?;
+        let urdf = urdf_rs::read_from_string(&text).map_err(|e| RobotError::Invalid {
+            path: path.to_path_buf(),
+            message: e.to_string(),
+        })?;
+        Self::from_urdf(&urdf, path)
+    }
+
+    /// Builds the kinematic tree of a parsed URDF.
+    pub fn from_urdf(urdf: &urdf_rs::Robot, source: &Path) -> Result<Robot, RobotError> {
+        let invalid = |message: String| RobotError::Invalid {
+            path: source.to_path_buf(),
+            message,
+        };
+        if urdf.links.is_empty() {
+            return Err(invalid("the robot has no links".into()));
+        }
+        let names: Vec<&str> = urdf.links.iter().map(|l| l.name.as_str()).collect();
+        let find = |n: &str| names.iter().position(|m| *m == n);
+        // parent joint of each link
+        let mut parent_joint: Vec<Option<usize>> = vec![None; names.len()];
+        for (j, joint) in urdf.joints.iter().enumerate() {
+            let child = find(&joint.child.link).ok_or_else(|| {
+                invalid(format!(
+                    "joint '{}' names unknown child link '{}'",
+                    joint.name, joint.child.link
+                ))
+            })?;
+            find(&joint.parent.link).ok_or_else(|| {
+                invalid(format!(
+                    "joint '{}' names unknown parent link '{}'",
+                    joint.name, joint.parent.link
+                ))
+            })?;
+            if parent_joint[child].is_some() {
+                return Err(invalid(format!(
+                    "link '{}' has two parent joints",
+                    joint.child.link
+                )));
+            }
+            parent_joint[child] = Some(j);
+        }
+        let roots: Vec<usize> = (0..names.len())
+            .filter(|&i| parent_joint[i].is_none())
+            .collect();
+        if roots.len() != 1 {
+            return Err(invalid(format!(
+                "expected one root link, found {}",
+                roots.len()
+            )));
+        }
+        // breadth-first from the root: parents before children, movable joints in that order
+        let mut order = vec![roots[0]];
+        let mut index_of = vec![usize::MAX; names.len()];
+        index_of[roots[0]] = 0;
+        let mut links = vec![Link {
+            name: names[roots[0]].to_string(),
+            parent: None,
+            origin: Isometry3::identity(),
+            motion: JointMotion::Fixed,
+            q_index: None,
+        }];
+        let mut joint_names = Vec::new();
+        let mut limits = Vec::new();
+        let mut k = 0;
+        while k < order.len() {
+            let parent = order[k];
+            for (j, joint) in urdf.joints.iter().enumerate() {
+                if find(&joint.parent.link) != Some(parent) {
+                    continue;
+                }
+                let child = find(&joint.child.link).expect("checked above");
+                if index_of[child] != usize::MAX {
+                    return Err(invalid(format!(
+                        "joint '{}' closes a kinematic loop",
+                        joint.name
+                    )));
+                }
+                debug_assert_eq!(parent_joint[child], Some(j));
+                let axis = Unit::try_new(vec3(&joint.axis.xyz), 1e-9);
+                let movable = |axis: Option<Unit<Vector3<f64>>>| {
+                    axis.ok_or_else(|| invalid(format!("joint '{}' has a zero axis", joint.name)))
+                };
+                let (motion, limit) = match joint.joint_type {
+                    urdf_rs::JointType::Revolute => (
+                        JointMotion::Revolute { axis: movable(axis)? },
+                        Some((joint.limit.lower, joint.limit.upper)),
+                    ),
+                    urdf_rs::JointType::Continuous => (
+                        JointMotion::Revolute { axis: movable(axis)? },
+                        Some((-std::f64::consts::PI, std::f64::consts::PI)),
+                    ),
+                    urdf_rs::JointType::Prismatic => (
+                        JointMotion::Prismatic { axis: movable(axis)? },
+                        Some((joint.limit.lower, joint.limit.upper)),
+                    ),
+                    urdf_rs::JointType::Fixed => (JointMotion::Fixed, None),
+                    ref other => {
+                        return Err(invalid(format!(
+                            "joint '{}' has unsupported type {other:?} (use revolute, continuous, prismatic or fixed)",
+                            joint.name
+                        )))
+                    }
+                };
+                let q_index = limit.map(|(lo, hi)| {
+                    joint_names.push(joint.name.clone());
+                    limits.push((lo, hi));
+                    limits.len() - 1
+                });
+                if let Some((lo, hi)) = limit {
+                    if lo.partial_cmp(&hi) != Some(std::cmp::Ordering::Less) && lo != hi {
+                        return Err(invalid(format!(
+                            "joint '{}' has lower limit {lo} above upper {hi}",
+                            joint.name
+                        )));
+                    }
+                }
+                index_of[child] = links.len();
+                order.push(child);
+                links.push(Link {
+                    name: names[child].to_string(),
+                    parent: Some(index_of[parent]),
+                    origin: origin_isometry(&joint.origin),
+                    motion,
+                    q_index,
+                });
+            }
+            k += 1;
+        }
+        if links.len() != names.len() {
+            return Err(invalid("some links are not connected to the root".into()));
+        }
+        Ok(Robot {
+            name: urdf.name.clone(),
+            source: source.to_path_buf(),
+            links,
+            joint_names,
+            limits,
+        })
+    }
+
+    /// Number of movable joints.
+    pub fn dof(&self) -> usize {
+        self.limits.len()
+    }
+
+    pub fn link_index(&self, name: &str) -> Option<usize> {
+        self.links.iter().position(|l| l.name == name)
+    }
+
+    /// Poses of all links in the robot's root frame at joints `q`, written into `out`
+    /// (resized once; no allocation when it already has the right length).
+    pub fn forward_kinematics(&self, q: &[f64], out: &mut Vec<Isometry3<f64>>) {
+        assert_eq!(q.len(), self.dof(), "joint vector has the wrong dimension");
+        out.resize(self.links.len(), Isometry3::identity());
+        for (i, link) in self.links.iter().enumerate() {
+            let local =
+                link.origin * joint_transform(link.motion, link.q_index.map_or(0.0, |k| q[k]));
+            out[i] = match link.parent {
+                Some(p) => out[p] * local,
+                None => local,
+            };
+        }
+    }
+}
+
+/// Transform produced by a joint at position `value`.
+pub fn joint_transform(motion: JointMotion, value: f64) -> Isometry3<f64> {
+    match motion {
+        JointMotion::Fixed => Isometry3::identity(),
+        JointMotion::Revolute { axis } => Isometry3::from_parts(
+            Translation3::identity(),
+            UnitQuaternion::from_axis_angle(&axis, value),
+        ),
+        JointMotion::Prismatic { axis } => Isometry3::from_parts(
+            Translation3::from(axis.into_inner() * value),
+            UnitQuaternion::identity(),
+        ),
+    }
+}

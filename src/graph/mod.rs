@@ -1,0 +1,1 @@
+//! The factor graph: a DAG of sampler factors with their attached constraints.

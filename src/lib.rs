@@ -1,0 +1,14 @@
+//! dgcs — structured deep generative models for sampling on constraint manifolds.
+//!
+//! The modules follow the pipeline, and data flows one way through them:
+//! `syntax` (text → AST) → `check` (AST → typed [`check::Problem`]) → `graph`
+//! (problem → factor DAG [`graph::Plan`]) → `geometry` (robots, scenes, images) →
+//! `features` (φ(x; τ)) → `project` (Π(x̃)) → `data` (seeders, datasets) →
+//! `learn` (WGAN modules) → `runtime` (sampling) → `eval` (metrics, demo).
+
+pub mod check;
+pub mod cli;
+pub mod diagnostics;
+pub mod geometry;
+pub mod graph;
+pub mod syntax;
