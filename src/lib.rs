@@ -11,4 +11,5 @@ pub mod cli;
 pub mod diagnostics;
 pub mod geometry;
 pub mod graph;
+pub mod project;
 pub mod syntax;

@@ -1,0 +1,326 @@
+//! Gauss–Newton projections: Levenberg–Marquardt on the violation (the default) and the
+//! augmented Lagrangian around it.
+
+use super::linalg::{cholesky, cholesky_solve, normal_equations};
+use super::{Manifold, Options, Residuals};
+
+/// Buffers shared by the solvers, sized once for (n_x, rows).
+#[derive(Debug, Clone)]
+pub struct Workspace {
+    pub n_x: usize,
+    pub n_rows: usize,
+    /// Current iterate; the solution after a solve.
+    pub x: Vec<f64>,
+    /// φ at `x` (raw rows: eq then ineq).
+    pub phi: Vec<f64>,
+    pub jac: Vec<f64>,
+    seed: Vec<f64>,
+    x_try: Vec<f64>,
+    phi_try: Vec<f64>,
+    jac_try: Vec<f64>,
+    /// Least-squares residual of each row and whether the row is in the least squares.
+    r: Vec<f64>,
+    active: Vec<bool>,
+    r_try: Vec<f64>,
+    active_try: Vec<bool>,
+    /// Augmented-Lagrangian shift λ/μ per row (zero for plain Levenberg–Marquardt).
+    shift: Vec<f64>,
+    h: Vec<f64>,
+    /// Cholesky factor of the damped normal matrix.
+    l: Vec<f64>,
+    g: Vec<f64>,
+    pub(super) dx: Vec<f64>,
+}
+
+impl Workspace {
+    pub fn new(n_x: usize, n_rows: usize) -> Workspace {
+        Workspace {
+            n_x,
+            n_rows,
+            x: vec![0.0; n_x],
+            phi: vec![0.0; n_rows],
+            jac: vec![0.0; n_rows * n_x],
+            seed: vec![0.0; n_x],
+            x_try: vec![0.0; n_x],
+            phi_try: vec![0.0; n_rows],
+            jac_try: vec![0.0; n_rows * n_x],
+            r: vec![0.0; n_rows],
+            active: vec![false; n_rows],
+            r_try: vec![0.0; n_rows],
+            active_try: vec![false; n_rows],
+            shift: vec![0.0; n_rows],
+            h: vec![0.0; n_x * n_x],
+            l: vec![0.0; n_x * n_x],
+            g: vec![0.0; n_x],
+            dx: vec![0.0; n_x],
+        }
+    }
+
+    /// Starts a solve at the retracted seed.
+    pub(super) fn start(&mut self, seed: &[f64], manifold: &Manifold) {
+        self.x.copy_from_slice(seed);
+        manifold.retract(&mut self.x);
+        self.seed.copy_from_slice(&self.x);
+        self.shift.fill(0.0);
+    }
+
+    /// Moves `x` by `step` (clipped to `max_step`) and retracts.
+    pub(super) fn take_step(&mut self, max_step: f64, manifold: &Manifold) {
+        clip(&mut self.dx, max_step);
+        for (x, d) in self.x.iter_mut().zip(&self.dx) {
+            *x += d;
+        }
+        manifold.retract(&mut self.x);
+    }
+
+    /// One damped Gauss–Newton step from the rows at `x` into `dx` (no shift, no proximity).
+    /// False when the damped normal matrix is singular.
+    pub(super) fn damped_step(&mut self, n_eq: usize, margin: f64, lambda: f64) -> bool {
+        let n = self.n_x;
+        self.shift.fill(0.0);
+        residual(
+            &self.phi,
+            &self.shift,
+            n_eq,
+            margin,
+            &mut self.r,
+            &mut self.active,
+        );
+        normal_equations(
+            &self.jac,
+            &self.r,
+            &self.active,
+            n,
+            &mut self.h,
+            &mut self.g,
+        );
+        self.l.copy_from_slice(&self.h);
+        for a in 0..n {
+            self.l[a * n + a] += lambda;
+        }
+        if !cholesky(&mut self.l, n) {
+            return false;
+        }
+        for a in 0..n {
+            self.dx[a] = -self.g[a];
+        }
+        cholesky_solve(&self.l, n, &mut self.dx);
+        true
+    }
+}
+
+fn clip(dx: &mut [f64], max_norm: f64) {
+    let n = dx.iter().map(|v| v * v).sum::<f64>().sqrt();
+    if n > max_norm {
+        let s = max_norm / n;
+        dx.iter_mut().for_each(|v| *v *= s);
+    }
+}
+
+/// Whether raw rows satisfy the tolerance.
+pub fn converged(phi: &[f64], n_eq: usize, tol: f64) -> bool {
+    phi.iter()
+        .enumerate()
+        .all(|(i, &v)| if i < n_eq { v.abs() <= tol } else { v <= tol })
+}
+
+/// Least-squares residuals of raw rows: eq rows shifted, ineq rows only while
+/// `φ + margin + shift > 0`. Returns ½‖r‖².
+fn residual(
+    phi: &[f64],
+    shift: &[f64],
+    n_eq: usize,
+    margin: f64,
+    r: &mut [f64],
+    active: &mut [bool],
+) -> f64 {
+    let mut cost = 0.0;
+    for i in 0..phi.len() {
+        let v = if i < n_eq {
+            phi[i] + shift[i]
+        } else {
+            phi[i] + margin + shift[i]
+        };
+        let on = i < n_eq || v > 0.0;
+        active[i] = on;
+        r[i] = if on { v } else { 0.0 };
+        cost += 0.5 * r[i] * r[i];
+    }
+    cost
+}
+
+fn proximity(x: &[f64], seed: &[f64]) -> f64 {
+    x.iter().zip(seed).map(|(a, b)| (a - b) * (a - b)).sum()
+}
+
+/// How a Gauss–Newton run ends.
+#[derive(Debug, Clone, Copy)]
+struct Stop {
+    max_iterations: usize,
+    /// Return as soon as the raw rows converge.
+    at_feasible: bool,
+    /// Return after an accepted step that improved the cost by less than this fraction
+    /// (the inner loop of the augmented Lagrangian).
+    at_small_gain: Option<f64>,
+}
+
+/// Levenberg–Marquardt on ½‖r(x)‖² + ½ w ‖x − seed‖². Leaves `ws.x`, `ws.phi` and `ws.jac`
+/// at the last accepted point; returns the number of iterations.
+fn gauss_newton<R: Residuals>(
+    ws: &mut Workspace,
+    opts: &Options,
+    manifold: &Manifold,
+    res: &mut R,
+    w: f64,
+    stop: Stop,
+) -> usize {
+    let n = ws.n_x;
+    let n_eq = res.n_eq();
+    res.eval(&ws.x, &mut ws.phi, &mut ws.jac);
+    let mut cost = residual(
+        &ws.phi,
+        &ws.shift,
+        n_eq,
+        opts.ineq_margin,
+        &mut ws.r,
+        &mut ws.active,
+    ) + 0.5 * w * proximity(&ws.x, &ws.seed);
+    let mut lambda = 1e-4;
+    // cost `stall_window` accepted steps ago, kept as a small ring in `stall`
+    let mut stall = [f64::INFINITY; 32];
+    let window = opts.stall_window.clamp(1, stall.len());
+    let mut accepted = 0usize;
+    let mut fresh_normal = false;
+    for it in 0..stop.max_iterations {
+        if stop.at_feasible && converged(&ws.phi, n_eq, opts.tol) {
+            return it;
+        }
+        if !fresh_normal {
+            normal_equations(&ws.jac, &ws.r, &ws.active, n, &mut ws.h, &mut ws.g);
+            if w > 0.0 {
+                for a in 0..n {
+                    ws.h[a * n + a] += w;
+                    ws.g[a] += w * (ws.x[a] - ws.seed[a]);
+                }
+            }
+            fresh_normal = true;
+        }
+        let l = &mut ws.l;
+        l.copy_from_slice(&ws.h);
+        for a in 0..n {
+            l[a * n + a] += lambda;
+        }
+        if !cholesky(l, n) {
+            lambda *= 10.0;
+            continue;
+        }
+        for a in 0..n {
+            ws.dx[a] = -ws.g[a];
+        }
+        cholesky_solve(l, n, &mut ws.dx);
+        clip(&mut ws.dx, opts.max_step);
+        for a in 0..n {
+            ws.x_try[a] = ws.x[a] + ws.dx[a];
+        }
+        manifold.retract(&mut ws.x_try);
+        res.eval(&ws.x_try, &mut ws.phi_try, &mut ws.jac_try);
+        let cost_try = residual(
+            &ws.phi_try,
+            &ws.shift,
+            n_eq,
+            opts.ineq_margin,
+            &mut ws.r_try,
+            &mut ws.active_try,
+        ) + 0.5 * w * proximity(&ws.x_try, &ws.seed);
+        if cost_try < cost {
+            std::mem::swap(&mut ws.x, &mut ws.x_try);
+            std::mem::swap(&mut ws.phi, &mut ws.phi_try);
+            std::mem::swap(&mut ws.jac, &mut ws.jac_try);
+            std::mem::swap(&mut ws.r, &mut ws.r_try);
+            std::mem::swap(&mut ws.active, &mut ws.active_try);
+            let gain = (cost - cost_try) / cost.max(f64::MIN_POSITIVE);
+            cost = cost_try;
+            fresh_normal = false;
+            lambda = (lambda / 3.0).max(1e-9);
+            let slot = accepted % window;
+            if accepted >= window && cost > (1.0 - opts.stall_fraction) * stall[slot] {
+                return it + 1;
+            }
+            stall[slot] = cost;
+            accepted += 1;
+            if stop.at_small_gain.is_some_and(|g| gain < g) {
+                return it + 1;
+            }
+        } else {
+            lambda *= 4.0;
+            if lambda > 1e8 {
+                return it + 1;
+            }
+        }
+    }
+    stop.max_iterations
+}
+
+/// The default projection: Levenberg–Marquardt on [φ_eq, max(0, φ_ineq + margin)] from the
+/// seed; the damping keeps steps short, which is the implicit pull towards the seed.
+pub fn levenberg_marquardt<R: Residuals>(
+    ws: &mut Workspace,
+    opts: &Options,
+    manifold: &Manifold,
+    res: &mut R,
+    seed: &[f64],
+) -> usize {
+    ws.start(seed, manifold);
+    gauss_newton(
+        ws,
+        opts,
+        manifold,
+        res,
+        0.0,
+        Stop {
+            max_iterations: opts.max_iterations,
+            at_feasible: true,
+            at_small_gain: None,
+        },
+    )
+}
+
+/// Augmented Lagrangian for min ρ/2 ‖x − x̃‖² s.t. the rows (PHR form, rai/KOMO's schedule:
+/// μ starts at 1 and grows ×5 per outer step). Each inner problem is a few
+/// Levenberg–Marquardt steps on ½‖φ + λ/μ‖² + (ρ/μ)/2 ‖x − x̃‖².
+pub fn augmented_lagrangian<R: Residuals>(
+    ws: &mut Workspace,
+    opts: &Options,
+    manifold: &Manifold,
+    res: &mut R,
+    seed: &[f64],
+) -> usize {
+    const RHO: f64 = 1e-2;
+    const GROWTH: f64 = 5.0;
+    ws.start(seed, manifold);
+    let n_eq = res.n_eq();
+    let mut mu = 1.0;
+    let mut used = 0;
+    while used < opts.max_iterations {
+        let inner = Stop {
+            max_iterations: (opts.max_iterations - used).min(15),
+            at_feasible: false,
+            at_small_gain: Some(1e-2),
+        };
+        used += gauss_newton(ws, opts, manifold, res, RHO / mu, inner).max(1);
+        if converged(&ws.phi, n_eq, opts.tol) {
+            break;
+        }
+        for i in 0..ws.n_rows {
+            let s = ws.shift[i] + ws.phi[i];
+            let s = if i < n_eq {
+                s
+            } else {
+                (s + opts.ineq_margin).max(0.0)
+            };
+            ws.shift[i] = s / GROWTH;
+        }
+        mu *= GROWTH;
+    }
+    used
+}
