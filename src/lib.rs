@@ -11,5 +11,6 @@ pub mod cli;
 pub mod diagnostics;
 pub mod geometry;
 pub mod graph;
+pub mod data;
 pub mod project;
 pub mod syntax;

@@ -1,0 +1,260 @@
+//! Seeders x̃ ~ P(τ): the paper's baselines. *Rand* draws each variable uniformly around a
+//! reference set read from the scene; *Rand Data* returns a solution of another instance.
+//! The sequential sampler that builds data from Rand lives in `generate`.
+
+use rand::seq::IndexedRandom;
+use rand::Rng;
+use rand_chacha::ChaCha8Rng;
+
+use crate::check::problem::{ConstraintKind, Problem, VarId, VarType};
+use crate::geometry::robot::Robot;
+use crate::geometry::scene::Scene;
+
+/// Writes a seed for all of x into `out` (length `Problem::dim()`).
+pub trait Seeder {
+    fn seed(&mut self, scene: &Scene, rng: &mut ChaCha8Rng, out: &mut [f64]);
+}
+
+/// Height of the workspace box over the table that Rand draws free poses from, metres.
+pub const WORKSPACE_HEIGHT: f64 = 0.4;
+/// Margin around the table where bases without a base area are drawn, metres.
+pub const BASE_MARGIN: f64 = 0.6;
+
+/// Where Rand draws one variable from.
+#[derive(Debug, Clone, PartialEq)]
+enum Draw {
+    /// Uniform within the joint limits.
+    Joints(Vec<(f64, f64)>),
+    /// Position in the workspace box over the table, uniform random rotation.
+    FreePose,
+    /// Upright on the table inside a region (the `place` reference): position in the
+    /// rectangle at half the object's height, random yaw.
+    OnRegion { region: String, object: String },
+    /// Object pose in the gripper (the `grasp` reference): centre within the box's half
+    /// sizes of the TCP, uniform random rotation.
+    InGripper { object: String },
+    /// Planar base in a base area, or around the table without one; uniform heading.
+    Base { area: Option<String> },
+    /// Each coordinate uniform in [−1, 1].
+    Vector(usize),
+}
+
+/// The *Rand* baseline.
+#[derive(Debug, Clone)]
+pub struct RandSeeder {
+    /// (offset in x, how to draw) per variable, by `VarId`.
+    draws: Vec<(usize, Draw)>,
+}
+
+impl RandSeeder {
+    /// Reads each variable's reference set from its type and the constraints that use it.
+    /// `robots[i]` is the model of `problem.robots[i]`.
+    pub fn new(problem: &Problem, robots: &[Robot]) -> RandSeeder {
+        let name = |e: usize| problem.entities[e].name.clone();
+        let mut draws: Vec<(usize, Draw)> = problem
+            .variables
+            .iter()
+            .map(|v| {
+                let d = match v.ty {
+                    VarType::Joints { robot } => Draw::Joints(robots[robot].limits.clone()),
+                    VarType::Se3 => Draw::FreePose,
+                    VarType::Se2 => Draw::Base { area: None },
+                    VarType::R { n } => Draw::Vector(n),
+                };
+                (v.offset, d)
+            })
+            .collect();
+        for c in &problem.constraints {
+            match &c.kind {
+                ConstraintKind::Place {
+                    pose,
+                    object,
+                    region,
+                } => {
+                    draws[*pose].1 = Draw::OnRegion {
+                        region: name(*region),
+                        object: name(*object),
+                    }
+                }
+                ConstraintKind::Grasp { rel, object } => {
+                    draws[*rel].1 = Draw::InGripper {
+                        object: name(*object),
+                    }
+                }
+                ConstraintKind::InArea { base, area } => {
+                    draws[*base].1 = Draw::Base {
+                        area: Some(name(*area)),
+                    }
+                }
+                _ => {}
+            }
+        }
+        RandSeeder { draws }
+    }
+
+    /// Draws only the listed variables into their slots of `out`.
+    pub fn seed_variables(
+        &self,
+        vars: &[VarId],
+        scene: &Scene,
+        rng: &mut ChaCha8Rng,
+        out: &mut [f64],
+    ) {
+        for &v in vars {
+            let (offset, draw) = &self.draws[v];
+            draw_into(draw, scene, rng, &mut out[*offset..]);
+        }
+    }
+}
+
+impl Seeder for RandSeeder {
+    fn seed(&mut self, scene: &Scene, rng: &mut ChaCha8Rng, out: &mut [f64]) {
+        for (offset, draw) in &self.draws {
+            draw_into(draw, scene, rng, &mut out[*offset..]);
+        }
+    }
+}
+
+fn uniform(rng: &mut ChaCha8Rng, lo: f64, hi: f64) -> f64 {
+    if hi > lo {
+        rng.random_range(lo..hi)
+    } else {
+        lo
+    }
+}
+
+/// A uniformly distributed unit quaternion (w x y z), by normalizing a 4-D Gaussian.
+pub fn random_quaternion(rng: &mut ChaCha8Rng, out: &mut [f64]) {
+    use rand_distr::{Distribution, StandardNormal};
+    loop {
+        let q: [f64; 4] = std::array::from_fn(|_| StandardNormal.sample(rng));
+        let n = q.iter().map(|v| v * v).sum::<f64>().sqrt();
+        if n > 1e-6 {
+            let s = if q[0] < 0.0 { -1.0 / n } else { 1.0 / n };
+            for (o, v) in out.iter_mut().zip(q) {
+                *o = v * s;
+            }
+            return;
+        }
+    }
+}
+
+fn draw_into(draw: &Draw, scene: &Scene, rng: &mut ChaCha8Rng, out: &mut [f64]) {
+    let [len, wid] = scene.table.size;
+    match draw {
+        Draw::Joints(limits) => {
+            for (o, &(lo, hi)) in out.iter_mut().zip(limits) {
+                *o = uniform(rng, lo, hi);
+            }
+        }
+        Draw::FreePose => {
+            out[0] = uniform(rng, -len / 2.0, len / 2.0);
+            out[1] = uniform(rng, -wid / 2.0, wid / 2.0);
+            out[2] = uniform(rng, 0.0, WORKSPACE_HEIGHT);
+            random_quaternion(rng, &mut out[3..7]);
+        }
+        Draw::OnRegion { region, object } => {
+            let (c, s) = scene
+                .region(region)
+                .map_or(([0.0, 0.0], [len, wid]), |r| (r.center, r.size));
+            out[0] = uniform(rng, c[0] - s[0] / 2.0, c[0] + s[0] / 2.0);
+            out[1] = uniform(rng, c[1] - s[1] / 2.0, c[1] + s[1] / 2.0);
+            out[2] = scene.object(object).map_or(0.0, |o| o.size[2] / 2.0);
+            let yaw = uniform(rng, -std::f64::consts::PI, std::f64::consts::PI);
+            out[3..7].copy_from_slice(&[(yaw / 2.0).cos(), 0.0, 0.0, (yaw / 2.0).sin()]);
+            if out[3] < 0.0 {
+                out[3..7].iter_mut().for_each(|v| *v = -*v);
+            }
+        }
+        Draw::InGripper { object } => {
+            let size = scene.object(object).map_or([0.05; 3], |o| o.size);
+            for k in 0..3 {
+                out[k] = uniform(rng, -size[k] / 2.0, size[k] / 2.0);
+            }
+            random_quaternion(rng, &mut out[3..7]);
+        }
+        Draw::Base { area } => {
+            let (c, s) = area.as_deref().and_then(|a| scene.base_area(a)).map_or(
+                (
+                    [0.0, 0.0],
+                    [len + 2.0 * BASE_MARGIN, wid + 2.0 * BASE_MARGIN],
+                ),
+                |r| (r.center, r.size),
+            );
+            out[0] = uniform(rng, c[0] - s[0] / 2.0, c[0] + s[0] / 2.0);
+            out[1] = uniform(rng, c[1] - s[1] / 2.0, c[1] + s[1] / 2.0);
+            out[2] = uniform(rng, -std::f64::consts::PI, std::f64::consts::PI);
+        }
+        Draw::Vector(n) => {
+            for o in &mut out[..*n] {
+                *o = uniform(rng, -1.0, 1.0);
+            }
+        }
+    }
+}
+
+/// The *Rand Data* baseline: the solution of another instance, drawn uniformly from a
+/// dataset.
+#[derive(Debug, Clone)]
+pub struct RandDataSeeder {
+    solutions: Vec<Vec<f64>>,
+}
+
+impl RandDataSeeder {
+    /// None when there are no solutions to draw from.
+    pub fn new(solutions: Vec<Vec<f64>>) -> Option<RandDataSeeder> {
+        (!solutions.is_empty()).then_some(RandDataSeeder { solutions })
+    }
+}
+
+impl Seeder for RandDataSeeder {
+    fn seed(&mut self, _scene: &Scene, rng: &mut ChaCha8Rng, out: &mut [f64]) {
+        let x = self
+            .solutions
+            .choose(rng)
+            .expect("non-empty by construction");
+        out.copy_from_slice(x);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::SeedableRng;
+
+    #[test]
+    fn random_quaternions_are_unit_with_nonnegative_w_and_spread() {
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        let mut q = [0.0; 4];
+        let mut mean_abs_x = 0.0;
+        for _ in 0..2000 {
+            random_quaternion(&mut rng, &mut q);
+            let n: f64 = q.iter().map(|v| v * v).sum();
+            assert!((n - 1.0).abs() < 1e-12);
+            assert!(q[0] >= 0.0);
+            mean_abs_x += q[1].abs() / 2000.0;
+        }
+        // E|x| of a uniform unit quaternion is 1/π·(8/3)/2 ≈ 0.42; a biased draw is far off
+        assert!((mean_abs_x - 0.424).abs() < 0.03, "{mean_abs_x}");
+    }
+
+    #[test]
+    fn rand_data_returns_one_of_its_solutions() {
+        let sols = vec![vec![1.0, 2.0], vec![3.0, 4.0]];
+        let mut s = RandDataSeeder::new(sols.clone()).unwrap();
+        let mut rng = ChaCha8Rng::seed_from_u64(1);
+        let scene = crate::data::tests::empty_scene(0);
+        let mut out = [0.0; 2];
+        let mut seen = [false; 2];
+        for _ in 0..50 {
+            s.seed(&scene, &mut rng, &mut out);
+            let i = sols
+                .iter()
+                .position(|x| x[..] == out[..])
+                .expect("a dataset solution");
+            seen[i] = true;
+        }
+        assert_eq!(seen, [true, true]);
+        assert!(RandDataSeeder::new(Vec::new()).is_none());
+    }
+}
