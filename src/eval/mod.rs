@@ -1,0 +1,3 @@
+//! Evaluation: the paper's metrics and the seeder comparison of `dgcs demo`.
+
+pub mod metrics;
