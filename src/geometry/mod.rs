@@ -1,4 +1,6 @@
 //! Geometry: robot models and kinematics, tabletop scenes, the conditioning image, collision.
 
+pub mod distribution;
 pub mod robot;
 pub mod scene;
+pub mod yaml;

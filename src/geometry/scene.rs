@@ -1,7 +1,7 @@
 //! A problem instance τ: one tabletop scene. World frame: origin at the centre of the table
 //! top, z up, x along the table's long side. Lengths in metres, angles in radians.
 //!
-//! Scenes are drawn from a [`crate::geometry::scene`] distribution (YAML beside the `.cg`);
+//! Scenes are drawn from a [`crate::geometry::distribution`] (YAML beside the `.cg`);
 //! a scene is a deterministic function of (distribution, scene number).
 
 use nalgebra::Isometry3;
@@ -85,5 +85,15 @@ impl Scene {
 
     pub fn robot_base(&self, name: &str) -> Option<&RobotBase> {
         self.robot_bases.iter().find(|b| b.name == name)
+    }
+}
+
+impl RobotBase {
+    /// Pose of the robot's root link in the world.
+    pub fn isometry(&self) -> Isometry3<f64> {
+        Isometry3::from_parts(
+            nalgebra::Translation3::new(self.pose[0], self.pose[1], self.z),
+            nalgebra::UnitQuaternion::from_euler_angles(0.0, 0.0, self.pose[2]),
+        )
     }
 }
