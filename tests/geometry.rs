@@ -109,3 +109,118 @@ fn malformed_yaml_names_file_and_line() {
         "{shown}"
     );
 }
+
+mod kinematics {
+    use super::problem_file;
+    use dgcs::geometry::robot::{se2_to_isometry, Robot};
+    use nalgebra::{Isometry3, Point3, Vector3};
+    use std::f64::consts::FRAC_PI_2;
+
+    fn panda() -> Robot {
+        Robot::from_urdf_file(&problem_file("panda/panda.urdf")).unwrap()
+    }
+
+    fn tcp(robot: &Robot, q: &[f64]) -> Isometry3<f64> {
+        let mut poses = Vec::new();
+        robot.forward_kinematics(q, &mut poses);
+        poses[robot.link_index("panda_hand_tcp").unwrap()]
+    }
+
+    fn assert_close(a: Vector3<f64>, b: Vector3<f64>, what: &str) {
+        assert!((a - b).norm() < 1e-5, "{what}: {a:?} vs {b:?}");
+    }
+
+    /// Height of the TCP at q = 0: d1 + d3 + d5 - flange - hand-to-TCP.
+    const Z_ZERO: f64 = 0.333 + 0.316 + 0.384 - 0.107 - 0.1034;
+
+    #[test]
+    fn tcp_at_zero_points_down_above_the_flange_offset() {
+        let r = panda();
+        assert_eq!(r.dof(), 7);
+        let t = tcp(&r, &[0.0; 7]);
+        assert_close(
+            t.translation.vector,
+            Vector3::new(0.088, 0.0, Z_ZERO),
+            "position",
+        );
+        assert_close(t * Vector3::z(), -Vector3::z(), "approach axis");
+        // the hand is turned -45° about the flange, which points down: fingers along
+        // (1, -1, 0)/√2 in the world
+        let s = std::f64::consts::FRAC_1_SQRT_2;
+        assert_close(t * Vector3::y(), Vector3::new(s, -s, 0.0), "finger axis");
+    }
+
+    #[test]
+    fn first_joint_turns_the_whole_arm_about_z() {
+        let r = panda();
+        let t = tcp(&r, &[FRAC_PI_2, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]);
+        assert_close(
+            t.translation.vector,
+            Vector3::new(0.0, 0.088, Z_ZERO),
+            "position",
+        );
+    }
+
+    #[test]
+    fn elbow_and_wrist_bent_by_right_angles() {
+        let r = panda();
+        // q4 = -90°: the forearm turns about the elbow axis (world -y through
+        // (0.0825, 0, 0.649)) and now points along +x
+        let t = tcp(&r, &[0.0, 0.0, 0.0, -FRAC_PI_2, 0.0, 0.0, 0.0]);
+        assert_close(
+            t.translation.vector,
+            Vector3::new(0.2561, 0.0, 0.6435),
+            "q4",
+        );
+        assert_close(t * Vector3::z(), -Vector3::x(), "q4 approach");
+        // then q6 = +90° turns the hand about the wrist axis through (0.4665, 0, 0.7315)
+        // so that it points down again, 0.088 beyond the wrist and 0.2104 below it
+        let t = tcp(&r, &[0.0, 0.0, 0.0, -FRAC_PI_2, 0.0, FRAC_PI_2, 0.0]);
+        assert_close(
+            t.translation.vector,
+            Vector3::new(0.5545, 0.0, 0.5211),
+            "q4 q6",
+        );
+        assert_close(t * Vector3::z(), -Vector3::z(), "q4 q6 approach");
+    }
+
+    #[test]
+    fn mobile_base_places_the_arm() {
+        let r = Robot::from_urdf_file(&problem_file("panda/mobile_panda.urdf")).unwrap();
+        assert_eq!(r.dof(), 7);
+        let base = se2_to_isometry(0.5, -0.2, FRAC_PI_2);
+        let t = base * tcp(&r, &[0.0; 7]);
+        assert_close(
+            t.translation.vector,
+            Vector3::new(0.5, -0.112, Z_ZERO),
+            "position",
+        );
+        // the base body reaches from the mount down to the floor at z = -0.75
+        let shapes = &r.collision_shapes()[r.link_index("mobile_base").unwrap()];
+        assert_eq!(shapes.len(), 1);
+        let bottom = shapes[0].origin * Point3::new(0.0, 0.0, -0.375);
+        assert!((bottom.z + 0.75).abs() < 1e-12);
+    }
+
+    #[test]
+    fn every_arm_link_with_a_body_has_collision_geometry() {
+        let r = panda();
+        for (link, shapes) in r.links.iter().zip(r.collision_shapes()) {
+            let bodiless = ["panda_link8", "panda_hand_tcp"].contains(&link.name.as_str());
+            assert_eq!(shapes.is_empty(), bodiless, "{}", link.name);
+        }
+    }
+
+    #[test]
+    fn mesh_collision_is_refused_with_the_link_named() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("m.urdf");
+        std::fs::write(
+            &path,
+            r#"<robot name="m"><link name="a"><collision><geometry><mesh filename="a.stl"/></geometry></collision></link></robot>"#,
+        )
+        .unwrap();
+        let err = Robot::from_urdf_file(&path).unwrap_err().to_string();
+        assert!(err.contains("link 'a'") && err.contains("mesh"), "{err}");
+    }
+}

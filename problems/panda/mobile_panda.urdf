@@ -1,27 +1,105 @@
 <?xml version="1.0"?>
 <!-- A 7-joint arm with a two-finger gripper, on a planar mobile base, written from the Franka Panda's published
-     modified Denavit-Hartenberg parameters and joint limits. Kinematics only here;
-     collision geometry is added by the geometry work (see panda.spheres.yaml). -->
+     modified Denavit-Hartenberg parameters and joint limits. Collision
+     geometry: boxes, cylinders and spheres approximating the links
+     (the sphere model for the features is in panda.spheres.yaml). -->
 <robot name="mobile_panda">
   <!-- Planar mobile base: its frame is the arm's mount at table-top height (world z = 0);
        the base is placed by an SE2 variable (x, y, yaw). The body reaches down to the floor. -->
-  <link name="mobile_base"/>
+  <link name="mobile_base">
+    <collision>
+      <origin xyz="-0.05 0 -0.375" rpy="0 0 0"/>
+      <geometry><box size="0.3 0.3 0.75"/></geometry>
+    </collision>
+  </link>
   <joint name="mobile_base_mount" type="fixed">
     <parent link="mobile_base"/>
     <child link="panda_link0"/>
     <origin xyz="0 0 0" rpy="0 0 0"/>
   </joint>
-  <link name="panda_link0"/>
-  <link name="panda_link1"/>
-  <link name="panda_link2"/>
-  <link name="panda_link3"/>
-  <link name="panda_link4"/>
-  <link name="panda_link5"/>
-  <link name="panda_link6"/>
-  <link name="panda_link7"/>
-  <link name="panda_hand"/>
-  <link name="panda_leftfinger"/>
-  <link name="panda_rightfinger"/>
+  <link name="panda_link0">
+    <collision>
+      <origin xyz="-0.045 0 0.07" rpy="0 0 0"/>
+      <geometry><box size="0.23 0.18 0.14"/></geometry>
+    </collision>
+  </link>
+  <link name="panda_link1">
+    <collision>
+      <origin xyz="0 0 -0.1" rpy="0 0 0"/>
+      <geometry><cylinder radius="0.065" length="0.2"/></geometry>
+    </collision>
+    <collision>
+      <origin xyz="0 0 0" rpy="0 0 0"/>
+      <geometry><sphere radius="0.07"/></geometry>
+    </collision>
+  </link>
+  <link name="panda_link2">
+    <collision>
+      <origin xyz="0 -0.1 0" rpy="1.570796326795 0 0"/>
+      <geometry><cylinder radius="0.065" length="0.2"/></geometry>
+    </collision>
+  </link>
+  <link name="panda_link3">
+    <collision>
+      <origin xyz="0 0 -0.145" rpy="0 0 0"/>
+      <geometry><cylinder radius="0.06" length="0.17"/></geometry>
+    </collision>
+    <collision>
+      <origin xyz="0 0 -0.03" rpy="0 0 0"/>
+      <geometry><sphere radius="0.06"/></geometry>
+    </collision>
+  </link>
+  <link name="panda_link4">
+    <collision>
+      <origin xyz="0 0 0" rpy="0 0 0"/>
+      <geometry><cylinder radius="0.06" length="0.13"/></geometry>
+    </collision>
+  </link>
+  <link name="panda_link5">
+    <collision>
+      <origin xyz="0 0 -0.33" rpy="0 0 0"/>
+      <geometry><sphere radius="0.06"/></geometry>
+    </collision>
+    <collision>
+      <origin xyz="0 0 -0.165" rpy="0 0 0"/>
+      <geometry><cylinder radius="0.06" length="0.27"/></geometry>
+    </collision>
+  </link>
+  <link name="panda_link6">
+    <collision>
+      <origin xyz="0 0 0" rpy="0 0 0"/>
+      <geometry><cylinder radius="0.06" length="0.12"/></geometry>
+    </collision>
+    <collision>
+      <origin xyz="0.044 0 0" rpy="0 1.570796326795 0"/>
+      <geometry><cylinder radius="0.05" length="0.088"/></geometry>
+    </collision>
+  </link>
+  <link name="panda_link7">
+    <collision>
+      <origin xyz="0 0 0.045" rpy="0 0 0"/>
+      <geometry><cylinder radius="0.045" length="0.12"/></geometry>
+    </collision>
+  </link>
+  <link name="panda_link8"/>
+  <link name="panda_hand">
+    <collision>
+      <origin xyz="0 0 0.03" rpy="0 0 0"/>
+      <geometry><box size="0.06 0.2 0.06"/></geometry>
+    </collision>
+  </link>
+  <link name="panda_leftfinger">
+    <collision>
+      <origin xyz="0 0.01 0.027" rpy="0 0 0"/>
+      <geometry><box size="0.02 0.02 0.054"/></geometry>
+    </collision>
+  </link>
+  <link name="panda_rightfinger">
+    <collision>
+      <origin xyz="0 0.01 0.027" rpy="0 0 0"/>
+      <geometry><box size="0.02 0.02 0.054"/></geometry>
+    </collision>
+  </link>
   <link name="panda_hand_tcp"/>
   <joint name="panda_joint1" type="revolute">
     <parent link="panda_link0"/>

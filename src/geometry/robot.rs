@@ -42,6 +42,35 @@ pub struct Link {
     pub q_index: Option<usize>,
 }
 
+/// A primitive collision shape in its link's frame, as URDF `<collision>` declares it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum ShapeGeometry {
+    /// Full side lengths along the local axes.
+    Box {
+        size: [f64; 3],
+    },
+    /// Axis along local z, centred on the origin; `length` is the full length.
+    Cylinder {
+        radius: f64,
+        length: f64,
+    },
+    /// Cylinder part along local z with hemispherical caps; `length` excludes the caps.
+    Capsule {
+        radius: f64,
+        length: f64,
+    },
+    Sphere {
+        radius: f64,
+    },
+}
+
+/// One collision shape of a link and where it sits in the link frame.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CollisionShape {
+    pub origin: Isometry3<f64>,
+    pub geometry: ShapeGeometry,
+}
+
 /// A robot: links in topological order (parents before children) and movable joints.
 #[derive(Debug, Clone)]
 pub struct Robot {
@@ -52,6 +81,62 @@ pub struct Robot {
     pub joint_names: Vec<String>,
     /// (lower, upper) of each movable joint; continuous joints get ±π.
     pub limits: Vec<(f64, f64)>,
+    /// Collision shapes of each link, indexed like `links`.
+    collision: Vec<Vec<CollisionShape>>,
+}
+
+/// Pose of a mobile base placed by an SE2 value: the root frame at (x, y) on the table-top
+/// plane z = 0, turned by `theta` about z.
+pub fn se2_to_isometry(x: f64, y: f64, theta: f64) -> Isometry3<f64> {
+    Isometry3::from_parts(
+        Translation3::new(x, y, 0.0),
+        UnitQuaternion::from_axis_angle(&Vector3::z_axis(), theta),
+    )
+}
+
+/// Reads a link's `<collision>` elements; meshes are refused because the exact collision
+/// check would otherwise ignore them silently.
+fn link_collision(
+    link: &urdf_rs::Link,
+    invalid: &dyn Fn(String) -> RobotError,
+) -> Result<Vec<CollisionShape>, RobotError> {
+    let mut shapes = Vec::with_capacity(link.collision.len());
+    for c in &link.collision {
+        let geometry = match c.geometry {
+            urdf_rs::Geometry::Box { ref size } => ShapeGeometry::Box { size: size.0 },
+            urdf_rs::Geometry::Cylinder { radius, length } => {
+                ShapeGeometry::Cylinder { radius, length }
+            }
+            urdf_rs::Geometry::Capsule { radius, length } => {
+                ShapeGeometry::Capsule { radius, length }
+            }
+            urdf_rs::Geometry::Sphere { radius } => ShapeGeometry::Sphere { radius },
+            urdf_rs::Geometry::Mesh { ref filename, .. } => {
+                return Err(invalid(format!(
+                    "link '{}': mesh collision geometry ({filename}) is not supported; \
+                     approximate it with box, cylinder, capsule or sphere elements",
+                    link.name
+                )))
+            }
+        };
+        let positive = match geometry {
+            ShapeGeometry::Box { size } => size.iter().all(|&v| v > 0.0),
+            ShapeGeometry::Cylinder { radius, length } => radius > 0.0 && length > 0.0,
+            ShapeGeometry::Capsule { radius, length } => radius > 0.0 && length >= 0.0,
+            ShapeGeometry::Sphere { radius } => radius > 0.0,
+        };
+        if !positive {
+            return Err(invalid(format!(
+                "link '{}': collision geometry must have positive dimensions, got {geometry:?}",
+                link.name
+            )));
+        }
+        shapes.push(CollisionShape {
+            origin: origin_isometry(&c.origin),
+            geometry,
+        });
+    }
+    Ok(shapes)
 }
 
 fn vec3(v: &urdf_rs::Vec3) -> Vector3<f64> {
@@ -202,18 +287,28 @@ impl Robot {
         if links.len() != names.len() {
             return Err(invalid("some links are not connected to the root".into()));
         }
+        let collision = order
+            .iter()
+            .map(|&i| link_collision(&urdf.links[i], &invalid))
+            .collect::<Result<_, _>>()?;
         Ok(Robot {
             name: urdf.name.clone(),
             source: source.to_path_buf(),
             links,
             joint_names,
             limits,
+            collision,
         })
     }
 
     /// Number of movable joints.
     pub fn dof(&self) -> usize {
         self.limits.len()
+    }
+
+    /// Collision shapes of every link (indexed like `links`), in link-local frames.
+    pub fn collision_shapes(&self) -> &[Vec<CollisionShape>] {
+        &self.collision
     }
 
     pub fn link_index(&self, name: &str) -> Option<usize> {
