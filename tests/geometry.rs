@@ -224,3 +224,87 @@ mod kinematics {
         assert!(err.contains("link 'a'") && err.contains("mesh"), "{err}");
     }
 }
+
+mod exact_distance {
+    use super::{distribution, problem_file};
+    use dgcs::geometry::collision::{
+        box_at, exact_signed_distance, scene_obstacle_shapes, table_shape, RobotGeometry,
+        SharedShape,
+    };
+    use dgcs::geometry::robot::{se2_to_isometry, Robot};
+    use dgcs::geometry::scene::Table;
+    use nalgebra::{Isometry3, Vector3};
+
+    fn table() -> Vec<(Isometry3<f64>, SharedShape)> {
+        vec![table_shape(&Table {
+            size: [1.0, 0.5],
+            thickness: 0.05,
+        })]
+    }
+
+    #[test]
+    fn fixed_panda_at_zero_clears_the_table_by_its_base_offset() {
+        let robot = Robot::from_urdf_file(&problem_file("panda/panda.urdf")).unwrap();
+        let mut geometry = RobotGeometry::new(&robot);
+        let base = se2_to_isometry(0.0, -0.45, std::f64::consts::FRAC_PI_2);
+        let arm = geometry.place(&[0.0; 7], &base);
+        // the base housing reaches 0.07 in front of the mount: y = -0.38, table edge -0.25
+        let d = exact_signed_distance(&arm, &table());
+        assert!((d - 0.13).abs() < 1e-9, "{d}");
+    }
+
+    #[test]
+    fn the_open_gripper_leaves_four_centimetres_each_side() {
+        let robot = Robot::from_urdf_file(&problem_file("panda/panda.urdf")).unwrap();
+        // elbow and wrist bent by right angles: the hand points down, clear of the forearm
+        // (at q = 0 it hangs beside the forearm, 1.8 cm from it)
+        let half = std::f64::consts::FRAC_PI_2;
+        let q = [0.0, 0.0, 0.0, -half, 0.0, half, 0.0];
+        let mut poses = Vec::new();
+        robot.forward_kinematics(&q, &mut poses);
+        let tcp = poses[robot.link_index("panda_hand_tcp").unwrap()];
+        let arm = RobotGeometry::new(&robot).place(&q, &Isometry3::identity());
+        // a 1 cm ball at the TCP: the finger pads are 4 cm away, the palm 4.34 cm
+        let ball = [(tcp, SharedShape::ball(0.01))];
+        let d = exact_signed_distance(&arm, &ball);
+        assert!((d - 0.03).abs() < 1e-9, "{d}");
+        // a 4 cm box held at the TCP clears both fingers by 2 cm
+        let held = [box_at([0.04, 0.04, 0.04], tcp)];
+        let d = exact_signed_distance(&arm, &held);
+        assert!((d - 0.02).abs() < 1e-9, "{d}");
+        // a 10 cm box cannot fit between the 8 cm gap
+        let wide = [box_at([0.04, 0.10, 0.04], tcp)];
+        let d = exact_signed_distance(&arm, &wide);
+        assert!(d < -0.009, "{d}");
+    }
+
+    #[test]
+    fn mobile_base_body_is_closest_to_the_table_edge() {
+        let robot = Robot::from_urdf_file(&problem_file("panda/mobile_panda.urdf")).unwrap();
+        let mut geometry = RobotGeometry::new(&robot);
+        // the base box reaches 0.1 in front of the mount: x = -0.65, table edge -0.5
+        let arm = geometry.place(&[0.0; 7], &se2_to_isometry(-0.75, 0.0, 0.0));
+        let d = exact_signed_distance(&arm, &table());
+        assert!((d - 0.15).abs() < 1e-9, "{d}");
+        // pushed 0.2 into the table the base overlaps it by 5 cm
+        let arm = geometry.place(&[0.0; 7], &se2_to_isometry(-0.55, 0.0, 0.0));
+        let d = exact_signed_distance(&arm, &table());
+        assert!((d + 0.05).abs() < 1e-6, "{d}");
+    }
+
+    #[test]
+    fn obstacles_stand_on_the_table_and_clear_the_object() {
+        let d = distribution("pick_place.scene.yaml");
+        for n in 0..50 {
+            let scene = d.generate(n).unwrap();
+            let obstacles = scene_obstacle_shapes(&scene);
+            assert!((exact_signed_distance(&obstacles, &table())).abs() < 1e-9);
+            let object = scene.object("box").unwrap();
+            let start = [box_at(object.size, object.start)];
+            let gap = exact_signed_distance(&obstacles, &start);
+            assert!(gap >= d.clearance - 1e-9, "scene {n}: {gap}");
+            let above = Isometry3::new(Vector3::new(0.0, 0.0, 1.0), Vector3::zeros());
+            assert!(exact_signed_distance(&[box_at([0.1; 3], above)], &obstacles) > 0.7);
+        }
+    }
+}

@@ -1,5 +1,6 @@
 //! Geometry: robot models and kinematics, tabletop scenes, the conditioning image, collision.
 
+pub mod collision;
 pub mod distribution;
 pub mod robot;
 pub mod scene;
