@@ -308,3 +308,169 @@ mod exact_distance {
         }
     }
 }
+
+mod image {
+    use super::distribution;
+    use dgcs::geometry::image::{
+        index, pixel_at, render_image, write_channels_png, CHANNELS, IMAGE_H, IMAGE_LEN, IMAGE_W,
+        MAX_HEIGHT,
+    };
+    use dgcs::geometry::scene::Scene;
+
+    fn value(scene: &Scene, img: &[f32], channel: usize, x: f64, y: f64) -> f32 {
+        let (row, col) = pixel_at(&scene.table, x, y).unwrap();
+        img[index(channel, row, col)]
+    }
+
+    #[test]
+    fn the_image_shows_what_the_scene_holds() {
+        let d = distribution("pick_place.scene.yaml");
+        for n in [0, 1, 2, 1_000_000] {
+            let scene = d.generate(n).unwrap();
+            let img = render_image(&scene);
+            assert_eq!(img.len(), IMAGE_LEN);
+            let object = scene.object("box").unwrap();
+            let p = object.start.translation.vector;
+            assert_eq!(value(&scene, &img, 1, p.x, p.y), 1.0, "scene {n} start");
+            let top = (object.size[2] / MAX_HEIGHT) as f32;
+            assert!((value(&scene, &img, 0, p.x, p.y) - top).abs() < 1e-6);
+            assert_eq!(value(&scene, &img, 3, p.x, p.y), 0.0);
+            let goal = scene.region("goal").unwrap();
+            let [gx, gy] = goal.center;
+            assert_eq!(value(&scene, &img, 2, gx, gy), 1.0, "scene {n} goal");
+            assert_eq!(value(&scene, &img, 0, gx, gy), 0.0, "the region is flat");
+            // just outside the region's +x edge (one pixel is 7.8 mm)
+            let outside = gx + goal.size[0] / 2.0 + 0.008;
+            if outside < 0.5 {
+                assert_eq!(value(&scene, &img, 2, outside, gy), 0.0);
+            }
+            for o in scene.obstacles("obstacles") {
+                let [x, y, _] = o.center;
+                assert_eq!(value(&scene, &img, 3, x, y), 1.0, "scene {n} obstacle");
+                let h = ((o.size[2] / MAX_HEIGHT).min(1.0)) as f32;
+                assert!((value(&scene, &img, 0, x, y) - h).abs() < 1e-6);
+                assert_eq!(value(&scene, &img, 1, x, y), 0.0);
+            }
+            // the obstacle mask covers the obstacles' footprints, within a pixel border
+            let area: f64 = scene
+                .obstacles("obstacles")
+                .iter()
+                .map(|o| o.size[0] * o.size[1])
+                .sum();
+            let pixels = img[index(3, 0, 0)..index(3, 0, 0) + IMAGE_H * IMAGE_W]
+                .iter()
+                .filter(|&&v| v == 1.0)
+                .count() as f64;
+            let pixel_area = (1.0 / IMAGE_W as f64) * (0.5 / IMAGE_H as f64);
+            assert!((pixels * pixel_area - area).abs() < 0.3 * area, "scene {n}");
+        }
+    }
+
+    #[test]
+    fn an_empty_corner_is_blank_in_every_channel() {
+        let d = distribution("pick_place.scene.yaml");
+        let scene = d.generate(3).unwrap();
+        let img = render_image(&scene);
+        // the obstacles' x range stops 6 cm short of the table's ends, the box and goal
+        // ranges further in
+        for c in 0..CHANNELS {
+            assert_eq!(img[index(c, 0, 0)], 0.0);
+            assert_eq!(img[index(c, IMAGE_H - 1, IMAGE_W - 1)], 0.0);
+        }
+    }
+
+    #[test]
+    fn png_holds_the_four_channels_side_by_side() {
+        let d = distribution("handover.scene.yaml");
+        let scene = d.generate(9).unwrap();
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("scene.png");
+        write_channels_png(&scene, &path).unwrap();
+        let png = ::image::open(&path).unwrap().to_luma8();
+        assert_eq!(
+            png.dimensions(),
+            ((CHANNELS * IMAGE_W) as u32, IMAGE_H as u32)
+        );
+        let img = render_image(&scene);
+        let p = scene.object("box").unwrap().start.translation.vector;
+        let (row, col) = pixel_at(&scene.table, p.x, p.y).unwrap();
+        // start mask in the second panel, nothing in the goal panel there
+        assert_eq!(png.get_pixel((IMAGE_W + col) as u32, row as u32).0[0], 255);
+        assert_eq!(
+            png.get_pixel((2 * IMAGE_W + col) as u32, row as u32).0[0],
+            0
+        );
+        let depth = png.get_pixel(col as u32, row as u32).0[0];
+        assert_eq!(depth, (img[index(0, row, col)] * 255.0).round() as u8);
+        assert!(
+            std::fs::read_dir(dir.path()).unwrap().count() == 1,
+            "no temp file left"
+        );
+    }
+}
+
+mod command {
+    use super::problem_file;
+    use std::process::Command;
+
+    fn dgcs(args: &[&std::ffi::OsStr]) -> std::process::Output {
+        Command::new(env!("CARGO_BIN_EXE_dgcs"))
+            .arg("scene")
+            .args(args)
+            .output()
+            .unwrap()
+    }
+
+    #[test]
+    fn scene_of_a_cg_file_prints_json_and_writes_the_png() {
+        let dir = tempfile::tempdir().unwrap();
+        let cg = dir.path().join("p.cg");
+        let yaml = problem_file("pick_place.scene.yaml");
+        std::fs::copy(&yaml, dir.path().join("p.scene.yaml")).unwrap();
+        std::fs::write(&cg, "// a problem\nscene \"p.scene.yaml\"\n").unwrap();
+        let png = dir.path().join("out.png");
+        let out = dgcs(&[
+            cg.as_os_str(),
+            "--scene".as_ref(),
+            "17".as_ref(),
+            "--json".as_ref(),
+            "--png".as_ref(),
+            png.as_os_str(),
+        ]);
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let scene: dgcs::geometry::scene::Scene = serde_json::from_slice(&out.stdout).unwrap();
+        let expected = dgcs::geometry::distribution::SceneDistribution::from_yaml_file(&yaml)
+            .unwrap()
+            .generate(17)
+            .unwrap();
+        assert_eq!(scene, expected);
+        assert!(png.exists());
+    }
+
+    #[test]
+    fn bad_yaml_exits_1_naming_file_line_and_column() {
+        let dir = tempfile::tempdir().unwrap();
+        let yaml = dir.path().join("bad.scene.yaml");
+        std::fs::write(
+            &yaml,
+            "table: {size: [1.0, 0.5], thickness: 0.05}\nclearance: [0.1\n",
+        )
+        .unwrap();
+        let cg = dir.path().join("bad.cg");
+        std::fs::write(&cg, "scene \"bad.scene.yaml\"\n").unwrap();
+        let out = dgcs(&[cg.as_os_str()]);
+        assert_eq!(out.status.code(), Some(1));
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(err.contains("bad.scene.yaml:2:12"), "{err}");
+        assert!(!err.contains("panicked"), "{err}");
+        // a .cg without a scene declaration
+        std::fs::write(&cg, "problem x\n").unwrap();
+        let out = dgcs(&[cg.as_os_str()]);
+        assert_eq!(out.status.code(), Some(1));
+        assert!(String::from_utf8_lossy(&out.stderr).contains("bad.cg"));
+    }
+}

@@ -1,9 +1,13 @@
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
+
+use crate::geometry::distribution::SceneDistribution;
+use crate::geometry::image::write_channels_png;
+use crate::geometry::scene::Scene;
 
 /// Arguments of `dgcs scene`.
 #[derive(Debug, clap::Args)]
 pub struct Args {
-    /// The .cg file.
+    /// The .cg file (a .scene.yaml distribution is accepted too).
     pub file: PathBuf,
     /// Scene number.
     #[arg(long, default_value_t = 0)]
@@ -16,6 +20,125 @@ pub struct Args {
     pub json: bool,
 }
 
-pub fn run(_args: Args) -> miette::Result<()> {
-    super::not_built("scene", 3)
+pub fn run(args: Args) -> miette::Result<()> {
+    let distribution_file = distribution_of(&args.file)?;
+    let distribution = SceneDistribution::from_yaml_file(&distribution_file)
+        .map_err(|e| miette::miette!("{e}"))?;
+    let scene = distribution
+        .generate(args.scene)
+        .map_err(|e| miette::miette!("{e}"))?;
+    if let Some(png) = &args.png {
+        write_channels_png(&scene, png).map_err(|e| miette::miette!("{e}"))?;
+        eprintln!("wrote {} (depth | start | goal | obstacles)", png.display());
+    }
+    let text = if args.json {
+        let mut text = serde_json::to_string_pretty(&scene).map_err(|e| miette::miette!("{e}"))?;
+        text.push('\n');
+        text
+    } else if args.png.is_none() {
+        summary(&scene, &distribution_file)
+    } else {
+        return Ok(());
+    };
+    print_stdout(&text)
+}
+
+/// Prints to stdout; a closed pipe (`| head`) ends the output quietly.
+fn print_stdout(text: &str) -> miette::Result<()> {
+    use std::io::Write;
+    match std::io::stdout().lock().write_all(text.as_bytes()) {
+        Err(e) if e.kind() != std::io::ErrorKind::BrokenPipe => {
+            Err(miette::miette!("cannot write to stdout: {e}"))
+        }
+        _ => Ok(()),
+    }
+}
+
+/// The scene distribution a problem file names: the file itself when it is YAML, else the
+/// `scene "…"` declaration of the `.cg`, resolved relative to it.
+// Temporary: reads the declaration directly until the compiler's `Problem::scene` lands.
+fn distribution_of(file: &Path) -> miette::Result<PathBuf> {
+    let yaml = file.extension().is_some_and(|e| e == "yaml" || e == "yml");
+    if yaml {
+        return Ok(file.to_path_buf());
+    }
+    let text = std::fs::read_to_string(file)
+        .map_err(|e| miette::miette!("cannot read {}: {e}", file.display()))?;
+    let dir = file.parent().unwrap_or(Path::new(""));
+    scene_declaration(&text)
+        .map(|name| dir.join(name))
+        .ok_or_else(|| {
+            miette::miette!(
+                "{}: no `scene \"FILE.scene.yaml\"` declaration names the scene distribution",
+                file.display()
+            )
+        })
+}
+
+/// The quoted path of the first line `scene "…"` (comments after `//` or `#` ignored).
+fn scene_declaration(text: &str) -> Option<&str> {
+    text.lines().find_map(|line| {
+        let rest = line.trim_start().strip_prefix("scene")?;
+        let rest = rest.strip_prefix(|c: char| c.is_whitespace())?.trim_start();
+        let rest = rest.strip_prefix('"')?;
+        rest.split_once('"').map(|(path, _)| path)
+    })
+}
+
+fn summary(scene: &Scene, source: &Path) -> String {
+    use std::fmt::Write;
+    let mut s = String::new();
+    let _ = writeln!(s, "scene {} of {}", scene.number, source.display());
+    let t = &scene.table;
+    let _ = writeln!(
+        s,
+        "  table {} x {} m, {} m thick",
+        t.size[0], t.size[1], t.thickness
+    );
+    for b in &scene.robot_bases {
+        let [x, y, yaw] = b.pose;
+        let _ = writeln!(
+            s,
+            "  robot {}: base at ({x:.3}, {y:.3}), yaw {:.1}°",
+            b.name,
+            yaw.to_degrees()
+        );
+    }
+    for o in &scene.objects {
+        let p = o.start.translation.vector;
+        let [a, b, c] = o.size;
+        let _ = writeln!(
+            s,
+            "  object {}: {a:.3} x {b:.3} x {c:.3} m at ({:.3}, {:.3}), yaw {:.1}°",
+            o.name,
+            p.x,
+            p.y,
+            o.start.rotation.euler_angles().2.to_degrees()
+        );
+    }
+    for (kind, rects) in [("region", &scene.regions), ("base area", &scene.base_areas)] {
+        for r in rects {
+            let _ = writeln!(
+                s,
+                "  {kind} {}: centre ({:.3}, {:.3}), size {:.3} x {:.3} m",
+                r.name, r.center[0], r.center[1], r.size[0], r.size[1]
+            );
+        }
+    }
+    for (name, boxes) in &scene.obstacles {
+        let _ = writeln!(s, "  obstacles {name}: {} boxes", boxes.len());
+    }
+    s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::scene_declaration;
+
+    #[test]
+    fn finds_the_scene_declaration() {
+        let text = "problem pick_place\n// scene \"no.yaml\" in a comment\n  scene \"pick_place.scene.yaml\" // the τ\n";
+        assert_eq!(scene_declaration(text), Some("pick_place.scene.yaml"));
+        assert_eq!(scene_declaration("scenery \"x\"\nscene x.yaml\n"), None);
+    }
 }

@@ -2,6 +2,7 @@
 
 pub mod collision;
 pub mod distribution;
+pub mod image;
 pub mod robot;
 pub mod scene;
 pub mod yaml;

@@ -1,0 +1,264 @@
+//! The conditioning image τ of a scene: 4 channels × 64 rows × 128 columns over the table
+//! top, row-major CHW f32, ready to become a tensor.
+//!
+//! Layout: column 0 is the table's −x edge, column 127 its +x edge; row 0 is the +y (far)
+//! edge and row 63 the −y edge, so the array reads like a top-down photo with x to the right
+//! and y up. Pixels are square when the table is 2:1 (1.0 × 0.5 m: 7.8 mm). A pixel belongs
+//! to a shape when its centre lies inside the shape's footprint.
+//!
+//! Channels (the order of [`crate::check::problem::Channel`]):
+//! 0. depth: height of the top surface above the table top divided by [`MAX_HEIGHT`],
+//!    clamped to [0, 1] (0 = bare table);
+//! 1. start mask: 1 under every movable object at its start pose;
+//! 2. goal mask: 1 inside every goal/placement region;
+//! 3. obstacle mask: 1 under every obstacle.
+
+use std::path::{Path, PathBuf};
+
+use super::scene::{Scene, Table};
+
+pub const IMAGE_H: usize = 64;
+pub const IMAGE_W: usize = 128;
+pub const CHANNELS: usize = 4;
+/// Number of f32 values of one image.
+pub const IMAGE_LEN: usize = CHANNELS * IMAGE_H * IMAGE_W;
+/// Height (metres above the table top) that maps to depth 1.0; taller things saturate.
+pub const MAX_HEIGHT: f64 = 0.3;
+
+const DEPTH: usize = 0;
+const START: usize = 1;
+const GOAL: usize = 2;
+const OBSTACLES: usize = 3;
+
+/// Why the image could not be written.
+#[derive(Debug, thiserror::Error)]
+#[error("cannot write image {}: {message}", path.display())]
+pub struct ImageError {
+    pub path: PathBuf,
+    pub message: String,
+}
+
+/// World (x, y) of the centre of pixel (row, col).
+pub fn pixel_center(table: &Table, row: usize, col: usize) -> [f64; 2] {
+    let (px, py) = pixel_size(table);
+    [
+        -table.size[0] / 2.0 + (col as f64 + 0.5) * px,
+        table.size[1] / 2.0 - (row as f64 + 0.5) * py,
+    ]
+}
+
+/// The pixel (row, col) whose cell contains world (x, y), if it is over the table.
+pub fn pixel_at(table: &Table, x: f64, y: f64) -> Option<(usize, usize)> {
+    let (px, py) = pixel_size(table);
+    let col = ((x + table.size[0] / 2.0) / px).floor();
+    let row = ((table.size[1] / 2.0 - y) / py).floor();
+    let inside = (0.0..IMAGE_W as f64).contains(&col) && (0.0..IMAGE_H as f64).contains(&row);
+    inside.then_some((row as usize, col as usize))
+}
+
+/// Index of (channel, row, col) in the CHW array.
+pub fn index(channel: usize, row: usize, col: usize) -> usize {
+    (channel * IMAGE_H + row) * IMAGE_W + col
+}
+
+fn pixel_size(table: &Table) -> (f64, f64) {
+    (
+        table.size[0] / IMAGE_W as f64,
+        table.size[1] / IMAGE_H as f64,
+    )
+}
+
+/// A footprint rectangle standing `height` above the table: centre, half sizes, yaw.
+struct Footprint {
+    center: [f64; 2],
+    half: [f64; 2],
+    yaw: f64,
+    height: f64,
+}
+
+/// Visits the pixels whose centres lie inside the footprint.
+fn for_pixels(table: &Table, f: &Footprint, mut visit: impl FnMut(usize, usize)) {
+    let (s, c) = f.yaw.sin_cos();
+    let ex = f.half[0] * c.abs() + f.half[1] * s.abs();
+    let ey = f.half[0] * s.abs() + f.half[1] * c.abs();
+    let (px, py) = pixel_size(table);
+    // pixel-index bounds of the footprint's bounding box, clipped to the image
+    let col_lo = ((f.center[0] - ex + table.size[0] / 2.0) / px - 0.5)
+        .ceil()
+        .max(0.0);
+    let col_hi = ((f.center[0] + ex + table.size[0] / 2.0) / px - 0.5)
+        .floor()
+        .min(IMAGE_W as f64 - 1.0);
+    let row_lo = ((table.size[1] / 2.0 - f.center[1] - ey) / py - 0.5)
+        .ceil()
+        .max(0.0);
+    let row_hi = ((table.size[1] / 2.0 - f.center[1] + ey) / py - 0.5)
+        .floor()
+        .min(IMAGE_H as f64 - 1.0);
+    if col_lo > col_hi || row_lo > row_hi {
+        return;
+    }
+    for row in row_lo as usize..=row_hi as usize {
+        for col in col_lo as usize..=col_hi as usize {
+            let [x, y] = pixel_center(table, row, col);
+            let (dx, dy) = (x - f.center[0], y - f.center[1]);
+            // into the footprint's frame
+            let u = c * dx + s * dy;
+            let v = -s * dx + c * dy;
+            if u.abs() <= f.half[0] && v.abs() <= f.half[1] {
+                visit(row, col);
+            }
+        }
+    }
+}
+
+/// Marks `mask` under the footprint and raises the depth channel to its height.
+fn paint(out: &mut [f32], table: &Table, f: &Footprint, mask: usize) {
+    let depth = (f.height / MAX_HEIGHT).clamp(0.0, 1.0) as f32;
+    for_pixels(table, f, |row, col| {
+        out[index(mask, row, col)] = 1.0;
+        let d = &mut out[index(DEPTH, row, col)];
+        *d = d.max(depth);
+    });
+}
+
+/// Renders the image of `scene` into `out` (length [`IMAGE_LEN`]); no allocation.
+/// Objects are drawn by their upright footprint (yaw of their start pose).
+pub fn render_image_into(scene: &Scene, out: &mut [f32]) {
+    assert_eq!(out.len(), IMAGE_LEN, "image buffer has the wrong length");
+    out.fill(0.0);
+    let table = &scene.table;
+    for region in &scene.regions {
+        let f = Footprint {
+            center: region.center,
+            half: [region.size[0] / 2.0, region.size[1] / 2.0],
+            yaw: 0.0,
+            height: 0.0,
+        };
+        for_pixels(table, &f, |row, col| out[index(GOAL, row, col)] = 1.0);
+    }
+    for (_, boxes) in &scene.obstacles {
+        for o in boxes {
+            let f = Footprint {
+                center: [o.center[0], o.center[1]],
+                half: [o.size[0] / 2.0, o.size[1] / 2.0],
+                yaw: o.yaw,
+                height: o.center[2] + o.size[2] / 2.0,
+            };
+            paint(out, table, &f, OBSTACLES);
+        }
+    }
+    for object in &scene.objects {
+        let p = object.start.translation.vector;
+        let f = Footprint {
+            center: [p.x, p.y],
+            half: [object.size[0] / 2.0, object.size[1] / 2.0],
+            yaw: object.start.rotation.euler_angles().2,
+            height: p.z + object.size[2] / 2.0,
+        };
+        paint(out, table, &f, START);
+    }
+}
+
+/// The image of `scene` as CHW f32 values.
+pub fn render_image(scene: &Scene) -> Vec<f32> {
+    let mut out = vec![0.0; IMAGE_LEN];
+    render_image_into(scene, &mut out);
+    out
+}
+
+/// Writes the four channels side by side (depth, start, goal, obstacles; each 128 × 64)
+/// as an 8-bit grey PNG, through a temporary file renamed into place.
+pub fn write_channels_png(scene: &Scene, path: &Path) -> Result<(), ImageError> {
+    let fail = |message: String| ImageError {
+        path: path.to_path_buf(),
+        message,
+    };
+    let image = render_image(scene);
+    let width = CHANNELS * IMAGE_W;
+    let mut grey = vec![0u8; width * IMAGE_H];
+    for channel in 0..CHANNELS {
+        for row in 0..IMAGE_H {
+            for col in 0..IMAGE_W {
+                let v = image[index(channel, row, col)].clamp(0.0, 1.0);
+                grey[row * width + channel * IMAGE_W + col] = (v * 255.0).round() as u8;
+            }
+        }
+    }
+    let buffer = image::GrayImage::from_raw(width as u32, IMAGE_H as u32, grey)
+        .ok_or_else(|| fail("image buffer has the wrong size".into()))?;
+    let mut tmp = path.as_os_str().to_owned();
+    tmp.push(".tmp");
+    let tmp = PathBuf::from(tmp);
+    buffer
+        .save_with_format(&tmp, image::ImageFormat::Png)
+        .map_err(|e| fail(e.to_string()))?;
+    std::fs::rename(&tmp, path).map_err(|e| {
+        let _ = std::fs::remove_file(&tmp);
+        fail(e.to_string())
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn table() -> Table {
+        Table {
+            size: [1.0, 0.5],
+            thickness: 0.05,
+        }
+    }
+
+    #[test]
+    fn pixel_centres_and_lookup_agree() {
+        let t = table();
+        assert_eq!(
+            pixel_center(&t, 0, 0),
+            [-0.5 + 0.5 / 128.0, 0.25 - 0.25 / 64.0]
+        );
+        for (row, col) in [(0, 0), (63, 127), (10, 100), (32, 64)] {
+            let [x, y] = pixel_center(&t, row, col);
+            assert_eq!(pixel_at(&t, x, y), Some((row, col)));
+        }
+        assert_eq!(pixel_at(&t, 0.51, 0.0), None);
+        assert_eq!(pixel_at(&t, 0.0, -0.26), None);
+        // +y is the top row
+        assert_eq!(pixel_at(&t, 0.0, 0.2).unwrap().0, 6);
+    }
+
+    #[test]
+    fn rotated_footprint_covers_its_area() {
+        let t = table();
+        let f = Footprint {
+            center: [0.1, -0.05],
+            half: [0.05, 0.02],
+            yaw: 0.7,
+            height: 0.1,
+        };
+        let mut n = 0;
+        for_pixels(&t, &f, |_, _| n += 1);
+        // area 0.1 × 0.04 over pixels of (1/128)² m²: about 65
+        let expected = 0.1 * 0.04 * 128.0 * 128.0;
+        assert!(
+            (n as f64 - expected).abs() < 0.15 * expected,
+            "{n} vs {expected}"
+        );
+    }
+
+    #[test]
+    fn footprint_off_the_table_is_clipped() {
+        let t = table();
+        let f = Footprint {
+            center: [0.5, 0.25],
+            half: [0.05, 0.05],
+            yaw: 0.0,
+            height: 0.1,
+        };
+        let mut pixels = Vec::new();
+        for_pixels(&t, &f, |r, c| pixels.push((r, c)));
+        // a quarter of the 0.1 × 0.1 square lies on the table: about 6 × 6 pixels
+        assert!(pixels.len() >= 25 && pixels.len() <= 49, "{}", pixels.len());
+        assert!(pixels.iter().all(|&(r, c)| r < 7 && c > 120));
+    }
+}
