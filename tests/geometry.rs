@@ -1,0 +1,476 @@
+//! Geometry: scene distributions, robot kinematics, the image and exact distances.
+
+use std::path::{Path, PathBuf};
+
+use dgcs::geometry::distribution::{SceneDistribution, SceneError};
+
+fn problem_file(name: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("problems")
+        .join(name)
+}
+
+fn distribution(name: &str) -> SceneDistribution {
+    SceneDistribution::from_yaml_file(&problem_file(name)).unwrap()
+}
+
+const SCENE_FILES: [&str; 3] = [
+    "pick_place.scene.yaml",
+    "handover.scene.yaml",
+    "assembly.scene.yaml",
+];
+
+#[test]
+fn scenes_are_deterministic_per_number_and_differ_across_numbers() {
+    for file in SCENE_FILES {
+        let d = distribution(file);
+        let a = d.generate(42).unwrap();
+        let again = distribution(file).generate(42).unwrap();
+        assert_eq!(a, again, "{file}");
+        let b = d.generate(43).unwrap();
+        assert_ne!(a.objects, b.objects, "{file}");
+        assert_ne!(a.obstacles, b.obstacles, "{file}");
+        let eval = d.generate(1_000_000).unwrap();
+        assert_ne!(a.objects, eval.objects, "{file}");
+    }
+}
+
+#[test]
+fn every_generated_scene_respects_ranges_and_clearance() {
+    for file in SCENE_FILES {
+        let d = distribution(file);
+        let mut counts = [0usize; 6];
+        for n in (0..300).chain(1_000_000..1_000_100) {
+            let s = d.generate(n).unwrap();
+            if let Err(why) = d.admits(&s) {
+                panic!("{file} scene {n}: {why}");
+            }
+            counts[s.obstacles("obstacles").len()] += 1;
+        }
+        // every count of the [3, 5] range occurs, no other
+        assert_eq!(counts[..3], [0, 0, 0], "{file}");
+        assert!(counts[3..].iter().all(|&c| c > 50), "{file}: {counts:?}");
+    }
+}
+
+#[test]
+fn scene_files_hold_the_documented_entities() {
+    let pp = distribution("pick_place.scene.yaml").generate(0).unwrap();
+    assert!(pp.object("box").is_some() && pp.region("goal").is_some());
+    let base = pp.robot_base("panda").unwrap();
+    assert_eq!(base.pose, [0.0, -0.45, std::f64::consts::FRAC_PI_2]);
+    for file in ["handover.scene.yaml", "assembly.scene.yaml"] {
+        let s = distribution(file).generate(0).unwrap();
+        let left = s.base_area("left_area").unwrap();
+        let right = s.base_area("right_area").unwrap();
+        // both areas lie wholly beyond the table's short ends
+        assert!(
+            left.center[0] + left.size[0] / 2.0 < -s.table.size[0] / 2.0,
+            "{file}"
+        );
+        assert!(
+            right.center[0] - right.size[0] / 2.0 > s.table.size[0] / 2.0,
+            "{file}"
+        );
+    }
+    let ho = distribution("handover.scene.yaml").generate(5).unwrap();
+    assert!(ho.object("box").unwrap().start.translation.x < 0.0);
+    assert!(ho.region("goal").unwrap().center[0] > 0.0);
+    let asm = distribution("assembly.scene.yaml").generate(5).unwrap();
+    assert!(asm.object("box_a").unwrap().start.translation.x < 0.0);
+    assert!(asm.object("box_b").unwrap().start.translation.x > 0.0);
+}
+
+#[test]
+fn malformed_yaml_names_file_and_line() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("bad.scene.yaml");
+    std::fs::write(
+        &path,
+        "table: {size: [1.0, 0.5], thickness: 0.05}\nobjects:\n  box:\n    size: [0.05, 0.05]\n    x: 0\n    y: 0\n    yaw_deg: 0\n",
+    )
+    .unwrap();
+    let err = SceneDistribution::from_yaml_file(&path).unwrap_err();
+    assert!(matches!(err, SceneError::Yaml(_)), "{err}");
+    let shown = err.to_string();
+    let prefix = format!("{}:4:", path.display());
+    assert!(shown.starts_with(&prefix), "{shown}");
+
+    std::fs::write(
+        &path,
+        "table: {size: [1.0, 0.5], thickness: 0.05}\nobstacle: {}\n",
+    )
+    .unwrap();
+    let shown = SceneDistribution::from_yaml_file(&path)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        shown.contains(":2:1:") && shown.contains("obstacle"),
+        "{shown}"
+    );
+}
+
+mod kinematics {
+    use super::problem_file;
+    use dgcs::geometry::robot::{se2_to_isometry, Robot};
+    use nalgebra::{Isometry3, Point3, Vector3};
+    use std::f64::consts::FRAC_PI_2;
+
+    fn panda() -> Robot {
+        Robot::from_urdf_file(&problem_file("panda/panda.urdf")).unwrap()
+    }
+
+    fn tcp(robot: &Robot, q: &[f64]) -> Isometry3<f64> {
+        let mut poses = Vec::new();
+        robot.forward_kinematics(q, &mut poses);
+        poses[robot.link_index("panda_hand_tcp").unwrap()]
+    }
+
+    fn assert_close(a: Vector3<f64>, b: Vector3<f64>, what: &str) {
+        assert!((a - b).norm() < 1e-5, "{what}: {a:?} vs {b:?}");
+    }
+
+    /// Height of the TCP at q = 0: d1 + d3 + d5 - flange - hand-to-TCP.
+    const Z_ZERO: f64 = 0.333 + 0.316 + 0.384 - 0.107 - 0.1034;
+
+    #[test]
+    fn tcp_at_zero_points_down_above_the_flange_offset() {
+        let r = panda();
+        assert_eq!(r.dof(), 7);
+        let t = tcp(&r, &[0.0; 7]);
+        assert_close(
+            t.translation.vector,
+            Vector3::new(0.088, 0.0, Z_ZERO),
+            "position",
+        );
+        assert_close(t * Vector3::z(), -Vector3::z(), "approach axis");
+        // the hand is turned -45° about the flange, which points down: fingers along
+        // (1, -1, 0)/√2 in the world
+        let s = std::f64::consts::FRAC_1_SQRT_2;
+        assert_close(t * Vector3::y(), Vector3::new(s, -s, 0.0), "finger axis");
+    }
+
+    #[test]
+    fn first_joint_turns_the_whole_arm_about_z() {
+        let r = panda();
+        let t = tcp(&r, &[FRAC_PI_2, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]);
+        assert_close(
+            t.translation.vector,
+            Vector3::new(0.0, 0.088, Z_ZERO),
+            "position",
+        );
+    }
+
+    #[test]
+    fn elbow_and_wrist_bent_by_right_angles() {
+        let r = panda();
+        // q4 = -90°: the forearm turns about the elbow axis (world -y through
+        // (0.0825, 0, 0.649)) and now points along +x
+        let t = tcp(&r, &[0.0, 0.0, 0.0, -FRAC_PI_2, 0.0, 0.0, 0.0]);
+        assert_close(
+            t.translation.vector,
+            Vector3::new(0.2561, 0.0, 0.6435),
+            "q4",
+        );
+        assert_close(t * Vector3::z(), -Vector3::x(), "q4 approach");
+        // then q6 = +90° turns the hand about the wrist axis through (0.4665, 0, 0.7315)
+        // so that it points down again, 0.088 beyond the wrist and 0.2104 below it
+        let t = tcp(&r, &[0.0, 0.0, 0.0, -FRAC_PI_2, 0.0, FRAC_PI_2, 0.0]);
+        assert_close(
+            t.translation.vector,
+            Vector3::new(0.5545, 0.0, 0.5211),
+            "q4 q6",
+        );
+        assert_close(t * Vector3::z(), -Vector3::z(), "q4 q6 approach");
+    }
+
+    #[test]
+    fn mobile_base_places_the_arm() {
+        let r = Robot::from_urdf_file(&problem_file("panda/mobile_panda.urdf")).unwrap();
+        assert_eq!(r.dof(), 7);
+        let base = se2_to_isometry(0.5, -0.2, FRAC_PI_2);
+        let t = base * tcp(&r, &[0.0; 7]);
+        assert_close(
+            t.translation.vector,
+            Vector3::new(0.5, -0.112, Z_ZERO),
+            "position",
+        );
+        // the base body reaches from the mount down to the floor at z = -0.75
+        let shapes = &r.collision_shapes()[r.link_index("mobile_base").unwrap()];
+        assert_eq!(shapes.len(), 1);
+        let bottom = shapes[0].origin * Point3::new(0.0, 0.0, -0.375);
+        assert!((bottom.z + 0.75).abs() < 1e-12);
+    }
+
+    #[test]
+    fn every_arm_link_with_a_body_has_collision_geometry() {
+        let r = panda();
+        for (link, shapes) in r.links.iter().zip(r.collision_shapes()) {
+            let bodiless = ["panda_link8", "panda_hand_tcp"].contains(&link.name.as_str());
+            assert_eq!(shapes.is_empty(), bodiless, "{}", link.name);
+        }
+    }
+
+    #[test]
+    fn mesh_collision_is_refused_with_the_link_named() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("m.urdf");
+        std::fs::write(
+            &path,
+            r#"<robot name="m"><link name="a"><collision><geometry><mesh filename="a.stl"/></geometry></collision></link></robot>"#,
+        )
+        .unwrap();
+        let err = Robot::from_urdf_file(&path).unwrap_err().to_string();
+        assert!(err.contains("link 'a'") && err.contains("mesh"), "{err}");
+    }
+}
+
+mod exact_distance {
+    use super::{distribution, problem_file};
+    use dgcs::geometry::collision::{
+        box_at, exact_signed_distance, scene_obstacle_shapes, table_shape, RobotGeometry,
+        SharedShape,
+    };
+    use dgcs::geometry::robot::{se2_to_isometry, Robot};
+    use dgcs::geometry::scene::Table;
+    use nalgebra::{Isometry3, Vector3};
+
+    fn table() -> Vec<(Isometry3<f64>, SharedShape)> {
+        vec![table_shape(&Table {
+            size: [1.0, 0.5],
+            thickness: 0.05,
+        })]
+    }
+
+    #[test]
+    fn fixed_panda_at_zero_clears_the_table_by_its_base_offset() {
+        let robot = Robot::from_urdf_file(&problem_file("panda/panda.urdf")).unwrap();
+        let mut geometry = RobotGeometry::new(&robot);
+        let base = se2_to_isometry(0.0, -0.45, std::f64::consts::FRAC_PI_2);
+        let arm = geometry.place(&[0.0; 7], &base);
+        // the base housing reaches 0.07 in front of the mount: y = -0.38, table edge -0.25
+        let d = exact_signed_distance(&arm, &table());
+        assert!((d - 0.13).abs() < 1e-9, "{d}");
+    }
+
+    #[test]
+    fn the_open_gripper_leaves_four_centimetres_each_side() {
+        let robot = Robot::from_urdf_file(&problem_file("panda/panda.urdf")).unwrap();
+        // elbow and wrist bent by right angles: the hand points down, clear of the forearm
+        // (at q = 0 it hangs beside the forearm, 1.8 cm from it)
+        let half = std::f64::consts::FRAC_PI_2;
+        let q = [0.0, 0.0, 0.0, -half, 0.0, half, 0.0];
+        let mut poses = Vec::new();
+        robot.forward_kinematics(&q, &mut poses);
+        let tcp = poses[robot.link_index("panda_hand_tcp").unwrap()];
+        let arm = RobotGeometry::new(&robot).place(&q, &Isometry3::identity());
+        // a 1 cm ball at the TCP: the finger pads are 4 cm away, the palm 4.34 cm
+        let ball = [(tcp, SharedShape::ball(0.01))];
+        let d = exact_signed_distance(&arm, &ball);
+        assert!((d - 0.03).abs() < 1e-9, "{d}");
+        // a 4 cm box held at the TCP clears both fingers by 2 cm
+        let held = [box_at([0.04, 0.04, 0.04], tcp)];
+        let d = exact_signed_distance(&arm, &held);
+        assert!((d - 0.02).abs() < 1e-9, "{d}");
+        // a 10 cm box cannot fit between the 8 cm gap
+        let wide = [box_at([0.04, 0.10, 0.04], tcp)];
+        let d = exact_signed_distance(&arm, &wide);
+        assert!(d < -0.009, "{d}");
+    }
+
+    #[test]
+    fn mobile_base_body_is_closest_to_the_table_edge() {
+        let robot = Robot::from_urdf_file(&problem_file("panda/mobile_panda.urdf")).unwrap();
+        let mut geometry = RobotGeometry::new(&robot);
+        // the base box reaches 0.1 in front of the mount: x = -0.65, table edge -0.5
+        let arm = geometry.place(&[0.0; 7], &se2_to_isometry(-0.75, 0.0, 0.0));
+        let d = exact_signed_distance(&arm, &table());
+        assert!((d - 0.15).abs() < 1e-9, "{d}");
+        // pushed 0.2 into the table the base overlaps it by 5 cm
+        let arm = geometry.place(&[0.0; 7], &se2_to_isometry(-0.55, 0.0, 0.0));
+        let d = exact_signed_distance(&arm, &table());
+        assert!((d + 0.05).abs() < 1e-6, "{d}");
+    }
+
+    #[test]
+    fn obstacles_stand_on_the_table_and_clear_the_object() {
+        let d = distribution("pick_place.scene.yaml");
+        for n in 0..50 {
+            let scene = d.generate(n).unwrap();
+            let obstacles = scene_obstacle_shapes(&scene);
+            assert!((exact_signed_distance(&obstacles, &table())).abs() < 1e-9);
+            let object = scene.object("box").unwrap();
+            let start = [box_at(object.size, object.start)];
+            let gap = exact_signed_distance(&obstacles, &start);
+            assert!(gap >= d.clearance - 1e-9, "scene {n}: {gap}");
+            let above = Isometry3::new(Vector3::new(0.0, 0.0, 1.0), Vector3::zeros());
+            assert!(exact_signed_distance(&[box_at([0.1; 3], above)], &obstacles) > 0.7);
+        }
+    }
+}
+
+mod image {
+    use super::distribution;
+    use dgcs::geometry::image::{
+        index, pixel_at, render_image, write_channels_png, CHANNELS, IMAGE_H, IMAGE_LEN, IMAGE_W,
+        MAX_HEIGHT,
+    };
+    use dgcs::geometry::scene::Scene;
+
+    fn value(scene: &Scene, img: &[f32], channel: usize, x: f64, y: f64) -> f32 {
+        let (row, col) = pixel_at(&scene.table, x, y).unwrap();
+        img[index(channel, row, col)]
+    }
+
+    #[test]
+    fn the_image_shows_what_the_scene_holds() {
+        let d = distribution("pick_place.scene.yaml");
+        for n in [0, 1, 2, 1_000_000] {
+            let scene = d.generate(n).unwrap();
+            let img = render_image(&scene);
+            assert_eq!(img.len(), IMAGE_LEN);
+            let object = scene.object("box").unwrap();
+            let p = object.start.translation.vector;
+            assert_eq!(value(&scene, &img, 1, p.x, p.y), 1.0, "scene {n} start");
+            let top = (object.size[2] / MAX_HEIGHT) as f32;
+            assert!((value(&scene, &img, 0, p.x, p.y) - top).abs() < 1e-6);
+            assert_eq!(value(&scene, &img, 3, p.x, p.y), 0.0);
+            let goal = scene.region("goal").unwrap();
+            let [gx, gy] = goal.center;
+            assert_eq!(value(&scene, &img, 2, gx, gy), 1.0, "scene {n} goal");
+            assert_eq!(value(&scene, &img, 0, gx, gy), 0.0, "the region is flat");
+            // just outside the region's +x edge (one pixel is 7.8 mm)
+            let outside = gx + goal.size[0] / 2.0 + 0.008;
+            if outside < 0.5 {
+                assert_eq!(value(&scene, &img, 2, outside, gy), 0.0);
+            }
+            for o in scene.obstacles("obstacles") {
+                let [x, y, _] = o.center;
+                assert_eq!(value(&scene, &img, 3, x, y), 1.0, "scene {n} obstacle");
+                let h = ((o.size[2] / MAX_HEIGHT).min(1.0)) as f32;
+                assert!((value(&scene, &img, 0, x, y) - h).abs() < 1e-6);
+                assert_eq!(value(&scene, &img, 1, x, y), 0.0);
+            }
+            // the obstacle mask covers the obstacles' footprints, within a pixel border
+            let area: f64 = scene
+                .obstacles("obstacles")
+                .iter()
+                .map(|o| o.size[0] * o.size[1])
+                .sum();
+            let pixels = img[index(3, 0, 0)..index(3, 0, 0) + IMAGE_H * IMAGE_W]
+                .iter()
+                .filter(|&&v| v == 1.0)
+                .count() as f64;
+            let pixel_area = (1.0 / IMAGE_W as f64) * (0.5 / IMAGE_H as f64);
+            assert!((pixels * pixel_area - area).abs() < 0.3 * area, "scene {n}");
+        }
+    }
+
+    #[test]
+    fn an_empty_corner_is_blank_in_every_channel() {
+        let d = distribution("pick_place.scene.yaml");
+        let scene = d.generate(3).unwrap();
+        let img = render_image(&scene);
+        // the obstacles' x range stops 6 cm short of the table's ends, the box and goal
+        // ranges further in
+        for c in 0..CHANNELS {
+            assert_eq!(img[index(c, 0, 0)], 0.0);
+            assert_eq!(img[index(c, IMAGE_H - 1, IMAGE_W - 1)], 0.0);
+        }
+    }
+
+    #[test]
+    fn png_holds_the_four_channels_side_by_side() {
+        let d = distribution("handover.scene.yaml");
+        let scene = d.generate(9).unwrap();
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("scene.png");
+        write_channels_png(&scene, &path).unwrap();
+        let png = ::image::open(&path).unwrap().to_luma8();
+        assert_eq!(
+            png.dimensions(),
+            ((CHANNELS * IMAGE_W) as u32, IMAGE_H as u32)
+        );
+        let img = render_image(&scene);
+        let p = scene.object("box").unwrap().start.translation.vector;
+        let (row, col) = pixel_at(&scene.table, p.x, p.y).unwrap();
+        // start mask in the second panel, nothing in the goal panel there
+        assert_eq!(png.get_pixel((IMAGE_W + col) as u32, row as u32).0[0], 255);
+        assert_eq!(
+            png.get_pixel((2 * IMAGE_W + col) as u32, row as u32).0[0],
+            0
+        );
+        let depth = png.get_pixel(col as u32, row as u32).0[0];
+        assert_eq!(depth, (img[index(0, row, col)] * 255.0).round() as u8);
+        assert!(
+            std::fs::read_dir(dir.path()).unwrap().count() == 1,
+            "no temp file left"
+        );
+    }
+}
+
+mod command {
+    use super::problem_file;
+    use std::process::Command;
+
+    fn dgcs(args: &[&std::ffi::OsStr]) -> std::process::Output {
+        Command::new(env!("CARGO_BIN_EXE_dgcs"))
+            .arg("scene")
+            .args(args)
+            .output()
+            .unwrap()
+    }
+
+    #[test]
+    fn scene_of_a_cg_file_prints_json_and_writes_the_png() {
+        let dir = tempfile::tempdir().unwrap();
+        let cg = dir.path().join("p.cg");
+        let yaml = problem_file("pick_place.scene.yaml");
+        std::fs::copy(&yaml, dir.path().join("p.scene.yaml")).unwrap();
+        std::fs::write(&cg, "// a problem\nscene \"p.scene.yaml\"\n").unwrap();
+        let png = dir.path().join("out.png");
+        let out = dgcs(&[
+            cg.as_os_str(),
+            "--scene".as_ref(),
+            "17".as_ref(),
+            "--json".as_ref(),
+            "--png".as_ref(),
+            png.as_os_str(),
+        ]);
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let scene: dgcs::geometry::scene::Scene = serde_json::from_slice(&out.stdout).unwrap();
+        let expected = dgcs::geometry::distribution::SceneDistribution::from_yaml_file(&yaml)
+            .unwrap()
+            .generate(17)
+            .unwrap();
+        assert_eq!(scene, expected);
+        assert!(png.exists());
+    }
+
+    #[test]
+    fn bad_yaml_exits_1_naming_file_line_and_column() {
+        let dir = tempfile::tempdir().unwrap();
+        let yaml = dir.path().join("bad.scene.yaml");
+        std::fs::write(
+            &yaml,
+            "table: {size: [1.0, 0.5], thickness: 0.05}\nclearance: [0.1\n",
+        )
+        .unwrap();
+        let cg = dir.path().join("bad.cg");
+        std::fs::write(&cg, "scene \"bad.scene.yaml\"\n").unwrap();
+        let out = dgcs(&[cg.as_os_str()]);
+        assert_eq!(out.status.code(), Some(1));
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(err.contains("bad.scene.yaml:2:12"), "{err}");
+        assert!(!err.contains("panicked"), "{err}");
+        // a .cg without a scene declaration
+        std::fs::write(&cg, "problem x\n").unwrap();
+        let out = dgcs(&[cg.as_os_str()]);
+        assert_eq!(out.status.code(), Some(1));
+        assert!(String::from_utf8_lossy(&out.stderr).contains("bad.cg"));
+    }
+}
