@@ -7,8 +7,11 @@
 //! `learn` (WGAN modules) → `runtime` (sampling) → `eval` (metrics, demo).
 
 pub mod check;
+pub mod compile;
 pub mod cli;
 pub mod diagnostics;
 pub mod geometry;
 pub mod graph;
 pub mod syntax;
+
+pub use compile::{compile_file, compile_str, CompileError};

@@ -292,3 +292,145 @@ impl Problem {
         self.entities.iter().position(|e| e.name == name)
     }
 }
+
+impl ConstraintKind {
+    /// The kind's name as written in `.cg` files and in the plan JSON.
+    pub fn name(&self) -> &'static str {
+        match self {
+            ConstraintKind::Pose { .. } => "pose",
+            ConstraintKind::Grasp { .. } => "grasp",
+            ConstraintKind::Place { .. } => "place",
+            ConstraintKind::JointLimits { .. } => "joint_limits",
+            ConstraintKind::CollisionFree { .. } => "collision_free",
+            ConstraintKind::Assembly { .. } => "assembly",
+            ConstraintKind::InArea { .. } => "in_area",
+            ConstraintKind::Algebraic { .. } => "algebraic",
+        }
+    }
+
+    /// Which row senses its features have: equality rows, inequality rows, or both.
+    pub fn senses(&self) -> &'static [Sense] {
+        const EQ: &[Sense] = &[Sense::Eq];
+        const INEQ: &[Sense] = &[Sense::Ineq];
+        const BOTH: &[Sense] = &[Sense::Eq, Sense::Ineq];
+        match self {
+            ConstraintKind::Pose { .. } => EQ,
+            ConstraintKind::Grasp { .. }
+            | ConstraintKind::Place { .. }
+            | ConstraintKind::Assembly { .. } => BOTH,
+            ConstraintKind::JointLimits { .. }
+            | ConstraintKind::CollisionFree { .. }
+            | ConstraintKind::InArea { .. } => INEQ,
+            ConstraintKind::Algebraic { cmp: Cmp::Eq, .. } => EQ,
+            ConstraintKind::Algebraic { cmp: Cmp::Le, .. } => INEQ,
+        }
+    }
+
+    pub fn has_equalities(&self) -> bool {
+        self.senses().contains(&Sense::Eq)
+    }
+
+    pub fn has_inequalities(&self) -> bool {
+        self.senses().contains(&Sense::Ineq)
+    }
+
+    /// The variables it depends on, in first-use order, without repeats.
+    pub fn variables(&self) -> Vec<VarId> {
+        let mut out = Vec::new();
+        let mut add = |v: VarId| {
+            if !out.contains(&v) {
+                out.push(v);
+            }
+        };
+        match self {
+            ConstraintKind::Pose { lhs, rhs } => {
+                lhs.visit_vars(&mut add);
+                rhs.visit_vars(&mut add);
+            }
+            ConstraintKind::Grasp { rel, .. } => add(*rel),
+            ConstraintKind::Place { pose, .. } => add(*pose),
+            ConstraintKind::JointLimits { q } => add(*q),
+            ConstraintKind::CollisionFree { bodies, .. } => {
+                for b in bodies {
+                    match b {
+                        Body::Robot { q, base, .. } => {
+                            add(*q);
+                            if let Some(b) = base {
+                                add(*b);
+                            }
+                        }
+                        Body::Object { pose, .. } => pose.visit_vars(&mut add),
+                        Body::Obstacles { .. } | Body::Table { .. } => {}
+                    }
+                }
+            }
+            ConstraintKind::Assembly { pose_a, pose_b, .. } => {
+                add(*pose_a);
+                add(*pose_b);
+            }
+            ConstraintKind::InArea { base, .. } => add(*base),
+            ConstraintKind::Algebraic { lhs, rhs, .. } => {
+                lhs.visit_vars(&mut add);
+                rhs.visit_vars(&mut add);
+            }
+        }
+        out
+    }
+}
+
+impl PoseExpr {
+    /// Calls `f` on every variable the term uses, left to right.
+    pub fn visit_vars(&self, f: &mut impl FnMut(VarId)) {
+        match self {
+            PoseExpr::Var { var } => f(*var),
+            PoseExpr::Start { .. } => {}
+            PoseExpr::Frame { q, base, .. } => {
+                f(*q);
+                if let Some(b) = base {
+                    f(*b);
+                }
+            }
+            PoseExpr::Compose { a, b } => {
+                a.visit_vars(f);
+                b.visit_vars(f);
+            }
+            PoseExpr::Inverse { a } => a.visit_vars(f),
+        }
+    }
+}
+
+impl Expr {
+    /// Number of rows the expression evaluates to. A scalar operand of `*` or `/` is broadcast;
+    /// `sqrt sin cos abs min max` act elementwise; `norm` and `dot` give one row.
+    pub fn dim(&self) -> usize {
+        match self {
+            Expr::Const { .. } | Expr::SceneValue { .. } => 1,
+            Expr::Slice { len, .. } => *len,
+            Expr::Vector { items } => items.len(),
+            Expr::Neg { a } => a.dim(),
+            Expr::Binary { a, b, .. } => a.dim().max(b.dim()),
+            Expr::Call { func, args } => match func {
+                Func::Norm | Func::Dot => 1,
+                _ => args.first().map_or(1, Expr::dim),
+            },
+        }
+    }
+
+    /// Calls `f` on every variable the expression uses, left to right.
+    pub fn visit_vars(&self, f: &mut impl FnMut(VarId)) {
+        match self {
+            Expr::Const { .. } | Expr::SceneValue { .. } => {}
+            Expr::Slice { var, .. } => f(*var),
+            Expr::Vector { items } | Expr::Call { args: items, .. } => {
+                for i in items {
+                    i.visit_vars(f);
+                }
+            }
+            Expr::Neg { a } => a.visit_vars(f),
+            Expr::Binary { a, b, .. } => {
+                a.visit_vars(f);
+                b.visit_vars(f);
+            }
+        }
+    }
+}

@@ -13,6 +13,16 @@ pub struct Args {
     pub json: bool,
 }
 
-pub fn run(_args: Args) -> miette::Result<()> {
-    super::not_built("compile", 2)
+pub fn run(args: Args) -> miette::Result<()> {
+    let plan = crate::compile_file(&args.file).map_err(|e| crate::diagnostics::report(&e))?;
+    if args.json {
+        let text = serde_json::to_string_pretty(&plan.to_json())
+            .map_err(|e| miette::miette!("cannot serialize the plan: {e}"))?;
+        println!("{text}");
+    } else if args.dot {
+        print!("{}", plan.to_dot());
+    } else {
+        print!("{}", plan.summary());
+    }
+    Ok(())
 }
