@@ -10,6 +10,7 @@ pub mod check;
 pub mod compile;
 pub mod cli;
 pub mod diagnostics;
+pub mod eval;
 pub mod geometry;
 pub mod graph;
 pub mod syntax;

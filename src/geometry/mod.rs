@@ -1,4 +1,8 @@
 //! Geometry: robot models and kinematics, tabletop scenes, the conditioning image, collision.
 
+pub mod collision;
+pub mod distribution;
+pub mod image;
 pub mod robot;
 pub mod scene;
+pub mod yaml;
