@@ -165,7 +165,7 @@ pub fn report(err: &CompileError) -> miette::Report {
     let source = text.map(|t| NamedSource::new(name.clone(), t.to_string()));
     let mut rendered: Vec<Rendered> = diags
         .into_iter()
-        .map(|d| Rendered::new(d, source.clone()))
+        .map(|d| Rendered::new(d, source.clone(), &name))
         .collect();
     if rendered.len() == 1 {
         return miette::Report::new(rendered.remove(0));
@@ -192,7 +192,7 @@ struct Rendered {
 }
 
 impl Rendered {
-    fn new(d: Diag, source: Option<NamedSource<String>>) -> Rendered {
+    fn new(d: Diag, source: Option<NamedSource<String>>, name: &str) -> Rendered {
         let len = source.as_ref().map_or(0, |s| s.inner().len());
         let clamp = |s: Span| {
             let start = s.start.min(len);
@@ -208,10 +208,16 @@ impl Rendered {
                 labels.push(LabeledSpan::new_with_span(Some(l), clamp(s)));
             }
         }
+        // Without a snippet nothing would name the file: put it in the message.
+        let message = if labels.is_empty() && !d.message.contains(name) {
+            format!("{name}: {}", d.message)
+        } else {
+            d.message
+        };
         let source = if labels.is_empty() { None } else { source };
         Rendered {
             code: d.code,
-            message: d.message,
+            message,
             source,
             labels,
             help: d.help,

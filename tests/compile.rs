@@ -1,0 +1,694 @@
+//! The `.cg` front end: the three problems compile to their plans, every error kind is
+//! reported with its message and place, and no input makes the compiler panic.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use dgcs::check::{Channel, ConstraintKind, Sense};
+use dgcs::diagnostics::render_plain;
+use dgcs::{compile_file, compile_str, CompileError};
+use proptest::prelude::*;
+
+fn problem_path(name: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("problems")
+        .join(name)
+}
+
+/// Compiles `src` as if it were `problems/t.cg`, so `panda/panda.urdf` resolves.
+fn compile(src: &str) -> Result<dgcs::graph::Plan, CompileError> {
+    compile_str(src, Path::new("problems/t.cg"))
+}
+
+/// The plain rendering of the errors of a source that must fail.
+fn errors(src: &str) -> String {
+    match compile(src) {
+        Ok(_) => panic!("expected errors, the source compiled:\n{src}"),
+        Err(e) => render_plain(&e),
+    }
+}
+
+const HEADER: &str = r#"scene "s.yaml"
+robot panda "panda/panda.urdf" { frame gripper = "panda_hand_tcp" }
+mobile robot left "panda/mobile_panda.urdf" { frame gripper = "panda_hand_tcp" }
+table table
+object box
+region goal
+obstacles obstacles
+base_area area
+var p, t: SE3
+var q: joints(panda)
+var r: SE2
+var lq: joints(left)
+"#;
+
+const SAMPLERS: &str = "sample p image (goal)\nsample t given (p)\nsample q given (t)\n\
+                        sample r\nsample lq given (r)\n";
+
+/// A valid file with `body` as its constraints (HEADER is 12 lines, so `body` starts on 13).
+fn with(body: &str) -> String {
+    format!("{HEADER}{body}\n{SAMPLERS}")
+}
+
+// ---------------------------------------------------------------- the three problems
+
+#[test]
+fn pick_place_plan_snapshot() {
+    let plan = compile_file(&problem_path("pick_place.cg")).unwrap();
+    insta::assert_json_snapshot!("pick_place_plan", plan.to_json());
+}
+
+#[test]
+fn handover_plan_snapshot() {
+    let plan = compile_file(&problem_path("handover.cg")).unwrap();
+    insta::assert_json_snapshot!("handover_plan", plan.to_json());
+}
+
+#[test]
+fn assembly_plan_snapshot() {
+    let plan = compile_file(&problem_path("assembly.cg")).unwrap();
+    insta::assert_json_snapshot!("assembly_plan", plan.to_json());
+}
+
+#[test]
+fn pick_place_factors_follow_the_paper() {
+    let plan = compile_file(&problem_path("pick_place.cg")).unwrap();
+    let p = &plan.problem;
+    let names = |ids: &[usize]| -> Vec<&str> {
+        ids.iter().map(|&v| p.variables[v].name.as_str()).collect()
+    };
+    let outputs: Vec<Vec<&str>> = plan.factors.iter().map(|f| names(&f.outputs)).collect();
+    assert_eq!(outputs, [["p"], ["t"], ["q1"], ["q2"]]);
+    let given: Vec<Vec<&str>> = plan
+        .factors
+        .iter()
+        .map(|f| names(&f.conditioning))
+        .collect();
+    assert_eq!(given, [vec![], vec!["p"], vec!["t"], vec!["t", "p"]]);
+    assert_eq!(
+        plan.factors[0].channels,
+        [Channel::Depth, Channel::Goal, Channel::Obstacles]
+    );
+    // Each constraint sits on the factor of its last-sampled variable.
+    let attached = |c: &str| {
+        plan.factor_of_constraint(p.constraints.iter().position(|k| k.name == c).unwrap())
+    };
+    assert_eq!(attached("place_box"), Some(0));
+    assert_eq!(attached("grasp_box"), Some(1));
+    assert_eq!(attached("pick"), Some(2));
+    assert_eq!(attached("put_down"), Some(3));
+    // A grasp has both row senses, so it is listed under both.
+    let grasp = p
+        .constraints
+        .iter()
+        .position(|k| k.name == "grasp_box")
+        .unwrap();
+    assert!(plan.factors[1].equalities.contains(&grasp));
+    assert!(plan.factors[1].inequalities.contains(&grasp));
+    // Dimensions: SE3 is 7, the Panda has 7 movable joints.
+    assert_eq!(p.dim(), 28);
+    assert_eq!(plan.factors[3].output_dim(p), 7);
+    assert_eq!(plan.factors[3].conditioning_dim(p), 14);
+    // DAG edges are conditioning: p→t, t→q1, t→q2, p→q2.
+    let mut edges: Vec<(usize, usize)> = plan
+        .dag
+        .edge_indices()
+        .map(|e| plan.dag.edge_endpoints(e).unwrap())
+        .map(|(a, b)| (plan.dag[a], plan.dag[b]))
+        .collect();
+    edges.sort();
+    assert_eq!(edges, [(0, 1), (0, 3), (1, 2), (1, 3)]);
+    assert!(petgraph::algo::toposort(&plan.dag, None).is_ok());
+}
+
+#[test]
+fn mobile_robots_get_their_base_in_kinematics() {
+    let plan = compile_file(&problem_path("handover.cg")).unwrap();
+    let p = &plan.problem;
+    let pick = p.constraints.iter().find(|c| c.name == "pick").unwrap();
+    let ConstraintKind::Pose { lhs, .. } = &pick.kind else {
+        panic!("pick is a pose constraint")
+    };
+    let json = serde_json::to_value(lhs).unwrap();
+    assert_eq!(json["a"]["base"], p.variable("rl").unwrap());
+    assert_eq!(pick.kind.senses(), [Sense::Eq]);
+    assert!(p.robots.iter().all(|r| r.mobile && r.dof == 7));
+}
+
+#[test]
+fn plan_hash_ignores_paths_but_not_structure() {
+    let original = std::fs::read_to_string(problem_path("pick_place.cg")).unwrap();
+    let a = compile_file(&problem_path("pick_place.cg")).unwrap();
+    // The same text in another directory (with the robot model beside it): same hash.
+    let dir = tempfile::tempdir().unwrap();
+    std::fs::create_dir(dir.path().join("panda")).unwrap();
+    std::fs::copy(
+        problem_path("panda/panda.urdf"),
+        dir.path().join("panda/panda.urdf"),
+    )
+    .unwrap();
+    let moved = dir.path().join("renamed.cg");
+    std::fs::write(&moved, &original).unwrap();
+    let b = compile_file(&moved).unwrap();
+    assert_eq!(a.hash(), b.hash());
+    assert_eq!(a.hash().len(), 64);
+    // A changed margin changes the plan.
+    let changed = original.replace(
+        "box at p, obstacles, margin = 1 cm",
+        "box at p, obstacles, margin = 2 cm",
+    );
+    assert_ne!(changed, original);
+    let c = compile_str(&changed, &problem_path("pick_place.cg")).unwrap();
+    assert_ne!(a.hash(), c.hash());
+}
+
+#[test]
+fn algebraic_terms_lower_with_units_and_dimensions() {
+    let plan = compile(&with(
+        "constraint lift: p.z >= box.size.z / 2 + 5 mm\n\
+         constraint spread: norm(p.pos - [goal.center.x, goal.center.y, 0]) <= 0.2\n\
+         constraint turn: abs(r.theta) <= 90 deg\n\
+         constraint wrist: q[4..7] == [0, 0, 0]",
+    ))
+    .unwrap();
+    let p = &plan.problem;
+    let lift = &p.constraints[0];
+    // `a >= b` is stored as `b <= a`.
+    let ConstraintKind::Algebraic { lhs, rhs, .. } = &lift.kind else {
+        panic!()
+    };
+    assert_eq!(rhs.dim(), 1);
+    let text = serde_json::to_string(lhs).unwrap();
+    assert!(text.contains("0.005"), "{text}");
+    assert!(text.contains("size.z"), "{text}");
+    let turn = serde_json::to_string(&p.constraints[2].kind).unwrap();
+    assert!(
+        turn.contains(&std::f64::consts::FRAC_PI_2.to_string()),
+        "{turn}"
+    );
+    let ConstraintKind::Algebraic { lhs, .. } = &p.constraints[3].kind else {
+        panic!()
+    };
+    assert_eq!(lhs.dim(), 3);
+    assert_eq!(p.constraints[3].kind.senses(), [Sense::Eq]);
+    assert_eq!(p.constraints[1].kind.senses(), [Sense::Ineq]);
+}
+
+#[test]
+fn cli_prints_json_summary_and_dot() {
+    let exe = env!("CARGO_BIN_EXE_dgcs");
+    let file = problem_path("pick_place.cg");
+    let out = Command::new(exe)
+        .arg("compile")
+        .arg(&file)
+        .arg("--json")
+        .output()
+        .unwrap();
+    assert!(out.status.success());
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(v["variables"][0]["name"], "p");
+    assert_eq!(v["variables"][0]["type"], "SE3");
+    assert_eq!(v["variables"][0]["dim"], 7);
+    assert_eq!(v["constraints"][2]["name"], "pick");
+    assert_eq!(
+        v["constraints"][2]["variables"],
+        serde_json::json!(["q1", "t"])
+    );
+    assert_eq!(v["factors"][3]["outputs"], serde_json::json!(["q2"]));
+    assert_eq!(
+        v["factors"][3]["conditioning"],
+        serde_json::json!(["t", "p"])
+    );
+    assert_eq!(
+        v["factors"][1]["image_channels"],
+        serde_json::json!(["depth", "start"])
+    );
+    let out = Command::new(exe)
+        .arg("compile")
+        .arg(&file)
+        .output()
+        .unwrap();
+    let text = String::from_utf8(out.stdout).unwrap();
+    assert!(text.contains("4. sample q2 given (t, p)"), "{text}");
+    let out = Command::new(exe)
+        .arg("compile")
+        .arg(&file)
+        .arg("--dot")
+        .output()
+        .unwrap();
+    let text = String::from_utf8(out.stdout).unwrap();
+    assert!(text.starts_with("digraph"), "{text}");
+    assert!(text.contains("f1 -> f3"), "{text}");
+}
+
+#[test]
+fn cli_exits_1_on_bad_input_and_names_the_file() {
+    let exe = env!("CARGO_BIN_EXE_dgcs");
+    let dir = tempfile::tempdir().unwrap();
+    let cases: [(&str, &[u8]); 4] = [
+        ("empty.cg", b""),
+        ("garbage.cg", &[0x00, 0xff, 0x13, 0x80, 0x7f, 0xc3]),
+        ("truncated.cg", b"scene \"s.yaml\"\nvar p: SE"),
+        ("latin1.cg", b"// caf\xe9\nscene \"s.yaml\""),
+    ];
+    for (name, bytes) in cases {
+        let path = dir.path().join(name);
+        std::fs::write(&path, bytes).unwrap();
+        let out = Command::new(exe)
+            .arg("compile")
+            .arg(&path)
+            .output()
+            .unwrap();
+        assert_eq!(out.status.code(), Some(1), "{name}");
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(err.contains(name), "{name}: {err}");
+        assert!(!err.contains("panicked"), "{name}: {err}");
+    }
+    let out = Command::new(exe)
+        .arg("compile")
+        .arg(dir.path().join("missing.cg"))
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(1));
+}
+
+// ---------------------------------------------------------------- one test per error kind
+
+#[test]
+fn syntax_error_says_what_was_expected() {
+    let e = errors("scene \"s.yaml\"\nvar p SE3\n");
+    assert_eq!(
+        e,
+        "problems/t.cg:2:7: error[dgcs::syntax]: syntax error: expected `,` or `:`, found `SE3`\n"
+    );
+}
+
+#[test]
+fn truncated_file_is_a_syntax_error_at_the_end() {
+    let e = errors("scene \"s.yaml\"\nconstraint c: p.z >=");
+    assert!(
+        e.starts_with("problems/t.cg:2:21: error[dgcs::syntax]: syntax error: expected an expression, found end of file"),
+        "{e}"
+    );
+}
+
+#[test]
+fn empty_file_is_an_error() {
+    let e = errors("");
+    assert!(
+        e.starts_with(
+            "problems/t.cg:1:1: error[dgcs::empty_problem]: the problem declares no variables"
+        ),
+        "{e}"
+    );
+}
+
+#[test]
+fn invalid_utf8_reports_its_offset() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("bad.cg");
+    std::fs::write(&path, b"scene \"s.yaml\"\nvar \xff: SE3\n").unwrap();
+    let e = compile_file(&path).unwrap_err();
+    assert!(matches!(e, CompileError::Utf8 { offset: 19, .. }), "{e:?}");
+    let text = render_plain(&e);
+    assert!(text.contains("bad.cg:2:5: error[dgcs::utf8]"), "{text}");
+    assert!(text.contains("offset 19"), "{text}");
+}
+
+#[test]
+fn unreadable_file_is_an_error() {
+    let e = compile_file(Path::new("problems/does_not_exist.cg")).unwrap_err();
+    let text = render_plain(&e);
+    assert!(
+        text.starts_with("problems/does_not_exist.cg: error[dgcs::read]: cannot read"),
+        "{text}"
+    );
+}
+
+#[test]
+fn unknown_name_suggests_a_close_one() {
+    let e = errors(&with("constraint k: panda.gripper(q) * t == bx.start"));
+    assert_eq!(
+        e,
+        "problems/t.cg:13:39: error[dgcs::unknown_name]: unknown name `bx`\n  help: did you mean `box`?\n"
+    );
+}
+
+#[test]
+fn unknown_frame_alias_suggests_a_close_one() {
+    let e = errors(&with("constraint k: panda.griper(q) * t == box.start"));
+    assert_eq!(
+        e,
+        "problems/t.cg:13:21: error[dgcs::unknown_name]: unknown frame `griper` of robot `panda`\n  help: did you mean `gripper`?\n"
+    );
+}
+
+#[test]
+fn duplicate_name_points_at_the_second_declaration() {
+    let e = errors(&with("constraint box: joint_limits(q)"));
+    assert!(
+        e.starts_with("problems/t.cg:13:12: error[dgcs::duplicate_name]: duplicate name `box`"),
+        "{e}"
+    );
+}
+
+#[test]
+fn repeated_scene_is_an_error() {
+    let e = errors(&with("scene \"other.yaml\""));
+    assert!(
+        e.starts_with(
+            "problems/t.cg:13:7: error[dgcs::repeated_declaration]: `scene` is declared twice"
+        ),
+        "{e}"
+    );
+}
+
+#[test]
+fn missing_scene_is_an_error() {
+    let src = with("").replacen("scene \"s.yaml\"\n", "\n", 1);
+    let e = errors(&src);
+    assert!(
+        e.starts_with("problems/t.cg:1:1: error[dgcs::missing_scene]"),
+        "{e}"
+    );
+}
+
+#[test]
+fn unknown_type_suggests_a_close_one() {
+    let e = errors(&with("var v: SE4\nsample v"));
+    assert_eq!(
+        e,
+        "problems/t.cg:13:8: error[dgcs::unknown_type]: unknown type `SE4`\n  help: did you mean `SE3`?\n"
+    );
+}
+
+#[test]
+fn invalid_type_arguments_are_errors() {
+    let e = errors(&with("var v: R<0>\nsample v"));
+    assert!(
+        e.starts_with("problems/t.cg:13:10: error[dgcs::invalid_type]: invalid type: R<0>"),
+        "{e}"
+    );
+    let e = errors(&with("var v: R\nsample v"));
+    assert!(
+        e.contains("13:8: error[dgcs::invalid_type]: invalid type: `R` needs a size"),
+        "{e}"
+    );
+}
+
+#[test]
+fn wrong_argument_type_for_a_constraint_kind() {
+    let e = errors(&with("constraint g: grasp(box, q)"));
+    assert_eq!(
+        e,
+        "problems/t.cg:13:26: error[dgcs::wrong_argument_type]: wrong argument for `grasp`: expected an SE3 variable, found `q` of type joints(panda)\n"
+    );
+    let e = errors(&with("constraint g: place(goal at p, goal)"));
+    assert!(e.contains("13:21: error[dgcs::wrong_argument_type]: wrong argument for `place`: expected a object, found `goal`, a region") || e.contains("13:21: error[dgcs::wrong_argument_type]"), "{e}");
+    let e = errors(&with("constraint c: collision_free(panda(q), goal)"));
+    assert!(e.contains("13:40: error[dgcs::wrong_argument_type]"), "{e}");
+}
+
+#[test]
+fn wrong_argument_count_for_a_constraint_kind() {
+    let e = errors(&with("constraint j: joint_limits(q, q)"));
+    assert_eq!(
+        e,
+        "problems/t.cg:13:15: error[dgcs::wrong_argument_count]: `joint_limits` takes 1 argument (a joints variable), found 2\n"
+    );
+    let e = errors(&with("constraint c: collision_free(panda(q))"));
+    assert!(e.contains("13:15: error[dgcs::wrong_argument_count]: `collision_free` takes at least 2 bodies, found 1"), "{e}");
+}
+
+#[test]
+fn dimension_mismatch_between_sides() {
+    let e = errors(&with("constraint d: p.pos == [0, 0]"));
+    assert_eq!(
+        e,
+        "problems/t.cg:13:1: error[dgcs::dimension_mismatch]: dimension mismatch: the left side has dimension 3, the right side 2\n"
+    );
+    let e = errors(&with("constraint d: p.pos + r.pos <= 1"));
+    assert!(
+        e.contains(
+            "13:15: error[dgcs::dimension_mismatch]: dimension mismatch: `+` of dimensions 3 and 2"
+        ),
+        "{e}"
+    );
+}
+
+#[test]
+fn index_out_of_range() {
+    let e = errors(&with("constraint i: q[7] <= 1"));
+    assert_eq!(
+        e,
+        "problems/t.cg:13:15: error[dgcs::index_out_of_range]: index out of range: [7] of a value of dimension 7\n"
+    );
+}
+
+#[test]
+fn type_mismatch_between_poses_and_numbers() {
+    let e = errors(&with("constraint m: panda.gripper(q) <= 1"));
+    assert!(e.starts_with("problems/t.cg:13:32: error[dgcs::type_mismatch]: type mismatch: expected `==` between poses"), "{e}");
+    let e = errors(&with("constraint m: box.start + 1 == 1"));
+    assert!(
+        e.starts_with("problems/t.cg:13:15: error[dgcs::type_mismatch]"),
+        "{e}"
+    );
+}
+
+#[test]
+fn mobile_robot_needs_its_base_and_fixed_robot_refuses_one() {
+    let e = errors(&with("constraint k: left.gripper(lq) * t == box.start"));
+    assert!(
+        e.starts_with("problems/t.cg:13:15: error[dgcs::mobile_base]: robot `left` is mobile and needs its SE2 base"),
+        "{e}"
+    );
+    let e = errors(&with("constraint k: panda.gripper(q, r) * t == box.start"));
+    assert_eq!(
+        e,
+        "problems/t.cg:13:15: error[dgcs::mobile_base]: robot `panda` has a fixed base and takes no base argument\n"
+    );
+    // The base must be SE2, and the joints the robot's own.
+    let e = errors(&with("constraint k: left.gripper(lq, p) * t == box.start"));
+    assert!(e.contains("13:32: error[dgcs::wrong_argument_type]: wrong argument for `left`: expected an SE2 variable (the base)"), "{e}");
+    let e = errors(&with("constraint k: left.gripper(q, r) * t == box.start"));
+    assert!(e.contains("13:28: error[dgcs::wrong_argument_type]: wrong argument for `left`: expected joints(left), found `q` of type joints(panda)"), "{e}");
+}
+
+#[test]
+fn variable_sampled_twice() {
+    // Line 13 samples p first; the regular sampler on line 14 is the second.
+    let e = errors(&with("sample p"));
+    assert!(
+        e.starts_with(
+            "problems/t.cg:14:8: error[dgcs::sampled_twice]: variable `p` is sampled twice"
+        ),
+        "{e}"
+    );
+}
+
+#[test]
+fn variable_never_sampled() {
+    let e = errors(&with("var extra: R<2>"));
+    assert!(
+        e.starts_with(
+            "problems/t.cg:13:5: error[dgcs::never_sampled]: variable `extra` is never sampled"
+        ),
+        "{e}"
+    );
+}
+
+#[test]
+fn sampler_conditioned_on_a_later_variable() {
+    let src = with("").replace("sample t given (p)", "sample t given (q)");
+    let e = errors(&src);
+    assert!(
+        e.starts_with("problems/t.cg:15:17: error[dgcs::not_sampled_before]: sampler is conditioned on `q`, which is not sampled before it"),
+        "{e}"
+    );
+}
+
+#[test]
+fn unreadable_urdf_names_the_file() {
+    let src = with("").replace("panda/panda.urdf", "panda/nope.urdf");
+    let e = errors(&src);
+    assert!(e.starts_with("problems/t.cg:2:13: error[dgcs::unreadable_urdf]: cannot read URDF problems/panda/nope.urdf"), "{e}");
+}
+
+#[test]
+fn frame_alias_must_name_a_link() {
+    let src = with("").replace(
+        "frame gripper = \"panda_hand_tcp\" }\nmobile",
+        "frame gripper = \"panda_hand_tpc\" }\nmobile",
+    );
+    let e = errors(&src);
+    assert_eq!(
+        e,
+        "problems/t.cg:2:50: error[dgcs::unknown_frame]: robot `panda` has no link `panda_hand_tpc`\n  help: did you mean `panda_hand_tcp`?\n"
+    );
+}
+
+#[test]
+fn constraint_on_scene_values_only() {
+    let e = errors(&with("constraint s: box.size.x <= 0.3"));
+    assert!(
+        e.starts_with(
+            "problems/t.cg:13:1: error[dgcs::no_variables]: constraint `s` depends on no variable"
+        ),
+        "{e}"
+    );
+}
+
+#[test]
+fn expression_that_is_not_a_constraint() {
+    let e = errors(&with("constraint n: p.z + 1"));
+    assert!(
+        e.starts_with("problems/t.cg:13:15: error[dgcs::not_a_constraint]"),
+        "{e}"
+    );
+    let e = errors(&with("constraint n: grap(box, t)"));
+    assert!(e.contains("13:15: error[dgcs::unknown_name]: unknown constraint kind `grap`\n  help: did you mean `grasp`?"), "{e}");
+}
+
+#[test]
+fn several_errors_in_one_run_in_source_order() {
+    let e = errors(&with(
+        "constraint a: joint_limits(qq)\nconstraint b: grasp(bx, t)\nconstraint c: p.pos == [1, 2]",
+    ));
+    let lines: Vec<&str> = e.lines().filter(|l| l.contains("error[")).collect();
+    assert_eq!(lines.len(), 3, "{e}");
+    assert!(lines[0].contains("13:28"), "{e}");
+    assert!(lines[1].contains("14:21"), "{e}");
+    assert!(lines[2].contains("15:1"), "{e}");
+}
+
+#[test]
+fn miette_report_shows_file_line_col_and_label() {
+    let err = compile(&with("constraint k: panda.gripper(q) * t == bx.start")).unwrap_err();
+    let report = dgcs::diagnostics::report(&err);
+    let mut out = String::new();
+    miette::GraphicalReportHandler::new_themed(miette::GraphicalTheme::unicode_nocolor())
+        .render_report(&mut out, report.as_ref())
+        .unwrap();
+    assert!(out.contains("[problems/t.cg:13:39]"), "{out}");
+    assert!(out.contains("not a known name"), "{out}");
+    assert!(out.contains("did you mean `box`?"), "{out}");
+}
+
+// ---------------------------------------------------------------- robustness
+
+fn problem_texts() -> Vec<Vec<u8>> {
+    ["pick_place.cg", "handover.cg", "assembly.cg"]
+        .iter()
+        .map(|n| std::fs::read(problem_path(n)).unwrap())
+        .collect()
+}
+
+/// Compiles bytes as a file beside the real problems (so URDF paths resolve); must not panic.
+fn compile_bytes(bytes: &[u8]) {
+    let dir = std::env::temp_dir().join(format!("dgcs-proptest-{}", std::process::id()));
+    let panda = dir.join("panda");
+    if !panda.exists() {
+        std::fs::create_dir_all(&panda).unwrap();
+        for f in ["panda.urdf", "mobile_panda.urdf"] {
+            std::fs::copy(problem_path("panda").join(f), panda.join(f)).unwrap();
+        }
+    }
+    let file =
+        dir.join(format!("case-{:?}.cg", std::thread::current().id()).replace(['(', ')'], ""));
+    std::fs::write(&file, bytes).unwrap();
+    if let Err(e) = compile_file(&file) {
+        // Rendering must not panic either, and must name the place.
+        let text = render_plain(&e);
+        assert!(text.contains("case-"), "{text}");
+        let _ = format!("{:?}", dgcs::diagnostics::report(&e));
+    }
+}
+
+#[derive(Debug, Clone)]
+enum Mutation {
+    Flip { at: usize, bit: u8 },
+    Truncate { at: usize },
+    Delete { at: usize, len: usize },
+    Insert { at: usize, byte: u8 },
+    Duplicate { at: usize, len: usize },
+}
+
+fn mutation() -> impl Strategy<Value = Mutation> {
+    prop_oneof![
+        (any::<usize>(), 0u8..8).prop_map(|(at, bit)| Mutation::Flip { at, bit }),
+        any::<usize>().prop_map(|at| Mutation::Truncate { at }),
+        (any::<usize>(), 1usize..40).prop_map(|(at, len)| Mutation::Delete { at, len }),
+        (any::<usize>(), any::<u8>()).prop_map(|(at, byte)| Mutation::Insert { at, byte }),
+        (any::<usize>(), 1usize..40).prop_map(|(at, len)| Mutation::Duplicate { at, len }),
+    ]
+}
+
+fn apply(bytes: &mut Vec<u8>, m: &Mutation) {
+    let n = bytes.len().max(1);
+    match *m {
+        Mutation::Flip { at, bit } => {
+            if !bytes.is_empty() {
+                bytes[at % n] ^= 1 << bit;
+            }
+        }
+        Mutation::Truncate { at } => bytes.truncate(at % n),
+        Mutation::Delete { at, len } => {
+            let a = at % n;
+            let b = (a + len).min(bytes.len());
+            bytes.drain(a.min(bytes.len())..b);
+        }
+        Mutation::Insert { at, byte } => bytes.insert((at % n).min(bytes.len()), byte),
+        Mutation::Duplicate { at, len } => {
+            let a = (at % n).min(bytes.len());
+            let b = (a + len).min(bytes.len());
+            let piece = bytes[a..b].to_vec();
+            bytes.splice(a..a, piece);
+        }
+    }
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: 200, ..ProptestConfig::default() })]
+
+    #[test]
+    fn arbitrary_bytes_never_panic(bytes in proptest::collection::vec(any::<u8>(), 0..400)) {
+        compile_bytes(&bytes);
+    }
+
+    #[test]
+    fn arbitrary_text_never_panics(text in "[a-z_(){}\\[\\],.:=<>+*/ \n\"0-9-]{0,300}") {
+        let _ = compile(&text);
+    }
+
+    #[test]
+    fn mutated_problem_files_never_panic(
+        which in 0usize..3,
+        mutations in proptest::collection::vec(mutation(), 1..6),
+    ) {
+        let mut bytes = problem_texts()[which].clone();
+        for m in &mutations {
+            apply(&mut bytes, m);
+        }
+        compile_bytes(&bytes);
+    }
+}
+
+#[test]
+fn deep_nesting_and_long_chains_are_errors_not_crashes() {
+    let deep = format!(
+        "{}constraint c: {}p.z{} == 1",
+        HEADER,
+        "(".repeat(100_000),
+        ")".repeat(100_000)
+    );
+    assert!(errors(&deep).contains("nested deeper"));
+    let long = format!(
+        "{}constraint c: p.z{} == 1",
+        HEADER,
+        " + p.z".repeat(50_000)
+    );
+    assert!(errors(&long).contains("expression too long"));
+    let negs = format!("{}constraint c: {}p.z == 1", HEADER, "-".repeat(50_000));
+    assert!(errors(&negs).contains("expression too long"));
+}
