@@ -7,8 +7,8 @@
 //! `learn` (WGAN modules) → `runtime` (sampling) → `eval` (metrics, demo).
 
 pub mod check;
-pub mod compile;
 pub mod cli;
+pub mod compile;
 pub mod diagnostics;
 pub mod eval;
 pub mod geometry;
