@@ -28,6 +28,19 @@ fn errors(src: &str) -> String {
     }
 }
 
+#[track_caller]
+fn assert_starts(text: &str, prefix: &str) {
+    assert!(
+        text.starts_with(prefix),
+        "expected a start of\n{prefix}\ngot\n{text}"
+    );
+}
+
+#[track_caller]
+fn assert_contains(text: &str, part: &str) {
+    assert!(text.contains(part), "expected\n{part}\nin\n{text}");
+}
+
 const HEADER: &str = r#"scene "s.yaml"
 robot panda "panda/panda.urdf" { frame gripper = "panda_hand_tcp" }
 mobile robot left "panda/mobile_panda.urdf" { frame gripper = "panda_hand_tcp" }
@@ -286,20 +299,15 @@ fn syntax_error_says_what_was_expected() {
 #[test]
 fn truncated_file_is_a_syntax_error_at_the_end() {
     let e = errors("scene \"s.yaml\"\nconstraint c: p.z >=");
-    assert!(
-        e.starts_with("problems/t.cg:2:21: error[dgcs::syntax]: syntax error: expected an expression, found end of file"),
-        "{e}"
-    );
+    assert_starts(&e, "problems/t.cg:2:21: error[dgcs::syntax]: syntax error: expected an expression, found end of file");
 }
 
 #[test]
 fn empty_file_is_an_error() {
     let e = errors("");
-    assert!(
-        e.starts_with(
-            "problems/t.cg:1:1: error[dgcs::empty_problem]: the problem declares no variables"
-        ),
-        "{e}"
+    assert_starts(
+        &e,
+        "problems/t.cg:1:1: error[dgcs::empty_problem]: the problem declares no variables",
     );
 }
 
@@ -346,20 +354,18 @@ fn unknown_frame_alias_suggests_a_close_one() {
 #[test]
 fn duplicate_name_points_at_the_second_declaration() {
     let e = errors(&with("constraint box: joint_limits(q)"));
-    assert!(
-        e.starts_with("problems/t.cg:13:12: error[dgcs::duplicate_name]: duplicate name `box`"),
-        "{e}"
+    assert_starts(
+        &e,
+        "problems/t.cg:13:12: error[dgcs::duplicate_name]: duplicate name `box`",
     );
 }
 
 #[test]
 fn repeated_scene_is_an_error() {
     let e = errors(&with("scene \"other.yaml\""));
-    assert!(
-        e.starts_with(
-            "problems/t.cg:13:7: error[dgcs::repeated_declaration]: `scene` is declared twice"
-        ),
-        "{e}"
+    assert_starts(
+        &e,
+        "problems/t.cg:13:7: error[dgcs::repeated_declaration]: `scene` is declared twice",
     );
 }
 
@@ -367,10 +373,7 @@ fn repeated_scene_is_an_error() {
 fn missing_scene_is_an_error() {
     let src = with("").replacen("scene \"s.yaml\"\n", "\n", 1);
     let e = errors(&src);
-    assert!(
-        e.starts_with("problems/t.cg:1:1: error[dgcs::missing_scene]"),
-        "{e}"
-    );
+    assert_starts(&e, "problems/t.cg:1:1: error[dgcs::missing_scene]");
 }
 
 #[test]
@@ -385,14 +388,14 @@ fn unknown_type_suggests_a_close_one() {
 #[test]
 fn invalid_type_arguments_are_errors() {
     let e = errors(&with("var v: R<0>\nsample v"));
-    assert!(
-        e.starts_with("problems/t.cg:13:10: error[dgcs::invalid_type]: invalid type: R<0>"),
-        "{e}"
+    assert_starts(
+        &e,
+        "problems/t.cg:13:10: error[dgcs::invalid_type]: invalid type: R<0>",
     );
     let e = errors(&with("var v: R\nsample v"));
-    assert!(
-        e.contains("13:8: error[dgcs::invalid_type]: invalid type: `R` needs a size"),
-        "{e}"
+    assert_contains(
+        &e,
+        "13:8: error[dgcs::invalid_type]: invalid type: `R` needs a size",
     );
 }
 
@@ -406,7 +409,7 @@ fn wrong_argument_type_for_a_constraint_kind() {
     let e = errors(&with("constraint g: place(goal at p, goal)"));
     assert!(e.contains("13:21: error[dgcs::wrong_argument_type]: wrong argument for `place`: expected a object, found `goal`, a region") || e.contains("13:21: error[dgcs::wrong_argument_type]"), "{e}");
     let e = errors(&with("constraint c: collision_free(panda(q), goal)"));
-    assert!(e.contains("13:40: error[dgcs::wrong_argument_type]"), "{e}");
+    assert_contains(&e, "13:40: error[dgcs::wrong_argument_type]");
 }
 
 #[test]
@@ -417,7 +420,7 @@ fn wrong_argument_count_for_a_constraint_kind() {
         "problems/t.cg:13:15: error[dgcs::wrong_argument_count]: `joint_limits` takes 1 argument (a joints variable), found 2\n"
     );
     let e = errors(&with("constraint c: collision_free(panda(q))"));
-    assert!(e.contains("13:15: error[dgcs::wrong_argument_count]: `collision_free` takes at least 2 bodies, found 1"), "{e}");
+    assert_contains(&e, "13:15: error[dgcs::wrong_argument_count]: `collision_free` takes at least 2 bodies, found 1");
 }
 
 #[test]
@@ -428,11 +431,9 @@ fn dimension_mismatch_between_sides() {
         "problems/t.cg:13:1: error[dgcs::dimension_mismatch]: dimension mismatch: the left side has dimension 3, the right side 2\n"
     );
     let e = errors(&with("constraint d: p.pos + r.pos <= 1"));
-    assert!(
-        e.contains(
-            "13:15: error[dgcs::dimension_mismatch]: dimension mismatch: `+` of dimensions 3 and 2"
-        ),
-        "{e}"
+    assert_contains(
+        &e,
+        "13:15: error[dgcs::dimension_mismatch]: dimension mismatch: `+` of dimensions 3 and 2",
     );
 }
 
@@ -448,21 +449,15 @@ fn index_out_of_range() {
 #[test]
 fn type_mismatch_between_poses_and_numbers() {
     let e = errors(&with("constraint m: panda.gripper(q) <= 1"));
-    assert!(e.starts_with("problems/t.cg:13:32: error[dgcs::type_mismatch]: type mismatch: expected `==` between poses"), "{e}");
+    assert_starts(&e, "problems/t.cg:13:32: error[dgcs::type_mismatch]: type mismatch: expected `==` between poses");
     let e = errors(&with("constraint m: box.start + 1 == 1"));
-    assert!(
-        e.starts_with("problems/t.cg:13:15: error[dgcs::type_mismatch]"),
-        "{e}"
-    );
+    assert_starts(&e, "problems/t.cg:13:15: error[dgcs::type_mismatch]");
 }
 
 #[test]
 fn mobile_robot_needs_its_base_and_fixed_robot_refuses_one() {
     let e = errors(&with("constraint k: left.gripper(lq) * t == box.start"));
-    assert!(
-        e.starts_with("problems/t.cg:13:15: error[dgcs::mobile_base]: robot `left` is mobile and needs its SE2 base"),
-        "{e}"
-    );
+    assert_starts(&e, "problems/t.cg:13:15: error[dgcs::mobile_base]: robot `left` is mobile and needs its SE2 base");
     let e = errors(&with("constraint k: panda.gripper(q, r) * t == box.start"));
     assert_eq!(
         e,
@@ -470,31 +465,27 @@ fn mobile_robot_needs_its_base_and_fixed_robot_refuses_one() {
     );
     // The base must be SE2, and the joints the robot's own.
     let e = errors(&with("constraint k: left.gripper(lq, p) * t == box.start"));
-    assert!(e.contains("13:32: error[dgcs::wrong_argument_type]: wrong argument for `left`: expected an SE2 variable (the base)"), "{e}");
+    assert_contains(&e, "13:32: error[dgcs::wrong_argument_type]: wrong argument for `left`: expected an SE2 variable (the base)");
     let e = errors(&with("constraint k: left.gripper(q, r) * t == box.start"));
-    assert!(e.contains("13:28: error[dgcs::wrong_argument_type]: wrong argument for `left`: expected joints(left), found `q` of type joints(panda)"), "{e}");
+    assert_contains(&e, "13:28: error[dgcs::wrong_argument_type]: wrong argument for `left`: expected joints(left), found `q` of type joints(panda)");
 }
 
 #[test]
 fn variable_sampled_twice() {
     // Line 13 samples p first; the regular sampler on line 14 is the second.
     let e = errors(&with("sample p"));
-    assert!(
-        e.starts_with(
-            "problems/t.cg:14:8: error[dgcs::sampled_twice]: variable `p` is sampled twice"
-        ),
-        "{e}"
+    assert_starts(
+        &e,
+        "problems/t.cg:14:8: error[dgcs::sampled_twice]: variable `p` is sampled twice",
     );
 }
 
 #[test]
 fn variable_never_sampled() {
     let e = errors(&with("var extra: R<2>"));
-    assert!(
-        e.starts_with(
-            "problems/t.cg:13:5: error[dgcs::never_sampled]: variable `extra` is never sampled"
-        ),
-        "{e}"
+    assert_starts(
+        &e,
+        "problems/t.cg:13:5: error[dgcs::never_sampled]: variable `extra` is never sampled",
     );
 }
 
@@ -502,17 +493,14 @@ fn variable_never_sampled() {
 fn sampler_conditioned_on_a_later_variable() {
     let src = with("").replace("sample t given (p)", "sample t given (q)");
     let e = errors(&src);
-    assert!(
-        e.starts_with("problems/t.cg:15:17: error[dgcs::not_sampled_before]: sampler is conditioned on `q`, which is not sampled before it"),
-        "{e}"
-    );
+    assert_starts(&e, "problems/t.cg:15:17: error[dgcs::not_sampled_before]: sampler is conditioned on `q`, which is not sampled before it");
 }
 
 #[test]
 fn unreadable_urdf_names_the_file() {
     let src = with("").replace("panda/panda.urdf", "panda/nope.urdf");
     let e = errors(&src);
-    assert!(e.starts_with("problems/t.cg:2:13: error[dgcs::unreadable_urdf]: cannot read URDF problems/panda/nope.urdf"), "{e}");
+    assert_starts(&e, "problems/t.cg:2:13: error[dgcs::unreadable_urdf]: cannot read URDF problems/panda/nope.urdf");
 }
 
 #[test]
@@ -531,23 +519,18 @@ fn frame_alias_must_name_a_link() {
 #[test]
 fn constraint_on_scene_values_only() {
     let e = errors(&with("constraint s: box.size.x <= 0.3"));
-    assert!(
-        e.starts_with(
-            "problems/t.cg:13:1: error[dgcs::no_variables]: constraint `s` depends on no variable"
-        ),
-        "{e}"
+    assert_starts(
+        &e,
+        "problems/t.cg:13:1: error[dgcs::no_variables]: constraint `s` depends on no variable",
     );
 }
 
 #[test]
 fn expression_that_is_not_a_constraint() {
     let e = errors(&with("constraint n: p.z + 1"));
-    assert!(
-        e.starts_with("problems/t.cg:13:15: error[dgcs::not_a_constraint]"),
-        "{e}"
-    );
+    assert_starts(&e, "problems/t.cg:13:15: error[dgcs::not_a_constraint]");
     let e = errors(&with("constraint n: grap(box, t)"));
-    assert!(e.contains("13:15: error[dgcs::unknown_name]: unknown constraint kind `grap`\n  help: did you mean `grasp`?"), "{e}");
+    assert_contains(&e, "13:15: error[dgcs::unknown_name]: unknown constraint kind `grap`\n  help: did you mean `grasp`?");
 }
 
 #[test]

@@ -155,29 +155,13 @@ impl Checker {
         }
         for item in &file.items {
             match item {
-                Item::Problem(id) => {
-                    if let Some(first) = problem_decl {
-                        self.errors.push(CheckError::RepeatedDeclaration {
-                            what: "problem",
-                            span: id.span,
-                            first,
-                        });
-                    } else {
-                        problem_decl = Some(id.span);
-                        self.problem.name = id.name.clone();
-                    }
+                Item::Problem(id)
+                    if self.first_declaration("problem", &mut problem_decl, id.span) =>
+                {
+                    self.problem.name = id.name.clone();
                 }
-                Item::Scene(s) => {
-                    if let Some(first) = scene_decl {
-                        self.errors.push(CheckError::RepeatedDeclaration {
-                            what: "scene",
-                            span: s.span,
-                            first,
-                        });
-                    } else {
-                        scene_decl = Some(s.span);
-                        self.problem.scene = self.base_dir().join(&s.value);
-                    }
+                Item::Scene(s) if self.first_declaration("scene", &mut scene_decl, s.span) => {
+                    self.problem.scene = self.base_dir().join(&s.value);
                 }
                 Item::Entity { kind, names } => self.entities(kind, names),
                 Item::Var { names, ty } => {
@@ -203,6 +187,22 @@ impl Checker {
                 span: Span::new(0, 0),
             });
         }
+    }
+
+    /// Records a once-only declaration; reports and returns false if it was seen before.
+    fn first_declaration(
+        &mut self,
+        what: &'static str,
+        seen: &mut Option<Span>,
+        span: Span,
+    ) -> bool {
+        if let Some(first) = *seen {
+            self.errors
+                .push(CheckError::RepeatedDeclaration { what, span, first });
+            return false;
+        }
+        *seen = Some(span);
+        true
     }
 
     fn robot(&mut self, r: &ast::RobotItem) {

@@ -6,7 +6,7 @@ use std::path::Path;
 use serde_json::{json, Value};
 
 use super::Plan;
-use crate::check::{Channel, Problem, Sense, VarType};
+use crate::check::{Channel, EntityKind, Problem, Sense, VarType};
 
 pub(super) fn type_name(problem: &Problem, ty: VarType) -> String {
     match ty {
@@ -23,6 +23,16 @@ fn channel_name(c: Channel) -> &'static str {
         Channel::Start => "start",
         Channel::Goal => "goal",
         Channel::Obstacles => "obstacles",
+    }
+}
+
+fn entity_kind_name(k: EntityKind) -> &'static str {
+    match k {
+        EntityKind::Table => "table",
+        EntityKind::Object => "object",
+        EntityKind::Region => "region",
+        EntityKind::Obstacles => "obstacles",
+        EntityKind::BaseArea => "base_area",
     }
 }
 
@@ -63,13 +73,14 @@ pub(super) fn json(plan: &Plan) -> Value {
     let variables: Vec<Value> = p
         .variables
         .iter()
-        .map(|v| {
+        .enumerate()
+        .map(|(i, v)| {
             json!({
                 "name": v.name,
                 "type": type_name(p, v.ty),
                 "dim": v.dim,
                 "offset": v.offset,
-                "factor": plan.factor_of_variable(p.variable(&v.name).unwrap_or(usize::MAX)),
+                "factor": plan.factor_of_variable(i),
             })
         })
         .collect();
@@ -220,14 +231,7 @@ pub(super) fn summary(plan: &Plan) -> String {
     let entities: Vec<String> = p
         .entities
         .iter()
-        .map(|e| {
-            format!(
-                "{} ({})",
-                e.name,
-                serde_json::to_value(e.kind)
-                    .map_or(String::new(), |v| v.as_str().unwrap_or("").to_string())
-            )
-        })
+        .map(|e| format!("{} ({})", e.name, entity_kind_name(e.kind)))
         .collect();
     let _ = writeln!(s, "scene entities: {}", list(entities));
     let _ = writeln!(s, "\nvariables (x has dimension {}):", p.dim());
