@@ -23,11 +23,12 @@ pub enum CompileError {
         /// The start of the file, decoded lossily, for showing where the bad byte is.
         text: String,
     },
-    #[error("syntax error in {}: {error}", path.display())]
+    #[error("syntax error in {}: {}", path.display(), errors[0])]
     Syntax {
         path: PathBuf,
         text: String,
-        error: SyntaxError,
+        /// At least one; in source order.
+        errors: Vec<SyntaxError>,
     },
     #[error("{} error(s) in {}", errors.len(), path.display())]
     Check {
@@ -63,12 +64,12 @@ pub fn compile_file(path: &Path) -> Result<Plan, CompileError> {
 
 /// Compiles `.cg` source text; `path` names it in errors and anchors relative paths.
 pub fn compile_str(text: &str, path: &Path) -> Result<Plan, CompileError> {
-    let syntax_error = |error: SyntaxError| CompileError::Syntax {
+    let syntax_error = |errors: Vec<SyntaxError>| CompileError::Syntax {
         path: path.to_path_buf(),
         text: text.to_string(),
-        error,
+        errors,
     };
-    check_nesting(text).map_err(syntax_error)?;
+    check_nesting(text).map_err(|e| syntax_error(vec![e]))?;
     let ast = syntax::parse(text).map_err(syntax_error)?;
     let problem = check::check(&ast, path).map_err(|errors| CompileError::Check {
         path: path.to_path_buf(),

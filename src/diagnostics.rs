@@ -92,21 +92,24 @@ pub fn diagnose(err: &CompileError) -> (&Path, Option<&str>, Vec<Diag>) {
                 secondary: None,
             }],
         ),
-        CompileError::Syntax { path, text, error } => (
+        CompileError::Syntax { path, text, errors } => (
             path,
             Some(text),
-            vec![Diag {
-                code: "dgcs::syntax",
-                message: format!("syntax error: {}", error.message),
-                span: Some(error.span),
-                label: if error.expected.is_empty() {
-                    "here".into()
-                } else {
-                    "unexpected here".into()
-                },
-                help: None,
-                secondary: None,
-            }],
+            errors
+                .iter()
+                .map(|error| Diag {
+                    code: "dgcs::syntax",
+                    message: format!("syntax error: {}", error.message),
+                    span: Some(error.span),
+                    label: if error.expected.is_empty() {
+                        "here".into()
+                    } else {
+                        "unexpected here".into()
+                    },
+                    help: None,
+                    secondary: None,
+                })
+                .collect(),
         ),
         CompileError::Check { path, text, errors } => {
             let mut diags: Vec<Diag> = errors

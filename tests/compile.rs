@@ -297,6 +297,18 @@ fn syntax_error_says_what_was_expected() {
 }
 
 #[test]
+fn several_syntax_errors_one_per_broken_declaration() {
+    let src = with("constraint a: p.z >=\nconstraint b: grasp(box t)\nvar 9v: SE3");
+    let e = errors(&src);
+    assert_eq!(
+        e,
+        "problems/t.cg:14:1: error[dgcs::syntax]: syntax error: expected an expression, found `constraint`\n\
+         problems/t.cg:14:25: error[dgcs::syntax]: syntax error: expected `(`, `)`, `*`, `+`, `,`, `-`, `.`, `/`, `=`, `[` or `at`, found `t)`\n\
+         problems/t.cg:15:5: error[dgcs::syntax]: syntax error: expected a name, found `9v:`\n"
+    );
+}
+
+#[test]
 fn truncated_file_is_a_syntax_error_at_the_end() {
     let e = errors("scene \"s.yaml\"\nconstraint c: p.z >=");
     assert_starts(&e, "problems/t.cg:2:21: error[dgcs::syntax]: syntax error: expected an expression, found end of file");

@@ -24,9 +24,125 @@ pub struct SyntaxError {
     pub expected: Vec<String>,
 }
 
-/// Parses a whole `.cg` source.
-pub fn parse(source: &str) -> Result<File, SyntaxError> {
+/// The grammar's `reserved` words.
+const RESERVED: [&str; 10] = [
+    "problem",
+    "scene",
+    "robot",
+    "mobile",
+    "var",
+    "constraint",
+    "sample",
+    "given",
+    "image",
+    "at",
+];
+
+/// Most syntax errors reported for one file.
+const MAX_ERRORS: usize = 10;
+
+/// Words that start a declaration at the beginning of a line; used to resume after an error.
+const ITEM_KEYWORDS: [&str; 12] = [
+    "problem",
+    "scene",
+    "robot",
+    "mobile",
+    "table",
+    "object",
+    "region",
+    "obstacles",
+    "base_area",
+    "var",
+    "constraint",
+    "sample",
+];
+
+/// Parses a whole `.cg` source. On failure, reports the first error of each broken
+/// declaration (resuming at the next line that starts a declaration), in source order.
+pub fn parse(source: &str) -> Result<File, Vec<SyntaxError>> {
     pest::set_error_detail(true);
+    let first = match parse_once(source) {
+        Ok(file) => return Ok(file),
+        Err(e) => e,
+    };
+    let mut errors = vec![first];
+    // Blank out the broken declaration (byte for byte, so spans stay valid) and try again.
+    let mut text = source.as_bytes().to_vec();
+    while errors.len() < MAX_ERRORS {
+        let last = errors.last().expect("at least one error");
+        let Some((a, b)) = declaration_around(&text, last.span.start) else {
+            break;
+        };
+        for byte in &mut text[a..b] {
+            if *byte != b'\n' {
+                *byte = b' ';
+            }
+        }
+        let Ok(blanked) = std::str::from_utf8(&text) else {
+            break;
+        };
+        match parse_once(blanked) {
+            Ok(_) => break,
+            Err(e) if e.span.start <= last.span.start => break,
+            Err(e) => errors.push(e),
+        }
+    }
+    Err(errors)
+}
+
+/// The byte range from the start of the declaration line at or before `at` to the next line
+/// that starts a declaration (or the end).
+fn declaration_around(text: &[u8], at: usize) -> Option<(usize, usize)> {
+    let at = at.min(text.len());
+    let mut line_starts = vec![0];
+    line_starts.extend(
+        text.iter()
+            .enumerate()
+            .filter(|(_, b)| **b == b'\n')
+            .map(|(i, _)| i + 1),
+    );
+    let starts_item = |start: usize| {
+        let rest = &text[start..];
+        let trimmed: Vec<u8> = rest
+            .iter()
+            .copied()
+            .skip_while(|b| *b == b' ' || *b == b'\t')
+            .take(12)
+            .collect();
+        ITEM_KEYWORDS.iter().any(|k| {
+            trimmed.starts_with(k.as_bytes())
+                && trimmed
+                    .get(k.len())
+                    .is_none_or(|c| !(c.is_ascii_alphanumeric() || *c == b'_'))
+        })
+    };
+    let line = line_starts.partition_point(|&s| s <= at).saturating_sub(1);
+    let blank_before = text[line_starts[line]..at]
+        .iter()
+        .all(|b| b.is_ascii_whitespace());
+    if line > 0 && blank_before && starts_item(line_starts[line]) {
+        // The error is the first word of a declaration: the one before it is unfinished.
+        let end = line_starts[line];
+        let begin = (0..line)
+            .rev()
+            .map(|l| line_starts[l])
+            .find(|&s| starts_item(s))?;
+        return Some((begin, end));
+    }
+    let begin = (0..=line)
+        .rev()
+        .map(|l| line_starts[l])
+        .find(|&s| starts_item(s))
+        .unwrap_or(line_starts[line]);
+    let end = line_starts[line + 1..]
+        .iter()
+        .copied()
+        .find(|&s| starts_item(s))
+        .unwrap_or(text.len());
+    (end > begin).then_some((begin, end))
+}
+
+fn parse_once(source: &str) -> Result<File, SyntaxError> {
     let mut pairs = CgParser::parse(Rule::file, source).map_err(|e| from_pest(source, e))?;
     let file = pairs.next().expect("the file rule always yields one pair");
     let mut items = Vec::new();
@@ -49,40 +165,51 @@ fn from_pest(source: &str, e: pest::error::Error<Rule>) -> SyntaxError {
             expected.push(name);
         }
     }
+    let classic = |expected: &mut Vec<String>| {
+        if let pest::error::ErrorVariant::ParsingError { positives, .. } = &e.variant {
+            for r in positives {
+                push(expected, rule_name(*r).to_string());
+            }
+        }
+    };
     match e.parse_attempts() {
         // With error detail on, pest knows the farthest position reached and the literal
         // tokens tried there, which is what the writer wants to see.
         Some(attempts) if attempts.max_position >= start => {
-            start = attempts.max_position;
-            end = start;
-            for stack in attempts.call_stacks() {
-                if let Some(name) = stack.deepest.get_rule().and_then(|r| token_rule_name(*r)) {
-                    push(&mut expected, name.to_string());
+            if let Some(word) = keyword_ending_at(source, attempts.max_position) {
+                // The farthest attempt is the keyword check inside `ident`: the error is the
+                // keyword itself, found where a name or expression was expected.
+                if word == start {
+                    classic(&mut expected);
                 }
-            }
-            for token in attempts.expected_tokens() {
-                let token = token.to_string();
-                // Whitespace and comments are always allowed; ranges and built-ins are covered
-                // by the rule names above.
-                let expression = expected.iter().any(|e| e == "an expression");
-                let noise = token.trim().is_empty()
-                    || token == "//"
-                    || token == "_"
-                    || token.contains("..")
-                    || token == "BUILTIN_RULE"
-                    || (expression && matches!(token.as_str(), "(" | "-" | "["));
-                if !noise {
-                    push(&mut expected, format!("`{token}`"));
+                start = word;
+                end = attempts.max_position;
+            } else {
+                start = attempts.max_position;
+                end = start;
+                for stack in attempts.call_stacks() {
+                    if let Some(name) = stack.deepest.get_rule().and_then(|r| token_rule_name(*r)) {
+                        push(&mut expected, name.to_string());
+                    }
+                }
+                for token in attempts.expected_tokens() {
+                    let token = token.to_string();
+                    // Whitespace and comments are always allowed; ranges and built-ins are
+                    // covered by the rule names above.
+                    let expression = expected.iter().any(|e| e == "an expression");
+                    let noise = token.trim().is_empty()
+                        || token == "//"
+                        || token == "_"
+                        || token.contains("..")
+                        || token == "BUILTIN_RULE"
+                        || (expression && matches!(token.as_str(), "(" | "-" | "["));
+                    if !noise {
+                        push(&mut expected, format!("`{token}`"));
+                    }
                 }
             }
         }
-        _ => {
-            if let pest::error::ErrorVariant::ParsingError { positives, .. } = &e.variant {
-                for r in positives {
-                    push(&mut expected, rule_name(*r).to_string());
-                }
-            }
-        }
+        _ => classic(&mut expected),
     }
     let start = start.min(source.len());
     // Point at the offending character rather than at a zero-width gap.
@@ -116,6 +243,16 @@ fn from_pest(source: &str, e: pest::error::Error<Rule>) -> SyntaxError {
         span: Span::new(start, end),
         expected,
     }
+}
+
+/// Start of a reserved word that ends exactly at `end`, if there is one.
+fn keyword_ending_at(source: &str, end: usize) -> Option<usize> {
+    let before = source.get(..end)?;
+    let word_start = before
+        .rfind(|c: char| !(c.is_ascii_alphanumeric() || c == '_'))
+        .map_or(0, |i| i + 1);
+    let word = &before[word_start..];
+    RESERVED.contains(&word).then_some(word_start)
 }
 
 /// "a", "a or b", "a, b or c".
@@ -172,6 +309,7 @@ fn rule_name(rule: Rule) -> &'static str {
         Rule::arg | Rule::primary => "an expression",
         Rule::suffix => "`.`, `[` or `(`",
         Rule::file | Rule::WHITESPACE | Rule::COMMENT | Rule::ident_char => "a declaration",
+        Rule::reserved => "a name that is not a keyword",
     }
 }
 
@@ -572,10 +710,21 @@ mod tests {
 
     #[test]
     fn syntax_error_says_what_was_expected() {
-        let e = parse("var x SE3").unwrap_err();
+        let e = parse("var x SE3").unwrap_err().remove(0);
         assert_eq!(e.span.start, 6);
         assert!(e.message.contains("expected"), "{}", e.message);
         assert!(e.message.contains("`SE3`"), "{}", e.message);
+    }
+
+    #[test]
+    fn reports_one_error_per_broken_declaration() {
+        let src = "var x SE3\nvar ok: SE3\nconstraint c: x ==\nsample x given (\n";
+        let errors = parse(src).unwrap_err();
+        let lines: Vec<usize> = errors
+            .iter()
+            .map(|e| src[..e.span.start].matches('\n').count() + 1)
+            .collect();
+        assert_eq!(lines, [1, 4, 5], "{errors:?}");
     }
 
     #[test]
