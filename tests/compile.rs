@@ -208,6 +208,51 @@ fn algebraic_terms_lower_with_units_and_dimensions() {
 }
 
 #[test]
+fn language_reference_example_compiles() {
+    let doc =
+        std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("docs/language.md"))
+            .unwrap();
+    let start = doc.find("```text\n").unwrap() + "```text\n".len();
+    let example = &doc[start..start + doc[start..].find("```").unwrap()];
+    let plan = compile_str(example, &problem_path("doc_example.cg")).unwrap();
+    assert_eq!(plan.factors.len(), 4);
+    assert_eq!(plan.problem.constraints.len(), 5);
+}
+
+#[test]
+fn groups_inverses_slices_and_held_objects() {
+    let plan = compile(&format!(
+        "{HEADER}constraint rel: inv(panda.gripper(q)) * p == t\n\
+         constraint high: p.pos.z >= t.pos[2]\n\
+         constraint held: collision_free(box at panda.gripper(q) * t, obstacles)\n\
+         constraint reach: norm(p.pos - [goal.center.x, goal.center.y, 0]) <= 0.3 m\n\
+         sample (p, t) image (goal)\nsample q given (t)\nsample r\nsample lq given (r)\n"
+    ))
+    .unwrap();
+    let p = &plan.problem;
+    assert_eq!(
+        plan.factors[0].outputs,
+        [p.variable("p").unwrap(), p.variable("t").unwrap()]
+    );
+    assert_eq!(plan.factors[0].output_dim(p), 14);
+    // `rel` and `held` need q, so they wait for the q factor; `high` only needs p and t.
+    let on = |f: usize| -> Vec<&str> {
+        plan.factors[f]
+            .constraints
+            .iter()
+            .map(|&c| p.constraints[c].name.as_str())
+            .collect()
+    };
+    assert_eq!(on(0), ["high", "reach"]);
+    assert_eq!(on(1), ["rel", "held"]);
+    let held = &p.constraints[2];
+    assert_eq!(
+        held.variables,
+        [p.variable("q").unwrap(), p.variable("t").unwrap()]
+    );
+}
+
+#[test]
 fn cli_prints_json_summary_and_dot() {
     let exe = env!("CARGO_BIN_EXE_dgcs");
     let file = problem_path("pick_place.cg");
