@@ -9,6 +9,7 @@
 pub mod check;
 pub mod cli;
 pub mod diagnostics;
+pub mod features;
 pub mod geometry;
 pub mod graph;
 pub mod syntax;

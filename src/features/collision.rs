@@ -1,0 +1,387 @@
+//! Collision features: signed distances between sphere sets (robots, objects) and boxes
+//! (objects, obstacles, the table top), minus a margin.
+//!
+//! Row layout (fixed whatever the number of obstacles): one row per pair of bodies and per
+//! sphere group of the body modelled by spheres — a robot has one group per link that has
+//! spheres, an object one group of eight spheres. Each row is `margin − min d` over the
+//! group's spheres and all primitives of the other body (a hard min: its Jacobian is that of
+//! the closest sphere–primitive pair). A body with no primitives (no obstacles) is at
+//! [`FAR`] metres.
+
+use std::ops::Range;
+
+use nalgebra::{Isometry3, Translation3, Vector3};
+
+use crate::check::problem::RobotId;
+use crate::geometry::robot::Robot;
+use crate::geometry::scene::{Obstacle, Scene};
+
+use super::kin::{planar_isometry, v3, w3};
+use super::kinds::nan_iso;
+use super::spheres::RobotSpheres;
+use super::{Features, PosePlan, Slot, Workspace};
+
+/// Distance reported when the other body has no primitives, metres.
+pub const FAR: f64 = 1.0e3;
+
+/// A robot's spheres flattened in link order, grouped per link.
+#[derive(Debug, Clone)]
+pub(crate) struct SphereModel {
+    /// (link index, centre in the link frame, radius)
+    spheres: Vec<(usize, [f64; 3], f64)>,
+    groups: Vec<(usize, Range<usize>)>,
+}
+
+impl SphereModel {
+    pub fn new(robot: &Robot, model: &RobotSpheres) -> Result<SphereModel, String> {
+        let mut spheres = Vec::new();
+        let mut groups = Vec::new();
+        for l in &model.links {
+            let link = robot.link_index(&l.link).ok_or_else(|| {
+                format!(
+                    "{} names link '{}', which {} lacks",
+                    model.source.display(),
+                    l.link,
+                    robot.source.display()
+                )
+            })?;
+            let start = spheres.len();
+            spheres.extend(l.spheres.iter().map(|s| (link, [s[0], s[1], s[2]], s[3])));
+            groups.push((link, start..spheres.len()));
+        }
+        if spheres.is_empty() {
+            return Err(format!("{} declares no spheres", model.source.display()));
+        }
+        Ok(SphereModel { spheres, groups })
+    }
+
+    pub fn len(&self) -> usize {
+        self.spheres.len()
+    }
+
+    pub fn iter(&self) -> impl Iterator<Item = (usize, [f64; 3], f64)> + '_ {
+        self.spheres.iter().copied()
+    }
+
+    pub fn groups(&self) -> &[(usize, Range<usize>)] {
+        &self.groups
+    }
+}
+
+/// A collision body with its variables resolved.
+#[derive(Debug, Clone)]
+pub(crate) enum BodyPlan {
+    Robot {
+        robot: RobotId,
+        q: Slot,
+        base: Option<Slot>,
+    },
+    Object {
+        name: String,
+        pose: PosePlan,
+    },
+    Obstacles(String),
+    Table,
+}
+
+impl BodyPlan {
+    pub fn depth(&self) -> usize {
+        match self {
+            BodyPlan::Object { pose, .. } => pose.depth(),
+            _ => 1,
+        }
+    }
+
+    fn is_scene(&self) -> bool {
+        match self {
+            BodyPlan::Robot { .. } => false,
+            BodyPlan::Object { pose, .. } => pose.is_static(),
+            BodyPlan::Obstacles(_) | BodyPlan::Table => true,
+        }
+    }
+}
+
+/// One collision row: sphere group `group` of body `spheres` against all of body `other`.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct PairPlan {
+    pub spheres: usize,
+    /// Index into the robot's sphere groups; `None` for an object's eight spheres.
+    pub group: Option<usize>,
+    pub other: usize,
+}
+
+/// The rows of a body list: every pair except scene–scene and a robot with itself.
+pub(crate) fn pairs(bodies: &[BodyPlan], models: &[SphereModel]) -> Vec<PairPlan> {
+    let mut out = Vec::new();
+    for i in 0..bodies.len() {
+        for j in i + 1..bodies.len() {
+            let (a, b) = (&bodies[i], &bodies[j]);
+            if a.is_scene() && b.is_scene() {
+                continue;
+            }
+            if let (BodyPlan::Robot { robot: r1, .. }, BodyPlan::Robot { robot: r2, .. }) = (a, b) {
+                if r1 == r2 {
+                    continue;
+                }
+            }
+            // the sphere side: a robot first, else a moving object
+            let rank = |b: &BodyPlan| match b {
+                BodyPlan::Robot { .. } => 0,
+                BodyPlan::Object { .. } if !b.is_scene() => 1,
+                BodyPlan::Object { .. } => 2,
+                _ => 3,
+            };
+            let (s, o) = if rank(b) < rank(a) { (j, i) } else { (i, j) };
+            match &bodies[s] {
+                BodyPlan::Robot { robot, .. } => {
+                    for g in 0..models[*robot].groups.len() {
+                        out.push(PairPlan {
+                            spheres: s,
+                            group: Some(g),
+                            other: o,
+                        });
+                    }
+                }
+                _ => out.push(PairPlan {
+                    spheres: s,
+                    group: None,
+                    other: o,
+                }),
+            }
+        }
+    }
+    out
+}
+
+fn body_name(b: &BodyPlan, f: &Features) -> String {
+    match b {
+        BodyPlan::Robot { robot, q, .. } => {
+            let var = f
+                .problem
+                .variables
+                .iter()
+                .find(|v| v.offset == q.global)
+                .map_or("?", |v| v.name.as_str());
+            format!("{}({var})", f.robots[*robot].name)
+        }
+        BodyPlan::Object { name, .. } => name.clone(),
+        BodyPlan::Obstacles(name) => name.clone(),
+        BodyPlan::Table => "table".into(),
+    }
+}
+
+pub(crate) fn pair_label(p: &PairPlan, bodies: &[BodyPlan], f: &Features) -> String {
+    let s = &bodies[p.spheres];
+    let mut name = body_name(s, f);
+    if let (BodyPlan::Robot { robot, .. }, Some(g)) = (s, p.group) {
+        let link = f.spheres[*robot].groups[g].0;
+        name = format!("{name}.{}", f.robots[*robot].robot.links[link].name);
+    }
+    format!("{name} vs {}", body_name(&bodies[p.other], f))
+}
+
+/// Box centre pose of an obstacle.
+pub(crate) fn obstacle_iso(o: &Obstacle) -> Isometry3<f64> {
+    planar_isometry(o.center[0], o.center[1], o.yaw, o.center[2])
+}
+
+/// Pose and half extents of the table-top box (its top face is z = 0).
+pub(crate) fn table_box(scene: &Scene) -> (Isometry3<f64>, Vector3<f64>) {
+    let t = &scene.table;
+    (
+        Isometry3::from(Translation3::new(0.0, 0.0, -t.thickness / 2.0)),
+        Vector3::new(t.size[0] / 2.0, t.size[1] / 2.0, t.thickness / 2.0),
+    )
+}
+
+/// The eight spheres that cover a box of half extents `h`: centres at (±h/2) in the box
+/// frame, radius |h|/2 (each covers one octant of the box).
+pub(crate) fn object_spheres(h: &Vector3<f64>) -> impl Iterator<Item = (Vector3<f64>, f64)> + '_ {
+    let r = h.norm() / 2.0;
+    (0..8).map(move |c| {
+        let s = |bit: usize| if c & bit == 0 { -0.5 } else { 0.5 };
+        (Vector3::new(s(1) * h.x, s(2) * h.y, s(4) * h.z), r)
+    })
+}
+
+/// Signed distance from a point to a box, and its gradient w.r.t. the point (world frame).
+pub(crate) fn point_box(p: &Vector3<f64>, iso: &Isometry3<f64>, h: &Vector3<f64>) -> (f64, Vector3<f64>) {
+    let l = iso.inverse_transform_point(&(*p).into()).coords;
+    let q = l.abs() - h;
+    let sgn = |v: f64| if v < 0.0 { -1.0 } else { 1.0 };
+    let out = q.map(|v| v.max(0.0));
+    let n_out = out.norm();
+    let (d, g) = if n_out > 0.0 {
+        let g = Vector3::new(sgn(l.x) * out.x, sgn(l.y) * out.y, sgn(l.z) * out.z) / n_out;
+        (n_out, g)
+    } else {
+        let k = q.imax();
+        (q[k], Vector3::ith(k, sgn(l[k])))
+    };
+    (d, iso.rotation * g)
+}
+
+/// Where a body's state lives for one row: robot link poses and sphere centres, or an
+/// object's pose jet and sphere centres, in workspace slot 0 (sphere side) or 1 (other).
+struct Prepared {
+    half: Vector3<f64>,
+}
+
+impl Features {
+    fn prepare(&self, body: &BodyPlan, slot: usize, x: &[f64], scene: &Scene, ws: &mut Workspace, want: bool) -> Prepared {
+        let mut half = Vector3::zeros();
+        match body {
+            BodyPlan::Robot { robot, q, base } => {
+                let k = &self.robots[*robot];
+                let base_iso = match base {
+                    Some(s) => planar_isometry(x[s.global], x[s.global + 1], x[s.global + 2], 0.0),
+                    None => k.fixed_base(scene).unwrap_or_else(nan_iso),
+                };
+                let fk = &mut ws.fk[slot][..k.robot.links.len()];
+                k.fk(&x[q.global..q.global + k.robot.dof()], &base_iso, fk);
+                for (c, (link, l, _)) in ws.centers[slot].iter_mut().zip(self.spheres[*robot].iter()) {
+                    let w = fk[link] * nalgebra::Point3::from(Vector3::from(l));
+                    *c = [w.x, w.y, w.z];
+                }
+            }
+            BodyPlan::Object { name, pose } => {
+                let size = scene.object(name).map_or([f64::NAN; 3], |o| o.size);
+                half = Vector3::from(size) / 2.0;
+                self.eval_pose(pose, x, scene, &mut ws.jets, &mut ws.fk_scratch, want);
+                std::mem::swap(&mut ws.jets[0], &mut ws.body_jets[slot]);
+                let iso = ws.body_jets[slot].iso;
+                for (c, (l, _)) in ws.centers[slot].iter_mut().zip(object_spheres(&half)) {
+                    let w = iso * nalgebra::Point3::from(l);
+                    *c = [w.x, w.y, w.z];
+                }
+            }
+            BodyPlan::Obstacles(_) | BodyPlan::Table => {}
+        }
+        Prepared { half }
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    pub(crate) fn eval_collision(
+        &self,
+        bodies: &[BodyPlan],
+        pairs: &[PairPlan],
+        margin: f64,
+        x: &[f64],
+        scene: &Scene,
+        ws: &mut Workspace,
+        out: &mut [f64],
+        mut jac: Option<&mut [f64]>,
+    ) {
+        let want = jac.is_some();
+        let n = jac.as_ref().map_or(0, |j| j.len() / pairs.len().max(1));
+        let mut current: Option<(usize, usize)> = None;
+        let (mut ps, mut po) = (Prepared { half: Vector3::zeros() }, Prepared { half: Vector3::zeros() });
+        for (row, p) in pairs.iter().enumerate() {
+            if current != Some((p.spheres, p.other)) {
+                ps = self.prepare(&bodies[p.spheres], 0, x, scene, ws, want);
+                po = self.prepare(&bodies[p.other], 1, x, scene, ws, want);
+                current = Some((p.spheres, p.other));
+            }
+            let side = &bodies[p.spheres];
+            let range = match (side, p.group) {
+                (BodyPlan::Robot { robot, .. }, Some(g)) => self.spheres[*robot].groups[g].1.clone(),
+                _ => 0..8,
+            };
+            let radius = |i: usize| match side {
+                BodyPlan::Robot { robot, .. } => self.spheres[*robot].spheres[i].2,
+                _ => ps.half.norm() / 2.0,
+            };
+            // closest pair: (distance, sphere index, other primitive index, gradient wrt centre)
+            let mut best = (FAR, usize::MAX, usize::MAX, Vector3::zeros());
+            for i in range {
+                let c = Vector3::from(ws.centers[0][i]);
+                let r = radius(i);
+                let mut consider = |d: f64, j: usize, g: Vector3<f64>| {
+                    if d < best.0 {
+                        best = (d, i, j, g);
+                    }
+                };
+                match &bodies[p.other] {
+                    BodyPlan::Robot { robot, .. } => {
+                        for (j, (_, _, r2)) in self.spheres[*robot].iter().enumerate() {
+                            let delta = c - Vector3::from(ws.centers[1][j]);
+                            let dist = delta.norm();
+                            consider(dist - r - r2, j, delta / dist);
+                        }
+                    }
+                    BodyPlan::Object { .. } => {
+                        let (d, g) = point_box(&c, &ws.body_jets[1].iso, &po.half);
+                        consider(d - r, 0, g);
+                    }
+                    BodyPlan::Obstacles(name) => {
+                        for (j, o) in scene.obstacles(name).iter().enumerate() {
+                            let h = Vector3::from(o.size) / 2.0;
+                            let (d, g) = point_box(&c, &obstacle_iso(o), &h);
+                            consider(d - r, j, g);
+                        }
+                    }
+                    BodyPlan::Table => {
+                        let (iso, h) = table_box(scene);
+                        let (d, g) = point_box(&c, &iso, &h);
+                        consider(d - r, 0, g);
+                    }
+                }
+            }
+            out[row] = margin - best.0;
+            let Some(j) = jac.as_deref_mut() else { continue };
+            let (_, i, k, g) = best;
+            if i == usize::MAX {
+                continue;
+            }
+            let jrow = &mut j[row * n..(row + 1) * n];
+            let c = Vector3::from(ws.centers[0][i]);
+            // d(margin − d) = −g · (motion of the sphere centre − motion of the other point)
+            self.add_point_motion(side, 0, i, &c, -g, ws, jrow);
+            match &bodies[p.other] {
+                BodyPlan::Robot { .. } => {
+                    let c2 = Vector3::from(ws.centers[1][k]);
+                    self.add_point_motion(&bodies[p.other], 1, k, &c2, g, ws, jrow);
+                }
+                BodyPlan::Object { .. } => {
+                    // the box moves: its point under the sphere centre moves rigidly with it
+                    self.add_point_motion(&bodies[p.other], 1, usize::MAX, &c, g, ws, jrow);
+                }
+                _ => {}
+            }
+        }
+    }
+
+    /// Adds `g · (velocity of point c)` per coordinate, for a point moving with sphere `i` of
+    /// a robot body (its link) or rigidly with an object body, from workspace slot `slot`.
+    #[allow(clippy::too_many_arguments)]
+    fn add_point_motion(
+        &self,
+        body: &BodyPlan,
+        slot: usize,
+        i: usize,
+        c: &Vector3<f64>,
+        g: Vector3<f64>,
+        ws: &mut Workspace,
+        row: &mut [f64],
+    ) {
+        let (d, origin) = match body {
+            BodyPlan::Robot { robot, q, base } => {
+                let link = self.spheres[*robot].spheres[i].0;
+                let jet = if slot == 0 { &mut ws.link_jet } else { &mut ws.link_jet2 };
+                jet.fill([0.0; 6]);
+                let fk = &ws.fk[slot];
+                self.robots[*robot].link_jacobian(link, fk, q.local, base.map(|s| s.local), jet);
+                (&*jet, fk[link].translation.vector)
+            }
+            BodyPlan::Object { .. } => {
+                let jet = &ws.body_jets[slot];
+                (&jet.d, jet.iso.translation.vector)
+            }
+            _ => return,
+        };
+        let arm = c - origin;
+        for (r, t) in row.iter_mut().zip(d.iter()) {
+            *r += g.dot(&(v3(t) + w3(t).cross(&arm)));
+        }
+    }
+}

@@ -1,0 +1,691 @@
+//! Analytic constraint features φ(x; τ) of a compiled problem.
+//!
+//! Every [`ConstraintKind`] has one definition (rows, senses, formulas: docs/features.md),
+//! evaluated two ways: in f64 with its exact Jacobian w.r.t. the stored coordinates of x
+//! ([`Features::eval`], the projection's hot path: no allocation once a [`Workspace`] is
+//! warm), and batched and differentiable in candle ([`Features::violation_batch`], the
+//! analytic term of the training loss). Rows follow the paper's convention: equality rows
+//! vanish on the manifold, inequality rows are `<= 0` there.
+
+mod batch;
+pub mod check;
+mod collision;
+mod expr;
+#[doc(hidden)]
+pub mod fixtures;
+mod kin;
+mod kinds;
+pub mod spheres;
+mod verdict;
+
+use nalgebra::Isometry3;
+
+pub use batch::SceneBatch;
+pub use spheres::{LinkSpheres, RobotSpheres, SpheresError};
+pub use verdict::{verdict, ConstraintVerdict, Tolerances, Verdict};
+
+use crate::check::problem::{
+    Body, Cmp, ConstraintKind, EntityKind, PoseExpr, Problem, RobotId, Sense, VarId, VarType,
+};
+use crate::geometry::robot::{Robot, RobotError};
+use crate::geometry::scene::Scene;
+
+use collision::{BodyPlan, PairPlan};
+use expr::Tape;
+use kin::{Kinematics, PoseJet, Twist};
+
+/// Why the features of a problem could not be built.
+#[derive(Debug, thiserror::Error)]
+pub enum FeatureError {
+    #[error(transparent)]
+    Robot(#[from] RobotError),
+    #[error(transparent)]
+    Spheres(#[from] SpheresError),
+    #[error("robot '{robot}': {message}")]
+    RobotModel { robot: String, message: String },
+    #[error("constraint '{constraint}': {message}")]
+    Constraint { constraint: String, message: String },
+    #[error("scene {number}: {message}")]
+    Scene { number: u64, message: String },
+}
+
+/// One row of a constraint's features.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Row {
+    pub sense: Sense,
+    pub label: String,
+}
+
+/// Where a variable's coordinates sit in a constraint's local coordinates and in x.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) struct Slot {
+    pub local: usize,
+    pub global: usize,
+}
+
+/// The constraint's variables, concatenated: its local coordinates.
+#[derive(Debug, Clone)]
+pub(crate) struct Locals {
+    /// (variable, local offset, global offset, dimension)
+    pub vars: Vec<(VarId, usize, usize, usize)>,
+    pub dim: usize,
+}
+
+impl Locals {
+    fn new(problem: &Problem, vars: &[VarId]) -> Locals {
+        let mut out = Vec::new();
+        let mut dim = 0;
+        for &v in vars {
+            let var = &problem.variables[v];
+            out.push((v, dim, var.offset, var.dim));
+            dim += var.dim;
+        }
+        Locals { vars: out, dim }
+    }
+
+    pub fn local(&self, var: VarId) -> Option<usize> {
+        self.vars.iter().find(|e| e.0 == var).map(|e| e.1)
+    }
+
+    fn slot(&self, var: VarId) -> Option<Slot> {
+        self.vars.iter().find(|e| e.0 == var).map(|e| Slot {
+            local: e.1,
+            global: e.2,
+        })
+    }
+}
+
+/// A pose expression with its variables resolved to slots.
+#[derive(Debug, Clone)]
+pub(crate) enum PosePlan {
+    Se3(Slot),
+    Se2(Slot),
+    /// Start pose of a scene object, by name.
+    Start(String),
+    Frame {
+        robot: RobotId,
+        link: usize,
+        q: Slot,
+        base: Option<Slot>,
+    },
+    Compose(Box<PosePlan>, Box<PosePlan>),
+    Inverse(Box<PosePlan>),
+}
+
+impl PosePlan {
+    /// Scratch pose jets its evaluation needs.
+    fn depth(&self) -> usize {
+        match self {
+            PosePlan::Compose(a, b) => a.depth().max(b.depth() + 1),
+            PosePlan::Inverse(a) => a.depth(),
+            _ => 1,
+        }
+    }
+
+    /// Whether no variable moves it (a scene pose).
+    fn is_static(&self) -> bool {
+        match self {
+            PosePlan::Start(_) => true,
+            PosePlan::Compose(a, b) => a.is_static() && b.is_static(),
+            PosePlan::Inverse(a) => a.is_static(),
+            _ => false,
+        }
+    }
+}
+
+/// What a constraint evaluates, resolved once.
+#[derive(Debug, Clone)]
+pub(crate) enum Plan {
+    Pose {
+        lhs: PosePlan,
+        rhs: PosePlan,
+    },
+    Grasp {
+        rel: Slot,
+        object: String,
+    },
+    Place {
+        pose: Slot,
+        object: String,
+        region: String,
+    },
+    JointLimits {
+        q: Slot,
+        limits: Vec<(f64, f64)>,
+    },
+    Collision {
+        bodies: Vec<BodyPlan>,
+        pairs: Vec<PairPlan>,
+        margin: f64,
+    },
+    Assembly {
+        a: Slot,
+        object_a: String,
+        b: Slot,
+        object_b: String,
+    },
+    InArea {
+        base: Slot,
+        area: String,
+    },
+    Algebraic {
+        tape: Tape,
+        cmp: Cmp,
+    },
+}
+
+#[derive(Debug, Clone)]
+pub(crate) struct Compiled {
+    pub name: String,
+    pub locals: Locals,
+    pub rows: Vec<Row>,
+    pub plan: Plan,
+}
+
+/// The features of one problem, built once and shared by every evaluation.
+#[derive(Debug, Clone)]
+pub struct Features {
+    problem: Problem,
+    robots: Vec<Kinematics>,
+    spheres: Vec<collision::SphereModel>,
+    constraints: Vec<Compiled>,
+}
+
+/// Reusable scratch memory of [`Features::eval`]: make one per thread with
+/// [`Features::workspace`]; evaluation then allocates nothing.
+#[derive(Debug, Clone)]
+pub struct Workspace {
+    jets: Vec<PoseJet>,
+    body_jets: [PoseJet; 2],
+    fk: [Vec<Isometry3<f64>>; 2],
+    fk_scratch: Vec<Isometry3<f64>>,
+    centers: [Vec<[f64; 3]>; 2],
+    link_jet: Vec<Twist>,
+    link_jet2: Vec<Twist>,
+    local_jac: Vec<f64>,
+    tape_val: Vec<f64>,
+    tape_grad: Vec<f64>,
+}
+
+impl Features {
+    /// Builds the features of `problem` from its robots (index = [`RobotId`]) and their
+    /// sphere models.
+    pub fn new(
+        problem: &Problem,
+        robots: Vec<Robot>,
+        spheres: Vec<RobotSpheres>,
+    ) -> Result<Features, FeatureError> {
+        if robots.len() != problem.robots.len() || spheres.len() != problem.robots.len() {
+            return Err(FeatureError::RobotModel {
+                robot: String::new(),
+                message: format!(
+                    "the problem declares {} robots, got {} models and {} sphere sets",
+                    problem.robots.len(),
+                    robots.len(),
+                    spheres.len()
+                ),
+            });
+        }
+        let mut kin = Vec::new();
+        let mut models = Vec::new();
+        for ((decl, robot), sph) in problem.robots.iter().zip(robots).zip(spheres) {
+            if robot.dof() != decl.dof {
+                return Err(FeatureError::RobotModel {
+                    robot: decl.name.clone(),
+                    message: format!(
+                        "the problem expects {} joints, {} has {}",
+                        decl.dof,
+                        robot.source.display(),
+                        robot.dof()
+                    ),
+                });
+            }
+            models.push(collision::SphereModel::new(&robot, &sph).map_err(|message| {
+                FeatureError::RobotModel {
+                    robot: decl.name.clone(),
+                    message,
+                }
+            })?);
+            kin.push(Kinematics::new(robot, decl.name.clone(), decl.mobile));
+        }
+        let mut features = Features {
+            problem: problem.clone(),
+            robots: kin,
+            spheres: models,
+            constraints: Vec::new(),
+        };
+        for c in &problem.constraints {
+            let compiled = features.compile(c)?;
+            features.constraints.push(compiled);
+        }
+        Ok(features)
+    }
+
+    /// Reads every robot's URDF and the sphere YAML beside it (`panda.urdf` ->
+    /// `panda.spheres.yaml`).
+    pub fn load(problem: &Problem) -> Result<Features, FeatureError> {
+        let mut robots = Vec::new();
+        let mut spheres = Vec::new();
+        for decl in &problem.robots {
+            let robot = Robot::from_urdf_file(&decl.urdf)?;
+            let path = RobotSpheres::path_for_urdf(&decl.urdf);
+            spheres.push(RobotSpheres::from_yaml_file(&path, &robot)?);
+            robots.push(robot);
+        }
+        Features::new(problem, robots, spheres)
+    }
+
+    pub fn problem(&self) -> &Problem {
+        &self.problem
+    }
+
+    /// The rows of constraint `constraint` (index into `problem.constraints`).
+    pub fn rows(&self, constraint: usize) -> &[Row] {
+        &self.constraints[constraint].rows
+    }
+
+    pub fn row_count(&self, constraints: &[usize]) -> usize {
+        constraints
+            .iter()
+            .map(|&c| self.constraints[c].rows.len())
+            .sum()
+    }
+
+    /// Indices of all constraints, in declaration order.
+    pub fn all(&self) -> Vec<usize> {
+        (0..self.constraints.len()).collect()
+    }
+
+    /// The sphere model of robot `robot`: (link index, centre in the link frame, radius).
+    pub fn robot_spheres(&self, robot: RobotId) -> impl Iterator<Item = (usize, [f64; 3], f64)> + '_ {
+        self.spheres[robot].iter()
+    }
+
+    pub fn workspace(&self) -> Workspace {
+        let n = self
+            .constraints
+            .iter()
+            .map(|c| c.locals.dim)
+            .max()
+            .unwrap_or(0);
+        let depth = self
+            .constraints
+            .iter()
+            .map(|c| match &c.plan {
+                Plan::Pose { lhs, rhs } => lhs.depth().max(rhs.depth() + 1),
+                Plan::Collision { bodies, .. } => {
+                    bodies.iter().map(|b| b.depth()).max().unwrap_or(0)
+                }
+                _ => 2,
+            })
+            .max()
+            .unwrap_or(2)
+            .max(2);
+        let links = self.robots.iter().map(|r| r.robot.links.len()).max().unwrap_or(0);
+        let spheres = self.spheres.iter().map(|s| s.len()).max().unwrap_or(0).max(8);
+        let rows = self.constraints.iter().map(|c| c.rows.len()).max().unwrap_or(0);
+        let fk = || vec![Isometry3::identity(); links];
+        Workspace {
+            jets: (0..depth).map(|_| PoseJet::new(n)).collect(),
+            body_jets: [PoseJet::new(n), PoseJet::new(n)],
+            fk: [fk(), fk()],
+            fk_scratch: fk(),
+            centers: [vec![[0.0; 3]; spheres], vec![[0.0; 3]; spheres]],
+            link_jet: vec![[0.0; 6]; n],
+            link_jet2: vec![[0.0; 6]; n],
+            local_jac: vec![0.0; rows * n],
+            tape_val: Vec::new(),
+            tape_grad: Vec::new(),
+        }
+    }
+
+    /// Evaluates the rows of `constraints` (in that order) at `x` in `scene` into `phi`
+    /// (raw: equality rows are 0 when satisfied, inequality rows `<= 0`). With `jac`, also
+    /// writes their Jacobian, row-major `rows × problem.dim()`, w.r.t. the stored coordinates
+    /// of x. Rows that need a scene entity the scene lacks are NaN ([`Features::check_scene`]
+    /// reports that as an error).
+    pub fn eval(
+        &self,
+        constraints: &[usize],
+        x: &[f64],
+        scene: &Scene,
+        ws: &mut Workspace,
+        phi: &mut [f64],
+        mut jac: Option<&mut [f64]>,
+    ) {
+        let dim = self.problem.dim();
+        assert_eq!(x.len(), dim, "x has the wrong dimension");
+        assert_eq!(phi.len(), self.row_count(constraints), "phi has the wrong length");
+        let mut row = 0;
+        for &ci in constraints {
+            let c = &self.constraints[ci];
+            let nr = c.rows.len();
+            let n = c.locals.dim;
+            let out = &mut phi[row..row + nr];
+            match jac.as_deref_mut() {
+                None => self.eval_constraint(c, x, scene, ws, out, None),
+                Some(j) => {
+                    let mut local = std::mem::take(&mut ws.local_jac);
+                    let lj = &mut local[..nr * n];
+                    lj.fill(0.0);
+                    self.eval_constraint(c, x, scene, ws, out, Some(lj));
+                    let rows = &mut j[row * dim..(row + nr) * dim];
+                    rows.fill(0.0);
+                    for r in 0..nr {
+                        for &(_, lo, go, d) in &c.locals.vars {
+                            rows[r * dim + go..r * dim + go + d]
+                                .copy_from_slice(&lj[r * n + lo..r * n + lo + d]);
+                        }
+                    }
+                    ws.local_jac = local;
+                }
+            }
+            row += nr;
+        }
+    }
+
+    /// Checks that `scene` holds every entity and robot base the constraints read.
+    pub fn check_scene(&self, scene: &Scene) -> Result<(), FeatureError> {
+        let missing = |what: String| FeatureError::Scene {
+            number: scene.number,
+            message: format!("the scene has no {what}"),
+        };
+        for e in &self.problem.entities {
+            let ok = match e.kind {
+                EntityKind::Object => scene.object(&e.name).is_some(),
+                EntityKind::Region => scene.region(&e.name).is_some(),
+                EntityKind::BaseArea => scene.base_area(&e.name).is_some(),
+                EntityKind::Table | EntityKind::Obstacles => true,
+            };
+            if !ok {
+                return Err(missing(format!("{:?} '{}'", e.kind, e.name).to_lowercase()));
+            }
+        }
+        for r in &self.robots {
+            if !r.mobile && r.fixed_base(scene).is_none() {
+                return Err(missing(format!("base for the fixed robot '{}'", r.name)));
+            }
+        }
+        Ok(())
+    }
+
+    fn compile(&self, c: &crate::check::problem::Constraint) -> Result<Compiled, FeatureError> {
+        let err = |message: String| FeatureError::Constraint {
+            constraint: c.name.clone(),
+            message,
+        };
+        let locals = Locals::new(&self.problem, &c.variables);
+        let slot = |v: VarId, want: &str, ok: bool| -> Result<Slot, FeatureError> {
+            let name = self.problem.variables.get(v).map_or("?", |v| v.name.as_str());
+            if !ok {
+                return Err(err(format!("variable '{name}' must be {want}")));
+            }
+            locals
+                .slot(v)
+                .ok_or_else(|| err(format!("variable '{name}' is not listed by the constraint")))
+        };
+        let ty = |v: VarId| self.problem.variables.get(v).map(|v| v.ty);
+        let entity = |e: usize, kind: EntityKind| -> Result<String, FeatureError> {
+            match self.problem.entities.get(e) {
+                Some(ent) if ent.kind == kind => Ok(ent.name.clone()),
+                Some(ent) => Err(err(format!("'{}' is not a {kind:?}", ent.name))),
+                None => Err(err(format!("unknown entity index {e}"))),
+            }
+        };
+        let eq = |label: &str| Row {
+            sense: Sense::Eq,
+            label: label.to_string(),
+        };
+        let ineq = |label: &str| Row {
+            sense: Sense::Ineq,
+            label: label.to_string(),
+        };
+        let (plan, rows) = match &c.kind {
+            ConstraintKind::Pose { lhs, rhs } => {
+                let lhs = self.pose_plan(lhs, &locals).map_err(&err)?;
+                let rhs = self.pose_plan(rhs, &locals).map_err(&err)?;
+                let rows = ["position x", "position y", "position z"]
+                    .into_iter()
+                    .map(eq)
+                    .chain(["rotation x", "rotation y", "rotation z"].into_iter().map(eq))
+                    .collect();
+                (Plan::Pose { lhs, rhs }, rows)
+            }
+            ConstraintKind::Grasp { rel, object } => {
+                let rel = slot(*rel, "an SE3 pose", ty(*rel) == Some(VarType::Se3))?;
+                let object = entity(*object, EntityKind::Object)?;
+                let rows = vec![
+                    eq("finger axis ⟂ gripper x"),
+                    eq("finger axis ⟂ approach"),
+                    eq("side face ⟂ approach"),
+                    eq("centred between fingers"),
+                    ineq("width <= opening"),
+                    ineq("in face +x"),
+                    ineq("in face -x"),
+                    ineq("in face +z"),
+                    ineq("in face -z"),
+                ];
+                (Plan::Grasp { rel, object }, rows)
+            }
+            ConstraintKind::Place {
+                pose,
+                object,
+                region,
+            } => {
+                let pose = slot(*pose, "an SE3 pose", ty(*pose) == Some(VarType::Se3))?;
+                let rows = vec![
+                    eq("upright x"),
+                    eq("upright y"),
+                    eq("on table"),
+                    ineq("in region +x"),
+                    ineq("in region -x"),
+                    ineq("in region +y"),
+                    ineq("in region -y"),
+                ];
+                let plan = Plan::Place {
+                    pose,
+                    object: entity(*object, EntityKind::Object)?,
+                    region: entity(*region, EntityKind::Region)?,
+                };
+                (plan, rows)
+            }
+            ConstraintKind::JointLimits { q } => {
+                let robot = match ty(*q) {
+                    Some(VarType::Joints { robot }) => robot,
+                    _ => return Err(err("joint_limits needs a joint vector".into())),
+                };
+                let q = slot(*q, "a joint vector", true)?;
+                let k = &self.robots[robot].robot;
+                let mut rows = Vec::new();
+                for name in &k.joint_names {
+                    rows.push(ineq(&format!("{name} >= lower")));
+                    rows.push(ineq(&format!("{name} <= upper")));
+                }
+                let plan = Plan::JointLimits {
+                    q,
+                    limits: k.limits.clone(),
+                };
+                (plan, rows)
+            }
+            ConstraintKind::CollisionFree { bodies, margin } => {
+                let bodies: Vec<BodyPlan> = bodies
+                    .iter()
+                    .map(|b| self.body_plan(b, &locals))
+                    .collect::<Result<_, String>>()
+                    .map_err(&err)?;
+                let pairs = collision::pairs(&bodies, &self.spheres);
+                let rows = pairs
+                    .iter()
+                    .map(|p| ineq(&collision::pair_label(p, &bodies, self)))
+                    .collect();
+                let plan = Plan::Collision {
+                    bodies,
+                    pairs,
+                    margin: *margin,
+                };
+                (plan, rows)
+            }
+            ConstraintKind::Assembly {
+                pose_a,
+                object_a,
+                pose_b,
+                object_b,
+            } => {
+                let a = slot(*pose_a, "an SE3 pose", ty(*pose_a) == Some(VarType::Se3))?;
+                let b = slot(*pose_b, "an SE3 pose", ty(*pose_b) == Some(VarType::Se3))?;
+                let rows = vec![
+                    eq("b z ⟂ a x"),
+                    eq("b z ⟂ a y"),
+                    eq("b x ⟂ a x"),
+                    eq("face contact"),
+                    ineq("on face +x"),
+                    ineq("on face -x"),
+                    ineq("on face +y"),
+                    ineq("on face -y"),
+                ];
+                let plan = Plan::Assembly {
+                    a,
+                    object_a: entity(*object_a, EntityKind::Object)?,
+                    b,
+                    object_b: entity(*object_b, EntityKind::Object)?,
+                };
+                (plan, rows)
+            }
+            ConstraintKind::InArea { base, area } => {
+                let base = slot(*base, "an SE2 pose", ty(*base) == Some(VarType::Se2))?;
+                let rows = ["in area +x", "in area -x", "in area +y", "in area -y"]
+                    .into_iter()
+                    .map(ineq)
+                    .collect();
+                let plan = Plan::InArea {
+                    base,
+                    area: entity(*area, EntityKind::BaseArea)?,
+                };
+                (plan, rows)
+            }
+            ConstraintKind::Algebraic { lhs, cmp, rhs } => {
+                let tape = Tape::build(&self.problem, &locals, lhs, rhs, &c.name)?;
+                let sense = match cmp {
+                    Cmp::Eq => Sense::Eq,
+                    Cmp::Le => Sense::Ineq,
+                };
+                let rows = (0..tape.rows())
+                    .map(|i| Row {
+                        sense,
+                        label: format!("row {i}"),
+                    })
+                    .collect();
+                (Plan::Algebraic { tape, cmp: *cmp }, rows)
+            }
+        };
+        Ok(Compiled {
+            name: c.name.clone(),
+            locals,
+            rows,
+            plan,
+        })
+    }
+
+    fn pose_plan(&self, e: &PoseExpr, locals: &Locals) -> Result<PosePlan, String> {
+        let var_slot = |v: VarId| {
+            locals.slot(v).ok_or_else(|| {
+                let name = self.problem.variables.get(v).map_or("?", |v| v.name.as_str());
+                format!("variable '{name}' is not listed by the constraint")
+            })
+        };
+        Ok(match e {
+            PoseExpr::Var { var } => match self.problem.variables.get(*var).map(|v| v.ty) {
+                Some(VarType::Se3) => PosePlan::Se3(var_slot(*var)?),
+                Some(VarType::Se2) => PosePlan::Se2(var_slot(*var)?),
+                _ => return Err(format!("variable index {var} is not a pose")),
+            },
+            PoseExpr::Start { object } => match self.problem.entities.get(*object) {
+                Some(e) if e.kind == EntityKind::Object => PosePlan::Start(e.name.clone()),
+                _ => return Err(format!("entity index {object} is not an object")),
+            },
+            PoseExpr::Frame {
+                robot,
+                link,
+                q,
+                base,
+            } => {
+                let (q, base) = self.robot_args(*robot, *q, *base, locals)?;
+                let link = self.robots[*robot]
+                    .robot
+                    .link_index(link)
+                    .ok_or_else(|| format!("robot '{}' has no link '{link}'", self.robots[*robot].name))?;
+                PosePlan::Frame {
+                    robot: *robot,
+                    link,
+                    q,
+                    base,
+                }
+            }
+            PoseExpr::Compose { a, b } => PosePlan::Compose(
+                Box::new(self.pose_plan(a, locals)?),
+                Box::new(self.pose_plan(b, locals)?),
+            ),
+            PoseExpr::Inverse { a } => PosePlan::Inverse(Box::new(self.pose_plan(a, locals)?)),
+        })
+    }
+
+    /// Slots of a robot's joint vector and (for mobile robots) its SE2 base.
+    fn robot_args(
+        &self,
+        robot: RobotId,
+        q: VarId,
+        base: Option<VarId>,
+        locals: &Locals,
+    ) -> Result<(Slot, Option<Slot>), String> {
+        let k = self
+            .robots
+            .get(robot)
+            .ok_or_else(|| format!("unknown robot index {robot}"))?;
+        let qv = self.problem.variables.get(q);
+        if qv.map(|v| v.ty) != Some(VarType::Joints { robot }) {
+            return Err(format!("the joints of '{}' must be a joints({}) variable", k.name, k.name));
+        }
+        let qs = locals.slot(q).ok_or("joint variable not listed by the constraint")?;
+        let bs = match (k.mobile, base) {
+            (true, Some(b)) => {
+                if self.problem.variables.get(b).map(|v| v.ty) != Some(VarType::Se2) {
+                    return Err(format!("the base of '{}' must be an SE2 variable", k.name));
+                }
+                Some(locals.slot(b).ok_or("base variable not listed by the constraint")?)
+            }
+            (true, None) => return Err(format!("mobile robot '{}' needs its SE2 base", k.name)),
+            (false, Some(_)) => return Err(format!("'{}' has a fixed base", k.name)),
+            (false, None) => None,
+        };
+        Ok((qs, bs))
+    }
+
+    fn body_plan(&self, b: &Body, locals: &Locals) -> Result<BodyPlan, String> {
+        let name = |e: usize, kind: EntityKind| match self.problem.entities.get(e) {
+            Some(ent) if ent.kind == kind => Ok(ent.name.clone()),
+            _ => Err(format!("entity index {e} is not a {kind:?}")),
+        };
+        Ok(match b {
+            Body::Robot { robot, q, base } => {
+                let (q, base) = self.robot_args(*robot, *q, *base, locals)?;
+                BodyPlan::Robot {
+                    robot: *robot,
+                    q,
+                    base,
+                }
+            }
+            Body::Object { object, pose } => BodyPlan::Object {
+                name: name(*object, EntityKind::Object)?,
+                pose: self.pose_plan(pose, locals)?,
+            },
+            Body::Obstacles { entity } => BodyPlan::Obstacles(name(*entity, EntityKind::Obstacles)?),
+            Body::Table { entity } => {
+                name(*entity, EntityKind::Table)?;
+                BodyPlan::Table
+            }
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests;
