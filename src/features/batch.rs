@@ -14,7 +14,12 @@ pub struct SceneBatch {
 }
 
 impl SceneBatch {
-    pub fn new(scenes: &[&Scene], _problem: &Problem, dtype: DType, device: &Device) -> candle_core::Result<SceneBatch> {
+    pub fn new(
+        scenes: &[&Scene],
+        _problem: &Problem,
+        dtype: DType,
+        device: &Device,
+    ) -> candle_core::Result<SceneBatch> {
         let _ = Tensor::zeros(1, dtype, device)?;
         Ok(SceneBatch {
             len: scenes.len(),

@@ -205,7 +205,11 @@ pub(crate) fn object_spheres(h: &Vector3<f64>) -> impl Iterator<Item = (Vector3<
 }
 
 /// Signed distance from a point to a box, and its gradient w.r.t. the point (world frame).
-pub(crate) fn point_box(p: &Vector3<f64>, iso: &Isometry3<f64>, h: &Vector3<f64>) -> (f64, Vector3<f64>) {
+pub(crate) fn point_box(
+    p: &Vector3<f64>,
+    iso: &Isometry3<f64>,
+    h: &Vector3<f64>,
+) -> (f64, Vector3<f64>) {
     let l = iso.inverse_transform_point(&(*p).into()).coords;
     let q = l.abs() - h;
     let sgn = |v: f64| if v < 0.0 { -1.0 } else { 1.0 };
@@ -228,7 +232,15 @@ struct Prepared {
 }
 
 impl Features {
-    fn prepare(&self, body: &BodyPlan, slot: usize, x: &[f64], scene: &Scene, ws: &mut Workspace, want: bool) -> Prepared {
+    fn prepare(
+        &self,
+        body: &BodyPlan,
+        slot: usize,
+        x: &[f64],
+        scene: &Scene,
+        ws: &mut Workspace,
+        want: bool,
+    ) -> Prepared {
         let mut half = Vector3::zeros();
         match body {
             BodyPlan::Robot { robot, q, base } => {
@@ -239,7 +251,9 @@ impl Features {
                 };
                 let fk = &mut ws.fk[slot][..k.robot.links.len()];
                 k.fk(&x[q.global..q.global + k.robot.dof()], &base_iso, fk);
-                for (c, (link, l, _)) in ws.centers[slot].iter_mut().zip(self.spheres[*robot].iter()) {
+                for (c, (link, l, _)) in
+                    ws.centers[slot].iter_mut().zip(self.spheres[*robot].iter())
+                {
                     let w = fk[link] * nalgebra::Point3::from(Vector3::from(l));
                     *c = [w.x, w.y, w.z];
                 }
@@ -275,7 +289,14 @@ impl Features {
         let want = jac.is_some();
         let n = jac.as_ref().map_or(0, |j| j.len() / pairs.len().max(1));
         let mut current: Option<(usize, usize)> = None;
-        let (mut ps, mut po) = (Prepared { half: Vector3::zeros() }, Prepared { half: Vector3::zeros() });
+        let (mut ps, mut po) = (
+            Prepared {
+                half: Vector3::zeros(),
+            },
+            Prepared {
+                half: Vector3::zeros(),
+            },
+        );
         for (row, p) in pairs.iter().enumerate() {
             if current != Some((p.spheres, p.other)) {
                 ps = self.prepare(&bodies[p.spheres], 0, x, scene, ws, want);
@@ -284,7 +305,9 @@ impl Features {
             }
             let side = &bodies[p.spheres];
             let range = match (side, p.group) {
-                (BodyPlan::Robot { robot, .. }, Some(g)) => self.spheres[*robot].groups[g].1.clone(),
+                (BodyPlan::Robot { robot, .. }, Some(g)) => {
+                    self.spheres[*robot].groups[g].1.clone()
+                }
                 _ => 0..8,
             };
             let radius = |i: usize| match side {
@@ -328,7 +351,9 @@ impl Features {
                 }
             }
             out[row] = margin - best.0;
-            let Some(j) = jac.as_deref_mut() else { continue };
+            let Some(j) = jac.as_deref_mut() else {
+                continue;
+            };
             let (_, i, k, g) = best;
             if i == usize::MAX {
                 continue;
@@ -367,7 +392,11 @@ impl Features {
         let (d, origin) = match body {
             BodyPlan::Robot { robot, q, base } => {
                 let link = self.spheres[*robot].spheres[i].0;
-                let jet = if slot == 0 { &mut ws.link_jet } else { &mut ws.link_jet2 };
+                let jet = if slot == 0 {
+                    &mut ws.link_jet
+                } else {
+                    &mut ws.link_jet2
+                };
                 jet.fill([0.0; 6]);
                 let fk = &ws.fk[slot];
                 self.robots[*robot].link_jacobian(link, fk, q.local, base.map(|s| s.local), jet);

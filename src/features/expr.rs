@@ -170,10 +170,9 @@ impl Builder<'_> {
                         v.dim
                     ));
                 }
-                let local = self
-                    .locals
-                    .local(*var)
-                    .ok_or_else(|| format!("variable '{}' is not listed by the constraint", v.name))?;
+                let local = self.locals.local(*var).ok_or_else(|| {
+                    format!("variable '{}' is not listed by the constraint", v.name)
+                })?;
                 (0..*len)
                     .map(|i| self.push(Node::Coord(local + start + i, v.offset + start + i)))
                     .collect()
@@ -224,7 +223,10 @@ impl Builder<'_> {
             if vals.len() == n {
                 Ok(())
             } else {
-                Err(format!("{func:?} takes {n} argument(s), got {}", vals.len()))
+                Err(format!(
+                    "{func:?} takes {n} argument(s), got {}",
+                    vals.len()
+                ))
             }
         };
         let unary = |b: &mut Self, f: fn(usize) -> Node, v: &[usize]| {
@@ -249,7 +251,10 @@ impl Builder<'_> {
             }
             Func::Norm => {
                 arity(1)?;
-                let sq: Vec<usize> = vals[0].iter().map(|&i| self.push(Node::Mul(i, i))).collect();
+                let sq: Vec<usize> = vals[0]
+                    .iter()
+                    .map(|&i| self.push(Node::Mul(i, i)))
+                    .collect();
                 let s = self.sum(&sq);
                 vec![self.push(Node::Sqrt(s))]
             }
@@ -263,7 +268,11 @@ impl Builder<'_> {
                 vec![self.sum(&p)]
             }
             Func::Min | Func::Max => {
-                let f = if func == Func::Min { Node::Min } else { Node::Max };
+                let f = if func == Func::Min {
+                    Node::Min
+                } else {
+                    Node::Max
+                };
                 match vals.len() {
                     0 => return Err(format!("{func:?} needs an argument")),
                     // one vector argument: reduce over its components

@@ -12,8 +12,14 @@ use crate::geometry::scene::{Obstacle, Rect, RobotBase, Scene, SceneObject, Tabl
 use crate::syntax::Span;
 
 fn panda_urdf(mobile: bool) -> PathBuf {
-    let name = if mobile { "mobile_panda.urdf" } else { "panda.urdf" };
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("problems/panda").join(name)
+    let name = if mobile {
+        "mobile_panda.urdf"
+    } else {
+        "panda.urdf"
+    };
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("problems/panda")
+        .join(name)
 }
 
 fn var(name: &str, ty: VarType, offset: usize) -> Variable {
@@ -102,7 +108,11 @@ pub fn pick_place_problem() -> Problem {
             var("q2", VarType::Joints { robot: 0 }, 21),
         ],
         constraints: vec![
-            constraint("grasp", ConstraintKind::Grasp { rel: t, object: bx }, vec![t]),
+            constraint(
+                "grasp",
+                ConstraintKind::Grasp { rel: t, object: bx },
+                vec![t],
+            ),
             constraint(
                 "place",
                 ConstraintKind::Place {
@@ -196,14 +206,12 @@ pub fn pick_place_problem() -> Problem {
 pub fn assembly_problem() -> Problem {
     let (r1, r2, q1, q2, ta, tb, pa, pb) = (0, 1, 2, 3, 4, 5, 6, 7);
     let (table, box_a, box_b, left_area, right_area, obstacles) = (0, 1, 2, 3, 4, 5);
-    let holds = |robot, q, base, t, p| {
-        ConstraintKind::Pose {
-            lhs: PoseExpr::Compose {
-                a: Box::new(gripper(robot, q, Some(base))),
-                b: Box::new(PoseExpr::Var { var: t }),
-            },
-            rhs: PoseExpr::Var { var: p },
-        }
+    let holds = |robot, q, base, t, p| ConstraintKind::Pose {
+        lhs: PoseExpr::Compose {
+            a: Box::new(gripper(robot, q, Some(base))),
+            b: Box::new(PoseExpr::Var { var: t }),
+        },
+        rhs: PoseExpr::Var { var: p },
     };
     let slice = |var, start, len| Expr::Slice { var, start, len };
     Problem {
@@ -230,8 +238,22 @@ pub fn assembly_problem() -> Problem {
             var("pb", VarType::Se3, 41),
         ],
         constraints: vec![
-            constraint("left_in", ConstraintKind::InArea { base: r1, area: left_area }, vec![r1]),
-            constraint("right_in", ConstraintKind::InArea { base: r2, area: right_area }, vec![r2]),
+            constraint(
+                "left_in",
+                ConstraintKind::InArea {
+                    base: r1,
+                    area: left_area,
+                },
+                vec![r1],
+            ),
+            constraint(
+                "right_in",
+                ConstraintKind::InArea {
+                    base: r2,
+                    area: right_area,
+                },
+                vec![r2],
+            ),
             constraint("hold_a", holds(0, q1, r1, ta, pa), vec![q1, r1, ta, pa]),
             constraint("hold_b", holds(1, q2, r2, tb, pb), vec![q2, r2, tb, pb]),
             constraint(

@@ -133,7 +133,10 @@ impl Features {
                 let (ex, ey, ez) = (Vector3::x(), Vector3::y(), Vector3::z());
                 let zero = Vector3::zeros();
                 let width: f64 = (0..3).map(|m| size[m] * axes[m].y.abs()).sum();
-                let (hj, hi) = (size[j] / 2.0 - GRASP_FACE_MARGIN, size[i] / 2.0 - GRASP_FACE_MARGIN);
+                let (hj, hi) = (
+                    size[j] / 2.0 - GRASP_FACE_MARGIN,
+                    size[i] / 2.0 - GRASP_FACE_MARGIN,
+                );
                 let vals = [
                     axes[k].x,
                     axes[k].z,
@@ -173,9 +176,11 @@ impl Features {
                 region,
             } => {
                 let size = scene.object(object).map_or([f64::NAN; 3], |o| o.size);
-                let (center, half) = scene.region(region).map_or(([f64::NAN; 2], [f64::NAN; 2]), |r| {
-                    (r.center, [r.size[0] / 2.0, r.size[1] / 2.0])
-                });
+                let (center, half) = scene
+                    .region(region)
+                    .map_or(([f64::NAN; 2], [f64::NAN; 2]), |r| {
+                        (r.center, [r.size[0] / 2.0, r.size[1] / 2.0])
+                    });
                 let jet = &mut ws.jets[0];
                 jet.set_se3(&x[pose.global..pose.global + 7], pose.local, want);
                 let az = jet.iso.rotation * Vector3::z();
@@ -193,7 +198,8 @@ impl Features {
                 out.copy_from_slice(&vals);
                 if let Some(j) = jac.as_deref_mut() {
                     let mut rows = j.chunks_mut(n);
-                    let (ex, ey, ez, zero) = (Vector3::x(), Vector3::y(), Vector3::z(), Vector3::zeros());
+                    let (ex, ey, ez, zero) =
+                        (Vector3::x(), Vector3::y(), Vector3::z(), Vector3::zeros());
                     let grads = [
                         (zero, az.cross(&ex)),
                         (zero, az.cross(&ey)),
@@ -239,11 +245,15 @@ impl Features {
                 let (ja, jb) = (&ws.jets[0], &ws.jets[1]);
                 let ra = ja.iso.rotation.to_rotation_matrix();
                 let rb = jb.iso.rotation.to_rotation_matrix();
-                let col = |r: &nalgebra::Rotation3<f64>, m: usize| r.matrix().column(m).into_owned();
+                let col =
+                    |r: &nalgebra::Rotation3<f64>, m: usize| r.matrix().column(m).into_owned();
                 let (ax, ay, az) = (col(&ra, 0), col(&ra, 1), col(&ra, 2));
                 let (bx, bz) = (col(&rb, 0), col(&rb, 2));
                 let d = jb.iso.translation.vector - ja.iso.translation.vector;
-                let (hx, hy) = (sa[0] / 2.0 - ASSEMBLY_FACE_MARGIN, sa[1] / 2.0 - ASSEMBLY_FACE_MARGIN);
+                let (hx, hy) = (
+                    sa[0] / 2.0 - ASSEMBLY_FACE_MARGIN,
+                    sa[1] / 2.0 - ASSEMBLY_FACE_MARGIN,
+                );
                 let vals = [
                     ax.dot(&bz),
                     ay.dot(&bz),
@@ -272,13 +282,18 @@ impl Features {
                 }
             }
             Plan::InArea { base, area } => {
-                let (center, half) = scene.base_area(area).map_or(([f64::NAN; 2], [f64::NAN; 2]), |r| {
-                    (r.center, [r.size[0] / 2.0, r.size[1] / 2.0])
-                });
+                let (center, half) = scene
+                    .base_area(area)
+                    .map_or(([f64::NAN; 2], [f64::NAN; 2]), |r| {
+                        (r.center, [r.size[0] / 2.0, r.size[1] / 2.0])
+                    });
                 let (dx, dy) = (x[base.global] - center[0], x[base.global + 1] - center[1]);
                 out.copy_from_slice(&[dx - half[0], -dx - half[0], dy - half[1], -dy - half[1]]);
                 if let Some(j) = jac.as_deref_mut() {
-                    for (r, (axis, s)) in [(0, 1.0), (0, -1.0), (1, 1.0), (1, -1.0)].into_iter().enumerate() {
+                    for (r, (axis, s)) in [(0, 1.0), (0, -1.0), (1, 1.0), (1, -1.0)]
+                        .into_iter()
+                        .enumerate()
+                    {
                         j[r * n + base.local + axis] = s;
                     }
                 }
@@ -304,4 +319,3 @@ pub(crate) fn grasp_axes(axes: &[Vector3<f64>; 3]) -> (usize, usize, usize) {
         (k, r2, r1)
     }
 }
-

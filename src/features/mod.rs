@@ -240,12 +240,14 @@ impl Features {
                     ),
                 });
             }
-            models.push(collision::SphereModel::new(&robot, &sph).map_err(|message| {
-                FeatureError::RobotModel {
-                    robot: decl.name.clone(),
-                    message,
-                }
-            })?);
+            models.push(
+                collision::SphereModel::new(&robot, &sph).map_err(|message| {
+                    FeatureError::RobotModel {
+                        robot: decl.name.clone(),
+                        message,
+                    }
+                })?,
+            );
             kin.push(Kinematics::new(robot, decl.name.clone(), decl.mobile));
         }
         let mut features = Features {
@@ -297,7 +299,10 @@ impl Features {
     }
 
     /// The sphere model of robot `robot`: (link index, centre in the link frame, radius).
-    pub fn robot_spheres(&self, robot: RobotId) -> impl Iterator<Item = (usize, [f64; 3], f64)> + '_ {
+    pub fn robot_spheres(
+        &self,
+        robot: RobotId,
+    ) -> impl Iterator<Item = (usize, [f64; 3], f64)> + '_ {
         self.spheres[robot].iter()
     }
 
@@ -321,9 +326,25 @@ impl Features {
             .max()
             .unwrap_or(2)
             .max(2);
-        let links = self.robots.iter().map(|r| r.robot.links.len()).max().unwrap_or(0);
-        let spheres = self.spheres.iter().map(|s| s.len()).max().unwrap_or(0).max(8);
-        let rows = self.constraints.iter().map(|c| c.rows.len()).max().unwrap_or(0);
+        let links = self
+            .robots
+            .iter()
+            .map(|r| r.robot.links.len())
+            .max()
+            .unwrap_or(0);
+        let spheres = self
+            .spheres
+            .iter()
+            .map(|s| s.len())
+            .max()
+            .unwrap_or(0)
+            .max(8);
+        let rows = self
+            .constraints
+            .iter()
+            .map(|c| c.rows.len())
+            .max()
+            .unwrap_or(0);
         let fk = || vec![Isometry3::identity(); links];
         Workspace {
             jets: (0..depth).map(|_| PoseJet::new(n)).collect(),
@@ -355,7 +376,11 @@ impl Features {
     ) {
         let dim = self.problem.dim();
         assert_eq!(x.len(), dim, "x has the wrong dimension");
-        assert_eq!(phi.len(), self.row_count(constraints), "phi has the wrong length");
+        assert_eq!(
+            phi.len(),
+            self.row_count(constraints),
+            "phi has the wrong length"
+        );
         let mut row = 0;
         for &ci in constraints {
             let c = &self.constraints[ci];
@@ -416,7 +441,11 @@ impl Features {
         };
         let locals = Locals::new(&self.problem, &c.variables);
         let slot = |v: VarId, want: &str, ok: bool| -> Result<Slot, FeatureError> {
-            let name = self.problem.variables.get(v).map_or("?", |v| v.name.as_str());
+            let name = self
+                .problem
+                .variables
+                .get(v)
+                .map_or("?", |v| v.name.as_str());
             if !ok {
                 return Err(err(format!("variable '{name}' must be {want}")));
             }
@@ -447,7 +476,11 @@ impl Features {
                 let rows = ["position x", "position y", "position z"]
                     .into_iter()
                     .map(eq)
-                    .chain(["rotation x", "rotation y", "rotation z"].into_iter().map(eq))
+                    .chain(
+                        ["rotation x", "rotation y", "rotation z"]
+                            .into_iter()
+                            .map(eq),
+                    )
                     .collect();
                 (Plan::Pose { lhs, rhs }, rows)
             }
@@ -589,7 +622,11 @@ impl Features {
     fn pose_plan(&self, e: &PoseExpr, locals: &Locals) -> Result<PosePlan, String> {
         let var_slot = |v: VarId| {
             locals.slot(v).ok_or_else(|| {
-                let name = self.problem.variables.get(v).map_or("?", |v| v.name.as_str());
+                let name = self
+                    .problem
+                    .variables
+                    .get(v)
+                    .map_or("?", |v| v.name.as_str());
                 format!("variable '{name}' is not listed by the constraint")
             })
         };
@@ -610,10 +647,9 @@ impl Features {
                 base,
             } => {
                 let (q, base) = self.robot_args(*robot, *q, *base, locals)?;
-                let link = self.robots[*robot]
-                    .robot
-                    .link_index(link)
-                    .ok_or_else(|| format!("robot '{}' has no link '{link}'", self.robots[*robot].name))?;
+                let link = self.robots[*robot].robot.link_index(link).ok_or_else(|| {
+                    format!("robot '{}' has no link '{link}'", self.robots[*robot].name)
+                })?;
                 PosePlan::Frame {
                     robot: *robot,
                     link,
@@ -643,15 +679,24 @@ impl Features {
             .ok_or_else(|| format!("unknown robot index {robot}"))?;
         let qv = self.problem.variables.get(q);
         if qv.map(|v| v.ty) != Some(VarType::Joints { robot }) {
-            return Err(format!("the joints of '{}' must be a joints({}) variable", k.name, k.name));
+            return Err(format!(
+                "the joints of '{}' must be a joints({}) variable",
+                k.name, k.name
+            ));
         }
-        let qs = locals.slot(q).ok_or("joint variable not listed by the constraint")?;
+        let qs = locals
+            .slot(q)
+            .ok_or("joint variable not listed by the constraint")?;
         let bs = match (k.mobile, base) {
             (true, Some(b)) => {
                 if self.problem.variables.get(b).map(|v| v.ty) != Some(VarType::Se2) {
                     return Err(format!("the base of '{}' must be an SE2 variable", k.name));
                 }
-                Some(locals.slot(b).ok_or("base variable not listed by the constraint")?)
+                Some(
+                    locals
+                        .slot(b)
+                        .ok_or("base variable not listed by the constraint")?,
+                )
             }
             (true, None) => return Err(format!("mobile robot '{}' needs its SE2 base", k.name)),
             (false, Some(_)) => return Err(format!("'{}' has a fixed base", k.name)),
@@ -678,7 +723,9 @@ impl Features {
                 name: name(*object, EntityKind::Object)?,
                 pose: self.pose_plan(pose, locals)?,
             },
-            Body::Obstacles { entity } => BodyPlan::Obstacles(name(*entity, EntityKind::Obstacles)?),
+            Body::Obstacles { entity } => {
+                BodyPlan::Obstacles(name(*entity, EntityKind::Obstacles)?)
+            }
             Body::Table { entity } => {
                 name(*entity, EntityKind::Table)?;
                 BodyPlan::Table

@@ -34,7 +34,9 @@ pub struct RobotSpheres {
 impl RobotSpheres {
     /// The sphere file that belongs to a URDF: same stem, extension `.spheres.yaml`.
     pub fn path_for_urdf(urdf: &Path) -> PathBuf {
-        let stem = urdf.file_stem().map_or_else(Default::default, |s| s.to_owned());
+        let stem = urdf
+            .file_stem()
+            .map_or_else(Default::default, |s| s.to_owned());
         let mut name = stem;
         name.push(".spheres.yaml");
         urdf.with_file_name(name)

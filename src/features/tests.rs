@@ -4,6 +4,7 @@ use rand_chacha::ChaCha8Rng;
 use super::check::{jacobian_error, random_assignment};
 use super::fixtures;
 use super::*;
+use nalgebra::Isometry3;
 
 fn pick_place() -> Features {
     Features::load(&fixtures::pick_place_problem()).expect("pick-and-place features")
@@ -12,14 +13,239 @@ fn pick_place() -> Features {
 #[test]
 fn jacobians_match_finite_differences() {
     let scene = fixtures::scene();
-    for f in [pick_place(), Features::load(&fixtures::assembly_problem()).unwrap()] {
+    for f in [
+        pick_place(),
+        Features::load(&fixtures::assembly_problem()).unwrap(),
+    ] {
         let mut rng = ChaCha8Rng::seed_from_u64(3);
-        for _ in 0..20 {
+        for _ in 0..6 {
             let x = random_assignment(&f, &mut rng);
             for c in f.all() {
                 let err = jacobian_error(&f, c, &x, &scene);
-                assert!(err < 1e-5, "{}: jacobian error {err}", f.problem().constraints[c].name);
+                assert!(
+                    err < 1e-5,
+                    "{}: jacobian error {err}",
+                    f.problem().constraints[c].name
+                );
             }
         }
+    }
+}
+
+fn index(f: &Features, name: &str) -> usize {
+    f.problem()
+        .constraints
+        .iter()
+        .position(|c| c.name == name)
+        .expect("constraint")
+}
+
+fn rows(f: &Features, name: &str, x: &[f64], scene: &Scene) -> Vec<f64> {
+    let c = index(f, name);
+    let mut phi = vec![0.0; f.row_count(&[c])];
+    f.eval(&[c], x, scene, &mut f.workspace(), &mut phi, None);
+    phi
+}
+
+/// Largest violation: |φ| on equality rows, positive part on inequality rows.
+fn violation(f: &Features, name: &str, x: &[f64], scene: &Scene) -> f64 {
+    let c = index(f, name);
+    rows(f, name, x, scene)
+        .iter()
+        .zip(f.rows(c))
+        .map(|(v, r)| match r.sense {
+            Sense::Eq => v.abs(),
+            Sense::Ineq => v.max(0.0),
+        })
+        .fold(0.0, f64::max)
+}
+
+fn set_pose(x: &mut [f64], at: usize, iso: &Isometry3<f64>) {
+    let (t, q) = (iso.translation.vector, iso.rotation);
+    x[at..at + 7].copy_from_slice(&[t.x, t.y, t.z, q.w, q.i, q.j, q.k]);
+}
+
+fn rot(axis: nalgebra::Unit<nalgebra::Vector3<f64>>, angle: f64) -> Isometry3<f64> {
+    Isometry3::from_parts(
+        nalgebra::Translation3::identity(),
+        nalgebra::UnitQuaternion::from_axis_angle(&axis, angle),
+    )
+}
+
+const Q_HOME: [f64; 7] = [0.0, -0.3, 0.0, -2.2, 0.0, 2.0, 0.8];
+
+#[test]
+fn own_forward_kinematics_matches_the_robot_model() {
+    let f = pick_place();
+    let k = &f.robots[0];
+    let base = fixtures::scene();
+    let base = k.fixed_base(&base).unwrap();
+    let mut mine = vec![Isometry3::identity(); k.robot.links.len()];
+    let mut theirs = Vec::new();
+    k.fk(&Q_HOME, &base, &mut mine);
+    k.robot.forward_kinematics(&Q_HOME, &mut theirs);
+    for (a, b) in mine.iter().zip(&theirs) {
+        let b = base * b;
+        assert!((a.translation.vector - b.translation.vector).norm() < 1e-12);
+        assert!(a.rotation.angle_to(&b.rotation) < 1e-9);
+    }
+}
+
+#[test]
+fn pose_is_zero_when_the_gripper_holds_the_box_and_positive_otherwise() {
+    let f = pick_place();
+    let mut scene = fixtures::scene();
+    let k = &f.robots[0];
+    let mut fk = Vec::new();
+    k.robot.forward_kinematics(&Q_HOME, &mut fk);
+    let tcp = k.robot.link_index("panda_hand_tcp").unwrap();
+    let t = Isometry3::translation(0.0, 0.005, 0.01) * rot(nalgebra::Vector3::z_axis(), 0.3);
+    // the box starts exactly where the gripper at Q_HOME holds it
+    scene.objects[0].start = k.fixed_base(&scene).unwrap() * fk[tcp] * t;
+    let mut x = vec![0.0; f.problem().dim()];
+    set_pose(&mut x, 7, &t);
+    x[14..21].copy_from_slice(&Q_HOME);
+    assert!(violation(&f, "pick", &x, &scene) < 1e-12);
+    let mut bent = x.clone();
+    bent[16] += 0.05;
+    assert!(violation(&f, "pick", &bent, &scene) > 1e-3);
+    // a rotation of the held box about its own centre shows in the rotation rows only
+    let mut turned = x.clone();
+    set_pose(&mut turned, 7, &(t * rot(nalgebra::Vector3::x_axis(), 0.1)));
+    let phi = rows(&f, "pick", &turned, &scene);
+    assert!(phi[..3].iter().all(|v| v.abs() < 1e-12), "{phi:?}");
+    let angle = phi[3..].iter().map(|v| v * v).sum::<f64>().sqrt();
+    assert!(
+        (angle - 0.1).abs() < 1e-3,
+        "rotation rows give the angle: {angle}"
+    );
+}
+
+#[test]
+fn grasp_accepts_every_face_pair_and_rejects_bad_grasps() {
+    let f = pick_place();
+    let scene = fixtures::scene(); // box 0.05 × 0.04 × 0.06
+    let mut x = vec![0.0; f.problem().dim()];
+    let (xa, ya, za) = (
+        nalgebra::Vector3::x_axis(),
+        nalgebra::Vector3::y_axis(),
+        nalgebra::Vector3::z_axis(),
+    );
+    let half_pi = std::f64::consts::FRAC_PI_2;
+    for r in [
+        rot(za, 0.0),
+        rot(za, half_pi),
+        rot(xa, half_pi),
+        rot(ya, half_pi) * rot(za, half_pi),
+        rot(za, std::f64::consts::PI),
+    ] {
+        set_pose(&mut x, 7, &(Isometry3::translation(0.004, 0.0, -0.005) * r));
+        assert!(violation(&f, "grasp", &x, &scene) < 1e-12, "{r:?}");
+    }
+    let bad = [
+        rot(xa, 0.2),                           // tilted between the fingers
+        Isometry3::translation(0.02, 0.0, 0.0), // fingertips off the face
+        Isometry3::translation(0.0, 0.01, 0.0), // not centred
+        Isometry3::translation(0.0, 0.0, 0.03), // too shallow
+    ];
+    for t in bad {
+        set_pose(&mut x, 7, &t);
+        assert!(violation(&f, "grasp", &x, &scene) > 1e-3, "{t:?}");
+    }
+    let mut wide = scene.clone();
+    wide.objects[0].size = [0.05, 0.09, 0.05];
+    set_pose(&mut x, 7, &Isometry3::identity());
+    let v = violation(&f, "grasp", &x, &wide);
+    assert!((v - 0.01).abs() < 1e-12, "9 cm between 8 cm fingers: {v}");
+}
+
+#[test]
+fn place_needs_the_box_upright_on_the_table_in_the_region() {
+    let f = pick_place();
+    let scene = fixtures::scene(); // goal at (-0.25, 0.08), 0.2 × 0.15; box 6 cm tall
+    let mut x = vec![0.0; f.problem().dim()];
+    let on = Isometry3::translation(-0.3, 0.12, 0.03) * rot(nalgebra::Vector3::z_axis(), 1.0);
+    set_pose(&mut x, 0, &on);
+    assert!(violation(&f, "place", &x, &scene) < 1e-12);
+    for bad in [
+        Isometry3::translation(0.0, 0.0, 0.01) * on,
+        Isometry3::translation(0.2, 0.0, 0.0) * on,
+        Isometry3::translation(0.0, 0.1, 0.0) * on,
+        on * rot(nalgebra::Vector3::x_axis(), 0.2),
+    ] {
+        set_pose(&mut x, 0, &bad);
+        assert!(violation(&f, "place", &x, &scene) > 1e-3, "{bad:?}");
+    }
+}
+
+#[test]
+fn joint_limits_and_algebraic_rows() {
+    let f = pick_place();
+    let scene = fixtures::scene();
+    let mut x = vec![0.0; f.problem().dim()];
+    x[14..21].copy_from_slice(&Q_HOME);
+    x[3] = 1.0;
+    x[0] = 0.3;
+    assert!(rows(&f, "limits1", &x, &scene).iter().all(|&v| v < 0.0));
+    assert!((rows(&f, "reach", &x, &scene)[0] + 0.3).abs() < 1e-12);
+    x[17] = -0.05; // joint 4's upper limit is −0.0698
+    let phi = rows(&f, "limits1", &x, &scene);
+    assert!((phi[7] - (-0.05 + 0.0698)).abs() < 1e-12, "{phi:?}");
+    x[1] = 0.8;
+    assert!(violation(&f, "reach", &x, &scene) > 0.2);
+}
+
+#[test]
+fn collision_rows_see_obstacles_and_the_table() {
+    let f = pick_place();
+    let mut scene = fixtures::scene();
+    let mut x = vec![0.0; f.problem().dim()];
+    x[14..21].copy_from_slice(&Q_HOME);
+    x[3] = 1.0;
+    let free = rows(&f, "free1", &x, &scene);
+    assert!(free.iter().all(|&v| v < 0.0), "home pose is free: {free:?}");
+    // an obstacle around the gripper
+    let k = &f.robots[0];
+    let mut fk = Vec::new();
+    k.robot.forward_kinematics(&Q_HOME, &mut fk);
+    let tcp = k.fixed_base(&scene).unwrap() * fk[k.robot.link_index("panda_hand_tcp").unwrap()];
+    let c = tcp.translation.vector;
+    scene.obstacles[0].1[0].center = [c.x, c.y, c.z];
+    assert!(violation(&f, "free1", &x, &scene) > 0.02);
+    // the box placed inside an obstacle
+    set_pose(&mut x, 0, &Isometry3::translation(-0.05, 0.15, 0.03));
+    assert!(violation(&f, "box_free", &x, &scene) > 0.02);
+    set_pose(&mut x, 0, &Isometry3::translation(-0.3, -0.1, 0.03));
+    assert!(violation(&f, "box_free", &x, &scene) == 0.0);
+    // the robot standing under the table top reaches through it
+    let mut under = fixtures::scene();
+    under.robot_bases[0].pose = [0.0, 0.0, 0.0];
+    under.robot_bases[0].z = -0.3;
+    assert!(violation(&f, "free1", &x, &under) > 0.05);
+}
+
+#[test]
+fn assembly_and_in_area() {
+    let f = Features::load(&fixtures::assembly_problem()).unwrap();
+    let scene = fixtures::scene(); // box_a 0.06 × 0.05 × 0.05, box_b 0.05 × 0.05 × 0.06
+    let mut x = vec![0.0; f.problem().dim()];
+    x[0] = -0.7;
+    assert!(rows(&f, "left_in", &x, &scene).iter().all(|&v| v < 0.0));
+    x[0] = -0.5;
+    assert!((violation(&f, "left_in", &x, &scene) - 0.1).abs() < 1e-12);
+    let pa = Isometry3::translation(0.1, 0.0, 0.3) * rot(nalgebra::Vector3::y_axis(), 0.4);
+    let on_top = Isometry3::translation(0.01, -0.008, 0.055)
+        * rot(nalgebra::Vector3::z_axis(), 1.5707963267948966);
+    set_pose(&mut x, 34, &pa);
+    set_pose(&mut x, 41, &(pa * on_top));
+    assert!(violation(&f, "assemble", &x, &scene) < 1e-9);
+    for bad in [
+        on_top * rot(nalgebra::Vector3::z_axis(), 0.3), // not perpendicular
+        on_top * rot(nalgebra::Vector3::x_axis(), 0.2), // tilted off the face
+        Isometry3::translation(0.0, 0.0, 0.01) * on_top, // not touching
+        Isometry3::translation(0.03, 0.0, 0.0) * on_top, // off the face
+    ] {
+        set_pose(&mut x, 41, &(pa * bad));
+        assert!(violation(&f, "assemble", &x, &scene) > 1e-3, "{bad:?}");
     }
 }

@@ -71,7 +71,9 @@ pub fn verdict(features: &Features, x: &[f64], scene: &Scene, tol: Tolerances) -
         constraints.push(ConstraintVerdict {
             name: c.name.clone(),
             violation: worst.map_or(0.0, |w| w.0),
-            worst_row: worst.filter(|w| w.0 > 0.0).map(|w| c.rows[w.1].label.clone()),
+            worst_row: worst
+                .filter(|w| w.0 > 0.0)
+                .map(|w| c.rows[w.1].label.clone()),
             feasible,
         });
     }
