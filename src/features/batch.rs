@@ -1,30 +1,990 @@
-//! Batched, differentiable evaluation of the features in candle.
+//! Batched, differentiable evaluation of the features in candle: the same rows as the f64
+//! evaluation (same formulas, same discrete choices), on `[B, n_x]` assignments and a batch of
+//! scenes. Scalars are `[B, 1]` tensors, per-sphere quantities `[B, S, 1]` and per-primitive
+//! ones `[B, 1, P]`; constants are folded before they reach candle, so forward kinematics
+//! costs a few hundred small tensor operations.
 
-use candle_core::{DType, Device, Tensor};
+use candle_core::{DType, Device, Result, Tensor};
 
-use crate::check::problem::Problem;
+use crate::check::problem::{EntityKind, Problem, Sense};
 use crate::geometry::scene::Scene;
+
+use super::collision::{BodyPlan, PairPlan, FAR};
+use super::kinds::{ASSEMBLY_FACE_MARGIN, GRASP_FACE_MARGIN, GRIPPER_OPENING};
+use super::{Features, Plan, PosePlan, Slot};
+
+/// A scalar of the batched evaluation: a folded constant or a tensor.
+#[derive(Debug, Clone)]
+enum Sc {
+    C(f64),
+    T(Tensor),
+}
+
+use Sc::{C, T};
+
+impl Sc {
+    fn add(&self, o: &Sc) -> Result<Sc> {
+        Ok(match (self, o) {
+            (C(a), C(b)) => C(a + b),
+            (C(a), T(t)) | (T(t), C(a)) if *a == 0.0 => T(t.clone()),
+            (C(a), T(t)) | (T(t), C(a)) => T(t.affine(1.0, *a)?),
+            (T(a), T(b)) => T(a.broadcast_add(b)?),
+        })
+    }
+
+    fn sub(&self, o: &Sc) -> Result<Sc> {
+        self.add(&o.neg()?)
+    }
+
+    fn mul(&self, o: &Sc) -> Result<Sc> {
+        Ok(match (self, o) {
+            (C(a), C(b)) => C(a * b),
+            (C(a), T(_)) | (T(_), C(a)) if *a == 0.0 => C(0.0),
+            (C(a), T(t)) | (T(t), C(a)) if *a == 1.0 => T(t.clone()),
+            (C(a), T(t)) | (T(t), C(a)) => T(t.affine(*a, 0.0)?),
+            (T(a), T(b)) => T(a.broadcast_mul(b)?),
+        })
+    }
+
+    fn scale(&self, s: f64) -> Result<Sc> {
+        self.mul(&C(s))
+    }
+
+    fn neg(&self) -> Result<Sc> {
+        Ok(match self {
+            C(a) => C(-a),
+            T(t) => T(t.neg()?),
+        })
+    }
+
+    fn map(&self, f: fn(f64) -> f64, g: fn(&Tensor) -> Result<Tensor>) -> Result<Sc> {
+        Ok(match self {
+            C(a) => C(f(*a)),
+            T(t) => T(g(t)?),
+        })
+    }
+
+    fn abs(&self) -> Result<Sc> {
+        self.map(f64::abs, Tensor::abs)
+    }
+
+    fn relu(&self) -> Result<Sc> {
+        self.map(|v| v.max(0.0), Tensor::relu)
+    }
+
+    /// min(self, 0) = −relu(−self)
+    fn min0(&self) -> Result<Sc> {
+        self.neg()?.relu()?.neg()
+    }
+
+    fn max(&self, o: &Sc) -> Result<Sc> {
+        // max(a, b) = b + relu(a − b)
+        o.add(&self.sub(o)?.relu()?)
+    }
+
+    /// A `[B, 1]` (or broadcast) tensor of this value.
+    fn tensor(&self, like: &Tensor) -> Result<Tensor> {
+        match self {
+            C(a) => Tensor::full(*a, (like.dim(0)?, 1), like.device())?.to_dtype(like.dtype()),
+            T(t) => Ok(t.clone()),
+        }
+    }
+
+    fn unsqueeze(&self, dim: usize) -> Result<Sc> {
+        Ok(match self {
+            C(a) => C(*a),
+            T(t) => T(t.unsqueeze(dim)?),
+        })
+    }
+}
+
+/// sqrt with a zero gradient (not NaN) where its argument is 0.
+fn safe_sqrt(s: &Sc) -> Result<Sc> {
+    match s {
+        C(a) => Ok(C(a.sqrt())),
+        T(t) => {
+            let pos = t.gt(0.0)?;
+            let safe = pos.where_cond(t, &t.ones_like()?)?;
+            Ok(T(pos.where_cond(&safe.sqrt()?, &t.zeros_like()?)?))
+        }
+    }
+}
+
+#[derive(Debug, Clone)]
+struct V3([Sc; 3]);
+#[derive(Debug, Clone)]
+struct Quat([Sc; 4]);
+#[derive(Debug, Clone)]
+struct PoseT {
+    p: V3,
+    q: Quat,
+}
+
+impl V3 {
+    fn c(v: [f64; 3]) -> V3 {
+        V3(v.map(C))
+    }
+    fn add(&self, o: &V3) -> Result<V3> {
+        Ok(V3([
+            self.0[0].add(&o.0[0])?,
+            self.0[1].add(&o.0[1])?,
+            self.0[2].add(&o.0[2])?,
+        ]))
+    }
+    fn sub(&self, o: &V3) -> Result<V3> {
+        Ok(V3([
+            self.0[0].sub(&o.0[0])?,
+            self.0[1].sub(&o.0[1])?,
+            self.0[2].sub(&o.0[2])?,
+        ]))
+    }
+    fn scale(&self, s: &Sc) -> Result<V3> {
+        Ok(V3([
+            self.0[0].mul(s)?,
+            self.0[1].mul(s)?,
+            self.0[2].mul(s)?,
+        ]))
+    }
+    fn dot(&self, o: &V3) -> Result<Sc> {
+        self.0[0]
+            .mul(&o.0[0])?
+            .add(&self.0[1].mul(&o.0[1])?)?
+            .add(&self.0[2].mul(&o.0[2])?)
+    }
+    fn cross(&self, o: &V3) -> Result<V3> {
+        let [a, b, c] = &self.0;
+        let [d, e, f] = &o.0;
+        Ok(V3([
+            b.mul(f)?.sub(&c.mul(e)?)?,
+            c.mul(d)?.sub(&a.mul(f)?)?,
+            a.mul(e)?.sub(&b.mul(d)?)?,
+        ]))
+    }
+    fn unsqueeze(&self, dim: usize) -> Result<V3> {
+        Ok(V3([
+            self.0[0].unsqueeze(dim)?,
+            self.0[1].unsqueeze(dim)?,
+            self.0[2].unsqueeze(dim)?,
+        ]))
+    }
+}
+
+impl Quat {
+    fn c(q: nalgebra::UnitQuaternion<f64>) -> Quat {
+        Quat([C(q.w), C(q.i), C(q.j), C(q.k)])
+    }
+    fn imag(&self) -> V3 {
+        V3([self.0[1].clone(), self.0[2].clone(), self.0[3].clone()])
+    }
+    fn conj(&self) -> Result<Quat> {
+        let [w, x, y, z] = &self.0;
+        Ok(Quat([w.clone(), x.neg()?, y.neg()?, z.neg()?]))
+    }
+    /// Hamilton product self ⊗ o.
+    fn mul(&self, o: &Quat) -> Result<Quat> {
+        let [aw, ax, ay, az] = &self.0;
+        let [bw, bx, by, bz] = &o.0;
+        let sum = |t: [(&Sc, &Sc, f64); 4]| -> Result<Sc> {
+            let mut acc = C(0.0);
+            for (a, b, s) in t {
+                acc = acc.add(&a.mul(b)?.scale(s)?)?;
+            }
+            Ok(acc)
+        };
+        Ok(Quat([
+            sum([
+                (aw, bw, 1.0),
+                (ax, bx, -1.0),
+                (ay, by, -1.0),
+                (az, bz, -1.0),
+            ])?,
+            sum([(aw, bx, 1.0), (ax, bw, 1.0), (ay, bz, 1.0), (az, by, -1.0)])?,
+            sum([(aw, by, 1.0), (ax, bz, -1.0), (ay, bw, 1.0), (az, bx, 1.0)])?,
+            sum([(aw, bz, 1.0), (ax, by, 1.0), (ay, bx, -1.0), (az, bw, 1.0)])?,
+        ]))
+    }
+    /// Rotates v: v + w t + u × t with t = 2 u × v.
+    fn rotate(&self, v: &V3) -> Result<V3> {
+        let u = self.imag();
+        let t = u.cross(v)?.scale(&C(2.0))?;
+        v.add(&t.scale(&self.0[0])?)?.add(&u.cross(&t)?)
+    }
+    /// Column m of the rotation matrix.
+    fn axis(&self, m: usize) -> Result<V3> {
+        let mut e = [0.0; 3];
+        e[m] = 1.0;
+        self.rotate(&V3::c(e))
+    }
+    fn about_z(angle: &Sc) -> Result<Quat> {
+        let half = angle.scale(0.5)?;
+        Ok(Quat([
+            half.map(f64::cos, Tensor::cos)?,
+            C(0.0),
+            C(0.0),
+            half.map(f64::sin, Tensor::sin)?,
+        ]))
+    }
+    fn unsqueeze(&self, dim: usize) -> Result<Quat> {
+        let [w, x, y, z] = &self.0;
+        Ok(Quat([
+            w.unsqueeze(dim)?,
+            x.unsqueeze(dim)?,
+            y.unsqueeze(dim)?,
+            z.unsqueeze(dim)?,
+        ]))
+    }
+}
+
+impl PoseT {
+    fn compose(&self, o: &PoseT) -> Result<PoseT> {
+        Ok(PoseT {
+            p: self.p.add(&self.q.rotate(&o.p)?)?,
+            q: self.q.mul(&o.q)?,
+        })
+    }
+    fn inverse(&self) -> Result<PoseT> {
+        let qi = self.q.conj()?;
+        let p = qi.rotate(&self.p)?;
+        Ok(PoseT {
+            p: V3([p.0[0].neg()?, p.0[1].neg()?, p.0[2].neg()?]),
+            q: qi,
+        })
+    }
+    fn planar(x: Sc, y: Sc, theta: &Sc, z: Sc) -> Result<PoseT> {
+        Ok(PoseT {
+            p: V3([x, y, z]),
+            q: Quat::about_z(theta)?,
+        })
+    }
+    fn unsqueeze(&self, dim: usize) -> Result<PoseT> {
+        Ok(PoseT {
+            p: self.p.unsqueeze(dim)?,
+            q: self.q.unsqueeze(dim)?,
+        })
+    }
+}
+
+/// One column `[B, 1]` per value of each scene in the batch.
+fn column(values: impl Iterator<Item = f64>, dtype: DType, device: &Device) -> Result<Tensor> {
+    let v: Vec<f64> = values.collect();
+    let n = v.len();
+    Tensor::from_vec(v, (n, 1), device)?.to_dtype(dtype)
+}
+
+#[derive(Debug, Clone)]
+struct BoxT {
+    pose: PoseT,
+    half: V3,
+}
 
 /// The scenes of a batch as tensors (obstacle lists padded to the batch's largest count).
 #[derive(Debug, Clone)]
 pub struct SceneBatch {
-    pub(crate) len: usize,
-    pub(crate) dtype: DType,
-    pub(crate) device: Device,
+    scenes: Vec<Scene>,
+    dtype: DType,
+    device: Device,
+    /// (object name, size, start pose)
+    objects: Vec<(String, V3, PoseT)>,
+    /// (region or area name, centre, half size)
+    rects: Vec<(String, [Sc; 2], [Sc; 2])>,
+    /// (obstacles name, boxes, padding offset per slot: 0 or 2·FAR)
+    obstacles: Vec<(String, Vec<(BoxT, Tensor)>)>,
+    table: BoxT,
+    /// Root pose of each fixed-base robot (by problem robot index; None for mobile ones).
+    bases: Vec<Option<PoseT>>,
 }
 
 impl SceneBatch {
+    /// Tensors of `scenes` for the entities `problem` declares; fails naming the scene that
+    /// lacks an entity or a fixed robot's base.
     pub fn new(
         scenes: &[&Scene],
-        _problem: &Problem,
+        problem: &Problem,
         dtype: DType,
         device: &Device,
-    ) -> candle_core::Result<SceneBatch> {
-        let _ = Tensor::zeros(1, dtype, device)?;
+    ) -> Result<SceneBatch> {
+        let col =
+            |f: &dyn Fn(&Scene) -> f64| T_(column(scenes.iter().map(|s| f(s)), dtype, device));
+        let missing = |s: &Scene, what: &str| {
+            candle_core::Error::Msg(format!("scene {}: no {what}", s.number))
+        };
+        let mut objects = Vec::new();
+        let mut rects = Vec::new();
+        let mut obstacles = Vec::new();
+        for e in &problem.entities {
+            match e.kind {
+                EntityKind::Object => {
+                    for s in scenes {
+                        s.object(&e.name)
+                            .ok_or_else(|| missing(s, &format!("object '{}'", e.name)))?;
+                    }
+                    let get = |s: &Scene| s.object(&e.name).expect("checked").clone();
+                    let size = v3r([0, 1, 2].map(|i| col(&|s| get(s).size[i])))?;
+                    let p = v3r([0, 1, 2].map(|i| col(&|s| get(s).start.translation.vector[i])))?;
+                    let q = [0, 1, 2, 3].map(|i| {
+                        col(&|s| {
+                            let r = get(s).start.rotation;
+                            [r.w, r.i, r.j, r.k][i]
+                        })
+                    });
+                    let q = Quat(try4(q)?);
+                    objects.push((e.name.clone(), size, PoseT { p, q }));
+                }
+                EntityKind::Region | EntityKind::BaseArea => {
+                    let get = |s: &Scene| match e.kind {
+                        EntityKind::Region => s.region(&e.name).cloned(),
+                        _ => s.base_area(&e.name).cloned(),
+                    };
+                    for s in scenes {
+                        get(s)
+                            .ok_or_else(|| missing(s, &format!("region or area '{}'", e.name)))?;
+                    }
+                    let c = [0, 1].map(|i| col(&|s| get(s).expect("checked").center[i]));
+                    let h = [0, 1].map(|i| col(&|s| get(s).expect("checked").size[i] / 2.0));
+                    rects.push((e.name.clone(), try2(c)?, try2(h)?));
+                }
+                EntityKind::Obstacles => {
+                    let m = scenes
+                        .iter()
+                        .map(|s| s.obstacles(&e.name).len())
+                        .max()
+                        .unwrap_or(0);
+                    let mut slots = Vec::new();
+                    for k in 0..m {
+                        let get = |s: &Scene| s.obstacles(&e.name).get(k).cloned();
+                        let val = |f: &dyn Fn(&crate::geometry::scene::Obstacle) -> f64| {
+                            col(&|s| get(s).map_or(0.0, |o| f(&o)))
+                        };
+                        let pose = PoseT::planar(
+                            val(&|o| o.center[0])?,
+                            val(&|o| o.center[1])?,
+                            &val(&|o| o.yaw)?,
+                            val(&|o| o.center[2])?,
+                        )?;
+                        let half = V3([
+                            val(&|o| o.size[0] / 2.0)?,
+                            val(&|o| o.size[1] / 2.0)?,
+                            val(&|o| o.size[2] / 2.0)?,
+                        ]);
+                        let pad = column(
+                            scenes
+                                .iter()
+                                .map(|s| if get(s).is_some() { 0.0 } else { 2.0 * FAR }),
+                            dtype,
+                            device,
+                        )?;
+                        slots.push((BoxT { pose, half }, pad));
+                    }
+                    obstacles.push((e.name.clone(), slots));
+                }
+                EntityKind::Table => {}
+            }
+        }
+        let table = BoxT {
+            pose: PoseT {
+                p: V3([C(0.0), C(0.0), col(&|s| -s.table.thickness / 2.0)?]),
+                q: Quat([C(1.0), C(0.0), C(0.0), C(0.0)]),
+            },
+            half: V3([
+                col(&|s| s.table.size[0] / 2.0)?,
+                col(&|s| s.table.size[1] / 2.0)?,
+                col(&|s| s.table.thickness / 2.0)?,
+            ]),
+        };
+        let mut bases = Vec::new();
+        for r in &problem.robots {
+            if r.mobile {
+                bases.push(None);
+                continue;
+            }
+            for s in scenes {
+                s.robot_base(&r.name)
+                    .ok_or_else(|| missing(s, &format!("base for robot '{}'", r.name)))?;
+            }
+            let b = |i: usize| {
+                col(&|s| {
+                    let b = s.robot_base(&r.name).expect("checked");
+                    [b.pose[0], b.pose[1], b.pose[2], b.z][i]
+                })
+            };
+            bases.push(Some(PoseT::planar(b(0)?, b(1)?, &b(2)?, b(3)?)?));
+        }
         Ok(SceneBatch {
-            len: scenes.len(),
+            scenes: scenes.iter().map(|s| (*s).clone()).collect(),
             dtype,
             device: device.clone(),
+            objects,
+            rects,
+            obstacles,
+            table,
+            bases,
         })
+    }
+
+    pub fn len(&self) -> usize {
+        self.scenes.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.scenes.is_empty()
+    }
+
+    fn object(&self, name: &str) -> &(String, V3, PoseT) {
+        self.objects
+            .iter()
+            .find(|o| o.0 == name)
+            .expect("objects of the problem are in the batch")
+    }
+
+    fn rect(&self, name: &str) -> &(String, [Sc; 2], [Sc; 2]) {
+        self.rects
+            .iter()
+            .find(|o| o.0 == name)
+            .expect("regions of the problem are in the batch")
+    }
+}
+
+/// Wraps a tensor result as a scalar result.
+#[allow(non_snake_case)]
+fn T_(t: Result<Tensor>) -> Result<Sc> {
+    t.map(T)
+}
+
+fn try2(a: [Result<Sc>; 2]) -> Result<[Sc; 2]> {
+    let [a, b] = a;
+    Ok([a?, b?])
+}
+
+fn try4(a: [Result<Sc>; 4]) -> Result<[Sc; 4]> {
+    let [a, b, c, d] = a;
+    Ok([a?, b?, c?, d?])
+}
+
+fn v3r(a: [Result<Sc>; 3]) -> Result<V3> {
+    let [a, b, c] = a;
+    Ok(V3([a?, b?, c?]))
+}
+
+/// 0/1 tensor of `a >= b`, in the batch's dtype.
+fn ge(a: &Sc, b: &Sc, like: &Tensor) -> Result<Sc> {
+    let (a, b) = (a.tensor(like)?, b.tensor(like)?);
+    Ok(T(a.broadcast_ge(&b)?.to_dtype(like.dtype())?))
+}
+
+/// Σ_m mask_m · v_m
+fn select(mask: &[Sc; 3], v: [&Sc; 3]) -> Result<Sc> {
+    let mut acc = C(0.0);
+    for (m, v) in mask.iter().zip(v) {
+        acc = acc.add(&m.mul(v)?)?;
+    }
+    Ok(acc)
+}
+
+/// Materializes a broadcastable scalar at `shape`.
+fn full(s: &Sc, shape: &[usize], like: &Tensor) -> Result<Tensor> {
+    match s {
+        C(a) => Tensor::full(*a, shape, like.device())?.to_dtype(like.dtype()),
+        T(t) => t.broadcast_as(shape)?.contiguous(),
+    }
+}
+
+/// Signed distance from points `c` to a box (broadcasting).
+fn point_box(c: &V3, b: &BoxT) -> Result<Sc> {
+    let l = b.pose.q.conj()?.rotate(&c.sub(&b.pose.p)?)?;
+    let a: Vec<Sc> = (0..3)
+        .map(|i| l.0[i].abs()?.sub(&b.half.0[i]))
+        .collect::<Result<_>>()?;
+    let o = V3([a[0].relu()?, a[1].relu()?, a[2].relu()?]);
+    let outside = safe_sqrt(&o.dot(&o)?)?;
+    let inside = a[0].max(&a[1].max(&a[2])?)?.min0()?;
+    outside.add(&inside)
+}
+
+struct Ctx<'a> {
+    x: &'a Tensor,
+    sb: &'a SceneBatch,
+    /// Link poses per (robot, joints offset, base offset) already computed.
+    fk: Vec<((usize, usize, Option<usize>), Vec<PoseT>)>,
+}
+
+impl Ctx<'_> {
+    fn col(&self, global: usize) -> Result<Sc> {
+        Ok(T(self.x.narrow(1, global, 1)?))
+    }
+
+    fn se3(&self, s: &Slot) -> Result<PoseT> {
+        let c: Vec<Sc> = (0..7)
+            .map(|i| self.col(s.global + i))
+            .collect::<Result<_>>()?;
+        let q = Quat([c[3].clone(), c[4].clone(), c[5].clone(), c[6].clone()]);
+        let n2 = q.0.iter().try_fold(C(0.0), |acc, v| acc.add(&v.mul(v)?))?;
+        let inv = match safe_sqrt(&n2)? {
+            T(t) => T(t.recip()?),
+            C(a) => C(1.0 / a),
+        };
+        Ok(PoseT {
+            p: V3([c[0].clone(), c[1].clone(), c[2].clone()]),
+            q: Quat(try4(q.0.map(|v| v.mul(&inv)))?),
+        })
+    }
+
+    fn se2(&self, s: &Slot) -> Result<PoseT> {
+        PoseT::planar(
+            self.col(s.global)?,
+            self.col(s.global + 1)?,
+            &self.col(s.global + 2)?,
+            C(0.0),
+        )
+    }
+}
+
+impl Features {
+    /// The violation rows of `constraints` (in order) for a batch: `x` is `[B, n_x]` (f32 or
+    /// f64), `scenes` holds the B scenes. Returns `[B, rows]`: equality rows as they are,
+    /// inequality rows through relu, so the analytic loss is the sum of their squares.
+    pub fn violation_batch(
+        &self,
+        constraints: &[usize],
+        x: &Tensor,
+        scenes: &SceneBatch,
+    ) -> Result<Tensor> {
+        let rows = self.raw_batch(constraints, x, scenes)?;
+        let mut out = Vec::with_capacity(rows.len());
+        let mut senses = constraints
+            .iter()
+            .flat_map(|&c| self.constraints[c].rows.iter().map(|r| r.sense));
+        for r in rows {
+            let t = r.tensor(x)?;
+            out.push(match senses.next() {
+                Some(Sense::Ineq) => t.relu()?,
+                _ => t,
+            });
+        }
+        if out.is_empty() {
+            return Tensor::zeros((x.dim(0)?, 0), x.dtype(), x.device());
+        }
+        Tensor::cat(&out, 1)
+    }
+
+    /// The raw rows (no relu) of `constraints` for a batch, `[B, rows]`, as
+    /// [`Features::eval`] gives them one assignment at a time.
+    pub fn eval_batch(
+        &self,
+        constraints: &[usize],
+        x: &Tensor,
+        scenes: &SceneBatch,
+    ) -> Result<Tensor> {
+        let rows = self.raw_batch(constraints, x, scenes)?;
+        if rows.is_empty() {
+            return Tensor::zeros((x.dim(0)?, 0), x.dtype(), x.device());
+        }
+        let t: Vec<Tensor> = rows.iter().map(|r| r.tensor(x)).collect::<Result<_>>()?;
+        Tensor::cat(&t, 1)
+    }
+
+    fn raw_batch(&self, constraints: &[usize], x: &Tensor, sb: &SceneBatch) -> Result<Vec<Sc>> {
+        let (b, n) = x.dims2()?;
+        if n != self.problem.dim() || b != sb.len() {
+            return Err(candle_core::Error::Msg(format!(
+                "x is [{b}, {n}], expected [{}, {}] (the scene batch has {} scenes)",
+                sb.len(),
+                self.problem.dim(),
+                sb.len()
+            )));
+        }
+        if x.dtype() != sb.dtype || !x.device().same_device(&sb.device) {
+            return Err(candle_core::Error::Msg(
+                "x and the scene batch differ in dtype or device".into(),
+            ));
+        }
+        let mut ctx = Ctx {
+            x,
+            sb,
+            fk: Vec::new(),
+        };
+        let mut rows = Vec::new();
+        for &c in constraints {
+            rows.extend(self.batch_rows(c, &mut ctx)?);
+        }
+        Ok(rows)
+    }
+
+    fn link_poses(
+        &self,
+        robot: usize,
+        q: &Slot,
+        base: Option<&Slot>,
+        ctx: &mut Ctx,
+    ) -> Result<Vec<PoseT>> {
+        let key = (robot, q.global, base.map(|s| s.global));
+        if let Some((_, p)) = ctx.fk.iter().find(|(k, _)| *k == key) {
+            return Ok(p.clone());
+        }
+        let root = match base {
+            Some(s) => ctx.se2(s)?,
+            None => ctx.sb.bases[robot].clone().ok_or_else(|| {
+                candle_core::Error::Msg(format!(
+                    "robot {} has no base in the batch",
+                    self.robots[robot].name
+                ))
+            })?,
+        };
+        let k = &self.robots[robot].robot;
+        let mut poses: Vec<PoseT> = Vec::with_capacity(k.links.len());
+        for link in &k.links {
+            let parent = link.parent.map_or(&root, |p| &poses[p]);
+            let t = link.origin.translation.vector;
+            let origin = PoseT {
+                p: V3::c([t.x, t.y, t.z]),
+                q: Quat::c(link.origin.rotation),
+            };
+            let mut pose = parent.compose(&origin)?;
+            if let Some(i) = link.q_index {
+                let v = ctx.col(q.global + i)?;
+                match link.motion {
+                    crate::geometry::robot::JointMotion::Fixed => {}
+                    crate::geometry::robot::JointMotion::Revolute { axis } => {
+                        let half = v.scale(0.5)?;
+                        let (c, s) = (
+                            half.map(f64::cos, Tensor::cos)?,
+                            half.map(f64::sin, Tensor::sin)?,
+                        );
+                        let jq = Quat([c, s.scale(axis.x)?, s.scale(axis.y)?, s.scale(axis.z)?]);
+                        pose.q = pose.q.mul(&jq)?;
+                    }
+                    crate::geometry::robot::JointMotion::Prismatic { axis } => {
+                        let d = V3([v.scale(axis.x)?, v.scale(axis.y)?, v.scale(axis.z)?]);
+                        pose.p = pose.p.add(&pose.q.rotate(&d)?)?;
+                    }
+                }
+            }
+            poses.push(pose);
+        }
+        ctx.fk.push((key, poses.clone()));
+        Ok(poses)
+    }
+
+    fn pose_batch(&self, p: &PosePlan, ctx: &mut Ctx) -> Result<PoseT> {
+        match p {
+            PosePlan::Se3(s) => ctx.se3(s),
+            PosePlan::Se2(s) => ctx.se2(s),
+            PosePlan::Start(name) => Ok(ctx.sb.object(name).2.clone()),
+            PosePlan::Frame {
+                robot,
+                link,
+                q,
+                base,
+            } => Ok(self.link_poses(*robot, q, base.as_ref(), ctx)?[*link].clone()),
+            PosePlan::Compose(a, b) => self.pose_batch(a, ctx)?.compose(&self.pose_batch(b, ctx)?),
+            PosePlan::Inverse(a) => self.pose_batch(a, ctx)?.inverse(),
+        }
+    }
+
+    fn batch_rows(&self, c: usize, ctx: &mut Ctx) -> Result<Vec<Sc>> {
+        let c = &self.constraints[c];
+        let x = ctx.x;
+        Ok(match &c.plan {
+            Plan::Pose { lhs, rhs } => {
+                let a = self.pose_batch(lhs, ctx)?;
+                let b = self.pose_batch(rhs, ctx)?;
+                let dp = a.p.sub(&b.p)?;
+                let rel = a.q.conj()?.mul(&b.q)?;
+                let mut rows = dp.0.to_vec();
+                for i in 1..4 {
+                    rows.push(rel.0[i].scale(2.0)?);
+                }
+                rows
+            }
+            Plan::Grasp { rel, object } => {
+                let t = ctx.se3(rel)?;
+                let size = &ctx.sb.object(object).1;
+                let axes = [t.q.axis(0)?, t.q.axis(1)?, t.q.axis(2)?];
+                let ay: Vec<Sc> = axes.iter().map(|a| a.0[1].abs()).collect::<Result<_>>()?;
+                let az: Vec<Sc> = axes.iter().map(|a| a.0[2].abs()).collect::<Result<_>>()?;
+                // k: the axis between the fingers, the last of the most aligned with y (as in f64)
+                let m2 = ge(&ay[2], &ay[1], x)?.mul(&ge(&ay[2], &ay[0], x)?)?;
+                let m1 = C(1.0).sub(&m2)?.mul(&ge(&ay[1], &ay[0], x)?)?;
+                let m0 = C(1.0).sub(&m2)?.sub(&m1)?;
+                let mk = [m0, m1, m2];
+                let (mut mi, mut mj) = ([C(0.0), C(0.0), C(0.0)], [C(0.0), C(0.0), C(0.0)]);
+                for k in 0..3 {
+                    let (r1, r2) = ((k + 1) % 3, (k + 2) % 3);
+                    let first = mk[k].mul(&ge(&az[r1], &az[r2], x)?)?;
+                    let second = mk[k].sub(&first)?;
+                    mi[r1] = mi[r1].add(&first)?;
+                    mj[r2] = mj[r2].add(&first)?;
+                    mi[r2] = mi[r2].add(&second)?;
+                    mj[r1] = mj[r1].add(&second)?;
+                }
+                let comp = |i: usize| [&axes[0].0[i], &axes[1].0[i], &axes[2].0[i]];
+                let s = [&size.0[0], &size.0[1], &size.0[2]];
+                let mut width = C(-GRIPPER_OPENING);
+                for m in 0..3 {
+                    width = width.add(&s[m].mul(&ay[m])?)?;
+                }
+                let hj = select(&mj, s)?.scale(0.5)?.add(&C(-GRASP_FACE_MARGIN))?;
+                let hi = select(&mi, s)?.scale(0.5)?.add(&C(-GRASP_FACE_MARGIN))?;
+                let [px, py, pz] = t.p.0.clone();
+                vec![
+                    select(&mk, comp(0))?,
+                    select(&mk, comp(2))?,
+                    select(&mj, comp(2))?,
+                    py,
+                    width,
+                    px.sub(&hj)?,
+                    px.neg()?.sub(&hj)?,
+                    pz.sub(&hi)?,
+                    pz.neg()?.sub(&hi)?,
+                ]
+            }
+            Plan::Place {
+                pose,
+                object,
+                region,
+            } => {
+                let p = ctx.se3(pose)?;
+                let size = &ctx.sb.object(object).1;
+                let (_, center, half) = ctx.sb.rect(region);
+                let az = p.q.axis(2)?;
+                let dx = p.p.0[0].sub(&center[0])?;
+                let dy = p.p.0[1].sub(&center[1])?;
+                vec![
+                    az.0[0].clone(),
+                    az.0[1].clone(),
+                    p.p.0[2].sub(&size.0[2].scale(0.5)?)?,
+                    dx.sub(&half[0])?,
+                    dx.neg()?.sub(&half[0])?,
+                    dy.sub(&half[1])?,
+                    dy.neg()?.sub(&half[1])?,
+                ]
+            }
+            Plan::JointLimits { q, limits } => {
+                let mut rows = Vec::new();
+                for (i, &(lo, hi)) in limits.iter().enumerate() {
+                    let v = ctx.col(q.global + i)?;
+                    rows.push(C(lo).sub(&v)?);
+                    rows.push(v.add(&C(-hi))?);
+                }
+                rows
+            }
+            Plan::Collision {
+                bodies,
+                pairs,
+                margin,
+            } => self.collision_batch(bodies, pairs, *margin, ctx)?,
+            Plan::Assembly {
+                a,
+                object_a,
+                b,
+                object_b,
+            } => {
+                let (pa, pb) = (ctx.se3(a)?, ctx.se3(b)?);
+                let sa = &ctx.sb.object(object_a).1;
+                let sb = &ctx.sb.object(object_b).1;
+                let (ax, ay, az) = (pa.q.axis(0)?, pa.q.axis(1)?, pa.q.axis(2)?);
+                let (bx, bz) = (pb.q.axis(0)?, pb.q.axis(2)?);
+                let d = pb.p.sub(&pa.p)?;
+                let hx = sa.0[0].scale(0.5)?.add(&C(-ASSEMBLY_FACE_MARGIN))?;
+                let hy = sa.0[1].scale(0.5)?.add(&C(-ASSEMBLY_FACE_MARGIN))?;
+                let (dx, dy) = (ax.dot(&d)?, ay.dot(&d)?);
+                vec![
+                    ax.dot(&bz)?,
+                    ay.dot(&bz)?,
+                    ax.dot(&bx)?,
+                    az.dot(&d)?.sub(&sa.0[2].add(&sb.0[2])?.scale(0.5)?)?,
+                    dx.sub(&hx)?,
+                    dx.neg()?.sub(&hx)?,
+                    dy.sub(&hy)?,
+                    dy.neg()?.sub(&hy)?,
+                ]
+            }
+            Plan::InArea { base, area } => {
+                let (_, center, half) = ctx.sb.rect(area);
+                let dx = ctx.col(base.global)?.sub(&center[0])?;
+                let dy = ctx.col(base.global + 1)?.sub(&center[1])?;
+                vec![
+                    dx.sub(&half[0])?,
+                    dx.neg()?.sub(&half[0])?,
+                    dy.sub(&half[1])?,
+                    dy.neg()?.sub(&half[1])?,
+                ]
+            }
+            Plan::Algebraic { tape, .. } => {
+                let values: Vec<Tensor> = tape
+                    .scene
+                    .iter()
+                    .map(|r| {
+                        column(
+                            ctx.sb.scenes.iter().map(|s| r.value(s)),
+                            ctx.sb.dtype,
+                            &ctx.sb.device,
+                        )
+                    })
+                    .collect::<Result<_>>()?;
+                let t = tape.eval_batch(x, &values)?;
+                (0..tape.rows())
+                    .map(|i| t.narrow(1, i, 1).map(T))
+                    .collect::<Result<_>>()?
+            }
+        })
+    }
+
+    /// Sphere centres `[B, S]` of every sphere of a robot body, and radii `[1, S]`.
+    fn robot_spheres_batch(
+        &self,
+        robot: usize,
+        q: &Slot,
+        base: Option<&Slot>,
+        ctx: &mut Ctx,
+    ) -> Result<(V3, Tensor)> {
+        let poses = self.link_poses(robot, q, base, ctx)?;
+        let model = &self.spheres[robot];
+        let b = ctx.x.dim(0)?;
+        let (mut comps, mut radii): ([Vec<Tensor>; 3], Vec<f64>) = (Default::default(), Vec::new());
+        for (link, range) in model.groups() {
+            let local: Vec<(usize, [f64; 3], f64)> =
+                model.iter().skip(range.start).take(range.len()).collect();
+            let s = local.len();
+            let l = |i: usize| {
+                let v: Vec<f64> = local.iter().map(|t| t.1[i]).collect();
+                Tensor::from_vec(v, (1, s), ctx.x.device())?
+                    .to_dtype(ctx.x.dtype())
+                    .map(T)
+            };
+            let l = V3([l(0)?, l(1)?, l(2)?]);
+            let pose = &poses[*link];
+            let w = pose.p.add(&pose.q.rotate(&l)?)?;
+            for i in 0..3 {
+                comps[i].push(full(&w.0[i], &[b, s], ctx.x)?);
+            }
+            radii.extend(local.iter().map(|t| t.2));
+        }
+        let cat = |v: &[Tensor]| Tensor::cat(v, 1).map(T);
+        let n = radii.len();
+        let r = Tensor::from_vec(radii, (1, n), ctx.x.device())?.to_dtype(ctx.x.dtype())?;
+        Ok((V3([cat(&comps[0])?, cat(&comps[1])?, cat(&comps[2])?]), r))
+    }
+
+    fn object_batch(&self, name: &str, pose: &PosePlan, ctx: &mut Ctx) -> Result<(BoxT, V3, Sc)> {
+        let pose = self.pose_batch(pose, ctx)?;
+        let size = &ctx.sb.object(name).1;
+        let half = V3([
+            size.0[0].scale(0.5)?,
+            size.0[1].scale(0.5)?,
+            size.0[2].scale(0.5)?,
+        ]);
+        let signs = |bit: usize| {
+            let v: Vec<f64> = (0..8)
+                .map(|c| if c & bit == 0 { -0.5 } else { 0.5 })
+                .collect();
+            Tensor::from_vec(v, (1, 8), ctx.x.device())?
+                .to_dtype(ctx.x.dtype())
+                .map(T)
+        };
+        let local = V3([
+            half.0[0].mul(&signs(1)?)?,
+            half.0[1].mul(&signs(2)?)?,
+            half.0[2].mul(&signs(4)?)?,
+        ]);
+        let centres = pose.p.add(&pose.q.rotate(&local)?)?;
+        let radius = safe_sqrt(&half.dot(&half)?)?.scale(0.5)?;
+        Ok((BoxT { pose, half }, centres, radius))
+    }
+
+    fn collision_batch(
+        &self,
+        bodies: &[BodyPlan],
+        pairs: &[PairPlan],
+        margin: f64,
+        ctx: &mut Ctx,
+    ) -> Result<Vec<Sc>> {
+        let x = ctx.x;
+        let b = x.dim(0)?;
+        let mut rows = Vec::with_capacity(pairs.len());
+        for p in pairs {
+            // sphere side: centres [B, S, 1] and radii broadcastable to it
+            let (centres, radius) = match (&bodies[p.spheres], p.group) {
+                (BodyPlan::Robot { robot, q, base }, Some(g)) => {
+                    let (c, r) = self.robot_spheres_batch(*robot, q, base.as_ref(), ctx)?;
+                    let range = self.spheres[*robot].groups()[g].1.clone();
+                    let pick = |s: &Sc| -> Result<Sc> {
+                        match s {
+                            T(t) => Ok(T(t.narrow(1, range.start, range.len())?.unsqueeze(2)?)),
+                            C(a) => Ok(C(*a)),
+                        }
+                    };
+                    let c = V3([pick(&c.0[0])?, pick(&c.0[1])?, pick(&c.0[2])?]);
+                    (c, T(r.narrow(1, range.start, range.len())?.unsqueeze(2)?))
+                }
+                (BodyPlan::Object { name, pose }, _) => {
+                    let (_, c, r) = self.object_batch(name, pose, ctx)?;
+                    (c.unsqueeze(2)?, r.unsqueeze(2)?)
+                }
+                _ => {
+                    return Err(candle_core::Error::Msg(
+                        "collision row without a sphere side".into(),
+                    ))
+                }
+            };
+            let s = match &centres.0[0] {
+                T(t) => t.dim(1)?,
+                C(_) => 1,
+            };
+            // distances to every primitive of the other body, each [B, S, P_i]
+            let mut parts: Vec<Tensor> = Vec::new();
+            let mut push = |d: Sc, pcount: usize| -> Result<()> {
+                parts.push(full(&d.sub(&radius)?, &[b, s, pcount], x)?);
+                Ok(())
+            };
+            match &bodies[p.other] {
+                BodyPlan::Robot { robot, q, base } => {
+                    let (c2, r2) = self.robot_spheres_batch(*robot, q, base.as_ref(), ctx)?;
+                    let n2 = r2.dim(1)?;
+                    let delta = centres.sub(&c2.unsqueeze(1)?)?;
+                    let dist = safe_sqrt(&delta.dot(&delta)?)?.sub(&T(r2.unsqueeze(1)?))?;
+                    push(dist, n2)?;
+                }
+                BodyPlan::Object { name, pose } => {
+                    let (bx, _, _) = self.object_batch(name, pose, ctx)?;
+                    let bx = BoxT {
+                        pose: bx.pose.unsqueeze(2)?,
+                        half: bx.half.unsqueeze(2)?,
+                    };
+                    push(point_box(&centres, &bx)?, 1)?;
+                }
+                BodyPlan::Obstacles(name) => {
+                    let slots = ctx
+                        .sb
+                        .obstacles
+                        .iter()
+                        .find(|o| &o.0 == name)
+                        .map_or(&[][..], |o| &o.1[..]);
+                    for (bx, pad) in slots {
+                        let bx3 = BoxT {
+                            pose: bx.pose.unsqueeze(2)?,
+                            half: bx.half.unsqueeze(2)?,
+                        };
+                        let d = point_box(&centres, &bx3)?.add(&T(pad.unsqueeze(2)?))?;
+                        push(d, 1)?;
+                    }
+                }
+                BodyPlan::Table => {
+                    let t = &ctx.sb.table;
+                    let bx = BoxT {
+                        pose: t.pose.unsqueeze(2)?,
+                        half: t.half.unsqueeze(2)?,
+                    };
+                    push(point_box(&centres, &bx)?, 1)?;
+                }
+            }
+            let closest = if parts.is_empty() {
+                C(FAR)
+            } else {
+                let all = Tensor::cat(&parts, 2)?.flatten_from(1)?;
+                T(all.min_keepdim(1)?.minimum(FAR)?)
+            };
+            rows.push(C(margin).sub(&closest)?);
+        }
+        Ok(rows)
     }
 }

@@ -72,3 +72,34 @@ pub fn jacobian_error(features: &Features, c: usize, x: &[f64], scene: &Scene) -
     }
     worst
 }
+
+/// Largest |f64 − candle (f64)| over the rows of `constraints` for assignments `xs` in
+/// `scenes` (one scene per assignment, evaluated as one batch).
+pub fn backend_error(
+    features: &Features,
+    constraints: &[usize],
+    xs: &[Vec<f64>],
+    scenes: &[&Scene],
+) -> candle_core::Result<f64> {
+    let device = candle_core::Device::Cpu;
+    let rows = features.row_count(constraints);
+    let dim = features.problem().dim();
+    let flat: Vec<f64> = xs.iter().flatten().copied().collect();
+    let x = candle_core::Tensor::from_vec(flat, (xs.len(), dim), &device)?;
+    let batch =
+        super::SceneBatch::new(scenes, features.problem(), candle_core::DType::F64, &device)?;
+    let got = features
+        .eval_batch(constraints, &x, &batch)?
+        .to_vec2::<f64>()?;
+    let mut ws = features.workspace();
+    let mut phi = vec![0.0; rows];
+    let mut worst: f64 = 0.0;
+    for ((x, scene), row) in xs.iter().zip(scenes).zip(&got) {
+        features.eval(constraints, x, scene, &mut ws, &mut phi, None);
+        for (a, b) in phi.iter().zip(row) {
+            let err = (a - b).abs();
+            worst = worst.max(if err.is_nan() { f64::INFINITY } else { err });
+        }
+    }
+    Ok(worst)
+}

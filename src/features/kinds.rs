@@ -309,9 +309,15 @@ impl Features {
 /// fingers (most aligned with y), `i` along the approach (of the rest, most aligned with z),
 /// `j` the remaining one (along the gripper's x). Any face pair of the box can be grasped.
 pub(crate) fn grasp_axes(axes: &[Vector3<f64>; 3]) -> (usize, usize, usize) {
-    let k = (0..3)
-        .max_by(|&a, &b| axes[a].y.abs().total_cmp(&axes[b].y.abs()))
-        .unwrap_or(0);
+    let y = axes.map(|a| a.y.abs());
+    // the last of the most aligned (the batched evaluation makes the same choice)
+    let k = if y[2] >= y[1] && y[2] >= y[0] {
+        2
+    } else if y[1] >= y[0] {
+        1
+    } else {
+        0
+    };
     let (r1, r2) = ((k + 1) % 3, (k + 2) % 3);
     if axes[r1].z.abs() >= axes[r2].z.abs() {
         (k, r1, r2)

@@ -170,7 +170,6 @@ pub(crate) enum Plan {
     },
     Algebraic {
         tape: Tape,
-        cmp: Cmp,
     },
 }
 
@@ -608,7 +607,7 @@ impl Features {
                         label: format!("row {i}"),
                     })
                     .collect();
-                (Plan::Algebraic { tape, cmp: *cmp }, rows)
+                (Plan::Algebraic { tape }, rows)
             }
         };
         Ok(Compiled {

@@ -249,3 +249,76 @@ fn assembly_and_in_area() {
         assert!(violation(&f, "assemble", &x, &scene) > 1e-3, "{bad:?}");
     }
 }
+
+/// The fixture scene with obstacle count `n` (0..=3) and the box moved a bit.
+fn scene_with(n: usize, shift: f64) -> Scene {
+    let mut s = fixtures::scene();
+    s.obstacles[0].1.truncate(n);
+    s.objects[0].start.translation.vector.x += shift;
+    s.number = n as u64;
+    s
+}
+
+#[test]
+fn candle_f64_agrees_with_f64_on_scenes_with_different_obstacle_counts() {
+    for f in [
+        pick_place(),
+        Features::load(&fixtures::assembly_problem()).unwrap(),
+    ] {
+        let mut rng = ChaCha8Rng::seed_from_u64(11);
+        let scenes: Vec<Scene> = (0..8).map(|i| scene_with(i % 4, 0.01 * i as f64)).collect();
+        let refs: Vec<&Scene> = scenes.iter().collect();
+        let xs: Vec<Vec<f64>> = (0..8).map(|_| random_assignment(&f, &mut rng)).collect();
+        for c in f.all() {
+            let err = check::backend_error(&f, &[c], &xs, &refs).unwrap();
+            assert!(
+                err < 1e-9,
+                "{}: |f64 − candle| = {err}",
+                f.problem().constraints[c].name
+            );
+        }
+    }
+}
+
+#[test]
+fn violation_batch_relus_inequalities_and_backpropagates() {
+    use candle_core::{DType, Device, Tensor, Var};
+    let f = pick_place();
+    let scene = fixtures::scene();
+    let mut rng = ChaCha8Rng::seed_from_u64(5);
+    let xs: Vec<f64> = (0..4)
+        .flat_map(|_| random_assignment(&f, &mut rng))
+        .collect();
+    let x = Var::from_tensor(
+        &Tensor::from_vec(xs, (4, 28), &Device::Cpu)
+            .unwrap()
+            .to_dtype(DType::F32)
+            .unwrap(),
+    )
+    .unwrap();
+    let batch = SceneBatch::new(&[&scene; 4], f.problem(), DType::F32, &Device::Cpu).unwrap();
+    let all = f.all();
+    let v = f.violation_batch(&all, x.as_tensor(), &batch).unwrap();
+    assert_eq!(v.dims(), &[4, f.row_count(&all)]);
+    let raw = f
+        .eval_batch(&all, x.as_tensor(), &batch)
+        .unwrap()
+        .to_vec2::<f32>()
+        .unwrap();
+    let rel = v.to_vec2::<f32>().unwrap();
+    let senses: Vec<Sense> = all
+        .iter()
+        .flat_map(|&c| f.rows(c).iter().map(|r| r.sense))
+        .collect();
+    for (r, v) in raw.iter().zip(&rel) {
+        for ((a, b), s) in r.iter().zip(v).zip(&senses) {
+            let want = if *s == Sense::Ineq { a.max(0.0) } else { *a };
+            assert_eq!(want, *b);
+        }
+    }
+    let loss = v.sqr().unwrap().sum_all().unwrap();
+    let grads = loss.backward().unwrap();
+    let g = grads.get(&x).unwrap().to_vec2::<f32>().unwrap();
+    assert!(g.iter().flatten().all(|v| v.is_finite()));
+    assert!(g.iter().flatten().any(|v| *v != 0.0));
+}
