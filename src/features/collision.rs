@@ -21,6 +21,11 @@ use super::kinds::nan_iso;
 use super::spheres::RobotSpheres;
 use super::{Features, PosePlan, Slot, Workspace};
 
+/// How much closer (metres) the sphere model of the Panda can report a body than the exact
+/// URDF collision shapes do: the spheres contain the shapes, so sphere distances are never
+/// larger than exact ones, and at most this much smaller (measured by the tests).
+pub const SPHERE_EXCESS_BOUND: f64 = 0.08;
+
 /// Distance reported when the other body has no primitives, metres.
 pub const FAR: f64 = 1.0e3;
 
@@ -153,7 +158,7 @@ pub(crate) fn pairs(bodies: &[BodyPlan], models: &[SphereModel]) -> Vec<PairPlan
     out
 }
 
-fn body_name(b: &BodyPlan, f: &Features) -> String {
+pub(crate) fn body_name(b: &BodyPlan, f: &Features) -> String {
     match b {
         BodyPlan::Robot { robot, q, .. } => {
             let var = f

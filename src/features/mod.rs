@@ -27,6 +27,7 @@ pub use verdict::{verdict, ConstraintVerdict, Tolerances, Verdict};
 use crate::check::problem::{
     Body, Cmp, ConstraintKind, EntityKind, PoseExpr, Problem, RobotId, Sense, VarId, VarType,
 };
+use crate::geometry::collision::RobotGeometry;
 use crate::geometry::robot::{Robot, RobotError};
 use crate::geometry::scene::Scene;
 
@@ -186,6 +187,8 @@ pub(crate) struct Compiled {
 pub struct Features {
     problem: Problem,
     robots: Vec<Kinematics>,
+    /// Exact link geometry (URDF collision elements) for the verdict.
+    geometry: Vec<RobotGeometry>,
     spheres: Vec<collision::SphereModel>,
     constraints: Vec<Compiled>,
 }
@@ -227,6 +230,7 @@ impl Features {
         }
         let mut kin = Vec::new();
         let mut models = Vec::new();
+        let mut geometry = Vec::new();
         for ((decl, robot), sph) in problem.robots.iter().zip(robots).zip(spheres) {
             if robot.dof() != decl.dof {
                 return Err(FeatureError::RobotModel {
@@ -247,11 +251,13 @@ impl Features {
                     }
                 })?,
             );
+            geometry.push(RobotGeometry::new(&robot));
             kin.push(Kinematics::new(robot, decl.name.clone(), decl.mobile));
         }
         let mut features = Features {
             problem: problem.clone(),
             robots: kin,
+            geometry,
             spheres: models,
             constraints: Vec::new(),
         };

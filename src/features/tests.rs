@@ -322,3 +322,71 @@ fn violation_batch_relus_inequalities_and_backpropagates() {
     assert!(g.iter().flatten().all(|v| v.is_finite()));
     assert!(g.iter().flatten().any(|v| *v != 0.0));
 }
+
+/// (sphere distance, exact distance) of the robot at random joints to the obstacles and to
+/// the table, in scenes whose obstacles are moved next to the arm.
+fn sphere_and_exact_distances(samples: usize) -> Vec<(f64, f64)> {
+    use crate::geometry::collision::{
+        exact_signed_distance, obstacle_shapes, table_shape, RobotGeometry,
+    };
+    let f = pick_place();
+    let c = index(&f, "free1");
+    let mut geo = RobotGeometry::new(&f.robots[0].robot);
+    let mut rng = ChaCha8Rng::seed_from_u64(21);
+    let mut out = Vec::new();
+    let mut ws = f.workspace();
+    let rows = f.rows(c).to_vec();
+    for _ in 0..samples {
+        let x = random_assignment(&f, &mut rng);
+        let mut scene = fixtures::scene();
+        // obstacles scattered around the arm's reach
+        for o in scene.obstacles[0].1.iter_mut() {
+            o.center[0] = rand::Rng::random_range(&mut rng, -0.4..0.4);
+            o.center[1] = rand::Rng::random_range(&mut rng, -0.25..0.25);
+        }
+        let mut phi = vec![0.0; rows.len()];
+        f.eval(&[c], &x, &scene, &mut ws, &mut phi, None);
+        let sphere_min = |other: &str| {
+            phi.iter()
+                .zip(&rows)
+                .filter(|(_, r)| r.label.ends_with(other))
+                .map(|(v, _)| 0.01 - v)
+                .fold(f64::INFINITY, f64::min)
+        };
+        let base = f.robots[0].fixed_base(&scene).unwrap();
+        let arm = geo.place(&x[14..21], &base);
+        out.push((
+            sphere_min("obstacles"),
+            exact_signed_distance(&arm, &obstacle_shapes(scene.obstacles("obstacles"))),
+        ));
+        out.push((
+            sphere_min("table"),
+            exact_signed_distance(&arm, &[table_shape(&scene.table)]),
+        ));
+    }
+    out
+}
+
+#[test]
+fn spheres_are_conservative_and_close_to_the_exact_geometry() {
+    let d = sphere_and_exact_distances(300);
+    let near: Vec<&(f64, f64)> = d.iter().filter(|(_, e)| *e < 0.3).collect();
+    assert!(
+        near.len() > 100,
+        "enough configurations near obstacles or the table"
+    );
+    assert!(
+        near.iter().any(|(_, e)| *e < 0.0),
+        "some configurations collide"
+    );
+    for (s, e) in near {
+        assert!(
+            *s <= e + 1e-9,
+            "spheres must contain the exact shapes: sphere {s}, exact {e}"
+        );
+        assert!(
+            e - s <= collision::SPHERE_EXCESS_BOUND,
+            "sphere {s}, exact {e}"
+        );
+    }
+}
