@@ -11,6 +11,7 @@ pub mod cli;
 pub mod compile;
 pub mod diagnostics;
 pub mod eval;
+pub mod features;
 pub mod geometry;
 pub mod graph;
 pub mod syntax;
