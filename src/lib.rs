@@ -9,12 +9,12 @@
 pub mod check;
 pub mod cli;
 pub mod compile;
+pub mod data;
 pub mod diagnostics;
 pub mod eval;
 pub mod features;
 pub mod geometry;
 pub mod graph;
-pub mod data;
 pub mod project;
 pub mod syntax;
 

@@ -1,4 +1,11 @@
 use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+
+use indicatif::{ProgressBar, ProgressStyle};
+use miette::miette;
+
+use crate::data::{generate, GenerateOptions, Progress, Record};
 
 /// Arguments of `dgcs data`.
 #[derive(Debug, clap::Args)]
@@ -20,8 +27,68 @@ pub struct Args {
     /// Reference set: many solutions per scene from exhaustive random restarts.
     #[arg(long)]
     pub reference: bool,
+    /// Seeds tried per scene at most (default 20 per wanted solution, 50 for --reference).
+    #[arg(long)]
+    pub max_attempts: Option<usize>,
 }
 
-pub fn run(_args: Args) -> miette::Result<()> {
-    super::not_built("data", 4)
+/// An indicatif bar: scenes done of all, rate and ETA.
+struct Bar(ProgressBar);
+
+impl Progress for Bar {
+    fn start(&self, total: u64, done: u64) {
+        self.0.set_length(total);
+        self.0.set_position(done);
+        self.0.reset_eta();
+    }
+    fn scene_done(&self, _record: &Record) {
+        self.0.inc(1);
+    }
+}
+
+pub fn run(args: Args) -> miette::Result<()> {
+    let inst = super::solve::load_instance(&args.file)?;
+    let mut opts = GenerateOptions::new(args.per_scene, args.reference);
+    if let Some(m) = args.max_attempts {
+        opts.max_attempts = m;
+    }
+    let stop = Arc::new(AtomicBool::new(false));
+    let flag = stop.clone();
+    // a second handler cannot be installed in one process; then Ctrl-C just kills the run,
+    // which the format survives as well
+    let _ = ctrlc::set_handler(move || flag.store(true, Ordering::Relaxed));
+    let bar = ProgressBar::new(args.scenes);
+    bar.set_style(
+        ProgressStyle::with_template(
+            "{bar:40} {pos}/{len} scenes  {per_sec}  elapsed {elapsed_precise}  eta {eta_precise}",
+        )
+        .expect("valid template"),
+    );
+    let summary = generate(
+        &inst.plan,
+        &inst.distribution,
+        &args.out,
+        args.first,
+        args.scenes,
+        &opts,
+        &Bar(bar.clone()),
+        &stop,
+    )
+    .map_err(|e| miette!("{e}"))?;
+    bar.finish_and_clear();
+    eprintln!(
+        "{}: {} scenes done earlier, {} generated now ({} solutions, {} scenes unsolved) in {:.1} s{}",
+        args.out.display(),
+        summary.resumed,
+        summary.generated,
+        summary.solutions,
+        summary.unsolved,
+        summary.seconds,
+        if summary.interrupted {
+            "; interrupted: rerun the same command to continue"
+        } else {
+            ""
+        }
+    );
+    Ok(())
 }

@@ -1,4 +1,14 @@
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
+
+use miette::miette;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+
+use crate::data::{self, Dataset, RandDataSeeder, RandSeeder, Seeder};
+use crate::features::{Features, Tolerances};
+use crate::geometry::distribution::SceneDistribution;
+use crate::graph::Plan;
+use crate::project::{Method, Options};
 
 /// Arguments of `dgcs solve`.
 #[derive(Debug, clap::Args)]
@@ -23,8 +33,142 @@ pub struct Args {
     /// Print JSON.
     #[arg(long)]
     pub json: bool,
+    /// Random seed of the seeder.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Projection method: lm (Levenberg–Marquardt, default), al (augmented Lagrangian) or
+    /// sqp (clarabel).
+    #[arg(long, default_value = "lm")]
+    pub method: String,
 }
 
-pub fn run(_args: Args) -> miette::Result<()> {
-    super::not_built("solve", 4)
+/// The problem, its features and one scene, as every solving command needs them.
+pub(crate) struct Instance {
+    pub plan: Plan,
+    pub features: Features,
+    pub distribution: SceneDistribution,
+}
+
+pub(crate) fn load_instance(file: &Path) -> miette::Result<Instance> {
+    let plan = crate::compile_file(file).map_err(|e| crate::diagnostics::report(&e))?;
+    let features =
+        Features::load(&plan.problem).map_err(|e| miette!("{}: {e}", file.display()))?;
+    let distribution =
+        SceneDistribution::from_yaml_file(&plan.problem.scene).map_err(|e| miette!("{e}"))?;
+    Ok(Instance {
+        plan,
+        features,
+        distribution,
+    })
+}
+
+/// The seeder named on the command line.
+fn seeder(args: &Args, inst: &Instance) -> miette::Result<Box<dyn Seeder>> {
+    match args.seeder.as_str() {
+        "rand" => {
+            let robots = data::load_robots(&inst.plan.problem).map_err(|e| miette!("{e}"))?;
+            Ok(Box::new(RandSeeder::new(&inst.plan.problem, &robots)))
+        }
+        "data" => {
+            let dir = args
+                .data
+                .as_ref()
+                .ok_or_else(|| miette!("--seeder data needs --data DIR (a dataset made by `dgcs data`)"))?;
+            let dataset = Dataset::load(dir, &inst.plan).map_err(|e| miette!("{e}"))?;
+            let solutions = dataset
+                .solutions
+                .into_iter()
+                .filter(|s| dataset.scenes[s.scene].number != args.scene)
+                .map(|s| s.x)
+                .collect();
+            RandDataSeeder::new(solutions).map(|s| Box::new(s) as Box<dyn Seeder>).ok_or_else(|| {
+                miette!("{}: the dataset holds no solutions of other scenes", dir.display())
+            })
+        }
+        "model" => model_seeder(args, inst),
+        other => Err(miette!(
+            "unknown seeder '{other}' (expected rand, data or model)"
+        )),
+    }
+}
+
+/// Hook for the learned seeder (`--seeder model --model DIR`): the learning runtime
+/// (src/runtime) provides it and is wired in here.
+fn model_seeder(args: &Args, _inst: &Instance) -> miette::Result<Box<dyn Seeder>> {
+    let _dir = args
+        .model
+        .as_ref()
+        .ok_or_else(|| miette!("--seeder model needs --model DIR (a model made by `dgcs train`)"))?;
+    Err(miette!(
+        "--seeder model is not available yet: the learned seeder lands with the runtime (issue 5)"
+    ))
+}
+
+pub fn run(args: Args) -> miette::Result<()> {
+    let method: Method = args.method.parse().map_err(|e: String| miette!("{e}"))?;
+    let inst = load_instance(&args.file)?;
+    let scene = inst
+        .distribution
+        .generate(args.scene)
+        .map_err(|e| miette!("{e}"))?;
+    inst.features
+        .check_scene(&scene)
+        .map_err(|e| miette!("{}: {e}", inst.plan.problem.scene.display()))?;
+    let mut seeder = seeder(&args, &inst)?;
+    let mut rng = ChaCha8Rng::seed_from_u64(args.seed);
+    let options = Options {
+        method,
+        ..Options::default()
+    };
+    let report = data::solve(
+        &inst.features,
+        &scene,
+        seeder.as_mut(),
+        args.trials,
+        &mut rng,
+        options,
+        Tolerances::default(),
+    );
+    if args.json {
+        let text = serde_json::to_string_pretty(&report.to_json(&inst.plan.problem))
+            .map_err(|e| miette!("cannot serialize the result: {e}"))?;
+        println!("{text}");
+        return Ok(());
+    }
+    let problem = &inst.plan.problem;
+    println!(
+        "{} scene {}: {} seeder, {} trials",
+        problem.name, args.scene, args.seeder, args.trials
+    );
+    for (i, t) in report.trials.iter().enumerate() {
+        let what = if t.solution.is_some() {
+            "feasible".to_string()
+        } else {
+            let worst: Vec<String> = t
+                .violations
+                .iter()
+                .take(3)
+                .map(|v| format!("{} by {:.3}", v.constraint, v.amount))
+                .collect();
+            format!("infeasible: {}", worst.join(", "))
+        };
+        println!(
+            "  trial {:>3}: seed error {:>9.3}, {:>3} iterations, {:>7.3} ms, {what}",
+            i + 1,
+            t.seed_error,
+            t.iterations,
+            t.projection_ms
+        );
+    }
+    let (median, p90) = report.projection_ms();
+    println!(
+        "{} of {} feasible; first feasible trial: {}; projection median {median:.3} ms, p90 {p90:.3} ms; mean seed error {:.3}",
+        report.feasible(),
+        report.trials.len(),
+        report
+            .first_feasible_trial()
+            .map_or("none".to_string(), |t| t.to_string()),
+        report.seed_error()
+    );
+    Ok(())
 }

@@ -13,6 +13,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::check::problem::Problem;
 use crate::geometry::scene::Scene;
+use crate::graph::Plan;
 
 /// First scene number of the evaluation split; training scenes are numbered below it.
 pub const EVALUATION_START: u64 = 1_000_000;
@@ -154,6 +155,12 @@ pub struct Dataset {
 }
 
 impl Dataset {
+    /// Loads the dataset in `dir`, which must have been made for `plan`
+    /// ([`DataError::WrongPlan`] otherwise).
+    pub fn load(dir: &Path, plan: &Plan) -> Result<Dataset, DataError> {
+        Dataset::load_for_hash(dir, &plan.problem.name, &plan.hash())
+    }
+
     /// Loads the dataset in `dir` made for the plan with hash `plan_hash` (see
     /// `graph::Plan::hash`); any other plan is a [`DataError::WrongPlan`].
     pub fn load_for_hash(

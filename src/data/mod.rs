@@ -2,10 +2,14 @@
 //! training data and reference sets.
 
 pub mod dataset;
+pub mod generate;
 pub mod seeders;
+pub mod solve;
 
 pub use dataset::{DataError, Dataset, DatasetWriter, Meta, Record, Solution, EVALUATION_START};
-pub use seeders::{RandDataSeeder, RandSeeder, Seeder};
+pub use generate::{generate, GenerateError, GenerateOptions, Progress, SceneSolver, Summary};
+pub use seeders::{load_robots, RandDataSeeder, RandSeeder, Seeder};
+pub use solve::{solve, SolveReport, Trial};
 
 #[cfg(test)]
 pub(crate) mod tests;

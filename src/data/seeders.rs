@@ -15,6 +15,15 @@ pub trait Seeder {
     fn seed(&mut self, scene: &Scene, rng: &mut ChaCha8Rng, out: &mut [f64]);
 }
 
+/// The robot models of a problem, index = `RobotId`.
+pub fn load_robots(problem: &Problem) -> Result<Vec<Robot>, crate::geometry::robot::RobotError> {
+    problem
+        .robots
+        .iter()
+        .map(|r| Robot::from_urdf_file(&r.urdf))
+        .collect()
+}
+
 /// Height of the workspace box over the table that Rand draws free poses from, metres.
 pub const WORKSPACE_HEIGHT: f64 = 0.4;
 /// Margin around the table where bases without a base area are drawn, metres.

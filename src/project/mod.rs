@@ -2,10 +2,11 @@
 //! (problem (2) of the paper, solved approximately from the seed).
 //!
 //! The solvers work on any [`Residuals`]; [`FeatureResiduals`] adapts the problem's
-//! analytic features (once they land). The default, [`Method::LevenbergMarquardt`], is a damped Gauss–Newton
+//! analytic features. The default, [`Method::LevenbergMarquardt`], is a damped Gauss–Newton
 //! on the equality rows and the violated inequality rows; docs/projection.md says why it won
 //! over the augmented Lagrangian and the clarabel SQP that are kept for comparison.
 
+mod adapter;
 mod gauss_newton;
 mod linalg;
 mod manifold;
@@ -13,6 +14,7 @@ mod sqp;
 
 use std::time::Duration;
 
+pub use adapter::FeatureResiduals;
 pub use manifold::Manifold;
 
 /// Constraint rows of a problem instance, evaluated with their Jacobian.

@@ -1,0 +1,326 @@
+//! Producing solutions without learning: the sequential sampler (training data), random
+//! restarts (reference sets), and the resumable, parallel dataset generation around them.
+
+use std::path::Path;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Mutex;
+
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use rayon::prelude::*;
+
+use crate::features::{verdict, Features, Tolerances};
+use crate::geometry::distribution::{SceneDistribution, SceneError};
+use crate::geometry::robot::Robot;
+use crate::geometry::scene::Scene;
+use crate::graph::Plan;
+use crate::project::{FeatureResiduals, Manifold, Options, Projector};
+
+use super::dataset::{DataError, DatasetWriter, Meta, Record, EVALUATION_START};
+use super::seeders::{RandSeeder, Seeder};
+
+/// How solutions are searched for.
+#[derive(Debug, Clone, Copy)]
+pub struct GenerateOptions {
+    /// Solutions wanted per scene.
+    pub per_scene: usize,
+    /// Seeds tried per scene at most.
+    pub max_attempts: usize,
+    /// Reference set: each seed is a full Rand seed projected onto all constraints
+    /// (random restarts); otherwise the sequential sampler.
+    pub reference: bool,
+    /// Times a sequential stage redraws its own variables before the attempt restarts.
+    pub stage_retries: usize,
+    pub projection: Options,
+    pub tolerances: Tolerances,
+}
+
+impl GenerateOptions {
+    /// Defaults for `per_scene` solutions: up to 20 seeds per wanted solution (training)
+    /// or 50 (reference).
+    pub fn new(per_scene: usize, reference: bool) -> GenerateOptions {
+        GenerateOptions {
+            per_scene,
+            max_attempts: per_scene.max(1) * if reference { 50 } else { 20 },
+            reference,
+            stage_retries: 3,
+            projection: Options::default(),
+            tolerances: Tolerances::default(),
+        }
+    }
+}
+
+/// One projection stage: the constraints attached up to a factor, and the variables that
+/// factor samples.
+struct Stage<'a> {
+    residuals: FeatureResiduals<'a>,
+    projector: Projector,
+    outputs: Vec<usize>,
+}
+
+/// Per-thread solver state for one problem.
+pub struct SceneSolver<'a> {
+    features: &'a Features,
+    seeder: RandSeeder,
+    /// Sequential stages in sampling order (factors without constraints are merged into
+    /// the next stage).
+    stages: Vec<Stage<'a>>,
+    /// All constraints at once.
+    full: Stage<'a>,
+    x: Vec<f64>,
+}
+
+impl<'a> SceneSolver<'a> {
+    pub fn new(
+        plan: &Plan,
+        features: &'a Features,
+        robots: &[Robot],
+        options: Options,
+    ) -> SceneSolver<'a> {
+        let problem = &plan.problem;
+        let manifold = Manifold::of_problem(problem);
+        let placeholder = empty_like();
+        let stage = |constraints: &[usize], outputs: Vec<usize>| {
+            let residuals = FeatureResiduals::new(features, constraints, &placeholder);
+            let projector = Projector::for_residuals(options, manifold.clone(), &residuals);
+            Stage {
+                residuals,
+                projector,
+                outputs,
+            }
+        };
+        let mut stages = Vec::new();
+        let mut attached: Vec<usize> = Vec::new();
+        let mut pending: Vec<usize> = Vec::new();
+        for f in &plan.factors {
+            pending.extend(&f.outputs);
+            if f.constraints.is_empty() {
+                continue;
+            }
+            attached.extend(&f.constraints);
+            stages.push(stage(&attached, std::mem::take(&mut pending)));
+        }
+        let all = features.all();
+        let mut full = stage(&all, Vec::new());
+        full.outputs = (0..problem.variables.len()).collect();
+        SceneSolver {
+            features,
+            seeder: RandSeeder::new(problem, robots),
+            stages,
+            full,
+            x: vec![0.0; problem.dim()],
+        }
+    }
+
+    fn set_scene(&mut self, scene: &Scene) {
+        for s in self.stages.iter_mut().chain(std::iter::once(&mut self.full)) {
+            s.residuals.set_scene(scene);
+        }
+    }
+
+    /// One attempt of the sequential sampler: draw each factor's variables in sampling
+    /// order and project onto the constraints attached so far, redrawing a failed stage's
+    /// variables up to `retries` times. The final point must pass the exact verdict.
+    pub fn sequential(
+        &mut self,
+        scene: &Scene,
+        rng: &mut ChaCha8Rng,
+        retries: usize,
+        tol: Tolerances,
+    ) -> (Option<Vec<f64>>, usize) {
+        self.set_scene(scene);
+        self.seeder.seed(scene, rng, &mut self.x);
+        let mut projections = 0;
+        for stage in &mut self.stages {
+            let start = self.x.clone();
+            let mut ok = false;
+            for _ in 0..=retries {
+                self.seeder
+                    .seed_variables(&stage.outputs, scene, rng, &mut self.x);
+                projections += 1;
+                let out = stage.projector.project(&mut stage.residuals, &self.x);
+                if out.is_feasible() {
+                    self.x.copy_from_slice(out.x());
+                    ok = true;
+                    break;
+                }
+                self.x.copy_from_slice(&start);
+            }
+            if !ok {
+                return (None, projections);
+            }
+        }
+        let pass = verdict(self.features, &self.x, scene, tol).feasible;
+        (pass.then(|| self.x.clone()), projections)
+    }
+
+    /// One random restart: a full Rand seed projected onto all constraints at once,
+    /// accepted when it passes the exact verdict.
+    pub fn restart(&mut self, scene: &Scene, rng: &mut ChaCha8Rng, tol: Tolerances) -> Option<Vec<f64>> {
+        self.set_scene(scene);
+        self.seeder.seed(scene, rng, &mut self.x);
+        let out = self.full.projector.project(&mut self.full.residuals, &self.x);
+        (out.is_feasible() && verdict(self.features, out.x(), scene, tol).feasible)
+            .then(|| out.x().to_vec())
+    }
+
+    /// Searches scene `number` for up to `per_scene` solutions.
+    pub fn solve_scene(&mut self, scene: &Scene, opts: &GenerateOptions) -> Record {
+        let mut rng = scene_rng(scene.number, opts.reference);
+        let mut solutions = Vec::new();
+        let mut attempts = 0;
+        while solutions.len() < opts.per_scene && attempts < opts.max_attempts {
+            attempts += 1;
+            let found = if opts.reference {
+                self.restart(scene, &mut rng, opts.tolerances)
+            } else {
+                self.sequential(scene, &mut rng, opts.stage_retries, opts.tolerances)
+                    .0
+            };
+            solutions.extend(found);
+        }
+        Record {
+            number: scene.number,
+            scene: scene.clone(),
+            solutions,
+            attempts,
+        }
+    }
+}
+
+/// A scene with nothing in it, used until a solver is given a real one.
+fn empty_like() -> Scene {
+    Scene {
+        number: 0,
+        table: crate::geometry::scene::Table {
+            size: [1.0, 0.5],
+            thickness: 0.05,
+        },
+        objects: Vec::new(),
+        regions: Vec::new(),
+        obstacles: Vec::new(),
+        base_areas: Vec::new(),
+        robot_bases: Vec::new(),
+    }
+}
+
+/// The random stream of one scene, the same on any thread and in any run.
+pub fn scene_rng(number: u64, reference: bool) -> ChaCha8Rng {
+    let salt = if reference { 0x5EED_0F_2EF5 } else { 0x5EED_0F_DA7A };
+    ChaCha8Rng::seed_from_u64(number.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ salt)
+}
+
+/// Why a generation stopped.
+#[derive(Debug, thiserror::Error)]
+pub enum GenerateError {
+    #[error(transparent)]
+    Data(#[from] DataError),
+    #[error(transparent)]
+    Scene(#[from] SceneError),
+    #[error(transparent)]
+    Robot(#[from] crate::geometry::robot::RobotError),
+    #[error(
+        "scenes {first}..{last} straddle {EVALUATION_START}: training scenes are numbered below it, evaluation scenes from it up"
+    )]
+    MixedSplit { first: u64, last: u64 },
+    #[error("reference sets are made on evaluation scenes (numbers from {EVALUATION_START}); --first is {first}")]
+    ReferenceOnTraining { first: u64 },
+    #[error("{0}")]
+    Features(#[from] crate::features::FeatureError),
+}
+
+/// What a generation did.
+#[derive(Debug, Clone, Default, serde::Serialize)]
+pub struct Summary {
+    /// Scenes found already done (from an earlier, interrupted run).
+    pub resumed: usize,
+    /// Scenes finished by this run.
+    pub generated: usize,
+    pub solutions: usize,
+    /// Finished scenes of this run with no solution.
+    pub unsolved: usize,
+    pub interrupted: bool,
+    pub seconds: f64,
+}
+
+/// Progress reports of [`generate`]: called once per finished scene.
+pub trait Progress: Sync {
+    fn start(&self, total: u64, done: u64);
+    fn scene_done(&self, record: &Record);
+}
+
+/// Generates scenes `first..first + count` of `plan`'s distribution with their solutions
+/// into `dir`, on all rayon threads. A rerun continues an earlier run; `stop` (set from a
+/// Ctrl-C handler) ends it after the scenes in flight.
+pub fn generate(
+    plan: &Plan,
+    distribution: &SceneDistribution,
+    dir: &Path,
+    first: u64,
+    count: u64,
+    opts: &GenerateOptions,
+    progress: &dyn Progress,
+    stop: &AtomicBool,
+) -> Result<Summary, GenerateError> {
+    let last = first.saturating_add(count.saturating_sub(1));
+    if count > 0 && first < EVALUATION_START && last >= EVALUATION_START {
+        return Err(GenerateError::MixedSplit { first, last });
+    }
+    if opts.reference && first < EVALUATION_START {
+        return Err(GenerateError::ReferenceOnTraining { first });
+    }
+    let problem = &plan.problem;
+    let features = Features::load(problem)?;
+    let robots = super::seeders::load_robots(problem)?;
+    let meta = Meta::new(problem, &plan.hash(), opts.reference);
+    let writer = DatasetWriter::open(dir, &meta)?;
+    let todo: Vec<u64> = (first..first + count).filter(|n| !writer.has(*n)).collect();
+    let mut summary = Summary {
+        resumed: (count as usize) - todo.len(),
+        ..Summary::default()
+    };
+    progress.start(count, summary.resumed as u64);
+    let started = std::time::Instant::now();
+    let writer = Mutex::new(writer);
+    let failure: Mutex<Option<GenerateError>> = Mutex::new(None);
+    let tally = Mutex::new((0usize, 0usize, 0usize));
+    todo.par_iter().for_each_init(
+        || SceneSolver::new(plan, &features, &robots, opts.projection),
+        |solver, &number| {
+            if stop.load(Ordering::Relaxed) {
+                return;
+            }
+            let result = distribution
+                .generate(number)
+                .map_err(GenerateError::from)
+                .and_then(|scene| {
+                    let record = solver.solve_scene(&scene, opts);
+                    writer.lock().expect("writer lock").append(&record)?;
+                    Ok(record)
+                });
+            match result {
+                Ok(record) => {
+                    let mut t = tally.lock().expect("tally lock");
+                    t.0 += 1;
+                    t.1 += record.solutions.len();
+                    t.2 += record.solutions.is_empty() as usize;
+                    progress.scene_done(&record);
+                }
+                Err(e) => {
+                    stop.store(true, Ordering::Relaxed);
+                    failure.lock().expect("failure lock").get_or_insert(e);
+                }
+            }
+        },
+    );
+    if let Some(e) = failure.into_inner().expect("failure lock") {
+        return Err(e);
+    }
+    let (generated, solutions, unsolved) = tally.into_inner().expect("tally lock");
+    summary.generated = generated;
+    summary.solutions = solutions;
+    summary.unsolved = unsolved;
+    summary.interrupted = summary.resumed + generated < count as usize;
+    summary.seconds = started.elapsed().as_secs_f64();
+    Ok(summary)
+}
