@@ -1,8 +1,16 @@
-//! Projection speed: the three methods on Panda IK from seeds near a solution and from
-//! uniform random seeds. `cargo bench --bench projection`; numbers in docs/projection.md.
+//! Projection speed and success, single-threaded: the three methods on pick-and-place
+//! (Rand seeds, and seeds near a known solution) and on Panda IK; success fractions of Rand
+//! seeds on the three problems. `cargo bench --bench projection`; numbers in
+//! docs/projection.md.
 
-use criterion::{criterion_group, criterion_main, BatchSize, Criterion};
-use dgcs::project::{Manifold, Method, Options, Projector};
+use std::path::Path;
+
+use criterion::{criterion_group, criterion_main, Criterion};
+use dgcs::data::{load_robots, RandSeeder, SceneSolver, Seeder};
+use dgcs::features::{verdict, Features, Tolerances};
+use dgcs::geometry::distribution::SceneDistribution;
+use dgcs::geometry::scene::Scene;
+use dgcs::project::{FeatureResiduals, Manifold, Method, Options, Projector};
 use nalgebra::Isometry3;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -16,63 +24,136 @@ const METHODS: [(&str, Method); 3] = [
     ("sqp", Method::Sqp),
 ];
 
-/// Fixed IK instances: (target joints, seed near them, uniform seed).
-fn instances(robot: &dgcs::geometry::robot::Robot) -> Vec<(Vec<f64>, Vec<f64>, Vec<f64>)> {
-    let mut rng = ChaCha8Rng::seed_from_u64(42);
-    let mut q = |rng: &mut ChaCha8Rng| -> Vec<f64> {
-        robot.limits.iter().map(|&(lo, hi)| rng.random_range(lo..hi)).collect()
-    };
-    (0..64)
-        .map(|_| {
-            let target = q(&mut rng);
-            let near = target.iter().map(|v| v + rng.random_range(-0.1..0.1)).collect();
-            let uniform = q(&mut rng);
-            (target, near, uniform)
-        })
-        .collect()
+struct Problem {
+    plan: dgcs::graph::Plan,
+    features: Features,
+    scenes: Vec<Scene>,
+}
+
+fn load(name: &str, scenes: u64) -> Problem {
+    let file = Path::new(env!("CARGO_MANIFEST_DIR")).join(format!("problems/{name}.cg"));
+    let plan = dgcs::compile_file(&file).expect("problem compiles");
+    let features = Features::load(&plan.problem).expect("features load");
+    let dist = SceneDistribution::from_yaml_file(&plan.problem.scene).expect("scenes load");
+    let scenes = (0..scenes)
+        .map(|n| dist.generate(1_000_000 + n).expect("scene"))
+        .collect();
+    Problem {
+        plan,
+        features,
+        scenes,
+    }
+}
+
+/// `per_scene` Rand seeds for each scene.
+fn rand_seeds(p: &Problem, per_scene: usize) -> Vec<(usize, Vec<f64>)> {
+    let robots = load_robots(&p.plan.problem).expect("robots");
+    let mut seeder = RandSeeder::new(&p.plan.problem, &robots);
+    let mut rng = ChaCha8Rng::seed_from_u64(1);
+    let mut out = Vec::new();
+    for (i, scene) in p.scenes.iter().enumerate() {
+        for _ in 0..per_scene {
+            let mut x = vec![0.0; p.plan.problem.dim()];
+            seeder.seed(scene, &mut rng, &mut x);
+            out.push((i, x));
+        }
+    }
+    out
+}
+
+/// Seeds 1-2 cm / 0.02 rad off a solution found by the sequential sampler.
+fn near_seeds(p: &Problem) -> Vec<(usize, Vec<f64>)> {
+    let robots = load_robots(&p.plan.problem).expect("robots");
+    let mut solver = SceneSolver::new(&p.plan, &p.features, &robots, Options::default());
+    let mut rng = ChaCha8Rng::seed_from_u64(2);
+    let mut out = Vec::new();
+    for (i, scene) in p.scenes.iter().enumerate() {
+        for _ in 0..20 {
+            if let (Some(x), _) = solver.sequential(scene, &mut rng, 3, Tolerances::default()) {
+                let x = x.iter().map(|v| v + rng.random_range(-0.02..0.02)).collect();
+                out.push((i, x));
+                break;
+            }
+        }
+    }
+    out
+}
+
+/// Fraction of seeds whose projection passes the exact verdict.
+fn success(p: &Problem, method: Method, seeds: &[(usize, Vec<f64>)]) -> (usize, usize) {
+    let all = p.features.all();
+    let options = Options { method, ..Options::default() };
+    let mut r = FeatureResiduals::new(&p.features, &all, &p.scenes[0]);
+    let mut proj = Projector::for_residuals(options, Manifold::of_problem(&p.plan.problem), &r);
+    let mut ok = 0;
+    for (i, seed) in seeds {
+        r.set_scene(&p.scenes[*i]);
+        let out = proj.project(&mut r, seed);
+        if out.is_feasible() && verdict(&p.features, out.x(), &p.scenes[*i], Tolerances::default()).feasible {
+            ok += 1;
+        }
+    }
+    (ok, seeds.len())
+}
+
+fn pick_and_place(c: &mut Criterion) {
+    let p = load("pick_place", 10);
+    let all = p.features.all();
+    let seeds = rand_seeds(&p, 10);
+    let near = near_seeds(&p);
+    for (name, method) in METHODS {
+        let options = Options { method, ..Options::default() };
+        let mut r = FeatureResiduals::new(&p.features, &all, &p.scenes[0]);
+        let mut proj =
+            Projector::for_residuals(options, Manifold::of_problem(&p.plan.problem), &r);
+        for (kind, set) in [("rand", &seeds), ("near", &near)] {
+            let mut k = 0;
+            c.bench_function(&format!("pick_place/{name}/{kind}"), |b| {
+                b.iter(|| {
+                    k = (k + 1) % set.len();
+                    let (i, seed) = &set[k];
+                    r.set_scene(&p.scenes[*i]);
+                    proj.project(&mut r, seed).is_feasible()
+                })
+            });
+            let (ok, n) = success(&p, method, set);
+            println!("pick_place/{name}/{kind}: {ok} of {n} seeds feasible (exact verdict)");
+        }
+    }
+    for other in ["handover", "assembly"] {
+        let q = load(other, 10);
+        let seeds = rand_seeds(&q, 10);
+        let (ok, n) = success(&q, Method::LevenbergMarquardt, &seeds);
+        println!("{other}/lm/rand: {ok} of {n} seeds feasible (exact verdict)");
+    }
 }
 
 fn ik(c: &mut Criterion) {
     let robot = panda_ik::panda();
-    let cases = instances(&robot);
-    let mut ik = panda_ik::PandaIk::new(robot, Isometry3::identity());
-    let targets: Vec<Isometry3<f64>> = cases.iter().map(|(q, _, _)| ik.tcp_pose(q)).collect();
+    let mut rng = ChaCha8Rng::seed_from_u64(42);
+    let mut q = |rng: &mut ChaCha8Rng| -> Vec<f64> {
+        robot.limits.iter().map(|&(lo, hi)| rng.random_range(lo..hi)).collect()
+    };
+    let cases: Vec<(Vec<f64>, Vec<f64>)> = (0..64).map(|_| (q(&mut rng), q(&mut rng))).collect();
+    let mut ik = panda_ik::PandaIk::new(robot.clone(), Isometry3::identity());
+    let targets: Vec<Isometry3<f64>> = cases.iter().map(|(q, _)| ik.tcp_pose(q)).collect();
     for (name, method) in METHODS {
         let options = Options { method, ..Options::default() };
         let mut p = Projector::for_residuals(options, Manifold::euclidean(), &ik);
-        for (kind, pick) in [("near", 1usize), ("uniform", 2)] {
-            let mut k = 0;
-            c.bench_function(&format!("ik/{name}/{kind}"), |b| {
-                b.iter_batched(
-                    || {
-                        k = (k + 1) % cases.len();
-                        k
-                    },
-                    |k| {
-                        ik.target = targets[k];
-                        let seed = if pick == 1 { &cases[k].1 } else { &cases[k].2 };
-                        p.project(&mut ik, seed).is_feasible()
-                    },
-                    BatchSize::SmallInput,
-                )
-            });
-        }
-        // success fraction from uniform seeds, printed for docs/projection.md
-        let solved = cases
-            .iter()
-            .zip(&targets)
-            .filter(|((_, _, seed), target)| {
-                ik.target = **target;
-                p.project(&mut ik, seed).is_feasible()
+        let mut k = 0;
+        c.bench_function(&format!("ik/{name}/uniform"), |b| {
+            b.iter(|| {
+                k = (k + 1) % cases.len();
+                ik.target = targets[k];
+                p.project(&mut ik, &cases[k].1).is_feasible()
             })
-            .count();
-        println!("ik/{name}/uniform: {solved} of {} seeds feasible", cases.len());
+        });
     }
 }
 
 criterion_group! {
     name = benches;
-    config = Criterion::default().sample_size(30).measurement_time(std::time::Duration::from_secs(3));
-    targets = ik
+    config = Criterion::default().sample_size(20).measurement_time(std::time::Duration::from_secs(3));
+    targets = pick_and_place, ik
 }
 criterion_main!(benches);

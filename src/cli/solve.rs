@@ -40,6 +40,9 @@ pub struct Args {
     /// sqp (clarabel).
     #[arg(long, default_value = "lm")]
     pub method: String,
+    /// Most projection iterations per seed.
+    #[arg(long, default_value_t = Options::default().max_iterations)]
+    pub max_iterations: usize,
 }
 
 /// The problem, its features and one scene, as every solving command needs them.
@@ -118,6 +121,7 @@ pub fn run(args: Args) -> miette::Result<()> {
     let mut rng = ChaCha8Rng::seed_from_u64(args.seed);
     let options = Options {
         method,
+        max_iterations: args.max_iterations,
         ..Options::default()
     };
     let report = data::solve(

@@ -1,0 +1,190 @@
+//! Dataset generation on the built-in pick-and-place problem: solutions pass the exact
+//! verdict, an interrupted run resumes without duplicates, another problem's dataset is
+//! refused, and the projection lands near known solutions and names unreachable goals.
+
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+
+use dgcs::data::{
+    generate, load_robots, solve, DataError, Dataset, GenerateOptions, Progress, Record,
+    SceneSolver, Seeder,
+};
+use dgcs::features::{verdict, Features, Tolerances};
+use dgcs::geometry::distribution::SceneDistribution;
+use dgcs::graph::Plan;
+use dgcs::project::{FeatureResiduals, Manifold, Options, Outcome, Projector};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+fn problem(name: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join(format!("problems/{name}.cg"))
+}
+
+fn load(name: &str) -> (Plan, Features, SceneDistribution) {
+    let plan = dgcs::compile_file(&problem(name)).expect("compiles");
+    let features = Features::load(&plan.problem).expect("features");
+    let dist = SceneDistribution::from_yaml_file(&plan.problem.scene).expect("scenes");
+    (plan, features, dist)
+}
+
+/// Counts finished scenes; asks the generation to stop after `stop_after` of them.
+struct StopAfter<'a> {
+    done: AtomicUsize,
+    stop_after: usize,
+    stop: &'a AtomicBool,
+}
+
+impl Progress for StopAfter<'_> {
+    fn start(&self, _total: u64, _done: u64) {}
+    fn scene_done(&self, _record: &Record) {
+        if self.done.fetch_add(1, Ordering::SeqCst) + 1 >= self.stop_after {
+            self.stop.store(true, Ordering::SeqCst);
+        }
+    }
+}
+
+#[test]
+fn interrupted_generation_resumes_to_a_complete_verified_dataset() {
+    let (plan, features, dist) = load("pick_place");
+    let dir = tempfile::tempdir().unwrap();
+    let opts = GenerateOptions::new(1, false);
+    let stop = AtomicBool::new(false);
+    let progress = StopAfter {
+        done: AtomicUsize::new(0),
+        stop_after: 1,
+        stop: &stop,
+    };
+    let first = generate(&plan, &dist, dir.path(), 10, 4, &opts, &progress, &stop).unwrap();
+    assert!(first.interrupted, "{first:?}");
+    assert!(first.generated >= 1 && first.generated < 4, "{first:?}");
+    // a kill in the middle of a write leaves a torn line behind
+    let lines = dir.path().join("scenes.jsonl");
+    let mut bytes = std::fs::read(&lines).unwrap();
+    bytes.extend_from_slice(b"{\"number\":13,\"scene\":{\"num");
+    std::fs::write(&lines, bytes).unwrap();
+    let torn = Dataset::load(dir.path(), &plan).unwrap();
+    assert_eq!(torn.scenes.len(), first.generated);
+
+    let stop = AtomicBool::new(false);
+    let progress = StopAfter {
+        done: AtomicUsize::new(0),
+        stop_after: usize::MAX,
+        stop: &stop,
+    };
+    let second = generate(&plan, &dist, dir.path(), 10, 4, &opts, &progress, &stop).unwrap();
+    assert!(!second.interrupted);
+    assert_eq!(second.resumed, first.generated);
+    assert_eq!(second.resumed + second.generated, 4);
+
+    let data = Dataset::load(dir.path(), &plan).unwrap();
+    let numbers: Vec<u64> = data.scenes.iter().map(|s| s.number).collect();
+    assert_eq!(numbers, [10, 11, 12, 13], "every scene once, none twice");
+    assert!(!data.solutions.is_empty());
+    for s in &data.solutions {
+        let scene = &data.scenes[s.scene];
+        assert_eq!(*scene, dist.generate(scene.number).unwrap());
+        let v = verdict(&features, &s.x, scene, Tolerances::default());
+        assert!(v.feasible, "scene {}: {:?}", scene.number, v.violated().collect::<Vec<_>>());
+    }
+}
+
+#[test]
+fn a_dataset_made_for_another_problem_is_refused() {
+    let (plan, _, dist) = load("pick_place");
+    let dir = tempfile::tempdir().unwrap();
+    let stop = AtomicBool::new(false);
+    let progress = StopAfter {
+        done: AtomicUsize::new(0),
+        stop_after: usize::MAX,
+        stop: &stop,
+    };
+    let opts = GenerateOptions::new(1, false);
+    generate(&plan, &dist, dir.path(), 0, 1, &opts, &progress, &stop).unwrap();
+    let other = dgcs::compile_file(&problem("handover")).unwrap();
+    match Dataset::load(dir.path(), &other) {
+        Err(e @ DataError::WrongPlan { .. }) => {
+            let text = e.to_string();
+            assert!(text.contains("pick_place") && text.contains("handover"), "{text}");
+        }
+        other => panic!("{other:?}"),
+    }
+    // and generating into it for the other problem is refused too
+    let (hplan, _, hdist) = load("handover");
+    let err = generate(&hplan, &hdist, dir.path(), 0, 1, &opts, &progress, &stop).unwrap_err();
+    assert!(err.to_string().contains("not for 'handover'"), "{err}");
+}
+
+/// Euclidean distance with q and −q counted as the same rotation.
+fn distance(problem: &dgcs::check::problem::Problem, a: &[f64], b: &[f64]) -> f64 {
+    let sq = |a: &[f64], b: &[f64], s: f64| -> f64 {
+        a.iter().zip(b).map(|(x, y)| (x - s * y).powi(2)).sum()
+    };
+    let mut total = 0.0;
+    for v in &problem.variables {
+        let (a, b) = (&a[v.offset..v.offset + v.dim], &b[v.offset..v.offset + v.dim]);
+        total += match v.ty {
+            dgcs::check::problem::VarType::Se3 => {
+                sq(&a[..3], &b[..3], 1.0) + sq(&a[3..], &b[3..], 1.0).min(sq(&a[3..], &b[3..], -1.0))
+            }
+            _ => sq(a, b, 1.0),
+        };
+    }
+    total.sqrt()
+}
+
+#[test]
+fn a_seed_near_a_known_solution_projects_onto_it() {
+    let (plan, features, dist) = load("pick_place");
+    let robots = load_robots(&plan.problem).unwrap();
+    let mut solver = SceneSolver::new(&plan, &features, &robots, Options::default());
+    let scene = dist.generate(1_000_003).unwrap();
+    let mut rng = ChaCha8Rng::seed_from_u64(5);
+    let known = (0..30)
+        .find_map(|_| solver.sequential(&scene, &mut rng, 3, Tolerances::default()).0)
+        .expect("the sequential sampler solves the scene");
+    let all = features.all();
+    let mut r = FeatureResiduals::new(&features, &all, &scene);
+    let mut p = Projector::for_residuals(Options::default(), Manifold::of_problem(&plan.problem), &r);
+    for _ in 0..3 {
+        let seed: Vec<f64> = known.iter().map(|v| v + rng.random_range(-0.01..0.01)).collect();
+        let out = p.project(&mut r, &seed);
+        let Outcome::Feasible { x, .. } = &out else {
+            panic!("{out:?}");
+        };
+        assert!(verdict(&features, x, &scene, Tolerances::default()).feasible);
+        let dist = distance(&plan.problem, x, &known);
+        assert!(dist < 0.1, "landed {dist} from the known solution");
+    }
+}
+
+#[test]
+fn an_object_out_of_reach_reports_the_pick_constraint() {
+    let (plan, features, dist) = load("pick_place");
+    let mut scene = dist.generate(1_000_000).unwrap();
+    // the box starts 3 m from the table centre, far beyond the arm
+    scene.objects[0].start.translation.vector.x = 3.0;
+    let robots = load_robots(&plan.problem).unwrap();
+    let mut seeder: Box<dyn Seeder> =
+        Box::new(dgcs::data::RandSeeder::new(&plan.problem, &robots));
+    let mut rng = ChaCha8Rng::seed_from_u64(3);
+    let report = solve(
+        &features,
+        &scene,
+        seeder.as_mut(),
+        3,
+        &mut rng,
+        Options::default(),
+        Tolerances::default(),
+    );
+    assert_eq!(report.feasible(), 0);
+    for t in &report.trials {
+        assert_eq!(t.violations[0].constraint, "pick", "{:?}", t.violations);
+        assert!(t.violations[0].amount > 0.5, "{:?}", t.violations);
+    }
+    let json = report.to_json(&plan.problem);
+    assert_eq!(json["trials"], 3);
+    assert_eq!(json["feasible"], 0);
+    assert!(json["first_feasible_trial"].is_null());
+    assert!(json["projection_ms"]["median"].as_f64().unwrap() > 0.0);
+    assert!(json["seed_error"].as_f64().unwrap() > 1.0);
+}
