@@ -70,7 +70,10 @@ fn near_seeds(p: &Problem) -> Vec<(usize, Vec<f64>)> {
     for (i, scene) in p.scenes.iter().enumerate() {
         for _ in 0..20 {
             if let (Some(x), _) = solver.sequential(scene, &mut rng, 3, Tolerances::default()) {
-                let x = x.iter().map(|v| v + rng.random_range(-0.02..0.02)).collect();
+                let x = x
+                    .iter()
+                    .map(|v| v + rng.random_range(-0.02..0.02))
+                    .collect();
                 out.push((i, x));
                 break;
             }
@@ -82,14 +85,19 @@ fn near_seeds(p: &Problem) -> Vec<(usize, Vec<f64>)> {
 /// Fraction of seeds whose projection passes the exact verdict.
 fn success(p: &Problem, method: Method, seeds: &[(usize, Vec<f64>)]) -> (usize, usize) {
     let all = p.features.all();
-    let options = Options { method, ..Options::default() };
+    let options = Options {
+        method,
+        ..Options::default()
+    };
     let mut r = FeatureResiduals::new(&p.features, &all, &p.scenes[0]);
     let mut proj = Projector::for_residuals(options, Manifold::of_problem(&p.plan.problem), &r);
     let mut ok = 0;
     for (i, seed) in seeds {
         r.set_scene(&p.scenes[*i]);
         let out = proj.project(&mut r, seed);
-        if out.is_feasible() && verdict(&p.features, out.x(), &p.scenes[*i], Tolerances::default()).feasible {
+        if out.is_feasible()
+            && verdict(&p.features, out.x(), &p.scenes[*i], Tolerances::default()).feasible
+        {
             ok += 1;
         }
     }
@@ -102,10 +110,12 @@ fn pick_and_place(c: &mut Criterion) {
     let seeds = rand_seeds(&p, 10);
     let near = near_seeds(&p);
     for (name, method) in METHODS {
-        let options = Options { method, ..Options::default() };
+        let options = Options {
+            method,
+            ..Options::default()
+        };
         let mut r = FeatureResiduals::new(&p.features, &all, &p.scenes[0]);
-        let mut proj =
-            Projector::for_residuals(options, Manifold::of_problem(&p.plan.problem), &r);
+        let mut proj = Projector::for_residuals(options, Manifold::of_problem(&p.plan.problem), &r);
         for (kind, set) in [("rand", &seeds), ("near", &near)] {
             let mut k = 0;
             c.bench_function(&format!("pick_place/{name}/{kind}"), |b| {
@@ -132,13 +142,20 @@ fn ik(c: &mut Criterion) {
     let robot = panda_ik::panda();
     let mut rng = ChaCha8Rng::seed_from_u64(42);
     let mut q = |rng: &mut ChaCha8Rng| -> Vec<f64> {
-        robot.limits.iter().map(|&(lo, hi)| rng.random_range(lo..hi)).collect()
+        robot
+            .limits
+            .iter()
+            .map(|&(lo, hi)| rng.random_range(lo..hi))
+            .collect()
     };
     let cases: Vec<(Vec<f64>, Vec<f64>)> = (0..64).map(|_| (q(&mut rng), q(&mut rng))).collect();
     let mut ik = panda_ik::PandaIk::new(robot.clone(), Isometry3::identity());
     let targets: Vec<Isometry3<f64>> = cases.iter().map(|(q, _)| ik.tcp_pose(q)).collect();
     for (name, method) in METHODS {
-        let options = Options { method, ..Options::default() };
+        let options = Options {
+            method,
+            ..Options::default()
+        };
         let mut p = Projector::for_residuals(options, Manifold::euclidean(), &ik);
         let mut k = 0;
         c.bench_function(&format!("ik/{name}/uniform"), |b| {

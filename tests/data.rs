@@ -84,7 +84,12 @@ fn interrupted_generation_resumes_to_a_complete_verified_dataset() {
         let scene = &data.scenes[s.scene];
         assert_eq!(*scene, dist.generate(scene.number).unwrap());
         let v = verdict(&features, &s.x, scene, Tolerances::default());
-        assert!(v.feasible, "scene {}: {:?}", scene.number, v.violated().collect::<Vec<_>>());
+        assert!(
+            v.feasible,
+            "scene {}: {:?}",
+            scene.number,
+            v.violated().collect::<Vec<_>>()
+        );
     }
 }
 
@@ -104,7 +109,10 @@ fn a_dataset_made_for_another_problem_is_refused() {
     match Dataset::load(dir.path(), &other) {
         Err(e @ DataError::WrongPlan { .. }) => {
             let text = e.to_string();
-            assert!(text.contains("pick_place") && text.contains("handover"), "{text}");
+            assert!(
+                text.contains("pick_place") && text.contains("handover"),
+                "{text}"
+            );
         }
         other => panic!("{other:?}"),
     }
@@ -121,10 +129,14 @@ fn distance(problem: &dgcs::check::problem::Problem, a: &[f64], b: &[f64]) -> f6
     };
     let mut total = 0.0;
     for v in &problem.variables {
-        let (a, b) = (&a[v.offset..v.offset + v.dim], &b[v.offset..v.offset + v.dim]);
+        let (a, b) = (
+            &a[v.offset..v.offset + v.dim],
+            &b[v.offset..v.offset + v.dim],
+        );
         total += match v.ty {
             dgcs::check::problem::VarType::Se3 => {
-                sq(&a[..3], &b[..3], 1.0) + sq(&a[3..], &b[3..], 1.0).min(sq(&a[3..], &b[3..], -1.0))
+                sq(&a[..3], &b[..3], 1.0)
+                    + sq(&a[3..], &b[3..], 1.0).min(sq(&a[3..], &b[3..], -1.0))
             }
             _ => sq(a, b, 1.0),
         };
@@ -140,13 +152,21 @@ fn a_seed_near_a_known_solution_projects_onto_it() {
     let scene = dist.generate(1_000_003).unwrap();
     let mut rng = ChaCha8Rng::seed_from_u64(5);
     let known = (0..30)
-        .find_map(|_| solver.sequential(&scene, &mut rng, 3, Tolerances::default()).0)
+        .find_map(|_| {
+            solver
+                .sequential(&scene, &mut rng, 3, Tolerances::default())
+                .0
+        })
         .expect("the sequential sampler solves the scene");
     let all = features.all();
     let mut r = FeatureResiduals::new(&features, &all, &scene);
-    let mut p = Projector::for_residuals(Options::default(), Manifold::of_problem(&plan.problem), &r);
+    let mut p =
+        Projector::for_residuals(Options::default(), Manifold::of_problem(&plan.problem), &r);
     for _ in 0..3 {
-        let seed: Vec<f64> = known.iter().map(|v| v + rng.random_range(-0.01..0.01)).collect();
+        let seed: Vec<f64> = known
+            .iter()
+            .map(|v| v + rng.random_range(-0.01..0.01))
+            .collect();
         let out = p.project(&mut r, &seed);
         let Outcome::Feasible { x, .. } = &out else {
             panic!("{out:?}");
@@ -164,8 +184,7 @@ fn an_object_out_of_reach_reports_the_pick_constraint() {
     // the box starts 3 m from the table centre, far beyond the arm
     scene.objects[0].start.translation.vector.x = 3.0;
     let robots = load_robots(&plan.problem).unwrap();
-    let mut seeder: Box<dyn Seeder> =
-        Box::new(dgcs::data::RandSeeder::new(&plan.problem, &robots));
+    let mut seeder: Box<dyn Seeder> = Box::new(dgcs::data::RandSeeder::new(&plan.problem, &robots));
     let mut rng = ChaCha8Rng::seed_from_u64(3);
     let report = solve(
         &features,

@@ -54,8 +54,7 @@ pub(crate) struct Instance {
 
 pub(crate) fn load_instance(file: &Path) -> miette::Result<Instance> {
     let plan = crate::compile_file(file).map_err(|e| crate::diagnostics::report(&e))?;
-    let features =
-        Features::load(&plan.problem).map_err(|e| miette!("{}: {e}", file.display()))?;
+    let features = Features::load(&plan.problem).map_err(|e| miette!("{}: {e}", file.display()))?;
     let distribution =
         SceneDistribution::from_yaml_file(&plan.problem.scene).map_err(|e| miette!("{e}"))?;
     Ok(Instance {
@@ -73,10 +72,9 @@ fn seeder(args: &Args, inst: &Instance) -> miette::Result<Box<dyn Seeder>> {
             Ok(Box::new(RandSeeder::new(&inst.plan.problem, &robots)))
         }
         "data" => {
-            let dir = args
-                .data
-                .as_ref()
-                .ok_or_else(|| miette!("--seeder data needs --data DIR (a dataset made by `dgcs data`)"))?;
+            let dir = args.data.as_ref().ok_or_else(|| {
+                miette!("--seeder data needs --data DIR (a dataset made by `dgcs data`)")
+            })?;
             let dataset = Dataset::load(dir, &inst.plan).map_err(|e| miette!("{e}"))?;
             let solutions = dataset
                 .solutions
@@ -84,9 +82,14 @@ fn seeder(args: &Args, inst: &Instance) -> miette::Result<Box<dyn Seeder>> {
                 .filter(|s| dataset.scenes[s.scene].number != args.scene)
                 .map(|s| s.x)
                 .collect();
-            RandDataSeeder::new(solutions).map(|s| Box::new(s) as Box<dyn Seeder>).ok_or_else(|| {
-                miette!("{}: the dataset holds no solutions of other scenes", dir.display())
-            })
+            RandDataSeeder::new(solutions)
+                .map(|s| Box::new(s) as Box<dyn Seeder>)
+                .ok_or_else(|| {
+                    miette!(
+                        "{}: the dataset holds no solutions of other scenes",
+                        dir.display()
+                    )
+                })
         }
         "model" => model_seeder(args, inst),
         other => Err(miette!(
@@ -98,10 +101,9 @@ fn seeder(args: &Args, inst: &Instance) -> miette::Result<Box<dyn Seeder>> {
 /// Hook for the learned seeder (`--seeder model --model DIR`): the learning runtime
 /// (src/runtime) provides it and is wired in here.
 fn model_seeder(args: &Args, _inst: &Instance) -> miette::Result<Box<dyn Seeder>> {
-    let _dir = args
-        .model
-        .as_ref()
-        .ok_or_else(|| miette!("--seeder model needs --model DIR (a model made by `dgcs train`)"))?;
+    let _dir = args.model.as_ref().ok_or_else(|| {
+        miette!("--seeder model needs --model DIR (a model made by `dgcs train`)")
+    })?;
     Err(miette!(
         "--seeder model is not available yet: the learned seeder lands with the runtime (issue 5)"
     ))

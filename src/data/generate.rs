@@ -113,7 +113,11 @@ impl<'a> SceneSolver<'a> {
     }
 
     fn set_scene(&mut self, scene: &Scene) {
-        for s in self.stages.iter_mut().chain(std::iter::once(&mut self.full)) {
+        for s in self
+            .stages
+            .iter_mut()
+            .chain(std::iter::once(&mut self.full))
+        {
             s.residuals.set_scene(scene);
         }
     }
@@ -156,10 +160,18 @@ impl<'a> SceneSolver<'a> {
 
     /// One random restart: a full Rand seed projected onto all constraints at once,
     /// accepted when it passes the exact verdict.
-    pub fn restart(&mut self, scene: &Scene, rng: &mut ChaCha8Rng, tol: Tolerances) -> Option<Vec<f64>> {
+    pub fn restart(
+        &mut self,
+        scene: &Scene,
+        rng: &mut ChaCha8Rng,
+        tol: Tolerances,
+    ) -> Option<Vec<f64>> {
         self.set_scene(scene);
         self.seeder.seed(scene, rng, &mut self.x);
-        let out = self.full.projector.project(&mut self.full.residuals, &self.x);
+        let out = self
+            .full
+            .projector
+            .project(&mut self.full.residuals, &self.x);
         (out.is_feasible() && verdict(self.features, out.x(), scene, tol).feasible)
             .then(|| out.x().to_vec())
     }
@@ -206,7 +218,11 @@ fn empty_like() -> Scene {
 
 /// The random stream of one scene, the same on any thread and in any run.
 pub fn scene_rng(number: u64, reference: bool) -> ChaCha8Rng {
-    let salt = if reference { 0x5EED_0F_2EF5 } else { 0x5EED_0F_DA7A };
+    let salt = if reference {
+        0x5EED_0F_2EF5
+    } else {
+        0x5EED_0F_DA7A
+    };
     ChaCha8Rng::seed_from_u64(number.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ salt)
 }
 

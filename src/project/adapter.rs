@@ -55,7 +55,11 @@ impl<'a> FeatureResiduals<'a> {
             ws: features.workspace(),
             n_eq,
             raw_phi: vec![0.0; row],
-            raw_jac: if in_order { Vec::new() } else { vec![0.0; row * dim] },
+            raw_jac: if in_order {
+                Vec::new()
+            } else {
+                vec![0.0; row * dim]
+            },
             order,
             labels,
             in_order,
@@ -107,7 +111,14 @@ impl Residuals for FeatureResiduals<'_> {
     fn eval(&mut self, x: &[f64], phi: &mut [f64], jac: &mut [f64]) {
         let f = self.features;
         if self.in_order {
-            f.eval(&self.constraints, x, &self.scene, &mut self.ws, phi, Some(jac));
+            f.eval(
+                &self.constraints,
+                x,
+                &self.scene,
+                &mut self.ws,
+                phi,
+                Some(jac),
+            );
             return;
         }
         f.eval(
