@@ -474,3 +474,117 @@ mod command {
         assert!(String::from_utf8_lossy(&out.stderr).contains("bad.cg"));
     }
 }
+
+/// The scene files' ranges keep the tasks within the arm's reach: a top-down grasp at the
+/// box's start and at the goal centre has an inverse-kinematics solution for most scenes.
+mod reach {
+    use super::{distribution, problem_file};
+    use dgcs::geometry::robot::{se2_to_isometry, Robot};
+    use nalgebra::{Isometry3, Matrix6x1, SMatrix, Translation3, UnitQuaternion, Vector3};
+    use rand::{Rng, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+
+    /// Position and rotation error of the TCP at q from the target, stacked.
+    fn error(robot: &Robot, tcp: usize, q: &[f64], target: &Isometry3<f64>) -> Matrix6x1<f64> {
+        let mut poses = Vec::new();
+        robot.forward_kinematics(q, &mut poses);
+        let p = poses[tcp];
+        let dp = target.translation.vector - p.translation.vector;
+        let dr = (target.rotation * p.rotation.inverse()).scaled_axis();
+        Matrix6x1::new(dp.x, dp.y, dp.z, dr.x, dr.y, dr.z)
+    }
+
+    /// Damped least squares with a finite-difference Jacobian and random restarts.
+    fn solvable(robot: &Robot, target: &Isometry3<f64>, rng: &mut ChaCha8Rng) -> bool {
+        let tcp = robot.link_index("panda_hand_tcp").unwrap();
+        for _ in 0..8 {
+            let mut q: Vec<f64> = robot
+                .limits
+                .iter()
+                .map(|&(lo, hi)| rng.random_range(lo..hi))
+                .collect();
+            for _ in 0..150 {
+                let e = error(robot, tcp, &q, target);
+                if e.norm() < 1e-4 {
+                    return true;
+                }
+                let mut j = SMatrix::<f64, 6, 7>::zeros();
+                for k in 0..7 {
+                    let mut qk = q.clone();
+                    qk[k] += 1e-6;
+                    // d(error)/dq = −d(pose)/dq
+                    j.set_column(k, &((e - error(robot, tcp, &qk, target)) / 1e-6));
+                }
+                let jjt = j * j.transpose() + SMatrix::<f64, 6, 6>::identity() * 1e-4;
+                let step = j.transpose() * jjt.cholesky().unwrap().solve(&e);
+                for (k, (lo, hi)) in robot.limits.iter().enumerate() {
+                    q[k] = (q[k] + step[k].clamp(-0.3, 0.3)).clamp(*lo, *hi);
+                }
+            }
+        }
+        false
+    }
+
+    /// TCP pointing down at (x, y, z), fingers turned by `yaw`, in the robot's root frame.
+    fn top_grasp(base: &Isometry3<f64>, x: f64, y: f64, z: f64, yaw: f64) -> Isometry3<f64> {
+        let down = UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f64::consts::PI);
+        let world = Isometry3::from_parts(
+            Translation3::new(x, y, z),
+            UnitQuaternion::from_axis_angle(&Vector3::z_axis(), yaw) * down,
+        );
+        base.inverse() * world
+    }
+
+    fn fraction_reachable(file: &str, urdf: &str, targets: impl Fn(&dgcs::geometry::scene::Scene) -> Vec<(Isometry3<f64>, [f64; 3])>) -> f64 {
+        let robot = Robot::from_urdf_file(&problem_file(urdf)).unwrap();
+        let d = distribution(file);
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        let (mut hits, mut total) = (0, 0);
+        for n in 0..10 {
+            let scene = d.generate(n).unwrap();
+            for (base, [x, y, z]) in targets(&scene) {
+                total += 1;
+                hits += solvable(&robot, &top_grasp(&base, x, y, z, 0.3), &mut rng) as usize;
+            }
+        }
+        let f = hits as f64 / total as f64;
+        eprintln!("{file}: {hits} of {total} top grasps reachable");
+        f
+    }
+
+    #[test]
+    fn pick_place_box_and_goal_are_reachable() {
+        let f = fraction_reachable("pick_place.scene.yaml", "panda/panda.urdf", |s| {
+            let base = s.robot_base("panda").unwrap().isometry();
+            let object = s.object("box").unwrap();
+            let p = object.start.translation.vector;
+            let goal = s.region("goal").unwrap();
+            vec![
+                (base, [p.x, p.y, p.z]),
+                (base, [goal.center[0], goal.center[1], object.size[2] / 2.0]),
+            ]
+        });
+        assert!(f >= 0.9, "{f}");
+    }
+
+    #[test]
+    fn handover_ends_are_reachable_from_their_areas() {
+        let f = fraction_reachable("handover.scene.yaml", "panda/mobile_panda.urdf", |s| {
+            let left = s.base_area("left_area").unwrap();
+            let right = s.base_area("right_area").unwrap();
+            let lb = se2_to_isometry(left.center[0], left.center[1], 0.0);
+            let rb = se2_to_isometry(right.center[0], right.center[1], std::f64::consts::PI);
+            let object = s.object("box").unwrap();
+            let p = object.start.translation.vector;
+            let goal = s.region("goal").unwrap();
+            vec![
+                (lb, [p.x, p.y, p.z]),
+                (rb, [goal.center[0], goal.center[1], object.size[2] / 2.0]),
+                // a handover above the middle of the table, from either side
+                (lb, [0.0, 0.0, 0.25]),
+                (rb, [0.0, 0.0, 0.25]),
+            ]
+        });
+        assert!(f >= 0.9, "{f}");
+    }
+}
