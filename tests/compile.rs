@@ -624,23 +624,20 @@ fn problem_texts() -> Vec<Vec<u8>> {
         .collect()
 }
 
-/// Compiles bytes as a file beside the real problems (so URDF paths resolve); must not panic.
+/// Compiles bytes as a file with the robot models beside it (so URDF paths resolve); it must
+/// not panic, and a failure must render and name the file.
 fn compile_bytes(bytes: &[u8]) {
-    let dir = std::env::temp_dir().join(format!("dgcs-proptest-{}", std::process::id()));
-    let panda = dir.join("panda");
-    if !panda.exists() {
-        std::fs::create_dir_all(&panda).unwrap();
-        for f in ["panda.urdf", "mobile_panda.urdf"] {
-            std::fs::copy(problem_path("panda").join(f), panda.join(f)).unwrap();
-        }
+    let dir = tempfile::tempdir().unwrap();
+    let panda = dir.path().join("panda");
+    std::fs::create_dir(&panda).unwrap();
+    for f in ["panda.urdf", "mobile_panda.urdf"] {
+        std::fs::copy(problem_path("panda").join(f), panda.join(f)).unwrap();
     }
-    let file =
-        dir.join(format!("case-{:?}.cg", std::thread::current().id()).replace(['(', ')'], ""));
+    let file = dir.path().join("case.cg");
     std::fs::write(&file, bytes).unwrap();
     if let Err(e) = compile_file(&file) {
-        // Rendering must not panic either, and must name the place.
         let text = render_plain(&e);
-        assert!(text.contains("case-"), "{text}");
+        assert!(text.contains("case.cg"), "{text}");
         let _ = format!("{:?}", dgcs::diagnostics::report(&e));
     }
 }

@@ -171,3 +171,47 @@ impl Plan {
         render::summary(self)
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn problem() -> Problem {
+        let src = "scene \"s.yaml\"\nobject box\nvar a, b: SE3\nvar c: R<2>\n\
+                   constraint ab: a.x + b.x <= c[0]\nconstraint g: grasp(box, b)\n\
+                   sample a\nsample (b, c) given (a)\n";
+        crate::compile_str(src, std::path::Path::new("t.cg"))
+            .unwrap()
+            .problem
+    }
+
+    #[test]
+    fn constraints_attach_to_the_last_sampled_variable() {
+        let plan = Plan::new(problem()).unwrap();
+        assert_eq!(plan.factors[0].constraints, Vec::<usize>::new());
+        assert_eq!(plan.factors[1].constraints, [0, 1]);
+        assert_eq!(plan.factors[1].equalities, [1]);
+        assert_eq!(plan.factors[1].inequalities, [0, 1]);
+        assert_eq!(plan.factors[1].output_dim(&plan.problem), 9);
+        assert_eq!(plan.dag.edge_count(), 1);
+    }
+
+    #[test]
+    fn rejects_problems_the_checker_would_refuse() {
+        let mut p = problem();
+        p.samplers[1].outputs.pop();
+        assert_eq!(Plan::new(p).unwrap_err(), GraphError::Unsampled("c".into()));
+        let mut p = problem();
+        p.samplers[0].given.push(1);
+        assert!(matches!(
+            Plan::new(p),
+            Err(GraphError::NotBefore { factor: 0, .. })
+        ));
+        let mut p = problem();
+        p.samplers[1].outputs.push(0);
+        assert_eq!(
+            Plan::new(p).unwrap_err(),
+            GraphError::SampledTwice("a".into())
+        );
+    }
+}
