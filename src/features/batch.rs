@@ -980,8 +980,11 @@ impl Features {
             let closest = if parts.is_empty() {
                 C(FAR)
             } else {
+                // the first closest pair only (as in f64): a plain min would pass the gradient
+                // to every tied pair, and sphere grids make exact ties
                 let all = Tensor::cat(&parts, 2)?.flatten_from(1)?;
-                T(all.min_keepdim(1)?.minimum(FAR)?)
+                let first = all.argmin_keepdim(1)?;
+                T(all.gather(&first, 1)?.minimum(FAR)?)
             };
             rows.push(C(margin).sub(&closest)?);
         }

@@ -7,13 +7,15 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 use crate::geometry::robot::Robot;
+use crate::geometry::yaml::{parse_yaml, read_yaml, YamlError};
 
 /// Why a sphere model could not be loaded.
 #[derive(Debug, thiserror::Error)]
 pub enum SpheresError {
-    #[error("cannot read sphere model {path}: {message}")]
-    Read { path: PathBuf, message: String },
-    #[error("sphere model {path}: {message}")]
+    /// Unreadable, or not `link name -> list of [x, y, z, r]` (file:line:column).
+    #[error("sphere model {0} (expected: link name -> list of [x, y, z, r])")]
+    Yaml(#[from] YamlError),
+    #[error("sphere model {}: {message}", path.display())]
     Invalid { path: PathBuf, message: String },
 }
 
@@ -44,11 +46,8 @@ impl RobotSpheres {
 
     /// Reads a sphere YAML file and checks it against the robot's links.
     pub fn from_yaml_file(path: &Path, robot: &Robot) -> Result<RobotSpheres, SpheresError> {
-        let text = std::fs::read_to_string(path).map_err(|e| SpheresError::Read {
-            path: path.to_path_buf(),
-            message: e.to_string(),
-        })?;
-        Self::from_yaml_str(&text, path, robot)
+        let map = read_yaml(path)?;
+        Self::from_map(map, path, robot)
     }
 
     /// Parses sphere YAML text; `path` only names the source in errors.
@@ -57,19 +56,19 @@ impl RobotSpheres {
         path: &Path,
         robot: &Robot,
     ) -> Result<RobotSpheres, SpheresError> {
+        let map = parse_yaml(text, path)?;
+        Self::from_map(map, path, robot)
+    }
+
+    fn from_map(
+        map: BTreeMap<String, Vec<[f64; 4]>>,
+        path: &Path,
+        robot: &Robot,
+    ) -> Result<RobotSpheres, SpheresError> {
         let invalid = |message: String| SpheresError::Invalid {
             path: path.to_path_buf(),
             message,
         };
-        let map: BTreeMap<String, Vec<[f64; 4]>> = serde_yaml::from_str(text).map_err(|e| {
-            let place = e
-                .location()
-                .map(|l| format!("line {}, column {}: ", l.line(), l.column()))
-                .unwrap_or_default();
-            invalid(format!(
-                "{place}{e} (expected: link name -> list of [x, y, z, r])"
-            ))
-        })?;
         let mut links = Vec::new();
         for (name, spheres) in map {
             if robot.link_index(&name).is_none() {

@@ -390,3 +390,137 @@ fn spheres_are_conservative_and_close_to_the_exact_geometry() {
         );
     }
 }
+
+#[test]
+fn bad_sphere_files_name_the_file_and_the_place() {
+    let f = pick_place();
+    let robot = &f.robots[0].robot;
+    let path = std::path::Path::new("arm.spheres.yaml");
+    let cases = [
+        ("panda_link1:\n  - [0, 0, 0]\n", "arm.spheres.yaml:2:"),
+        ("panda_link1:\n  - [0, 0, 0, -0.1]\n", "r > 0"),
+        (
+            "panda_elbow:\n  - [0, 0, 0, 0.1]\n",
+            "'panda_elbow' is not a link",
+        ),
+        ("- 1\n", "arm.spheres.yaml:1:"),
+    ];
+    for (text, want) in cases {
+        let err = RobotSpheres::from_yaml_str(text, path, robot)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains(want) && err.contains("arm.spheres.yaml"),
+            "{err}"
+        );
+    }
+    let ok =
+        RobotSpheres::from_yaml_str("panda_link1:\n  - [0, 0, 0, 0.1]\n", path, robot).unwrap();
+    assert_eq!(ok.sphere_count(), 1);
+}
+
+#[test]
+fn candle_gradient_of_the_loss_matches_the_f64_jacobian() {
+    use candle_core::{DType, Device, Tensor, Var};
+    let scenes: Vec<Scene> = (0..4).map(|i| scene_with(i, 0.0)).collect();
+    let refs: Vec<&Scene> = scenes.iter().collect();
+    for f in [
+        pick_place(),
+        Features::load(&fixtures::assembly_problem()).unwrap(),
+    ] {
+        let mut rng = ChaCha8Rng::seed_from_u64(9);
+        let dim = f.problem().dim();
+        let xs: Vec<Vec<f64>> = (0..4).map(|_| random_assignment(&f, &mut rng)).collect();
+        let all = f.all();
+        let n = f.row_count(&all);
+        let flat: Vec<f64> = xs.iter().flatten().copied().collect();
+        let x = Var::from_tensor(&Tensor::from_vec(flat, (4, dim), &Device::Cpu).unwrap()).unwrap();
+        let batch = SceneBatch::new(&refs, f.problem(), DType::F64, &Device::Cpu).unwrap();
+        let v = f.violation_batch(&all, x.as_tensor(), &batch).unwrap();
+        let grads = v.sqr().unwrap().sum_all().unwrap().backward().unwrap();
+        let g = grads.get(&x).unwrap().to_vec2::<f64>().unwrap();
+        let senses: Vec<Sense> = all
+            .iter()
+            .flat_map(|&c| f.rows(c).iter().map(|r| r.sense))
+            .collect();
+        let mut ws = f.workspace();
+        for (b, x) in xs.iter().enumerate() {
+            let (mut phi, mut jac) = (vec![0.0; n], vec![0.0; n * dim]);
+            f.eval(&all, x, &scenes[b], &mut ws, &mut phi, Some(&mut jac));
+            for k in 0..dim {
+                let want: f64 = (0..n)
+                    .map(|r| {
+                        let active = senses[r] == Sense::Eq || phi[r] > 0.0;
+                        if active {
+                            2.0 * phi[r] * jac[r * dim + k]
+                        } else {
+                            0.0
+                        }
+                    })
+                    .sum();
+                assert!(
+                    (want - g[b][k]).abs() <= 1e-7 * (1.0 + want.abs()),
+                    "x[{k}]: {want} vs {}",
+                    g[b][k]
+                );
+            }
+        }
+    }
+}
+
+#[test]
+fn verdict_names_violated_constraints_and_checks_collisions_exactly() {
+    let f = pick_place();
+    let mut scene = fixtures::scene();
+    let k = &f.robots[0];
+    let mut fk = Vec::new();
+    k.robot.forward_kinematics(&Q_HOME, &mut fk);
+    let base = k.fixed_base(&scene).unwrap();
+    let tcp = base * fk[k.robot.link_index("panda_hand_tcp").unwrap()];
+    // a full solution: the box held at t, picked at its start pose (scene made to match) and
+    // put down upright in the goal (q2 = q1 here, so the placement is where the hand holds it)
+    let t = rot(nalgebra::Vector3::x_axis(), std::f64::consts::PI);
+    let held = tcp * t;
+    scene.objects[0].start = held;
+    let mut x = vec![0.0; f.problem().dim()];
+    set_pose(&mut x, 0, &held);
+    set_pose(&mut x, 7, &t);
+    x[14..21].copy_from_slice(&Q_HOME);
+    x[21..28].copy_from_slice(&Q_HOME);
+    let v = verdict(&f, &x, &scene, Tolerances::default());
+    let failing: Vec<&str> = v.violated().map(|c| c.name.as_str()).collect();
+    // the hand holds the box in the air, far from the goal region: only place fails
+    assert_eq!(failing, ["place"], "{v:#?}");
+    let place = v.constraints.iter().find(|c| c.name == "place").unwrap();
+    assert!(place.violation > 0.1 && place.worst_row.is_some());
+    // an obstacle 3 cm beside the hand: sphere rows are violated (the hand's spheres are
+    // fatter than its box), the exact geometry is 3 cm clear of it, and the verdict passes
+    let c = index(&f, "free1");
+    let hand = base * fk[k.robot.link_index("panda_hand").unwrap()];
+    let side = hand.rotation * nalgebra::Vector3::x();
+    let centre = hand * nalgebra::Point3::new(0.0, 0.0, 0.03) + side * (0.03 + 0.03 + 0.05);
+    scene.obstacles[0].1[0] = crate::geometry::scene::Obstacle {
+        center: [centre.x, centre.y, centre.z],
+        size: [0.1, 0.1, 0.1],
+        yaw: 0.0,
+    };
+    let d_exact = {
+        use crate::geometry::collision::*;
+        let arm = RobotGeometry::new(&k.robot).place(&Q_HOME, &base);
+        exact_signed_distance(&arm, &obstacle_shapes(scene.obstacles("obstacles")))
+    };
+    assert!(d_exact > 0.015, "exact gap {d_exact}");
+    let sphere_rows = rows(&f, "free1", &x, &scene);
+    let _ = c;
+    let v = verdict(&f, &x, &scene, Tolerances::default());
+    let free = v.constraints.iter().find(|c| c.name == "free1").unwrap();
+    assert!(free.feasible, "{free:?} (sphere rows {sphere_rows:?})");
+    // moved into the hand: the exact check fails and says so
+    scene.obstacles[0].1[0].center = [hand.translation.x, hand.translation.y, hand.translation.z];
+    let v = verdict(&f, &x, &scene, Tolerances::default());
+    let free = v.constraints.iter().find(|c| c.name == "free1").unwrap();
+    assert!(
+        !free.feasible && free.worst_row.as_deref().unwrap().contains("exact"),
+        "{free:?}"
+    );
+}
