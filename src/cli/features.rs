@@ -1,4 +1,11 @@
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
+
+use serde_json::{json, Map, Value};
+
+use crate::check::problem::{Problem, Sense};
+use crate::features::{verdict, Features, Tolerances};
+use crate::geometry::distribution::SceneDistribution;
+use crate::geometry::scene::Scene;
 
 /// Arguments of `dgcs features`.
 #[derive(Debug, clap::Args)]
@@ -14,8 +21,200 @@ pub struct Args {
     /// Print JSON.
     #[arg(long)]
     pub json: bool,
+    /// Tolerance of equality rows (m, rad) for the feasible column.
+    #[arg(long, default_value_t = 1e-3)]
+    pub eq_tol: f64,
+    /// Tolerance of inequality rows (m, rad) for the feasible column.
+    #[arg(long, default_value_t = 1e-3)]
+    pub ineq_tol: f64,
 }
 
-pub fn run(_args: Args) -> miette::Result<()> {
-    super::not_built("features", 3)
+/// A compiled problem with its features and scene distribution.
+pub(super) struct Loaded {
+    pub problem: Problem,
+    pub features: Features,
+    pub scenes: SceneDistribution,
+}
+
+/// Compiles `file`, builds its features and reads its scene distribution.
+pub(super) fn load(file: &Path) -> miette::Result<Loaded> {
+    let plan = crate::compile_file(file).map_err(|e| crate::diagnostics::report(&e))?;
+    let problem = plan.problem;
+    let features =
+        Features::load(&problem).map_err(|e| miette::miette!("{}: {e}", file.display()))?;
+    let scenes = SceneDistribution::from_yaml_file(&problem.scene)
+        .map_err(|e| miette::miette!("{}: {e}", file.display()))?;
+    Ok(Loaded {
+        problem,
+        features,
+        scenes,
+    })
+}
+
+/// Scene `number` of the distribution, checked against what the features read.
+pub(super) fn scene(loaded: &Loaded, number: u64) -> miette::Result<Scene> {
+    let scene = loaded
+        .scenes
+        .generate(number)
+        .map_err(|e| miette::miette!("{e}"))?;
+    loaded
+        .features
+        .check_scene(&scene)
+        .map_err(|e| miette::miette!("{}: {e}", loaded.problem.scene.display()))?;
+    Ok(scene)
+}
+
+/// Reads an assignment file: a JSON object mapping every variable name to its values.
+pub fn read_assignment(path: &Path, problem: &Problem) -> miette::Result<Vec<f64>> {
+    let file = path.display();
+    let text =
+        std::fs::read_to_string(path).map_err(|e| miette::miette!("cannot read {file}: {e}"))?;
+    let value: Value = serde_json::from_str(&text)
+        .map_err(|e| miette::miette!("{file}:{}:{}: invalid JSON: {e}", e.line(), e.column()))?;
+    let Value::Object(map) = value else {
+        return Err(miette::miette!(
+            "{file}: expected a JSON object mapping variable names to lists of numbers"
+        ));
+    };
+    let mut x = vec![f64::NAN; problem.dim()];
+    for (name, values) in &map {
+        let Some(v) = problem.variable(name) else {
+            let names: Vec<&str> = problem.variables.iter().map(|v| v.name.as_str()).collect();
+            let hint = names
+                .iter()
+                .max_by(|a, b| {
+                    strsim::jaro_winkler(name, a).total_cmp(&strsim::jaro_winkler(name, b))
+                })
+                .filter(|n| strsim::jaro_winkler(name, n) > 0.7)
+                .map_or(String::new(), |n| format!(" (did you mean '{n}'?)"));
+            return Err(miette::miette!(
+                "{file}: unknown variable '{name}'{hint}; the problem's variables are {}",
+                names.join(", ")
+            ));
+        };
+        let var = &problem.variables[v];
+        let numbers: Option<Vec<f64>> = values
+            .as_array()
+            .map(|a| a.iter().map(Value::as_f64).collect::<Option<Vec<f64>>>())
+            .unwrap_or(None);
+        let Some(numbers) = numbers else {
+            return Err(miette::miette!(
+                "{file}: variable '{name}': expected a list of {} numbers, got {values}",
+                var.dim
+            ));
+        };
+        if numbers.len() != var.dim {
+            return Err(miette::miette!(
+                "{file}: variable '{name}': expected {} values ({}), got {}",
+                var.dim,
+                layout(var.ty),
+                numbers.len()
+            ));
+        }
+        x[var.offset..var.offset + var.dim].copy_from_slice(&numbers);
+    }
+    let missing: Vec<&str> = problem
+        .variables
+        .iter()
+        .filter(|v| !map.contains_key(&v.name))
+        .map(|v| v.name.as_str())
+        .collect();
+    if !missing.is_empty() {
+        return Err(miette::miette!(
+            "{file}: no values for variable(s) {}",
+            missing.join(", ")
+        ));
+    }
+    Ok(x)
+}
+
+fn layout(ty: crate::check::problem::VarType) -> &'static str {
+    use crate::check::problem::VarType;
+    match ty {
+        VarType::Se3 => "x y z qw qx qy qz",
+        VarType::Se2 => "x y theta",
+        VarType::R { .. } => "its components",
+        VarType::Joints { .. } => "one per movable joint",
+    }
+}
+
+pub fn run(args: Args) -> miette::Result<()> {
+    let loaded = load(&args.file)?;
+    let x = read_assignment(&args.x, &loaded.problem)?;
+    let scene = scene(&loaded, args.scene)?;
+    let f = &loaded.features;
+    let tol = Tolerances {
+        eq: args.eq_tol,
+        ineq: args.ineq_tol,
+    };
+    let v = verdict(f, &x, &scene, tol);
+    let mut ws = f.workspace();
+    let mut out = Vec::new();
+    let mut text = format!(
+        "{} scene {}: {}\n{:<20} {:>6} {:>12}  {:<8} worst row\n",
+        loaded.problem.name,
+        args.scene,
+        if v.feasible { "feasible" } else { "infeasible" },
+        "constraint",
+        "rows",
+        "violation",
+        "feasible"
+    );
+    for (c, cv) in v.constraints.iter().enumerate() {
+        let rows = f.rows(c);
+        let mut phi = vec![0.0; rows.len()];
+        f.eval(&[c], &x, &scene, &mut ws, &mut phi, None);
+        text.push_str(&format!(
+            "{:<20} {:>6} {:>12.6}  {:<8} {}\n",
+            cv.name,
+            rows.len(),
+            cv.violation,
+            if cv.feasible { "yes" } else { "NO" },
+            cv.worst_row.as_deref().unwrap_or("")
+        ));
+        let row_values: Vec<Value> = rows
+            .iter()
+            .zip(&phi)
+            .map(|(r, v)| {
+                json!({
+                    "label": r.label,
+                    "sense": match r.sense { Sense::Eq => "eq", Sense::Ineq => "ineq" },
+                    "value": finite(*v),
+                })
+            })
+            .collect();
+        let mut entry = Map::new();
+        entry.insert("name".into(), json!(cv.name));
+        entry.insert("violation".into(), finite(cv.violation));
+        entry.insert("feasible".into(), json!(cv.feasible));
+        entry.insert("worst_row".into(), json!(cv.worst_row));
+        entry.insert("rows".into(), Value::Array(row_values));
+        out.push(Value::Object(entry));
+    }
+    if args.json {
+        let doc = json!({
+            "problem": loaded.problem.name,
+            "scene": args.scene,
+            "feasible": v.feasible,
+            "tolerances": {"eq": tol.eq, "ineq": tol.ineq},
+            "constraints": out,
+        });
+        println!(
+            "{}",
+            serde_json::to_string_pretty(&doc).map_err(|e| miette::miette!("{e}"))?
+        );
+    } else {
+        print!("{text}");
+        println!("collision constraints are judged with the exact geometry; sphere rows are the features");
+    }
+    Ok(())
+}
+
+/// JSON has no infinities or NaN: those become null.
+pub(super) fn finite(v: f64) -> Value {
+    if v.is_finite() {
+        json!(v)
+    } else {
+        Value::Null
+    }
 }

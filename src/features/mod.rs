@@ -21,6 +21,8 @@ mod verdict;
 use nalgebra::Isometry3;
 
 pub use batch::SceneBatch;
+pub use collision::{FAR, SPHERE_EXCESS_BOUND};
+pub use kinds::{ASSEMBLY_FACE_MARGIN, GRASP_FACE_MARGIN, GRIPPER_OPENING};
 pub use spheres::{LinkSpheres, RobotSpheres, SpheresError};
 pub use verdict::{verdict, ConstraintVerdict, Tolerances, Verdict};
 
