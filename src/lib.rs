@@ -8,7 +8,12 @@
 
 pub mod check;
 pub mod cli;
+pub mod compile;
 pub mod diagnostics;
+pub mod eval;
+pub mod features;
 pub mod geometry;
 pub mod graph;
 pub mod syntax;
+
+pub use compile::{compile_file, compile_str, CompileError};
