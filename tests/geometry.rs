@@ -424,10 +424,8 @@ mod command {
     #[test]
     fn scene_of_a_cg_file_prints_json_and_writes_the_png() {
         let dir = tempfile::tempdir().unwrap();
-        let cg = dir.path().join("p.cg");
+        let cg = problem_file("pick_place.cg");
         let yaml = problem_file("pick_place.scene.yaml");
-        std::fs::copy(&yaml, dir.path().join("p.scene.yaml")).unwrap();
-        std::fs::write(&cg, "// a problem\nscene \"p.scene.yaml\"\n").unwrap();
         let png = dir.path().join("out.png");
         let out = dgcs(&[
             cg.as_os_str(),
@@ -460,14 +458,20 @@ mod command {
             "table: {size: [1.0, 0.5], thickness: 0.05}\nclearance: [0.1\n",
         )
         .unwrap();
+        // the pick-and-place problem with its robot, pointed at the bad distribution
+        std::fs::create_dir(dir.path().join("panda")).unwrap();
+        let urdf = dir.path().join("panda/panda.urdf");
+        std::fs::copy(problem_file("panda/panda.urdf"), urdf).unwrap();
+        let source = std::fs::read_to_string(problem_file("pick_place.cg")).unwrap();
+        let source = source.replace("\"pick_place.scene.yaml\"", "\"bad.scene.yaml\"");
         let cg = dir.path().join("bad.cg");
-        std::fs::write(&cg, "scene \"bad.scene.yaml\"\n").unwrap();
+        std::fs::write(&cg, source).unwrap();
         let out = dgcs(&[cg.as_os_str()]);
         assert_eq!(out.status.code(), Some(1));
         let err = String::from_utf8_lossy(&out.stderr);
         assert!(err.contains("bad.scene.yaml:2:12"), "{err}");
         assert!(!err.contains("panicked"), "{err}");
-        // a .cg without a scene declaration
+        // a .cg that does not compile
         std::fs::write(&cg, "problem x\n").unwrap();
         let out = dgcs(&[cg.as_os_str()]);
         assert_eq!(out.status.code(), Some(1));
@@ -535,7 +539,11 @@ mod reach {
         base.inverse() * world
     }
 
-    fn fraction_reachable(file: &str, urdf: &str, targets: impl Fn(&dgcs::geometry::scene::Scene) -> Vec<(Isometry3<f64>, [f64; 3])>) -> f64 {
+    fn fraction_reachable(
+        file: &str,
+        urdf: &str,
+        targets: impl Fn(&dgcs::geometry::scene::Scene) -> Vec<(Isometry3<f64>, [f64; 3])>,
+    ) -> f64 {
         let robot = Robot::from_urdf_file(&problem_file(urdf)).unwrap();
         let d = distribution(file);
         let mut rng = ChaCha8Rng::seed_from_u64(5);

@@ -55,34 +55,14 @@ fn print_stdout(text: &str) -> miette::Result<()> {
 }
 
 /// The scene distribution a problem file names: the file itself when it is YAML, else the
-/// `scene "…"` declaration of the `.cg`, resolved relative to it.
-// Temporary: reads the declaration directly until the compiler's `Problem::scene` lands.
+/// compiled `.cg` problem's `scene "…"` (resolved relative to the `.cg`).
 fn distribution_of(file: &Path) -> miette::Result<PathBuf> {
     let yaml = file.extension().is_some_and(|e| e == "yaml" || e == "yml");
     if yaml {
         return Ok(file.to_path_buf());
     }
-    let text = std::fs::read_to_string(file)
-        .map_err(|e| miette::miette!("cannot read {}: {e}", file.display()))?;
-    let dir = file.parent().unwrap_or(Path::new(""));
-    scene_declaration(&text)
-        .map(|name| dir.join(name))
-        .ok_or_else(|| {
-            miette::miette!(
-                "{}: no `scene \"FILE.scene.yaml\"` declaration names the scene distribution",
-                file.display()
-            )
-        })
-}
-
-/// The quoted path of the first line `scene "…"` (comments after `//` or `#` ignored).
-fn scene_declaration(text: &str) -> Option<&str> {
-    text.lines().find_map(|line| {
-        let rest = line.trim_start().strip_prefix("scene")?;
-        let rest = rest.strip_prefix(|c: char| c.is_whitespace())?.trim_start();
-        let rest = rest.strip_prefix('"')?;
-        rest.split_once('"').map(|(path, _)| path)
-    })
+    let plan = crate::compile_file(file).map_err(|e| crate::diagnostics::report(&e))?;
+    Ok(plan.problem.scene)
 }
 
 fn summary(scene: &Scene, source: &Path) -> String {
@@ -129,16 +109,4 @@ fn summary(scene: &Scene, source: &Path) -> String {
         let _ = writeln!(s, "  obstacles {name}: {} boxes", boxes.len());
     }
     s
-}
-
-#[cfg(test)]
-mod tests {
-    use super::scene_declaration;
-
-    #[test]
-    fn finds_the_scene_declaration() {
-        let text = "problem pick_place\n// scene \"no.yaml\" in a comment\n  scene \"pick_place.scene.yaml\" // the τ\n";
-        assert_eq!(scene_declaration(text), Some("pick_place.scene.yaml"));
-        assert_eq!(scene_declaration("scenery \"x\"\nscene x.yaml\n"), None);
-    }
 }
