@@ -225,7 +225,7 @@ fn groups_inverses_slices_and_held_objects() {
         "{HEADER}constraint rel: inv(panda.gripper(q)) * p == t\n\
          constraint high: p.pos.z >= t.pos[2]\n\
          constraint held: collision_free(box at panda.gripper(q) * t, obstacles)\n\
-         constraint reach: norm(p.pos - [goal.center.x, goal.center.y, 0]) <= 0.3 m\n\
+         constraint reach: norm(p.pos - [goal.center.x, goal.center.y, table.height]) <= 0.3 m\n\
          sample (p, t) image (goal)\nsample q given (t)\nsample r\nsample lq given (r)\n"
     ))
     .unwrap();

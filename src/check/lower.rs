@@ -313,10 +313,10 @@ impl Checker {
                     (EntityKind::Region | EntityKind::BaseArea | EntityKind::Table, "size") => {
                         Some(group("size", XY))
                     }
-                    (EntityKind::Table, "thickness") => Some(Value::Num {
+                    (EntityKind::Table, "thickness" | "height") => Some(Value::Num {
                         expr: Expr::SceneValue {
                             entity: e,
-                            field: "thickness".into(),
+                            field: f.to_string(),
                         },
                         dim: 1,
                     }),
@@ -328,7 +328,7 @@ impl Checker {
                 let options = match entity.kind {
                     EntityKind::Object => vec!["start", "size"],
                     EntityKind::Region | EntityKind::BaseArea => vec!["center", "size"],
-                    EntityKind::Table => vec!["size", "thickness"],
+                    EntityKind::Table => vec!["size", "thickness", "height"],
                     EntityKind::Obstacles => vec![],
                 };
                 let what = format!(" of `{}`", entity.name);
