@@ -400,6 +400,16 @@ fn unknown_name_suggests_a_close_one() {
 }
 
 #[test]
+fn unknown_image_channel_suggests_a_close_one() {
+    let src = with("").replace("sample p image (goal)", "sample p image (goals)");
+    let e = errors(&src);
+    assert_eq!(
+        e,
+        "problems/t.cg:14:17: error[dgcs::unknown_name]: unknown image channel `goals`\n  help: did you mean `goal`?\n"
+    );
+}
+
+#[test]
 fn unknown_frame_alias_suggests_a_close_one() {
     let e = errors(&with("constraint k: panda.griper(q) * t == box.start"));
     assert_eq!(
