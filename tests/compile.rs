@@ -225,7 +225,7 @@ fn groups_inverses_slices_and_held_objects() {
         "{HEADER}constraint rel: inv(panda.gripper(q)) * p == t\n\
          constraint high: p.pos.z >= t.pos[2]\n\
          constraint held: collision_free(box at panda.gripper(q) * t, obstacles)\n\
-         constraint reach: norm(p.pos - [goal.center.x, goal.center.y, 0]) <= 0.3 m\n\
+         constraint reach: norm(p.pos - [goal.center.x, goal.center.y, table.height]) <= 0.3 m\n\
          sample (p, t) image (goal)\nsample q given (t)\nsample r\nsample lq given (r)\n"
     ))
     .unwrap();
@@ -396,6 +396,16 @@ fn unknown_name_suggests_a_close_one() {
     assert_eq!(
         e,
         "problems/t.cg:13:39: error[dgcs::unknown_name]: unknown name `bx`\n  help: did you mean `box`?\n"
+    );
+}
+
+#[test]
+fn unknown_image_channel_suggests_a_close_one() {
+    let src = with("").replace("sample p image (goal)", "sample p image (goals)");
+    let e = errors(&src);
+    assert_eq!(
+        e,
+        "problems/t.cg:14:17: error[dgcs::unknown_name]: unknown image channel `goals`\n  help: did you mean `goal`?\n"
     );
 }
 
@@ -624,23 +634,20 @@ fn problem_texts() -> Vec<Vec<u8>> {
         .collect()
 }
 
-/// Compiles bytes as a file beside the real problems (so URDF paths resolve); must not panic.
+/// Compiles bytes as a file with the robot models beside it (so URDF paths resolve); it must
+/// not panic, and a failure must render and name the file.
 fn compile_bytes(bytes: &[u8]) {
-    let dir = std::env::temp_dir().join(format!("dgcs-proptest-{}", std::process::id()));
-    let panda = dir.join("panda");
-    if !panda.exists() {
-        std::fs::create_dir_all(&panda).unwrap();
-        for f in ["panda.urdf", "mobile_panda.urdf"] {
-            std::fs::copy(problem_path("panda").join(f), panda.join(f)).unwrap();
-        }
+    let dir = tempfile::tempdir().unwrap();
+    let panda = dir.path().join("panda");
+    std::fs::create_dir(&panda).unwrap();
+    for f in ["panda.urdf", "mobile_panda.urdf"] {
+        std::fs::copy(problem_path("panda").join(f), panda.join(f)).unwrap();
     }
-    let file =
-        dir.join(format!("case-{:?}.cg", std::thread::current().id()).replace(['(', ')'], ""));
+    let file = dir.path().join("case.cg");
     std::fs::write(&file, bytes).unwrap();
     if let Err(e) = compile_file(&file) {
-        // Rendering must not panic either, and must name the place.
         let text = render_plain(&e);
-        assert!(text.contains("case-"), "{text}");
+        assert!(text.contains("case.cg"), "{text}");
         let _ = format!("{:?}", dgcs::diagnostics::report(&e));
     }
 }
