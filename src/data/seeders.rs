@@ -26,6 +26,8 @@ pub fn load_robots(problem: &Problem) -> Result<Vec<Robot>, crate::geometry::rob
 
 /// Height of the workspace box over the table that Rand draws free poses from, metres.
 pub const WORKSPACE_HEIGHT: f64 = 0.4;
+/// Largest tilt of Rand's top-down grasp reference, radians.
+pub const GRASP_TILT: f64 = 0.5;
 /// Margin around the table where bases without a base area are drawn, metres.
 pub const BASE_MARGIN: f64 = 0.6;
 
@@ -40,7 +42,9 @@ enum Draw {
     /// rectangle at half the object's height, random yaw.
     OnRegion { region: String, object: String },
     /// Object pose in the gripper (the `grasp` reference): centre within the box's half
-    /// sizes of the TCP, uniform random rotation.
+    /// sizes of the TCP; rotation such that, with the object at its start pose, the
+    /// gripper approaches from above (TCP z down) with a uniform yaw and a tilt of up to
+    /// [`GRASP_TILT`].
     InGripper { object: String },
     /// Planar base in a base area, or around the table without one; uniform heading.
     Base { area: Option<String> },
@@ -176,11 +180,23 @@ fn draw_into(draw: &Draw, scene: &Scene, rng: &mut ChaCha8Rng, out: &mut [f64]) 
             }
         }
         Draw::InGripper { object } => {
-            let size = scene.object(object).map_or([0.05; 3], |o| o.size);
+            use nalgebra::{UnitQuaternion, Vector3};
+            let obj = scene.object(object);
+            let size = obj.map_or([0.05; 3], |o| o.size);
             for k in 0..3 {
                 out[k] = uniform(rng, -size[k] / 2.0, size[k] / 2.0);
             }
-            random_quaternion(rng, &mut out[3..7]);
+            let start = obj.map_or(UnitQuaternion::identity(), |o| o.start.rotation);
+            let yaw = uniform(rng, -std::f64::consts::PI, std::f64::consts::PI);
+            let tilt_axis = uniform(rng, -std::f64::consts::PI, std::f64::consts::PI);
+            let tilt = UnitQuaternion::from_scaled_axis(
+                Vector3::new(tilt_axis.cos(), tilt_axis.sin(), 0.0) * uniform(rng, 0.0, GRASP_TILT),
+            );
+            let down = UnitQuaternion::from_euler_angles(std::f64::consts::PI, 0.0, 0.0);
+            let tcp = UnitQuaternion::from_euler_angles(0.0, 0.0, yaw) * down * tilt;
+            let t = tcp.inverse() * start;
+            let s = if t.w < 0.0 { -1.0 } else { 1.0 };
+            out[3..7].copy_from_slice(&[s * t.w, s * t.i, s * t.j, s * t.k]);
         }
         Draw::Base { area } => {
             let (c, s) = area.as_deref().and_then(|a| scene.base_area(a)).map_or(

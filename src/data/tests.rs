@@ -5,7 +5,7 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
 use crate::check::problem::*;
-use crate::geometry::robot::{JointMotion, Link, Robot};
+use crate::geometry::robot::Robot;
 use crate::geometry::scene::*;
 use crate::syntax::Span;
 
@@ -35,31 +35,10 @@ pub fn empty_scene(number: u64) -> Scene {
     }
 }
 
-/// A two-joint arm, enough for seeders and the dataset layout.
+/// The Panda model shipped with the crate.
 fn arm() -> Robot {
-    let z = nalgebra::Vector3::z_axis();
-    let link = |name: &str, parent: Option<usize>, q: Option<usize>| Link {
-        name: name.into(),
-        parent,
-        origin: Isometry3::identity(),
-        motion: if q.is_some() {
-            JointMotion::Revolute { axis: z }
-        } else {
-            JointMotion::Fixed
-        },
-        q_index: q,
-    };
-    Robot {
-        name: "arm".into(),
-        source: "arm.urdf".into(),
-        links: vec![
-            link("base", None, None),
-            link("l1", Some(0), Some(0)),
-            link("l2", Some(1), Some(1)),
-        ],
-        joint_names: vec!["j1".into(), "j2".into()],
-        limits: vec![(-1.0, 0.5), (0.2, 0.3)],
-    }
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("problems/panda/panda.urdf");
+    Robot::from_urdf_file(&path).expect("panda.urdf loads")
 }
 
 fn var(name: &str, ty: VarType, dim: usize, offset: usize) -> Variable {
@@ -92,7 +71,7 @@ pub fn small_problem(name: &str) -> Problem {
         variables: vec![
             var("p", VarType::Se3, 7, 0),
             var("t", VarType::Se3, 7, 7),
-            var("q", VarType::Joints { robot: 0 }, 2, 14),
+            var("q", VarType::Joints { robot: 0 }, 7, 14),
         ],
         constraints: vec![
             Constraint {
@@ -120,7 +99,9 @@ pub fn small_problem(name: &str) -> Problem {
 fn rand_draws_every_variable_from_its_reference_set() {
     let problem = small_problem("small");
     let scene = empty_scene(4);
-    let mut seeder = RandSeeder::new(&problem, &[arm()]);
+    let robot = arm();
+    let limits = robot.limits.clone();
+    let mut seeder = RandSeeder::new(&problem, &[robot]);
     let mut rng = ChaCha8Rng::seed_from_u64(9);
     let mut x = vec![0.0; problem.dim()];
     for _ in 0..200 {
@@ -132,12 +113,21 @@ fn rand_draws_every_variable_from_its_reference_set() {
         );
         assert_eq!(x[2], 0.03);
         assert!(x[4] == 0.0 && x[5] == 0.0);
-        // t: within the box's half sizes of the TCP, unit quaternion
+        // t: within the box's half sizes of the TCP, unit quaternion, and with the box at
+        // its start pose the gripper approaches from above (TCP z within the tilt of down)
         assert!(x[7].abs() <= 0.02 && x[8].abs() <= 0.025 && x[9].abs() <= 0.03);
         let n: f64 = x[10..14].iter().map(|v| v * v).sum();
         assert!((n - 1.0).abs() < 1e-12);
+        let t = nalgebra::UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(
+            x[10], x[11], x[12], x[13],
+        ));
+        let tcp = scene.objects[0].start.rotation * t.inverse();
+        let approach = tcp * nalgebra::Vector3::z();
+        assert!(approach.z <= -(GRASP_TILT.cos()) + 1e-9, "{approach:?}");
         // q: within the joint limits
-        assert!((-1.0..=0.5).contains(&x[14]) && (0.2..=0.3).contains(&x[15]));
+        for (v, (lo, hi)) in x[14..].iter().zip(&limits) {
+            assert!((lo..=hi).contains(&v), "{v} not in [{lo}, {hi}]");
+        }
     }
 }
 
@@ -149,7 +139,7 @@ fn seed_variables_touches_only_the_listed_variables() {
     let mut x = vec![7.0; problem.dim()];
     seeder.seed_variables(&[2], &empty_scene(0), &mut rng, &mut x);
     assert!(x[..14].iter().all(|&v| v == 7.0));
-    assert!(x[14] != 7.0 && x[15] != 7.0);
+    assert!(x[14..].iter().all(|&v| v != 7.0));
 }
 
 fn record(number: u64, dim: usize) -> Record {
@@ -167,15 +157,15 @@ fn a_torn_last_line_is_ignored_and_cut_off_on_resume() {
     let problem = small_problem("small");
     let meta = Meta::new(&problem, "abc", false);
     let mut w = DatasetWriter::open(dir.path(), &meta).unwrap();
-    w.append(&record(5, 16)).unwrap();
-    w.append(&record(2, 16)).unwrap();
-    w.append(&record(5, 16)).unwrap(); // a duplicate is never written
+    w.append(&record(5, 21)).unwrap();
+    w.append(&record(2, 21)).unwrap();
+    w.append(&record(5, 21)).unwrap(); // a duplicate is never written
     drop(w);
     // a killed writer: half a line at the end
     let path = dir.path().join(SCENES_FILE);
     let full = std::fs::read(&path).unwrap();
     let mut torn = full.clone();
-    torn.extend_from_slice(&serde_json::to_vec(&record(9, 16)).unwrap()[..40]);
+    torn.extend_from_slice(&serde_json::to_vec(&record(9, 21)).unwrap()[..40]);
     std::fs::write(&path, &torn).unwrap();
 
     let d = Dataset::load_for_hash(dir.path(), "small", "abc").unwrap();
@@ -192,7 +182,7 @@ fn a_torn_last_line_is_ignored_and_cut_off_on_resume() {
         full,
         "the torn line is cut off"
     );
-    w.append(&record(9, 16)).unwrap();
+    w.append(&record(9, 21)).unwrap();
     let d = Dataset::load_for_hash(dir.path(), "small", "abc").unwrap();
     assert_eq!(d.scenes.len(), 3);
 }
@@ -226,7 +216,7 @@ fn a_malformed_line_names_the_file_and_line() {
     let dir = tempfile::tempdir().unwrap();
     let meta = Meta::new(&small_problem("small"), "abc", false);
     let mut w = DatasetWriter::open(dir.path(), &meta).unwrap();
-    w.append(&record(1, 16)).unwrap();
+    w.append(&record(1, 21)).unwrap();
     drop(w);
     let path = dir.path().join(SCENES_FILE);
     let mut text = std::fs::read_to_string(&path).unwrap();
