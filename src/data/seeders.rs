@@ -44,8 +44,10 @@ enum Draw {
     /// Object pose in the gripper (the `grasp` reference): centre within the box's half
     /// sizes of the TCP; rotation such that, with the object at its start pose, the
     /// gripper approaches from above (TCP z down) with a uniform yaw and a tilt of up to
-    /// [`GRASP_TILT`].
-    InGripper { object: String },
+    /// [`GRASP_TILT`]. The `nth` grasp of the same object (two grippers on one box, as in
+    /// a handover) is tilted a further 90° per earlier grasp, so the hands approach from
+    /// different sides.
+    InGripper { object: String, nth: usize },
     /// Planar base in a base area, or around the table without one; uniform heading.
     Base { area: Option<String> },
     /// Each coordinate uniform in [−1, 1].
@@ -77,6 +79,7 @@ impl RandSeeder {
                 (v.offset, d)
             })
             .collect();
+        let mut grasps = Vec::new();
         for c in &problem.constraints {
             match &c.kind {
                 ConstraintKind::Place {
@@ -90,8 +93,11 @@ impl RandSeeder {
                     }
                 }
                 ConstraintKind::Grasp { rel, object } => {
+                    let nth = grasps.iter().filter(|&&o| o == *object).count();
+                    grasps.push(*object);
                     draws[*rel].1 = Draw::InGripper {
                         object: name(*object),
+                        nth,
                     }
                 }
                 ConstraintKind::InArea { base, area } => {
@@ -179,7 +185,7 @@ fn draw_into(draw: &Draw, scene: &Scene, rng: &mut ChaCha8Rng, out: &mut [f64]) 
                 out[3..7].iter_mut().for_each(|v| *v = -*v);
             }
         }
-        Draw::InGripper { object } => {
+        Draw::InGripper { object, nth } => {
             use nalgebra::{UnitQuaternion, Vector3};
             let obj = scene.object(object);
             let size = obj.map_or([0.05; 3], |o| o.size);
@@ -189,8 +195,10 @@ fn draw_into(draw: &Draw, scene: &Scene, rng: &mut ChaCha8Rng, out: &mut [f64]) 
             let start = obj.map_or(UnitQuaternion::identity(), |o| o.start.rotation);
             let yaw = uniform(rng, -std::f64::consts::PI, std::f64::consts::PI);
             let tilt_axis = uniform(rng, -std::f64::consts::PI, std::f64::consts::PI);
+            let side = *nth as f64 * std::f64::consts::FRAC_PI_2;
             let tilt = UnitQuaternion::from_scaled_axis(
-                Vector3::new(tilt_axis.cos(), tilt_axis.sin(), 0.0) * uniform(rng, 0.0, GRASP_TILT),
+                Vector3::new(tilt_axis.cos(), tilt_axis.sin(), 0.0)
+                    * (side + uniform(rng, 0.0, GRASP_TILT)),
             );
             let down = UnitQuaternion::from_euler_angles(std::f64::consts::PI, 0.0, 0.0);
             let tcp = UnitQuaternion::from_euler_angles(0.0, 0.0, yaw) * down * tilt;
