@@ -141,7 +141,7 @@ fn pick_and_place(c: &mut Criterion) {
 fn ik(c: &mut Criterion) {
     let robot = panda_ik::panda();
     let mut rng = ChaCha8Rng::seed_from_u64(42);
-    let mut q = |rng: &mut ChaCha8Rng| -> Vec<f64> {
+    let q = |rng: &mut ChaCha8Rng| -> Vec<f64> {
         robot
             .limits
             .iter()

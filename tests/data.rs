@@ -54,7 +54,7 @@ fn interrupted_generation_resumes_to_a_complete_verified_dataset() {
         stop_after: 1,
         stop: &stop,
     };
-    let first = generate(&plan, &dist, dir.path(), 10, 4, &opts, &progress, &stop).unwrap();
+    let first = generate(&plan, &dist, dir.path(), 10..14, &opts, &progress, &stop).unwrap();
     assert!(first.interrupted, "{first:?}");
     assert!(first.generated >= 1 && first.generated < 4, "{first:?}");
     // a kill in the middle of a write leaves a torn line behind
@@ -71,7 +71,7 @@ fn interrupted_generation_resumes_to_a_complete_verified_dataset() {
         stop_after: usize::MAX,
         stop: &stop,
     };
-    let second = generate(&plan, &dist, dir.path(), 10, 4, &opts, &progress, &stop).unwrap();
+    let second = generate(&plan, &dist, dir.path(), 10..14, &opts, &progress, &stop).unwrap();
     assert!(!second.interrupted);
     assert_eq!(second.resumed, first.generated);
     assert_eq!(second.resumed + second.generated, 4);
@@ -104,7 +104,7 @@ fn a_dataset_made_for_another_problem_is_refused() {
         stop: &stop,
     };
     let opts = GenerateOptions::new(1, false);
-    generate(&plan, &dist, dir.path(), 0, 1, &opts, &progress, &stop).unwrap();
+    generate(&plan, &dist, dir.path(), 0..1, &opts, &progress, &stop).unwrap();
     let other = dgcs::compile_file(&problem("handover")).unwrap();
     match Dataset::load(dir.path(), &other) {
         Err(e @ DataError::WrongPlan { .. }) => {
@@ -118,7 +118,7 @@ fn a_dataset_made_for_another_problem_is_refused() {
     }
     // and generating into it for the other problem is refused too
     let (hplan, _, hdist) = load("handover");
-    let err = generate(&hplan, &hdist, dir.path(), 0, 1, &opts, &progress, &stop).unwrap_err();
+    let err = generate(&hplan, &hdist, dir.path(), 0..1, &opts, &progress, &stop).unwrap_err();
     assert!(err.to_string().contains("not for 'handover'"), "{err}");
 }
 

@@ -219,9 +219,9 @@ fn empty_like() -> Scene {
 /// The random stream of one scene, the same on any thread and in any run.
 pub fn scene_rng(number: u64, reference: bool) -> ChaCha8Rng {
     let salt = if reference {
-        0x5EED_0F_2EF5
+        0x005E_ED0F_2EF5
     } else {
-        0x5EED_0F_DA7A
+        0x005E_ED0F_DA7A
     };
     ChaCha8Rng::seed_from_u64(number.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ salt)
 }
@@ -265,19 +265,19 @@ pub trait Progress: Sync {
     fn scene_done(&self, record: &Record);
 }
 
-/// Generates scenes `first..first + count` of `plan`'s distribution with their solutions
+/// Generates the scenes numbered `scenes` of `plan`'s distribution with their solutions
 /// into `dir`, on all rayon threads. A rerun continues an earlier run; `stop` (set from a
 /// Ctrl-C handler) ends it after the scenes in flight.
 pub fn generate(
     plan: &Plan,
     distribution: &SceneDistribution,
     dir: &Path,
-    first: u64,
-    count: u64,
+    scenes: std::ops::Range<u64>,
     opts: &GenerateOptions,
     progress: &dyn Progress,
     stop: &AtomicBool,
 ) -> Result<Summary, GenerateError> {
+    let (first, count) = (scenes.start, scenes.end.saturating_sub(scenes.start));
     let last = first.saturating_add(count.saturating_sub(1));
     if count > 0 && first < EVALUATION_START && last >= EVALUATION_START {
         return Err(GenerateError::MixedSplit { first, last });
@@ -290,7 +290,7 @@ pub fn generate(
     let robots = super::seeders::load_robots(problem)?;
     let meta = Meta::new(problem, &plan.hash(), opts.reference);
     let writer = DatasetWriter::open(dir, &meta)?;
-    let todo: Vec<u64> = (first..first + count).filter(|n| !writer.has(*n)).collect();
+    let todo: Vec<u64> = scenes.filter(|n| !writer.has(*n)).collect();
     let mut summary = Summary {
         resumed: (count as usize) - todo.len(),
         ..Summary::default()
