@@ -1,14 +1,17 @@
-//! Speed of the per-scene geometry: drawing a scene, rendering its image, and the exact
-//! collision check of an arm configuration against the obstacles and the table.
+//! Speed of the per-scene geometry: drawing a scene, rendering its image, the exact
+//! collision check of an arm configuration against the obstacles and the table, and the
+//! top-down picture.
 
 use std::hint::black_box;
 use std::path::Path;
 
 use criterion::{criterion_group, criterion_main, Criterion};
+use dgcs::check::problem::VarType;
 use dgcs::geometry::collision::{
     exact_signed_distance, scene_obstacle_shapes, table_shape, RobotGeometry,
 };
 use dgcs::geometry::distribution::SceneDistribution;
+use dgcs::geometry::draw::render_topdown;
 use dgcs::geometry::image::{render_image_into, IMAGE_LEN};
 use dgcs::geometry::robot::Robot;
 
@@ -41,6 +44,25 @@ fn geometry(c: &mut Criterion) {
             arm.place_into(black_box(&q), &base, &mut shapes);
             black_box(exact_signed_distance(&shapes, &world))
         })
+    });
+
+    // the top-down picture with 10 overlaid assignments (objects, arms, grippers)
+    let plan = dgcs::compile_file(&root.join("pick_place.cg")).unwrap();
+    let problem = &plan.problem;
+    let mut x = vec![0.0; problem.dim()];
+    for v in &problem.variables {
+        match v.ty {
+            VarType::Se3 => {
+                x[v.offset..v.offset + 7].copy_from_slice(&[0.1, 0.0, 0.03, 1.0, 0.0, 0.0, 0.0])
+            }
+            VarType::Joints { .. } => x[v.offset..v.offset + 7].copy_from_slice(&q),
+            _ => {}
+        }
+    }
+    let samples = vec![x; 10];
+    let robots = [robot];
+    c.bench_function("render top-down picture with 10 assignments", |b| {
+        b.iter(|| black_box(render_topdown(&scene, problem, &robots, &samples).unwrap()))
     });
 }
 

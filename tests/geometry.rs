@@ -450,6 +450,38 @@ mod command {
     }
 
     #[test]
+    fn scene_draw_writes_the_top_down_picture() {
+        let dir = tempfile::tempdir().unwrap();
+        // 768 px per metre over the table plus 4 cm margins; handover adds the base areas
+        // (centres ±0.75 m, 5 cm half width) with 25 cm room for the base body
+        for (file, n) in [("pick_place.cg", 830), ("handover.scene.yaml", 1675)] {
+            let out = dir.path().join(format!("{file}.png"));
+            let o = dgcs(&[
+                problem_file(file).as_os_str(),
+                "--scene".as_ref(),
+                "7".as_ref(),
+                "--draw".as_ref(),
+                out.as_os_str(),
+            ]);
+            assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+            assert!(o.stdout.is_empty(), "a picture only, no summary");
+            let img = image::open(&out).unwrap();
+            assert_eq!(img.width(), n, "{file}");
+        }
+        let o = dgcs(&[
+            problem_file("pick_place.cg").as_os_str(),
+            "--draw".as_ref(),
+            dir.path().join("no").join("x.png").as_os_str(),
+        ]);
+        assert_eq!(o.status.code(), Some(1));
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(
+            err.contains("cannot write picture") && !err.contains("panicked"),
+            "{err}"
+        );
+    }
+
+    #[test]
     fn bad_yaml_exits_1_naming_file_line_and_column() {
         let dir = tempfile::tempdir().unwrap();
         let yaml = dir.path().join("bad.scene.yaml");
@@ -498,8 +530,16 @@ mod reach {
         Matrix6x1::new(dp.x, dp.y, dp.z, dr.x, dr.y, dr.z)
     }
 
-    /// Damped least squares with a finite-difference Jacobian and random restarts.
     fn solvable(robot: &Robot, target: &Isometry3<f64>, rng: &mut ChaCha8Rng) -> bool {
+        solve_ik(robot, target, rng).is_some()
+    }
+
+    /// Damped least squares with a finite-difference Jacobian and random restarts.
+    pub fn solve_ik(
+        robot: &Robot,
+        target: &Isometry3<f64>,
+        rng: &mut ChaCha8Rng,
+    ) -> Option<Vec<f64>> {
         let tcp = robot.link_index("panda_hand_tcp").unwrap();
         for _ in 0..8 {
             let mut q: Vec<f64> = robot
@@ -510,7 +550,7 @@ mod reach {
             for _ in 0..150 {
                 let e = error(robot, tcp, &q, target);
                 if e.norm() < 1e-4 {
-                    return true;
+                    return Some(q);
                 }
                 let mut j = SMatrix::<f64, 6, 7>::zeros();
                 for k in 0..7 {
@@ -526,11 +566,11 @@ mod reach {
                 }
             }
         }
-        false
+        None
     }
 
     /// TCP pointing down at (x, y, z), fingers turned by `yaw`, in the robot's root frame.
-    fn top_grasp(base: &Isometry3<f64>, x: f64, y: f64, z: f64, yaw: f64) -> Isometry3<f64> {
+    pub fn top_grasp(base: &Isometry3<f64>, x: f64, y: f64, z: f64, yaw: f64) -> Isometry3<f64> {
         let down = UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f64::consts::PI);
         let world = Isometry3::from_parts(
             Translation3::new(x, y, z),
@@ -594,5 +634,297 @@ mod reach {
             ]
         });
         assert!(f >= 0.9, "{f}");
+    }
+}
+
+/// The top-down picture: pixels of scene parts and of assignments where they belong.
+mod draw {
+    use super::problem_file;
+    use super::reach::{solve_ik, top_grasp};
+    use dgcs::check::problem::Problem;
+    use dgcs::geometry::distribution::SceneDistribution;
+    use dgcs::geometry::draw::{
+        darker, draw_topdown, render_topdown, DrawError, View, BACKGROUND, OBSTACLE,
+        SAMPLE_COLOURS, START_OBJECT,
+    };
+    use dgcs::geometry::robot::{se2_to_isometry, Robot};
+    use dgcs::geometry::scene::Scene;
+    use image::{Rgb, RgbImage};
+    use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
+    use rand::SeedableRng;
+    use rand_chacha::ChaCha8Rng;
+
+    fn pick_place(scene: u64) -> (Problem, Vec<Robot>, Scene) {
+        let plan = dgcs::compile_file(&problem_file("pick_place.cg")).unwrap();
+        let robots = plan
+            .problem
+            .robots
+            .iter()
+            .map(|r| Robot::from_urdf_file(&r.urdf).unwrap())
+            .collect();
+        let d = SceneDistribution::from_yaml_file(&plan.problem.scene).unwrap();
+        (plan.problem, robots, d.generate(scene).unwrap())
+    }
+
+    fn set(x: &mut [f64], problem: &Problem, name: &str, v: &[f64]) {
+        let var = &problem.variables[problem.variable(name).unwrap()];
+        assert_eq!(var.dim, v.len(), "{name}");
+        x[var.offset..var.offset + v.len()].copy_from_slice(v);
+    }
+
+    fn se3(p: &Isometry3<f64>) -> [f64; 7] {
+        let (t, q) = (p.translation.vector, p.rotation);
+        [t.x, t.y, t.z, q.w, q.i, q.j, q.k]
+    }
+
+    /// An assignment with the arm at q = 0 (TCP near the base, off the table) and t = 1.
+    fn assignment(problem: &Problem) -> Vec<f64> {
+        let mut x = vec![0.0; problem.dim()];
+        set(&mut x, problem, "t", &se3(&Isometry3::identity()));
+        x
+    }
+
+    fn at(img: &RgbImage, view: &View, x: f64, y: f64) -> Rgb<u8> {
+        let (c, r) = view.pixel(x, y).expect("inside the picture");
+        *img.get_pixel(c, r)
+    }
+
+    fn close(a: Rgb<u8>, b: Rgb<u8>, tol: u8) -> bool {
+        a.0.iter().zip(b.0).all(|(&u, v)| u.abs_diff(v) <= tol)
+    }
+
+    fn blend(under: Rgb<u8>, over: Rgb<u8>, alpha: f64) -> Rgb<u8> {
+        Rgb(std::array::from_fn(|k| {
+            (under.0[k] as f64 * (1.0 - alpha) + over.0[k] as f64 * alpha).round() as u8
+        }))
+    }
+
+    #[test]
+    fn scene_parts_have_their_colours_and_the_file_its_size() {
+        let (problem, robots, scene) = pick_place(3);
+        let view = View::of(&scene);
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("scene.png");
+        draw_topdown(&scene, &problem, &robots, &[], &path).unwrap();
+        let img = image::open(&path).unwrap().to_rgb8();
+        assert_eq!(img.dimensions(), (view.width, view.height));
+        // the 1 m table is 768 px wide; the view reaches down to the robot base
+        assert!((view.scale - 768.0).abs() < 1e-9);
+        assert!(view.y_max - view.height as f64 / view.scale < -0.45 - 0.1);
+        let obstacles = scene.obstacles("obstacles");
+        assert!(obstacles.len() >= 3);
+        for o in obstacles {
+            assert_eq!(at(&img, &view, o.center[0], o.center[1]), OBSTACLE);
+        }
+        let start = scene.object("box").unwrap().start.translation.vector;
+        assert_eq!(at(&img, &view, start.x, start.y), START_OBJECT);
+        assert_eq!(*img.get_pixel(view.width - 2, 1), BACKGROUND);
+        assert_eq!(
+            std::fs::read_dir(dir.path()).unwrap().count(),
+            1,
+            "no temp file left"
+        );
+    }
+
+    #[test]
+    fn an_object_is_drawn_at_its_pose_and_not_at_its_start() {
+        let (problem, robots, scene) = pick_place(3);
+        let view = View::of(&scene);
+        let goal = scene.region("goal").unwrap().center;
+        let size = scene.object("box").unwrap().size;
+        let mut x = assignment(&problem);
+        let p = Isometry3::from_parts(
+            Translation3::new(goal[0], goal[1], size[2] / 2.0),
+            UnitQuaternion::from_axis_angle(&Vector3::z_axis(), 0.4),
+        );
+        set(&mut x, &problem, "p", &se3(&p));
+        let bare = render_topdown(&scene, &problem, &robots, &[]).unwrap();
+        let drawn = render_topdown(&scene, &problem, &robots, &[x]).unwrap();
+        let under = at(&bare, &view, goal[0], goal[1]);
+        let over = at(&drawn, &view, goal[0], goal[1]);
+        assert!(
+            close(over, blend(under, SAMPLE_COLOURS[0], 0.4), 1),
+            "{over:?}"
+        );
+        // just outside the box's rotated footprint (along its diagonal) nothing changes
+        let d = p * nalgebra::Point3::new(size[0] / 2.0 + 0.01, size[1] / 2.0 + 0.01, 0.0);
+        assert_eq!(at(&drawn, &view, d.x, d.y), at(&bare, &view, d.x, d.y));
+        let start = scene.object("box").unwrap().start.translation.vector;
+        assert_eq!(at(&drawn, &view, start.x, start.y), START_OBJECT);
+    }
+
+    #[test]
+    fn the_gripper_symbol_sits_at_the_tcp_with_fingers_along_its_y_axis() {
+        let (problem, robots, scene) = pick_place(3);
+        let view = View::of(&scene);
+        let base = scene.robot_base("panda").unwrap().isometry();
+        let target = top_grasp(&base, 0.1, 0.05, 0.03, 0.6);
+        let mut rng = ChaCha8Rng::seed_from_u64(1);
+        let q1 = solve_ik(&robots[0], &target, &mut rng).expect("reachable");
+        let mut x = assignment(&problem);
+        set(&mut x, &problem, "q1", &q1);
+        let img = render_topdown(&scene, &problem, &robots, &[x]).unwrap();
+        let mut links = Vec::new();
+        robots[0].forward_kinematics(&q1, &mut links);
+        let tcp = base * links[robots[0].link_index("panda_hand_tcp").unwrap()];
+        let t = tcp.translation.vector;
+        assert_eq!(at(&img, &view, t.x, t.y), darker(SAMPLE_COLOURS[0], 0.6));
+        for side in [-1.0, 1.0] {
+            let pad = tcp * nalgebra::Point3::new(0.0, side * 0.045, 0.0);
+            let c = at(&img, &view, pad.x, pad.y);
+            assert!(close(c, SAMPLE_COLOURS[0], 30), "{side}: {c:?}");
+            // across the finger axis there is no pad
+            let off = tcp * nalgebra::Point3::new(side * 0.045, 0.0, 0.0);
+            let c = at(&img, &view, off.x, off.y);
+            assert!(!close(c, SAMPLE_COLOURS[0], 30), "{side}: {c:?}");
+        }
+    }
+
+    #[test]
+    fn several_solutions_overlay_in_their_own_colours() {
+        let (problem, robots, scene) = pick_place(3);
+        let view = View::of(&scene);
+        let base = scene.robot_base("panda").unwrap().isometry();
+        let object = scene.object("box").unwrap();
+        let goal = scene.region("goal").unwrap();
+        let mut rng = ChaCha8Rng::seed_from_u64(2);
+        let down = UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f64::consts::PI);
+        let mut xs = Vec::new();
+        let mut places = Vec::new();
+        for (k, (dx, yaw)) in [(-0.035, 0.0), (0.0, 0.5), (0.035, 1.0)]
+            .into_iter()
+            .enumerate()
+        {
+            let p = Isometry3::from_parts(
+                Translation3::new(
+                    goal.center[0] + dx,
+                    goal.center[1] + dx,
+                    object.size[2] / 2.0,
+                ),
+                UnitQuaternion::from_axis_angle(&Vector3::z_axis(), yaw),
+            );
+            // grasp from above, fingers turned by k·0.3 relative to the box
+            let spin = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), 0.3 * k as f64);
+            let t = Isometry3::from_parts(Translation3::identity(), (spin * down).inverse());
+            let pick = object.start * t.inverse();
+            let place = p * t.inverse();
+            let q1 = solve_ik(&robots[0], &(base.inverse() * pick), &mut rng).unwrap();
+            let q2 = solve_ik(&robots[0], &(base.inverse() * place), &mut rng).unwrap();
+            let mut x = assignment(&problem);
+            for (name, v) in [
+                ("p", &se3(&p)[..]),
+                ("t", &se3(&t)[..]),
+                ("q1", &q1),
+                ("q2", &q2),
+            ] {
+                set(&mut x, &problem, name, v);
+            }
+            xs.push(x);
+            places.push(p);
+        }
+        let path =
+            std::path::Path::new(env!("CARGO_TARGET_TMPDIR")).join("pick_place_solutions.png");
+        draw_topdown(&scene, &problem, &robots, &xs, &path).unwrap();
+        let img = image::open(&path).unwrap().to_rgb8();
+        // a corner of each placed box carries that sample's tint (its grippers sit at the centre)
+        let tints: Vec<Rgb<u8>> = places
+            .iter()
+            .map(|p| {
+                let c =
+                    p * nalgebra::Point3::new(-object.size[0] * 0.3, -object.size[1] * 0.3, 0.0);
+                at(&img, &view, c.x, c.y)
+            })
+            .collect();
+        assert_ne!(tints[0], tints[1]);
+        assert_ne!(tints[1], tints[2]);
+    }
+
+    #[test]
+    fn mobile_bases_and_their_grippers_follow_the_se2_variables() {
+        let plan = dgcs::compile_file(&problem_file("handover.cg")).unwrap();
+        let problem = plan.problem;
+        let robots: Vec<Robot> = problem
+            .robots
+            .iter()
+            .map(|r| Robot::from_urdf_file(&r.urdf).unwrap())
+            .collect();
+        let d = SceneDistribution::from_yaml_file(&problem.scene).unwrap();
+        let scene = d.generate(3).unwrap();
+        let view = View::of(&scene);
+        let mut x = vec![0.0; problem.dim()];
+        for v in ["p", "h", "tl", "tr"] {
+            set(&mut x, &problem, v, &se3(&Isometry3::identity()));
+        }
+        let (left, right) = (
+            scene.base_area("left_area").unwrap(),
+            scene.base_area("right_area").unwrap(),
+        );
+        let rl = [left.center[0], left.center[1] + 0.05, 0.2];
+        let rr = [right.center[0], right.center[1], std::f64::consts::PI];
+        set(&mut x, &problem, "rl", &rl);
+        set(&mut x, &problem, "rr", &rr);
+        let bent = [0.0, 0.6, 0.0, -1.2, 0.0, 1.8, 0.5];
+        set(&mut x, &problem, "q2", &bent);
+        set(&mut x, &problem, "q3", &bent);
+        let path = std::path::Path::new(env!("CARGO_TARGET_TMPDIR")).join("handover.png");
+        draw_topdown(&scene, &problem, &robots, &[x], &path).unwrap();
+        let img = image::open(&path).unwrap().to_rgb8();
+        let bare = render_topdown(&scene, &problem, &robots, &[]).unwrap();
+        let mut links = Vec::new();
+        robots[0].forward_kinematics(&bent, &mut links);
+        let tcp = links[robots[0].link_index("panda_hand_tcp").unwrap()];
+        for b in [rl, rr] {
+            let base = se2_to_isometry(b[0], b[1], b[2]);
+            // the base body's centre (0.05 m behind the mount) is tinted
+            let body = base * nalgebra::Point3::new(-0.05, 0.0, 0.0);
+            let (c, plain) = (
+                at(&img, &view, body.x, body.y),
+                at(&bare, &view, body.x, body.y),
+            );
+            assert!(close(c, blend(plain, SAMPLE_COLOURS[0], 0.25), 1), "{c:?}");
+            let t = (base * tcp).translation.vector;
+            assert_eq!(at(&img, &view, t.x, t.y), darker(SAMPLE_COLOURS[0], 0.6));
+        }
+    }
+
+    #[test]
+    fn bad_input_and_unwritable_paths_are_errors() {
+        let (problem, robots, scene) = pick_place(3);
+        let dir = tempfile::tempdir().unwrap();
+        let short = vec![0.0; problem.dim() - 1];
+        let out = dir.path().join("x.png");
+        let e = draw_topdown(&scene, &problem, &robots, &[short], &out).unwrap_err();
+        assert!(matches!(e, DrawError::Assignment { index: 0, .. }), "{e}");
+        let e = draw_topdown(&scene, &problem, &[], &[], &out).unwrap_err();
+        assert!(
+            matches!(
+                e,
+                DrawError::Robots {
+                    expected: 1,
+                    got: 0
+                }
+            ),
+            "{e}"
+        );
+        // non-finite values are skipped, not drawn and not an error
+        let x = vec![f64::NAN; problem.dim()];
+        let bare = render_topdown(&scene, &problem, &robots, &[]).unwrap();
+        assert_eq!(
+            render_topdown(&scene, &problem, &robots, &[x]).unwrap(),
+            bare
+        );
+        for bad in [
+            dir.path().join("missing").join("x.png"),
+            dir.path().to_path_buf(),
+        ] {
+            let e = draw_topdown(&scene, &problem, &robots, &[], &bad).unwrap_err();
+            assert!(matches!(e, DrawError::Write { .. }), "{e}");
+            assert!(e.to_string().contains(&*bad.to_string_lossy()), "{e}");
+        }
+        assert_eq!(
+            std::fs::read_dir(dir.path()).unwrap().count(),
+            0,
+            "no temp file left"
+        );
     }
 }

@@ -1,7 +1,10 @@
 use std::path::{Path, PathBuf};
 
+use crate::check::problem::Problem;
 use crate::geometry::distribution::SceneDistribution;
+use crate::geometry::draw::draw_topdown;
 use crate::geometry::image::write_channels_png;
+use crate::geometry::robot::Robot;
 use crate::geometry::scene::Scene;
 
 /// Arguments of `dgcs scene`.
@@ -15,13 +18,16 @@ pub struct Args {
     /// Write the four image channels side by side as a PNG.
     #[arg(long)]
     pub png: Option<PathBuf>,
+    /// Draw the scene seen from above (table, regions, obstacles, objects, robot bases) as a PNG.
+    #[arg(long)]
+    pub draw: Option<PathBuf>,
     /// Print the scene as JSON.
     #[arg(long)]
     pub json: bool,
 }
 
 pub fn run(args: Args) -> miette::Result<()> {
-    let distribution_file = distribution_of(&args.file)?;
+    let (distribution_file, problem) = distribution_of(&args.file)?;
     let distribution = SceneDistribution::from_yaml_file(&distribution_file)
         .map_err(|e| miette::miette!("{e}"))?;
     let scene = distribution
@@ -31,11 +37,15 @@ pub fn run(args: Args) -> miette::Result<()> {
         write_channels_png(&scene, png).map_err(|e| miette::miette!("{e}"))?;
         eprintln!("wrote {} (depth | start | goal | obstacles)", png.display());
     }
+    if let Some(out) = &args.draw {
+        draw(&scene, problem.as_ref(), out)?;
+        eprintln!("wrote {} (top-down view)", out.display());
+    }
     let text = if args.json {
         let mut text = serde_json::to_string_pretty(&scene).map_err(|e| miette::miette!("{e}"))?;
         text.push('\n');
         text
-    } else if args.png.is_none() {
+    } else if args.png.is_none() && args.draw.is_none() {
         summary(&scene, &distribution_file)
     } else {
         return Ok(());
@@ -55,14 +65,43 @@ fn print_stdout(text: &str) -> miette::Result<()> {
 }
 
 /// The scene distribution a problem file names: the file itself when it is YAML, else the
-/// compiled `.cg` problem's `scene "…"` (resolved relative to the `.cg`).
-fn distribution_of(file: &Path) -> miette::Result<PathBuf> {
+/// compiled `.cg` problem's `scene "…"` (resolved relative to the `.cg`), with the problem.
+fn distribution_of(file: &Path) -> miette::Result<(PathBuf, Option<Problem>)> {
     let yaml = file.extension().is_some_and(|e| e == "yaml" || e == "yml");
     if yaml {
-        return Ok(file.to_path_buf());
+        return Ok((file.to_path_buf(), None));
     }
     let plan = crate::compile_file(file).map_err(|e| crate::diagnostics::report(&e))?;
-    Ok(plan.problem.scene)
+    Ok((plan.problem.scene.clone(), Some(plan.problem)))
+}
+
+/// The top-down picture without assignments. A bare distribution has no problem: robot
+/// bases are then drawn with a default footprint.
+fn draw(scene: &Scene, problem: Option<&Problem>, out: &Path) -> miette::Result<()> {
+    let empty;
+    let problem = match problem {
+        Some(p) => p,
+        None => {
+            empty = Problem {
+                name: String::new(),
+                source: PathBuf::new(),
+                scene: PathBuf::new(),
+                robots: Vec::new(),
+                entities: Vec::new(),
+                variables: Vec::new(),
+                constraints: Vec::new(),
+                samplers: Vec::new(),
+            };
+            &empty
+        }
+    };
+    let robots = problem
+        .robots
+        .iter()
+        .map(|r| Robot::from_urdf_file(&r.urdf))
+        .collect::<Result<Vec<_>, _>>()
+        .map_err(|e| miette::miette!("{e}"))?;
+    draw_topdown(scene, problem, &robots, &[], out).map_err(|e| miette::miette!("{e}"))
 }
 
 fn summary(scene: &Scene, source: &Path) -> String {

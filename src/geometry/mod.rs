@@ -2,6 +2,7 @@
 
 pub mod collision;
 pub mod distribution;
+pub mod draw;
 pub mod image;
 pub mod robot;
 pub mod scene;

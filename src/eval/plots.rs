@@ -1,0 +1,469 @@
+//! Figures of the seeder comparison as PNG files: the paper's Fig. 6 (histogram of trials
+//! to solve per problem, one bar colour per seeder) and a bar chart of success rates.
+//!
+//! Text (title, axis names, tick labels, legend) needs a TrueType font, and none ships with
+//! the crate. `$DGCS_FONT` names one (TrueType/OpenType file); when it is unset, the first
+//! readable of a few common system paths (DejaVu Sans, Liberation Sans, Arial) is used.
+//! Without a font the figures are drawn without any text: bars, axes and grid only, bar
+//! colours in [`SERIES_COLOURS`] order (so `DGCS_FONT=none` gives text-free figures).
+
+use std::path::{Path, PathBuf};
+use std::sync::OnceLock;
+
+use plotters::prelude::*;
+use plotters::style::text_anchor::{HPos, Pos, VPos};
+
+use crate::geometry::draw::save_png_atomically;
+
+/// Width and height of every figure in pixels.
+pub const PLOT_SIZE: (u32, u32) = (800, 480);
+/// One colour per series (seeder), cycled; bars are filled with exactly these.
+pub const SERIES_COLOURS: [(u8, u8, u8); 6] = [
+    (31, 119, 180),
+    (255, 127, 14),
+    (44, 160, 44),
+    (214, 39, 40),
+    (148, 103, 189),
+    (140, 86, 75),
+];
+/// Font family name the found font is registered under.
+const FAMILY: &str = "dgcs-sans";
+const FONT_PATHS: [&str; 6] = [
+    "/usr/share/fonts/truetype/dejavu/DejaVuSans.ttf",
+    "/usr/share/fonts/TTF/DejaVuSans.ttf",
+    "/usr/share/fonts/dejavu/DejaVuSans.ttf",
+    "/usr/share/fonts/truetype/liberation/LiberationSans-Regular.ttf",
+    "/Library/Fonts/Arial.ttf",
+    "C:\\Windows\\Fonts\\arial.ttf",
+];
+
+/// Why a figure could not be made.
+#[derive(Debug, thiserror::Error)]
+pub enum PlotError {
+    #[error("nothing to plot: {0}")]
+    Empty(&'static str),
+    #[error("series '{series}': {message}")]
+    Value { series: String, message: String },
+    #[error("cannot draw {}: {message}", path.display())]
+    Draw { path: PathBuf, message: String },
+    #[error("cannot write {}: {message}", path.display())]
+    Write { path: PathBuf, message: String },
+}
+
+/// Fig. 6: for each seeder, how many problems took 1, 2, …, `cap` trials to solve. Values
+/// above `cap` count as `cap` (the paper's convention for unsolved problems); 0 is an error.
+pub fn trials_histogram(
+    series: &[(&str, Vec<usize>)],
+    cap: usize,
+    path: &Path,
+) -> Result<(), PlotError> {
+    if series.is_empty() || cap == 0 {
+        return Err(PlotError::Empty("no series or a cap of 0"));
+    }
+    let mut counts = Vec::with_capacity(series.len());
+    for (name, trials) in series {
+        let mut bins = vec![0.0; cap];
+        for &t in trials {
+            if t == 0 {
+                return Err(PlotError::Value {
+                    series: name.to_string(),
+                    message: "trials to solve start at 1".into(),
+                });
+            }
+            bins[t.min(cap) - 1] += 1.0;
+        }
+        counts.push(bins);
+    }
+    let slots = series.len();
+    let bars = counts
+        .iter()
+        .enumerate()
+        .flat_map(|(s, bins)| {
+            bins.iter().enumerate().map(move |(g, &value)| Bar {
+                group: g,
+                slot: s,
+                slots,
+                value,
+                colour: s,
+            })
+        })
+        .collect::<Vec<_>>();
+    let mut groups: Vec<String> = (1..=cap).map(|t| t.to_string()).collect();
+    groups[cap - 1] = format!("{cap}+");
+    let legend: Vec<&str> = series.iter().map(|(n, _)| *n).collect();
+    let texts = Texts {
+        title: "Trials to solve",
+        x: "trials until the first feasible solution (last bar: not solved within the cap)",
+        y: "problems",
+        y_whole: true,
+    };
+    let y_max = bars.iter().map(|b| b.value).fold(1.0, f64::max);
+    grouped_bars(
+        &bars,
+        &groups,
+        &legend,
+        y_max,
+        &texts,
+        path,
+        font_available(),
+    )
+}
+
+/// Success rate (fraction in [0, 1]) of each seeder, one bar each in its own colour.
+pub fn success_bars(series: &[(&str, f64)], path: &Path) -> Result<(), PlotError> {
+    if series.is_empty() {
+        return Err(PlotError::Empty("no series"));
+    }
+    if let Some((name, v)) = series.iter().find(|(_, v)| !(0.0..=1.0).contains(v)) {
+        return Err(PlotError::Value {
+            series: name.to_string(),
+            message: format!("a success rate must lie in [0, 1], got {v}"),
+        });
+    }
+    let bars: Vec<Bar> = series
+        .iter()
+        .enumerate()
+        .map(|(i, &(_, value))| Bar::alone(i, value))
+        .collect();
+    let groups: Vec<String> = series.iter().map(|(n, _)| n.to_string()).collect();
+    let texts = Texts {
+        title: "Success rate",
+        x: "seeder",
+        y: "fraction of problems solved",
+        y_whole: false,
+    };
+    grouped_bars(&bars, &groups, &[], 1.0, &texts, path, font_available())
+}
+
+/// One bar: in group `group` (an x tick), at position `slot` of `slots` side by side.
+struct Bar {
+    group: usize,
+    slot: usize,
+    slots: usize,
+    value: f64,
+    colour: usize,
+}
+
+impl Bar {
+    /// The only bar of group `i`, in colour `i`.
+    fn alone(i: usize, value: f64) -> Bar {
+        Bar {
+            group: i,
+            slot: 0,
+            slots: 1,
+            value,
+            colour: i,
+        }
+    }
+}
+
+struct Texts {
+    title: &'static str,
+    x: &'static str,
+    y: &'static str,
+    /// Label only whole numbers on the y axis (counts).
+    y_whole: bool,
+}
+
+fn colour(i: usize) -> RGBColor {
+    let (r, g, b) = SERIES_COLOURS[i % SERIES_COLOURS.len()];
+    RGBColor(r, g, b)
+}
+
+/// Registers the first font found once; whether text can be drawn.
+fn font_available() -> bool {
+    static FOUND: OnceLock<bool> = OnceLock::new();
+    *FOUND.get_or_init(|| {
+        let candidates: Vec<PathBuf> = match std::env::var_os("DGCS_FONT") {
+            Some(p) => vec![PathBuf::from(p)],
+            None => FONT_PATHS.iter().map(PathBuf::from).collect(),
+        };
+        for p in candidates {
+            if let Ok(bytes) = std::fs::read(&p) {
+                // registered fonts live for the whole run, as plotters requires
+                let bytes: &'static [u8] = Box::leak(bytes.into_boxed_slice());
+                if plotters::style::register_font(FAMILY, FontStyle::Normal, bytes).is_ok() {
+                    return true;
+                }
+            }
+        }
+        false
+    })
+}
+
+/// Draws bars over groups 0..groups.len() with y from 0 to a little above `y_max` (with
+/// text when `text`), then writes it.
+fn grouped_bars(
+    bars: &[Bar],
+    groups: &[String],
+    legend: &[&str],
+    y_max: f64,
+    texts: &Texts,
+    path: &Path,
+    text: bool,
+) -> Result<(), PlotError> {
+    let (w, h) = PLOT_SIZE;
+    let mut buffer = vec![255u8; (w * h * 3) as usize];
+    draw_bars(&mut buffer, bars, groups, legend, y_max, texts, text).map_err(|message| {
+        PlotError::Draw {
+            path: path.to_path_buf(),
+            message,
+        }
+    })?;
+    let picture = image::RgbImage::from_raw(w, h, buffer).ok_or_else(|| PlotError::Draw {
+        path: path.to_path_buf(),
+        message: "figure buffer has the wrong size".into(),
+    })?;
+    save_png_atomically(&picture, path).map_err(|message| PlotError::Write {
+        path: path.to_path_buf(),
+        message,
+    })
+}
+
+fn draw_bars(
+    buffer: &mut [u8],
+    bars: &[Bar],
+    groups: &[String],
+    legend: &[&str],
+    y_max: f64,
+    texts: &Texts,
+    text: bool,
+) -> Result<(), String> {
+    let err = |e: &dyn std::fmt::Display| e.to_string();
+    let root = BitMapBackend::with_buffer(buffer, PLOT_SIZE).into_drawing_area();
+    root.fill(&WHITE).map_err(|e| err(&e))?;
+    let n = groups.len() as f64;
+    // headroom above the tallest bar; more when the legend sits in the upper right
+    let top = y_max * if legend.is_empty() { 1.1 } else { 1.3 };
+    let mut builder = ChartBuilder::on(&root);
+    builder.margin(20);
+    if text {
+        builder
+            .caption(texts.title, (FAMILY, 24))
+            .x_label_area_size(50)
+            .y_label_area_size(60);
+    } else {
+        builder.x_label_area_size(4).y_label_area_size(4);
+    }
+    let mut chart = builder
+        .build_cartesian_2d(-0.5..n - 0.5, 0.0..top)
+        .map_err(|e| err(&e))?;
+    let mut mesh = chart.configure_mesh();
+    mesh.disable_x_mesh()
+        .x_labels(0)
+        .light_line_style(RGBColor(235, 235, 235))
+        .bold_line_style(RGBColor(210, 210, 210));
+    let whole = |v: &f64| {
+        if (v - v.round()).abs() < 1e-9 {
+            format!("{v:.0}")
+        } else {
+            String::new()
+        }
+    };
+    let fraction = |v: &f64| format!("{v:.1}");
+    if text {
+        if texts.y_whole {
+            mesh.y_label_formatter(&whole);
+        } else {
+            mesh.y_label_formatter(&fraction);
+        }
+        mesh.y_labels(8)
+            .label_style((FAMILY, 14))
+            .axis_desc_style((FAMILY, 15))
+            .x_desc(texts.x)
+            .y_desc(texts.y);
+    } else {
+        mesh.y_labels(0);
+    }
+    mesh.draw().map_err(|e| err(&e))?;
+    const GROUP_WIDTH: f64 = 0.8;
+    for b in bars {
+        let width = GROUP_WIDTH / b.slots as f64;
+        let x0 = b.group as f64 - GROUP_WIDTH / 2.0 + b.slot as f64 * width;
+        let rect = Rectangle::new(
+            [(x0, 0.0), (x0 + width, b.value)],
+            colour(b.colour).filled(),
+        );
+        chart
+            .draw_series(std::iter::once(rect))
+            .map_err(|e| err(&e))?;
+    }
+    if text {
+        let style = TextStyle::from((FAMILY, 14).into_font())
+            .pos(Pos::new(HPos::Center, VPos::Top))
+            .color(&BLACK);
+        for (g, label) in groups.iter().enumerate() {
+            let (x, y) = chart.backend_coord(&(g as f64, 0.0));
+            root.draw(&Text::new(label.clone(), (x, y + 6), style.clone()))
+                .map_err(|e| err(&e))?;
+        }
+        for (i, name) in legend.iter().enumerate() {
+            // swatch and name in the upper right corner, one line per series
+            let (x, y) = (PLOT_SIZE.0 as i32 - 200, 50 + 22 * i as i32);
+            root.draw(&Rectangle::new(
+                [(x, y), (x + 16, y + 14)],
+                colour(i).filled(),
+            ))
+            .map_err(|e| err(&e))?;
+            let style = TextStyle::from((FAMILY, 15).into_font()).color(&BLACK);
+            root.draw(&Text::new(name.to_string(), (x + 24, y - 1), style))
+                .map_err(|e| err(&e))?;
+        }
+    }
+    root.present().map_err(|e| err(&e))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Heights in pixels of the bars of one colour, left to right: runs of columns holding
+    /// the colour whose lowest pixel is on the common baseline (legend swatches are not).
+    fn bar_heights(img: &image::RgbImage, c: (u8, u8, u8)) -> Vec<u32> {
+        let target = image::Rgb([c.0, c.1, c.2]);
+        let column = |x: u32| {
+            let rows: Vec<u32> = (0..img.height())
+                .filter(|&y| *img.get_pixel(x, y) == target)
+                .collect();
+            rows.first().map(|&top| (top, *rows.last().unwrap()))
+        };
+        let mut runs: Vec<Vec<(u32, u32)>> = Vec::new();
+        let mut previous = false;
+        for x in 0..img.width() {
+            match column(x) {
+                Some(span) => {
+                    if !previous {
+                        runs.push(Vec::new());
+                    }
+                    runs.last_mut().unwrap().push(span);
+                    previous = true;
+                }
+                None => previous = false,
+            }
+        }
+        let baseline = runs.iter().flatten().map(|s| s.1).max().unwrap_or(0);
+        runs.iter()
+            .filter(|r| r[r.len() / 2].1 == baseline)
+            .map(|r| {
+                let (top, bottom) = r[r.len() / 2];
+                bottom - top + 1
+            })
+            .collect()
+    }
+
+    #[test]
+    fn histogram_bars_have_the_counts_relative_heights() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("trials.png");
+        // Deep: 6 × 1, 3 × 2, 1 × cap (one above cap); Rand: 2 × 1, 4 × 3, 4 × 4
+        let deep = [vec![1; 6], vec![2; 3], vec![7]].concat();
+        let rand = [vec![1; 2], vec![3; 4], vec![4; 4]].concat();
+        trials_histogram(&[("Deep", deep), ("Rand", rand)], 4, &path).unwrap();
+        let img = image::open(&path).unwrap().to_rgb8();
+        assert_eq!(img.dimensions(), PLOT_SIZE);
+        let deep = bar_heights(&img, SERIES_COLOURS[0]);
+        let rand = bar_heights(&img, SERIES_COLOURS[1]);
+        assert_eq!((deep.len(), rand.len()), (3, 3), "{deep:?} {rand:?}");
+        let unit = deep[0] as f64 / 6.0;
+        for (h, count) in deep
+            .iter()
+            .zip([6.0, 3.0, 1.0])
+            .chain(rand.iter().zip([2.0, 4.0, 4.0]))
+        {
+            assert!(
+                (*h as f64 - count * unit).abs() <= 2.0,
+                "{h} vs {count} × {unit}"
+            );
+        }
+        assert_eq!(
+            std::fs::read_dir(dir.path()).unwrap().count(),
+            1,
+            "no temp file left"
+        );
+    }
+
+    #[test]
+    fn success_bars_scale_with_the_rates() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("success.png");
+        let series = [("Deep", 0.9), ("Rand", 0.3), ("Rand Data", 0.6)];
+        success_bars(&series, &path).unwrap();
+        let img = image::open(&path).unwrap().to_rgb8();
+        assert_eq!(img.dimensions(), PLOT_SIZE);
+        let h: Vec<u32> = (0..3)
+            .map(|i| bar_heights(&img, SERIES_COLOURS[i])[0])
+            .collect();
+        let unit = h[0] as f64 / 0.9;
+        for (h, rate) in h.iter().zip([0.9, 0.3, 0.6]) {
+            assert!(
+                (*h as f64 - rate * unit).abs() <= 2.0,
+                "{h} vs {rate} × {unit}"
+            );
+        }
+    }
+
+    #[test]
+    fn without_a_font_the_bars_are_the_same() {
+        let dir = tempfile::tempdir().unwrap();
+        let bars: Vec<Bar> = [3.0, 1.0]
+            .iter()
+            .enumerate()
+            .map(|(i, &value)| Bar::alone(i, value))
+            .collect();
+        let groups = ["a".to_string(), "b".to_string()];
+        let texts = Texts {
+            title: "t",
+            x: "x",
+            y: "y",
+            y_whole: true,
+        };
+        let mut heights = Vec::new();
+        for text in [false, true] {
+            let path = dir.path().join(format!("{text}.png"));
+            grouped_bars(
+                &bars,
+                &groups,
+                &["a"],
+                3.0,
+                &texts,
+                &path,
+                text && font_available(),
+            )
+            .unwrap();
+            let img = image::open(&path).unwrap().to_rgb8();
+            let h = [
+                bar_heights(&img, SERIES_COLOURS[0]),
+                bar_heights(&img, SERIES_COLOURS[1]),
+            ];
+            assert_eq!(h[0].len(), 1);
+            assert!(
+                (h[0][0] as f64 - 3.0 * h[1][0] as f64).abs() <= 3.0,
+                "{h:?}"
+            );
+            heights.push(h);
+        }
+        // text takes room from the plot area, so heights may differ only when a font exists
+        if !font_available() {
+            assert_eq!(heights[0], heights[1]);
+        }
+    }
+
+    #[test]
+    fn bad_input_and_unwritable_paths_are_errors() {
+        let dir = tempfile::tempdir().unwrap();
+        let out = dir.path().join("x.png");
+        assert!(matches!(
+            trials_histogram(&[], 10, &out),
+            Err(PlotError::Empty(_))
+        ));
+        let e = trials_histogram(&[("Deep", vec![1, 0])], 10, &out).unwrap_err();
+        assert!(e.to_string().contains("Deep"), "{e}");
+        let e = success_bars(&[("Rand", 1.5)], &out).unwrap_err();
+        assert!(matches!(e, PlotError::Value { .. }), "{e}");
+        let missing = dir.path().join("no").join("x.png");
+        let e = success_bars(&[("Rand", 0.5)], &missing).unwrap_err();
+        assert!(matches!(e, PlotError::Write { .. }), "{e}");
+        assert!(e.to_string().contains(&*missing.to_string_lossy()), "{e}");
+        assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 0);
+    }
+}
