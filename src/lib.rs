@@ -11,4 +11,6 @@ pub mod cli;
 pub mod diagnostics;
 pub mod geometry;
 pub mod graph;
+pub mod learn;
+pub mod runtime;
 pub mod syntax;

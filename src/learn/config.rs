@@ -1,0 +1,172 @@
+//! Training hyper-parameters. Every field has a default, so a YAML file only lists what it
+//! changes; unknown keys are an error (a misspelt key would otherwise be silently ignored).
+
+use std::path::Path;
+
+use serde::{Deserialize, Serialize};
+
+use super::{io_err, LearnError, Result};
+
+/// Hyper-parameters of `dgcs train` (see docs/learning.md for the reasoning behind defaults).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct TrainConfig {
+    /// Gradient-penalty weight λ.
+    pub lambda: f64,
+    /// Analytic-term weight β (ignored with `--no-analytic`).
+    pub beta: f64,
+    /// Critic updates per generator update.
+    pub critic_steps: usize,
+    pub lr_generator: f64,
+    pub lr_critic: f64,
+    /// Adam's first and second moment decay.
+    pub adam_beta1: f64,
+    pub adam_beta2: f64,
+    /// Hidden layer widths of generator and critic MLPs.
+    pub hidden: Vec<usize>,
+    /// Dimension of the Gaussian noise z.
+    pub noise_dim: usize,
+    /// Side of the square image patches (must divide 64 and 128).
+    pub patch: usize,
+    /// Features per patch after the patch embedding.
+    pub patch_features: usize,
+    /// Size of the image embedding fed to the MLPs.
+    pub embedding: usize,
+    /// Negative slope of the leaky ReLU (critics stay piecewise linear).
+    pub leaky_slope: f64,
+    /// Generator updates per factor.
+    pub steps: usize,
+    pub batch_size: usize,
+    /// Save a checkpoint every this many generator updates.
+    pub checkpoint_every: usize,
+    /// Record the losses every this many generator updates.
+    pub log_every: usize,
+    pub seed: u64,
+}
+
+impl Default for TrainConfig {
+    fn default() -> Self {
+        Self {
+            lambda: 10.0,
+            beta: 1.0,
+            critic_steps: 3,
+            lr_generator: 2e-4,
+            lr_critic: 2e-4,
+            adam_beta1: 0.5,
+            adam_beta2: 0.9,
+            hidden: vec![256, 256],
+            noise_dim: 16,
+            patch: 8,
+            patch_features: 8,
+            embedding: 128,
+            leaky_slope: 0.2,
+            steps: 3000,
+            batch_size: 128,
+            checkpoint_every: 250,
+            log_every: 10,
+            seed: 0,
+        }
+    }
+}
+
+impl TrainConfig {
+    /// Reads a YAML config; missing keys take their defaults.
+    pub fn load(path: &Path) -> Result<Self> {
+        let text = std::fs::read_to_string(path).map_err(io_err(path))?;
+        Self::from_yaml(&text).map_err(|message| LearnError::Config {
+            path: path.to_owned(),
+            message,
+        })
+    }
+
+    /// Parses and validates YAML text; the error says which key is wrong.
+    pub fn from_yaml(text: &str) -> std::result::Result<Self, String> {
+        let config: Self = if text.trim().is_empty() {
+            Self::default()
+        } else {
+            serde_yaml::from_str(text).map_err(|e| e.to_string())?
+        };
+        config.validate()?;
+        Ok(config)
+    }
+
+    /// Checks the values that would otherwise fail deep inside training.
+    pub fn validate(&self) -> std::result::Result<(), String> {
+        let positive = [
+            ("critic_steps", self.critic_steps),
+            ("noise_dim", self.noise_dim),
+            ("patch", self.patch),
+            ("patch_features", self.patch_features),
+            ("embedding", self.embedding),
+            ("steps", self.steps),
+            ("batch_size", self.batch_size),
+            ("checkpoint_every", self.checkpoint_every),
+            ("log_every", self.log_every),
+        ];
+        for (key, value) in positive {
+            if value == 0 {
+                return Err(format!("`{key}` must be at least 1"));
+            }
+        }
+        if 64 % self.patch != 0 || 128 % self.patch != 0 {
+            return Err(format!(
+                "`patch` = {} must divide the image size 64 x 128",
+                self.patch
+            ));
+        }
+        if self.hidden.is_empty() || self.hidden.contains(&0) {
+            return Err("`hidden` must list at least one non-zero width".into());
+        }
+        let rates = [
+            ("lr_generator", self.lr_generator),
+            ("lr_critic", self.lr_critic),
+        ];
+        for (key, value) in rates {
+            if !(value.is_finite() && value > 0.0) {
+                return Err(format!("`{key}` must be a positive number"));
+            }
+        }
+        for (key, value) in [("lambda", self.lambda), ("beta", self.beta)] {
+            if !(value.is_finite() && value >= 0.0) {
+                return Err(format!("`{key}` must be a non-negative number"));
+            }
+        }
+        for (key, value) in [
+            ("adam_beta1", self.adam_beta1),
+            ("adam_beta2", self.adam_beta2),
+        ] {
+            if !(0.0..1.0).contains(&value) {
+                return Err(format!("`{key}` must lie in [0, 1)"));
+            }
+        }
+        if !(0.0..1.0).contains(&self.leaky_slope) {
+            return Err("`leaky_slope` must lie in [0, 1)".into());
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn partial_yaml_keeps_other_defaults() {
+        let c = TrainConfig::from_yaml("beta: 0.5\nsteps: 10\n").unwrap();
+        assert_eq!(c.beta, 0.5);
+        assert_eq!(c.steps, 10);
+        assert_eq!(c.lambda, TrainConfig::default().lambda);
+    }
+
+    #[test]
+    fn unknown_key_is_named() {
+        let e = TrainConfig::from_yaml("lamda: 3\n").unwrap_err();
+        assert!(e.contains("lamda"), "{e}");
+    }
+
+    #[test]
+    fn bad_patch_is_rejected() {
+        let e = TrainConfig::from_yaml("patch: 7\n").unwrap_err();
+        assert!(e.contains("patch"), "{e}");
+    }
+}

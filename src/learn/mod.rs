@@ -1,0 +1,67 @@
+//! Learning: one conditional WGAN (generator G(z, c), critic D(x, c)) per factor of the plan,
+//! trained with a gradient penalty and the paper's analytic term (eq. 6).
+//!
+//! The pieces: [`config`] (hyper-parameters, YAML), [`spec`] (what each module samples and
+//! from what), [`nets`] (patch encoder, generator, critic), [`wgan`] (the losses),
+//! [`dataset`] (tensors for training), [`checkpoint`] (safetensors + manifest), [`curves`]
+//! (loss CSV and PNG) and [`train`] (the resumable loop).
+
+//pub mod checkpoint;
+pub mod config;
+//pub mod curves;
+//pub mod dataset;
+pub mod nets;
+pub mod spec;
+//pub mod train;
+pub mod wgan;
+
+use std::path::PathBuf;
+
+pub use config::TrainConfig;
+pub use nets::ModuleSizes;
+pub use spec::{FactorSpec, ModelSpec, Slot, Variant};
+
+/// Errors of the learning phase.
+#[derive(Debug, thiserror::Error)]
+pub enum LearnError {
+    #[error("tensor computation failed: {0}")]
+    Candle(#[from] candle_core::Error),
+    #[error("{path}: {source}")]
+    Io {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    #[error("{path}: invalid training config: {message}")]
+    Config { path: PathBuf, message: String },
+    #[error("{path}: unreadable model manifest: {message}")]
+    Manifest { path: PathBuf, message: String },
+    #[error("{path}: the model does not match this problem: {what}")]
+    Mismatch { path: PathBuf, what: String },
+    #[error("training data: {0}")]
+    Data(String),
+    #[error(
+        "non-finite {which} ({value}) in factor `{factor}` at step {step}; \
+         training stopped, the last good checkpoint is kept in {dir}"
+    )]
+    NonFinite {
+        factor: String,
+        step: usize,
+        which: &'static str,
+        value: f32,
+        dir: PathBuf,
+    },
+    #[error("interrupted; progress up to step {step} of factor `{factor}` is saved in {dir}")]
+    Interrupted {
+        factor: String,
+        step: usize,
+        dir: PathBuf,
+    },
+}
+
+pub type Result<T> = std::result::Result<T, LearnError>;
+
+/// Attaches a path to an I/O error.
+pub(crate) fn io_err(path: impl Into<PathBuf>) -> impl FnOnce(std::io::Error) -> LearnError {
+    let path = path.into();
+    move |source| LearnError::Io { path, source }
+}

@@ -1,0 +1,396 @@
+//! The networks of one factor: a patch-embedding image encoder, the generator G(z, c) and
+//! the critic D(x, c). Everything runs on matmul (candle's fast path on CPU): the image is
+//! cut into square patches once (a fixed permutation, so it is cached per scene), each patch
+//! is embedded by one shared linear map, and the patch features are flattened — keeping
+//! *where* obstacles and goals are — into one more linear map.
+//!
+//! Activations are leaky ReLU everywhere: the critic must be piecewise linear because
+//! candle's gradient-of-gradient (the gradient penalty) is wrong for smooth activations.
+
+use candle_core::{DType, Device, Tensor, D};
+use candle_nn::{Linear, Module, VarBuilder, VarMap};
+use rand::Rng;
+use rand_chacha::ChaCha8Rng;
+use rand_distr::StandardNormal;
+use serde::{Deserialize, Serialize};
+
+use super::config::TrainConfig;
+use super::spec::FactorSpec;
+use crate::check::problem::Channel;
+
+/// Image height and width (rows along y, columns along x) and channel count.
+pub const IMAGE_H: usize = 64;
+pub const IMAGE_W: usize = 128;
+pub const IMAGE_C: usize = 4;
+
+/// Input and output sizes of one factor's modules (reported by `dgcs compile`).
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct ModuleSizes {
+    pub factor: String,
+    pub image_channels: usize,
+    /// Size of the image embedding (0 when the factor sees no image).
+    pub embedding: usize,
+    pub noise: usize,
+    pub conditioning: usize,
+    /// noise + conditioning variables + embedding.
+    pub generator_in: usize,
+    pub generator_out: usize,
+    /// sample + conditioning variables + embedding.
+    pub critic_in: usize,
+    pub generator_params: usize,
+    pub critic_params: usize,
+}
+
+impl ModuleSizes {
+    pub fn of(f: &FactorSpec, c: &TrainConfig) -> Self {
+        let channels = f.channels.len();
+        let embedding = if channels == 0 { 0 } else { c.embedding };
+        let patches = n_patches(c.patch);
+        let encoder = if channels == 0 {
+            0
+        } else {
+            linear_params(channels * c.patch * c.patch, c.patch_features)
+                + linear_params(patches * c.patch_features, c.embedding)
+        };
+        let mlp = |input: usize, output: usize| {
+            let mut n = 0;
+            let mut prev = input;
+            for &h in &c.hidden {
+                n += linear_params(prev, h);
+                prev = h;
+            }
+            n + linear_params(prev, output)
+        };
+        let (g, o) = (f.given_dim(), f.out_dim());
+        Self {
+            factor: f.name.clone(),
+            image_channels: channels,
+            embedding,
+            noise: c.noise_dim,
+            conditioning: g,
+            generator_in: c.noise_dim + g + embedding,
+            generator_out: o,
+            critic_in: o + g + embedding,
+            generator_params: encoder + mlp(c.noise_dim + g + embedding, o),
+            critic_params: encoder + mlp(o + g + embedding, 1),
+        }
+    }
+}
+
+fn linear_params(i: usize, o: usize) -> usize {
+    i * o + o
+}
+
+/// Number of patches of an image cut into `patch` × `patch` squares.
+pub fn n_patches(patch: usize) -> usize {
+    (IMAGE_H / patch) * (IMAGE_W / patch)
+}
+
+/// Reorders a CHW image into patch-major order [patch][channel][row in patch][col in patch],
+/// the layout the encoder reads (channel selection is then a contiguous index_select).
+pub fn patchify(chw: &[f32], patch: usize) -> Vec<f32> {
+    assert_eq!(chw.len(), IMAGE_C * IMAGE_H * IMAGE_W, "image must be 4x64x128");
+    let mut out = Vec::with_capacity(chw.len());
+    for pr in 0..IMAGE_H / patch {
+        for pc in 0..IMAGE_W / patch {
+            for c in 0..IMAGE_C {
+                for r in 0..patch {
+                    let row = (c * IMAGE_H + pr * patch + r) * IMAGE_W + pc * patch;
+                    out.extend_from_slice(&chw[row..row + patch]);
+                }
+            }
+        }
+    }
+    out
+}
+
+/// Creates parameters from a seeded generator (candle's CPU RNG cannot be seeded) and
+/// registers them in the [`VarMap`], so `VarBuilder` hands them out and safetensors saves them.
+pub struct ParamInit<'a> {
+    pub varmap: &'a VarMap,
+    pub rng: &'a mut ChaCha8Rng,
+    pub device: &'a Device,
+    /// F32 for training; F64 for gradient checks.
+    pub dtype: DType,
+}
+
+impl ParamInit<'_> {
+    /// A linear layer with Kaiming-normal weights and zero bias, named `<vb prefix>.weight/bias`.
+    pub fn linear(&mut self, vb: &VarBuilder, i: usize, o: usize) -> candle_core::Result<Linear> {
+        let std = (2.0 / i as f64).sqrt();
+        let w: Vec<f32> = (0..i * o)
+            .map(|_| (self.rng.sample::<f64, _>(StandardNormal) * std) as f32)
+            .collect();
+        let w = Tensor::from_vec(w, (o, i), self.device)?.to_dtype(self.dtype)?;
+        let b = Tensor::zeros(o, self.dtype, self.device)?;
+        {
+            let mut data = self.varmap.data().lock().expect("varmap lock");
+            for (name, t) in [("weight", w), ("bias", b)] {
+                let key = format!("{}.{name}", vb.prefix());
+                data.entry(key)
+                    .or_insert(candle_core::Var::from_tensor(&t)?);
+            }
+        }
+        let w = vb.get((o, i), "weight")?;
+        let b = vb.get(o, "bias")?;
+        Ok(Linear::new(w, Some(b)))
+    }
+}
+
+/// Leaky ReLU; piecewise linear, so second derivatives are exactly zero.
+fn leaky(x: &Tensor, slope: f64) -> candle_core::Result<Tensor> {
+    candle_nn::ops::leaky_relu(x, slope)
+}
+
+/// Patch embedding of the factor's image channels.
+pub struct PatchEncoder {
+    /// Indices of the channels used, or `None` when all four are.
+    select: Option<Tensor>,
+    channels: usize,
+    patch_len: usize,
+    patches: usize,
+    embed: Linear,
+    head: Linear,
+    slope: f64,
+}
+
+impl PatchEncoder {
+    pub fn new(
+        init: &mut ParamInit,
+        vb: VarBuilder,
+        channels: &[Channel],
+        c: &TrainConfig,
+    ) -> candle_core::Result<Self> {
+        let patch_len = c.patch * c.patch;
+        let patches = n_patches(c.patch);
+        let select = if channels.len() == IMAGE_C {
+            None
+        } else {
+            let idx: Vec<u32> = channels.iter().map(|&ch| ch as u32).collect();
+            Some(Tensor::new(idx, init.device)?)
+        };
+        let embed = init.linear(&vb.pp("patch"), channels.len() * patch_len, c.patch_features)?;
+        let head = init.linear(&vb.pp("head"), patches * c.patch_features, c.embedding)?;
+        Ok(Self {
+            select,
+            channels: channels.len(),
+            patch_len,
+            patches,
+            embed,
+            head,
+            slope: c.leaky_slope,
+        })
+    }
+
+    /// `patches`: [B, n_patches, 4, patch²] (see [`patchify`]) → [B, embedding].
+    pub fn forward(&self, patches: &Tensor) -> candle_core::Result<Tensor> {
+        let b = patches.dim(0)?;
+        let x = patches.reshape((b, self.patches, IMAGE_C, self.patch_len))?;
+        let x = match &self.select {
+            Some(idx) => x.index_select(idx, 2)?,
+            None => x,
+        };
+        let x = x.reshape((b * self.patches, self.channels * self.patch_len))?;
+        let x = leaky(&self.embed.forward(&x)?, self.slope)?;
+        let x = x.reshape((b, ()))?;
+        leaky(&self.head.forward(&x)?, self.slope)
+    }
+}
+
+/// A leaky-ReLU MLP.
+pub struct Mlp {
+    layers: Vec<Linear>,
+    slope: f64,
+}
+
+impl Mlp {
+    pub fn new(
+        init: &mut ParamInit,
+        vb: VarBuilder,
+        input: usize,
+        hidden: &[usize],
+        output: usize,
+        slope: f64,
+    ) -> candle_core::Result<Self> {
+        let mut layers = Vec::new();
+        let mut prev = input;
+        for (i, &h) in hidden.iter().chain(std::iter::once(&output)).enumerate() {
+            layers.push(init.linear(&vb.pp(format!("l{i}")), prev, h)?);
+            prev = h;
+        }
+        Ok(Self { layers, slope })
+    }
+}
+
+impl Module for Mlp {
+    fn forward(&self, x: &Tensor) -> candle_core::Result<Tensor> {
+        let mut x = x.clone();
+        let last = self.layers.len() - 1;
+        for (i, l) in self.layers.iter().enumerate() {
+            x = l.forward(&x)?;
+            if i < last {
+                x = leaky(&x, self.slope)?;
+            }
+        }
+        Ok(x)
+    }
+}
+
+/// An image encoder (when the factor sees channels) followed by an MLP on
+/// [inputs..., embedding].
+pub struct Conditioned {
+    pub encoder: Option<PatchEncoder>,
+    pub mlp: Mlp,
+}
+
+impl Conditioned {
+    pub fn new(
+        init: &mut ParamInit,
+        vb: VarBuilder,
+        f: &FactorSpec,
+        c: &TrainConfig,
+        input: usize,
+        output: usize,
+    ) -> candle_core::Result<Self> {
+        let encoder = if f.channels.is_empty() {
+            None
+        } else {
+            Some(PatchEncoder::new(init, vb.pp("enc"), &f.channels, c)?)
+        };
+        let emb = if encoder.is_some() { c.embedding } else { 0 };
+        let mlp = Mlp::new(init, vb.pp("mlp"), input + emb, &c.hidden, output, c.leaky_slope)?;
+        Ok(Self { encoder, mlp })
+    }
+
+    /// The image embedding of a batch of patchified images (None without channels).
+    pub fn embed(&self, patches: &Tensor) -> candle_core::Result<Option<Tensor>> {
+        self.encoder.as_ref().map(|e| e.forward(patches)).transpose()
+    }
+
+    /// Runs the MLP on the concatenation of `inputs` and the embedding.
+    pub fn forward(&self, inputs: &[&Tensor], emb: Option<&Tensor>) -> candle_core::Result<Tensor> {
+        let mut parts: Vec<&Tensor> = inputs.iter().copied().filter(|t| t.dim(1).unwrap_or(0) > 0).collect();
+        if let Some(e) = emb {
+            parts.push(e);
+        }
+        let x = Tensor::cat(&parts, D::Minus1)?;
+        self.mlp.forward(&x)
+    }
+}
+
+/// Generator and critic of one factor.
+pub struct FactorNets {
+    pub spec: FactorSpec,
+    pub generator: Conditioned,
+    pub critic: Conditioned,
+    pub noise_dim: usize,
+}
+
+impl FactorNets {
+    /// Builds both networks under `vb` (`<vb>.gen.*`, `<vb>.critic.*`).
+    pub fn new(
+        init: &mut ParamInit,
+        vb: VarBuilder,
+        f: &FactorSpec,
+        c: &TrainConfig,
+    ) -> candle_core::Result<Self> {
+        let (o, g) = (f.out_dim(), f.given_dim());
+        let generator = Conditioned::new(init, vb.pp("gen"), f, c, c.noise_dim + g, o)?;
+        let critic = Conditioned::new(init, vb.pp("critic"), f, c, o + g, 1)?;
+        Ok(Self {
+            spec: f.clone(),
+            generator,
+            critic,
+            noise_dim: c.noise_dim,
+        })
+    }
+
+    /// Generator output in normalized coordinates: [B, out_dim].
+    pub fn generate(
+        &self,
+        z: &Tensor,
+        given: &Tensor,
+        emb: Option<&Tensor>,
+    ) -> candle_core::Result<Tensor> {
+        self.generator.forward(&[z, given], emb)
+    }
+
+    /// Critic score per sample: [B].
+    pub fn score(
+        &self,
+        x: &Tensor,
+        given: &Tensor,
+        emb: Option<&Tensor>,
+    ) -> candle_core::Result<Tensor> {
+        self.critic.forward(&[x, given], emb)?.squeeze(1)
+    }
+}
+
+/// Seeded standard-normal noise [rows, cols].
+pub fn noise(
+    rng: &mut ChaCha8Rng,
+    rows: usize,
+    cols: usize,
+    device: &Device,
+) -> candle_core::Result<Tensor> {
+    let v: Vec<f32> = (0..rows * cols).map(|_| rng.sample(StandardNormal)).collect();
+    Tensor::from_vec(v, (rows, cols), device)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::learn::spec::tests::pick_place;
+    use rand::SeedableRng;
+
+    #[test]
+    fn patchify_puts_each_patch_together() {
+        let img: Vec<f32> = (0..IMAGE_C * IMAGE_H * IMAGE_W).map(|i| i as f32).collect();
+        let p = patchify(&img, 8);
+        // Second patch (row 0, col 1), channel 2, row 3 in the patch, col 5 in the patch.
+        let at = (IMAGE_C + 2) * 64 + 3 * 8 + 5;
+        let expect = (2 * IMAGE_H + 3) * IMAGE_W + 8 + 5;
+        assert_eq!(p[at], expect as f32);
+        assert_eq!(p.len(), img.len());
+    }
+
+    #[test]
+    fn sizes_match_built_networks() {
+        let c = TrainConfig {
+            hidden: vec![32, 16],
+            embedding: 24,
+            ..TrainConfig::default()
+        };
+        let m = pick_place();
+        let dev = Device::Cpu;
+        for f in &m.factors {
+            let varmap = VarMap::new();
+            let mut rng = ChaCha8Rng::seed_from_u64(1);
+            let mut init = ParamInit { varmap: &varmap, rng: &mut rng, device: &dev, dtype: DType::F32 };
+            let vb = VarBuilder::from_varmap(&varmap, DType::F32, &dev);
+            let nets = FactorNets::new(&mut init, vb, f, &c).unwrap();
+            let s = ModuleSizes::of(f, &c);
+            let count = |prefix: &str| {
+                varmap
+                    .data()
+                    .lock()
+                    .unwrap()
+                    .iter()
+                    .filter(|(k, _)| k.starts_with(prefix))
+                    .map(|(_, v)| v.elem_count())
+                    .sum::<usize>()
+            };
+            assert_eq!(count("gen."), s.generator_params, "{}", f.name);
+            assert_eq!(count("critic."), s.critic_params, "{}", f.name);
+            let b = 3;
+            let img = Tensor::zeros((b, n_patches(8), 4, 64), DType::F32, &dev).unwrap();
+            let emb = nets.generator.embed(&img).unwrap();
+            let z = noise(&mut rng, b, c.noise_dim, &dev).unwrap();
+            let given = Tensor::zeros((b, s.conditioning), DType::F32, &dev).unwrap();
+            let y = nets.generate(&z, &given, emb.as_ref()).unwrap();
+            assert_eq!(y.dims(), &[b, s.generator_out]);
+            let d = nets.score(&y, &given, emb.as_ref()).unwrap();
+            assert_eq!(d.dims(), &[b]);
+        }
+    }
+}

@@ -1,0 +1,267 @@
+//! What each learned module samples and from what: the learning view of a factor.
+//!
+//! Kept separate from `graph::Plan` so the networks and the training loop depend only on
+//! offsets, dimensions and channels; [`ModelSpec`] is built from a plan by the CLI layer.
+
+use serde::{Deserialize, Serialize};
+
+use crate::check::problem::Channel;
+
+/// One variable as the networks see it: its coordinates `offset..offset + dim` of x.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Slot {
+    pub name: String,
+    pub offset: usize,
+    pub dim: usize,
+    /// SE3 variables store x y z qw qx qy qz; their quaternion is normalized on output.
+    pub se3: bool,
+}
+
+/// One learned module: it samples `outputs` given `given` and the image `channels`.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct FactorSpec {
+    /// A readable name, e.g. `q2|p,t`.
+    pub name: String,
+    pub outputs: Vec<Slot>,
+    pub given: Vec<Slot>,
+    #[serde(with = "channel_names")]
+    pub channels: Vec<Channel>,
+    /// Indices of the problem's constraints attached to this factor (its analytic term).
+    pub constraints: Vec<usize>,
+}
+
+impl FactorSpec {
+    pub fn out_dim(&self) -> usize {
+        self.outputs.iter().map(|s| s.dim).sum()
+    }
+
+    pub fn given_dim(&self) -> usize {
+        self.given.iter().map(|s| s.dim).sum()
+    }
+
+    /// The name built from output and conditioning variable names.
+    pub fn default_name(outputs: &[Slot], given: &[Slot]) -> String {
+        let join = |s: &[Slot]| s.iter().map(|v| v.name.as_str()).collect::<Vec<_>>().join(",");
+        if given.is_empty() {
+            join(outputs)
+        } else {
+            format!("{}|{}", join(outputs), join(given))
+        }
+    }
+}
+
+/// (De)serializes channels by name (`Channel` itself is serialize-only in the IR).
+mod channel_names {
+    use serde::{Deserialize, Deserializer, Serialize, Serializer};
+
+    use crate::check::problem::Channel;
+
+    const ALL: [(Channel, &str); 4] = [
+        (Channel::Depth, "depth"),
+        (Channel::Start, "start"),
+        (Channel::Goal, "goal"),
+        (Channel::Obstacles, "obstacles"),
+    ];
+
+    pub fn serialize<S: Serializer>(c: &[Channel], s: S) -> Result<S::Ok, S::Error> {
+        c.iter()
+            .map(|c| ALL.iter().find(|(k, _)| k == c).map_or("?", |(_, n)| n))
+            .collect::<Vec<_>>()
+            .serialize(s)
+    }
+
+    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<Vec<Channel>, D::Error> {
+        Vec::<String>::deserialize(d)?
+            .iter()
+            .map(|n| {
+                ALL.iter()
+                    .find(|(_, k)| k == n)
+                    .map(|(c, _)| *c)
+                    .ok_or_else(|| serde::de::Error::custom(format!("unknown channel `{n}`")))
+            })
+            .collect()
+    }
+}
+
+/// Structured (one module per factor, the paper's "Structure NN") or joint ("Big NN").
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Variant {
+    Structured,
+    Joint,
+}
+
+impl std::str::FromStr for Variant {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "structured" => Ok(Self::Structured),
+            "joint" => Ok(Self::Joint),
+            other => Err(format!(
+                "unknown variant `{other}` (expected `structured` or `joint`)"
+            )),
+        }
+    }
+}
+
+/// The modules of a model, in sampling (topological) order.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct ModelSpec {
+    /// Dimension of the full assignment x.
+    pub x_dim: usize,
+    pub factors: Vec<FactorSpec>,
+}
+
+impl ModelSpec {
+    /// Validates that the factors sample every coordinate of x exactly once, in an order
+    /// where every conditioning variable was sampled before.
+    pub fn new(x_dim: usize, factors: Vec<FactorSpec>) -> Result<Self, String> {
+        let mut sampled = vec![false; x_dim];
+        for f in &factors {
+            for g in &f.given {
+                if !(g.offset..g.offset + g.dim).all(|i| sampled.get(i) == Some(&true)) {
+                    return Err(format!(
+                        "factor `{}` is conditioned on `{}` before it is sampled",
+                        f.name, g.name
+                    ));
+                }
+            }
+            for o in &f.outputs {
+                if o.se3 && o.dim != 7 {
+                    return Err(format!("SE3 variable `{}` must have 7 coordinates", o.name));
+                }
+                for i in o.offset..o.offset + o.dim {
+                    match sampled.get_mut(i) {
+                        Some(s) if !*s => *s = true,
+                        Some(_) => return Err(format!("`{}` is sampled twice", o.name)),
+                        None => {
+                            return Err(format!("`{}` lies outside x (dim {x_dim})", o.name))
+                        }
+                    }
+                }
+            }
+        }
+        if let Some(i) = sampled.iter().position(|s| !s) {
+            return Err(format!("coordinate {i} of x is never sampled"));
+        }
+        Ok(Self { x_dim, factors })
+    }
+
+    /// The joint ("Big NN") model of the same problem: one module for all variables,
+    /// conditioned on every channel any factor used, carrying every constraint.
+    pub fn joint(&self) -> Self {
+        let mut outputs: Vec<Slot> = self.factors.iter().flat_map(|f| f.outputs.clone()).collect();
+        outputs.sort_by_key(|s| s.offset);
+        let mut channels: Vec<Channel> = self.factors.iter().flat_map(|f| f.channels.clone()).collect();
+        channels.sort();
+        channels.dedup();
+        let mut constraints: Vec<usize> =
+            self.factors.iter().flat_map(|f| f.constraints.clone()).collect();
+        constraints.sort();
+        constraints.dedup();
+        let name = FactorSpec::default_name(&outputs, &[]);
+        Self {
+            x_dim: self.x_dim,
+            factors: vec![FactorSpec {
+                name,
+                outputs,
+                given: vec![],
+                channels,
+                constraints,
+            }],
+        }
+    }
+
+    pub fn for_variant(&self, variant: Variant) -> Self {
+        match variant {
+            Variant::Structured => self.clone(),
+            Variant::Joint => self.joint(),
+        }
+    }
+
+    /// Indices of the x coordinates that are the quaternion parts of SE3 variables.
+    pub fn quaternion_offsets(&self) -> Vec<usize> {
+        let mut q: Vec<usize> = self
+            .factors
+            .iter()
+            .flat_map(|f| f.outputs.iter())
+            .filter(|s| s.se3)
+            .map(|s| s.offset + 3)
+            .collect();
+        q.sort();
+        q
+    }
+}
+
+#[cfg(test)]
+pub(crate) mod tests {
+    use super::*;
+
+    pub(crate) fn slot(name: &str, offset: usize, dim: usize, se3: bool) -> Slot {
+        Slot {
+            name: name.into(),
+            offset,
+            dim,
+            se3,
+        }
+    }
+
+    /// The pick-and-place chain p → t → q1 → q2 with 7-dof joints (x has 28 coordinates).
+    pub(crate) fn pick_place() -> ModelSpec {
+        let p = slot("p", 0, 7, true);
+        let t = slot("t", 7, 7, true);
+        let q1 = slot("q1", 14, 7, false);
+        let q2 = slot("q2", 21, 7, false);
+        let f = |o: Vec<Slot>, g: Vec<Slot>, ch: Vec<Channel>, c: Vec<usize>| FactorSpec {
+            name: FactorSpec::default_name(&o, &g),
+            outputs: o,
+            given: g,
+            channels: ch,
+            constraints: c,
+        };
+        use Channel::*;
+        ModelSpec::new(
+            28,
+            vec![
+                f(vec![p.clone()], vec![], vec![Goal, Obstacles], vec![0]),
+                f(vec![t.clone()], vec![p.clone()], vec![Start, Obstacles], vec![1]),
+                f(vec![q1], vec![t.clone()], vec![Depth, Start, Obstacles], vec![2]),
+                f(vec![q2], vec![t, p], vec![Depth, Goal, Obstacles], vec![3]),
+            ],
+        )
+        .unwrap()
+    }
+
+    #[test]
+    fn pick_place_is_valid_and_joint_covers_all() {
+        let m = pick_place();
+        assert_eq!(m.factors[3].name, "q2|t,p");
+        let j = m.joint();
+        assert_eq!(j.factors.len(), 1);
+        assert_eq!(j.factors[0].out_dim(), 28);
+        assert_eq!(j.factors[0].channels.len(), 4);
+        assert_eq!(m.quaternion_offsets(), vec![3, 10]);
+    }
+
+    #[test]
+    fn conditioning_before_sampling_is_rejected() {
+        let a = slot("a", 0, 2, false);
+        let b = slot("b", 2, 2, false);
+        let f = FactorSpec {
+            name: "a|b".into(),
+            outputs: vec![a],
+            given: vec![b.clone()],
+            channels: vec![],
+            constraints: vec![],
+        };
+        let g = FactorSpec {
+            name: "b".into(),
+            outputs: vec![b],
+            given: vec![],
+            channels: vec![],
+            constraints: vec![],
+        };
+        let e = ModelSpec::new(4, vec![f, g]).unwrap_err();
+        assert!(e.contains("before it is sampled"), "{e}");
+    }
+}

@@ -1,0 +1,258 @@
+//! The losses of eq. (6): WGAN with gradient penalty, plus β·E‖φ(G(z, c); τ)‖².
+
+use candle_core::{Tensor, Var};
+
+use super::nets::FactorNets;
+
+/// Asks candle to keep the graph of its backward pass (`CANDLE_GRAD_DO_NOT_DETACH`), without
+/// which the penalty's parameter gradient is silently zero. Candle reads the variable once per
+/// thread, at that thread's first backward, so call this before any backward runs.
+pub fn enable_second_order() {
+    std::env::set_var("CANDLE_GRAD_DO_NOT_DETACH", "1");
+}
+
+/// Checks on a one-weight example that a gradient of a gradient reaches the parameter on this
+/// thread: d/dw (d/dx (w·x)²)... here penalty(w) = (|w| − 1)², whose derivative at w = 3 is 4.
+pub fn second_order_works() -> candle_core::Result<bool> {
+    let dev = candle_core::Device::Cpu;
+    let w = Var::new(&[3.0f32], &dev)?;
+    let x = Var::new(&[0.5f32], &dev)?;
+    let y = (w.as_tensor() * x.as_tensor())?.sum_all()?;
+    let gx = y.backward()?.get(x.as_tensor()).cloned();
+    let Some(gx) = gx else { return Ok(false) };
+    let penalty = (gx.abs()? - 1.0)?.sqr()?.sum_all()?;
+    let gw = penalty.backward()?.get(w.as_tensor()).cloned();
+    Ok(match gw {
+        Some(g) => (g.sum_all()?.to_scalar::<f32>()? - 4.0).abs() < 1e-4,
+        None => false,
+    })
+}
+
+/// The critic's loss parts for one batch (the critic minimizes `total`).
+pub struct CriticLoss {
+    /// E D(fake) − E D(real) + λ·penalty.
+    pub total: Tensor,
+    /// E D(real) − E D(fake): the critic's estimate of the Wasserstein distance.
+    pub wasserstein: Tensor,
+    pub penalty: Tensor,
+}
+
+/// E (‖∇ₓ D(x̂, c)‖ − 1)², differentiable with respect to the critic's parameters.
+///
+/// The inner gradient is taken by a first `backward` with x̂ as a variable; candle records
+/// that backward pass as tensor ops, so a second `backward` of the penalty reaches the
+/// parameters. This is exact only for piecewise-linear activations (see the FD test).
+pub fn gradient_penalty(
+    nets: &FactorNets,
+    x_hat: &Tensor,
+    given: &Tensor,
+    emb: Option<&Tensor>,
+) -> candle_core::Result<Tensor> {
+    let x_hat = Var::from_tensor(&x_hat.detach())?;
+    let d = nets.score(x_hat.as_tensor(), given, emb)?;
+    let grads = d.sum_all()?.backward()?;
+    let g = grads
+        .get(x_hat.as_tensor())
+        .cloned()
+        .ok_or_else(|| candle_core::Error::Msg("critic does not depend on its input".into()))?;
+    let norm = (g.sqr()?.sum(1)? + 1e-12)?.sqrt()?;
+    (norm - 1.0)?.sqr()?.mean_all()
+}
+
+/// The critic's loss; `fake` must be detached from the generator, `mix` holds one
+/// interpolation weight in [0, 1] per row ([B, 1]).
+pub fn critic_loss(
+    nets: &FactorNets,
+    real: &Tensor,
+    fake: &Tensor,
+    given: &Tensor,
+    emb: Option<&Tensor>,
+    mix: &Tensor,
+    lambda: f64,
+) -> candle_core::Result<CriticLoss> {
+    let d_real = nets.score(real, given, emb)?.mean_all()?;
+    let d_fake = nets.score(fake, given, emb)?.mean_all()?;
+    let x_hat = (real.broadcast_mul(mix)? + fake.broadcast_mul(&(1.0 - mix)?)?)?;
+    let penalty = gradient_penalty(nets, &x_hat, given, emb)?;
+    let wasserstein = (&d_real - &d_fake)?;
+    let total = ((&d_fake - &d_real)? + (&penalty * lambda)?)?;
+    Ok(CriticLoss {
+        total,
+        wasserstein,
+        penalty,
+    })
+}
+
+/// Mean squared violation E‖φ‖² of a [B, rows] violation tensor (inequalities relu'd).
+pub fn analytic_term(violation: &Tensor) -> candle_core::Result<Tensor> {
+    violation.sqr()?.sum(1)?.mean_all()
+}
+
+/// The generator's loss −E D(fake) + β·analytic.
+pub fn generator_loss(
+    nets: &FactorNets,
+    fake: &Tensor,
+    given: &Tensor,
+    emb: Option<&Tensor>,
+    analytic: Option<&Tensor>,
+    beta: f64,
+) -> candle_core::Result<Tensor> {
+    let adv = nets.score(fake, given, emb)?.mean_all()?.neg()?;
+    match analytic {
+        Some(a) if beta > 0.0 => adv + (a * beta)?,
+        _ => Ok(adv),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::learn::config::TrainConfig;
+    use crate::learn::nets::ParamInit;
+    use crate::learn::spec::{FactorSpec, Slot};
+    use candle_core::{DType, Device};
+    use candle_nn::{VarBuilder, VarMap};
+    use rand::{Rng, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+
+    fn small_factor() -> FactorSpec {
+        let slot = |n: &str, o, d| Slot {
+            name: n.into(),
+            offset: o,
+            dim: d,
+            se3: false,
+        };
+        FactorSpec {
+            name: "a|b".into(),
+            outputs: vec![slot("a", 2, 3)],
+            given: vec![slot("b", 0, 2)],
+            channels: vec![],
+            constraints: vec![],
+        }
+    }
+
+    fn rand_tensor(rng: &mut ChaCha8Rng, shape: (usize, usize), dev: &Device) -> Tensor {
+        let v: Vec<f64> = (0..shape.0 * shape.1).map(|_| rng.random_range(-1.0..1.0)).collect();
+        Tensor::from_vec(v, shape, dev).unwrap()
+    }
+
+    /// The penalty's gradient with respect to every critic parameter agrees with central
+    /// finite differences (f64, leaky ReLU critic).
+    #[test]
+    fn second_order_check_passes_with_the_switch() {
+        enable_second_order();
+        assert!(second_order_works().unwrap());
+    }
+
+    #[test]
+    fn penalty_parameter_gradient_matches_finite_differences() {
+        enable_second_order();
+        let dev = Device::Cpu;
+        let c = TrainConfig {
+            hidden: vec![6, 5],
+            noise_dim: 2,
+            ..TrainConfig::default()
+        };
+        let varmap = VarMap::new();
+        let mut rng = ChaCha8Rng::seed_from_u64(7);
+        let mut init = ParamInit {
+            varmap: &varmap,
+            rng: &mut rng,
+            device: &dev,
+            dtype: DType::F64,
+        };
+        let vb = VarBuilder::from_varmap(&varmap, DType::F64, &dev);
+        let nets = FactorNets::new(&mut init, vb, &small_factor(), &c).unwrap();
+        let x = rand_tensor(&mut rng, (4, 3), &dev);
+        let given = rand_tensor(&mut rng, (4, 2), &dev);
+        let penalty = || gradient_penalty(&nets, &x, &given, None).unwrap();
+        let grads = penalty().backward().unwrap();
+
+        let vars: Vec<(String, Var)> = varmap
+            .data()
+            .lock()
+            .unwrap()
+            .iter()
+            .filter(|(k, _)| k.starts_with("critic."))
+            .map(|(k, v)| (k.clone(), v.clone()))
+            .collect();
+        assert_eq!(vars.len(), 6);
+        let h = 1e-6;
+        let mut checked = 0;
+        let mut nonzero = 0;
+        for (name, var) in vars {
+            let base = var.as_tensor().flatten_all().unwrap().to_vec1::<f64>().unwrap();
+            // Biases only move the ReLU kinks, so the penalty may not depend on them at all.
+            let analytic = match grads.get(var.as_tensor()) {
+                Some(g) => g.flatten_all().unwrap().to_vec1::<f64>().unwrap(),
+                None => vec![0.0; base.len()],
+            };
+            for i in 0..base.len() {
+                let at = |delta: f64| {
+                    let mut v = base.clone();
+                    v[i] += delta;
+                    var.set(&Tensor::from_vec(v, var.shape(), &dev).unwrap()).unwrap();
+                    penalty().to_scalar::<f64>().unwrap()
+                };
+                let fd = (at(h) - at(-h)) / (2.0 * h);
+                var.set(&Tensor::from_vec(base.clone(), var.shape(), &dev).unwrap())
+                    .unwrap();
+                let err = (fd - analytic[i]).abs();
+                assert!(
+                    err <= 1e-6 * (1.0 + fd.abs()),
+                    "{name}[{i}]: analytic {} vs finite difference {fd}",
+                    analytic[i]
+                );
+                checked += 1;
+                nonzero += usize::from(fd.abs() > 1e-6);
+            }
+        }
+        assert!(checked > 50);
+        assert!(nonzero > checked / 4, "penalty gradient mostly zero: {nonzero}/{checked}");
+    }
+
+    #[test]
+    fn penalty_is_zero_for_unit_slope_critic_and_positive_otherwise() {
+        // A critic whose gradient norm is 1 everywhere has zero penalty; scaling its last
+        // layer by 3 gives (3 - 1)² = 4.
+        let dev = Device::Cpu;
+        let c = TrainConfig {
+            hidden: vec![1],
+            leaky_slope: 0.0,
+            ..TrainConfig::default()
+        };
+        let varmap = VarMap::new();
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        let mut init = ParamInit {
+            varmap: &varmap,
+            rng: &mut rng,
+            device: &dev,
+            dtype: DType::F64,
+        };
+        let vb = VarBuilder::from_varmap(&varmap, DType::F64, &dev);
+        let f = small_factor();
+        let nets = FactorNets::new(&mut init, vb, &f, &c).unwrap();
+        let set = |name: &str, v: Vec<f64>, shape: (usize, usize)| {
+            let data = varmap.data().lock().unwrap();
+            data[name]
+                .set(&Tensor::from_vec(v, shape, &dev).unwrap())
+                .unwrap();
+        };
+        // Hidden unit = 0.6 a0 + 0.8 a1 + 10 (always positive on the test points).
+        set("critic.mlp.l0.weight", vec![0.6, 0.8, 0.0, 0.0, 0.0], (1, 5));
+        let x = Tensor::from_vec(vec![0.1f64, 0.2, 0.3, -0.4, 0.5, 0.6], (2, 3), &dev).unwrap();
+        let given = Tensor::zeros((2, 2), DType::F64, &dev).unwrap();
+        {
+            let data = varmap.data().lock().unwrap();
+            data["critic.mlp.l0.bias"]
+                .set(&Tensor::new(&[10.0f64], &dev).unwrap())
+                .unwrap();
+        }
+        set("critic.mlp.l1.weight", vec![1.0], (1, 1));
+        let p = gradient_penalty(&nets, &x, &given, None).unwrap();
+        assert!(p.to_scalar::<f64>().unwrap().abs() < 1e-9);
+        set("critic.mlp.l1.weight", vec![3.0], (1, 1));
+        let p = gradient_penalty(&nets, &x, &given, None).unwrap();
+        assert!((p.to_scalar::<f64>().unwrap() - 4.0).abs() < 1e-9);
+    }
+}

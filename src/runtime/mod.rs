@@ -1,0 +1,1 @@
+//! Runtime: sampling seeds from a trained model, factor by factor.
