@@ -6,10 +6,10 @@
 //! [`dataset`] (tensors for training), [`checkpoint`] (safetensors + manifest), [`curves`]
 //! (loss CSV and PNG) and [`train`] (the resumable loop).
 
-//pub mod checkpoint;
+pub mod checkpoint;
 pub mod config;
-//pub mod curves;
-//pub mod dataset;
+pub mod curves;
+pub mod dataset;
 pub mod nets;
 pub mod spec;
 //pub mod train;

@@ -1,0 +1,268 @@
+//! Checkpoints: the weights of every module as one safetensors file plus a JSON manifest
+//! saying what they are (plan hash, factor signatures, sizes, config, progress). Both are
+//! written to temporary files and renamed, so a killed run leaves the previous checkpoint.
+
+use std::path::{Path, PathBuf};
+
+use candle_nn::VarMap;
+use serde::{Deserialize, Serialize};
+
+use super::config::TrainConfig;
+use super::dataset::Normalizer;
+use super::nets::ModuleSizes;
+use super::spec::{ModelSpec, Variant};
+use super::{io_err, LearnError, Result};
+
+pub const WEIGHTS: &str = "model.safetensors";
+pub const MANIFEST: &str = "manifest.json";
+const FORMAT: u32 = 1;
+
+/// What a model directory holds.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Manifest {
+    pub format: u32,
+    /// `Plan::hash()` of the problem the model was trained for.
+    pub plan_hash: String,
+    pub variant: Variant,
+    pub analytic: bool,
+    /// The modules (factor signatures) in sampling order.
+    pub spec: ModelSpec,
+    pub sizes: Vec<ModuleSizes>,
+    pub config: TrainConfig,
+    pub normalizer: Normalizer,
+    /// Generator updates done, per factor.
+    pub steps_done: Vec<usize>,
+}
+
+impl Manifest {
+    pub fn finished(&self) -> bool {
+        self.steps_done.iter().all(|&s| s >= self.config.steps)
+    }
+
+    /// Reads `dir/manifest.json`; `Ok(None)` when there is none yet.
+    pub fn load(dir: &Path) -> Result<Option<Self>> {
+        let path = dir.join(MANIFEST);
+        if !path.exists() {
+            return Ok(None);
+        }
+        let text = std::fs::read_to_string(&path).map_err(io_err(&path))?;
+        let m: Self = serde_json::from_str(&text).map_err(|e| LearnError::Manifest {
+            path: path.clone(),
+            message: e.to_string(),
+        })?;
+        if m.format != FORMAT {
+            return Err(LearnError::Manifest {
+                path,
+                message: format!("format {} is not the supported format {FORMAT}", m.format),
+            });
+        }
+        if m.steps_done.len() != m.spec.factors.len() {
+            return Err(LearnError::Manifest {
+                path,
+                message: "steps_done does not list one count per factor".into(),
+            });
+        }
+        Ok(Some(m))
+    }
+
+    /// Errors naming the first difference between this model and the problem's modules.
+    pub fn check_matches(&self, dir: &Path, plan_hash: &str, spec: &ModelSpec) -> Result<()> {
+        let mismatch = |what: String| LearnError::Mismatch {
+            path: dir.join(MANIFEST),
+            what,
+        };
+        if self.spec.factors.len() != spec.factors.len() {
+            return Err(mismatch(format!(
+                "the model has {} modules ({}), the problem needs {} ({})",
+                self.spec.factors.len(),
+                names(&self.spec),
+                spec.factors.len(),
+                names(spec)
+            )));
+        }
+        if self.spec.x_dim != spec.x_dim {
+            return Err(mismatch(format!(
+                "the model samples x of dimension {}, the problem's x has {}",
+                self.spec.x_dim, spec.x_dim
+            )));
+        }
+        for (i, (a, b)) in self.spec.factors.iter().zip(&spec.factors).enumerate() {
+            if a != b {
+                return Err(mismatch(format!(
+                    "module {i}: the model's is {}, the problem's is {}",
+                    signature(a),
+                    signature(b)
+                )));
+            }
+        }
+        if self.plan_hash != plan_hash {
+            return Err(mismatch(format!(
+                "plan hash {} differs from the problem's {plan_hash} (a constraint or the \
+                 robot changed)",
+                self.plan_hash
+            )));
+        }
+        Ok(())
+    }
+
+    /// Errors when a resumed run's config would build different networks.
+    pub fn check_config(&self, dir: &Path, config: &TrainConfig) -> Result<()> {
+        let mut a = self.config.clone();
+        let b = config;
+        a.steps = b.steps;
+        a.checkpoint_every = b.checkpoint_every;
+        a.log_every = b.log_every;
+        if &a == b {
+            return Ok(());
+        }
+        let ya = serde_yaml::to_string(&a).unwrap_or_default();
+        let yb = serde_yaml::to_string(b).unwrap_or_default();
+        let diff: Vec<String> = ya
+            .lines()
+            .zip(yb.lines())
+            .filter(|(x, y)| x != y)
+            .map(|(x, y)| format!("checkpoint `{x}` vs config `{y}`"))
+            .collect();
+        Err(LearnError::Mismatch {
+            path: dir.join(MANIFEST),
+            what: format!(
+                "cannot resume with a different config: {} (use a new --out directory)",
+                diff.join(", ")
+            ),
+        })
+    }
+}
+
+fn names(spec: &ModelSpec) -> String {
+    spec.factors
+        .iter()
+        .map(|f| f.name.as_str())
+        .collect::<Vec<_>>()
+        .join("; ")
+}
+
+/// A readable signature of one module: outputs, conditioning, channels, constraints.
+fn signature(f: &super::spec::FactorSpec) -> String {
+    let slots = |s: &[super::spec::Slot]| {
+        s.iter()
+            .map(|v| format!("{}@{}:{}", v.name, v.offset, v.dim))
+            .collect::<Vec<_>>()
+            .join(",")
+    };
+    format!(
+        "`{}` (outputs [{}], given [{}], channels {:?}, constraints {:?})",
+        f.name,
+        slots(&f.outputs),
+        slots(&f.given),
+        f.channels,
+        f.constraints
+    )
+}
+
+/// Writes `bytes` to `path` through a temporary file and a rename.
+pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
+    let tmp = tmp_path(path);
+    std::fs::write(&tmp, bytes).map_err(io_err(&tmp))?;
+    std::fs::rename(&tmp, path).map_err(io_err(path))
+}
+
+fn tmp_path(path: &Path) -> PathBuf {
+    let mut name = path.file_name().unwrap_or_default().to_os_string();
+    name.push(".tmp");
+    path.with_file_name(name)
+}
+
+/// Saves weights and manifest atomically (weights first: a manifest never names
+/// weights that are not on disk).
+pub fn save(dir: &Path, varmap: &VarMap, manifest: &Manifest) -> Result<()> {
+    std::fs::create_dir_all(dir).map_err(io_err(dir))?;
+    let weights = dir.join(WEIGHTS);
+    let tmp = tmp_path(&weights);
+    varmap.save(&tmp)?;
+    std::fs::rename(&tmp, &weights).map_err(io_err(&weights))?;
+    let json = serde_json::to_vec_pretty(manifest).expect("manifest serializes");
+    write_atomic(&dir.join(MANIFEST), &json)
+}
+
+/// Loads the weights of `dir` into an already built `varmap` (names and shapes must match).
+pub fn load_weights(dir: &Path, varmap: &mut VarMap) -> Result<()> {
+    let weights = dir.join(WEIGHTS);
+    if !weights.exists() {
+        return Err(LearnError::Manifest {
+            path: weights,
+            message: "the weights file is missing".into(),
+        });
+    }
+    varmap.load(&weights).map_err(|e| LearnError::Manifest {
+        path: weights,
+        message: format!("weights do not fit the modules of the manifest: {e}"),
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::learn::spec::tests::pick_place;
+
+    fn manifest() -> Manifest {
+        let spec = pick_place();
+        let config = TrainConfig::default();
+        Manifest {
+            format: FORMAT,
+            plan_hash: "abc".into(),
+            variant: Variant::Structured,
+            analytic: true,
+            sizes: spec.factors.iter().map(|f| ModuleSizes::of(f, &config)).collect(),
+            normalizer: Normalizer {
+                mean: vec![0.0; 28],
+                std: vec![1.0; 28],
+            },
+            steps_done: vec![0; 4],
+            spec,
+            config,
+        }
+    }
+
+    #[test]
+    fn manifest_round_trips_and_detects_mismatches() {
+        let dir = tempfile::tempdir().unwrap();
+        let m = manifest();
+        save(dir.path(), &VarMap::new(), &m).unwrap();
+        let back = Manifest::load(dir.path()).unwrap().unwrap();
+        assert_eq!(back, m);
+        back.check_matches(dir.path(), "abc", &m.spec).unwrap();
+
+        let e = back.check_matches(dir.path(), "xyz", &m.spec).unwrap_err().to_string();
+        assert!(e.contains("plan hash abc") && e.contains("manifest.json"), "{e}");
+
+        let mut other = m.spec.clone();
+        other.factors[2].channels.pop();
+        let e = back.check_matches(dir.path(), "abc", &other).unwrap_err().to_string();
+        assert!(e.contains("module 2") && e.contains("q1|t"), "{e}");
+
+        let e = back
+            .check_matches(dir.path(), "abc", &m.spec.joint())
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("4 modules") && e.contains("needs 1"), "{e}");
+    }
+
+    #[test]
+    fn resume_with_different_architecture_is_refused() {
+        let m = manifest();
+        let mut c = m.config.clone();
+        c.steps += 10;
+        m.check_config(Path::new("d"), &c).unwrap();
+        c.hidden = vec![64];
+        let e = m.check_config(Path::new("d"), &c).unwrap_err().to_string();
+        assert!(e.contains("hidden") || e.contains("64"), "{e}");
+    }
+
+    #[test]
+    fn garbage_manifest_is_a_clear_error() {
+        let dir = tempfile::tempdir().unwrap();
+        std::fs::write(dir.path().join(MANIFEST), b"{not json").unwrap();
+        let e = Manifest::load(dir.path()).unwrap_err().to_string();
+        assert!(e.contains("manifest.json") && e.contains("unreadable"), "{e}");
+    }
+}
