@@ -12,7 +12,7 @@ pub mod curves;
 pub mod dataset;
 pub mod nets;
 pub mod spec;
-//pub mod train;
+pub mod train;
 pub mod wgan;
 
 use std::path::PathBuf;

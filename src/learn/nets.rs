@@ -137,6 +137,14 @@ impl ParamInit<'_> {
     }
 }
 
+impl ParamInit<'_> {
+    /// The registered variable `<vb prefix>.<name>`.
+    fn var_of(&self, vb: &VarBuilder, name: &str) -> candle_core::Var {
+        let data = self.varmap.data().lock().expect("varmap lock");
+        data[&format!("{}.{name}", vb.prefix())].clone()
+    }
+}
+
 /// Leaky ReLU; piecewise linear, so second derivatives are exactly zero.
 fn leaky(x: &Tensor, slope: f64) -> candle_core::Result<Tensor> {
     candle_nn::ops::leaky_relu(x, slope)
@@ -199,7 +207,7 @@ impl PatchEncoder {
 
 /// A leaky-ReLU MLP.
 pub struct Mlp {
-    layers: Vec<Linear>,
+    pub layers: Vec<Linear>,
     slope: f64,
 }
 
@@ -297,6 +305,14 @@ impl FactorNets {
         let (o, g) = (f.out_dim(), f.given_dim());
         let generator = Conditioned::new(init, vb.pp("gen"), f, c, c.noise_dim + g, o)?;
         let critic = Conditioned::new(init, vb.pp("critic"), f, c, o + g, 1)?;
+        // A zero last layer starts the critic flat. A random one starts it with some slope,
+        // and where that slope points the wrong way (always, for a 1-D output) reversing it
+        // must pass through ‖∇D‖ = 0, which the gradient penalty makes a barrier.
+        if let Some(last) = critic.mlp.layers.last() {
+            let w = last.weight();
+            let var = init.var_of(&vb.pp("critic").pp("mlp").pp(format!("l{}", c.hidden.len())), "weight");
+            var.set(&w.zeros_like()?)?;
+        }
         Ok(Self {
             spec: f.clone(),
             generator,

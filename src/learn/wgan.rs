@@ -163,9 +163,22 @@ mod tests {
         };
         let vb = VarBuilder::from_varmap(&varmap, DType::F64, &dev);
         let nets = FactorNets::new(&mut init, vb, &small_factor(), &c).unwrap();
+        // The critic's last layer starts at zero; check at a generic point instead.
+        for (k, v) in varmap.data().lock().unwrap().iter() {
+            if k.starts_with("critic.mlp.l2.weight") {
+                let r = rand_tensor(&mut rng, (1, 5), &dev);
+                v.set(&r).unwrap();
+            }
+        }
         let x = rand_tensor(&mut rng, (4, 3), &dev);
         let given = rand_tensor(&mut rng, (4, 2), &dev);
-        let penalty = || gradient_penalty(&nets, &x, &given, None).unwrap();
+        let fake = rand_tensor(&mut rng, (4, 3), &dev);
+        let mix = Tensor::from_vec(vec![0.2f64, 0.5, 0.7, 0.9], (4, 1), &dev).unwrap();
+        let which = std::env::var("WHICH").unwrap_or_default();
+        let penalty = || match which.as_str() {
+            "total" => critic_loss(&nets, &x, &fake, &given, None, &mix, 10.0).unwrap().total,
+            _ => gradient_penalty(&nets, &x, &given, None).unwrap(),
+        };
         let grads = penalty().backward().unwrap();
 
         let vars: Vec<(String, Var)> = varmap
@@ -254,5 +267,76 @@ mod tests {
         set("critic.mlp.l1.weight", vec![3.0], (1, 1));
         let p = gradient_penalty(&nets, &x, &given, None).unwrap();
         assert!((p.to_scalar::<f64>().unwrap() - 4.0).abs() < 1e-9);
+    }
+
+    /// Trained alone, the critic's estimate approaches the Wasserstein-1 distance between
+    /// two unit Gaussians in the plane whose means are 3 apart (which is 3).
+    #[test]
+    fn critic_estimates_the_distance_between_shifted_gaussians() {
+        use candle_nn::Optimizer;
+        enable_second_order();
+        let dev = Device::Cpu;
+        let c = TrainConfig {
+            hidden: vec![32, 32],
+            ..TrainConfig::default()
+        };
+        let varmap = VarMap::new();
+        let mut rng = ChaCha8Rng::seed_from_u64(9);
+        let mut init = ParamInit {
+            varmap: &varmap,
+            rng: &mut rng,
+            device: &dev,
+            dtype: DType::F32,
+        };
+        let vb = VarBuilder::from_varmap(&varmap, DType::F32, &dev);
+        let mut f = small_factor();
+        // Two dimensions: in one, flipping the critic's slope would cross ‖∇D‖ = 0.
+        f.outputs[0].dim = 2;
+        f.given.clear();
+        let nets = FactorNets::new(&mut init, vb, &f, &c).unwrap();
+        let vars: Vec<Var> = varmap
+            .data()
+            .lock()
+            .unwrap()
+            .iter()
+            .filter(|(k, _)| k.starts_with("critic."))
+            .map(|(_, v)| v.clone())
+            .collect();
+        let mut opt = candle_nn::AdamW::new(
+            vars,
+            candle_nn::ParamsAdamW {
+                lr: 1e-3,
+                beta1: 0.5,
+                beta2: 0.9,
+                eps: 1e-8,
+                weight_decay: 0.0,
+            },
+        )
+        .unwrap();
+        let given = Tensor::zeros((256, 0), DType::F32, &dev).unwrap();
+        let mut w = 0.0;
+        for _ in 0..300 {
+            let real = crate::learn::nets::noise(&mut rng, 256, 2, &dev).unwrap();
+            let shift = Tensor::new(&[[3.0f32, 0.0]], &dev).unwrap();
+            let fake = crate::learn::nets::noise(&mut rng, 256, 2, &dev)
+                .unwrap()
+                .broadcast_add(&shift)
+                .unwrap();
+            let mix: Vec<f32> = (0..256).map(|_| rng.random::<f32>()).collect();
+            let mix = Tensor::from_vec(mix, (256, 1), &dev).unwrap();
+            let lam: f64 = std::env::var("LAM").map(|s| s.parse().unwrap()).unwrap_or(10.0);
+            let loss = critic_loss(&nets, &real, &fake, &given, None, &mix, lam).unwrap();
+            w = loss.wasserstein.to_scalar::<f32>().unwrap();
+            if std::env::var("TRACE").is_ok() { eprintln!("w {w} gp {}", loss.penalty.to_scalar::<f32>().unwrap()); }
+            let mut grads = loss.total.backward().unwrap();
+            let ids: Vec<Var> = varmap.all_vars();
+            for v in &ids {
+                if let Some(g) = grads.remove(v.as_tensor()) {
+                    grads.insert(v.as_tensor(), g.detach());
+                }
+            }
+            opt.step(&grads).unwrap();
+        }
+        assert!((w - 3.0).abs() < 0.5, "critic estimate {w}");
     }
 }

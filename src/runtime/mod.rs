@@ -1,1 +1,117 @@
-//! Runtime: sampling seeds from a trained model, factor by factor.
+//! Runtime: sampling seeds from a trained model. Factors run in sampling (topological) order
+//! on a batch; each module's output is written into x, where its children read their
+//! conditioning. Image embeddings are computed once per scene and broadcast to the batch.
+
+use std::path::Path;
+
+use candle_core::{DType, Device, Tensor};
+use rand_chacha::ChaCha8Rng;
+
+use crate::learn::checkpoint::{self, Manifest};
+use crate::learn::dataset::FactorCodec;
+use crate::learn::nets::{noise, patchify};
+use crate::learn::train::Model;
+use crate::learn::{LearnError, ModelSpec, Result};
+
+/// A trained model ready to sample.
+pub struct ModelSampler {
+    model: Model,
+    codecs: Vec<FactorCodec>,
+    pub manifest: Manifest,
+    device: Device,
+}
+
+/// One scene's image embeddings, one per module (None for modules without channels).
+pub struct SceneEmbedding(Vec<Option<Tensor>>);
+
+impl ModelSampler {
+    /// Loads `dir`, checking it was trained for `plan_hash` with the modules `spec` (the
+    /// problem's structured modules; a joint model is checked against their joint form).
+    pub fn load(dir: &Path, plan_hash: &str, spec: &ModelSpec) -> Result<Self> {
+        let manifest = Manifest::load(dir)?.ok_or_else(|| LearnError::Manifest {
+            path: dir.join(checkpoint::MANIFEST),
+            message: "no trained model here (run `dgcs train` first)".into(),
+        })?;
+        manifest.check_matches(dir, plan_hash, &spec.for_variant(manifest.variant))?;
+        Self::from_manifest(dir, manifest)
+    }
+
+    fn from_manifest(dir: &Path, manifest: Manifest) -> Result<Self> {
+        let device = Device::Cpu;
+        let mut model = Model::build(&manifest.spec, &manifest.config, &device)?;
+        checkpoint::load_weights(dir, &mut model.varmap)?;
+        let codecs = manifest
+            .spec
+            .factors
+            .iter()
+            .map(|f| FactorCodec::new(f, &manifest.normalizer, &device))
+            .collect::<Result<Vec<_>>>()?;
+        Ok(Self {
+            model,
+            codecs,
+            manifest,
+            device,
+        })
+    }
+
+    pub fn x_dim(&self) -> usize {
+        self.manifest.spec.x_dim
+    }
+
+    /// Embeds a scene's CHW image (4×64×128) for every module that sees the image.
+    pub fn embed_scene(&self, image_chw: &[f32]) -> Result<SceneEmbedding> {
+        let patch = self.manifest.config.patch;
+        let np = crate::learn::nets::n_patches(patch);
+        let needs = self.model.nets.iter().any(|n| n.generator.encoder.is_some());
+        let patches = if needs {
+            let p = patchify(image_chw, patch);
+            Some(Tensor::from_vec(p, (1, np, 4, patch * patch), &self.device)?)
+        } else {
+            None
+        };
+        let embs = self
+            .model
+            .nets
+            .iter()
+            .map(|n| match &patches {
+                Some(p) => n.generator.embed(p),
+                None => Ok(None),
+            })
+            .collect::<candle_core::Result<Vec<_>>>()?;
+        Ok(SceneEmbedding(embs))
+    }
+
+    /// `n` seeds for one scene as a tensor [n, x_dim] (f32, data units).
+    pub fn sample_tensor(
+        &self,
+        scene: &SceneEmbedding,
+        n: usize,
+        rng: &mut ChaCha8Rng,
+    ) -> Result<Tensor> {
+        let mut x = Tensor::zeros((n, self.x_dim()), DType::F32, &self.device)?;
+        for ((nets, codec), emb) in self.model.nets.iter().zip(&self.codecs).zip(&scene.0) {
+            let given = codec.given_of(&x)?;
+            let emb = emb
+                .as_ref()
+                .map(|e| e.broadcast_as((n, e.dim(1)?)))
+                .transpose()?;
+            let z = noise(rng, n, nets.noise_dim, &self.device)?;
+            let raw = codec.decode(&nets.generate(&z, &given, emb.as_ref())?)?;
+            x = codec.insert(&x, &raw)?;
+        }
+        Ok(x)
+    }
+
+    /// `n` seeds for one scene, each a full assignment x.
+    pub fn sample(
+        &self,
+        scene: &SceneEmbedding,
+        n: usize,
+        rng: &mut ChaCha8Rng,
+    ) -> Result<Vec<Vec<f64>>> {
+        let x = self.sample_tensor(scene, n, rng)?;
+        Ok(x
+            .to_dtype(DType::F64)?
+            .to_vec2::<f64>()?)
+    }
+}

@@ -1,0 +1,411 @@
+//! The resumable training loop: factors one after another (each trains on the marginals of
+//! the dataset, its conditioning taken from the data), `critic_steps` critic updates per
+//! generator update, a checkpoint every `checkpoint_every` generator updates.
+
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+
+use candle_core::{DType, Device, Tensor};
+use candle_nn::{AdamW, Optimizer, ParamsAdamW, VarBuilder, VarMap};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+use super::checkpoint::{self, Manifest};
+use super::config::TrainConfig;
+use super::curves::{self, LossRow};
+use super::dataset::{FactorCodec, TrainSet};
+use super::nets::{noise, FactorNets, ModuleSizes, ParamInit};
+use super::spec::{FactorSpec, ModelSpec, Variant};
+use super::wgan;
+use super::{LearnError, Result};
+
+/// The analytic term's features: violations of a factor's constraints for a batch.
+pub trait Analytic {
+    /// `x_full` [B, x_dim] (data units, f32): the generator's output in the factor's
+    /// coordinates, the rest from data; `scenes` the dataset scene of each row. Returns
+    /// [B, rows] with inequality rows already passed through relu, differentiable in x_full.
+    fn violation(
+        &self,
+        factor: &FactorSpec,
+        x_full: &Tensor,
+        scenes: &[usize],
+    ) -> candle_core::Result<Tensor>;
+}
+
+/// Everything one training run needs besides the data.
+pub struct TrainJob<'a> {
+    /// The modules of the problem (structured); the variant decides what is trained.
+    pub spec: ModelSpec,
+    pub variant: Variant,
+    pub config: TrainConfig,
+    /// `None` trains without the analytic term (`--no-analytic`).
+    pub analytic: Option<&'a dyn Analytic>,
+    pub plan_hash: String,
+    pub out: PathBuf,
+    pub progress: bool,
+    /// Set (e.g. by Ctrl-C) to save a checkpoint and stop.
+    pub stop: Arc<AtomicBool>,
+}
+
+/// What a finished run did.
+#[derive(Debug, Clone)]
+pub struct TrainSummary {
+    pub manifest: Manifest,
+    /// Generator steps run by this call (0 when the model was already complete).
+    pub steps_run: usize,
+    pub resumed: bool,
+    pub last: Vec<LossRow>,
+}
+
+/// A model's modules built in one `VarMap` (`f<i>.gen.*`, `f<i>.critic.*`).
+pub struct Model {
+    pub varmap: VarMap,
+    pub nets: Vec<FactorNets>,
+}
+
+impl Model {
+    /// Builds the modules with seeded initial weights.
+    pub fn build(spec: &ModelSpec, config: &TrainConfig, device: &Device) -> Result<Self> {
+        let varmap = VarMap::new();
+        let mut rng = ChaCha8Rng::seed_from_u64(config.seed);
+        let mut init = ParamInit {
+            varmap: &varmap,
+            rng: &mut rng,
+            device,
+            dtype: DType::F32,
+        };
+        let vb = VarBuilder::from_varmap(&varmap, DType::F32, device);
+        let nets = spec
+            .factors
+            .iter()
+            .enumerate()
+            .map(|(i, f)| FactorNets::new(&mut init, vb.pp(format!("f{i}")), f, config))
+            .collect::<candle_core::Result<Vec<_>>>()?;
+        Ok(Self { varmap, nets })
+    }
+
+    /// The variables under a name prefix (one optimizer per network).
+    fn vars(&self, prefix: &str) -> Vec<candle_core::Var> {
+        let data = self.varmap.data().lock().expect("varmap lock");
+        let mut named: Vec<_> = data
+            .iter()
+            .filter(|(k, _)| k.starts_with(prefix))
+            .map(|(k, v)| (k.clone(), v.clone()))
+            .collect();
+        named.sort_by(|a, b| a.0.cmp(&b.0));
+        named.into_iter().map(|(_, v)| v).collect()
+    }
+}
+
+fn adam(vars: Vec<candle_core::Var>, lr: f64, c: &TrainConfig) -> Result<AdamW> {
+    Ok(AdamW::new(
+        vars,
+        ParamsAdamW {
+            lr,
+            beta1: c.adam_beta1,
+            beta2: c.adam_beta2,
+            eps: 1e-8,
+            weight_decay: 0.0,
+        },
+    )?)
+}
+
+/// One optimizer step on `loss`. The gradients are detached first: with candle's backward
+/// graph kept (for the penalty), Adam's moments would otherwise chain every step's graph.
+fn descend(opt: &mut AdamW, loss: &Tensor, vars: &[candle_core::Var]) -> Result<()> {
+    let mut grads = loss.backward()?;
+    for v in vars {
+        if let Some(g) = grads.remove(v.as_tensor()) {
+            grads.insert(v.as_tensor(), g.detach());
+        }
+    }
+    opt.step(&grads)?;
+    Ok(())
+}
+
+fn scalar(t: &Tensor) -> Result<f32> {
+    Ok(t.to_dtype(DType::F32)?.to_scalar::<f32>()?)
+}
+
+/// Trains (or resumes training of) the model in `job.out` on `data`.
+pub fn train(job: &TrainJob, data: &TrainSet) -> Result<TrainSummary> {
+    wgan::enable_second_order();
+    if !wgan::second_order_works()? {
+        return Err(LearnError::Data(
+            "candle dropped the gradient of the gradient penalty (CANDLE_GRAD_DO_NOT_DETACH \
+             was read before it was set); set CANDLE_GRAD_DO_NOT_DETACH=1 in the environment"
+                .into(),
+        ));
+    }
+    let device = Device::Cpu;
+    let spec = job.spec.for_variant(job.variant);
+    let c = &job.config;
+    let mut model = Model::build(&spec, c, &device)?;
+    let csv_path = job.out.join("losses.csv");
+
+    let (mut manifest, resumed) = match Manifest::load(&job.out)? {
+        Some(m) => {
+            m.check_matches(&job.out, &job.plan_hash, &spec)?;
+            m.check_config(&job.out, c)?;
+            if m.variant != job.variant || m.analytic != job.analytic.is_some() {
+                return Err(LearnError::Mismatch {
+                    path: job.out.join(checkpoint::MANIFEST),
+                    what: format!(
+                        "the checkpoint was trained as {:?}{}; this run asks for {:?}{}",
+                        m.variant,
+                        if m.analytic { "" } else { " without the analytic term" },
+                        job.variant,
+                        if job.analytic.is_some() { "" } else { " without the analytic term" },
+                    ),
+                });
+            }
+            checkpoint::load_weights(&job.out, &mut model.varmap)?;
+            let mut m = m;
+            m.config = c.clone();
+            (m, true)
+        }
+        None => (
+            Manifest {
+                format: 1,
+                plan_hash: job.plan_hash.clone(),
+                variant: job.variant,
+                analytic: job.analytic.is_some(),
+                sizes: spec.factors.iter().map(|f| ModuleSizes::of(f, c)).collect(),
+                spec: spec.clone(),
+                config: c.clone(),
+                normalizer: data.normalizer.clone(),
+                steps_done: vec![0; spec.factors.len()],
+            },
+            false,
+        ),
+    };
+    let mut rows = if resumed && csv_path.exists() {
+        let done = &manifest.steps_done;
+        curves::read_csv(&csv_path)?
+            .into_iter()
+            .filter(|r| done.get(r.factor).is_some_and(|&d| r.step <= d))
+            .collect()
+    } else {
+        Vec::new()
+    };
+
+    let total: usize = spec.factors.len() * c.steps;
+    let already: usize = manifest.steps_done.iter().map(|&s| s.min(c.steps)).sum();
+    let bar = progress_bar(job.progress, total, already);
+    let names: Vec<String> = spec.factors.iter().map(|f| f.name.clone()).collect();
+    let mut steps_run = 0;
+    let mut last = Vec::new();
+
+    for (i, nets) in model.nets.iter().enumerate() {
+        if manifest.steps_done[i] >= c.steps {
+            continue;
+        }
+        let codec = FactorCodec::new(&nets.spec, &manifest.normalizer, &device)?;
+        let gen_vars = model.vars(&format!("f{i}.gen."));
+        let critic_vars = model.vars(&format!("f{i}.critic."));
+        let mut opt_g = adam(gen_vars.clone(), c.lr_generator, c)?;
+        let mut opt_d = adam(critic_vars.clone(), c.lr_critic, c)?;
+        let factor = FactorTrainer {
+            nets,
+            codec: &codec,
+            data,
+            config: c,
+            analytic: job.analytic,
+        };
+        while manifest.steps_done[i] < c.steps {
+            let step = manifest.steps_done[i];
+            // A stream per (factor, step), so a resumed run draws what an unbroken one would.
+            let mut rng =
+                ChaCha8Rng::seed_from_u64(c.seed ^ ((i as u64 + 1) << 40) ^ (step as u64));
+            let mut opts = Optimizers {
+                gen: (&mut opt_g, &gen_vars),
+                critic: (&mut opt_d, &critic_vars),
+            };
+            let row = factor.step(i, step + 1, &mut rng, &mut opts)?;
+            if let Some((which, value)) = row.non_finite() {
+                bar.abandon();
+                return Err(LearnError::NonFinite {
+                    factor: nets.spec.name.clone(),
+                    step: step + 1,
+                    which,
+                    value,
+                    dir: job.out.clone(),
+                });
+            }
+            manifest.steps_done[i] = step + 1;
+            steps_run += 1;
+            bar.inc(1);
+            if (step + 1) % c.log_every == 0 || step + 1 == c.steps {
+                bar.set_message(format!(
+                    "{} W {:.3} G {:.3} φ {:.4}",
+                    nets.spec.name, row.wasserstein, row.generator, row.analytic
+                ));
+                rows.push(row.clone());
+            }
+            last.push(row);
+            let stop = job.stop.load(Ordering::SeqCst);
+            if (step + 1) % c.checkpoint_every == 0 || step + 1 == c.steps || stop {
+                save_all(&job.out, &model.varmap, &manifest, &rows, &names)?;
+            }
+            if stop {
+                bar.abandon();
+                return Err(LearnError::Interrupted {
+                    factor: nets.spec.name.clone(),
+                    step: step + 1,
+                    dir: job.out.clone(),
+                });
+            }
+        }
+    }
+    save_all(&job.out, &model.varmap, &manifest, &rows, &names)?;
+    bar.finish();
+    last.retain(|r| r.step == c.steps);
+    Ok(TrainSummary {
+        manifest,
+        steps_run,
+        resumed,
+        last,
+    })
+}
+
+fn save_all(
+    out: &Path,
+    varmap: &VarMap,
+    manifest: &Manifest,
+    rows: &[LossRow],
+    names: &[String],
+) -> Result<()> {
+    checkpoint::save(out, varmap, manifest)?;
+    curves::write_csv(&out.join("losses.csv"), rows)?;
+    curves::plot_png(&out.join("losses.png"), rows, names)
+}
+
+fn progress_bar(show: bool, total: usize, done: usize) -> indicatif::ProgressBar {
+    if !show {
+        return indicatif::ProgressBar::hidden();
+    }
+    let bar = indicatif::ProgressBar::new(total as u64);
+    bar.set_style(
+        indicatif::ProgressStyle::with_template(
+            "{elapsed_precise} [{bar:30}] {pos}/{len} steps (eta {eta}) {msg}",
+        )
+        .expect("valid template")
+        .progress_chars("=> "),
+    );
+    bar.set_position(done as u64);
+    bar
+}
+
+impl LossRow {
+    fn non_finite(&self) -> Option<(&'static str, f32)> {
+        [
+            ("critic loss", self.critic),
+            ("generator loss", self.generator),
+            ("gradient penalty", self.penalty),
+            ("analytic term", self.analytic),
+        ]
+        .into_iter()
+        .find(|(_, v)| !v.is_finite())
+    }
+}
+
+/// Each network's optimizer with the variables it updates.
+struct Optimizers<'a> {
+    gen: (&'a mut AdamW, &'a [candle_core::Var]),
+    critic: (&'a mut AdamW, &'a [candle_core::Var]),
+}
+
+/// One factor's networks and data for its update steps.
+struct FactorTrainer<'a> {
+    nets: &'a FactorNets,
+    codec: &'a FactorCodec,
+    data: &'a TrainSet,
+    config: &'a TrainConfig,
+    analytic: Option<&'a dyn Analytic>,
+}
+
+impl FactorTrainer<'_> {
+    fn sample_rows(&self, rng: &mut ChaCha8Rng) -> Vec<u32> {
+        let n = self.data.len() as u32;
+        (0..self.config.batch_size).map(|_| rng.random_range(0..n)).collect()
+    }
+
+    /// Generator output for a batch: (scaled fake for the critic, fake in data units).
+    fn fake(
+        &self,
+        rng: &mut ChaCha8Rng,
+        given: &Tensor,
+        emb: Option<&Tensor>,
+    ) -> Result<(Tensor, Tensor)> {
+        let b = given.dim(0)?;
+        let z = noise(rng, b, self.nets.noise_dim, given.device())?;
+        let raw = self.codec.decode(&self.nets.generate(&z, given, emb)?)?;
+        Ok((self.codec.scale_outputs(&raw)?, raw))
+    }
+
+    /// `critic_steps` critic updates, then one generator update.
+    fn step(
+        &self,
+        factor: usize,
+        step: usize,
+        rng: &mut ChaCha8Rng,
+        opts: &mut Optimizers,
+    ) -> Result<LossRow> {
+        let c = self.config;
+        let mut critic = None;
+        for _ in 0..c.critic_steps {
+            let batch = self.data.batch(&self.sample_rows(rng))?;
+            let given = self.codec.given_of(&batch.x)?;
+            let real = self.codec.outputs_of(&batch.x)?;
+            let p = batch.patches.as_ref();
+            let g_emb = p.map(|p| self.nets.generator.embed(p)).transpose()?.flatten();
+            let (fake, _) = self.fake(rng, &given, g_emb.as_ref())?;
+            let fake = fake.detach();
+            let d_emb = p.map(|p| self.nets.critic.embed(p)).transpose()?.flatten();
+            let mix: Vec<f32> = (0..real.dim(0)?).map(|_| rng.random::<f32>()).collect();
+            let mix = Tensor::from_vec(mix, (real.dim(0)?, 1), real.device())?;
+            let loss =
+                wgan::critic_loss(self.nets, &real, &fake, &given, d_emb.as_ref(), &mix, c.lambda)?;
+            descend(opts.critic.0, &loss.total, opts.critic.1)?;
+            critic = Some(loss);
+        }
+        let critic = critic.expect("critic_steps >= 1");
+
+        let batch = self.data.batch(&self.sample_rows(rng))?;
+        let given = self.codec.given_of(&batch.x)?;
+        let p = batch.patches.as_ref();
+        let g_emb = p.map(|p| self.nets.generator.embed(p)).transpose()?.flatten();
+        let d_emb = p
+            .map(|p| self.nets.critic.embed(p).map(|e| e.map(|e| e.detach())))
+            .transpose()?
+            .flatten();
+        let (fake, raw) = self.fake(rng, &given, g_emb.as_ref())?;
+        let analytic = match self.analytic {
+            Some(a) if !self.nets.spec.constraints.is_empty() => {
+                let x_full = self.codec.insert(&batch.x, &raw)?;
+                let v = a.violation(&self.nets.spec, &x_full, &batch.scenes)?;
+                Some(wgan::analytic_term(&v.to_dtype(DType::F32)?)?)
+            }
+            _ => None,
+        };
+        let loss = wgan::generator_loss(
+            self.nets,
+            &fake,
+            &given,
+            d_emb.as_ref(),
+            analytic.as_ref(),
+            c.beta,
+        )?;
+        descend(opts.gen.0, &loss, opts.gen.1)?;
+        Ok(LossRow {
+            factor,
+            step,
+            critic: scalar(&critic.total)?,
+            wasserstein: scalar(&critic.wasserstein)?,
+            penalty: scalar(&critic.penalty)?,
+            generator: scalar(&loss)?,
+            analytic: analytic.as_ref().map(scalar).transpose()?.unwrap_or(0.0),
+        })
+    }
+}

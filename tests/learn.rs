@@ -1,0 +1,263 @@
+//! Training and sampling on a small synthetic problem with a known manifold:
+//! a ∈ R² on the parabola a₁ = k(τ)·a₀² (a₀ ∈ [−1, 1]), then b ∈ R with b = a₀·a₁ given a.
+//! The scene's curvature k (0.5 or 1.5) is drawn into the image's goal channel, so the first
+//! module must read the image to be right.
+
+use std::sync::atomic::AtomicBool;
+use std::cell::Cell;
+use std::sync::Arc;
+
+use candle_core::Tensor;
+use dgcs::check::problem::Channel;
+use dgcs::learn::checkpoint::Manifest;
+use dgcs::learn::dataset::TrainSet;
+use dgcs::learn::train::{train, Analytic, TrainJob};
+use dgcs::learn::{FactorSpec, LearnError, ModelSpec, Slot, TrainConfig, Variant};
+use dgcs::runtime::ModelSampler;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+const HASH: &str = "synthetic-1";
+
+fn slot(name: &str, offset: usize, dim: usize) -> Slot {
+    Slot {
+        name: name.into(),
+        offset,
+        dim,
+        se3: false,
+    }
+}
+
+fn spec() -> ModelSpec {
+    let a = slot("a", 0, 2);
+    let b = slot("b", 2, 1);
+    ModelSpec::new(
+        3,
+        vec![
+            FactorSpec {
+                name: "a".into(),
+                outputs: vec![a.clone()],
+                given: vec![],
+                channels: vec![Channel::Goal],
+                constraints: vec![0],
+            },
+            FactorSpec {
+                name: "b|a".into(),
+                outputs: vec![b],
+                given: vec![a],
+                channels: vec![],
+                constraints: vec![1],
+            },
+        ],
+    )
+    .unwrap()
+}
+
+fn radius(scene: usize) -> f64 {
+    if scene % 2 == 0 {
+        0.5
+    } else {
+        1.5
+    }
+}
+
+/// Goal channel filled in the left half for small circles, the right half for large ones.
+fn image(scene: usize) -> Vec<f32> {
+    let mut img = vec![0.0f32; 4 * 64 * 128];
+    for r in 0..64 {
+        for c in 0..128 {
+            let left = c < 64;
+            if left == (radius(scene) < 1.0) {
+                img[(2 * 64 + r) * 128 + c] = 1.0;
+            }
+        }
+    }
+    img
+}
+
+fn solutions(n_scenes: usize, per: usize) -> Vec<(usize, Vec<f64>)> {
+    let mut rng = ChaCha8Rng::seed_from_u64(11);
+    let mut out = Vec::new();
+    for s in 0..n_scenes {
+        for _ in 0..per {
+            let a0: f64 = rng.random_range(-1.0..1.0);
+            let a1 = radius(s) * a0 * a0;
+            out.push((s, vec![a0, a1, a0 * a1]));
+        }
+    }
+    out
+}
+
+struct Circle {
+    scenes: usize,
+    /// Return NaN after this many calls.
+    poison_after: Option<usize>,
+    calls: Cell<usize>,
+}
+
+impl Circle {
+    fn new(scenes: usize) -> Self {
+        Self { scenes, poison_after: None, calls: Cell::new(0) }
+    }
+}
+
+impl Analytic for Circle {
+    fn violation(
+        &self,
+        factor: &FactorSpec,
+        x: &Tensor,
+        scenes: &[usize],
+    ) -> candle_core::Result<Tensor> {
+        assert!(scenes.iter().all(|&s| s < self.scenes));
+        self.calls.set(self.calls.get() + 1);
+        if self.poison_after.is_some_and(|n| self.calls.get() > n) {
+            return (x.narrow(1, 0, 1)? * f64::NAN)?.contiguous();
+        }
+        let a0 = x.narrow(1, 0, 1)?;
+        let a1 = x.narrow(1, 1, 1)?;
+        if factor.name == "a" {
+            let k: Vec<f32> = scenes.iter().map(|&s| radius(s) as f32).collect();
+            let k = Tensor::from_vec(k, (scenes.len(), 1), x.device())?;
+            a1 - a0.sqr()?.mul(&k)?
+        } else {
+            x.narrow(1, 2, 1)? - (a0 * a1)?
+        }
+    }
+}
+
+fn config(steps: usize) -> TrainConfig {
+    TrainConfig {
+        steps,
+        batch_size: 64,
+        hidden: vec![64, 64],
+        embedding: 16,
+        patch: 16,
+        patch_features: 4,
+        noise_dim: 4,
+        checkpoint_every: 100,
+        lr_generator: 1e-3,
+        lr_critic: 1e-3,
+        ..TrainConfig::default()
+    }
+}
+
+fn job<'a>(out: &std::path::Path, c: TrainConfig, a: Option<&'a dyn Analytic>) -> TrainJob<'a> {
+    TrainJob {
+        spec: spec(),
+        variant: Variant::Structured,
+        config: c,
+        analytic: a,
+        plan_hash: HASH.into(),
+        out: out.to_owned(),
+        progress: false,
+        stop: Arc::new(AtomicBool::new(false)),
+    }
+}
+
+fn data(n_scenes: usize) -> TrainSet {
+    let sols = solutions(n_scenes, 8);
+    TrainSet::new(&spec(), n_scenes, image, &sols, 16, &candle_core::Device::Cpu).unwrap()
+}
+
+/// Mean |a₁ − k a₀²| and mean |b − a₀a₁| of model seeds on scene `s`, and the spread of a₀
+/// (the data's is 1/√3 ≈ 0.58).
+fn errors(sampler: &ModelSampler, s: usize) -> (f64, f64, f64) {
+    let emb = sampler.embed_scene(&image(s)).unwrap();
+    let mut rng = ChaCha8Rng::seed_from_u64(5);
+    let xs = sampler.sample(&emb, 400, &mut rng).unwrap();
+    let n = xs.len() as f64;
+    let curve = xs.iter().map(|x| (x[1] - radius(s) * x[0] * x[0]).abs()).sum::<f64>() / n;
+    let product = xs.iter().map(|x| (x[2] - x[0] * x[1]).abs()).sum::<f64>() / n;
+    let mean = xs.iter().map(|x| x[0]).sum::<f64>() / n;
+    let spread = (xs.iter().map(|x| (x[0] - mean).powi(2)).sum::<f64>() / n).sqrt();
+    (curve, product, spread)
+}
+
+#[test]
+fn trained_model_samples_near_the_scene_dependent_manifold() {
+    let dir = tempfile::tempdir().unwrap();
+    let set = data(40);
+    let analytic = Circle::new(40);
+    let mut c = config(300);
+    c.beta = 10.0;
+    let s = train(&job(dir.path(), c, Some(&analytic)), &set).unwrap();
+    assert_eq!(s.manifest.steps_done, vec![300, 300]);
+    assert!(dir.path().join("losses.png").exists());
+    let csv = std::fs::read_to_string(dir.path().join("losses.csv")).unwrap();
+    assert_eq!(csv.lines().count(), 1 + 2 * 30);
+
+    let sampler = ModelSampler::load(dir.path(), HASH, &spec()).unwrap();
+    let mut mean_a1 = Vec::new();
+    for scene in [0, 1] {
+        let (curve, product, spread) = errors(&sampler, scene);
+        // Untrained seeds are off by about k/3 and 0.2; the data's spread is 0.58.
+        assert!(curve < 0.15, "scene {scene}: |a1 - k a0²| = {curve}");
+        assert!(product < 0.2, "scene {scene}: |b - a0 a1| = {product}");
+        assert!(spread > 0.25, "scene {scene}: collapsed (spread of a0 {spread})");
+        let emb = sampler.embed_scene(&image(scene)).unwrap();
+        let xs = sampler.sample(&emb, 400, &mut ChaCha8Rng::seed_from_u64(8)).unwrap();
+        mean_a1.push(xs.iter().map(|x| x[1]).sum::<f64>() / 400.0);
+    }
+    // The data's mean of a1 is k/3: 0.17 on even scenes, 0.5 on odd ones.
+    assert!(mean_a1[1] - mean_a1[0] > 0.08, "the image is ignored: {mean_a1:?}");
+}
+
+#[test]
+fn interrupted_training_resumes_to_the_same_end() {
+    let dir = tempfile::tempdir().unwrap();
+    let set = data(6);
+    let mut c = config(30);
+    c.checkpoint_every = 10;
+    let j = job(dir.path(), c.clone(), None);
+    j.stop.store(true, std::sync::atomic::Ordering::SeqCst);
+    match train(&j, &set) {
+        Err(LearnError::Interrupted { step: 1, .. }) => {}
+        other => panic!("expected an interruption at step 1, got {other:?}"),
+    }
+    let s = train(&job(dir.path(), c.clone(), None), &set).unwrap();
+    assert!(s.resumed);
+    assert_eq!(s.steps_run, 59);
+    assert_eq!(s.manifest.steps_done, vec![30, 30]);
+    // A finished model trains no further.
+    let again = train(&job(dir.path(), c, None), &set).unwrap();
+    assert_eq!(again.steps_run, 0);
+}
+
+#[test]
+fn model_for_another_plan_is_refused_with_the_reason() {
+    let dir = tempfile::tempdir().unwrap();
+    let set = data(4);
+    train(&job(dir.path(), config(2), None), &set).unwrap();
+    let e = ModelSampler::load(dir.path(), "other", &spec()).err().unwrap().to_string();
+    assert!(e.contains("plan hash") && e.contains("manifest.json"), "{e}");
+    let mut other = spec();
+    other.factors[1].given.clear();
+    other.factors[1].name = "b".into();
+    let e = ModelSampler::load(dir.path(), HASH, &other).err().unwrap().to_string();
+    assert!(e.contains("module 1") && e.contains("`b|a`"), "{e}");
+    // A resume with another architecture is refused too.
+    let mut c = config(4);
+    c.hidden = vec![8];
+    let e = train(&job(dir.path(), c, None), &set).unwrap_err().to_string();
+    assert!(e.contains("different config"), "{e}");
+}
+
+#[test]
+fn non_finite_loss_stops_and_keeps_the_last_checkpoint() {
+    let dir = tempfile::tempdir().unwrap();
+    let set = data(4);
+    let mut c = config(10);
+    c.checkpoint_every = 1;
+    // Finite for the first three generator steps of factor `a`, NaN from the fourth.
+    let poison = Circle { scenes: 4, poison_after: Some(3), calls: Cell::new(0) };
+    match train(&job(dir.path(), c, Some(&poison)), &set) {
+        Err(LearnError::NonFinite { step: 4, which, factor, .. }) => {
+            assert_eq!(which, "generator loss");
+            assert_eq!(factor, "a");
+        }
+        other => panic!("expected a non-finite stop at step 4, got {other:?}"),
+    }
+    let m = Manifest::load(dir.path()).unwrap().unwrap();
+    assert_eq!(m.steps_done, vec![3, 0]);
+    ModelSampler::load(dir.path(), HASH, &spec()).unwrap();
+}
