@@ -261,3 +261,69 @@ fn non_finite_loss_stops_and_keeps_the_last_checkpoint() {
     assert_eq!(m.steps_done, vec![3, 0]);
     ModelSampler::load(dir.path(), HASH, &spec()).unwrap();
 }
+
+/// The built-in pick-and-place plan: its modules, their sizes, and a few training steps with
+/// the analytic term from the problem's real features on generated scenes.
+#[test]
+fn pick_place_plan_trains_with_its_features() {
+    use dgcs::features::Features;
+    use dgcs::geometry::distribution::SceneDistribution;
+    use dgcs::learn::problem::FeatureAnalytic;
+
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+    let plan = dgcs::compile::compile_file(&root.join("problems/pick_place.cg")).unwrap();
+    let spec = dgcs::learn::model_spec(&plan);
+    let names: Vec<&str> = spec.factors.iter().map(|f| f.name.as_str()).collect();
+    assert_eq!(names, ["p", "t|p", "q1|t", "q2|t,p"]);
+    let c = TrainConfig { steps: 3, batch_size: 16, hidden: vec![32], ..TrainConfig::default() };
+    let sizes = dgcs::learn::module_sizes(&plan, &c);
+    assert_eq!(sizes[3].generator_out, 7);
+    assert_eq!(sizes[3].conditioning, 14);
+    assert_eq!(sizes[3].generator_in, c.noise_dim + 14 + c.embedding);
+    assert_eq!(sizes[0].image_channels, 3);
+
+    let dist = SceneDistribution::from_yaml_file(&plan.problem.scene).unwrap();
+    let scenes: Vec<_> = (0..6).map(|n| dist.generate(n).unwrap()).collect();
+    let mut rng = ChaCha8Rng::seed_from_u64(4);
+    let sols: Vec<(usize, Vec<f64>)> = (0..24)
+        .map(|i| (i % 6, (0..spec.x_dim).map(|_| rng.random_range(-0.5..0.5)).collect()))
+        .collect();
+    let set = TrainSet::new(
+        &spec,
+        scenes.len(),
+        |s| dgcs::geometry::image::render_image(&scenes[s]),
+        &sols,
+        c.patch,
+        &candle_core::Device::Cpu,
+    )
+    .unwrap();
+    let features = Features::load(&plan.problem).unwrap();
+    let analytic = FeatureAnalytic { features: &features, scenes: &scenes };
+    let dir = tempfile::tempdir().unwrap();
+    let j = TrainJob {
+        spec: spec.clone(),
+        variant: Variant::Structured,
+        config: c,
+        analytic: Some(&analytic),
+        plan_hash: plan.hash(),
+        out: dir.path().to_owned(),
+        progress: false,
+        stop: Arc::new(AtomicBool::new(false)),
+    };
+    let s = train(&j, &set).unwrap();
+    assert_eq!(s.manifest.steps_done, vec![3; 4]);
+    // Random assignments violate every factor's constraints.
+    assert_eq!(s.last.len(), 4);
+    for row in &s.last {
+        assert!(row.analytic > 0.0 && row.analytic.is_finite(), "{row:?}");
+    }
+    let sampler = ModelSampler::load(dir.path(), &plan.hash(), &spec).unwrap();
+    let emb = sampler.embed_scene(&dgcs::geometry::image::render_image(&scenes[0])).unwrap();
+    let xs = sampler.sample(&emb, 5, &mut rng).unwrap();
+    for x in &xs {
+        for q in [3, 10] {
+            let n: f64 = x[q..q + 4].iter().map(|v| v * v).sum();
+            assert!((n - 1.0).abs() < 1e-4, "quaternion norm² {n}");
+        }
+    }
+}

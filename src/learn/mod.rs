@@ -11,6 +11,7 @@ pub mod config;
 pub mod curves;
 pub mod dataset;
 pub mod nets;
+pub mod problem;
 pub mod spec;
 pub mod train;
 pub mod wgan;
@@ -19,6 +20,7 @@ use std::path::PathBuf;
 
 pub use config::TrainConfig;
 pub use nets::ModuleSizes;
+pub use problem::{model_spec, module_sizes};
 pub use spec::{FactorSpec, ModelSpec, Slot, Variant};
 
 /// Errors of the learning phase.
