@@ -15,7 +15,9 @@ pub mod eval;
 pub mod features;
 pub mod geometry;
 pub mod graph;
+pub mod learn;
 pub mod project;
+pub mod runtime;
 pub mod syntax;
 
 pub use compile::{compile_file, compile_str, CompileError};
