@@ -1,3 +1,4 @@
 //! Evaluation: the paper's metrics and the seeder comparison of `dgcs demo`.
 
+pub mod compare;
 pub mod metrics;

@@ -101,17 +101,21 @@ impl FactorCodec {
         if g.dim(1)? == 0 {
             return Ok(g);
         }
-        g.broadcast_sub(&self.given_mean)?.broadcast_div(&self.given_std)
+        g.broadcast_sub(&self.given_mean)?
+            .broadcast_div(&self.given_std)
     }
 
     /// Output values in data units → scaled.
     pub fn scale_outputs(&self, raw: &Tensor) -> candle_core::Result<Tensor> {
-        raw.broadcast_sub(&self.out_mean)?.broadcast_div(&self.out_std)
+        raw.broadcast_sub(&self.out_mean)?
+            .broadcast_div(&self.out_std)
     }
 
     /// Generator output (scaled) → data units, with SE3 quaternions normalized.
     pub fn decode(&self, y: &Tensor) -> candle_core::Result<Tensor> {
-        let raw = y.broadcast_mul(&self.out_std)?.broadcast_add(&self.out_mean)?;
+        let raw = y
+            .broadcast_mul(&self.out_std)?
+            .broadcast_add(&self.out_mean)?;
         if !self.outputs.iter().any(|s| s.se3) {
             return Ok(raw);
         }
@@ -237,7 +241,11 @@ impl TrainSet {
                 all.extend(patchify(&img, patch));
             }
             let np = super::nets::n_patches(patch);
-            Some(Tensor::from_vec(all, (n_scenes, np, IMAGE_C, patch * patch), device)?)
+            Some(Tensor::from_vec(
+                all,
+                (n_scenes, np, IMAGE_C, patch * patch),
+                device,
+            )?)
         } else {
             None
         };
@@ -299,7 +307,9 @@ mod tests {
         let dev = Device::Cpu;
         let rows: Vec<Vec<f64>> = (0..5)
             .map(|r| {
-                let mut x: Vec<f64> = (0..28).map(|i| (i * 7 + r * 3) as f64 % 11.0 - 5.0).collect();
+                let mut x: Vec<f64> = (0..28)
+                    .map(|i| (i * 7 + r * 3) as f64 % 11.0 - 5.0)
+                    .collect();
                 canonicalize(&mut x, &spec.quaternion_offsets());
                 x
             })

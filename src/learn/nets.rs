@@ -89,7 +89,11 @@ pub fn n_patches(patch: usize) -> usize {
 /// Reorders a CHW image into patch-major order [patch][channel][row in patch][col in patch],
 /// the layout the encoder reads (channel selection is then a contiguous index_select).
 pub fn patchify(chw: &[f32], patch: usize) -> Vec<f32> {
-    assert_eq!(chw.len(), IMAGE_C * IMAGE_H * IMAGE_W, "image must be 4x64x128");
+    assert_eq!(
+        chw.len(),
+        IMAGE_C * IMAGE_H * IMAGE_W,
+        "image must be 4x64x128"
+    );
     let mut out = Vec::with_capacity(chw.len());
     for pr in 0..IMAGE_H / patch {
         for pc in 0..IMAGE_W / patch {
@@ -177,7 +181,11 @@ impl PatchEncoder {
             let idx: Vec<u32> = channels.iter().map(|&ch| ch as u32).collect();
             Some(Tensor::new(idx, init.device)?)
         };
-        let embed = init.linear(&vb.pp("patch"), channels.len() * patch_len, c.patch_features)?;
+        let embed = init.linear(
+            &vb.pp("patch"),
+            channels.len() * patch_len,
+            c.patch_features,
+        )?;
         let head = init.linear(&vb.pp("head"), patches * c.patch_features, c.embedding)?;
         Ok(Self {
             select,
@@ -266,18 +274,32 @@ impl Conditioned {
             Some(PatchEncoder::new(init, vb.pp("enc"), &f.channels, c)?)
         };
         let emb = if encoder.is_some() { c.embedding } else { 0 };
-        let mlp = Mlp::new(init, vb.pp("mlp"), input + emb, &c.hidden, output, c.leaky_slope)?;
+        let mlp = Mlp::new(
+            init,
+            vb.pp("mlp"),
+            input + emb,
+            &c.hidden,
+            output,
+            c.leaky_slope,
+        )?;
         Ok(Self { encoder, mlp })
     }
 
     /// The image embedding of a batch of patchified images (None without channels).
     pub fn embed(&self, patches: &Tensor) -> candle_core::Result<Option<Tensor>> {
-        self.encoder.as_ref().map(|e| e.forward(patches)).transpose()
+        self.encoder
+            .as_ref()
+            .map(|e| e.forward(patches))
+            .transpose()
     }
 
     /// Runs the MLP on the concatenation of `inputs` and the embedding.
     pub fn forward(&self, inputs: &[&Tensor], emb: Option<&Tensor>) -> candle_core::Result<Tensor> {
-        let mut parts: Vec<&Tensor> = inputs.iter().copied().filter(|t| t.dim(1).unwrap_or(0) > 0).collect();
+        let mut parts: Vec<&Tensor> = inputs
+            .iter()
+            .copied()
+            .filter(|t| t.dim(1).unwrap_or(0) > 0)
+            .collect();
         if let Some(e) = emb {
             parts.push(e);
         }
@@ -310,7 +332,10 @@ impl FactorNets {
         // must pass through ‖∇D‖ = 0, which the gradient penalty makes a barrier.
         if let Some(last) = critic.mlp.layers.last() {
             let w = last.weight();
-            let var = init.var_of(&vb.pp("critic").pp("mlp").pp(format!("l{}", c.hidden.len())), "weight");
+            let var = init.var_of(
+                &vb.pp("critic").pp("mlp").pp(format!("l{}", c.hidden.len())),
+                "weight",
+            );
             var.set(&w.zeros_like()?)?;
         }
         Ok(Self {
@@ -349,7 +374,9 @@ pub fn noise(
     cols: usize,
     device: &Device,
 ) -> candle_core::Result<Tensor> {
-    let v: Vec<f32> = (0..rows * cols).map(|_| rng.sample(StandardNormal)).collect();
+    let v: Vec<f32> = (0..rows * cols)
+        .map(|_| rng.sample(StandardNormal))
+        .collect();
     Tensor::from_vec(v, (rows, cols), device)
 }
 
@@ -382,7 +409,12 @@ mod tests {
         for f in &m.factors {
             let varmap = VarMap::new();
             let mut rng = ChaCha8Rng::seed_from_u64(1);
-            let mut init = ParamInit { varmap: &varmap, rng: &mut rng, device: &dev, dtype: DType::F32 };
+            let mut init = ParamInit {
+                varmap: &varmap,
+                rng: &mut rng,
+                device: &dev,
+                dtype: DType::F32,
+            };
             let vb = VarBuilder::from_varmap(&varmap, DType::F32, &dev);
             let nets = FactorNets::new(&mut init, vb, f, &c).unwrap();
             let s = ModuleSizes::of(f, &c);

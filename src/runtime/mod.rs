@@ -62,10 +62,18 @@ impl ModelSampler {
     pub fn embed_scene(&self, image_chw: &[f32]) -> Result<SceneEmbedding> {
         let patch = self.manifest.config.patch;
         let np = crate::learn::nets::n_patches(patch);
-        let needs = self.model.nets.iter().any(|n| n.generator.encoder.is_some());
+        let needs = self
+            .model
+            .nets
+            .iter()
+            .any(|n| n.generator.encoder.is_some());
         let patches = if needs {
             let p = patchify(image_chw, patch);
-            Some(Tensor::from_vec(p, (1, np, 4, patch * patch), &self.device)?)
+            Some(Tensor::from_vec(
+                p,
+                (1, np, 4, patch * patch),
+                &self.device,
+            )?)
         } else {
             None
         };
@@ -110,8 +118,6 @@ impl ModelSampler {
         rng: &mut ChaCha8Rng,
     ) -> Result<Vec<Vec<f64>>> {
         let x = self.sample_tensor(scene, n, rng)?;
-        Ok(x
-            .to_dtype(DType::F64)?
-            .to_vec2::<f64>()?)
+        Ok(x.to_dtype(DType::F64)?.to_vec2::<f64>()?)
     }
 }
