@@ -185,6 +185,42 @@ mod kinematics {
     }
 
     #[test]
+    fn a_robot_built_in_code_has_kinematics_and_no_shapes() {
+        use dgcs::geometry::robot::{JointMotion, Link};
+        let link = |name: &str, parent: Option<usize>, q: Option<usize>, x: f64| Link {
+            name: name.into(),
+            parent,
+            origin: Isometry3::translation(x, 0.0, 0.0),
+            motion: match q {
+                Some(_) => JointMotion::Revolute {
+                    axis: Vector3::z_axis(),
+                },
+                None => JointMotion::Fixed,
+            },
+            q_index: q,
+        };
+        let links = vec![
+            link("base", None, None, 0.0),
+            link("l1", Some(0), Some(0), 0.0),
+            link("tip", Some(1), None, 0.5),
+        ];
+        let robot = Robot::from_links(
+            "arm".into(),
+            "arm.urdf".into(),
+            links,
+            vec!["j1".into()],
+            vec![(-1.0, 1.0)],
+        );
+        assert_eq!(robot.dof(), 1);
+        assert!(robot.collision_shapes().iter().all(|s| s.is_empty()));
+        assert_eq!(robot.collision_shapes().len(), 3);
+        let mut poses = Vec::new();
+        robot.forward_kinematics(&[FRAC_PI_2], &mut poses);
+        let tip = poses[2].translation.vector;
+        assert!((tip - Vector3::new(0.0, 0.5, 0.0)).norm() < 1e-12, "{tip}");
+    }
+
+    #[test]
     fn mobile_base_places_the_arm() {
         let r = Robot::from_urdf_file(&problem_file("panda/mobile_panda.urdf")).unwrap();
         assert_eq!(r.dof(), 7);

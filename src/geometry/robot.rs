@@ -301,6 +301,26 @@ impl Robot {
         })
     }
 
+    /// A robot built in code (tests, synthetic arms): links in topological order, no
+    /// collision shapes.
+    pub fn from_links(
+        name: String,
+        source: PathBuf,
+        links: Vec<Link>,
+        joint_names: Vec<String>,
+        limits: Vec<(f64, f64)>,
+    ) -> Robot {
+        let collision = vec![Vec::new(); links.len()];
+        Robot {
+            name,
+            source,
+            links,
+            joint_names,
+            limits,
+            collision,
+        }
+    }
+
     /// Number of movable joints.
     pub fn dof(&self) -> usize {
         self.limits.len()
