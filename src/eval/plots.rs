@@ -4,7 +4,7 @@
 //! Text (title, axis names, tick labels, legend) needs a TrueType font, and none ships with
 //! the crate. `$DGCS_FONT` names one (TrueType/OpenType file); when it is unset, the first
 //! readable of a few common system paths (DejaVu Sans, Liberation Sans, Arial) is used.
-//! Without a font the figures are drawn without any text: bars, axes and grid only, bar
+//! Without a font the figures are drawn without any text: bars, axes and grid lines, bar
 //! colours in [`SERIES_COLOURS`] order (so `DGCS_FONT=none` gives text-free figures).
 
 use std::path::{Path, PathBuf};
@@ -276,6 +276,14 @@ fn draw_bars(
         mesh.y_labels(0);
     }
     mesh.draw().map_err(|e| err(&e))?;
+    if !text {
+        // plain grid lines at tenths of the axis (labels would need a font)
+        let grid = (1..10).map(|k| {
+            let y = top * k as f64 / 10.0;
+            PathElement::new(vec![(-0.5, y), (n - 0.5, y)], RGBColor(225, 225, 225))
+        });
+        chart.draw_series(grid).map_err(|e| err(&e))?;
+    }
     const GROUP_WIDTH: f64 = 0.8;
     for b in bars {
         let width = GROUP_WIDTH / b.slots as f64;
