@@ -49,17 +49,17 @@ fn arm() -> Robot {
         },
         q_index: q,
     };
-    Robot {
-        name: "arm".into(),
-        source: "arm.urdf".into(),
-        links: vec![
+    Robot::from_links(
+        "arm".into(),
+        "arm.urdf".into(),
+        vec![
             link("base", None, None),
             link("l1", Some(0), Some(0)),
             link("l2", Some(1), Some(1)),
         ],
-        joint_names: vec!["j1".into(), "j2".into()],
-        limits: vec![(-1.0, 0.5), (0.2, 0.3)],
-    }
+        vec!["j1".into(), "j2".into()],
+        vec![(-1.0, 0.5), (0.2, 0.3)],
+    )
 }
 
 fn var(name: &str, ty: VarType, dim: usize, offset: usize) -> Variable {
