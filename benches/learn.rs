@@ -23,7 +23,12 @@ fn pick_place() -> ModelSpec {
         dim,
         se3,
     };
-    let (p, t, q1, q2) = (s("p", 0, 7, true), s("t", 7, 7, true), s("q1", 14, 7, false), s("q2", 21, 7, false));
+    let (p, t, q1, q2) = (
+        s("p", 0, 7, true),
+        s("t", 7, 7, true),
+        s("q1", 14, 7, false),
+        s("q2", 21, 7, false),
+    );
     let f = |o: Vec<Slot>, g: Vec<Slot>, channels: Vec<Channel>| FactorSpec {
         name: FactorSpec::default_name(&o, &g),
         outputs: o,
@@ -45,7 +50,9 @@ fn pick_place() -> ModelSpec {
 }
 
 fn random_image(rng: &mut ChaCha8Rng) -> Vec<f32> {
-    (0..4 * 64 * 128).map(|_| f32::from(rng.random::<bool>())).collect()
+    (0..4 * 64 * 128)
+        .map(|_| f32::from(rng.random::<bool>()))
+        .collect()
 }
 
 fn dataset(spec: &ModelSpec, scenes: usize, c: &TrainConfig) -> TrainSet {
@@ -54,8 +61,15 @@ fn dataset(spec: &ModelSpec, scenes: usize, c: &TrainConfig) -> TrainSet {
         .map(|s| (s, (0..28).map(|_| rng.random_range(-1.0..1.0)).collect()))
         .collect();
     let mut img_rng = ChaCha8Rng::seed_from_u64(2);
-    TrainSet::new(spec, scenes, |_| random_image(&mut img_rng), &sols, c.patch, &Device::Cpu)
-        .unwrap()
+    TrainSet::new(
+        spec,
+        scenes,
+        |_| random_image(&mut img_rng),
+        &sols,
+        c.patch,
+        &Device::Cpu,
+    )
+    .unwrap()
 }
 
 fn job(out: &std::path::Path, config: TrainConfig) -> TrainJob<'static> {

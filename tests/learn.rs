@@ -3,8 +3,8 @@
 //! The scene's curvature k (0.5 or 1.5) is drawn into the image's goal channel, so the first
 //! module must read the image to be right.
 
-use std::sync::atomic::AtomicBool;
 use std::cell::Cell;
+use std::sync::atomic::AtomicBool;
 use std::sync::Arc;
 
 use candle_core::Tensor;
@@ -97,7 +97,11 @@ struct Circle {
 
 impl Circle {
     fn new(scenes: usize) -> Self {
-        Self { scenes, poison_after: None, calls: Cell::new(0) }
+        Self {
+            scenes,
+            poison_after: None,
+            calls: Cell::new(0),
+        }
     }
 }
 
@@ -132,7 +136,6 @@ fn config(steps: usize) -> TrainConfig {
         hidden: vec![64, 64],
         embedding: 16,
         patch: 16,
-        patch_features: 4,
         noise_dim: 4,
         checkpoint_every: 100,
         lr_generator: 1e-3,
@@ -156,7 +159,15 @@ fn job<'a>(out: &std::path::Path, c: TrainConfig, a: Option<&'a dyn Analytic>) -
 
 fn data(n_scenes: usize) -> TrainSet {
     let sols = solutions(n_scenes, 8);
-    TrainSet::new(&spec(), n_scenes, image, &sols, 16, &candle_core::Device::Cpu).unwrap()
+    TrainSet::new(
+        &spec(),
+        n_scenes,
+        image,
+        &sols,
+        16,
+        &candle_core::Device::Cpu,
+    )
+    .unwrap()
 }
 
 /// Mean |a₁ − k a₀²| and mean |b − a₀a₁| of model seeds on scene `s`, and the spread of a₀
@@ -166,7 +177,11 @@ fn errors(sampler: &ModelSampler, s: usize) -> (f64, f64, f64) {
     let mut rng = ChaCha8Rng::seed_from_u64(5);
     let xs = sampler.sample(&emb, 400, &mut rng).unwrap();
     let n = xs.len() as f64;
-    let curve = xs.iter().map(|x| (x[1] - radius(s) * x[0] * x[0]).abs()).sum::<f64>() / n;
+    let curve = xs
+        .iter()
+        .map(|x| (x[1] - radius(s) * x[0] * x[0]).abs())
+        .sum::<f64>()
+        / n;
     let product = xs.iter().map(|x| (x[2] - x[0] * x[1]).abs()).sum::<f64>() / n;
     let mean = xs.iter().map(|x| x[0]).sum::<f64>() / n;
     let spread = (xs.iter().map(|x| (x[0] - mean).powi(2)).sum::<f64>() / n).sqrt();
@@ -193,13 +208,21 @@ fn trained_model_samples_near_the_scene_dependent_manifold() {
         // Untrained seeds are off by about k/3 and 0.2; the data's spread is 0.58.
         assert!(curve < 0.15, "scene {scene}: |a1 - k a0²| = {curve}");
         assert!(product < 0.2, "scene {scene}: |b - a0 a1| = {product}");
-        assert!(spread > 0.25, "scene {scene}: collapsed (spread of a0 {spread})");
+        assert!(
+            spread > 0.25,
+            "scene {scene}: collapsed (spread of a0 {spread})"
+        );
         let emb = sampler.embed_scene(&image(scene)).unwrap();
-        let xs = sampler.sample(&emb, 400, &mut ChaCha8Rng::seed_from_u64(8)).unwrap();
+        let xs = sampler
+            .sample(&emb, 400, &mut ChaCha8Rng::seed_from_u64(8))
+            .unwrap();
         mean_a1.push(xs.iter().map(|x| x[1]).sum::<f64>() / 400.0);
     }
     // The data's mean of a1 is k/3: 0.17 on even scenes, 0.5 on odd ones.
-    assert!(mean_a1[1] - mean_a1[0] > 0.08, "the image is ignored: {mean_a1:?}");
+    assert!(
+        mean_a1[1] - mean_a1[0] > 0.08,
+        "the image is ignored: {mean_a1:?}"
+    );
 }
 
 #[test]
@@ -228,17 +251,28 @@ fn model_for_another_plan_is_refused_with_the_reason() {
     let dir = tempfile::tempdir().unwrap();
     let set = data(4);
     train(&job(dir.path(), config(2), None), &set).unwrap();
-    let e = ModelSampler::load(dir.path(), "other", &spec()).err().unwrap().to_string();
-    assert!(e.contains("plan hash") && e.contains("manifest.json"), "{e}");
+    let e = ModelSampler::load(dir.path(), "other", &spec())
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(
+        e.contains("plan hash") && e.contains("manifest.json"),
+        "{e}"
+    );
     let mut other = spec();
     other.factors[1].given.clear();
     other.factors[1].name = "b".into();
-    let e = ModelSampler::load(dir.path(), HASH, &other).err().unwrap().to_string();
+    let e = ModelSampler::load(dir.path(), HASH, &other)
+        .err()
+        .unwrap()
+        .to_string();
     assert!(e.contains("module 1") && e.contains("`b|a`"), "{e}");
     // A resume with another architecture is refused too.
     let mut c = config(4);
     c.hidden = vec![8];
-    let e = train(&job(dir.path(), c, None), &set).unwrap_err().to_string();
+    let e = train(&job(dir.path(), c, None), &set)
+        .unwrap_err()
+        .to_string();
     assert!(e.contains("different config"), "{e}");
 }
 
@@ -249,9 +283,18 @@ fn non_finite_loss_stops_and_keeps_the_last_checkpoint() {
     let mut c = config(10);
     c.checkpoint_every = 1;
     // Finite for the first three generator steps of factor `a`, NaN from the fourth.
-    let poison = Circle { scenes: 4, poison_after: Some(3), calls: Cell::new(0) };
+    let poison = Circle {
+        scenes: 4,
+        poison_after: Some(3),
+        calls: Cell::new(0),
+    };
     match train(&job(dir.path(), c, Some(&poison)), &set) {
-        Err(LearnError::NonFinite { step: 4, which, factor, .. }) => {
+        Err(LearnError::NonFinite {
+            step: 4,
+            which,
+            factor,
+            ..
+        }) => {
             assert_eq!(which, "generator loss");
             assert_eq!(factor, "a");
         }
@@ -275,7 +318,12 @@ fn pick_place_plan_trains_with_its_features() {
     let spec = dgcs::learn::model_spec(&plan);
     let names: Vec<&str> = spec.factors.iter().map(|f| f.name.as_str()).collect();
     assert_eq!(names, ["p", "t|p", "q1|t", "q2|t,p"]);
-    let c = TrainConfig { steps: 3, batch_size: 16, hidden: vec![32], ..TrainConfig::default() };
+    let c = TrainConfig {
+        steps: 3,
+        batch_size: 16,
+        hidden: vec![32],
+        ..TrainConfig::default()
+    };
     let sizes = dgcs::learn::module_sizes(&plan, &c);
     assert_eq!(sizes[3].generator_out, 7);
     assert_eq!(sizes[3].conditioning, 14);
@@ -286,7 +334,14 @@ fn pick_place_plan_trains_with_its_features() {
     let scenes: Vec<_> = (0..6).map(|n| dist.generate(n).unwrap()).collect();
     let mut rng = ChaCha8Rng::seed_from_u64(4);
     let sols: Vec<(usize, Vec<f64>)> = (0..24)
-        .map(|i| (i % 6, (0..spec.x_dim).map(|_| rng.random_range(-0.5..0.5)).collect()))
+        .map(|i| {
+            (
+                i % 6,
+                (0..spec.x_dim)
+                    .map(|_| rng.random_range(-0.5..0.5))
+                    .collect(),
+            )
+        })
         .collect();
     let set = TrainSet::new(
         &spec,
@@ -298,7 +353,10 @@ fn pick_place_plan_trains_with_its_features() {
     )
     .unwrap();
     let features = Features::load(&plan.problem).unwrap();
-    let analytic = FeatureAnalytic { features: &features, scenes: &scenes };
+    let analytic = FeatureAnalytic {
+        features: &features,
+        scenes: &scenes,
+    };
     let dir = tempfile::tempdir().unwrap();
     let j = TrainJob {
         spec: spec.clone(),
@@ -318,7 +376,9 @@ fn pick_place_plan_trains_with_its_features() {
         assert!(row.analytic > 0.0 && row.analytic.is_finite(), "{row:?}");
     }
     let sampler = ModelSampler::load(dir.path(), &plan.hash(), &spec).unwrap();
-    let emb = sampler.embed_scene(&dgcs::geometry::image::render_image(&scenes[0])).unwrap();
+    let emb = sampler
+        .embed_scene(&dgcs::geometry::image::render_image(&scenes[0]))
+        .unwrap();
     let xs = sampler.sample(&emb, 5, &mut rng).unwrap();
     for x in &xs {
         for q in [3, 10] {

@@ -212,7 +212,11 @@ mod tests {
             plan_hash: "abc".into(),
             variant: Variant::Structured,
             analytic: true,
-            sizes: spec.factors.iter().map(|f| ModuleSizes::of(f, &config)).collect(),
+            sizes: spec
+                .factors
+                .iter()
+                .map(|f| ModuleSizes::of(f, &config))
+                .collect(),
             normalizer: Normalizer {
                 mean: vec![0.0; 28],
                 std: vec![1.0; 28],
@@ -232,12 +236,21 @@ mod tests {
         assert_eq!(back, m);
         back.check_matches(dir.path(), "abc", &m.spec).unwrap();
 
-        let e = back.check_matches(dir.path(), "xyz", &m.spec).unwrap_err().to_string();
-        assert!(e.contains("plan hash abc") && e.contains("manifest.json"), "{e}");
+        let e = back
+            .check_matches(dir.path(), "xyz", &m.spec)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("plan hash abc") && e.contains("manifest.json"),
+            "{e}"
+        );
 
         let mut other = m.spec.clone();
         other.factors[2].channels.pop();
-        let e = back.check_matches(dir.path(), "abc", &other).unwrap_err().to_string();
+        let e = back
+            .check_matches(dir.path(), "abc", &other)
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("module 2") && e.contains("q1|t"), "{e}");
 
         let e = back
@@ -263,6 +276,9 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         std::fs::write(dir.path().join(MANIFEST), b"{not json").unwrap();
         let e = Manifest::load(dir.path()).unwrap_err().to_string();
-        assert!(e.contains("manifest.json") && e.contains("unreadable"), "{e}");
+        assert!(
+            e.contains("manifest.json") && e.contains("unreadable"),
+            "{e}"
+        );
     }
 }

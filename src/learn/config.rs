@@ -26,10 +26,9 @@ pub struct TrainConfig {
     pub hidden: Vec<usize>,
     /// Dimension of the Gaussian noise z.
     pub noise_dim: usize,
-    /// Side of the square image patches (must divide 64 and 128).
+    /// Side of the square image patches that are averaged into one cell (must divide 64
+    /// and 128): 4 gives a 16 × 32 grid per channel.
     pub patch: usize,
-    /// Features per patch after the patch embedding.
-    pub patch_features: usize,
     /// Size of the image embedding fed to the MLPs.
     pub embedding: usize,
     /// Negative slope of the leaky ReLU (critics stay piecewise linear).
@@ -56,8 +55,7 @@ impl Default for TrainConfig {
             adam_beta2: 0.9,
             hidden: vec![256, 256],
             noise_dim: 16,
-            patch: 8,
-            patch_features: 8,
+            patch: 4,
             embedding: 128,
             leaky_slope: 0.2,
             steps: 3000,
@@ -96,7 +94,6 @@ impl TrainConfig {
             ("critic_steps", self.critic_steps),
             ("noise_dim", self.noise_dim),
             ("patch", self.patch),
-            ("patch_features", self.patch_features),
             ("embedding", self.embedding),
             ("steps", self.steps),
             ("batch_size", self.batch_size),

@@ -51,9 +51,8 @@ pub fn to_csv(rows: &[LossRow]) -> String {
 /// Reads a CSV written by [`to_csv`] (for resuming).
 pub fn read_csv(path: &Path) -> Result<Vec<LossRow>> {
     let text = std::fs::read_to_string(path).map_err(io_err(path))?;
-    let bad = |line: usize, why: &str| {
-        LearnError::Data(format!("{}:{line}: {why}", path.display()))
-    };
+    let bad =
+        |line: usize, why: &str| LearnError::Data(format!("{}:{line}: {why}", path.display()));
     let mut rows = Vec::new();
     for (i, line) in text.lines().enumerate().skip(1) {
         let f: Vec<&str> = line.split(',').collect();
@@ -99,7 +98,10 @@ pub fn plot_png(path: &Path, rows: &[LossRow], factor_names: &[String]) -> Resul
     let (w, h) = (900u32, 260 * factor_names.len().max(1) as u32);
     let mut buf = vec![0u8; (w * h * 3) as usize];
     draw(&mut buf, (w, h), rows, factor_names).map_err(|e| {
-        LearnError::Data(format!("{}: cannot draw the loss plot: {e}", path.display()))
+        LearnError::Data(format!(
+            "{}: cannot draw the loss plot: {e}",
+            path.display()
+        ))
     })?;
     write_png(path, buf, (w, h))
 }
@@ -108,8 +110,11 @@ pub fn plot_png(path: &Path, rows: &[LossRow], factor_names: &[String]) -> Resul
 pub fn write_png(path: &Path, rgb: Vec<u8>, (w, h): (u32, u32)) -> Result<()> {
     let img = image::RgbImage::from_raw(w, h, rgb).expect("buffer matches size");
     let mut bytes = Vec::new();
-    img.write_to(&mut std::io::Cursor::new(&mut bytes), image::ImageFormat::Png)
-        .map_err(|e| LearnError::Data(format!("{}: PNG encoding failed: {e}", path.display())))?;
+    img.write_to(
+        &mut std::io::Cursor::new(&mut bytes),
+        image::ImageFormat::Png,
+    )
+    .map_err(|e| LearnError::Data(format!("{}: PNG encoding failed: {e}", path.display())))?;
     write_atomic(path, &bytes)
 }
 
@@ -138,7 +143,9 @@ fn draw(
             .filter(|v| v.is_finite())
             .fold((0.0f32, 1e-3f32), |(lo, hi), v| (lo.min(v), hi.max(v)));
         let mut builder = ChartBuilder::on(panel);
-        builder.margin(10).x_label_area_size(if text { 25 } else { 0 });
+        builder
+            .margin(10)
+            .x_label_area_size(if text { 25 } else { 0 });
         builder.y_label_area_size(if text { 50 } else { 0 });
         if text {
             builder.caption(names.get(f).map_or("", |s| s.as_str()), ("sans-serif", 18));
@@ -161,9 +168,8 @@ fn draw(
                 &color,
             ))?;
             if text {
-                line.label(name).legend(move |(x, y)| {
-                    PathElement::new(vec![(x, y), (x + 20, y)], color)
-                });
+                line.label(name)
+                    .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], color));
             }
         }
         if text {

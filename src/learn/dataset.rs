@@ -1,10 +1,10 @@
 //! Training tensors: the dataset's solutions (the marginals each factor trains on), the
-//! patchified scene images, and the per-coordinate scaling the networks work in.
+//! pooled scene images (cached: the pooling has no parameters), and the per-coordinate scaling the networks work in.
 
 use candle_core::{Device, Tensor, D};
 use serde::{Deserialize, Serialize};
 
-use super::nets::{patchify, IMAGE_C, IMAGE_H, IMAGE_W};
+use super::nets::{n_patches, pool, IMAGE_C, IMAGE_H, IMAGE_W};
 use super::spec::{FactorSpec, ModelSpec, Slot};
 use super::{LearnError, Result};
 
@@ -101,17 +101,21 @@ impl FactorCodec {
         if g.dim(1)? == 0 {
             return Ok(g);
         }
-        g.broadcast_sub(&self.given_mean)?.broadcast_div(&self.given_std)
+        g.broadcast_sub(&self.given_mean)?
+            .broadcast_div(&self.given_std)
     }
 
     /// Output values in data units → scaled.
     pub fn scale_outputs(&self, raw: &Tensor) -> candle_core::Result<Tensor> {
-        raw.broadcast_sub(&self.out_mean)?.broadcast_div(&self.out_std)
+        raw.broadcast_sub(&self.out_mean)?
+            .broadcast_div(&self.out_std)
     }
 
     /// Generator output (scaled) → data units, with SE3 quaternions normalized.
     pub fn decode(&self, y: &Tensor) -> candle_core::Result<Tensor> {
-        let raw = y.broadcast_mul(&self.out_std)?.broadcast_add(&self.out_mean)?;
+        let raw = y
+            .broadcast_mul(&self.out_std)?
+            .broadcast_add(&self.out_mean)?;
         if !self.outputs.iter().any(|s| s.se3) {
             return Ok(raw);
         }
@@ -162,7 +166,7 @@ pub struct Batch {
     pub x: Tensor,
     /// Dataset scene index of each row.
     pub scenes: Vec<usize>,
-    /// Patchified images [B, n_patches, 4, patch²], when the model uses images.
+    /// Pooled images [B, 4, n_patches], when the model uses images.
     pub patches: Option<Tensor>,
 }
 
@@ -225,7 +229,8 @@ impl TrainSet {
         )?;
         let patches = if spec.factors.iter().any(|f| !f.channels.is_empty()) {
             let per = IMAGE_C * IMAGE_H * IMAGE_W;
-            let mut all = Vec::with_capacity(n_scenes * per);
+            let np = n_patches(patch);
+            let mut all = Vec::with_capacity(n_scenes * IMAGE_C * np);
             for s in 0..n_scenes {
                 let img = image_of(s);
                 if img.len() != per {
@@ -234,10 +239,9 @@ impl TrainSet {
                         img.len()
                     )));
                 }
-                all.extend(patchify(&img, patch));
+                all.extend(pool(&img, patch));
             }
-            let np = super::nets::n_patches(patch);
-            Some(Tensor::from_vec(all, (n_scenes, np, IMAGE_C, patch * patch), device)?)
+            Some(Tensor::from_vec(all, (n_scenes, IMAGE_C, np), device)?)
         } else {
             None
         };
@@ -299,7 +303,9 @@ mod tests {
         let dev = Device::Cpu;
         let rows: Vec<Vec<f64>> = (0..5)
             .map(|r| {
-                let mut x: Vec<f64> = (0..28).map(|i| (i * 7 + r * 3) as f64 % 11.0 - 5.0).collect();
+                let mut x: Vec<f64> = (0..28)
+                    .map(|i| (i * 7 + r * 3) as f64 % 11.0 - 5.0)
+                    .collect();
                 canonicalize(&mut x, &spec.quaternion_offsets());
                 x
             })

@@ -2,7 +2,7 @@
 //! trained with a gradient penalty and the paper's analytic term (eq. 6).
 //!
 //! The pieces: [`config`] (hyper-parameters, YAML), [`spec`] (what each module samples and
-//! from what), [`nets`] (patch encoder, generator, critic), [`wgan`] (the losses),
+//! from what), [`nets`] (image encoder, generator, critic), [`wgan`] (the losses),
 //! [`dataset`] (tensors for training), [`checkpoint`] (safetensors + manifest), [`curves`]
 //! (loss CSV and PNG) and [`train`] (the resumable loop).
 

@@ -1,8 +1,9 @@
-//! The networks of one factor: a patch-embedding image encoder, the generator G(z, c) and
-//! the critic D(x, c). Everything runs on matmul (candle's fast path on CPU): the image is
-//! cut into square patches once (a fixed permutation, so it is cached per scene), each patch
-//! is embedded by one shared linear map, and the patch features are flattened — keeping
-//! *where* obstacles and goals are — into one more linear map.
+//! The networks of one factor: an image encoder, the generator G(z, c) and the critic
+//! D(x, c). Everything runs on matmul (candle's fast path on CPU; no convolutions). The image
+//! is cut into square patches and each patch averaged into one cell: that map has no
+//! parameters, so it is computed once per scene and cached (for the whole training set).
+//! The trained part is a linear map from the grid of cells of the factor's channels —
+//! keeping *where* obstacles and goals are — to the embedding.
 //!
 //! Activations are leaky ReLU everywhere: the critic must be piecewise linear because
 //! candle's gradient-of-gradient (the gradient penalty) is wrong for smooth activations.
@@ -49,8 +50,7 @@ impl ModuleSizes {
         let encoder = if channels == 0 {
             0
         } else {
-            linear_params(channels * c.patch * c.patch, c.patch_features)
-                + linear_params(patches * c.patch_features, c.embedding)
+            linear_params(channels * patches, c.embedding)
         };
         let mlp = |input: usize, output: usize| {
             let mut n = 0;
@@ -86,18 +86,23 @@ pub fn n_patches(patch: usize) -> usize {
     (IMAGE_H / patch) * (IMAGE_W / patch)
 }
 
-/// Reorders a CHW image into patch-major order [patch][channel][row in patch][col in patch],
-/// the layout the encoder reads (channel selection is then a contiguous index_select).
-pub fn patchify(chw: &[f32], patch: usize) -> Vec<f32> {
-    assert_eq!(chw.len(), IMAGE_C * IMAGE_H * IMAGE_W, "image must be 4x64x128");
-    let mut out = Vec::with_capacity(chw.len());
-    for pr in 0..IMAGE_H / patch {
-        for pc in 0..IMAGE_W / patch {
-            for c in 0..IMAGE_C {
-                for r in 0..patch {
-                    let row = (c * IMAGE_H + pr * patch + r) * IMAGE_W + pc * patch;
-                    out.extend_from_slice(&chw[row..row + patch]);
-                }
+/// Averages each `patch` × `patch` square of a CHW image: [channel][patch row][patch col],
+/// the cached input of the encoder.
+pub fn pool(chw: &[f32], patch: usize) -> Vec<f32> {
+    assert_eq!(
+        chw.len(),
+        IMAGE_C * IMAGE_H * IMAGE_W,
+        "image must be 4x64x128"
+    );
+    let (ph, pw) = (IMAGE_H / patch, IMAGE_W / patch);
+    let mut out = vec![0.0f32; IMAGE_C * ph * pw];
+    let scale = 1.0 / (patch * patch) as f32;
+    for c in 0..IMAGE_C {
+        for r in 0..IMAGE_H {
+            let row = &chw[(c * IMAGE_H + r) * IMAGE_W..][..IMAGE_W];
+            let cells = &mut out[(c * ph + r / patch) * pw..][..pw];
+            for (col, v) in row.iter().enumerate() {
+                cells[col / patch] += v * scale;
             }
         }
     }
@@ -150,14 +155,12 @@ fn leaky(x: &Tensor, slope: f64) -> candle_core::Result<Tensor> {
     candle_nn::ops::leaky_relu(x, slope)
 }
 
-/// Patch embedding of the factor's image channels.
+/// Embedding of the factor's image channels from their pooled cells.
 pub struct PatchEncoder {
     /// Indices of the channels used, or `None` when all four are.
     select: Option<Tensor>,
     channels: usize,
-    patch_len: usize,
     patches: usize,
-    embed: Linear,
     head: Linear,
     slope: f64,
 }
@@ -169,7 +172,6 @@ impl PatchEncoder {
         channels: &[Channel],
         c: &TrainConfig,
     ) -> candle_core::Result<Self> {
-        let patch_len = c.patch * c.patch;
         let patches = n_patches(c.patch);
         let select = if channels.len() == IMAGE_C {
             None
@@ -177,30 +179,25 @@ impl PatchEncoder {
             let idx: Vec<u32> = channels.iter().map(|&ch| ch as u32).collect();
             Some(Tensor::new(idx, init.device)?)
         };
-        let embed = init.linear(&vb.pp("patch"), channels.len() * patch_len, c.patch_features)?;
-        let head = init.linear(&vb.pp("head"), patches * c.patch_features, c.embedding)?;
+        let head = init.linear(&vb.pp("head"), channels.len() * patches, c.embedding)?;
         Ok(Self {
             select,
             channels: channels.len(),
-            patch_len,
             patches,
-            embed,
             head,
             slope: c.leaky_slope,
         })
     }
 
-    /// `patches`: [B, n_patches, 4, patch²] (see [`patchify`]) → [B, embedding].
-    pub fn forward(&self, patches: &Tensor) -> candle_core::Result<Tensor> {
-        let b = patches.dim(0)?;
-        let x = patches.reshape((b, self.patches, IMAGE_C, self.patch_len))?;
+    /// `cells`: [B, 4, n_patches] (see [`pool`]) → [B, embedding].
+    pub fn forward(&self, cells: &Tensor) -> candle_core::Result<Tensor> {
+        let b = cells.dim(0)?;
+        let x = cells.reshape((b, IMAGE_C, self.patches))?;
         let x = match &self.select {
-            Some(idx) => x.index_select(idx, 2)?,
+            Some(idx) => x.index_select(idx, 1)?,
             None => x,
         };
-        let x = x.reshape((b * self.patches, self.channels * self.patch_len))?;
-        let x = leaky(&self.embed.forward(&x)?, self.slope)?;
-        let x = x.reshape((b, ()))?;
+        let x = x.reshape((b, self.channels * self.patches))?;
         leaky(&self.head.forward(&x)?, self.slope)
     }
 }
@@ -266,18 +263,29 @@ impl Conditioned {
             Some(PatchEncoder::new(init, vb.pp("enc"), &f.channels, c)?)
         };
         let emb = if encoder.is_some() { c.embedding } else { 0 };
-        let mlp = Mlp::new(init, vb.pp("mlp"), input + emb, &c.hidden, output, c.leaky_slope)?;
+        let mlp = Mlp::new(
+            init,
+            vb.pp("mlp"),
+            input + emb,
+            &c.hidden,
+            output,
+            c.leaky_slope,
+        )?;
         Ok(Self { encoder, mlp })
     }
 
-    /// The image embedding of a batch of patchified images (None without channels).
-    pub fn embed(&self, patches: &Tensor) -> candle_core::Result<Option<Tensor>> {
-        self.encoder.as_ref().map(|e| e.forward(patches)).transpose()
+    /// The image embedding of a batch of pooled images (None without channels).
+    pub fn embed(&self, cells: &Tensor) -> candle_core::Result<Option<Tensor>> {
+        self.encoder.as_ref().map(|e| e.forward(cells)).transpose()
     }
 
     /// Runs the MLP on the concatenation of `inputs` and the embedding.
     pub fn forward(&self, inputs: &[&Tensor], emb: Option<&Tensor>) -> candle_core::Result<Tensor> {
-        let mut parts: Vec<&Tensor> = inputs.iter().copied().filter(|t| t.dim(1).unwrap_or(0) > 0).collect();
+        let mut parts: Vec<&Tensor> = inputs
+            .iter()
+            .copied()
+            .filter(|t| t.dim(1).unwrap_or(0) > 0)
+            .collect();
         if let Some(e) = emb {
             parts.push(e);
         }
@@ -310,7 +318,10 @@ impl FactorNets {
         // must pass through ‖∇D‖ = 0, which the gradient penalty makes a barrier.
         if let Some(last) = critic.mlp.layers.last() {
             let w = last.weight();
-            let var = init.var_of(&vb.pp("critic").pp("mlp").pp(format!("l{}", c.hidden.len())), "weight");
+            let var = init.var_of(
+                &vb.pp("critic").pp("mlp").pp(format!("l{}", c.hidden.len())),
+                "weight",
+            );
             var.set(&w.zeros_like()?)?;
         }
         Ok(Self {
@@ -349,7 +360,9 @@ pub fn noise(
     cols: usize,
     device: &Device,
 ) -> candle_core::Result<Tensor> {
-    let v: Vec<f32> = (0..rows * cols).map(|_| rng.sample(StandardNormal)).collect();
+    let v: Vec<f32> = (0..rows * cols)
+        .map(|_| rng.sample(StandardNormal))
+        .collect();
     Tensor::from_vec(v, (rows, cols), device)
 }
 
@@ -360,14 +373,24 @@ mod tests {
     use rand::SeedableRng;
 
     #[test]
-    fn patchify_puts_each_patch_together() {
-        let img: Vec<f32> = (0..IMAGE_C * IMAGE_H * IMAGE_W).map(|i| i as f32).collect();
-        let p = patchify(&img, 8);
-        // Second patch (row 0, col 1), channel 2, row 3 in the patch, col 5 in the patch.
-        let at = (IMAGE_C + 2) * 64 + 3 * 8 + 5;
-        let expect = (2 * IMAGE_H + 3) * IMAGE_W + 8 + 5;
-        assert_eq!(p[at], expect as f32);
-        assert_eq!(p.len(), img.len());
+    fn pool_averages_each_patch() {
+        let mut img = vec![0.0f32; IMAGE_C * IMAGE_H * IMAGE_W];
+        // Channel 2: one full 4x4 cell at patch row 1, patch col 3, and a quarter of another.
+        for r in 4..8 {
+            for c in 12..16 {
+                img[(2 * IMAGE_H + r) * IMAGE_W + c] = 1.0;
+            }
+        }
+        for r in 0..2 {
+            for c in 0..2 {
+                img[(3 * IMAGE_H + r) * IMAGE_W + c] = 2.0;
+            }
+        }
+        let p = pool(&img, 4);
+        assert_eq!(p.len(), 4 * 16 * 32);
+        assert_eq!(p[(2 * 16 + 1) * 32 + 3], 1.0);
+        assert_eq!(p[(3 * 16) * 32], 0.5);
+        assert_eq!(p.iter().sum::<f32>(), 1.5);
     }
 
     #[test]
@@ -382,7 +405,12 @@ mod tests {
         for f in &m.factors {
             let varmap = VarMap::new();
             let mut rng = ChaCha8Rng::seed_from_u64(1);
-            let mut init = ParamInit { varmap: &varmap, rng: &mut rng, device: &dev, dtype: DType::F32 };
+            let mut init = ParamInit {
+                varmap: &varmap,
+                rng: &mut rng,
+                device: &dev,
+                dtype: DType::F32,
+            };
             let vb = VarBuilder::from_varmap(&varmap, DType::F32, &dev);
             let nets = FactorNets::new(&mut init, vb, f, &c).unwrap();
             let s = ModuleSizes::of(f, &c);
@@ -399,7 +427,7 @@ mod tests {
             assert_eq!(count("gen."), s.generator_params, "{}", f.name);
             assert_eq!(count("critic."), s.critic_params, "{}", f.name);
             let b = 3;
-            let img = Tensor::zeros((b, n_patches(8), 4, 64), DType::F32, &dev).unwrap();
+            let img = Tensor::zeros((b, 4, n_patches(c.patch)), DType::F32, &dev).unwrap();
             let emb = nets.generator.embed(&img).unwrap();
             let z = noise(&mut rng, b, c.noise_dim, &dev).unwrap();
             let given = Tensor::zeros((b, s.conditioning), DType::F32, &dev).unwrap();

@@ -41,7 +41,12 @@ impl FactorSpec {
 
     /// The name built from output and conditioning variable names.
     pub fn default_name(outputs: &[Slot], given: &[Slot]) -> String {
-        let join = |s: &[Slot]| s.iter().map(|v| v.name.as_str()).collect::<Vec<_>>().join(",");
+        let join = |s: &[Slot]| {
+            s.iter()
+                .map(|v| v.name.as_str())
+                .collect::<Vec<_>>()
+                .join(",")
+        };
         if given.is_empty() {
             join(outputs)
         } else {
@@ -134,9 +139,7 @@ impl ModelSpec {
                     match sampled.get_mut(i) {
                         Some(s) if !*s => *s = true,
                         Some(_) => return Err(format!("`{}` is sampled twice", o.name)),
-                        None => {
-                            return Err(format!("`{}` lies outside x (dim {x_dim})", o.name))
-                        }
+                        None => return Err(format!("`{}` lies outside x (dim {x_dim})", o.name)),
                     }
                 }
             }
@@ -150,13 +153,24 @@ impl ModelSpec {
     /// The joint ("Big NN") model of the same problem: one module for all variables,
     /// conditioned on every channel any factor used, carrying every constraint.
     pub fn joint(&self) -> Self {
-        let mut outputs: Vec<Slot> = self.factors.iter().flat_map(|f| f.outputs.clone()).collect();
+        let mut outputs: Vec<Slot> = self
+            .factors
+            .iter()
+            .flat_map(|f| f.outputs.clone())
+            .collect();
         outputs.sort_by_key(|s| s.offset);
-        let mut channels: Vec<Channel> = self.factors.iter().flat_map(|f| f.channels.clone()).collect();
+        let mut channels: Vec<Channel> = self
+            .factors
+            .iter()
+            .flat_map(|f| f.channels.clone())
+            .collect();
         channels.sort();
         channels.dedup();
-        let mut constraints: Vec<usize> =
-            self.factors.iter().flat_map(|f| f.constraints.clone()).collect();
+        let mut constraints: Vec<usize> = self
+            .factors
+            .iter()
+            .flat_map(|f| f.constraints.clone())
+            .collect();
         constraints.sort();
         constraints.dedup();
         let name = FactorSpec::default_name(&outputs, &[]);
@@ -224,8 +238,18 @@ pub(crate) mod tests {
             28,
             vec![
                 f(vec![p.clone()], vec![], vec![Goal, Obstacles], vec![0]),
-                f(vec![t.clone()], vec![p.clone()], vec![Start, Obstacles], vec![1]),
-                f(vec![q1], vec![t.clone()], vec![Depth, Start, Obstacles], vec![2]),
+                f(
+                    vec![t.clone()],
+                    vec![p.clone()],
+                    vec![Start, Obstacles],
+                    vec![1],
+                ),
+                f(
+                    vec![q1],
+                    vec![t.clone()],
+                    vec![Depth, Start, Obstacles],
+                    vec![2],
+                ),
                 f(vec![q2], vec![t, p], vec![Depth, Goal, Obstacles], vec![3]),
             ],
         )

@@ -154,9 +154,17 @@ pub fn train(job: &TrainJob, data: &TrainSet) -> Result<TrainSummary> {
                     what: format!(
                         "the checkpoint was trained as {:?}{}; this run asks for {:?}{}",
                         m.variant,
-                        if m.analytic { "" } else { " without the analytic term" },
+                        if m.analytic {
+                            ""
+                        } else {
+                            " without the analytic term"
+                        },
                         job.variant,
-                        if job.analytic.is_some() { "" } else { " without the analytic term" },
+                        if job.analytic.is_some() {
+                            ""
+                        } else {
+                            " without the analytic term"
+                        },
                     ),
                 });
             }
@@ -328,7 +336,9 @@ struct FactorTrainer<'a> {
 impl FactorTrainer<'_> {
     fn sample_rows(&self, rng: &mut ChaCha8Rng) -> Vec<u32> {
         let n = self.data.len() as u32;
-        (0..self.config.batch_size).map(|_| rng.random_range(0..n)).collect()
+        (0..self.config.batch_size)
+            .map(|_| rng.random_range(0..n))
+            .collect()
     }
 
     /// Generator output for a batch: (scaled fake for the critic, fake in data units).
@@ -359,14 +369,24 @@ impl FactorTrainer<'_> {
             let given = self.codec.given_of(&batch.x)?;
             let real = self.codec.outputs_of(&batch.x)?;
             let p = batch.patches.as_ref();
-            let g_emb = p.map(|p| self.nets.generator.embed(p)).transpose()?.flatten();
+            let g_emb = p
+                .map(|p| self.nets.generator.embed(p))
+                .transpose()?
+                .flatten();
             let (fake, _) = self.fake(rng, &given, g_emb.as_ref())?;
             let fake = fake.detach();
             let d_emb = p.map(|p| self.nets.critic.embed(p)).transpose()?.flatten();
             let mix: Vec<f32> = (0..real.dim(0)?).map(|_| rng.random::<f32>()).collect();
             let mix = Tensor::from_vec(mix, (real.dim(0)?, 1), real.device())?;
-            let loss =
-                wgan::critic_loss(self.nets, &real, &fake, &given, d_emb.as_ref(), &mix, c.lambda)?;
+            let loss = wgan::critic_loss(
+                self.nets,
+                &real,
+                &fake,
+                &given,
+                d_emb.as_ref(),
+                &mix,
+                c.lambda,
+            )?;
             descend(opts.critic.0, &loss.total, opts.critic.1)?;
             critic = Some(loss);
         }
@@ -375,7 +395,10 @@ impl FactorTrainer<'_> {
         let batch = self.data.batch(&self.sample_rows(rng))?;
         let given = self.codec.given_of(&batch.x)?;
         let p = batch.patches.as_ref();
-        let g_emb = p.map(|p| self.nets.generator.embed(p)).transpose()?.flatten();
+        let g_emb = p
+            .map(|p| self.nets.generator.embed(p))
+            .transpose()?
+            .flatten();
         let d_emb = p
             .map(|p| self.nets.critic.embed(p).map(|e| e.map(|e| e.detach())))
             .transpose()?

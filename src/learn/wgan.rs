@@ -73,7 +73,10 @@ pub fn critic_loss(
     let d_real = nets.score(real, given, emb)?.mean_all()?;
     let d_fake = nets.score(fake, given, emb)?.mean_all()?;
     let x_hat = (real.broadcast_mul(mix)? + fake.broadcast_mul(&(1.0 - mix)?)?)?;
-    let penalty = gradient_penalty(nets, &x_hat, given, emb)?;
+    // ∇ₓD depends on the embedding only through the ReLU kinks, whose derivative is zero:
+    // detaching it is exact and keeps the encoder out of the second-order graph.
+    let emb_const = emb.map(|e| e.detach());
+    let penalty = gradient_penalty(nets, &x_hat, given, emb_const.as_ref())?;
     let wasserstein = (&d_real - &d_fake)?;
     let total = ((&d_fake - &d_real)? + (&penalty * lambda)?)?;
     Ok(CriticLoss {
@@ -132,7 +135,9 @@ mod tests {
     }
 
     fn rand_tensor(rng: &mut ChaCha8Rng, shape: (usize, usize), dev: &Device) -> Tensor {
-        let v: Vec<f64> = (0..shape.0 * shape.1).map(|_| rng.random_range(-1.0..1.0)).collect();
+        let v: Vec<f64> = (0..shape.0 * shape.1)
+            .map(|_| rng.random_range(-1.0..1.0))
+            .collect();
         Tensor::from_vec(v, shape, dev).unwrap()
     }
 
@@ -174,54 +179,69 @@ mod tests {
         let given = rand_tensor(&mut rng, (4, 2), &dev);
         let fake = rand_tensor(&mut rng, (4, 3), &dev);
         let mix = Tensor::from_vec(vec![0.2f64, 0.5, 0.7, 0.9], (4, 1), &dev).unwrap();
-        let which = std::env::var("WHICH").unwrap_or_default();
-        let penalty = || match which.as_str() {
-            "total" => critic_loss(&nets, &x, &fake, &given, None, &mix, 10.0).unwrap().total,
-            _ => gradient_penalty(&nets, &x, &given, None).unwrap(),
-        };
-        let grads = penalty().backward().unwrap();
-
-        let vars: Vec<(String, Var)> = varmap
-            .data()
-            .lock()
-            .unwrap()
-            .iter()
-            .filter(|(k, _)| k.starts_with("critic."))
-            .map(|(k, v)| (k.clone(), v.clone()))
-            .collect();
-        assert_eq!(vars.len(), 6);
-        let h = 1e-6;
-        let mut checked = 0;
-        let mut nonzero = 0;
-        for (name, var) in vars {
-            let base = var.as_tensor().flatten_all().unwrap().to_vec1::<f64>().unwrap();
-            // Biases only move the ReLU kinks, so the penalty may not depend on them at all.
-            let analytic = match grads.get(var.as_tensor()) {
-                Some(g) => g.flatten_all().unwrap().to_vec1::<f64>().unwrap(),
-                None => vec![0.0; base.len()],
+        for total in [false, true] {
+            // The penalty alone, then the whole critic loss.
+            let penalty = || match total {
+                true => {
+                    critic_loss(&nets, &x, &fake, &given, None, &mix, 10.0)
+                        .unwrap()
+                        .total
+                }
+                false => gradient_penalty(&nets, &x, &given, None).unwrap(),
             };
-            for i in 0..base.len() {
-                let at = |delta: f64| {
-                    let mut v = base.clone();
-                    v[i] += delta;
-                    var.set(&Tensor::from_vec(v, var.shape(), &dev).unwrap()).unwrap();
-                    penalty().to_scalar::<f64>().unwrap()
-                };
-                let fd = (at(h) - at(-h)) / (2.0 * h);
-                var.set(&Tensor::from_vec(base.clone(), var.shape(), &dev).unwrap())
+            let grads = penalty().backward().unwrap();
+
+            let vars: Vec<(String, Var)> = varmap
+                .data()
+                .lock()
+                .unwrap()
+                .iter()
+                .filter(|(k, _)| k.starts_with("critic."))
+                .map(|(k, v)| (k.clone(), v.clone()))
+                .collect();
+            assert_eq!(vars.len(), 6);
+            let h = 1e-6;
+            let mut checked = 0;
+            let mut nonzero = 0;
+            for (name, var) in vars {
+                let base = var
+                    .as_tensor()
+                    .flatten_all()
+                    .unwrap()
+                    .to_vec1::<f64>()
                     .unwrap();
-                let err = (fd - analytic[i]).abs();
-                assert!(
-                    err <= 1e-6 * (1.0 + fd.abs()),
-                    "{name}[{i}]: analytic {} vs finite difference {fd}",
-                    analytic[i]
-                );
-                checked += 1;
-                nonzero += usize::from(fd.abs() > 1e-6);
+                // Biases only move the ReLU kinks, so the penalty may not depend on them at all.
+                let analytic = match grads.get(var.as_tensor()) {
+                    Some(g) => g.flatten_all().unwrap().to_vec1::<f64>().unwrap(),
+                    None => vec![0.0; base.len()],
+                };
+                for i in 0..base.len() {
+                    let at = |delta: f64| {
+                        let mut v = base.clone();
+                        v[i] += delta;
+                        var.set(&Tensor::from_vec(v, var.shape(), &dev).unwrap())
+                            .unwrap();
+                        penalty().to_scalar::<f64>().unwrap()
+                    };
+                    let fd = (at(h) - at(-h)) / (2.0 * h);
+                    var.set(&Tensor::from_vec(base.clone(), var.shape(), &dev).unwrap())
+                        .unwrap();
+                    let err = (fd - analytic[i]).abs();
+                    assert!(
+                        err <= 1e-6 * (1.0 + fd.abs()),
+                        "{name}[{i}]: analytic {} vs finite difference {fd}",
+                        analytic[i]
+                    );
+                    checked += 1;
+                    nonzero += usize::from(fd.abs() > 1e-6);
+                }
             }
+            assert!(checked > 50);
+            assert!(
+                nonzero > checked / 4,
+                "penalty gradient mostly zero: {nonzero}/{checked}"
+            );
         }
-        assert!(checked > 50);
-        assert!(nonzero > checked / 4, "penalty gradient mostly zero: {nonzero}/{checked}");
     }
 
     #[test]
@@ -252,7 +272,11 @@ mod tests {
                 .unwrap();
         };
         // Hidden unit = 0.6 a0 + 0.8 a1 + 10 (always positive on the test points).
-        set("critic.mlp.l0.weight", vec![0.6, 0.8, 0.0, 0.0, 0.0], (1, 5));
+        set(
+            "critic.mlp.l0.weight",
+            vec![0.6, 0.8, 0.0, 0.0, 0.0],
+            (1, 5),
+        );
         let x = Tensor::from_vec(vec![0.1f64, 0.2, 0.3, -0.4, 0.5, 0.6], (2, 3), &dev).unwrap();
         let given = Tensor::zeros((2, 2), DType::F64, &dev).unwrap();
         {
@@ -324,10 +348,8 @@ mod tests {
                 .unwrap();
             let mix: Vec<f32> = (0..256).map(|_| rng.random::<f32>()).collect();
             let mix = Tensor::from_vec(mix, (256, 1), &dev).unwrap();
-            let lam: f64 = std::env::var("LAM").map(|s| s.parse().unwrap()).unwrap_or(10.0);
-            let loss = critic_loss(&nets, &real, &fake, &given, None, &mix, lam).unwrap();
+            let loss = critic_loss(&nets, &real, &fake, &given, None, &mix, 10.0).unwrap();
             w = loss.wasserstein.to_scalar::<f32>().unwrap();
-            if std::env::var("TRACE").is_ok() { eprintln!("w {w} gp {}", loss.penalty.to_scalar::<f32>().unwrap()); }
             let mut grads = loss.total.backward().unwrap();
             let ids: Vec<Var> = varmap.all_vars();
             for v in &ids {

@@ -9,7 +9,7 @@ use rand_chacha::ChaCha8Rng;
 
 use crate::learn::checkpoint::{self, Manifest};
 use crate::learn::dataset::FactorCodec;
-use crate::learn::nets::{noise, patchify};
+use crate::learn::nets::{noise, pool};
 use crate::learn::train::Model;
 use crate::learn::{LearnError, ModelSpec, Result};
 
@@ -62,10 +62,14 @@ impl ModelSampler {
     pub fn embed_scene(&self, image_chw: &[f32]) -> Result<SceneEmbedding> {
         let patch = self.manifest.config.patch;
         let np = crate::learn::nets::n_patches(patch);
-        let needs = self.model.nets.iter().any(|n| n.generator.encoder.is_some());
+        let needs = self
+            .model
+            .nets
+            .iter()
+            .any(|n| n.generator.encoder.is_some());
         let patches = if needs {
-            let p = patchify(image_chw, patch);
-            Some(Tensor::from_vec(p, (1, np, 4, patch * patch), &self.device)?)
+            let p = pool(image_chw, patch);
+            Some(Tensor::from_vec(p, (1, 4, np), &self.device)?)
         } else {
             None
         };
@@ -110,8 +114,56 @@ impl ModelSampler {
         rng: &mut ChaCha8Rng,
     ) -> Result<Vec<Vec<f64>>> {
         let x = self.sample_tensor(scene, n, rng)?;
-        Ok(x
-            .to_dtype(DType::F64)?
-            .to_vec2::<f64>()?)
+        Ok(x.to_dtype(DType::F64)?.to_vec2::<f64>()?)
+    }
+}
+
+/// Hands out model seeds one at a time (for seeders that ask for one x per call), sampling
+/// a batch per scene so the networks run batched and the image is embedded once per scene.
+pub struct BatchedSeeds {
+    sampler: ModelSampler,
+    batch: usize,
+    scene: Option<u64>,
+    embedding: Option<SceneEmbedding>,
+    queue: Vec<Vec<f64>>,
+    /// Time spent in the networks, in seconds.
+    pub network_s: f64,
+}
+
+impl BatchedSeeds {
+    pub fn new(sampler: ModelSampler, batch: usize) -> Self {
+        Self {
+            sampler,
+            batch: batch.max(1),
+            scene: None,
+            embedding: None,
+            queue: Vec::new(),
+            network_s: 0.0,
+        }
+    }
+
+    /// Writes the next seed for `scene` into `out` (length x_dim).
+    pub fn next(
+        &mut self,
+        scene: &crate::geometry::scene::Scene,
+        rng: &mut ChaCha8Rng,
+        out: &mut [f64],
+    ) -> Result<()> {
+        let t = std::time::Instant::now();
+        if self.scene != Some(scene.number) {
+            let image = crate::geometry::image::render_image(scene);
+            self.embedding = Some(self.sampler.embed_scene(&image)?);
+            self.scene = Some(scene.number);
+            self.queue.clear();
+        }
+        if self.queue.is_empty() {
+            let emb = self.embedding.as_ref().expect("embedded above");
+            self.queue = self.sampler.sample(emb, self.batch, rng)?;
+            self.queue.reverse();
+        }
+        let x = self.queue.pop().expect("refilled above");
+        out.copy_from_slice(&x);
+        self.network_s += t.elapsed().as_secs_f64();
+        Ok(())
     }
 }
