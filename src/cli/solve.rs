@@ -100,13 +100,13 @@ fn seeder(args: &Args, inst: &Instance) -> miette::Result<Box<dyn Seeder>> {
 
 /// Hook for the learned seeder (`--seeder model --model DIR`): the learning runtime
 /// (src/runtime) provides it and is wired in here.
-fn model_seeder(args: &Args, _inst: &Instance) -> miette::Result<Box<dyn Seeder>> {
-    let _dir = args.model.as_ref().ok_or_else(|| {
+fn model_seeder(args: &Args, inst: &Instance) -> miette::Result<Box<dyn Seeder>> {
+    let dir = args.model.as_ref().ok_or_else(|| {
         miette!("--seeder model needs --model DIR (a model made by `dgcs train`)")
     })?;
-    Err(miette!(
-        "--seeder model is not available yet: the learned seeder lands with the runtime (issue 5)"
-    ))
+    let seeder = crate::runtime::ModelSeeder::load(dir, &inst.plan, args.trials)
+        .map_err(|e| miette!("{e}"))?;
+    Ok(Box::new(seeder))
 }
 
 pub fn run(args: Args) -> miette::Result<()> {

@@ -1,4 +1,12 @@
 use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+
+use crate::features::Features;
+use crate::learn::dataset::TrainSet;
+use crate::learn::problem::FeatureAnalytic;
+use crate::learn::train::{train, TrainJob};
+use crate::learn::{model_spec, TrainConfig, Variant};
 
 /// Arguments of `dgcs train`.
 #[derive(Debug, clap::Args)]
@@ -20,8 +28,78 @@ pub struct Args {
     /// Train without the analytic term.
     #[arg(long)]
     pub no_analytic: bool,
+    /// Override the config's number of generator steps per module.
+    #[arg(long)]
+    pub steps: Option<usize>,
+    /// No progress bar.
+    #[arg(long)]
+    pub quiet: bool,
 }
 
-pub fn run(_args: Args) -> miette::Result<()> {
-    super::not_built("train", 5)
+pub fn run(args: Args) -> miette::Result<()> {
+    let variant: Variant = args
+        .variant
+        .parse()
+        .map_err(|e: String| miette::miette!("--variant: {e}"))?;
+    let plan = crate::compile_file(&args.file).map_err(|e| crate::diagnostics::report(&e))?;
+    let mut config = match &args.config {
+        Some(p) => TrainConfig::load(p).map_err(|e| miette::miette!("{e}"))?,
+        None => TrainConfig::default(),
+    };
+    if let Some(s) = args.steps {
+        config.steps = s;
+        config
+            .validate()
+            .map_err(|e| miette::miette!("--steps: {e}"))?;
+    }
+    let data = crate::data::Dataset::load(&args.data, &plan).map_err(|e| miette::miette!("{e}"))?;
+    let spec = model_spec(&plan);
+    let solutions: Vec<(usize, Vec<f64>)> = data
+        .solutions
+        .iter()
+        .map(|s| (s.scene, s.x.clone()))
+        .collect();
+    let set = TrainSet::new(
+        &spec,
+        data.scenes.len(),
+        |s| crate::geometry::image::render_image(&data.scenes[s]),
+        &solutions,
+        config.patch,
+        &candle_core::Device::Cpu,
+    )
+    .map_err(|e| miette::miette!("{}: {e}", args.data.display()))?;
+    let features = Features::load(&plan.problem).map_err(|e| miette::miette!("{e}"))?;
+    let analytic = FeatureAnalytic {
+        features: &features,
+        scenes: &data.scenes,
+    };
+    let stop = Arc::new(AtomicBool::new(false));
+    {
+        let stop = stop.clone();
+        // A second handler registration fails (e.g. in the demo); training still stops
+        // at the end, just not on Ctrl-C.
+        let _ = ctrlc::set_handler(move || stop.store(true, Ordering::SeqCst));
+    }
+    let job = TrainJob {
+        spec,
+        variant,
+        config,
+        analytic: (!args.no_analytic).then_some(&analytic as &dyn crate::learn::train::Analytic),
+        plan_hash: plan.hash(),
+        out: args.out.clone(),
+        progress: !args.quiet,
+        stop,
+    };
+    let t = std::time::Instant::now();
+    let summary = train(&job, &set).map_err(|e| miette::miette!("{e}"))?;
+    eprintln!(
+        "trained {} module(s) of {} ({} steps run{}, {:.1} s); model in {}",
+        summary.manifest.spec.factors.len(),
+        plan.problem.name,
+        summary.steps_run,
+        if summary.resumed { ", resumed" } else { "" },
+        t.elapsed().as_secs_f64(),
+        args.out.display()
+    );
+    Ok(())
 }

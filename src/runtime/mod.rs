@@ -2,6 +2,8 @@
 //! on a batch; each module's output is written into x, where its children read their
 //! conditioning. Image embeddings are computed once per scene and broadcast to the batch.
 
+pub mod draw;
+
 use std::path::Path;
 
 use candle_core::{DType, Device, Tensor};
@@ -165,5 +167,42 @@ impl BatchedSeeds {
         out.copy_from_slice(&x);
         self.network_s += t.elapsed().as_secs_f64();
         Ok(())
+    }
+}
+
+/// The learned seeder of `dgcs solve --seeder model` and `dgcs sample`: model seeds,
+/// sampled in batches per scene.
+pub struct ModelSeeder {
+    pub seeds: BatchedSeeds,
+    failed: bool,
+}
+
+impl ModelSeeder {
+    /// Loads the model in `dir` for `plan`; `batch` seeds are sampled per network call.
+    pub fn load(dir: &Path, plan: &crate::graph::Plan, batch: usize) -> Result<Self> {
+        let sampler = ModelSampler::load(dir, &plan.hash(), &crate::learn::model_spec(plan))?;
+        Ok(Self {
+            seeds: BatchedSeeds::new(sampler, batch),
+            failed: false,
+        })
+    }
+}
+
+impl crate::data::Seeder for ModelSeeder {
+    fn seed(
+        &mut self,
+        scene: &crate::geometry::scene::Scene,
+        rng: &mut ChaCha8Rng,
+        out: &mut [f64],
+    ) {
+        // The trait cannot fail; a network error (none is expected once the model loaded)
+        // yields NaN seeds, which the projection reports as infeasible.
+        if let Err(e) = self.seeds.next(scene, rng, out) {
+            if !self.failed {
+                eprintln!("model seeder: {e}");
+                self.failed = true;
+            }
+            out.fill(f64::NAN);
+        }
     }
 }
