@@ -58,7 +58,7 @@ impl Default for TrainConfig {
             patch: 4,
             embedding: 128,
             leaky_slope: 0.2,
-            steps: 3000,
+            steps: 1500,
             batch_size: 128,
             checkpoint_every: 250,
             log_every: 10,
