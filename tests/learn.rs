@@ -54,7 +54,7 @@ fn spec() -> ModelSpec {
 }
 
 fn radius(scene: usize) -> f64 {
-    if scene % 2 == 0 {
+    if scene.is_multiple_of(2) {
         0.5
     } else {
         1.5
@@ -386,4 +386,72 @@ fn pick_place_plan_trains_with_its_features() {
             assert!((n - 1.0).abs() < 1e-4, "quaternion norm² {n}");
         }
     }
+}
+
+#[test]
+fn joint_variant_is_one_module_over_all_variables() {
+    let dir = tempfile::tempdir().unwrap();
+    let set = data(4);
+    let mut j = job(dir.path(), config(3), None);
+    j.variant = Variant::Joint;
+    let s = train(&j, &set).unwrap();
+    assert_eq!(s.manifest.spec.factors.len(), 1);
+    assert_eq!(s.manifest.spec.factors[0].out_dim(), 3);
+    assert_eq!(s.manifest.spec.factors[0].channels, vec![Channel::Goal]);
+    // The sampler checks a joint model against the joint form of the problem's modules.
+    let sampler = ModelSampler::load(dir.path(), HASH, &spec()).unwrap();
+    let emb = sampler.embed_scene(&image(0)).unwrap();
+    let xs = sampler
+        .sample(&emb, 3, &mut ChaCha8Rng::seed_from_u64(1))
+        .unwrap();
+    assert_eq!(xs.len(), 3);
+    assert!(xs
+        .iter()
+        .all(|x| x.len() == 3 && x.iter().all(|v| v.is_finite())));
+}
+
+fn dgcs(args: &[&str]) -> std::process::Output {
+    std::process::Command::new(env!("CARGO_BIN_EXE_dgcs"))
+        .args(args)
+        .output()
+        .unwrap()
+}
+
+#[test]
+fn cli_bad_inputs_are_clear_errors() {
+    let root = env!("CARGO_MANIFEST_DIR");
+    let cg = format!("{root}/problems/pick_place.cg");
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path().to_str().unwrap();
+
+    let out = dgcs(&["sample", &cg, "--model", d, "-n", "3"]);
+    assert_eq!(out.status.code(), Some(1));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("manifest.json") && err.contains("dgcs train"),
+        "{err}"
+    );
+
+    let cfg = dir.path().join("c.yaml");
+    std::fs::write(&cfg, "beta: 1\ncritic_step: 2\n").unwrap();
+    let out = dgcs(&[
+        "train",
+        &cg,
+        "--data",
+        d,
+        "--out",
+        d,
+        "--config",
+        cfg.to_str().unwrap(),
+    ]);
+    assert_eq!(out.status.code(), Some(1));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("c.yaml") && err.contains("critic_step"),
+        "{err}"
+    );
+
+    let out = dgcs(&["train", &cg, "--data", d, "--out", d, "--variant", "big"]);
+    assert_eq!(out.status.code(), Some(1));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("unknown variant `big`"));
 }
