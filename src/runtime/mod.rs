@@ -2,6 +2,8 @@
 //! on a batch; each module's output is written into x, where its children read their
 //! conditioning. Image embeddings are computed once per scene and broadcast to the batch.
 
+pub mod draw;
+
 use std::path::Path;
 
 use candle_core::{DType, Device, Tensor};
@@ -9,7 +11,7 @@ use rand_chacha::ChaCha8Rng;
 
 use crate::learn::checkpoint::{self, Manifest};
 use crate::learn::dataset::FactorCodec;
-use crate::learn::nets::{noise, patchify};
+use crate::learn::nets::{noise, pool};
 use crate::learn::train::Model;
 use crate::learn::{LearnError, ModelSpec, Result};
 
@@ -68,12 +70,8 @@ impl ModelSampler {
             .iter()
             .any(|n| n.generator.encoder.is_some());
         let patches = if needs {
-            let p = patchify(image_chw, patch);
-            Some(Tensor::from_vec(
-                p,
-                (1, np, 4, patch * patch),
-                &self.device,
-            )?)
+            let p = pool(image_chw, patch);
+            Some(Tensor::from_vec(p, (1, 4, np), &self.device)?)
         } else {
             None
         };
@@ -119,5 +117,92 @@ impl ModelSampler {
     ) -> Result<Vec<Vec<f64>>> {
         let x = self.sample_tensor(scene, n, rng)?;
         Ok(x.to_dtype(DType::F64)?.to_vec2::<f64>()?)
+    }
+}
+
+/// Hands out model seeds one at a time (for seeders that ask for one x per call), sampling
+/// a batch per scene so the networks run batched and the image is embedded once per scene.
+pub struct BatchedSeeds {
+    sampler: ModelSampler,
+    batch: usize,
+    scene: Option<u64>,
+    embedding: Option<SceneEmbedding>,
+    queue: Vec<Vec<f64>>,
+    /// Time spent in the networks, in seconds.
+    pub network_s: f64,
+}
+
+impl BatchedSeeds {
+    pub fn new(sampler: ModelSampler, batch: usize) -> Self {
+        Self {
+            sampler,
+            batch: batch.max(1),
+            scene: None,
+            embedding: None,
+            queue: Vec::new(),
+            network_s: 0.0,
+        }
+    }
+
+    /// Writes the next seed for `scene` into `out` (length x_dim).
+    pub fn next(
+        &mut self,
+        scene: &crate::geometry::scene::Scene,
+        rng: &mut ChaCha8Rng,
+        out: &mut [f64],
+    ) -> Result<()> {
+        let t = std::time::Instant::now();
+        if self.scene != Some(scene.number) {
+            let image = crate::geometry::image::render_image(scene);
+            self.embedding = Some(self.sampler.embed_scene(&image)?);
+            self.scene = Some(scene.number);
+            self.queue.clear();
+        }
+        if self.queue.is_empty() {
+            let emb = self.embedding.as_ref().expect("embedded above");
+            self.queue = self.sampler.sample(emb, self.batch, rng)?;
+            self.queue.reverse();
+        }
+        let x = self.queue.pop().expect("refilled above");
+        out.copy_from_slice(&x);
+        self.network_s += t.elapsed().as_secs_f64();
+        Ok(())
+    }
+}
+
+/// The learned seeder of `dgcs solve --seeder model` and `dgcs sample`: model seeds,
+/// sampled in batches per scene.
+pub struct ModelSeeder {
+    pub seeds: BatchedSeeds,
+    failed: bool,
+}
+
+impl ModelSeeder {
+    /// Loads the model in `dir` for `plan`; `batch` seeds are sampled per network call.
+    pub fn load(dir: &Path, plan: &crate::graph::Plan, batch: usize) -> Result<Self> {
+        let sampler = ModelSampler::load(dir, &plan.hash(), &crate::learn::model_spec(plan))?;
+        Ok(Self {
+            seeds: BatchedSeeds::new(sampler, batch),
+            failed: false,
+        })
+    }
+}
+
+impl crate::data::Seeder for ModelSeeder {
+    fn seed(
+        &mut self,
+        scene: &crate::geometry::scene::Scene,
+        rng: &mut ChaCha8Rng,
+        out: &mut [f64],
+    ) {
+        // The trait cannot fail; a network error (none is expected once the model loaded)
+        // yields NaN seeds, which the projection reports as infeasible.
+        if let Err(e) = self.seeds.next(scene, rng, out) {
+            if !self.failed {
+                eprintln!("model seeder: {e}");
+                self.failed = true;
+            }
+            out.fill(f64::NAN);
+        }
     }
 }
