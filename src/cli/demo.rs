@@ -1,4 +1,14 @@
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
+
+use indicatif::{ProgressBar, ProgressStyle};
+use miette::{miette, IntoDiagnostic};
+use serde_json::json;
+
+use crate::data::{load_robots, Dataset, RandDataSeeder, RandSeeder, Seeder, EVALUATION_START};
+use crate::eval::compare::{compare_seeders, format_table, SeederResult};
+use crate::eval::plots::{success_bars, trials_histogram};
+use crate::project::Options;
+use crate::runtime::ModelSeeder;
 
 /// Arguments of `dgcs demo`.
 #[derive(Debug, clap::Args)]
@@ -9,8 +19,170 @@ pub struct Args {
     /// Working directory for the dataset and model.
     #[arg(long, default_value = "out/demo")]
     pub out: PathBuf,
+    /// The problem (default: the built-in pick-and-place).
+    #[arg(long)]
+    pub problem: Option<PathBuf>,
+    /// Training scenes generated (numbers 0..N).
+    #[arg(long, default_value_t = 400)]
+    pub train_scenes: u64,
+    /// Generator steps per module.
+    #[arg(long, default_value_t = 600)]
+    pub steps: usize,
+    /// Evaluation scenes (numbers from 1,000,000 on).
+    #[arg(long, default_value_t = 30)]
+    pub eval_scenes: u64,
+    /// Seeds per evaluation scene and seeder (also the cap of trials to solve).
+    #[arg(long, default_value_t = 10)]
+    pub trials: usize,
 }
 
-pub fn run(_args: Args) -> miette::Result<()> {
-    super::not_built("demo", 5)
+/// The main job: a small dataset, a structured model trained with the analytic term, then
+/// Deep vs Rand vs Rand Data seeds on held-out scenes. Every stage resumes from `--out`.
+pub fn run(args: Args) -> miette::Result<()> {
+    let file = args.problem.clone().unwrap_or_else(super::default_problem);
+    std::fs::create_dir_all(&args.out)
+        .into_diagnostic()
+        .map_err(|e| miette!("cannot create {}: {e}", args.out.display()))?;
+    let data_dir = args.out.join("data");
+    let model_dir = args.out.join("model");
+
+    stage(1, "generating the training data", &args);
+    super::data::run(super::data::Args {
+        file: file.clone(),
+        scenes: args.train_scenes,
+        out: data_dir.clone(),
+        first: 0,
+        per_scene: 1,
+        reference: false,
+        max_attempts: None,
+    })?;
+
+    stage(
+        2,
+        "training the structured model with the analytic term",
+        &args,
+    );
+    super::train::run(super::train::Args {
+        file: file.clone(),
+        data: data_dir.clone(),
+        out: model_dir.clone(),
+        config: None,
+        variant: "structured".into(),
+        no_analytic: false,
+        steps: Some(args.steps),
+        quiet: false,
+    })?;
+
+    stage(
+        3,
+        "projecting Deep, Rand and Rand Data seeds on new scenes",
+        &args,
+    );
+    let results = evaluate(&file, &data_dir, &model_dir, &args)?;
+    let table = format_table(&results, args.eval_scenes as usize, args.trials);
+    let figures = write_figures(&results, &args.out, args.trials);
+    if args.json {
+        let seeders: serde_json::Map<String, serde_json::Value> = results
+            .iter()
+            .map(|r| {
+                (
+                    r.name.clone(),
+                    json!({
+                        "success_rate": r.success_rate,
+                        "mean_trials": r.mean_trials,
+                        "solved_scenes": r.solved_scenes,
+                        "seed_error": r.seed_error,
+                        "projection_ms_median": r.projection_ms_median,
+                    }),
+                )
+            })
+            .collect();
+        let out = json!({
+            "problem": file.display().to_string(),
+            "evaluation_scenes": args.eval_scenes,
+            "trials": args.trials,
+            "seeders": seeders,
+        });
+        println!("{}", serde_json::to_string_pretty(&out).into_diagnostic()?);
+    } else {
+        println!("{table}");
+        match figures {
+            Ok(paths) => println!("figures: {}", paths.join(", ")),
+            Err(e) => eprintln!("figures not written: {e}"),
+        }
+    }
+    Ok(())
+}
+
+fn stage(n: usize, what: &str, args: &Args) {
+    if !args.json {
+        eprintln!("[{n}/3] {what}");
+    }
+}
+
+/// Runs the three seeders on the evaluation scenes.
+fn evaluate(
+    file: &Path,
+    data_dir: &Path,
+    model_dir: &Path,
+    args: &Args,
+) -> miette::Result<Vec<SeederResult>> {
+    let inst = super::solve::load_instance(file)?;
+    let problem = &inst.plan.problem;
+    let scenes = (EVALUATION_START..EVALUATION_START + args.eval_scenes)
+        .map(|n| inst.distribution.generate(n))
+        .collect::<Result<Vec<_>, _>>()
+        .map_err(|e| miette!("{e}"))?;
+    let robots = load_robots(problem).map_err(|e| miette!("{e}"))?;
+    let dataset = Dataset::load(data_dir, &inst.plan).map_err(|e| miette!("{e}"))?;
+    let training: Vec<Vec<f64>> = dataset.solutions.into_iter().map(|s| s.x).collect();
+    let rand_data = RandDataSeeder::new(training)
+        .ok_or_else(|| miette!("{}: the dataset holds no solutions", data_dir.display()))?;
+    let deep = ModelSeeder::load(model_dir, &inst.plan, args.trials.max(1))
+        .map_err(|e| miette!("{}: {e}", model_dir.display()))?;
+    let mut seeders: Vec<(String, Box<dyn Seeder>)> = vec![
+        ("deep".into(), Box::new(deep)),
+        ("rand".into(), Box::new(RandSeeder::new(problem, &robots))),
+        ("rand_data".into(), Box::new(rand_data)),
+    ];
+    let total = args.eval_scenes * seeders.len() as u64;
+    let bar = if args.json {
+        ProgressBar::hidden()
+    } else {
+        ProgressBar::new(total)
+    };
+    bar.set_style(
+        ProgressStyle::with_template("{bar:40} {pos}/{len} scene runs, {msg} [{elapsed} < {eta}]")
+            .expect("valid template"),
+    );
+    let results = compare_seeders(
+        &inst.features,
+        &scenes,
+        &mut seeders,
+        args.trials,
+        Options::default(),
+        |name, _| {
+            bar.set_message(name.to_string());
+            bar.inc(1);
+        },
+    );
+    bar.finish_and_clear();
+    Ok(results)
+}
+
+/// The trials histogram (paper Fig. 6) and the success rates, as PNG.
+fn write_figures(results: &[SeederResult], out: &Path, cap: usize) -> Result<Vec<String>, String> {
+    let hist = out.join("trials_histogram.png");
+    let bars = out.join("success_rate.png");
+    let series: Vec<(&str, Vec<usize>)> = results
+        .iter()
+        .map(|r| (r.name.as_str(), r.trials_per_scene.clone()))
+        .collect();
+    trials_histogram(&series, cap, &hist).map_err(|e| e.to_string())?;
+    let rates: Vec<(&str, f64)> = results
+        .iter()
+        .map(|r| (r.name.as_str(), r.success_rate))
+        .collect();
+    success_bars(&rates, &bars).map_err(|e| e.to_string())?;
+    Ok(vec![hist.display().to_string(), bars.display().to_string()])
 }

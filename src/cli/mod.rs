@@ -63,10 +63,3 @@ pub fn run(cli: Cli) -> miette::Result<()> {
 pub fn default_problem() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("problems/pick_place.cg")
 }
-
-/// Error for a subcommand whose implementation has not landed yet.
-fn not_built(command: &str, issue: u32) -> miette::Result<()> {
-    Err(miette::miette!(
-        "`dgcs {command}` is not built yet (issue {issue})"
-    ))
-}
