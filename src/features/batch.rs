@@ -901,22 +901,26 @@ impl Features {
         let x = ctx.x;
         let b = x.dim(0)?;
         let mut rows = Vec::with_capacity(pairs.len());
-        for p in pairs {
-            // sphere side: centres [B, S, 1] and radii broadcastable to it
-            let (centres, radius) = match (&bodies[p.spheres], p.group) {
-                (BodyPlan::Robot { robot, q, base }, Some(g)) => {
-                    let (c, r) = self.robot_spheres_batch(*robot, q, base.as_ref(), ctx)?;
-                    let range = self.spheres[*robot].groups()[g].1.clone();
-                    let pick = |s: &Sc| -> Result<Sc> {
-                        match s {
-                            T(t) => Ok(T(t.narrow(1, range.start, range.len())?.unsqueeze(2)?)),
-                            C(a) => Ok(C(*a)),
-                        }
-                    };
-                    let c = V3([pick(&c.0[0])?, pick(&c.0[1])?, pick(&c.0[2])?]);
-                    (c, T(r.narrow(1, range.start, range.len())?.unsqueeze(2)?))
+        // sphere centres [B, S] and radii per robot body, computed once per constraint
+        let mut robot_spheres: Vec<Option<(V3, Tensor)>> = vec![None; bodies.len()];
+        let mut k = 0;
+        while k < pairs.len() {
+            // a run of rows that share both bodies: one distance tensor [B, S, P] for all
+            let (si, oi) = (pairs[k].spheres, pairs[k].other);
+            let run = pairs[k..]
+                .iter()
+                .take_while(|p| p.spheres == si && p.other == oi)
+                .count();
+            let (centres, radius) = match &bodies[si] {
+                BodyPlan::Robot { robot, q, base } => {
+                    if robot_spheres[si].is_none() {
+                        robot_spheres[si] =
+                            Some(self.robot_spheres_batch(*robot, q, base.as_ref(), ctx)?);
+                    }
+                    let (c, r) = robot_spheres[si].clone().expect("just computed");
+                    (c.unsqueeze(2)?, T(r.unsqueeze(2)?))
                 }
-                (BodyPlan::Object { name, pose }, _) => {
+                BodyPlan::Object { name, pose } => {
                     let (_, c, r) = self.object_batch(name, pose, ctx)?;
                     (c.unsqueeze(2)?, r.unsqueeze(2)?)
                 }
@@ -930,15 +934,18 @@ impl Features {
                 T(t) => t.dim(1)?,
                 C(_) => 1,
             };
-            // distances to every primitive of the other body, each [B, S, P_i]
             let mut parts: Vec<Tensor> = Vec::new();
             let mut push = |d: Sc, pcount: usize| -> Result<()> {
                 parts.push(full(&d.sub(&radius)?, &[b, s, pcount], x)?);
                 Ok(())
             };
-            match &bodies[p.other] {
+            match &bodies[oi] {
                 BodyPlan::Robot { robot, q, base } => {
-                    let (c2, r2) = self.robot_spheres_batch(*robot, q, base.as_ref(), ctx)?;
+                    if robot_spheres[oi].is_none() {
+                        robot_spheres[oi] =
+                            Some(self.robot_spheres_batch(*robot, q, base.as_ref(), ctx)?);
+                    }
+                    let (c2, r2) = robot_spheres[oi].clone().expect("just computed");
                     let n2 = r2.dim(1)?;
                     let delta = centres.sub(&c2.unsqueeze(1)?)?;
                     let dist = safe_sqrt(&delta.dot(&delta)?)?.sub(&T(r2.unsqueeze(1)?))?;
@@ -977,16 +984,32 @@ impl Features {
                     push(point_box(&centres, &bx)?, 1)?;
                 }
             }
-            let closest = if parts.is_empty() {
-                C(FAR)
+            let all = if parts.is_empty() {
+                None
             } else {
-                // the first closest pair only (as in f64): a plain min would pass the gradient
-                // to every tied pair, and sphere grids make exact ties
-                let all = Tensor::cat(&parts, 2)?.flatten_from(1)?;
-                let first = all.argmin_keepdim(1)?;
-                T(all.gather(&first, 1)?.minimum(FAR)?)
+                Some(Tensor::cat(&parts, 2)?)
             };
-            rows.push(C(margin).sub(&closest)?);
+            for p in &pairs[k..k + run] {
+                let closest = match &all {
+                    None => C(FAR),
+                    Some(all) => {
+                        let group = match (&bodies[si], p.group) {
+                            (BodyPlan::Robot { robot, .. }, Some(g)) => {
+                                let range = self.spheres[*robot].groups()[g].1.clone();
+                                all.narrow(1, range.start, range.len())?
+                            }
+                            _ => all.clone(),
+                        };
+                        // the first closest pair only (as in f64): a plain min would pass the
+                        // gradient to every tied pair, and sphere grids make exact ties
+                        let flat = group.flatten_from(1)?;
+                        let first = flat.argmin_keepdim(1)?;
+                        T(flat.gather(&first, 1)?.minimum(FAR)?)
+                    }
+                };
+                rows.push(C(margin).sub(&closest)?);
+            }
+            k += run;
         }
         Ok(rows)
     }

@@ -10,7 +10,7 @@
 
 use std::ops::Range;
 
-use nalgebra::{Isometry3, Translation3, Vector3};
+use nalgebra::{Isometry3, Matrix3, Translation3, Vector3};
 
 use crate::check::problem::RobotId;
 use crate::geometry::robot::Robot;
@@ -216,18 +216,55 @@ pub(crate) fn point_box(
     h: &Vector3<f64>,
 ) -> (f64, Vector3<f64>) {
     let l = iso.inverse_transform_point(&(*p).into()).coords;
+    let (d, g) = local_box_distance(&l, h);
+    (d, iso.rotation * g)
+}
+
+/// A box ready for many point queries: centre, rotation and its transpose, half extents.
+#[derive(Debug, Clone)]
+pub(crate) struct PlacedBox {
+    c: Vector3<f64>,
+    r: Matrix3<f64>,
+    rt: Matrix3<f64>,
+    h: Vector3<f64>,
+}
+
+impl PlacedBox {
+    fn new(iso: &Isometry3<f64>, h: Vector3<f64>) -> PlacedBox {
+        let r = *iso.rotation.to_rotation_matrix().matrix();
+        PlacedBox {
+            c: iso.translation.vector,
+            r,
+            rt: r.transpose(),
+            h,
+        }
+    }
+
+    /// As [`point_box`]; `None` when the box's bounding ball is already `limit` away.
+    fn distance(&self, p: &Vector3<f64>, limit: f64) -> Option<(f64, Vector3<f64>)> {
+        let rel = p - self.c;
+        if rel.norm() - self.h.norm() >= limit {
+            return None;
+        }
+        let l = self.rt * rel;
+        let (d, g) = local_box_distance(&l, &self.h);
+        Some((d, self.r * g))
+    }
+}
+
+/// Signed distance from a point to a box in the box frame, and its gradient (box frame).
+fn local_box_distance(l: &Vector3<f64>, h: &Vector3<f64>) -> (f64, Vector3<f64>) {
     let q = l.abs() - h;
     let sgn = |v: f64| if v < 0.0 { -1.0 } else { 1.0 };
     let out = q.map(|v| v.max(0.0));
     let n_out = out.norm();
-    let (d, g) = if n_out > 0.0 {
+    if n_out > 0.0 {
         let g = Vector3::new(sgn(l.x) * out.x, sgn(l.y) * out.y, sgn(l.z) * out.z) / n_out;
         (n_out, g)
     } else {
         let k = q.imax();
         (q[k], Vector3::ith(k, sgn(l[k])))
-    };
-    (d, iso.rotation * g)
+    }
 }
 
 /// Where a body's state lives for one row: robot link poses and sphere centres, or an
@@ -274,7 +311,20 @@ impl Features {
                     *c = [w.x, w.y, w.z];
                 }
             }
-            BodyPlan::Obstacles(_) | BodyPlan::Table => {}
+            BodyPlan::Obstacles(name) => {
+                ws.boxes.clear();
+                for o in scene.obstacles(name) {
+                    ws.boxes.push(PlacedBox::new(
+                        &obstacle_iso(o),
+                        Vector3::from(o.size) / 2.0,
+                    ));
+                }
+            }
+            BodyPlan::Table => {
+                let (iso, h) = table_box(scene);
+                ws.boxes.clear();
+                ws.boxes.push(PlacedBox::new(&iso, h));
+            }
         }
         Prepared { half }
     }
@@ -293,7 +343,7 @@ impl Features {
     ) {
         let want = jac.is_some();
         let n = jac.as_ref().map_or(0, |j| j.len() / pairs.len().max(1));
-        let mut current: Option<(usize, usize)> = None;
+        let mut current: (Option<usize>, Option<usize>) = (None, None);
         let (mut ps, mut po) = (
             Prepared {
                 half: Vector3::zeros(),
@@ -303,10 +353,14 @@ impl Features {
             },
         );
         for (row, p) in pairs.iter().enumerate() {
-            if current != Some((p.spheres, p.other)) {
+            // each side is prepared once per run of rows that share it (slots are independent)
+            if current.0 != Some(p.spheres) {
                 ps = self.prepare(&bodies[p.spheres], 0, x, scene, ws, want);
+                current.0 = Some(p.spheres);
+            }
+            if current.1 != Some(p.other) {
                 po = self.prepare(&bodies[p.other], 1, x, scene, ws, want);
-                current = Some((p.spheres, p.other));
+                current.1 = Some(p.other);
             }
             let side = &bodies[p.spheres];
             let range = match (side, p.group) {
@@ -324,34 +378,30 @@ impl Features {
             for i in range {
                 let c = Vector3::from(ws.centers[0][i]);
                 let r = radius(i);
-                let mut consider = |d: f64, j: usize, g: Vector3<f64>| {
-                    if d < best.0 {
-                        best = (d, i, j, g);
-                    }
-                };
                 match &bodies[p.other] {
                     BodyPlan::Robot { robot, .. } => {
                         for (j, (_, _, r2)) in self.spheres[*robot].iter().enumerate() {
                             let delta = c - Vector3::from(ws.centers[1][j]);
                             let dist = delta.norm();
-                            consider(dist - r - r2, j, delta / dist);
+                            if dist - r - r2 < best.0 {
+                                best = (dist - r - r2, i, j, delta / dist);
+                            }
                         }
                     }
                     BodyPlan::Object { .. } => {
                         let (d, g) = point_box(&c, &ws.body_jets[1].iso, &po.half);
-                        consider(d - r, 0, g);
-                    }
-                    BodyPlan::Obstacles(name) => {
-                        for (j, o) in scene.obstacles(name).iter().enumerate() {
-                            let h = Vector3::from(o.size) / 2.0;
-                            let (d, g) = point_box(&c, &obstacle_iso(o), &h);
-                            consider(d - r, j, g);
+                        if d - r < best.0 {
+                            best = (d - r, i, 0, g);
                         }
                     }
-                    BodyPlan::Table => {
-                        let (iso, h) = table_box(scene);
-                        let (d, g) = point_box(&c, &iso, &h);
-                        consider(d - r, 0, g);
+                    BodyPlan::Obstacles(_) | BodyPlan::Table => {
+                        for (j, b) in ws.boxes.iter().enumerate() {
+                            if let Some((d, g)) = b.distance(&c, best.0 + r) {
+                                if d - r < best.0 {
+                                    best = (d - r, i, j, g);
+                                }
+                            }
+                        }
                     }
                 }
             }

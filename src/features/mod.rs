@@ -204,6 +204,8 @@ pub struct Workspace {
     fk: [Vec<Isometry3<f64>>; 2],
     fk_scratch: Vec<Isometry3<f64>>,
     centers: [Vec<[f64; 3]>; 2],
+    /// Boxes of the other body of a collision row (obstacles, table), placed once per row run.
+    boxes: Vec<collision::PlacedBox>,
     link_jet: Vec<Twist>,
     link_jet2: Vec<Twist>,
     local_jac: Vec<f64>,
@@ -313,6 +315,33 @@ impl Features {
         self.spheres[robot].iter()
     }
 
+    /// World pose of link `link` of robot `robot` at joints `q` with the root at `base`, and
+    /// with `jac` (one entry per joint) its geometric Jacobian: per joint, the world velocity
+    /// of the link origin and the world angular velocity. The projection's IK building block.
+    pub fn link_pose(
+        &self,
+        robot: RobotId,
+        link: usize,
+        q: &[f64],
+        base: &Isometry3<f64>,
+        ws: &mut Workspace,
+        jac: Option<&mut [[f64; 6]]>,
+    ) -> Isometry3<f64> {
+        let k = &self.robots[robot];
+        let fk = &mut ws.fk_scratch[..k.robot.links.len()];
+        k.fk(q, base, fk);
+        if let Some(j) = jac {
+            j.fill([0.0; 6]);
+            k.link_jacobian(link, fk, 0, None, j);
+        }
+        fk[link]
+    }
+
+    /// The robot models, index = [`RobotId`].
+    pub fn robot(&self, robot: RobotId) -> &Robot {
+        &self.robots[robot].robot
+    }
+
     pub fn workspace(&self) -> Workspace {
         let n = self
             .constraints
@@ -359,6 +388,7 @@ impl Features {
             fk: [fk(), fk()],
             fk_scratch: fk(),
             centers: [vec![[0.0; 3]; spheres], vec![[0.0; 3]; spheres]],
+            boxes: Vec::with_capacity(8),
             link_jet: vec![[0.0; 6]; n],
             link_jet2: vec![[0.0; 6]; n],
             local_jac: vec![0.0; rows * n],

@@ -1,0 +1,121 @@
+//! Speed of the features: f64 rows + Jacobian of the whole pick-and-place problem (the
+//! projection's inner loop), FK + geometric Jacobian of the arm, and the batched candle
+//! evaluation at batch 256 (the training loss). Numbers: docs/features.md.
+
+use std::hint::black_box;
+use std::path::Path;
+
+use candle_core::{DType, Device, Tensor, Var};
+use criterion::{criterion_group, criterion_main, Criterion};
+use dgcs::features::check::random_assignment;
+use dgcs::features::{Features, SceneBatch};
+use dgcs::geometry::distribution::SceneDistribution;
+use dgcs::geometry::scene::Scene;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+
+fn setup() -> (Features, Vec<Scene>) {
+    let plan =
+        dgcs::compile_file(Path::new("problems/pick_place.cg")).expect("pick_place.cg compiles");
+    let features = Features::load(&plan.problem).expect("features");
+    let dist = SceneDistribution::from_yaml_file(&plan.problem.scene).expect("scene distribution");
+    let scenes = (0..256).map(|n| dist.generate(n).expect("scene")).collect();
+    (features, scenes)
+}
+
+fn f64_features(c: &mut Criterion) {
+    let (f, scenes) = setup();
+    let mut rng = ChaCha8Rng::seed_from_u64(1);
+    let x = random_assignment(&f, &mut rng);
+    let all = f.all();
+    let rows = f.row_count(&all);
+    let dim = f.problem().dim();
+    let mut ws = f.workspace();
+    let (mut phi, mut jac) = (vec![0.0; rows], vec![0.0; rows * dim]);
+    c.bench_function("pick_place: all rows", |b| {
+        b.iter(|| f.eval(&all, black_box(&x), &scenes[0], &mut ws, &mut phi, None))
+    });
+    c.bench_function("pick_place: all rows + jacobian", |b| {
+        b.iter(|| {
+            f.eval(
+                &all,
+                black_box(&x),
+                &scenes[0],
+                &mut ws,
+                &mut phi,
+                Some(&mut jac),
+            )
+        })
+    });
+    for name in ["pick", "pick_free", "grasp_box"] {
+        let i = f
+            .problem()
+            .constraints
+            .iter()
+            .position(|k| k.name == name)
+            .expect("constraint");
+        let n = f.row_count(&[i]);
+        let (mut p, mut j) = (vec![0.0; n], vec![0.0; n * dim]);
+        c.bench_function(&format!("pick_place: {name} + jacobian"), |b| {
+            b.iter(|| {
+                f.eval(
+                    &[i],
+                    black_box(&x),
+                    &scenes[0],
+                    &mut ws,
+                    &mut p,
+                    Some(&mut j),
+                )
+            })
+        });
+    }
+    let tcp = f.robot(0).link_index("panda_hand_tcp").expect("tcp");
+    let q = &x[14..21];
+    let base = nalgebra::Isometry3::identity();
+    let mut twists = vec![[0.0; 6]; 7];
+    c.bench_function("panda: FK + geometric jacobian of the TCP", |b| {
+        b.iter(|| f.link_pose(0, tcp, black_box(q), &base, &mut ws, Some(&mut twists)))
+    });
+}
+
+fn candle_features(c: &mut Criterion) {
+    let (f, scenes) = setup();
+    let mut rng = ChaCha8Rng::seed_from_u64(2);
+    let dim = f.problem().dim();
+    let flat: Vec<f32> = (0..256)
+        .flat_map(|_| random_assignment(&f, &mut rng))
+        .map(|v| v as f32)
+        .collect();
+    let device = Device::Cpu;
+    let x =
+        Var::from_tensor(&Tensor::from_vec(flat, (256, dim), &device).expect("x")).expect("var");
+    let refs: Vec<&Scene> = scenes.iter().collect();
+    let batch = SceneBatch::new(&refs, f.problem(), DType::F32, &device).expect("batch");
+    let all = f.all();
+    let mut group = c.benchmark_group("candle f32, batch 256");
+    group.sample_size(20);
+    group.bench_function("scene batch", |b| {
+        b.iter(|| SceneBatch::new(&refs, f.problem(), DType::F32, &device).expect("batch"))
+    });
+    group.bench_function("violation_batch, all constraints", |b| {
+        b.iter(|| {
+            f.violation_batch(&all, x.as_tensor(), &batch)
+                .expect("rows")
+        })
+    });
+    group.bench_function("violation_batch + backward", |b| {
+        b.iter(|| {
+            let v = f
+                .violation_batch(&all, x.as_tensor(), &batch)
+                .expect("rows");
+            v.sqr()
+                .and_then(|s| s.sum_all())
+                .and_then(|l| l.backward())
+                .expect("grad")
+        })
+    });
+    group.finish();
+}
+
+criterion_group!(benches, f64_features, candle_features);
+criterion_main!(benches);
