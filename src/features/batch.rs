@@ -500,11 +500,14 @@ fn point_box(c: &V3, b: &BoxT) -> Result<Sc> {
     outside.add(&inside)
 }
 
+/// (robot, joints offset, base offset) of a cached forward kinematics.
+type FkKey = (usize, usize, Option<usize>);
+
 struct Ctx<'a> {
     x: &'a Tensor,
     sb: &'a SceneBatch,
     /// Link poses per (robot, joints offset, base offset) already computed.
-    fk: Vec<((usize, usize, Option<usize>), Vec<PoseT>)>,
+    fk: Vec<(FkKey, Vec<PoseT>)>,
 }
 
 impl Ctx<'_> {
@@ -707,10 +710,10 @@ impl Features {
                 let m0 = C(1.0).sub(&m2)?.sub(&m1)?;
                 let mk = [m0, m1, m2];
                 let (mut mi, mut mj) = ([C(0.0), C(0.0), C(0.0)], [C(0.0), C(0.0), C(0.0)]);
-                for k in 0..3 {
+                for (k, m) in mk.iter().enumerate() {
                     let (r1, r2) = ((k + 1) % 3, (k + 2) % 3);
-                    let first = mk[k].mul(&ge(&az[r1], &az[r2], x)?)?;
-                    let second = mk[k].sub(&first)?;
+                    let first = m.mul(&ge(&az[r1], &az[r2], x)?)?;
+                    let second = m.sub(&first)?;
                     mi[r1] = mi[r1].add(&first)?;
                     mj[r2] = mj[r2].add(&first)?;
                     mi[r2] = mi[r2].add(&second)?;
@@ -854,8 +857,8 @@ impl Features {
             let l = V3([l(0)?, l(1)?, l(2)?]);
             let pose = &poses[*link];
             let w = pose.p.add(&pose.q.rotate(&l)?)?;
-            for i in 0..3 {
-                comps[i].push(full(&w.0[i], &[b, s], ctx.x)?);
+            for (comp, wi) in comps.iter_mut().zip(&w.0) {
+                comp.push(full(wi, &[b, s], ctx.x)?);
             }
             radii.extend(local.iter().map(|t| t.2));
         }

@@ -287,7 +287,7 @@ impl Builder<'_> {
                     // several: elementwise
                     _ => {
                         let mut acc = vals[0].clone();
-                        for v in vals[1..].to_vec() {
+                        for v in vals[1..].iter().cloned() {
                             acc = self.zip(acc, v, f)?;
                         }
                         acc

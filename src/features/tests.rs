@@ -235,7 +235,7 @@ fn assembly_and_in_area() {
     assert!((violation(&f, "left_in", &x, &scene) - 0.1).abs() < 1e-12);
     let pa = Isometry3::translation(0.1, 0.0, 0.3) * rot(nalgebra::Vector3::y_axis(), 0.4);
     let on_top = Isometry3::translation(0.01, -0.008, 0.055)
-        * rot(nalgebra::Vector3::z_axis(), 1.5707963267948966);
+        * rot(nalgebra::Vector3::z_axis(), std::f64::consts::FRAC_PI_2);
     set_pose(&mut x, 34, &pa);
     set_pose(&mut x, 41, &(pa * on_top));
     assert!(violation(&f, "assemble", &x, &scene) < 1e-9);
@@ -523,4 +523,12 @@ fn verdict_names_violated_constraints_and_checks_collisions_exactly() {
         !free.feasible && free.worst_row.as_deref().unwrap().contains("exact"),
         "{free:?}"
     );
+}
+
+#[test]
+fn features_can_be_shared_between_threads() {
+    fn shared<T: Send + Sync>() {}
+    shared::<Features>();
+    shared::<Workspace>();
+    shared::<SceneBatch>();
 }
