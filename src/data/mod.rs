@@ -1,0 +1,15 @@
+//! Data without learning: the baseline seeders, the dataset format, and the generator of
+//! training data and reference sets.
+
+pub mod dataset;
+pub mod generate;
+pub mod seeders;
+pub mod solve;
+
+pub use dataset::{DataError, Dataset, DatasetWriter, Meta, Record, Solution, EVALUATION_START};
+pub use generate::{generate, GenerateError, GenerateOptions, Progress, SceneSolver, Summary};
+pub use seeders::{load_robots, RandDataSeeder, RandSeeder, Seeder};
+pub use solve::{solve, SolveReport, Trial};
+
+#[cfg(test)]
+pub(crate) mod tests;
