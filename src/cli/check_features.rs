@@ -72,7 +72,7 @@ pub fn run(args: Args) -> miette::Result<()> {
         let con = &f.problem().constraints[c];
         entries.push((
             con.name.clone(),
-            kind_name(&con.kind),
+            con.kind.name(),
             f.rows(c).len(),
             jac,
             backend,
@@ -113,18 +113,4 @@ pub fn run(args: Args) -> miette::Result<()> {
         );
     }
     Ok(())
-}
-
-fn kind_name(k: &crate::check::problem::ConstraintKind) -> &'static str {
-    use crate::check::problem::ConstraintKind as K;
-    match k {
-        K::Pose { .. } => "pose",
-        K::Grasp { .. } => "grasp",
-        K::Place { .. } => "place",
-        K::JointLimits { .. } => "joint_limits",
-        K::CollisionFree { .. } => "collision_free",
-        K::Assembly { .. } => "assembly",
-        K::InArea { .. } => "in_area",
-        K::Algebraic { .. } => "algebraic",
-    }
 }
