@@ -118,6 +118,9 @@ pub fn write_png(path: &Path, rgb: Vec<u8>, (w, h): (u32, u32)) -> Result<()> {
     write_atomic(path, &bytes)
 }
 
+/// A curve of the plot: its name, colour and value per row.
+type Series = (&'static str, RGBColor, fn(&LossRow) -> f32);
+
 fn draw(
     buf: &mut [u8],
     size: (u32, u32),
@@ -129,7 +132,7 @@ fn draw(
     let root = BitMapBackend::with_buffer(buf, size).into_drawing_area();
     root.fill(&WHITE)?;
     let panels = root.split_evenly((n, 1));
-    let series: [(&str, RGBColor, fn(&LossRow) -> f32); 3] = [
+    let series: [Series; 3] = [
         ("wasserstein", BLUE, |r| r.wasserstein),
         ("generator", RED, |r| r.generator),
         ("analytic", GREEN, |r| r.analytic),

@@ -204,7 +204,7 @@ impl PatchEncoder {
 
 /// A leaky-ReLU MLP.
 pub struct Mlp {
-    pub layers: Vec<Linear>,
+    layers: Vec<Linear>,
     slope: f64,
 }
 
@@ -316,14 +316,11 @@ impl FactorNets {
         // A zero last layer starts the critic flat. A random one starts it with some slope,
         // and where that slope points the wrong way (always, for a 1-D output) reversing it
         // must pass through ‖∇D‖ = 0, which the gradient penalty makes a barrier.
-        if let Some(last) = critic.mlp.layers.last() {
-            let w = last.weight();
-            let var = init.var_of(
-                &vb.pp("critic").pp("mlp").pp(format!("l{}", c.hidden.len())),
-                "weight",
-            );
-            var.set(&w.zeros_like()?)?;
-        }
+        let last = init.var_of(
+            &vb.pp("critic").pp("mlp").pp(format!("l{}", c.hidden.len())),
+            "weight",
+        );
+        last.set(&last.as_tensor().zeros_like()?)?;
         Ok(Self {
             spec: f.clone(),
             generator,
