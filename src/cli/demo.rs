@@ -34,6 +34,15 @@ pub struct Args {
     /// Seeds per evaluation scene and seeder (also the cap of trials to solve).
     #[arg(long, default_value_t = 10)]
     pub trials: usize,
+    /// Model variant for the ablation: structured (one module per factor) or joint (Big NN).
+    #[arg(long, default_value = "structured")]
+    pub variant: String,
+    /// Train without the analytic term (ablation).
+    #[arg(long)]
+    pub no_analytic: bool,
+    /// Training configuration (YAML); --steps overrides its steps.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
 }
 
 /// The main job: a small dataset, a structured model trained with the analytic term, then
@@ -66,9 +75,9 @@ pub fn run(args: Args) -> miette::Result<()> {
         file: file.clone(),
         data: data_dir.clone(),
         out: model_dir.clone(),
-        config: None,
-        variant: "structured".into(),
-        no_analytic: false,
+        config: args.config.clone(),
+        variant: args.variant.clone(),
+        no_analytic: args.no_analytic,
         steps: Some(args.steps),
         quiet: false,
     })?;
@@ -99,6 +108,10 @@ pub fn run(args: Args) -> miette::Result<()> {
             .collect();
         let out = json!({
             "problem": file.display().to_string(),
+            "variant": args.variant,
+            "analytic": !args.no_analytic,
+            "training_scenes": args.train_scenes,
+            "steps": args.steps,
             "evaluation_scenes": args.eval_scenes,
             "trials": args.trials,
             "seeders": seeders,
