@@ -6,7 +6,7 @@ use serde_json::json;
 
 use crate::features::check::{backend_error, jacobian_error, random_assignment};
 
-use super::features::{finite, load, scene};
+use super::features::finite;
 
 /// Arguments of `dgcs check-features`.
 #[derive(Debug, clap::Args)]
@@ -31,12 +31,12 @@ pub fn run(args: Args) -> miette::Result<()> {
     if args.scenes == 0 || args.samples == 0 {
         return Err(miette::miette!("--scenes and --samples must be at least 1"));
     }
-    let loaded = load(&args.file)?;
+    let loaded = super::Instance::load(&args.file)?;
     let f = &loaded.features;
     let constraints = f.all();
     let mut scenes = Vec::new();
     for s in 0..args.scenes {
-        scenes.push(scene(&loaded, s)?);
+        scenes.push(loaded.scene(s)?);
     }
     let mut rng = ChaCha8Rng::seed_from_u64(args.seed);
     let mut xs = Vec::new();
@@ -81,7 +81,7 @@ pub fn run(args: Args) -> miette::Result<()> {
     bar.finish_and_clear();
     if args.json {
         let doc = json!({
-            "problem": loaded.problem.name,
+            "problem": loaded.plan.problem.name,
             "scenes": args.scenes,
             "samples_per_scene": args.samples,
             "max_jacobian_rel_err": finite(worst_jac),
@@ -98,7 +98,7 @@ pub fn run(args: Args) -> miette::Result<()> {
     } else {
         println!(
             "{}: {} scenes x {} assignments; Jacobian vs central differences (|J-F|/(1+|F|)), f64 vs candle f64 (abs)",
-            loaded.problem.name, args.scenes, args.samples
+            loaded.plan.problem.name, args.scenes, args.samples
         );
         println!(
             "{:<20} {:<15} {:>5} {:>14} {:>14}",

@@ -47,7 +47,7 @@ impl Progress for Bar {
 }
 
 pub fn run(args: Args) -> miette::Result<()> {
-    let inst = super::solve::load_instance(&args.file)?;
+    let inst = super::Instance::load(&args.file)?;
     let mut opts = GenerateOptions::new(args.per_scene, args.reference);
     if let Some(m) = args.max_attempts {
         opts.max_attempts = m;

@@ -140,12 +140,11 @@ fn evaluate(
     model_dir: &Path,
     args: &Args,
 ) -> miette::Result<Vec<SeederResult>> {
-    let inst = super::solve::load_instance(file)?;
+    let inst = super::Instance::load(file)?;
     let problem = &inst.plan.problem;
     let scenes = (EVALUATION_START..EVALUATION_START + args.eval_scenes)
-        .map(|n| inst.distribution.generate(n))
-        .collect::<Result<Vec<_>, _>>()
-        .map_err(|e| miette!("{e}"))?;
+        .map(|n| inst.scene(n))
+        .collect::<miette::Result<Vec<_>>>()?;
     let robots = load_robots(problem).map_err(|e| miette!("{e}"))?;
     let dataset = Dataset::load(data_dir, &inst.plan).map_err(|e| miette!("{e}"))?;
     let training: Vec<Vec<f64>> = dataset.solutions.into_iter().map(|s| s.x).collect();

@@ -3,9 +3,7 @@ use std::path::{Path, PathBuf};
 use serde_json::{json, Map, Value};
 
 use crate::check::problem::{Problem, Sense};
-use crate::features::{verdict, Features, Tolerances};
-use crate::geometry::distribution::SceneDistribution;
-use crate::geometry::scene::Scene;
+use crate::features::{verdict, Tolerances};
 
 /// Arguments of `dgcs features`.
 #[derive(Debug, clap::Args)]
@@ -27,41 +25,6 @@ pub struct Args {
     /// Tolerance of inequality rows (m, rad) for the feasible column.
     #[arg(long, default_value_t = 1e-3)]
     pub ineq_tol: f64,
-}
-
-/// A compiled problem with its features and scene distribution.
-pub(super) struct Loaded {
-    pub problem: Problem,
-    pub features: Features,
-    pub scenes: SceneDistribution,
-}
-
-/// Compiles `file`, builds its features and reads its scene distribution.
-pub(super) fn load(file: &Path) -> miette::Result<Loaded> {
-    let plan = crate::compile_file(file).map_err(|e| crate::diagnostics::report(&e))?;
-    let problem = plan.problem;
-    let features =
-        Features::load(&problem).map_err(|e| miette::miette!("{}: {e}", file.display()))?;
-    let scenes = SceneDistribution::from_yaml_file(&problem.scene)
-        .map_err(|e| miette::miette!("{}: {e}", file.display()))?;
-    Ok(Loaded {
-        problem,
-        features,
-        scenes,
-    })
-}
-
-/// Scene `number` of the distribution, checked against what the features read.
-pub(super) fn scene(loaded: &Loaded, number: u64) -> miette::Result<Scene> {
-    let scene = loaded
-        .scenes
-        .generate(number)
-        .map_err(|e| miette::miette!("{e}"))?;
-    loaded
-        .features
-        .check_scene(&scene)
-        .map_err(|e| miette::miette!("{}: {e}", loaded.problem.scene.display()))?;
-    Ok(scene)
 }
 
 /// Reads an assignment file: a JSON object mapping every variable name to its values.
@@ -139,9 +102,9 @@ fn layout(ty: crate::check::problem::VarType) -> &'static str {
 }
 
 pub fn run(args: Args) -> miette::Result<()> {
-    let loaded = load(&args.file)?;
-    let x = read_assignment(&args.x, &loaded.problem)?;
-    let scene = scene(&loaded, args.scene)?;
+    let loaded = super::Instance::load(&args.file)?;
+    let x = read_assignment(&args.x, &loaded.plan.problem)?;
+    let scene = loaded.scene(args.scene)?;
     let f = &loaded.features;
     let tol = Tolerances {
         eq: args.eq_tol,
@@ -152,7 +115,7 @@ pub fn run(args: Args) -> miette::Result<()> {
     let mut out = Vec::new();
     let mut text = format!(
         "{} scene {}: {}\n{:<20} {:>6} {:>12}  {:<8} worst row\n",
-        loaded.problem.name,
+        loaded.plan.problem.name,
         args.scene,
         if v.feasible { "feasible" } else { "infeasible" },
         "constraint",
@@ -193,7 +156,7 @@ pub fn run(args: Args) -> miette::Result<()> {
     }
     if args.json {
         let doc = json!({
-            "problem": loaded.problem.name,
+            "problem": loaded.plan.problem.name,
             "scene": args.scene,
             "feasible": v.feasible,
             "tolerances": {"eq": tol.eq, "ineq": tol.ineq},

@@ -2,7 +2,15 @@
 
 use std::path::PathBuf;
 
+use std::path::Path;
+
 use clap::{Parser, Subcommand};
+use miette::miette;
+
+use crate::features::Features;
+use crate::geometry::distribution::SceneDistribution;
+use crate::geometry::scene::Scene;
+use crate::graph::Plan;
 
 mod check_features;
 mod compile;
@@ -62,4 +70,40 @@ pub fn run(cli: Cli) -> miette::Result<()> {
 /// The built-in default problem, shipped with the crate.
 pub fn default_problem() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("problems/pick_place.cg")
+}
+
+/// A compiled problem with its features and scene distribution: what every command that
+/// evaluates or solves needs.
+pub(crate) struct Instance {
+    pub plan: Plan,
+    pub features: Features,
+    pub distribution: SceneDistribution,
+}
+
+impl Instance {
+    /// Compiles `file`, builds its features and reads its scene distribution.
+    pub fn load(file: &Path) -> miette::Result<Instance> {
+        let plan = crate::compile_file(file).map_err(|e| crate::diagnostics::report(&e))?;
+        let features =
+            Features::load(&plan.problem).map_err(|e| miette!("{}: {e}", file.display()))?;
+        let distribution =
+            SceneDistribution::from_yaml_file(&plan.problem.scene).map_err(|e| miette!("{e}"))?;
+        Ok(Instance {
+            plan,
+            features,
+            distribution,
+        })
+    }
+
+    /// Scene `number` of the distribution, checked against what the features read.
+    pub fn scene(&self, number: u64) -> miette::Result<Scene> {
+        let scene = self
+            .distribution
+            .generate(number)
+            .map_err(|e| miette!("{e}"))?;
+        self.features
+            .check_scene(&scene)
+            .map_err(|e| miette!("{}: {e}", self.plan.problem.scene.display()))?;
+        Ok(scene)
+    }
 }

@@ -37,14 +37,8 @@ pub fn run(args: Args) -> miette::Result<()> {
     if args.n == 0 {
         return Err(miette!("-n must be at least 1"));
     }
-    let inst = super::solve::load_instance(&args.file)?;
-    let scene = inst
-        .distribution
-        .generate(args.scene)
-        .map_err(|e| miette!("{e}"))?;
-    inst.features
-        .check_scene(&scene)
-        .map_err(|e| miette!("{}: {e}", inst.plan.problem.scene.display()))?;
+    let inst = super::Instance::load(&args.file)?;
+    let scene = inst.scene(args.scene)?;
     // All n seeds come from one batched pass through the modules.
     let mut seeder =
         ModelSeeder::load(&args.model, &inst.plan, args.n).map_err(|e| miette!("{e}"))?;

@@ -1,14 +1,14 @@
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 
 use miette::miette;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
 use crate::data::{self, Dataset, RandDataSeeder, RandSeeder, Seeder};
-use crate::features::{Features, Tolerances};
-use crate::geometry::distribution::SceneDistribution;
-use crate::graph::Plan;
+use crate::features::Tolerances;
 use crate::project::{Method, Options};
+
+use super::Instance;
 
 /// Arguments of `dgcs solve`.
 #[derive(Debug, clap::Args)]
@@ -43,25 +43,6 @@ pub struct Args {
     /// Most projection iterations per seed.
     #[arg(long, default_value_t = Options::default().max_iterations)]
     pub max_iterations: usize,
-}
-
-/// The problem, its features and one scene, as every solving command needs them.
-pub(crate) struct Instance {
-    pub plan: Plan,
-    pub features: Features,
-    pub distribution: SceneDistribution,
-}
-
-pub(crate) fn load_instance(file: &Path) -> miette::Result<Instance> {
-    let plan = crate::compile_file(file).map_err(|e| crate::diagnostics::report(&e))?;
-    let features = Features::load(&plan.problem).map_err(|e| miette!("{}: {e}", file.display()))?;
-    let distribution =
-        SceneDistribution::from_yaml_file(&plan.problem.scene).map_err(|e| miette!("{e}"))?;
-    Ok(Instance {
-        plan,
-        features,
-        distribution,
-    })
 }
 
 /// The seeder named on the command line.
@@ -111,14 +92,8 @@ fn model_seeder(args: &Args, inst: &Instance) -> miette::Result<Box<dyn Seeder>>
 
 pub fn run(args: Args) -> miette::Result<()> {
     let method: Method = args.method.parse().map_err(|e: String| miette!("{e}"))?;
-    let inst = load_instance(&args.file)?;
-    let scene = inst
-        .distribution
-        .generate(args.scene)
-        .map_err(|e| miette!("{e}"))?;
-    inst.features
-        .check_scene(&scene)
-        .map_err(|e| miette!("{}: {e}", inst.plan.problem.scene.display()))?;
+    let inst = Instance::load(&args.file)?;
+    let scene = inst.scene(args.scene)?;
     let mut seeder = seeder(&args, &inst)?;
     let mut rng = ChaCha8Rng::seed_from_u64(args.seed);
     let options = Options {
