@@ -1,0 +1,153 @@
+//! The seeder comparison and the main job, end to end on the built-in problem.
+
+use std::path::PathBuf;
+use std::process::Command;
+
+use dgcs::data::{solve, RandSeeder, Seeder};
+use dgcs::eval::compare::compare_seeders;
+use dgcs::features::{Features, Tolerances};
+use dgcs::geometry::distribution::SceneDistribution;
+use dgcs::geometry::scene::Scene;
+use dgcs::project::Options;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+
+fn pick_place() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("problems/pick_place.cg")
+}
+
+/// Always proposes the same assignment.
+struct Fixed(Vec<f64>);
+
+impl Seeder for Fixed {
+    fn seed(&mut self, _scene: &Scene, _rng: &mut ChaCha8Rng, out: &mut [f64]) {
+        out.copy_from_slice(&self.0);
+    }
+}
+
+#[test]
+fn a_solution_seed_always_succeeds_and_a_nan_seed_never_does() {
+    let plan = dgcs::compile_file(&pick_place()).unwrap();
+    let features = Features::load(&plan.problem).unwrap();
+    let dist = SceneDistribution::from_yaml_file(&plan.problem.scene).unwrap();
+    let robots = dgcs::data::load_robots(&plan.problem).unwrap();
+    // find a scene Rand can solve, and keep its solution
+    let mut rng = ChaCha8Rng::seed_from_u64(7);
+    let (scene, solution) = (1_000_000..1_000_010)
+        .find_map(|n| {
+            let scene = dist.generate(n).unwrap();
+            let mut rand = RandSeeder::new(&plan.problem, &robots);
+            let report = solve(
+                &features,
+                &scene,
+                &mut rand,
+                40,
+                &mut rng,
+                Options::default(),
+                Tolerances::default(),
+            );
+            let x = report.trials.into_iter().find_map(|t| t.solution)?;
+            Some((scene, x))
+        })
+        .expect("Rand solves one of ten scenes");
+    let nan = vec![f64::NAN; plan.problem.dim()];
+    let mut seeders: Vec<(String, Box<dyn Seeder>)> = vec![
+        ("solution".into(), Box::new(Fixed(solution))),
+        ("nan".into(), Box::new(Fixed(nan))),
+    ];
+    let mut calls = 0;
+    let results = compare_seeders(
+        &features,
+        &[scene],
+        &mut seeders,
+        4,
+        Options::default(),
+        |_, _| calls += 1,
+    );
+    assert_eq!(calls, 2);
+    assert_eq!(results[0].name, "solution");
+    assert_eq!(results[0].success_rate, 1.0);
+    assert_eq!(results[0].mean_trials, 1.0);
+    assert_eq!(results[0].solved_scenes, 1);
+    assert_eq!(results[1].success_rate, 0.0);
+    assert_eq!(
+        results[1].mean_trials, 4.0,
+        "unsolved scenes count as the cap"
+    );
+    assert_eq!(results[1].trials_per_scene, vec![4]);
+}
+
+#[test]
+fn the_demo_prints_the_three_seeders_and_writes_its_figures() {
+    let out = tempfile::tempdir().unwrap();
+    let run = Command::new(env!("CARGO_BIN_EXE_dgcs"))
+        .args([
+            "demo",
+            "--json",
+            "--train-scenes",
+            "12",
+            "--steps",
+            "3",
+            "--eval-scenes",
+            "2",
+            "--trials",
+            "2",
+            "--out",
+        ])
+        .arg(out.path())
+        .output()
+        .unwrap();
+    assert!(
+        run.status.success(),
+        "{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
+    let json: serde_json::Value = serde_json::from_slice(&run.stdout).unwrap();
+    for name in ["deep", "rand", "rand_data"] {
+        let s = &json["seeders"][name];
+        let rate = s["success_rate"].as_f64().unwrap();
+        let trials = s["mean_trials"].as_f64().unwrap();
+        assert!((0.0..=1.0).contains(&rate), "{name}: {rate}");
+        assert!((1.0..=2.0).contains(&trials), "{name}: {trials}");
+    }
+    for file in [
+        "trials_histogram.png",
+        "success_rate.png",
+        "model/manifest.json",
+        "data/meta.json",
+    ] {
+        assert!(out.path().join(file).is_file(), "{file} missing");
+    }
+    // a rerun resumes: nothing to generate or train, same evaluation
+    let again = Command::new(env!("CARGO_BIN_EXE_dgcs"))
+        .args([
+            "demo",
+            "--json",
+            "--train-scenes",
+            "12",
+            "--steps",
+            "3",
+            "--eval-scenes",
+            "2",
+            "--trials",
+            "2",
+            "--out",
+        ])
+        .arg(out.path())
+        .output()
+        .unwrap();
+    assert!(
+        again.status.success(),
+        "{}",
+        String::from_utf8_lossy(&again.stderr)
+    );
+    let json2: serde_json::Value = serde_json::from_slice(&again.stdout).unwrap();
+    for name in ["deep", "rand", "rand_data"] {
+        for key in ["success_rate", "mean_trials", "seed_error", "solved_scenes"] {
+            assert_eq!(
+                json["seeders"][name][key], json2["seeders"][name][key],
+                "{name}.{key}"
+            );
+        }
+    }
+}
