@@ -59,7 +59,9 @@ pub fn run(args: Args) -> miette::Result<()> {
         .filter_map(|t| t.solution.clone())
         .collect();
     if let Some(png) = &args.png {
-        crate::runtime::draw::draw_samples(png, &inst.plan.problem, &scene, &solutions)
+        let problem = &inst.plan.problem;
+        let robots = crate::data::load_robots(problem).map_err(|e| miette!("{e}"))?;
+        crate::geometry::draw::draw_topdown(&scene, problem, &robots, &solutions, png)
             .map_err(|e| miette!("{e}"))?;
     }
     if args.json {

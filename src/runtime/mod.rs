@@ -2,8 +2,6 @@
 //! on a batch; each module's output is written into x, where its children read their
 //! conditioning. Image embeddings are computed once per scene and broadcast to the batch.
 
-pub mod draw;
-
 use std::path::Path;
 
 use candle_core::{DType, Device, Tensor};
