@@ -8,12 +8,11 @@
 //! colours in [`SERIES_COLOURS`] order (so `DGCS_FONT=none` gives text-free figures).
 
 use std::path::{Path, PathBuf};
-use std::sync::OnceLock;
 
 use plotters::prelude::*;
 use plotters::style::text_anchor::{HPos, Pos, VPos};
 
-use crate::geometry::draw::save_png_atomically;
+use crate::geometry::draw::{font_available, save_png_atomically, FAMILY};
 
 /// Width and height of every figure in pixels.
 pub const PLOT_SIZE: (u32, u32) = (800, 480);
@@ -25,16 +24,6 @@ pub const SERIES_COLOURS: [(u8, u8, u8); 6] = [
     (214, 39, 40),
     (148, 103, 189),
     (140, 86, 75),
-];
-/// Font family name the found font is registered under.
-const FAMILY: &str = "dgcs-sans";
-const FONT_PATHS: [&str; 6] = [
-    "/usr/share/fonts/truetype/dejavu/DejaVuSans.ttf",
-    "/usr/share/fonts/TTF/DejaVuSans.ttf",
-    "/usr/share/fonts/dejavu/DejaVuSans.ttf",
-    "/usr/share/fonts/truetype/liberation/LiberationSans-Regular.ttf",
-    "/Library/Fonts/Arial.ttf",
-    "C:\\Windows\\Fonts\\arial.ttf",
 ];
 
 /// Why a figure could not be made.
@@ -168,27 +157,6 @@ struct Texts {
 fn colour(i: usize) -> RGBColor {
     let (r, g, b) = SERIES_COLOURS[i % SERIES_COLOURS.len()];
     RGBColor(r, g, b)
-}
-
-/// Registers the first font found once; whether text can be drawn.
-fn font_available() -> bool {
-    static FOUND: OnceLock<bool> = OnceLock::new();
-    *FOUND.get_or_init(|| {
-        let candidates: Vec<PathBuf> = match std::env::var_os("DGCS_FONT") {
-            Some(p) => vec![PathBuf::from(p)],
-            None => FONT_PATHS.iter().map(PathBuf::from).collect(),
-        };
-        for p in candidates {
-            if let Ok(bytes) = std::fs::read(&p) {
-                // registered fonts live for the whole run, as plotters requires
-                let bytes: &'static [u8] = Box::leak(bytes.into_boxed_slice());
-                if plotters::style::register_font(FAMILY, FontStyle::Normal, bytes).is_ok() {
-                    return true;
-                }
-            }
-        }
-        false
-    })
 }
 
 /// Draws bars over groups 0..groups.len() with y from 0 to a little above `y_max` (with

@@ -764,6 +764,41 @@ impl Canvas {
     }
 }
 
+/// Font family the figures' font is registered under: plotters' default text style family.
+pub const FAMILY: &str = "sans-serif";
+const FONT_PATHS: [&str; 6] = [
+    "/usr/share/fonts/truetype/dejavu/DejaVuSans.ttf",
+    "/usr/share/fonts/TTF/DejaVuSans.ttf",
+    "/usr/share/fonts/dejavu/DejaVuSans.ttf",
+    "/usr/share/fonts/truetype/liberation/LiberationSans-Regular.ttf",
+    "/Library/Fonts/Arial.ttf",
+    "C:\\Windows\\Fonts\\arial.ttf",
+];
+
+/// Registers the figures' font once, from `$DGCS_FONT` or the first common system font
+/// found (none ships with the crate); whether text can be drawn.
+pub fn font_available() -> bool {
+    static FOUND: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
+    *FOUND.get_or_init(|| {
+        let candidates: Vec<PathBuf> = match std::env::var_os("DGCS_FONT") {
+            Some(p) => vec![PathBuf::from(p)],
+            None => FONT_PATHS.iter().map(PathBuf::from).collect(),
+        };
+        for p in candidates {
+            if let Ok(bytes) = std::fs::read(&p) {
+                // registered fonts live for the whole run, as plotters requires
+                let bytes: &'static [u8] = Box::leak(bytes.into_boxed_slice());
+                if plotters::style::register_font(FAMILY, plotters::style::FontStyle::Normal, bytes)
+                    .is_ok()
+                {
+                    return true;
+                }
+            }
+        }
+        false
+    })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -1,22 +1,16 @@
 //! Loss curves: one CSV row per logged step and a PNG plot per run.
 //!
-//! Text in the plot needs a TrueType font registered from bytes; we load DejaVu Sans from
-//! the Debian package `fonts-dejavu-core` when it is installed and otherwise draw the curves
-//! without labels (the CSV header and docs/learning.md carry the legend).
+//! Text in the plot needs a font (`geometry::draw::font_available`); without one the curves
+//! are drawn without labels (the CSV header and docs/learning.md carry the legend).
 
 use std::path::Path;
-use std::sync::OnceLock;
 
 use plotters::prelude::*;
 
+use crate::geometry::draw::{font_available, FAMILY};
+
 use super::checkpoint::write_atomic;
 use super::{io_err, LearnError, Result};
-
-/// Where `fonts-dejavu-core` installs its sans font.
-const FONT_PATHS: [&str; 2] = [
-    "/usr/share/fonts/truetype/dejavu/DejaVuSans.ttf",
-    "/usr/share/fonts/dejavu/DejaVuSans.ttf",
-];
 
 /// Losses of one logged generator step.
 #[derive(Debug, Clone, PartialEq)]
@@ -78,20 +72,6 @@ pub fn write_csv(path: &Path, rows: &[LossRow]) -> Result<()> {
     write_atomic(path, to_csv(rows).as_bytes())
 }
 
-/// Registers the sans font once; false when no font file is available.
-fn font_available() -> bool {
-    static FONT: OnceLock<bool> = OnceLock::new();
-    *FONT.get_or_init(|| {
-        FONT_PATHS.iter().any(|p| match std::fs::read(p) {
-            Ok(bytes) => {
-                let bytes: &'static [u8] = Box::leak(bytes.into_boxed_slice());
-                plotters::style::register_font("sans-serif", FontStyle::Normal, bytes).is_ok()
-            }
-            Err(_) => false,
-        })
-    })
-}
-
 /// Plots the Wasserstein estimate, generator loss and analytic term of every factor, one
 /// panel per factor, into a PNG (written atomically).
 pub fn plot_png(path: &Path, rows: &[LossRow], factor_names: &[String]) -> Result<()> {
@@ -151,7 +131,7 @@ fn draw(
             .x_label_area_size(if text { 25 } else { 0 });
         builder.y_label_area_size(if text { 50 } else { 0 });
         if text {
-            builder.caption(names.get(f).map_or("", |s| s.as_str()), ("sans-serif", 18));
+            builder.caption(names.get(f).map_or("", |s| s.as_str()), (FAMILY, 18));
         }
         let mut chart = builder.build_cartesian_2d(0f32..max_step, lo..hi)?;
         if text {
