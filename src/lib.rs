@@ -13,6 +13,7 @@ pub mod data;
 pub mod diagnostics;
 pub mod eval;
 pub mod features;
+pub mod files;
 pub mod geometry;
 pub mod graph;
 pub mod learn;

@@ -193,17 +193,7 @@ pub fn render_topdown(
 
 /// Writes an image as PNG through `path.tmp`, renamed into place; the message says why not.
 pub(crate) fn save_png_atomically(picture: &RgbImage, path: &Path) -> Result<(), String> {
-    let mut tmp = path.as_os_str().to_owned();
-    tmp.push(".tmp");
-    let tmp = PathBuf::from(tmp);
-    if let Err(e) = picture.save_with_format(&tmp, image::ImageFormat::Png) {
-        let _ = std::fs::remove_file(&tmp);
-        return Err(e.to_string());
-    }
-    std::fs::rename(&tmp, path).map_err(|e| {
-        let _ = std::fs::remove_file(&tmp);
-        e.to_string()
-    })
+    crate::files::write_png(picture, path)
 }
 
 /// What each variable of the problem means for the picture.

@@ -187,16 +187,7 @@ pub fn write_channels_png(scene: &Scene, path: &Path) -> Result<(), ImageError> 
     }
     let buffer = image::GrayImage::from_raw(width as u32, IMAGE_H as u32, grey)
         .ok_or_else(|| fail("image buffer has the wrong size".into()))?;
-    let mut tmp = path.as_os_str().to_owned();
-    tmp.push(".tmp");
-    let tmp = PathBuf::from(tmp);
-    buffer
-        .save_with_format(&tmp, image::ImageFormat::Png)
-        .map_err(|e| fail(e.to_string()))?;
-    std::fs::rename(&tmp, path).map_err(|e| {
-        let _ = std::fs::remove_file(&tmp);
-        fail(e.to_string())
-    })
+    crate::files::write_png(&buffer, path).map_err(fail)
 }
 
 #[cfg(test)]

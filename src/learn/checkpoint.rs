@@ -2,7 +2,7 @@
 //! saying what they are (plan hash, factor signatures, sizes, config, progress). Both are
 //! written to temporary files and renamed, so a killed run leaves the previous checkpoint.
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use candle_nn::VarMap;
 use serde::{Deserialize, Serialize};
@@ -161,15 +161,7 @@ fn signature(f: &super::spec::FactorSpec) -> String {
 
 /// Writes `bytes` to `path` through a temporary file and a rename.
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
-    let tmp = tmp_path(path);
-    std::fs::write(&tmp, bytes).map_err(io_err(&tmp))?;
-    std::fs::rename(&tmp, path).map_err(io_err(path))
-}
-
-fn tmp_path(path: &Path) -> PathBuf {
-    let mut name = path.file_name().unwrap_or_default().to_os_string();
-    name.push(".tmp");
-    path.with_file_name(name)
+    crate::files::write_atomic(path, bytes).map_err(io_err(path))
 }
 
 /// Saves weights and manifest atomically (weights first: a manifest never names
@@ -177,7 +169,7 @@ fn tmp_path(path: &Path) -> PathBuf {
 pub fn save(dir: &Path, varmap: &VarMap, manifest: &Manifest) -> Result<()> {
     std::fs::create_dir_all(dir).map_err(io_err(dir))?;
     let weights = dir.join(WEIGHTS);
-    let tmp = tmp_path(&weights);
+    let tmp = crate::files::tmp_sibling(&weights);
     varmap.save(&tmp)?;
     std::fs::rename(&tmp, &weights).map_err(io_err(&weights))?;
     let json = serde_json::to_vec_pretty(manifest).expect("manifest serializes");
