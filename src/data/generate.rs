@@ -340,3 +340,100 @@ pub fn generate(
     summary.seconds = started.elapsed().as_secs_f64();
     Ok(summary)
 }
+
+#[cfg(test)]
+mod diag {
+    use super::*;
+
+    /// Prints, per scene, the stage where the sequential sampler stops and the constraints
+    /// violated there. Run by hand: `cargo test --release --lib data::generate::diag -- --ignored --nocapture`.
+    #[test]
+    #[ignore]
+    fn where_sequential_stops() {
+        let file = std::env::var("DIAG_FILE").unwrap_or("problems/handover.cg".into());
+        let plan = crate::compile_file(std::path::Path::new(&file)).unwrap();
+        let features = Features::load(&plan.problem).unwrap();
+        let robots = super::super::seeders::load_robots(&plan.problem).unwrap();
+        let dist = SceneDistribution::from_yaml_file(&plan.problem.scene).unwrap();
+        let mut solver = SceneSolver::new(&plan, &features, &robots, Options::default());
+        let names: Vec<String> = plan
+            .problem
+            .variables
+            .iter()
+            .map(|v| v.name.clone())
+            .collect();
+        let mut stops = std::collections::BTreeMap::<String, usize>::new();
+        let mut solved = 0;
+        for n in 0..20u64 {
+            let scene = dist.generate(n).unwrap();
+            let mut rng = scene_rng(n, false);
+            let mut ok = false;
+            for _ in 0..20 {
+                solver.set_scene(&scene);
+                solver.seeder.seed(&scene, &mut rng, &mut solver.x);
+                let mut failed = None;
+                for (si, stage) in solver.stages.iter_mut().enumerate() {
+                    let start = solver.x.clone();
+                    let mut best: Option<Vec<f64>> = None;
+                    let mut good = false;
+                    for _ in 0..=3 {
+                        solver.seeder.seed_variables(
+                            &stage.outputs,
+                            &scene,
+                            &mut rng,
+                            &mut solver.x,
+                        );
+                        let out = stage.projector.project(&mut stage.residuals, &solver.x);
+                        if out.is_feasible() {
+                            solver.x.copy_from_slice(out.x());
+                            good = true;
+                            break;
+                        }
+                        best = Some(out.x().to_vec());
+                        solver.x.copy_from_slice(&start);
+                    }
+                    if !good {
+                        failed = Some((si, best.unwrap()));
+                        break;
+                    }
+                }
+                match failed {
+                    None => {
+                        let v = verdict(&features, &solver.x, &scene, Tolerances::default());
+                        if v.feasible {
+                            ok = true;
+                            break;
+                        }
+                        *stops.entry("verdict".into()).or_default() += 1;
+                    }
+                    Some((si, x)) => {
+                        let outs: Vec<&str> = solver.stages[si]
+                            .outputs
+                            .iter()
+                            .map(|&v| names[v].as_str())
+                            .collect();
+                        let v = verdict(&features, &x, &scene, Tolerances::default());
+                        let viol: Vec<String> = v
+                            .violated()
+                            .map(|c| {
+                                format!(
+                                    "{}={:.4}({})",
+                                    c.name,
+                                    c.violation,
+                                    c.worst_row.clone().unwrap_or_default()
+                                )
+                            })
+                            .collect();
+                        let key = format!("{outs:?}");
+                        *stops.entry(key.clone()).or_default() += 1;
+                        if n < 3 {
+                            println!("scene {n} stage {key}: {viol:?}");
+                        }
+                    }
+                }
+            }
+            solved += ok as usize;
+        }
+        println!("solved {solved}/20; stops {stops:?}");
+    }
+}

@@ -30,6 +30,11 @@ pub const WORKSPACE_HEIGHT: f64 = 0.4;
 pub const GRASP_TILT: f64 = 0.5;
 /// Margin around the table where bases without a base area are drawn, metres.
 pub const BASE_MARGIN: f64 = 0.6;
+/// Height range over the table of Rand's in-the-air reference, metres: near the
+/// shoulder height of a Panda mounted at table-top height, where both arms reach.
+pub const HANDOVER_HEIGHT: (f64, f64) = (0.2, 0.4);
+/// Half extent of the in-the-air reference around the two areas' midpoint, metres.
+pub const HANDOVER_SPREAD: f64 = 0.1;
 
 /// Where Rand draws one variable from.
 #[derive(Debug, Clone, PartialEq)]
@@ -39,8 +44,14 @@ enum Draw {
     /// Position in the workspace box over the table, uniform random rotation.
     FreePose,
     /// Upright on the table inside a region (the `place` reference): position in the
-    /// rectangle at half the object's height, random yaw.
-    OnRegion { region: String, object: String },
+    /// rectangle at half the object's height, random yaw. `flipped`: upside down (the
+    /// `place` constraint allows either), for an object put down by the second hand of a
+    /// handover, which holds it from the side opposite the first hand's top-down grasp.
+    OnRegion {
+        region: String,
+        object: String,
+        flipped: bool,
+    },
     /// Object pose in the gripper (the `grasp` reference): centre within the box's half
     /// sizes of the TCP; rotation such that, with the object at its start pose, the
     /// gripper approaches from above (TCP z down) with a uniform yaw and a tilt of up to
@@ -48,6 +59,20 @@ enum Draw {
     /// a handover) is tilted a further 90° per earlier grasp, so the hands approach from
     /// different sides.
     InGripper { object: String, nth: usize },
+    /// The second grasp of an object already held (a handover): the hands face each
+    /// other, this approach opposite the earlier grasp's (the variable at `other`'s
+    /// offset) with the fingers crossed at 90°, so the two hands clear each other on a
+    /// small box. Centre within the box's half sizes.
+    OppositeGrasp { object: String, other: usize },
+    /// A pose held in the air by a mobile robot standing in base area `from`, met by the
+    /// robot standing in `to` (handover, assembly): between the two areas at
+    /// [`HANDOVER_HEIGHT`] over the table, rotated such that the holder's top-down
+    /// reference grasp (any yaw) makes its gripper approach horizontally toward `to`.
+    InTheAir {
+        object: String,
+        from: String,
+        to: String,
+    },
     /// Planar base in a base area, or around the table without one; uniform heading.
     Base { area: Option<String> },
     /// Each coordinate uniform in [−1, 1].
@@ -90,14 +115,22 @@ impl RandSeeder {
                     draws[*pose].1 = Draw::OnRegion {
                         region: name(*region),
                         object: name(*object),
+                        flipped: false,
                     }
                 }
                 ConstraintKind::Grasp { rel, object } => {
-                    let nth = grasps.iter().filter(|&&o| o == *object).count();
-                    grasps.push(*object);
-                    draws[*rel].1 = Draw::InGripper {
-                        object: name(*object),
-                        nth,
+                    let earlier = grasps.iter().find(|&&(o, _)| o == *object).map(|g| g.1);
+                    let nth = grasps.iter().filter(|&&(o, _)| o == *object).count();
+                    grasps.push((*object, *rel));
+                    draws[*rel].1 = match (earlier, held_in_the_air(problem, *rel)) {
+                        (Some(other), true) => Draw::OppositeGrasp {
+                            object: name(*object),
+                            other: problem.variables[other].offset,
+                        },
+                        _ => Draw::InGripper {
+                            object: name(*object),
+                            nth,
+                        },
                     }
                 }
                 ConstraintKind::InArea { base, area } => {
@@ -106,6 +139,28 @@ impl RandSeeder {
                     }
                 }
                 _ => {}
+            }
+        }
+        for (v, draw) in draws.clone().iter().enumerate() {
+            if !matches!(draw.1, Draw::OnRegion { .. }) {
+                continue;
+            }
+            let opposite = problem
+                .constraints
+                .iter()
+                .filter_map(|c| holder_of(&c.kind, v, &grasps))
+                .any(|(_, t, _)| matches!(draws[t].1, Draw::OppositeGrasp { .. }));
+            if let Draw::OnRegion { flipped, .. } = &mut draws[v].1 {
+                *flipped = opposite;
+            }
+        }
+        for (v, object, from, to) in in_the_air(problem, &grasps) {
+            if matches!(draws[v].1, Draw::FreePose) {
+                draws[v].1 = Draw::InTheAir {
+                    object: name(object),
+                    from: name(from),
+                    to: name(to),
+                };
             }
         }
         RandSeeder { draws }
@@ -121,7 +176,7 @@ impl RandSeeder {
     ) {
         for &v in vars {
             let (offset, draw) = &self.draws[v];
-            draw_into(draw, scene, rng, &mut out[*offset..]);
+            draw_into(draw, scene, rng, out, *offset);
         }
     }
 }
@@ -129,7 +184,7 @@ impl RandSeeder {
 impl Seeder for RandSeeder {
     fn seed(&mut self, scene: &Scene, rng: &mut ChaCha8Rng, out: &mut [f64]) {
         for (offset, draw) in &self.draws {
-            draw_into(draw, scene, rng, &mut out[*offset..]);
+            draw_into(draw, scene, rng, out, *offset);
         }
     }
 }
@@ -158,8 +213,96 @@ pub fn random_quaternion(rng: &mut ChaCha8Rng, out: &mut [f64]) {
     }
 }
 
-fn draw_into(draw: &Draw, scene: &Scene, rng: &mut ChaCha8Rng, out: &mut [f64]) {
+/// The mobile robot's base variable and the grasp variable of a pose constraint
+/// `robot.frame(q, base) * t == v` (either side), where `t` is in `grasps`.
+fn holder_of(
+    kind: &ConstraintKind,
+    v: VarId,
+    grasps: &[(usize, VarId)],
+) -> Option<(VarId, VarId, usize)> {
+    use crate::check::problem::PoseExpr;
+    let ConstraintKind::Pose { lhs, rhs } = kind else {
+        return None;
+    };
+    let held = match (lhs, rhs) {
+        (h, PoseExpr::Var { var }) | (PoseExpr::Var { var }, h) if *var == v => h,
+        _ => return None,
+    };
+    let PoseExpr::Compose { a, b } = held else {
+        return None;
+    };
+    match (a.as_ref(), b.as_ref()) {
+        (
+            PoseExpr::Frame {
+                base: Some(base), ..
+            },
+            PoseExpr::Var { var: t },
+        ) => grasps.iter().find(|g| g.1 == *t).map(|g| (*base, *t, g.0)),
+        _ => None,
+    }
+}
+
+/// Whether grasp variable `t` holds its object at some pose variable in the air (the
+/// pose is not placed on a region).
+fn held_in_the_air(problem: &Problem, t: VarId) -> bool {
+    problem.constraints.iter().any(|c| match &c.kind {
+        ConstraintKind::Pose { lhs, rhs } => {
+            let uses_t = |e: &crate::check::problem::PoseExpr| {
+                matches!(e, crate::check::problem::PoseExpr::Compose { b, .. }
+                    if matches!(b.as_ref(), crate::check::problem::PoseExpr::Var { var } if *var == t))
+            };
+            let free_var = |e: &crate::check::problem::PoseExpr| match e {
+                crate::check::problem::PoseExpr::Var { var } => !problem
+                    .constraints
+                    .iter()
+                    .any(|c| matches!(c.kind, ConstraintKind::Place { pose, .. } if pose == *var)),
+                _ => false,
+            };
+            (uses_t(lhs) && free_var(rhs)) || (uses_t(rhs) && free_var(lhs))
+        }
+        _ => false,
+    })
+}
+
+/// SE3 variables held in the air by a mobile robot in a base area, with the object, the
+/// holder's area and another base area (the one the other robot stands in). The holder
+/// is the robot whose grasp of the object comes first.
+fn in_the_air(problem: &Problem, grasps: &[(usize, VarId)]) -> Vec<(VarId, usize, usize, usize)> {
+    let area_of = |base: VarId| {
+        problem.constraints.iter().find_map(|c| match c.kind {
+            ConstraintKind::InArea { base: b, area } if b == base => Some(area),
+            _ => None,
+        })
+    };
+    let mut found = Vec::new();
+    for (v, var) in problem.variables.iter().enumerate() {
+        if !matches!(var.ty, VarType::Se3) {
+            continue;
+        }
+        let mut holders: Vec<(VarId, VarId, usize)> = problem
+            .constraints
+            .iter()
+            .filter_map(|c| holder_of(&c.kind, v, grasps))
+            .collect();
+        holders.sort_by_key(|h| grasps.iter().position(|g| g.1 == h.1));
+        let Some(&(base, _, object)) = holders.first() else {
+            continue;
+        };
+        let Some(from) = area_of(base) else { continue };
+        let to = problem.constraints.iter().find_map(|c| match c.kind {
+            ConstraintKind::InArea { area, .. } if area != from => Some(area),
+            _ => None,
+        });
+        if let Some(to) = to {
+            found.push((v, object, from, to));
+        }
+    }
+    found
+}
+
+fn draw_into(draw: &Draw, scene: &Scene, rng: &mut ChaCha8Rng, x: &mut [f64], offset: usize) {
     let [len, wid] = scene.table.size;
+    let (before, out) = x.split_at_mut(offset);
     match draw {
         Draw::Joints(limits) => {
             for (o, &(lo, hi)) in out.iter_mut().zip(limits) {
@@ -172,7 +315,11 @@ fn draw_into(draw: &Draw, scene: &Scene, rng: &mut ChaCha8Rng, out: &mut [f64]) 
             out[2] = uniform(rng, 0.0, WORKSPACE_HEIGHT);
             random_quaternion(rng, &mut out[3..7]);
         }
-        Draw::OnRegion { region, object } => {
+        Draw::OnRegion {
+            region,
+            object,
+            flipped,
+        } => {
             let (c, s) = scene
                 .region(region)
                 .map_or(([0.0, 0.0], [len, wid]), |r| (r.center, r.size));
@@ -180,7 +327,13 @@ fn draw_into(draw: &Draw, scene: &Scene, rng: &mut ChaCha8Rng, out: &mut [f64]) 
             out[1] = uniform(rng, c[1] - s[1] / 2.0, c[1] + s[1] / 2.0);
             out[2] = scene.object(object).map_or(0.0, |o| o.size[2] / 2.0);
             let yaw = uniform(rng, -std::f64::consts::PI, std::f64::consts::PI);
-            out[3..7].copy_from_slice(&[(yaw / 2.0).cos(), 0.0, 0.0, (yaw / 2.0).sin()]);
+            let (c, s) = ((yaw / 2.0).cos(), (yaw / 2.0).sin());
+            if *flipped {
+                // Rz(yaw) · Rx(π)
+                out[3..7].copy_from_slice(&[0.0, c, s, 0.0]);
+            } else {
+                out[3..7].copy_from_slice(&[c, 0.0, 0.0, s]);
+            }
             if out[3] < 0.0 {
                 out[3..7].iter_mut().for_each(|v| *v = -*v);
             }
@@ -205,6 +358,45 @@ fn draw_into(draw: &Draw, scene: &Scene, rng: &mut ChaCha8Rng, out: &mut [f64]) 
             let t = tcp.inverse() * start;
             let s = if t.w < 0.0 { -1.0 } else { 1.0 };
             out[3..7].copy_from_slice(&[s * t.w, s * t.i, s * t.j, s * t.k]);
+        }
+        Draw::OppositeGrasp { object, other } => {
+            use nalgebra::{Matrix3, Quaternion, Rotation3, UnitQuaternion};
+            let size = scene.object(object).map_or([0.05; 3], |o| o.size);
+            for k in 0..3 {
+                out[k] = uniform(rng, -size[k] / 2.0, size[k] / 2.0);
+            }
+            let q = &before[other + 3..other + 7];
+            let earlier = UnitQuaternion::from_quaternion(Quaternion::new(q[0], q[1], q[2], q[3]));
+            // this TCP in the earlier one's frame: z opposite, y along the earlier x
+            let m = Rotation3::from_matrix_unchecked(Matrix3::new(
+                0.0, 1.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, -1.0,
+            ));
+            let t = UnitQuaternion::from_rotation_matrix(&m).inverse() * earlier;
+            let s = if t.w < 0.0 { -1.0 } else { 1.0 };
+            out[3..7].copy_from_slice(&[s * t.w, s * t.i, s * t.j, s * t.k]);
+        }
+        Draw::InTheAir { object, from, to } => {
+            use nalgebra::{UnitQuaternion, Vector3};
+            let (a, b) = (
+                scene.base_area(from).map_or([0.0, 0.0], |r| r.center),
+                scene.base_area(to).map_or([0.0, 0.0], |r| r.center),
+            );
+            let mid = [(a[0] + b[0]) / 2.0, (a[1] + b[1]) / 2.0];
+            out[0] = uniform(rng, mid[0] - HANDOVER_SPREAD, mid[0] + HANDOVER_SPREAD);
+            out[1] = uniform(rng, mid[1] - HANDOVER_SPREAD, mid[1] + HANDOVER_SPREAD);
+            out[2] = uniform(rng, HANDOVER_HEIGHT.0, HANDOVER_HEIGHT.1);
+            let heading = (b[1] - a[1]).atan2(b[0] - a[0]);
+            // TCP z horizontal along the heading, any roll about it
+            let approach = UnitQuaternion::from_euler_angles(0.0, 0.0, heading)
+                * UnitQuaternion::from_axis_angle(&Vector3::y_axis(), std::f64::consts::FRAC_PI_2);
+            let roll = uniform(rng, -std::f64::consts::PI, std::f64::consts::PI);
+            let start = scene
+                .object(object)
+                .map_or(UnitQuaternion::identity(), |o| o.start.rotation);
+            let down = UnitQuaternion::from_euler_angles(std::f64::consts::PI, 0.0, 0.0);
+            let r = approach * UnitQuaternion::from_euler_angles(0.0, 0.0, roll) * down * start;
+            let s = if r.w < 0.0 { -1.0 } else { 1.0 };
+            out[3..7].copy_from_slice(&[s * r.w, s * r.i, s * r.j, s * r.k]);
         }
         Draw::Base { area } => {
             let (c, s) = area.as_deref().and_then(|a| scene.base_area(a)).map_or(
