@@ -482,4 +482,56 @@ mod tests {
         assert_eq!(seen, [true, true]);
         assert!(RandDataSeeder::new(Vec::new()).is_none());
     }
+
+    fn rotation(x: &[f64]) -> nalgebra::UnitQuaternion<f64> {
+        nalgebra::UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(x[3], x[4], x[5], x[6]))
+    }
+
+    #[test]
+    fn handover_reference_faces_the_hands_and_flips_the_placement() {
+        let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+        let plan = crate::compile_file(&root.join("problems/handover.cg")).expect("compiles");
+        let problem = &plan.problem;
+        let robots = load_robots(problem).expect("robots load");
+        let dist = crate::geometry::distribution::SceneDistribution::from_yaml_file(&problem.scene)
+            .expect("scene distribution");
+        let offset = |n: &str| {
+            problem
+                .variables
+                .iter()
+                .find(|v| v.name == n)
+                .expect("variable")
+                .offset
+        };
+        let (h, p, tl, tr) = (offset("h"), offset("p"), offset("tl"), offset("tr"));
+        let mut seeder = RandSeeder::new(problem, &robots);
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        let mut x = vec![0.0; problem.dim()];
+        let up = nalgebra::Vector3::z();
+        for n in 0..20 {
+            let scene = dist.generate(n).expect("scene");
+            seeder.seed(&scene, &mut rng, &mut x);
+            // h between the base areas (centres at x = ±0.75), at a height both arms reach
+            assert!(
+                x[h].abs() <= HANDOVER_SPREAD + 1e-12 && x[h + 1].abs() <= HANDOVER_SPREAD + 1e-12
+            );
+            assert!((HANDOVER_HEIGHT.0..=HANDOVER_HEIGHT.1).contains(&x[h + 2]));
+            let left = rotation(&x[h..]) * rotation(&x[tl..]).inverse();
+            let right = rotation(&x[h..]) * rotation(&x[tr..]).inverse();
+            let (zl, zr) = (left * up, right * up);
+            // the left hand approaches toward the right base, within the grasp tilt
+            assert!(zl.x > GRASP_TILT.cos() - 1e-9, "scene {n}: {zl:?}");
+            // the hands face each other, the fingers crossed
+            assert!((zl.dot(&zr) + 1.0).abs() < 1e-9);
+            assert!(
+                ((left * nalgebra::Vector3::x()).dot(&(right * nalgebra::Vector3::y())) - 1.0)
+                    .abs()
+                    < 1e-9
+            );
+            // the right hand puts the box down upside down, approaching it from above
+            assert!((rotation(&x[p..]) * up).z < -1.0 + 1e-9);
+            let place = rotation(&x[p..]) * rotation(&x[tr..]).inverse();
+            assert!((place * up).z < -(GRASP_TILT.cos()) + 1e-9, "scene {n}");
+        }
+    }
 }
