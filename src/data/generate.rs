@@ -364,8 +364,10 @@ mod diag {
             .collect();
         let mut stops = std::collections::BTreeMap::<String, usize>::new();
         let mut solved = 0;
-        for n in 0..20u64 {
+        let scenes: u64 = std::env::var("DIAG_SCENES").map_or(20, |v| v.parse().unwrap());
+        for n in 0..scenes {
             let scene = dist.generate(n).unwrap();
+            let mut scene_stops = std::collections::BTreeMap::<String, usize>::new();
             let mut rng = scene_rng(n, false);
             let mut ok = false;
             for _ in 0..20 {
@@ -426,14 +428,18 @@ mod diag {
                             .collect();
                         let key = format!("{outs:?}");
                         *stops.entry(key.clone()).or_default() += 1;
-                        if n < 3 {
+                        *scene_stops.entry(key.clone()).or_default() += 1;
+                        if std::env::var("DIAG_VERBOSE").is_ok() {
                             println!("scene {n} stage {key}: {viol:?}");
                         }
                     }
                 }
             }
+            if !ok {
+                println!("scene {n} unsolved; stops {scene_stops:?}");
+            }
             solved += ok as usize;
         }
-        println!("solved {solved}/20; stops {stops:?}");
+        println!("solved {solved}/{scenes}; stops {stops:?}");
     }
 }
