@@ -346,7 +346,8 @@ mod diag {
     use super::*;
 
     /// Prints, per scene, the stage where the sequential sampler stops and the constraints
-    /// violated there. Run by hand: `cargo test --release --lib data::generate::diag -- --ignored --nocapture`.
+    /// violated there, and checks that most scenes are solved (slow in debug builds, so
+    /// ignored). Run by hand: `cargo test --release --lib data::generate::diag -- --ignored --nocapture`.
     #[test]
     #[ignore]
     fn where_sequential_stops() {
@@ -441,5 +442,10 @@ mod diag {
             solved += ok as usize;
         }
         println!("solved {solved}/{scenes}; stops {stops:?}");
+        // handover and assembly solved 93 and 90 of their first 100 scenes when written
+        assert!(
+            solved * 10 >= scenes as usize * 8,
+            "{solved} of {scenes} solved"
+        );
     }
 }
