@@ -11,18 +11,45 @@ pub struct Args {
     /// Print the plan as JSON.
     #[arg(long)]
     pub json: bool,
+    /// Training configuration (YAML) whose widths size the modules (default config otherwise).
+    #[arg(long)]
+    pub config: Option<PathBuf>,
 }
 
 pub fn run(args: Args) -> miette::Result<()> {
     let plan = crate::compile_file(&args.file).map_err(|e| crate::diagnostics::report(&e))?;
+    let config = match &args.config {
+        Some(p) => crate::learn::TrainConfig::load(p).map_err(|e| miette::miette!("{e}"))?,
+        None => crate::learn::TrainConfig::default(),
+    };
+    let modules = crate::learn::module_sizes(&plan, &config);
     if args.json {
-        let text = serde_json::to_string_pretty(&plan.to_json())
+        let mut json = plan.to_json();
+        json["modules"] = serde_json::to_value(&modules)
+            .map_err(|e| miette::miette!("cannot serialize the module sizes: {e}"))?;
+        let text = serde_json::to_string_pretty(&json)
             .map_err(|e| miette::miette!("cannot serialize the plan: {e}"))?;
         println!("{text}");
     } else if args.dot {
         print!("{}", plan.to_dot());
     } else {
         print!("{}", plan.summary());
+        println!("\nsampler modules (generator G(z, c) and critic D(x, c) per factor):");
+        for m in &modules {
+            println!(
+                "  {:<10} G: {} in (noise {} + conditioning {} + image embedding {} of {} channel(s)) -> {} out, {} params; D: {} in -> 1, {} params",
+                m.factor,
+                m.generator_in,
+                m.noise,
+                m.conditioning,
+                m.embedding,
+                m.image_channels,
+                m.generator_out,
+                m.generator_params,
+                m.critic_in,
+                m.critic_params
+            );
+        }
     }
     Ok(())
 }
