@@ -739,3 +739,28 @@ fn deep_nesting_and_long_chains_are_errors_not_crashes() {
     let negs = format!("{}constraint c: {}p.z == 1", HEADER, "-".repeat(50_000));
     assert!(errors(&negs).contains("expression too long"));
 }
+
+#[test]
+fn compile_json_reports_each_factors_module_sizes() {
+    let file = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("problems/pick_place.cg");
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_dgcs"))
+        .args(["compile", "--json"])
+        .arg(&file)
+        .output()
+        .unwrap();
+    assert!(out.status.success());
+    let json: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let factors = json["factors"].as_array().unwrap();
+    let modules = json["modules"].as_array().unwrap();
+    assert_eq!(modules.len(), factors.len());
+    for (f, m) in factors.iter().zip(modules) {
+        assert_eq!(m["generator_out"], f["output_dim"]);
+        assert_eq!(m["conditioning"], f["conditioning_dim"]);
+        let channels = f["image_channels"].as_array().unwrap().len() as u64;
+        assert_eq!(m["image_channels"].as_u64().unwrap(), channels);
+        let gin = m["noise"].as_u64().unwrap()
+            + m["conditioning"].as_u64().unwrap()
+            + m["embedding"].as_u64().unwrap();
+        assert_eq!(m["generator_in"].as_u64().unwrap(), gin);
+    }
+}
