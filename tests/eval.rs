@@ -77,24 +77,12 @@ fn a_solution_seed_always_succeeds_and_a_nan_seed_never_does() {
     assert_eq!(results[1].trials_per_scene, vec![4]);
 }
 
-#[test]
-fn the_demo_prints_the_three_seeders_and_writes_its_figures() {
-    let out = tempfile::tempdir().unwrap();
+/// Runs a tiny `dgcs demo --json` in `out` and returns its JSON.
+fn tiny_demo(out: &std::path::Path) -> serde_json::Value {
     let run = Command::new(env!("CARGO_BIN_EXE_dgcs"))
-        .args([
-            "demo",
-            "--json",
-            "--train-scenes",
-            "12",
-            "--steps",
-            "3",
-            "--eval-scenes",
-            "2",
-            "--trials",
-            "2",
-            "--out",
-        ])
-        .arg(out.path())
+        .args(["demo", "--json", "--train-scenes", "12", "--steps", "3"])
+        .args(["--eval-scenes", "2", "--trials", "2", "--out"])
+        .arg(out)
         .output()
         .unwrap();
     assert!(
@@ -102,7 +90,13 @@ fn the_demo_prints_the_three_seeders_and_writes_its_figures() {
         "{}",
         String::from_utf8_lossy(&run.stderr)
     );
-    let json: serde_json::Value = serde_json::from_slice(&run.stdout).unwrap();
+    serde_json::from_slice(&run.stdout).unwrap()
+}
+
+#[test]
+fn the_demo_prints_the_three_seeders_and_writes_its_figures() {
+    let out = tempfile::tempdir().unwrap();
+    let json = tiny_demo(out.path());
     for name in ["deep", "rand", "rand_data"] {
         let s = &json["seeders"][name];
         let rate = s["success_rate"].as_f64().unwrap();
@@ -118,34 +112,12 @@ fn the_demo_prints_the_three_seeders_and_writes_its_figures() {
     ] {
         assert!(out.path().join(file).is_file(), "{file} missing");
     }
-    // a rerun resumes: nothing to generate or train, same evaluation
-    let again = Command::new(env!("CARGO_BIN_EXE_dgcs"))
-        .args([
-            "demo",
-            "--json",
-            "--train-scenes",
-            "12",
-            "--steps",
-            "3",
-            "--eval-scenes",
-            "2",
-            "--trials",
-            "2",
-            "--out",
-        ])
-        .arg(out.path())
-        .output()
-        .unwrap();
-    assert!(
-        again.status.success(),
-        "{}",
-        String::from_utf8_lossy(&again.stderr)
-    );
-    let json2: serde_json::Value = serde_json::from_slice(&again.stdout).unwrap();
+    // a rerun resumes: nothing to generate or train, the same evaluation
+    let again = tiny_demo(out.path());
     for name in ["deep", "rand", "rand_data"] {
         for key in ["success_rate", "mean_trials", "seed_error", "solved_scenes"] {
             assert_eq!(
-                json["seeders"][name][key], json2["seeders"][name][key],
+                json["seeders"][name][key], again["seeders"][name][key],
                 "{name}.{key}"
             );
         }
