@@ -25,8 +25,9 @@ pub struct Args {
     /// Training scenes generated (numbers 0..N).
     #[arg(long, default_value_t = 400)]
     pub train_scenes: u64,
-    /// Generator steps per module.
-    #[arg(long, default_value_t = 600)]
+    /// Generator steps per module (400: the structured training took 316 s at load ~4 on the
+    /// 2-core machine, inside the demo's ~6-min training budget; see docs/learning.md).
+    #[arg(long, default_value_t = 400)]
     pub steps: usize,
     /// Evaluation scenes (numbers from 1,000,000 on).
     #[arg(long, default_value_t = 30)]

@@ -13,7 +13,9 @@ use super::{io_err, LearnError, Result};
 pub struct TrainConfig {
     /// Gradient-penalty weight λ.
     pub lambda: f64,
-    /// Analytic-term weight β (ignored with `--no-analytic`).
+    /// Analytic-term weight β (ignored with `--no-analytic`). 10 rather than 1: with the
+    /// demo's short training (400 steps per module) it pulls the seeds onto the constraints
+    /// faster; see docs/learning.md, "Ablation".
     pub beta: f64,
     /// Critic updates per generator update.
     pub critic_steps: usize,
@@ -47,7 +49,7 @@ impl Default for TrainConfig {
     fn default() -> Self {
         Self {
             lambda: 10.0,
-            beta: 1.0,
+            beta: 10.0,
             critic_steps: 3,
             lr_generator: 2e-4,
             lr_critic: 2e-4,
