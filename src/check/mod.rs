@@ -59,16 +59,7 @@ impl Checker {
             .file_stem()
             .map_or("problem".into(), |s| s.to_string_lossy().into_owned());
         Checker {
-            problem: Problem {
-                name,
-                source: source.to_path_buf(),
-                scene: PathBuf::new(),
-                robots: Vec::new(),
-                entities: Vec::new(),
-                variables: Vec::new(),
-                constraints: Vec::new(),
-                samplers: Vec::new(),
-            },
+            problem: Problem::empty(name, source.to_path_buf()),
             names: HashMap::new(),
             broken_robots: Vec::new(),
             poisoned: HashSet::new(),

@@ -279,6 +279,21 @@ pub struct Sampler {
 }
 
 impl Problem {
+    /// A problem with nothing declared yet (the checker fills it; pictures of a bare scene
+    /// use it as is).
+    pub fn empty(name: String, source: PathBuf) -> Problem {
+        Problem {
+            name,
+            source,
+            scene: PathBuf::new(),
+            robots: Vec::new(),
+            entities: Vec::new(),
+            variables: Vec::new(),
+            constraints: Vec::new(),
+            samplers: Vec::new(),
+        }
+    }
+
     /// Total dimension of the assignment vector x.
     pub fn dim(&self) -> usize {
         self.variables.iter().map(|v| v.dim).sum()

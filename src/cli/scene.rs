@@ -82,16 +82,7 @@ fn draw(scene: &Scene, problem: Option<&Problem>, out: &Path) -> miette::Result<
     let problem = match problem {
         Some(p) => p,
         None => {
-            empty = Problem {
-                name: String::new(),
-                source: PathBuf::new(),
-                scene: PathBuf::new(),
-                robots: Vec::new(),
-                entities: Vec::new(),
-                variables: Vec::new(),
-                constraints: Vec::new(),
-                samplers: Vec::new(),
-            };
+            empty = Problem::empty(String::new(), PathBuf::new());
             &empty
         }
     };

@@ -120,14 +120,8 @@ mod tests {
             })
             .collect();
         Problem {
-            name: "t".into(),
-            source: "t.cg".into(),
-            scene: "t.yaml".into(),
-            robots: vec![],
-            entities: vec![],
             variables,
-            constraints: vec![],
-            samplers: vec![],
+            ..Problem::empty("t".into(), "t.cg".into())
         }
     }
 

@@ -363,6 +363,28 @@ pub fn noise(
     Tensor::from_vec(v, (rows, cols), device)
 }
 
+/// One factor's networks on fresh CPU weights drawn from `rng`, in their own `VarMap`
+/// (tests build small ones).
+#[cfg(test)]
+pub(crate) fn build_test_nets(
+    f: &FactorSpec,
+    c: &TrainConfig,
+    rng: &mut ChaCha8Rng,
+    dtype: DType,
+) -> (VarMap, FactorNets) {
+    let varmap = VarMap::new();
+    let device = Device::Cpu;
+    let mut init = ParamInit {
+        varmap: &varmap,
+        rng,
+        device: &device,
+        dtype,
+    };
+    let vb = VarBuilder::from_varmap(&varmap, dtype, &device);
+    let nets = FactorNets::new(&mut init, vb, f, c).expect("test networks build");
+    (varmap, nets)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -400,16 +422,8 @@ mod tests {
         let m = pick_place();
         let dev = Device::Cpu;
         for f in &m.factors {
-            let varmap = VarMap::new();
             let mut rng = ChaCha8Rng::seed_from_u64(1);
-            let mut init = ParamInit {
-                varmap: &varmap,
-                rng: &mut rng,
-                device: &dev,
-                dtype: DType::F32,
-            };
-            let vb = VarBuilder::from_varmap(&varmap, DType::F32, &dev);
-            let nets = FactorNets::new(&mut init, vb, f, &c).unwrap();
+            let (varmap, nets) = build_test_nets(f, &c, &mut rng, DType::F32);
             let s = ModuleSizes::of(f, &c);
             let count = |prefix: &str| {
                 varmap

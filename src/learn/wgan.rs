@@ -111,10 +111,9 @@ pub fn generator_loss(
 mod tests {
     use super::*;
     use crate::learn::config::TrainConfig;
-    use crate::learn::nets::ParamInit;
+    use crate::learn::nets::build_test_nets;
     use crate::learn::spec::{FactorSpec, Slot};
     use candle_core::{DType, Device};
-    use candle_nn::{VarBuilder, VarMap};
     use rand::{Rng, SeedableRng};
     use rand_chacha::ChaCha8Rng;
 
@@ -158,16 +157,8 @@ mod tests {
             noise_dim: 2,
             ..TrainConfig::default()
         };
-        let varmap = VarMap::new();
         let mut rng = ChaCha8Rng::seed_from_u64(7);
-        let mut init = ParamInit {
-            varmap: &varmap,
-            rng: &mut rng,
-            device: &dev,
-            dtype: DType::F64,
-        };
-        let vb = VarBuilder::from_varmap(&varmap, DType::F64, &dev);
-        let nets = FactorNets::new(&mut init, vb, &small_factor(), &c).unwrap();
+        let (varmap, nets) = build_test_nets(&small_factor(), &c, &mut rng, DType::F64);
         // The critic's last layer starts at zero; check at a generic point instead.
         for (k, v) in varmap.data().lock().unwrap().iter() {
             if k.starts_with("critic.mlp.l2.weight") {
@@ -254,17 +245,9 @@ mod tests {
             leaky_slope: 0.0,
             ..TrainConfig::default()
         };
-        let varmap = VarMap::new();
         let mut rng = ChaCha8Rng::seed_from_u64(3);
-        let mut init = ParamInit {
-            varmap: &varmap,
-            rng: &mut rng,
-            device: &dev,
-            dtype: DType::F64,
-        };
-        let vb = VarBuilder::from_varmap(&varmap, DType::F64, &dev);
         let f = small_factor();
-        let nets = FactorNets::new(&mut init, vb, &f, &c).unwrap();
+        let (varmap, nets) = build_test_nets(&f, &c, &mut rng, DType::F64);
         let set = |name: &str, v: Vec<f64>, shape: (usize, usize)| {
             let data = varmap.data().lock().unwrap();
             data[name]
@@ -304,20 +287,12 @@ mod tests {
             hidden: vec![32, 32],
             ..TrainConfig::default()
         };
-        let varmap = VarMap::new();
         let mut rng = ChaCha8Rng::seed_from_u64(9);
-        let mut init = ParamInit {
-            varmap: &varmap,
-            rng: &mut rng,
-            device: &dev,
-            dtype: DType::F32,
-        };
-        let vb = VarBuilder::from_varmap(&varmap, DType::F32, &dev);
         let mut f = small_factor();
         // Two dimensions: in one, flipping the critic's slope would cross ‖∇D‖ = 0.
         f.outputs[0].dim = 2;
         f.given.clear();
-        let nets = FactorNets::new(&mut init, vb, &f, &c).unwrap();
+        let (varmap, nets) = build_test_nets(&f, &c, &mut rng, DType::F32);
         let vars: Vec<Var> = varmap
             .data()
             .lock()
