@@ -410,7 +410,7 @@ impl Features {
                 continue;
             };
             let (_, i, k, g) = best;
-            if i == usize::MAX {
+            if i == usize::MAX || out[row] < ws.jacobian_floor {
                 continue;
             }
             let jrow = &mut j[row * n..(row + 1) * n];

@@ -211,6 +211,18 @@ pub struct Workspace {
     local_jac: Vec<f64>,
     tape_val: Vec<f64>,
     tape_grad: Vec<f64>,
+    /// Collision rows whose value lies below this get a zero Jacobian row.
+    jacobian_floor: f64,
+}
+
+impl Workspace {
+    /// From now on, collision rows (inequalities) whose value is below `floor` get a zero
+    /// Jacobian row instead of their exact one. A solver that reads only rows near activity
+    /// saves most of the collision Jacobians this way; `f64::NEG_INFINITY` (the default)
+    /// keeps every row exact.
+    pub fn set_jacobian_floor(&mut self, floor: f64) {
+        self.jacobian_floor = floor;
+    }
 }
 
 impl Features {
@@ -394,6 +406,7 @@ impl Features {
             local_jac: vec![0.0; rows * n],
             tape_val: Vec::new(),
             tape_grad: Vec::new(),
+            jacobian_floor: f64::NEG_INFINITY,
         }
     }
 

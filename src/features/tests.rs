@@ -532,3 +532,35 @@ fn features_can_be_shared_between_threads() {
     shared::<Workspace>();
     shared::<SceneBatch>();
 }
+
+#[test]
+fn a_jacobian_floor_zeroes_only_the_collision_rows_below_it() {
+    let f = pick_place();
+    let scene = fixtures::scene();
+    let all = f.all();
+    let (rows, dim) = (f.row_count(&all), f.problem().dim());
+    let mut rng = ChaCha8Rng::seed_from_u64(5);
+    let mut ws = f.workspace();
+    let (mut phi, mut jac) = (vec![0.0; rows], vec![0.0; rows * dim]);
+    let (mut phi_f, mut jac_f) = (vec![0.0; rows], vec![0.0; rows * dim]);
+    let (mut zeroed, mut kept) = (0, 0);
+    for _ in 0..20 {
+        let x = random_assignment(&f, &mut rng);
+        ws.set_jacobian_floor(f64::NEG_INFINITY);
+        f.eval(&all, &x, &scene, &mut ws, &mut phi, Some(&mut jac));
+        ws.set_jacobian_floor(-0.05);
+        f.eval(&all, &x, &scene, &mut ws, &mut phi_f, Some(&mut jac_f));
+        assert_eq!(phi, phi_f, "the floor must not change the values");
+        for r in 0..rows {
+            let (exact, floored) = (&jac[r * dim..(r + 1) * dim], &jac_f[r * dim..(r + 1) * dim]);
+            if exact == floored {
+                kept += 1;
+            } else {
+                assert!(phi[r] < -0.05, "row {r} at {} lost its Jacobian", phi[r]);
+                assert!(floored.iter().all(|&v| v == 0.0));
+                zeroed += 1;
+            }
+        }
+    }
+    assert!(zeroed > 0 && kept > 0, "zeroed {zeroed}, kept {kept}");
+}

@@ -139,4 +139,8 @@ impl Residuals for FeatureResiduals<'_> {
     fn row_label(&self, row: usize) -> &str {
         &self.labels[row]
     }
+
+    fn set_jacobian_floor(&mut self, floor: f64) {
+        self.ws.set_jacobian_floor(floor);
+    }
 }

@@ -149,6 +149,17 @@ fn residual(
     cost
 }
 
+/// Decrease of the Gauss–Newton model ½‖r + J dx‖² for the step: −gᵀdx − ½ dxᵀ H dx.
+fn model_decrease(h: &[f64], g: &[f64], dx: &[f64]) -> f64 {
+    let n = dx.len();
+    let mut d = 0.0;
+    for (a, row) in h.chunks_exact(n).enumerate() {
+        let hdx: f64 = row.iter().zip(dx).map(|(x, y)| x * y).sum();
+        d -= dx[a] * (g[a] + 0.5 * hdx);
+    }
+    d
+}
+
 fn proximity(x: &[f64], seed: &[f64]) -> f64 {
     x.iter().zip(seed).map(|(a, b)| (a - b) * (a - b)).sum()
 }
@@ -185,7 +196,10 @@ fn gauss_newton<R: Residuals>(
         &mut ws.r,
         &mut ws.active,
     ) + 0.5 * w * proximity(&ws.x, &ws.seed);
-    let mut lambda = 1e-4;
+    // Nielsen's damping schedule: λ follows the gain ratio of each step (actual over
+    // predicted decrease), and grows ever faster (ν doubles) over consecutive rejections.
+    let mut lambda = opts.initial_damping;
+    let mut nu = 2.0;
     // cost `stall_window` accepted steps ago, kept as a small ring in `stall`
     let mut stall = [f64::INFINITY; 32];
     let window = opts.stall_window.clamp(1, stall.len());
@@ -222,6 +236,7 @@ fn gauss_newton<R: Residuals>(
         for a in 0..n {
             ws.x_try[a] = ws.x[a] + ws.dx[a];
         }
+        let predicted = model_decrease(&ws.h, &ws.g, &ws.dx);
         manifold.retract(&mut ws.x_try);
         res.eval(&ws.x_try, &mut ws.phi_try, &mut ws.jac_try);
         let cost_try = residual(
@@ -239,9 +254,12 @@ fn gauss_newton<R: Residuals>(
             std::mem::swap(&mut ws.r, &mut ws.r_try);
             std::mem::swap(&mut ws.active, &mut ws.active_try);
             let gain = (cost - cost_try) / cost.max(f64::MIN_POSITIVE);
+            let cost_before = cost;
             cost = cost_try;
             fresh_normal = false;
-            lambda = (lambda / 3.0).max(1e-9);
+            let rho = (cost_before - cost_try) / predicted.max(f64::MIN_POSITIVE);
+            lambda = (lambda * (1.0 / 3.0f64).max(1.0 - (2.0 * rho - 1.0).powi(3))).max(1e-9);
+            nu = 2.0;
             let slot = accepted % window;
             if accepted >= window && cost > (1.0 - opts.stall_fraction) * stall[slot] {
                 return it + 1;
@@ -252,7 +270,8 @@ fn gauss_newton<R: Residuals>(
                 return it + 1;
             }
         } else {
-            lambda *= 4.0;
+            lambda *= nu;
+            nu *= 2.0;
             if lambda > 1e8 {
                 return it + 1;
             }

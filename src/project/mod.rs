@@ -26,6 +26,9 @@ pub trait Residuals {
     fn eval(&mut self, x: &[f64], phi: &mut [f64], jac: &mut [f64]);
     /// Name of the constraint a row belongs to (several rows may share one name).
     fn row_label(&self, row: usize) -> &str;
+    /// Tells the implementation that the solver will not read the Jacobian of inequality
+    /// rows below `floor` (it may leave them zero); `f64::NEG_INFINITY` asks for all rows.
+    fn set_jacobian_floor(&mut self, _floor: f64) {}
 }
 
 /// Which algorithm projects.
@@ -66,6 +69,8 @@ pub struct Options {
     pub max_iterations: usize,
     /// Longest step in x (Euclidean norm over all coordinates).
     pub max_step: f64,
+    /// Levenberg–Marquardt damping λ at the seed (then adapted to each step's gain ratio).
+    pub initial_damping: f64,
     /// Stop as stuck when ½‖r‖² improved by less than this fraction over `stall_window` steps.
     pub stall_fraction: f64,
     pub stall_window: usize,
@@ -78,9 +83,10 @@ impl Default for Options {
             tol: 1e-4,
             ineq_margin: 1e-4,
             max_iterations: 100,
-            max_step: 0.5,
-            stall_fraction: 1e-3,
-            stall_window: 8,
+            max_step: 1.0,
+            initial_damping: 3e-2,
+            stall_fraction: 3e-3,
+            stall_window: 4,
         }
     }
 }
@@ -172,6 +178,11 @@ impl Projector {
     pub fn project<R: Residuals>(&mut self, residuals: &mut R, seed: &[f64]) -> Outcome {
         assert_eq!(seed.len(), residuals.n_x(), "seed has the wrong dimension");
         let start = std::time::Instant::now();
+        // Levenberg–Marquardt reads only the rows within the margin of activity
+        residuals.set_jacobian_floor(match self.options.method {
+            Method::LevenbergMarquardt => -self.options.ineq_margin,
+            Method::AugmentedLagrangian | Method::Sqp => f64::NEG_INFINITY,
+        });
         let iterations = match self.options.method {
             Method::LevenbergMarquardt => gauss_newton::levenberg_marquardt(
                 &mut self.ws,

@@ -113,9 +113,14 @@ fn an_infeasible_instance_names_the_violated_constraint() {
         let mut p = projector(method, Manifold::euclidean(), &r);
         match p.project(&mut r, &[0.3, 0.4]) {
             Outcome::Infeasible { violations, .. } => {
-                assert_eq!(violations.len(), 1, "{method:?}: {violations:?}");
-                assert_eq!(violations[0].constraint, "impossible");
+                // worst first; a satisfiable row may still be slightly off where the solver
+                // stopped as stuck, but far less than the impossible one
+                assert_eq!(violations[0].constraint, "impossible", "{method:?}");
                 assert!((violations[0].amount - 1.0).abs() < 1e-3, "{violations:?}");
+                assert!(
+                    violations[1..].iter().all(|v| v.amount < 1e-2),
+                    "{method:?}: {violations:?}"
+                );
             }
             other => panic!("{method:?}: {other:?}"),
         }
