@@ -1,6 +1,6 @@
 //! Projection speed and success, single-threaded: the three methods on pick-and-place
-//! (Rand seeds, and seeds near a known solution) and on Panda IK; success fractions of Rand
-//! seeds on the three problems. `cargo bench --bench projection`; numbers in
+//! (Rand seeds, and seeds near a known solution) and on Panda IK; per-seed median times and
+//! success fractions of Rand seeds on the three problems. `cargo bench --bench projection`; numbers in
 //! docs/projection.md.
 
 use std::path::Path;
@@ -82,8 +82,17 @@ fn near_seeds(p: &Problem) -> Vec<(usize, Vec<f64>)> {
     out
 }
 
-/// Fraction of seeds whose projection passes the exact verdict.
-fn success(p: &Problem, method: Method, seeds: &[(usize, Vec<f64>)]) -> (usize, usize) {
+/// What projecting a seed set gives: seeds that pass the exact verdict, and the per-seed
+/// projection time (the fastest of `passes` runs of each seed, so that another process
+/// stealing the core does not count) as median and 90th percentile in milliseconds.
+struct SeedRun {
+    feasible: usize,
+    seeds: usize,
+    median_ms: f64,
+    p90_ms: f64,
+}
+
+fn run_seeds(p: &Problem, method: Method, seeds: &[(usize, Vec<f64>)], passes: usize) -> SeedRun {
     let all = p.features.all();
     let options = Options {
         method,
@@ -91,23 +100,42 @@ fn success(p: &Problem, method: Method, seeds: &[(usize, Vec<f64>)]) -> (usize, 
     };
     let mut r = FeatureResiduals::new(&p.features, &all, &p.scenes[0]);
     let mut proj = Projector::for_residuals(options, Manifold::of_problem(&p.plan.problem), &r);
-    let mut ok = 0;
-    for (i, seed) in seeds {
-        r.set_scene(&p.scenes[*i]);
-        let out = proj.project(&mut r, seed);
-        if out.is_feasible()
-            && verdict(&p.features, out.x(), &p.scenes[*i], Tolerances::default()).feasible
-        {
-            ok += 1;
+    let mut feasible = 0;
+    let mut times = vec![f64::INFINITY; seeds.len()];
+    for pass in 0..passes.max(1) {
+        for ((i, seed), t) in seeds.iter().zip(&mut times) {
+            r.set_scene(&p.scenes[*i]);
+            let out = proj.project(&mut r, seed);
+            *t = t.min(out.time().as_secs_f64() * 1e3);
+            if pass == 0
+                && out.is_feasible()
+                && verdict(&p.features, out.x(), &p.scenes[*i], Tolerances::default()).feasible
+            {
+                feasible += 1;
+            }
         }
     }
-    (ok, seeds.len())
+    times.sort_by(f64::total_cmp);
+    let at = |q: f64| times[((q * times.len() as f64).ceil() as usize).clamp(1, times.len()) - 1];
+    SeedRun {
+        feasible,
+        seeds: seeds.len(),
+        median_ms: at(0.5),
+        p90_ms: at(0.9),
+    }
+}
+
+fn report(name: &str, run: &SeedRun) {
+    println!(
+        "{name}: {} of {} seeds feasible (exact verdict); per-seed projection median {:.3} ms, p90 {:.3} ms",
+        run.feasible, run.seeds, run.median_ms, run.p90_ms
+    );
 }
 
 fn pick_and_place(c: &mut Criterion) {
     let p = load("pick_place", 10);
     let all = p.features.all();
-    let seeds = rand_seeds(&p, 10);
+    let seeds = rand_seeds(&p, 50);
     let near = near_seeds(&p);
     for (name, method) in METHODS {
         let options = Options {
@@ -126,15 +154,19 @@ fn pick_and_place(c: &mut Criterion) {
                     proj.project(&mut r, seed).is_feasible()
                 })
             });
-            let (ok, n) = success(&p, method, set);
-            println!("pick_place/{name}/{kind}: {ok} of {n} seeds feasible (exact verdict)");
+            report(
+                &format!("pick_place/{name}/{kind}"),
+                &run_seeds(&p, method, set, 3),
+            );
         }
     }
     for other in ["handover", "assembly"] {
         let q = load(other, 10);
-        let seeds = rand_seeds(&q, 10);
-        let (ok, n) = success(&q, Method::LevenbergMarquardt, &seeds);
-        println!("{other}/lm/rand: {ok} of {n} seeds feasible (exact verdict)");
+        let seeds = rand_seeds(&q, 50);
+        report(
+            &format!("{other}/lm/rand"),
+            &run_seeds(&q, Method::LevenbergMarquardt, &seeds, 1),
+        );
     }
 }
 
