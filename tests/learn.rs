@@ -3,8 +3,8 @@
 //! The scene's curvature k (0.5 or 1.5) is drawn into the image's goal channel, so the first
 //! module must read the image to be right.
 
-use std::cell::Cell;
 use std::sync::atomic::AtomicBool;
+use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::Arc;
 
 use candle_core::Tensor;
@@ -90,9 +90,10 @@ fn solutions(n_scenes: usize, per: usize) -> Vec<(usize, Vec<f64>)> {
 
 struct Circle {
     scenes: usize,
-    /// Return NaN after this many calls.
+    /// Return NaN for factor `a` after this many of its calls (modules train side by side,
+    /// so only `a`'s calls are counted).
     poison_after: Option<usize>,
-    calls: Cell<usize>,
+    calls: AtomicUsize,
 }
 
 impl Circle {
@@ -100,7 +101,7 @@ impl Circle {
         Self {
             scenes,
             poison_after: None,
-            calls: Cell::new(0),
+            calls: AtomicUsize::new(0),
         }
     }
 }
@@ -113,8 +114,12 @@ impl Analytic for Circle {
         scenes: &[usize],
     ) -> candle_core::Result<Tensor> {
         assert!(scenes.iter().all(|&s| s < self.scenes));
-        self.calls.set(self.calls.get() + 1);
-        if self.poison_after.is_some_and(|n| self.calls.get() > n) {
+        let calls = if factor.name == "a" {
+            self.calls.fetch_add(1, Ordering::SeqCst) + 1
+        } else {
+            0
+        };
+        if self.poison_after.is_some_and(|n| calls > n) {
             return (x.narrow(1, 0, 1)? * f64::NAN)?.contiguous();
         }
         let a0 = x.narrow(1, 0, 1)?;
@@ -237,9 +242,15 @@ fn interrupted_training_resumes_to_the_same_end() {
         Err(LearnError::Interrupted { step: 1, .. }) => {}
         other => panic!("expected an interruption at step 1, got {other:?}"),
     }
+    // the modules train side by side: each one in progress stopped after its current step
+    let saved = Manifest::load(dir.path()).unwrap().unwrap().steps_done;
+    assert!(
+        saved.iter().all(|&d| d <= 1) && saved.contains(&1),
+        "{saved:?}"
+    );
     let s = train(&job(dir.path(), c.clone(), None), &set).unwrap();
     assert!(s.resumed);
-    assert_eq!(s.steps_run, 59);
+    assert_eq!(s.steps_run, 60 - saved.iter().sum::<usize>());
     assert_eq!(s.manifest.steps_done, vec![30, 30]);
     // A finished model trains no further.
     let again = train(&job(dir.path(), c, None), &set).unwrap();
@@ -286,7 +297,7 @@ fn non_finite_loss_stops_and_keeps_the_last_checkpoint() {
     let poison = Circle {
         scenes: 4,
         poison_after: Some(3),
-        calls: Cell::new(0),
+        calls: AtomicUsize::new(0),
     };
     match train(&job(dir.path(), c, Some(&poison)), &set) {
         Err(LearnError::NonFinite {
@@ -300,8 +311,11 @@ fn non_finite_loss_stops_and_keeps_the_last_checkpoint() {
         }
         other => panic!("expected a non-finite stop at step 4, got {other:?}"),
     }
+    // `b` trained beside `a` and stopped when `a` failed; the checkpoint holds `a` after its
+    // last good step, whatever `b` reached
     let m = Manifest::load(dir.path()).unwrap().unwrap();
-    assert_eq!(m.steps_done, vec![3, 0]);
+    assert_eq!(m.steps_done[0], 3);
+    assert!(m.steps_done[1] <= 10);
     ModelSampler::load(dir.path(), HASH, &spec()).unwrap();
 }
 

@@ -3,8 +3,8 @@
 //! generator update, a checkpoint every `checkpoint_every` generator updates.
 
 use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::sync::{Arc, Mutex, RwLock};
 
 use candle_core::{DType, Device, Tensor};
 use candle_nn::{AdamW, Optimizer, ParamsAdamW, VarBuilder, VarMap};
@@ -21,7 +21,7 @@ use super::wgan;
 use super::{LearnError, Result};
 
 /// The analytic term's features: violations of a factor's constraints for a batch.
-pub trait Analytic {
+pub trait Analytic: Sync {
     /// `x_full` [B, x_dim] (data units, f32): the generator's output in the factor's
     /// coordinates, the rest from data; `scenes` the dataset scene of each row. Returns
     /// [B, rows] with inequality rows already passed through relu, differentiable in x_full.
@@ -144,7 +144,7 @@ pub fn train(job: &TrainJob, data: &TrainSet) -> Result<TrainSummary> {
     let mut model = Model::build(&spec, c, &device)?;
     let csv_path = job.out.join("losses.csv");
 
-    let (mut manifest, resumed) = match Manifest::load(&job.out)? {
+    let (manifest, resumed) = match Manifest::load(&job.out)? {
         Some(m) => {
             m.check_matches(&job.out, &job.plan_hash, &spec)?;
             m.check_config(&job.out, c)?;
@@ -188,7 +188,7 @@ pub fn train(job: &TrainJob, data: &TrainSet) -> Result<TrainSummary> {
             false,
         ),
     };
-    let mut rows = if resumed && csv_path.exists() {
+    let rows = if resumed && csv_path.exists() {
         let done = &manifest.steps_done;
         curves::read_csv(&csv_path)?
             .into_iter()
@@ -202,27 +202,158 @@ pub fn train(job: &TrainJob, data: &TrainSet) -> Result<TrainSummary> {
     let already: usize = manifest.steps_done.iter().map(|&s| s.min(c.steps)).sum();
     let bar = progress_bar(job.progress, total, already);
     let names: Vec<String> = spec.factors.iter().map(|f| f.name.clone()).collect();
-    let mut steps_run = 0;
-    let mut last = Vec::new();
+    let pending: Vec<usize> = (0..model.nets.len())
+        .filter(|&i| manifest.steps_done[i] < c.steps)
+        .collect();
+    let workers = std::thread::available_parallelism()
+        .map_or(1, |n| n.get())
+        .min(pending.len())
+        .max(1);
+    let run = Run {
+        job,
+        data,
+        model: &model,
+        names: &names,
+        bar: &bar,
+        state: Mutex::new(RunState {
+            manifest,
+            rows,
+            last: Vec::new(),
+            steps_run: 0,
+        }),
+        weights: RwLock::new(()),
+        halt: AtomicBool::new(false),
+        next: AtomicUsize::new(0),
+        pending: &pending,
+    };
+    // The modules are independent (each trains on data marginals with its own random
+    // streams), so they train side by side, one per core, each on one thread: for these
+    // small matrices candle's own threads cost more in synchronization than they gain.
+    let outcome = with_single_threaded_ops(|| {
+        std::thread::scope(|scope| {
+            let handles: Vec<_> = (0..workers).map(|_| scope.spawn(|| run.worker())).collect();
+            let results: Vec<Result<()>> = handles
+                .into_iter()
+                .map(|h| {
+                    h.join().unwrap_or_else(|_| {
+                        Err(LearnError::Data("a training thread panicked".into()))
+                    })
+                })
+                .collect();
+            results.into_iter().find(|r| r.is_err()).unwrap_or(Ok(()))
+        })
+    });
+    let state = run
+        .state
+        .into_inner()
+        .expect("no training thread panicked holding the state");
+    if let Err(e) = outcome {
+        bar.abandon();
+        return Err(e);
+    }
+    save_all(
+        &job.out,
+        &model.varmap,
+        &state.manifest,
+        &state.rows,
+        &names,
+    )?;
+    bar.finish();
+    let mut last = state.last;
+    last.retain(|r| r.step == c.steps);
+    last.sort_by_key(|r| r.factor);
+    Ok(TrainSummary {
+        manifest: state.manifest,
+        steps_run: state.steps_run,
+        resumed,
+        last,
+    })
+}
 
-    for (i, nets) in model.nets.iter().enumerate() {
-        if manifest.steps_done[i] >= c.steps {
-            continue;
+/// Runs `f` with candle's matmul and element-wise kernels on the calling thread, then restores
+/// the environment (candle reads `RAYON_NUM_THREADS` at every matmul).
+fn with_single_threaded_ops<R>(f: impl FnOnce() -> R) -> R {
+    let keys = ["RAYON_NUM_THREADS", "CANDLE_NUM_THREADS"];
+    let before: Vec<Option<std::ffi::OsString>> = keys.iter().map(std::env::var_os).collect();
+    for k in keys {
+        std::env::set_var(k, "1");
+    }
+    let out = f();
+    for (k, v) in keys.iter().zip(before) {
+        match v {
+            Some(v) => std::env::set_var(k, v),
+            None => std::env::remove_var(k),
         }
-        let codec = FactorCodec::new(&nets.spec, &manifest.normalizer, &device)?;
-        let gen_vars = model.vars(&format!("f{i}.gen."));
-        let critic_vars = model.vars(&format!("f{i}.critic."));
+    }
+    out
+}
+
+/// What the training threads share.
+struct Run<'a> {
+    job: &'a TrainJob<'a>,
+    data: &'a TrainSet,
+    model: &'a Model,
+    names: &'a [String],
+    bar: &'a indicatif::ProgressBar,
+    state: Mutex<RunState>,
+    /// Held shared while a module updates its weights, exclusively while a checkpoint is
+    /// written: a checkpoint never holds a half-updated module.
+    weights: RwLock<()>,
+    /// Set when a module failed (non-finite loss): the others stop without saving, so the
+    /// last good checkpoint stays.
+    halt: AtomicBool,
+    /// Index into `pending` of the next module to train.
+    next: AtomicUsize,
+    pending: &'a [usize],
+}
+
+struct RunState {
+    manifest: Manifest,
+    rows: Vec<LossRow>,
+    last: Vec<LossRow>,
+    steps_run: usize,
+}
+
+impl Run<'_> {
+    /// Trains modules until none is left.
+    fn worker(&self) -> Result<()> {
+        // candle reads CANDLE_GRAD_DO_NOT_DETACH once per thread: check it took on this one
+        if !wgan::second_order_works()? {
+            return Err(LearnError::Data(
+                "candle dropped the gradient of the gradient penalty on a training thread".into(),
+            ));
+        }
+        loop {
+            let k = self.next.fetch_add(1, Ordering::SeqCst);
+            let Some(&i) = self.pending.get(k) else {
+                return Ok(());
+            };
+            self.train_module(i)?;
+        }
+    }
+
+    fn train_module(&self, i: usize) -> Result<()> {
+        let (job, c) = (self.job, &self.job.config);
+        let device = Device::Cpu;
+        let nets = &self.model.nets[i];
+        let normalizer = self.lock_state().manifest.normalizer.clone();
+        let codec = FactorCodec::new(&nets.spec, &normalizer, &device)?;
+        let gen_vars = self.model.vars(&format!("f{i}.gen."));
+        let critic_vars = self.model.vars(&format!("f{i}.critic."));
         let mut opt_g = adam(gen_vars.clone(), c.lr_generator, c)?;
         let mut opt_d = adam(critic_vars.clone(), c.lr_critic, c)?;
         let factor = FactorTrainer {
             nets,
             codec: &codec,
-            data,
+            data: self.data,
             config: c,
             analytic: job.analytic,
         };
-        while manifest.steps_done[i] < c.steps {
-            let step = manifest.steps_done[i];
+        let mut step = self.lock_state().manifest.steps_done[i];
+        while step < c.steps {
+            if self.halt.load(Ordering::SeqCst) {
+                return Ok(());
+            }
             // A stream per (factor, step), so a resumed run draws what an unbroken one would.
             let mut rng =
                 ChaCha8Rng::seed_from_u64(c.seed ^ ((i as u64 + 1) << 40) ^ (step as u64));
@@ -230,51 +361,69 @@ pub fn train(job: &TrainJob, data: &TrainSet) -> Result<TrainSummary> {
                 gen: (&mut opt_g, &gen_vars),
                 critic: (&mut opt_d, &critic_vars),
             };
-            let row = factor.step(i, step + 1, &mut rng, &mut opts)?;
-            if let Some((which, value)) = row.non_finite() {
-                bar.abandon();
-                return Err(LearnError::NonFinite {
-                    factor: nets.spec.name.clone(),
-                    step: step + 1,
-                    which,
-                    value,
-                    dir: job.out.clone(),
-                });
+            {
+                let _updating = self.weights.read().expect("weights lock");
+                let row = factor.step(i, step + 1, &mut rng, &mut opts)?;
+                if let Some((which, value)) = row.non_finite() {
+                    self.halt.store(true, Ordering::SeqCst);
+                    return Err(LearnError::NonFinite {
+                        factor: nets.spec.name.clone(),
+                        step: step + 1,
+                        which,
+                        value,
+                        dir: job.out.clone(),
+                    });
+                }
+                step += 1;
+                let mut st = self.lock_state();
+                st.manifest.steps_done[i] = step;
+                st.steps_run += 1;
+                if step % c.log_every == 0 || step == c.steps {
+                    self.bar.set_message(format!(
+                        "{} W {:.3} G {:.3} φ {:.4}",
+                        nets.spec.name, row.wasserstein, row.generator, row.analytic
+                    ));
+                    st.rows.push(row.clone());
+                }
+                if step == c.steps {
+                    st.last.push(row);
+                }
             }
-            manifest.steps_done[i] = step + 1;
-            steps_run += 1;
-            bar.inc(1);
-            if (step + 1) % c.log_every == 0 || step + 1 == c.steps {
-                bar.set_message(format!(
-                    "{} W {:.3} G {:.3} φ {:.4}",
-                    nets.spec.name, row.wasserstein, row.generator, row.analytic
-                ));
-                rows.push(row.clone());
-            }
-            last.push(row);
+            self.bar.inc(1);
             let stop = job.stop.load(Ordering::SeqCst);
-            if (step + 1) % c.checkpoint_every == 0 || step + 1 == c.steps || stop {
-                save_all(&job.out, &model.varmap, &manifest, &rows, &names)?;
+            if step % c.checkpoint_every == 0 || step == c.steps || stop {
+                self.checkpoint()?;
             }
             if stop {
-                bar.abandon();
                 return Err(LearnError::Interrupted {
                     factor: nets.spec.name.clone(),
-                    step: step + 1,
+                    step,
                     dir: job.out.clone(),
                 });
             }
         }
+        Ok(())
     }
-    save_all(&job.out, &model.varmap, &manifest, &rows, &names)?;
-    bar.finish();
-    last.retain(|r| r.step == c.steps);
-    Ok(TrainSummary {
-        manifest,
-        steps_run,
-        resumed,
-        last,
-    })
+
+    fn lock_state(&self) -> std::sync::MutexGuard<'_, RunState> {
+        self.state.lock().expect("training state lock")
+    }
+
+    /// Writes every module's weights and the manifest, unless a module has failed.
+    fn checkpoint(&self) -> Result<()> {
+        let _exclusive = self.weights.write().expect("weights lock");
+        if self.halt.load(Ordering::SeqCst) {
+            return Ok(());
+        }
+        let st = self.lock_state();
+        save_all(
+            &self.job.out,
+            &self.model.varmap,
+            &st.manifest,
+            &st.rows,
+            self.names,
+        )
+    }
 }
 
 fn save_all(
@@ -285,8 +434,11 @@ fn save_all(
     names: &[String],
 ) -> Result<()> {
     checkpoint::save(out, varmap, manifest)?;
-    curves::write_csv(&out.join("losses.csv"), rows)?;
-    curves::plot_png(&out.join("losses.png"), rows, names)
+    // modules train side by side: their rows arrive interleaved
+    let mut rows = rows.to_vec();
+    rows.sort_by_key(|r| (r.factor, r.step));
+    curves::write_csv(&out.join("losses.csv"), &rows)?;
+    curves::plot_png(&out.join("losses.png"), &rows, names)
 }
 
 fn progress_bar(show: bool, total: usize, done: usize) -> indicatif::ProgressBar {
