@@ -15,7 +15,8 @@ use super::{io_err, LearnError, Result};
 
 pub const WEIGHTS: &str = "model.safetensors";
 pub const MANIFEST: &str = "manifest.json";
-const FORMAT: u32 = 1;
+/// 2: SE3 variables enter the networks as position and rotation matrix.
+pub(crate) const FORMAT: u32 = 2;
 
 /// What a model directory holds.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

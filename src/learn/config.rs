@@ -28,6 +28,10 @@ pub struct TrainConfig {
     pub hidden: Vec<usize>,
     /// Dimension of the Gaussian noise z.
     pub noise_dim: usize,
+    /// Categories of the discrete part of z (one-hot, uniform; 0 for none). A generator fed
+    /// only continuous noise must bend steeply to reach modes that do not touch (the grasps
+    /// of a box, paper §5.2); a category lets it pick a mode per sample.
+    pub noise_modes: usize,
     /// Side of the square image patches that are averaged into one cell (must divide 64
     /// and 128): 4 gives a 16 × 32 grid per channel.
     pub patch: usize,
@@ -57,6 +61,7 @@ impl Default for TrainConfig {
             adam_beta2: 0.9,
             hidden: vec![256, 256],
             noise_dim: 16,
+            noise_modes: 0,
             patch: 4,
             embedding: 128,
             leaky_slope: 0.2,

@@ -90,19 +90,30 @@ impl FactorCodec {
         Tensor::cat(&parts, 1)
     }
 
-    /// The factor's outputs taken from x [B, x_dim], scaled.
+    /// The factor's outputs taken from x [B, x_dim], scaled (the generator's coordinates).
     pub fn outputs_of(&self, x: &Tensor) -> candle_core::Result<Tensor> {
         self.scale_outputs(&Self::gather(&self.outputs, x)?)
     }
 
-    /// The factor's conditioning variables taken from x, scaled ([B, 0] when none).
+    /// The factor's outputs taken from x, as the critic reads them.
+    pub fn critic_input_of(&self, x: &Tensor) -> candle_core::Result<Tensor> {
+        self.critic_view(&Self::gather(&self.outputs, x)?)
+    }
+
+    /// Output values in data units as the critic reads them: scaled coordinates, each SE3
+    /// pose as scaled position and rotation matrix ([`Slot::net_dim`]).
+    pub fn critic_view(&self, raw: &Tensor) -> candle_core::Result<Tensor> {
+        net_view(&self.outputs, raw, &self.out_mean, &self.out_std)
+    }
+
+    /// The factor's conditioning variables taken from x, as the networks read them
+    /// ([B, 0] when none).
     pub fn given_of(&self, x: &Tensor) -> candle_core::Result<Tensor> {
         let g = Self::gather(&self.given, x)?;
         if g.dim(1)? == 0 {
             return Ok(g);
         }
-        g.broadcast_sub(&self.given_mean)?
-            .broadcast_div(&self.given_std)
+        net_view(&self.given, &g, &self.given_mean, &self.given_std)
     }
 
     /// Output values in data units → scaled.
@@ -158,6 +169,58 @@ impl FactorCodec {
         }
         Tensor::cat(&parts, D::Minus1)
     }
+}
+
+/// Variables `slots` (packed in `raw`, data units) as the networks read them: standardized
+/// coordinates, except that an SE3 pose becomes its standardized position and its rotation
+/// matrix. The matrix is the same for q and −q, so the data's quaternion signs (which flip
+/// at random for rotations near 180°, e.g. every top grasp) do not split a mode in two.
+fn net_view(
+    slots: &[Slot],
+    raw: &Tensor,
+    mean: &Tensor,
+    std: &Tensor,
+) -> candle_core::Result<Tensor> {
+    let scaled = raw.broadcast_sub(mean)?.broadcast_div(std)?;
+    if !slots.iter().any(|s| s.se3) {
+        return Ok(scaled);
+    }
+    let mut parts = Vec::new();
+    let mut at = 0;
+    for s in slots {
+        if s.se3 {
+            parts.push(scaled.narrow(1, at, 3)?);
+            parts.push(rotation_matrix(&raw.narrow(1, at + 3, 4)?)?);
+        } else {
+            parts.push(scaled.narrow(1, at, s.dim)?);
+        }
+        at += s.dim;
+    }
+    Tensor::cat(&parts, 1)
+}
+
+/// Row-major rotation matrices [B, 9] of quaternions [B, 4] (w x y z, normalized here).
+fn rotation_matrix(q: &Tensor) -> candle_core::Result<Tensor> {
+    let n = (q.sqr()?.sum_keepdim(1)? + 1e-12)?.sqrt()?;
+    let q = q.broadcast_div(&n)?;
+    let c = |i: usize| q.narrow(1, i, 1);
+    let (w, x, y, z) = (c(0)?, c(1)?, c(2)?, c(3)?);
+    let two = |a: &Tensor, b: &Tensor| -> candle_core::Result<Tensor> { (a * b)? * 2.0 };
+    let one_minus = |a: &Tensor, b: &Tensor| -> candle_core::Result<Tensor> {
+        ((a.sqr()? + b.sqr()?)? * -2.0)? + 1.0
+    };
+    let entries = [
+        one_minus(&y, &z)?,
+        (two(&x, &y)? - two(&w, &z)?)?,
+        (two(&x, &z)? + two(&w, &y)?)?,
+        (two(&x, &y)? + two(&w, &z)?)?,
+        one_minus(&x, &z)?,
+        (two(&y, &z)? - two(&w, &x)?)?,
+        (two(&x, &z)? - two(&w, &y)?)?,
+        (two(&y, &z)? + two(&w, &x)?)?,
+        one_minus(&x, &y)?,
+    ];
+    Tensor::cat(&entries, 1)
 }
 
 /// One training batch.
@@ -327,6 +390,38 @@ mod tests {
         assert!(r[2][7..14].iter().all(|&v| v == 0.0));
         assert_eq!(r[2][..7], orig[2][..7]);
         assert_eq!(r[2][14..], orig[2][14..]);
-        assert_eq!(codec.given_of(&x).unwrap().dims(), &[5, 7]);
+        // p enters as position and rotation matrix
+        assert_eq!(codec.given_of(&x).unwrap().dims(), &[5, 12]);
+        assert_eq!(codec.critic_input_of(&x).unwrap().dims(), &[5, 12]);
+    }
+
+    #[test]
+    fn networks_see_the_same_pose_for_q_and_minus_q() {
+        let spec = pick_place();
+        let dev = Device::Cpu;
+        let f = &spec.factors[2]; // q1 | t: t is given
+        let mut x: Vec<f64> = (0..28).map(|i| (i as f64 * 0.37).sin()).collect();
+        canonicalize(&mut x, &spec.quaternion_offsets());
+        let mut flipped = x.clone();
+        flipped[10..14].iter_mut().for_each(|v| *v = -*v);
+        let norm = Normalizer::fit(&[x.clone(), flipped.clone()], 28);
+        let codec = FactorCodec::new(f, &norm, &dev).unwrap();
+        let view = |v: &[f64]| {
+            let t = Tensor::from_vec(v.iter().map(|&a| a as f32).collect(), (1, 28), &dev);
+            codec
+                .given_of(&t.unwrap())
+                .unwrap()
+                .to_vec2::<f32>()
+                .unwrap()[0]
+                .clone()
+        };
+        let (a, b) = (view(&x), view(&flipped));
+        assert_eq!(a.len(), 12);
+        for (u, v) in a.iter().zip(&b) {
+            assert!((u - v).abs() < 1e-5, "{a:?} vs {b:?}");
+        }
+        // the matrix is a rotation: its first row has unit length
+        let row: f32 = a[3..6].iter().map(|v| v * v).sum();
+        assert!((row - 1.0).abs() < 1e-4, "{row}");
     }
 }

@@ -61,18 +61,18 @@ impl ModuleSizes {
             }
             n + linear_params(prev, output)
         };
-        let (g, o) = (f.given_dim(), f.out_dim());
+        let (g, o, oc) = (f.given_net_dim(), f.out_dim(), f.out_net_dim());
         Self {
             factor: f.name.clone(),
             image_channels: channels,
             embedding,
-            noise: c.noise_dim,
+            noise: c.noise_dim + c.noise_modes,
             conditioning: g,
-            generator_in: c.noise_dim + g + embedding,
+            generator_in: c.noise_dim + c.noise_modes + g + embedding,
             generator_out: o,
-            critic_in: o + g + embedding,
-            generator_params: encoder + mlp(c.noise_dim + g + embedding, o),
-            critic_params: encoder + mlp(o + g + embedding, 1),
+            critic_in: oc + g + embedding,
+            generator_params: encoder + mlp(c.noise_dim + c.noise_modes + g + embedding, o),
+            critic_params: encoder + mlp(oc + g + embedding, 1),
         }
     }
 }
@@ -300,6 +300,7 @@ pub struct FactorNets {
     pub generator: Conditioned,
     pub critic: Conditioned,
     pub noise_dim: usize,
+    pub noise_modes: usize,
 }
 
 impl FactorNets {
@@ -310,9 +311,10 @@ impl FactorNets {
         f: &FactorSpec,
         c: &TrainConfig,
     ) -> candle_core::Result<Self> {
-        let (o, g) = (f.out_dim(), f.given_dim());
-        let generator = Conditioned::new(init, vb.pp("gen"), f, c, c.noise_dim + g, o)?;
-        let critic = Conditioned::new(init, vb.pp("critic"), f, c, o + g, 1)?;
+        let (o, oc, g) = (f.out_dim(), f.out_net_dim(), f.given_net_dim());
+        let z = c.noise_dim + c.noise_modes;
+        let generator = Conditioned::new(init, vb.pp("gen"), f, c, z + g, o)?;
+        let critic = Conditioned::new(init, vb.pp("critic"), f, c, oc + g, 1)?;
         // A zero last layer starts the critic flat. A random one starts it with some slope,
         // and where that slope points the wrong way (always, for a 1-D output) reversing it
         // must pass through ‖∇D‖ = 0, which the gradient penalty makes a barrier.
@@ -326,6 +328,7 @@ impl FactorNets {
             generator,
             critic,
             noise_dim: c.noise_dim,
+            noise_modes: c.noise_modes,
         })
     }
 
@@ -360,6 +363,28 @@ pub fn noise(
     let v: Vec<f32> = (0..rows * cols)
         .map(|_| rng.sample(StandardNormal))
         .collect();
+    Tensor::from_vec(v, (rows, cols), device)
+}
+
+/// The generator's latent input [rows, noise_dim + modes]: standard-normal noise, then a
+/// one-hot category drawn uniformly from `modes` (nothing when 0).
+pub fn latent(
+    rng: &mut ChaCha8Rng,
+    rows: usize,
+    noise_dim: usize,
+    modes: usize,
+    device: &Device,
+) -> candle_core::Result<Tensor> {
+    let cols = noise_dim + modes;
+    let mut v = vec![0f32; rows * cols];
+    for row in v.chunks_exact_mut(cols) {
+        for z in &mut row[..noise_dim] {
+            *z = rng.sample(StandardNormal);
+        }
+        if modes > 0 {
+            row[noise_dim + rng.random_range(0..modes)] = 1.0;
+        }
+    }
     Tensor::from_vec(v, (rows, cols), device)
 }
 
@@ -440,11 +465,14 @@ mod tests {
             let b = 3;
             let img = Tensor::zeros((b, 4, n_patches(c.patch)), DType::F32, &dev).unwrap();
             let emb = nets.generator.embed(&img).unwrap();
-            let z = noise(&mut rng, b, c.noise_dim, &dev).unwrap();
+            let z = latent(&mut rng, b, c.noise_dim, c.noise_modes, &dev).unwrap();
             let given = Tensor::zeros((b, s.conditioning), DType::F32, &dev).unwrap();
             let y = nets.generate(&z, &given, emb.as_ref()).unwrap();
             assert_eq!(y.dims(), &[b, s.generator_out]);
-            let d = nets.score(&y, &given, emb.as_ref()).unwrap();
+            // the critic reads SE3 outputs as position and rotation matrix
+            let view = Tensor::zeros((b, f.out_net_dim()), DType::F32, &dev).unwrap();
+            assert_eq!(s.critic_in, f.out_net_dim() + s.conditioning + s.embedding);
+            let d = nets.score(&view, &given, emb.as_ref()).unwrap();
             assert_eq!(d.dims(), &[b]);
         }
     }

@@ -17,6 +17,18 @@ pub struct Slot {
     pub se3: bool,
 }
 
+impl Slot {
+    /// Width of the variable as the networks read it: an SE3 pose as its position and its
+    /// rotation matrix (12), since a quaternion and its negative are the same rotation.
+    pub fn net_dim(&self) -> usize {
+        if self.se3 {
+            12
+        } else {
+            self.dim
+        }
+    }
+}
+
 /// One learned module: it samples `outputs` given `given` and the image `channels`.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
 pub struct FactorSpec {
@@ -37,6 +49,16 @@ impl FactorSpec {
 
     pub fn given_dim(&self) -> usize {
         self.given.iter().map(|s| s.dim).sum()
+    }
+
+    /// Width of the outputs as the critic reads them (see [`Slot::net_dim`]).
+    pub fn out_net_dim(&self) -> usize {
+        self.outputs.iter().map(Slot::net_dim).sum()
+    }
+
+    /// Width of the conditioning variables as both networks read them.
+    pub fn given_net_dim(&self) -> usize {
+        self.given.iter().map(Slot::net_dim).sum()
     }
 
     /// The name built from output and conditioning variable names.

@@ -15,7 +15,7 @@ use super::checkpoint::{self, Manifest};
 use super::config::TrainConfig;
 use super::curves::{self, LossRow};
 use super::dataset::{FactorCodec, TrainSet};
-use super::nets::{noise, FactorNets, ModuleSizes, ParamInit};
+use super::nets::{latent, FactorNets, ModuleSizes, ParamInit};
 use super::spec::{FactorSpec, ModelSpec, Variant};
 use super::wgan;
 use super::{LearnError, Result};
@@ -175,7 +175,7 @@ pub fn train(job: &TrainJob, data: &TrainSet) -> Result<TrainSummary> {
         }
         None => (
             Manifest {
-                format: 1,
+                format: checkpoint::FORMAT,
                 plan_hash: job.plan_hash.clone(),
                 variant: job.variant,
                 analytic: job.analytic.is_some(),
@@ -493,7 +493,7 @@ impl FactorTrainer<'_> {
             .collect()
     }
 
-    /// Generator output for a batch: (scaled fake for the critic, fake in data units).
+    /// Generator output for a batch: (fake as the critic reads it, fake in data units).
     fn fake(
         &self,
         rng: &mut ChaCha8Rng,
@@ -501,9 +501,15 @@ impl FactorTrainer<'_> {
         emb: Option<&Tensor>,
     ) -> Result<(Tensor, Tensor)> {
         let b = given.dim(0)?;
-        let z = noise(rng, b, self.nets.noise_dim, given.device())?;
+        let z = latent(
+            rng,
+            b,
+            self.nets.noise_dim,
+            self.nets.noise_modes,
+            given.device(),
+        )?;
         let raw = self.codec.decode(&self.nets.generate(&z, given, emb)?)?;
-        Ok((self.codec.scale_outputs(&raw)?, raw))
+        Ok((self.codec.critic_view(&raw)?, raw))
     }
 
     /// `critic_steps` critic updates, then one generator update.
@@ -519,7 +525,7 @@ impl FactorTrainer<'_> {
         for _ in 0..c.critic_steps {
             let batch = self.data.batch(&self.sample_rows(rng))?;
             let given = self.codec.given_of(&batch.x)?;
-            let real = self.codec.outputs_of(&batch.x)?;
+            let real = self.codec.critic_input_of(&batch.x)?;
             let p = batch.patches.as_ref();
             let g_emb = p
                 .map(|p| self.nets.generator.embed(p))

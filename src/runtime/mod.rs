@@ -9,7 +9,7 @@ use rand_chacha::ChaCha8Rng;
 
 use crate::learn::checkpoint::{self, Manifest};
 use crate::learn::dataset::FactorCodec;
-use crate::learn::nets::{noise, pool};
+use crate::learn::nets::{latent, pool};
 use crate::learn::train::Model;
 use crate::learn::{LearnError, ModelSpec, Result};
 
@@ -92,14 +92,29 @@ impl ModelSampler {
         n: usize,
         rng: &mut ChaCha8Rng,
     ) -> Result<Tensor> {
-        let mut x = Tensor::zeros((n, self.x_dim()), DType::F32, &self.device)?;
-        for ((nets, codec), emb) in self.model.nets.iter().zip(&self.codecs).zip(&scene.0) {
+        let x = Tensor::zeros((n, self.x_dim()), DType::F32, &self.device)?;
+        self.complete(scene, x, 0, rng)
+    }
+
+    /// Runs the modules from `first` on (in sampling order) for each row of `x` [n, x_dim]
+    /// (f32, data units), keeping what `x` holds for the variables of earlier modules: the
+    /// rest of an assignment sampled given its first variables.
+    pub fn complete(
+        &self,
+        scene: &SceneEmbedding,
+        mut x: Tensor,
+        first: usize,
+        rng: &mut ChaCha8Rng,
+    ) -> Result<Tensor> {
+        let n = x.dim(0)?;
+        let modules = self.model.nets.iter().zip(&self.codecs).zip(&scene.0);
+        for ((nets, codec), emb) in modules.skip(first) {
             let given = codec.given_of(&x)?;
             let emb = emb
                 .as_ref()
                 .map(|e| e.broadcast_as((n, e.dim(1)?)))
                 .transpose()?;
-            let z = noise(rng, n, nets.noise_dim, &self.device)?;
+            let z = latent(rng, n, nets.noise_dim, nets.noise_modes, &self.device)?;
             let raw = codec.decode(&nets.generate(&z, &given, emb.as_ref())?)?;
             x = codec.insert(&x, &raw)?;
         }
