@@ -753,9 +753,22 @@ fn compile_json_reports_each_factors_module_sizes() {
     let factors = json["factors"].as_array().unwrap();
     let modules = json["modules"].as_array().unwrap();
     assert_eq!(modules.len(), factors.len());
-    for (f, m) in factors.iter().zip(modules) {
+    // the networks read each SE3 variable as position and rotation matrix (12 numbers):
+    // p and t are SE3, q1 and q2 joint vectors
+    let width =
+        |key: &str| -> Vec<u64> { modules.iter().map(|m| m[key].as_u64().unwrap()).collect() };
+    assert_eq!(
+        width("conditioning"),
+        [0, 12, 12, 24],
+        "p, t|p, q1|t, q2|t,p"
+    );
+    let read_outputs = [12, 12, 7, 7];
+    for ((f, m), out) in factors.iter().zip(modules).zip(read_outputs) {
         assert_eq!(m["generator_out"], f["output_dim"]);
-        assert_eq!(m["conditioning"], f["conditioning_dim"]);
+        assert!(m["conditioning"].as_u64() >= f["conditioning_dim"].as_u64());
+        let critic_in =
+            out + m["conditioning"].as_u64().unwrap() + m["embedding"].as_u64().unwrap();
+        assert_eq!(m["critic_in"].as_u64().unwrap(), critic_in);
         let channels = f["image_channels"].as_array().unwrap().len() as u64;
         assert_eq!(m["image_channels"].as_u64().unwrap(), channels);
         let gin = m["noise"].as_u64().unwrap()

@@ -142,6 +142,9 @@ fn config(steps: usize) -> TrainConfig {
         embedding: 16,
         patch: 16,
         noise_dim: 4,
+        // the toy targets are single continuous curves; with one-hot modes (the default 8)
+        // the 30-step model collapsed to a spread of 0.10 (docs/learning.md)
+        noise_modes: 0,
         checkpoint_every: 100,
         lr_generator: 1e-3,
         lr_critic: 1e-3,
@@ -340,8 +343,12 @@ fn pick_place_plan_trains_with_its_features() {
     };
     let sizes = dgcs::learn::module_sizes(&plan, &c);
     assert_eq!(sizes[3].generator_out, 7);
-    assert_eq!(sizes[3].conditioning, 14);
-    assert_eq!(sizes[3].generator_in, c.noise_dim + 14 + c.embedding);
+    // t and p enter as position and rotation matrix, 12 numbers each
+    assert_eq!(sizes[3].conditioning, 24);
+    assert_eq!(
+        sizes[3].generator_in,
+        c.noise_dim + c.noise_modes + 24 + c.embedding
+    );
     assert_eq!(sizes[0].image_channels, 3);
 
     let dist = SceneDistribution::from_yaml_file(&plan.problem.scene).unwrap();

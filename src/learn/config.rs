@@ -61,7 +61,7 @@ impl Default for TrainConfig {
             adam_beta2: 0.9,
             hidden: vec![256, 256],
             noise_dim: 16,
-            noise_modes: 0,
+            noise_modes: 8,
             patch: 4,
             embedding: 128,
             leaky_slope: 0.2,

@@ -31,7 +31,9 @@ pub struct ModuleSizes {
     pub image_channels: usize,
     /// Size of the image embedding (0 when the factor sees no image).
     pub embedding: usize,
+    /// Gaussian and one-hot parts of z.
     pub noise: usize,
+    /// Width of the conditioning variables as the networks read them (SE3: 12).
     pub conditioning: usize,
     /// noise + conditioning variables + embedding.
     pub generator_in: usize,

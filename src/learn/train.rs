@@ -378,7 +378,7 @@ impl Run<'_> {
                 let mut st = self.lock_state();
                 st.manifest.steps_done[i] = step;
                 st.steps_run += 1;
-                if step % c.log_every == 0 || step == c.steps {
+                if step.is_multiple_of(c.log_every) || step == c.steps {
                     self.bar.set_message(format!(
                         "{} W {:.3} G {:.3} φ {:.4}",
                         nets.spec.name, row.wasserstein, row.generator, row.analytic
@@ -391,7 +391,7 @@ impl Run<'_> {
             }
             self.bar.inc(1);
             let stop = job.stop.load(Ordering::SeqCst);
-            if step % c.checkpoint_every == 0 || step == c.steps || stop {
+            if step.is_multiple_of(c.checkpoint_every) || step == c.steps || stop {
                 self.checkpoint()?;
             }
             if stop {
