@@ -27,7 +27,6 @@ fn dgcs(args: &[&str]) {
 }
 
 fn main() {
-    // criterion-style filters are not used; `cargo bench` passes `--bench`
     let temp = tempfile::tempdir().expect("temporary directory");
     let dir = std::env::var_os("DGCS_BENCH_DIR")
         .map(std::path::PathBuf::from)

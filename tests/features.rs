@@ -14,6 +14,16 @@ fn problem(name: &str) -> String {
     format!("{}/problems/{name}.cg", env!("CARGO_MANIFEST_DIR"))
 }
 
+/// The JSON a command printed, after checking that it succeeded.
+fn json_of_success(out: &std::process::Output) -> serde_json::Value {
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_slice(&out.stdout).unwrap()
+}
+
 #[test]
 fn every_shipped_problem_has_features_for_every_constraint() {
     for name in ["pick_place", "handover", "assembly"] {
@@ -48,12 +58,7 @@ fn check_features_reports_small_errors_as_json() {
         ])
         .output()
         .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let doc: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let doc = json_of_success(&out);
     let jac = doc["max_jacobian_rel_err"].as_f64().unwrap();
     let backend = doc["max_backend_abs_err"].as_f64().unwrap();
     assert!(jac < 1e-6, "jacobian error {jac}");
@@ -86,12 +91,7 @@ fn features_prints_each_constraint_and_rejects_bad_assignments() {
         .arg(&good)
         .output()
         .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let doc: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let doc = json_of_success(&out);
     let names: Vec<&str> = doc["constraints"]
         .as_array()
         .unwrap()

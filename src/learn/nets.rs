@@ -355,19 +355,6 @@ impl FactorNets {
     }
 }
 
-/// Seeded standard-normal noise [rows, cols].
-pub fn noise(
-    rng: &mut ChaCha8Rng,
-    rows: usize,
-    cols: usize,
-    device: &Device,
-) -> candle_core::Result<Tensor> {
-    let v: Vec<f32> = (0..rows * cols)
-        .map(|_| rng.sample(StandardNormal))
-        .collect();
-    Tensor::from_vec(v, (rows, cols), device)
-}
-
 /// The generator's latent input [rows, noise_dim + modes]: standard-normal noise, then a
 /// one-hot category drawn uniformly from `modes` (nothing when 0).
 pub fn latent(

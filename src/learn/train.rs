@@ -259,8 +259,8 @@ pub fn train(job: &TrainJob, data: &TrainSet) -> Result<TrainSummary> {
         &names,
     )?;
     bar.finish();
+    // rows of the modules' final steps, which finished in any order
     let mut last = state.last;
-    last.retain(|r| r.step == c.steps);
     last.sort_by_key(|r| r.factor);
     Ok(TrainSummary {
         manifest: state.manifest,

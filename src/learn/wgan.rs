@@ -315,9 +315,9 @@ mod tests {
         let given = Tensor::zeros((256, 0), DType::F32, &dev).unwrap();
         let mut w = 0.0;
         for _ in 0..300 {
-            let real = crate::learn::nets::noise(&mut rng, 256, 2, &dev).unwrap();
+            let real = crate::learn::nets::latent(&mut rng, 256, 2, 0, &dev).unwrap();
             let shift = Tensor::new(&[[3.0f32, 0.0]], &dev).unwrap();
-            let fake = crate::learn::nets::noise(&mut rng, 256, 2, &dev)
+            let fake = crate::learn::nets::latent(&mut rng, 256, 2, 0, &dev)
                 .unwrap()
                 .broadcast_add(&shift)
                 .unwrap();
