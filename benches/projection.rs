@@ -54,7 +54,7 @@ fn rand_seeds(p: &Problem, per_scene: usize) -> Vec<(usize, Vec<f64>)> {
     for (i, scene) in p.scenes.iter().enumerate() {
         for _ in 0..per_scene {
             let mut x = vec![0.0; p.plan.problem.dim()];
-            seeder.seed(scene, &mut rng, &mut x);
+            seeder.draw(scene, &mut rng, &mut x);
             out.push((i, x));
         }
     }

@@ -194,7 +194,8 @@ fn an_object_out_of_reach_reports_the_pick_constraint() {
         &mut rng,
         Options::default(),
         Tolerances::default(),
-    );
+    )
+    .unwrap();
     assert_eq!(report.feasible(), 0);
     for t in &report.trials {
         assert_eq!(t.violations[0].constraint, "pick", "{:?}", t.violations);

@@ -3,7 +3,7 @@
 use std::path::PathBuf;
 use std::process::Command;
 
-use dgcs::data::{solve, RandSeeder, Seeder};
+use dgcs::data::{solve, RandSeeder, SeedError, Seeder};
 use dgcs::eval::compare::compare_seeders;
 use dgcs::features::{Features, Tolerances};
 use dgcs::geometry::distribution::SceneDistribution;
@@ -20,8 +20,14 @@ fn pick_place() -> PathBuf {
 struct Fixed(Vec<f64>);
 
 impl Seeder for Fixed {
-    fn seed(&mut self, _scene: &Scene, _rng: &mut ChaCha8Rng, out: &mut [f64]) {
+    fn seed(
+        &mut self,
+        _scene: &Scene,
+        _rng: &mut ChaCha8Rng,
+        out: &mut [f64],
+    ) -> Result<(), SeedError> {
         out.copy_from_slice(&self.0);
+        Ok(())
     }
 }
 
@@ -45,7 +51,8 @@ fn a_solution_seed_always_succeeds_and_a_nan_seed_never_does() {
                 &mut rng,
                 Options::default(),
                 Tolerances::default(),
-            );
+            )
+            .unwrap();
             let x = report.trials.into_iter().find_map(|t| t.solution)?;
             Some((scene, x))
         })
@@ -63,7 +70,8 @@ fn a_solution_seed_always_succeeds_and_a_nan_seed_never_does() {
         4,
         Options::default(),
         |_, _| calls += 1,
-    );
+    )
+    .unwrap();
     assert_eq!(calls, 2);
     assert_eq!(results[0].name, "solution");
     assert_eq!(results[0].success_rate, 1.0);
@@ -75,6 +83,49 @@ fn a_solution_seed_always_succeeds_and_a_nan_seed_never_does() {
         "unsolved scenes count as the cap"
     );
     assert_eq!(results[1].trials_per_scene, vec![4]);
+}
+
+/// Fails on its second seed, as a model whose networks break would.
+struct Breaking(usize);
+
+impl Seeder for Breaking {
+    fn seed(
+        &mut self,
+        _scene: &Scene,
+        _rng: &mut ChaCha8Rng,
+        out: &mut [f64],
+    ) -> Result<(), SeedError> {
+        self.0 += 1;
+        if self.0 > 1 {
+            return Err(SeedError {
+                seeder: "breaking".into(),
+                message: "network error".into(),
+            });
+        }
+        out.fill(0.0);
+        Ok(())
+    }
+}
+
+#[test]
+fn a_failing_seeder_stops_the_comparison_with_its_error() {
+    let plan = dgcs::compile_file(&pick_place()).unwrap();
+    let features = Features::load(&plan.problem).unwrap();
+    let dist = SceneDistribution::from_yaml_file(&plan.problem.scene).unwrap();
+    let scene = dist.generate(1_000_000).unwrap();
+    let mut seeders: Vec<(String, Box<dyn Seeder>)> =
+        vec![("breaking".into(), Box::new(Breaking(0)))];
+    let e = compare_seeders(
+        &features,
+        &[scene],
+        &mut seeders,
+        3,
+        Options::default(),
+        |_, _| {},
+    )
+    .expect_err("a seeder error is not an infeasible seed");
+    assert_eq!(e.seeder, "breaking");
+    assert!(e.to_string().contains("network error"), "{e}");
 }
 
 /// Runs a tiny `dgcs demo --json` in `out` and returns its JSON.

@@ -180,7 +180,7 @@ fn evaluate(
         },
     );
     bar.finish_and_clear();
-    Ok(results)
+    results.map_err(|e| miette!("{e}"))
 }
 
 /// The trials histogram (paper Fig. 6) and the success rates, as PNG.

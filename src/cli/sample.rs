@@ -51,7 +51,8 @@ pub fn run(args: Args) -> miette::Result<()> {
         &mut rng,
         Options::default(),
         Tolerances::default(),
-    );
+    )
+    .map_err(|e| miette!("{e}"))?;
     let network_ms = seeder.seeds.network_s * 1e3;
     let solutions: Vec<Vec<f64>> = report
         .trials

@@ -109,7 +109,8 @@ pub fn run(args: Args) -> miette::Result<()> {
         &mut rng,
         options,
         Tolerances::default(),
-    );
+    )
+    .map_err(|e| miette!("{e}"))?;
     if args.json {
         let text = serde_json::to_string_pretty(&report.to_json(&inst.plan.problem))
             .map_err(|e| miette!("cannot serialize the result: {e}"))?;

@@ -17,7 +17,7 @@ use crate::graph::Plan;
 use crate::project::{FeatureResiduals, Manifold, Options, Projector};
 
 use super::dataset::{DataError, DatasetWriter, Meta, Record, EVALUATION_START};
-use super::seeders::{RandSeeder, Seeder};
+use super::seeders::RandSeeder;
 
 /// How solutions are searched for.
 #[derive(Debug, Clone, Copy)]
@@ -133,7 +133,7 @@ impl<'a> SceneSolver<'a> {
         tol: Tolerances,
     ) -> (Option<Vec<f64>>, usize) {
         self.set_scene(scene);
-        self.seeder.seed(scene, rng, &mut self.x);
+        self.seeder.draw(scene, rng, &mut self.x);
         let mut projections = 0;
         for stage in &mut self.stages {
             let start = self.x.clone();
@@ -167,7 +167,7 @@ impl<'a> SceneSolver<'a> {
         tol: Tolerances,
     ) -> Option<Vec<f64>> {
         self.set_scene(scene);
-        self.seeder.seed(scene, rng, &mut self.x);
+        self.seeder.draw(scene, rng, &mut self.x);
         let out = self
             .full
             .projector
@@ -373,7 +373,7 @@ mod diag {
             let mut ok = false;
             for _ in 0..20 {
                 solver.set_scene(&scene);
-                solver.seeder.seed(&scene, &mut rng, &mut solver.x);
+                solver.seeder.draw(&scene, &mut rng, &mut solver.x);
                 let mut failed = None;
                 for (si, stage) in solver.stages.iter_mut().enumerate() {
                     let start = solver.x.clone();

@@ -8,7 +8,7 @@ pub mod solve;
 
 pub use dataset::{DataError, Dataset, DatasetWriter, Meta, Record, Solution, EVALUATION_START};
 pub use generate::{generate, GenerateError, GenerateOptions, Progress, SceneSolver, Summary};
-pub use seeders::{load_robots, RandDataSeeder, RandSeeder, Seeder};
+pub use seeders::{load_robots, RandDataSeeder, RandSeeder, SeedError, Seeder};
 pub use solve::{solve, SolveReport, Trial};
 
 #[cfg(test)]

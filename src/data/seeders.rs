@@ -10,9 +10,20 @@ use crate::check::problem::{ConstraintKind, Problem, VarId, VarType};
 use crate::geometry::robot::Robot;
 use crate::geometry::scene::Scene;
 
-/// Writes a seed for all of x into `out` (length `Problem::dim()`).
+/// Writes a seed for all of x into `out` (length `Problem::dim()`). A seeder that cannot
+/// (a learned model whose networks fail) returns an error, which stops the run: a failing
+/// seeder must never pass for one whose seeds merely project badly.
 pub trait Seeder {
-    fn seed(&mut self, scene: &Scene, rng: &mut ChaCha8Rng, out: &mut [f64]);
+    fn seed(&mut self, scene: &Scene, rng: &mut ChaCha8Rng, out: &mut [f64])
+        -> Result<(), SeedError>;
+}
+
+/// Why a seeder produced no seed.
+#[derive(Debug, Clone, thiserror::Error)]
+#[error("the {seeder} seeder failed: {message}")]
+pub struct SeedError {
+    pub seeder: String,
+    pub message: String,
 }
 
 /// The robot models of a problem, index = `RobotId`.
@@ -181,11 +192,24 @@ impl RandSeeder {
     }
 }
 
-impl Seeder for RandSeeder {
-    fn seed(&mut self, scene: &Scene, rng: &mut ChaCha8Rng, out: &mut [f64]) {
+impl RandSeeder {
+    /// Draws every variable around its reference (Rand cannot fail).
+    pub fn draw(&self, scene: &Scene, rng: &mut ChaCha8Rng, out: &mut [f64]) {
         for (offset, draw) in &self.draws {
             draw_into(draw, scene, rng, out, *offset);
         }
+    }
+}
+
+impl Seeder for RandSeeder {
+    fn seed(
+        &mut self,
+        scene: &Scene,
+        rng: &mut ChaCha8Rng,
+        out: &mut [f64],
+    ) -> Result<(), SeedError> {
+        self.draw(scene, rng, out);
+        Ok(())
     }
 }
 
@@ -433,12 +457,18 @@ impl RandDataSeeder {
 }
 
 impl Seeder for RandDataSeeder {
-    fn seed(&mut self, _scene: &Scene, rng: &mut ChaCha8Rng, out: &mut [f64]) {
+    fn seed(
+        &mut self,
+        _scene: &Scene,
+        rng: &mut ChaCha8Rng,
+        out: &mut [f64],
+    ) -> Result<(), SeedError> {
         let x = self
             .solutions
             .choose(rng)
             .expect("non-empty by construction");
         out.copy_from_slice(x);
+        Ok(())
     }
 }
 
@@ -472,7 +502,7 @@ mod tests {
         let mut out = [0.0; 2];
         let mut seen = [false; 2];
         for _ in 0..50 {
-            s.seed(&scene, &mut rng, &mut out);
+            s.seed(&scene, &mut rng, &mut out).unwrap();
             let i = sols
                 .iter()
                 .position(|x| x[..] == out[..])
@@ -510,7 +540,7 @@ mod tests {
         let up = nalgebra::Vector3::z();
         for n in 0..20 {
             let scene = dist.generate(n).expect("scene");
-            seeder.seed(&scene, &mut rng, &mut x);
+            seeder.draw(&scene, &mut rng, &mut x);
             // h between the base areas (centres at x = ±0.75), at a height both arms reach
             assert!(
                 x[h].abs() <= HANDOVER_SPREAD + 1e-12 && x[h + 1].abs() <= HANDOVER_SPREAD + 1e-12

@@ -12,7 +12,7 @@ use crate::project::{
     Violation,
 };
 
-use super::seeders::Seeder;
+use super::seeders::{SeedError, Seeder};
 
 /// One projected seed.
 #[derive(Debug, Clone)]
@@ -99,7 +99,7 @@ pub fn percentile(values: &mut [f64], q: f64) -> f64 {
 }
 
 /// Runs Algorithm 1: `trials` seeds from `seeder`, each projected with `options` onto every
-/// constraint of the problem, kept when the exact verdict passes.
+/// constraint of the problem, kept when the exact verdict passes. A seeder error stops it.
 pub fn solve(
     features: &Features,
     scene: &Scene,
@@ -108,7 +108,7 @@ pub fn solve(
     rng: &mut ChaCha8Rng,
     options: Options,
     tolerances: Tolerances,
-) -> SolveReport {
+) -> Result<SolveReport, SeedError> {
     let problem = features.problem();
     let all = features.all();
     let mut residuals = FeatureResiduals::new(features, &all, scene);
@@ -119,7 +119,7 @@ pub fn solve(
     let mut phi = vec![0.0; residuals.n_eq() + residuals.n_ineq()];
     let mut out = Vec::with_capacity(trials);
     for _ in 0..trials {
-        seeder.seed(scene, rng, &mut seed);
+        seeder.seed(scene, rng, &mut seed)?;
         residuals.eval_phi(&seed, &mut phi);
         let seed_error = squared_violation(&phi, n_eq);
         let outcome = projector.project(&mut residuals, &seed);
@@ -149,7 +149,7 @@ pub fn solve(
             violations,
         });
     }
-    SolveReport { trials: out }
+    Ok(SolveReport { trials: out })
 }
 
 #[cfg(test)]

@@ -105,7 +105,7 @@ fn rand_draws_every_variable_from_its_reference_set() {
     let mut rng = ChaCha8Rng::seed_from_u64(9);
     let mut x = vec![0.0; problem.dim()];
     for _ in 0..200 {
-        seeder.seed(&scene, &mut rng, &mut x);
+        seeder.draw(&scene, &mut rng, &mut x);
         // p: upright in the goal rectangle, at half the box height
         assert!(
             (0.25..=0.35).contains(&x[0]) && (0.06..=0.14).contains(&x[1]),

@@ -5,7 +5,7 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 
-use crate::data::{solve, Seeder, SolveReport};
+use crate::data::{solve, SeedError, Seeder, SolveReport};
 use crate::features::{Features, Tolerances};
 use crate::geometry::scene::Scene;
 use crate::project::Options;
@@ -31,7 +31,8 @@ pub struct SeederResult {
 }
 
 /// Runs every seeder on every scene with `trials` seeds each. The rng of (seeder, scene) is
-/// seeded from the scene number, so each result reproduces on its own.
+/// seeded from the scene number, so each result reproduces on its own. A seeder error
+/// stops the comparison.
 pub fn compare_seeders(
     features: &Features,
     scenes: &[Scene],
@@ -39,7 +40,7 @@ pub fn compare_seeders(
     trials: usize,
     options: Options,
     mut on_scene: impl FnMut(&str, usize),
-) -> Vec<SeederResult> {
+) -> Result<Vec<SeederResult>, SeedError> {
     seeders
         .iter_mut()
         .map(|(name, seeder)| {
@@ -56,12 +57,12 @@ pub fn compare_seeders(
                         &mut rng,
                         options,
                         Tolerances::default(),
-                    );
+                    )?;
                     on_scene(name, i);
-                    report
+                    Ok(report)
                 })
-                .collect();
-            summarize(name, &reports, trials)
+                .collect::<Result<_, SeedError>>()?;
+            Ok(summarize(name, &reports, trials))
         })
         .collect()
 }

@@ -187,7 +187,6 @@ impl BatchedSeeds {
 /// sampled in batches per scene.
 pub struct ModelSeeder {
     pub seeds: BatchedSeeds,
-    failed: bool,
 }
 
 impl ModelSeeder {
@@ -196,26 +195,32 @@ impl ModelSeeder {
         let sampler = ModelSampler::load(dir, &plan.hash(), &crate::learn::model_spec(plan))?;
         Ok(Self {
             seeds: BatchedSeeds::new(sampler, batch),
-            failed: false,
         })
     }
 }
 
 impl crate::data::Seeder for ModelSeeder {
+    /// A network error stops the run; so does a non-finite seed, which no trained network
+    /// should produce (NaN seeds would otherwise count as merely infeasible).
     fn seed(
         &mut self,
         scene: &crate::geometry::scene::Scene,
         rng: &mut ChaCha8Rng,
         out: &mut [f64],
-    ) {
-        // The trait cannot fail; a network error (none is expected once the model loaded)
-        // yields NaN seeds, which the projection reports as infeasible.
-        if let Err(e) = self.seeds.next(scene, rng, out) {
-            if !self.failed {
-                eprintln!("model seeder: {e}");
-                self.failed = true;
-            }
-            out.fill(f64::NAN);
+    ) -> std::result::Result<(), crate::data::SeedError> {
+        let fail = |message: String| crate::data::SeedError {
+            seeder: "model".into(),
+            message,
+        };
+        self.seeds
+            .next(scene, rng, out)
+            .map_err(|e| fail(e.to_string()))?;
+        match out.iter().position(|v| !v.is_finite()) {
+            Some(i) => Err(fail(format!(
+                "the networks produced a non-finite coordinate {i} on scene {}",
+                scene.number
+            ))),
+            None => Ok(()),
         }
     }
 }
