@@ -12,10 +12,12 @@ use crate::geometry::distribution::SceneDistribution;
 use crate::geometry::scene::Scene;
 use crate::graph::Plan;
 
+mod ablation;
 mod check_features;
 mod compile;
 mod data;
 mod demo;
+mod eval;
 mod features;
 mod sample;
 mod scene;
@@ -50,6 +52,10 @@ pub enum Command {
     Sample(sample::Args),
     /// The main job: data, training and Deep vs Rand vs Rand Data on the built-in problem.
     Demo(demo::Args),
+    /// The paper's benchmark: trials to solve per seeder over many problems and repetitions.
+    Eval(eval::Args),
+    /// The paper's Table 1: four model variants trained and measured against a reference set.
+    Ablation(ablation::Args),
 }
 
 /// Runs one parsed command line.
@@ -64,6 +70,35 @@ pub fn run(cli: Cli) -> miette::Result<()> {
         Command::Train(a) => train::run(a),
         Command::Sample(a) => sample::run(a),
         Command::Demo(a) => demo::run(a),
+        Command::Eval(a) => eval::run(a),
+        Command::Ablation(a) => ablation::run(a),
+    }
+}
+
+/// Ctrl-C for long resumable runs: the first sets `stop` (the run ends after the units in
+/// flight); a second one, or any while `hard` is set (e.g. during training, which resumes
+/// from its checkpoints), exits at once with status 130.
+pub(crate) struct CtrlC {
+    pub stop: std::sync::Arc<std::sync::atomic::AtomicBool>,
+    pub hard: std::sync::Arc<std::sync::atomic::AtomicBool>,
+}
+
+impl CtrlC {
+    pub fn install() -> CtrlC {
+        use std::sync::atomic::{AtomicBool, Ordering};
+        use std::sync::Arc;
+        let stop = Arc::new(AtomicBool::new(false));
+        let hard = Arc::new(AtomicBool::new(false));
+        let (s, h) = (stop.clone(), hard.clone());
+        // only one handler per process; a second installation (none in the CLI) is ignored
+        let _ = ctrlc::set_handler(move || {
+            if h.load(Ordering::SeqCst) || s.swap(true, Ordering::SeqCst) {
+                eprintln!("\ninterrupted; rerun the same command to continue");
+                std::process::exit(130);
+            }
+            eprintln!("\nstopping after the work in flight (Ctrl-C again to quit now)");
+        });
+        CtrlC { stop, hard }
     }
 }
 

@@ -20,6 +20,8 @@ pub struct Trial {
     /// ‖φ(x̃)‖² of the seed, φ = [eq, max(0, ineq)].
     pub seed_error: f64,
     pub projection_ms: f64,
+    /// The whole trial: seeding, projection and verdict, milliseconds.
+    pub trial_ms: f64,
     pub iterations: usize,
     /// The solution when it passed the verdict.
     pub solution: Option<Vec<f64>>,
@@ -119,6 +121,7 @@ pub fn solve(
     let mut phi = vec![0.0; residuals.n_eq() + residuals.n_ineq()];
     let mut out = Vec::with_capacity(trials);
     for _ in 0..trials {
+        let started = std::time::Instant::now();
         seeder.seed(scene, rng, &mut seed)?;
         residuals.eval_phi(&seed, &mut phi);
         let seed_error = squared_violation(&phi, n_eq);
@@ -144,6 +147,7 @@ pub fn solve(
         out.push(Trial {
             seed_error,
             projection_ms: outcome.time().as_secs_f64() * 1e3,
+            trial_ms: started.elapsed().as_secs_f64() * 1e3,
             iterations: outcome.iterations(),
             solution,
             violations,

@@ -124,6 +124,171 @@ pub fn success_bars(series: &[(&str, f64)], path: &Path) -> Result<(), PlotError
     grouped_bars(&bars, &groups, &[], 1.0, &texts, path, font_available())
 }
 
+/// Fig. 6 of the benchmark: for each seeder, `counts[k]` problems whose mean trials to solve
+/// over the repetitions lies in [k+1, k+2), the last bin (k = cap−1) holding the mean of
+/// exactly `cap` (never solved in any repetition, or solved only at the last trial).
+pub fn mean_trials_histogram(series: &[(&str, Vec<usize>)], path: &Path) -> Result<(), PlotError> {
+    let cap = series.first().map_or(0, |(_, c)| c.len());
+    if series.is_empty() || cap == 0 {
+        return Err(PlotError::Empty("no series or no bins"));
+    }
+    if let Some((name, c)) = series.iter().find(|(_, c)| c.len() != cap) {
+        return Err(PlotError::Value {
+            series: name.to_string(),
+            message: format!("{} bins, the first series has {cap}", c.len()),
+        });
+    }
+    let slots = series.len();
+    let bars: Vec<Bar> = series
+        .iter()
+        .enumerate()
+        .flat_map(|(s, (_, counts))| {
+            counts.iter().enumerate().map(move |(g, &value)| Bar {
+                group: g,
+                slot: s,
+                slots,
+                value: value as f64,
+                colour: s,
+            })
+        })
+        .collect();
+    let groups: Vec<String> = (1..=cap).map(|t| t.to_string()).collect();
+    let legend: Vec<&str> = series.iter().map(|(n, _)| *n).collect();
+    let texts = Texts {
+        title: "Trials to solve (mean over repetitions)",
+        x: "mean trials until the first feasible solution, whole trials (last bar: the cap)",
+        y: "problems",
+        y_whole: true,
+    };
+    let y_max = bars.iter().map(|b| b.value).fold(1.0, f64::max);
+    grouped_bars(
+        &bars,
+        &groups,
+        &legend,
+        y_max,
+        &texts,
+        path,
+        font_available(),
+    )
+}
+
+/// Fig. 7: for each seeder, `solved[k]` problems solved within k+1 trials, one line per
+/// seeder (points at 1..=cap trials), y from 0 to `problems`.
+pub fn cumulative_solved(
+    series: &[(&str, Vec<f64>)],
+    problems: usize,
+    path: &Path,
+) -> Result<(), PlotError> {
+    let cap = series.first().map_or(0, |(_, c)| c.len());
+    if series.is_empty() || cap == 0 || problems == 0 {
+        return Err(PlotError::Empty("no series, no trials or no problems"));
+    }
+    for (name, c) in series {
+        if c.len() != cap {
+            return Err(PlotError::Value {
+                series: name.to_string(),
+                message: format!("{} points, the first series has {cap}", c.len()),
+            });
+        }
+        if let Some(v) = c.iter().find(|v| !(0.0..=problems as f64).contains(*v)) {
+            return Err(PlotError::Value {
+                series: name.to_string(),
+                message: format!("{v} problems solved, out of {problems}"),
+            });
+        }
+    }
+    let (w, h) = PLOT_SIZE;
+    let mut buffer = vec![255u8; (w * h * 3) as usize];
+    draw_lines(&mut buffer, series, problems as f64, font_available()).map_err(|message| {
+        PlotError::Draw {
+            path: path.to_path_buf(),
+            message,
+        }
+    })?;
+    let picture = image::RgbImage::from_raw(w, h, buffer).ok_or_else(|| PlotError::Draw {
+        path: path.to_path_buf(),
+        message: "figure buffer has the wrong size".into(),
+    })?;
+    save_png_atomically(&picture, path).map_err(|message| PlotError::Write {
+        path: path.to_path_buf(),
+        message,
+    })
+}
+
+fn draw_lines(
+    buffer: &mut [u8],
+    series: &[(&str, Vec<f64>)],
+    y_max: f64,
+    text: bool,
+) -> Result<(), String> {
+    let err = |e: &dyn std::fmt::Display| e.to_string();
+    let cap = series[0].1.len() as f64;
+    let root = BitMapBackend::with_buffer(buffer, PLOT_SIZE).into_drawing_area();
+    root.fill(&WHITE).map_err(|e| err(&e))?;
+    let mut builder = ChartBuilder::on(&root);
+    builder.margin(20);
+    if text {
+        builder
+            .caption("Problems solved within k trials", (FAMILY, 24))
+            .x_label_area_size(50)
+            .y_label_area_size(60);
+    } else {
+        builder.x_label_area_size(4).y_label_area_size(4);
+    }
+    let mut chart = builder
+        .build_cartesian_2d(0.5..cap + 0.5, 0.0..y_max * 1.05)
+        .map_err(|e| err(&e))?;
+    let mut mesh = chart.configure_mesh();
+    mesh.light_line_style(RGBColor(235, 235, 235))
+        .bold_line_style(RGBColor(210, 210, 210));
+    if text {
+        mesh.x_labels(cap as usize)
+            .x_label_formatter(&|v: &f64| format!("{v:.0}"))
+            .y_labels(8)
+            .label_style((FAMILY, 14))
+            .axis_desc_style((FAMILY, 15))
+            .x_desc("trials k")
+            .y_desc("problems solved (mean over repetitions)");
+    } else {
+        mesh.x_labels(0).y_labels(0);
+    }
+    mesh.draw().map_err(|e| err(&e))?;
+    for (i, (name, solved)) in series.iter().enumerate() {
+        let points: Vec<(f64, f64)> = solved
+            .iter()
+            .enumerate()
+            .map(|(k, &v)| ((k + 1) as f64, v))
+            .collect();
+        let style = colour(i).stroke_width(3);
+        let line = chart
+            .draw_series(LineSeries::new(points.clone(), style))
+            .map_err(|e| err(&e))?;
+        if text {
+            line.label(name.to_string()).legend(move |(x, y)| {
+                PathElement::new(vec![(x, y), (x + 20, y)], colour(i).stroke_width(3))
+            });
+        }
+        chart
+            .draw_series(
+                points
+                    .iter()
+                    .map(|&p| Circle::new(p, 4, colour(i).filled())),
+            )
+            .map_err(|e| err(&e))?;
+    }
+    if text {
+        chart
+            .configure_series_labels()
+            .position(SeriesLabelPosition::LowerRight)
+            .background_style(WHITE.mix(0.8))
+            .border_style(RGBColor(200, 200, 200))
+            .label_font((FAMILY, 15))
+            .draw()
+            .map_err(|e| err(&e))?;
+    }
+    root.present().map_err(|e| err(&e))
+}
+
 /// One bar: in group `group` (an x tick), at position `slot` of `slots` side by side.
 struct Bar {
     group: usize,
@@ -356,6 +521,49 @@ mod tests {
             1,
             "no temp file left"
         );
+    }
+
+    #[test]
+    fn mean_trials_histogram_bars_have_the_counts_relative_heights() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("mean.png");
+        // the last bin stays empty: the legend swatches sit above it
+        mean_trials_histogram(&[("a", vec![4, 0, 2, 0]), ("b", vec![1, 3, 0, 0])], &path).unwrap();
+        let img = image::open(&path).unwrap().to_rgb8();
+        let a = bar_heights(&img, SERIES_COLOURS[0]);
+        let b = bar_heights(&img, SERIES_COLOURS[1]);
+        assert_eq!((a.len(), b.len()), (2, 2), "{a:?} {b:?}");
+        let unit = a[0] as f64 / 4.0;
+        for (h, count) in a.iter().zip([4.0, 2.0]).chain(b.iter().zip([1.0, 3.0])) {
+            assert!(
+                (*h as f64 - count * unit).abs() <= 2.0,
+                "{h} vs {count} × {unit}"
+            );
+        }
+        let e = mean_trials_histogram(&[("a", vec![1, 2]), ("b", vec![1])], &path).unwrap_err();
+        assert!(e.to_string().contains("'b'"), "{e}");
+    }
+
+    #[test]
+    fn cumulative_lines_rise_with_the_counts() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("cum.png");
+        // a climbs to all 10 problems, b stays at 2
+        let series = [("a", vec![2.0, 6.0, 10.0]), ("b", vec![2.0, 2.0, 2.0])];
+        cumulative_solved(&series, 10, &path).unwrap();
+        let img = image::open(&path).unwrap().to_rgb8();
+        let rows = |c: (u8, u8, u8)| -> Vec<u32> {
+            let target = image::Rgb([c.0, c.1, c.2]);
+            (0..img.height())
+                .filter(|&y| (0..img.width()).any(|x| *img.get_pixel(x, y) == target))
+                .collect()
+        };
+        let (a, b) = (rows(SERIES_COLOURS[0]), rows(SERIES_COLOURS[1]));
+        assert!(!a.is_empty() && !b.is_empty());
+        // image rows grow downwards: a reaches far higher, b spans a thin band
+        assert!(a[0] + 100 < b[0], "{} vs {}", a[0], b[0]);
+        let err = cumulative_solved(&[("a", vec![11.0])], 10, &path).unwrap_err();
+        assert!(matches!(err, PlotError::Value { .. }), "{err}");
     }
 
     #[test]

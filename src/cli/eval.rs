@@ -1,0 +1,207 @@
+use std::path::PathBuf;
+
+use indicatif::{ProgressBar, ProgressStyle};
+use miette::{miette, IntoDiagnostic};
+
+use crate::data::{load_robots, Dataset, RandSeeder, EVALUATION_START};
+use crate::eval::benchmark::{self, format_table, Inputs, Results, SeederKind, Spec};
+use crate::eval::plots::{cumulative_solved, mean_trials_histogram};
+use crate::eval::units::{model_fingerprint, solutions_fingerprint};
+use crate::runtime::ModelSampler;
+
+/// Arguments of `dgcs eval`.
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    /// The .cg file.
+    pub file: PathBuf,
+    /// Trained model directory (needed by the deep seeder).
+    #[arg(long)]
+    pub model: Option<PathBuf>,
+    /// First evaluation problem (scene number, 1,000,000 or above).
+    #[arg(long, default_value_t = EVALUATION_START)]
+    pub first: u64,
+    /// Evaluation problems (scenes first .. first+N-1).
+    #[arg(long, default_value_t = 200)]
+    pub scenes: u64,
+    /// Repetitions with independent seeds.
+    #[arg(long, default_value_t = 10)]
+    pub repeats: usize,
+    /// Seeds per problem and repetition (also the cap of trials to solve).
+    #[arg(long, default_value_t = 10)]
+    pub trials: usize,
+    /// Comma-separated seeders: deep, rand, rand_data.
+    #[arg(long, default_value = "deep,rand,rand_data")]
+    pub seeders: String,
+    /// Training dataset (needed by the rand_data seeder).
+    #[arg(long)]
+    pub data: Option<PathBuf>,
+    /// Output directory: journal, results.json, figures (resumable).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Print results.json instead of the table.
+    #[arg(long)]
+    pub json: bool,
+}
+
+pub fn run(args: Args) -> miette::Result<()> {
+    let seeders = SeederKind::parse_list(&args.seeders).map_err(|e| miette!("--seeders: {e}"))?;
+    if args.first < EVALUATION_START {
+        return Err(miette!(
+            "--first {}: evaluation problems are numbered from {EVALUATION_START} (training scenes lie below)",
+            args.first
+        ));
+    }
+    let needs = |k| seeders.contains(&k);
+    if needs(SeederKind::Deep) && args.model.is_none() {
+        return Err(miette!(
+            "the deep seeder needs a trained model: pass --model DIR (or leave deep out of --seeders)"
+        ));
+    }
+    if needs(SeederKind::RandData) && args.data.is_none() {
+        return Err(miette!(
+            "the rand_data seeder needs the training dataset: pass --data DIR (or leave rand_data out of --seeders)"
+        ));
+    }
+    let inst = super::Instance::load(&args.file)?;
+    let plan = &inst.plan;
+    let end = args
+        .first
+        .checked_add(args.scenes)
+        .ok_or_else(|| miette!("--first + --scenes overflows"))?;
+    let scenes = (args.first..end)
+        .map(|n| inst.scene(n))
+        .collect::<miette::Result<Vec<_>>>()?;
+    let robots = load_robots(&plan.problem).map_err(|e| miette!("{e}"))?;
+    let sampler = match (&args.model, needs(SeederKind::Deep)) {
+        (Some(dir), true) => {
+            let sampler = ModelSampler::load(dir, &plan.hash(), &crate::learn::model_spec(plan))
+                .map_err(|e| miette!("--model {}: {e}", dir.display()))?;
+            let fp = model_fingerprint(dir).map_err(|e| miette!("--model: {e}"))?;
+            Some((sampler, fp))
+        }
+        _ => None,
+    };
+    let training = match (&args.data, needs(SeederKind::RandData)) {
+        (Some(dir), true) => {
+            let data = Dataset::load(dir, plan).map_err(|e| miette!("--data: {e}"))?;
+            let solutions: Vec<Vec<f64>> = data.solutions.into_iter().map(|s| s.x).collect();
+            if solutions.is_empty() {
+                return Err(miette!(
+                    "--data {}: the dataset holds no solutions",
+                    dir.display()
+                ));
+            }
+            let fp = solutions_fingerprint(&solutions);
+            Some((solutions, fp))
+        }
+        _ => None,
+    };
+    let inputs = Inputs {
+        problem: plan.problem.name.clone(),
+        plan_hash: plan.hash(),
+        features: &inst.features,
+        scenes: &scenes,
+        rand: RandSeeder::new(&plan.problem, &robots),
+        model: sampler.as_ref().map(|(s, fp)| (s, fp.clone())),
+        training,
+    };
+    let spec = Spec {
+        first: args.first,
+        scenes: args.scenes,
+        repeats: args.repeats,
+        trials: args.trials,
+        seeders,
+    };
+    let ctrl_c = super::CtrlC::install();
+    let bar = Bar::new("(seeder, problem, repetition) units");
+    let outcome = benchmark::run(&inputs, &spec, &args.out, &bar, &ctrl_c.stop)
+        .map_err(|e| miette!("{e}"))?;
+    bar.0.finish_and_clear();
+    eprintln!(
+        "{}: {} units done earlier, {} run now{}",
+        args.out.display(),
+        outcome.resumed,
+        outcome.ran,
+        if outcome.interrupted {
+            "; interrupted: rerun the same command to continue"
+        } else {
+            ""
+        }
+    );
+    let Some(results) = outcome.results else {
+        return Err(miette!(
+            "interrupted before every unit was done; no results written"
+        ));
+    };
+    let figures = write_figures(&results, &args.out);
+    if args.json {
+        println!(
+            "{}",
+            serde_json::to_string_pretty(&results).into_diagnostic()?
+        );
+    } else {
+        println!("{}", format_table(&results));
+        println!(
+            "results: {}",
+            args.out.join(benchmark::RESULTS_FILE).display()
+        );
+    }
+    match figures {
+        Ok(paths) => eprintln!("figures: {}", paths.join(", ")),
+        Err(e) => eprintln!("figures not written: {e}"),
+    }
+    Ok(())
+}
+
+/// An indicatif bar over work units: done of all, rate and ETA.
+pub(crate) struct Bar(pub ProgressBar);
+
+impl Bar {
+    pub fn new(what: &str) -> Bar {
+        let bar = ProgressBar::new(0);
+        bar.set_style(
+            ProgressStyle::with_template(&format!(
+                "{{bar:40}} {{pos}}/{{len}} {what}  {{per_sec}}  elapsed {{elapsed_precise}}  eta {{eta_precise}}"
+            ))
+            .expect("valid template"),
+        );
+        Bar(bar)
+    }
+
+    pub fn start(&self, total: u64, done: u64) {
+        self.0.set_length(total);
+        self.0.set_position(done);
+        self.0.reset_eta();
+    }
+}
+
+impl benchmark::UnitProgress for Bar {
+    fn start(&self, total: u64, done: u64) {
+        Bar::start(self, total, done);
+    }
+    fn unit_done(&self, _unit: &benchmark::Unit) {
+        self.0.inc(1);
+    }
+}
+
+/// Fig. 6 (histogram of mean trials) and Fig. 7 (problems solved within k trials).
+fn write_figures(results: &Results, out: &std::path::Path) -> Result<Vec<String>, String> {
+    let hist = out.join("trials_histogram.png");
+    let cumulative = out.join("cumulative_solved.png");
+    let series: Vec<(&str, Vec<usize>)> = results
+        .seeders
+        .iter()
+        .map(|(n, r)| (n.as_str(), r.histogram.clone()))
+        .collect();
+    mean_trials_histogram(&series, &hist).map_err(|e| e.to_string())?;
+    let series: Vec<(&str, Vec<f64>)> = results
+        .seeders
+        .iter()
+        .map(|(n, r)| (n.as_str(), r.cumulative_solved.clone()))
+        .collect();
+    cumulative_solved(&series, results.scenes as usize, &cumulative).map_err(|e| e.to_string())?;
+    Ok(vec![
+        hist.display().to_string(),
+        cumulative.display().to_string(),
+    ])
+}

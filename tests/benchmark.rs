@@ -1,0 +1,371 @@
+//! `dgcs eval` (the paper's benchmark) and `dgcs ablation` (Table 1), end to end at CI size
+//! on the built-in pick-and-place problem: output format and consistency, determinism,
+//! resuming from a journal, and clear errors on bad input.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+use std::sync::OnceLock;
+
+use serde_json::Value;
+
+fn pick_place() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("problems/pick_place.cg")
+}
+
+fn dgcs(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_dgcs"))
+        .args(args)
+        .output()
+        .unwrap()
+}
+
+fn ok(out: &Output) -> &Output {
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    out
+}
+
+fn path(p: &Path) -> &str {
+    p.to_str().unwrap()
+}
+
+/// A small training dataset of pick-and-place, made once for all tests.
+fn training_data() -> PathBuf {
+    static DIR: OnceLock<tempfile::TempDir> = OnceLock::new();
+    let dir = DIR.get_or_init(|| {
+        let dir = tempfile::tempdir().unwrap();
+        let data = dir.path().join("data");
+        ok(&dgcs(&[
+            "data",
+            path(&pick_place()),
+            "--scenes",
+            "12",
+            "--out",
+            path(&data),
+        ]));
+        dir
+    });
+    dir.path().join("data")
+}
+
+const TRIALS: usize = 3;
+const SCENES: usize = 3;
+
+/// `dgcs eval --json` with the two baselines on 3 problems × 2 repetitions × 3 trials.
+fn eval_baselines(out: &Path) -> (Value, String) {
+    let run = dgcs(&[
+        "eval",
+        path(&pick_place()),
+        "--seeders",
+        "rand,rand_data",
+        "--data",
+        path(&training_data()),
+        "--scenes",
+        &SCENES.to_string(),
+        "--repeats",
+        "2",
+        "--trials",
+        &TRIALS.to_string(),
+        "--out",
+        path(out),
+        "--json",
+    ]);
+    ok(&run);
+    (
+        serde_json::from_slice(&run.stdout).unwrap(),
+        String::from_utf8_lossy(&run.stderr).into_owned(),
+    )
+}
+
+/// The results without the timing figures, which vary from run to run.
+fn without_timings(results: &Value) -> Value {
+    let mut r = results.clone();
+    r.as_object_mut().unwrap().remove("machine");
+    for s in r["seeders"].as_object_mut().unwrap().values_mut() {
+        let s = s.as_object_mut().unwrap();
+        for key in ["wall_s", "all_trials_s", "projection_ms"] {
+            assert!(s.remove(key).is_some(), "{key} missing");
+        }
+    }
+    r
+}
+
+fn check_consistent(results: &Value, scenes: usize, trials: usize, seeders: &[&str]) {
+    assert!(results["machine"]["cores"].as_u64().unwrap() >= 1);
+    let names: Vec<&String> = results["seeders"].as_object().unwrap().keys().collect();
+    assert_eq!(names, seeders);
+    for name in seeders {
+        let s = &results["seeders"][name];
+        let rate = s["success_rate"].as_f64().unwrap();
+        assert!((0.0..=1.0).contains(&rate), "{name}: {rate}");
+        let mean = s["mean_trials"].as_f64().unwrap();
+        assert!((1.0..=trials as f64).contains(&mean), "{name}: {mean}");
+        assert!(s["mean_trials_std"].as_f64().unwrap() >= 0.0);
+        assert!(s["wall_s"].as_f64().unwrap() > 0.0);
+        let median = s["projection_ms"]["median"].as_f64().unwrap();
+        assert!(median > 0.0 && median <= s["projection_ms"]["p90"].as_f64().unwrap());
+        let hist: Vec<u64> = serde_json::from_value(s["histogram"].clone()).unwrap();
+        assert_eq!(hist.len(), trials);
+        assert_eq!(hist.iter().sum::<u64>(), scenes as u64, "{name}: {hist:?}");
+        let cumulative: Vec<f64> = serde_json::from_value(s["cumulative_solved"].clone()).unwrap();
+        assert_eq!(cumulative.len(), trials);
+        assert!(
+            cumulative.windows(2).all(|w| w[0] <= w[1]),
+            "{name}: {cumulative:?}"
+        );
+        let solved = s["solved"].as_f64().unwrap();
+        assert_eq!(*cumulative.last().unwrap(), solved);
+        assert!((0.0..=scenes as f64).contains(&solved));
+        // an unsolved problem counts as the cap, so mean trials bound the solved count
+        let solved_any = s["solved_any"].as_u64().unwrap() as f64;
+        assert!(solved <= solved_any && solved_any <= scenes as f64);
+        if solved == 0.0 {
+            assert_eq!(mean, trials as f64);
+        }
+    }
+}
+
+#[test]
+fn eval_writes_consistent_results_and_reproduces_them() {
+    let dir = tempfile::tempdir().unwrap();
+    let first = dir.path().join("a");
+    let (results, _) = eval_baselines(&first);
+    check_consistent(&results, SCENES, TRIALS, &["rand", "rand_data"]);
+    for file in [
+        "results.json",
+        "journal.jsonl",
+        "benchmark.json",
+        "trials_histogram.png",
+        "cumulative_solved.png",
+    ] {
+        assert!(first.join(file).is_file(), "{file} missing");
+    }
+    let written: Value =
+        serde_json::from_str(&std::fs::read_to_string(first.join("results.json")).unwrap())
+            .unwrap();
+    assert_eq!(written, results, "--json prints results.json");
+    // the same command in a fresh directory gives the same numbers
+    let (again, _) = eval_baselines(&dir.path().join("b"));
+    assert_eq!(without_timings(&again), without_timings(&results));
+    // a rerun in the same directory has nothing left to do
+    let (rerun, stderr) = eval_baselines(&first);
+    assert!(
+        stderr.contains("12 units done earlier, 0 run now"),
+        "{stderr}"
+    );
+    assert_eq!(
+        rerun, results,
+        "resumed from the journal alone, timings included"
+    );
+}
+
+#[test]
+fn a_killed_benchmark_resumes_from_its_journal() {
+    let dir = tempfile::tempdir().unwrap();
+    let whole = dir.path().join("whole");
+    let (results, _) = eval_baselines(&whole);
+    // what a run killed after 5 units leaves: 5 complete lines and a torn sixth
+    let part = dir.path().join("part");
+    std::fs::create_dir(&part).unwrap();
+    std::fs::copy(whole.join("benchmark.json"), part.join("benchmark.json")).unwrap();
+    let journal = std::fs::read_to_string(whole.join("journal.jsonl")).unwrap();
+    let lines: Vec<&str> = journal.lines().collect();
+    assert_eq!(lines.len(), 12);
+    let mut kept = lines[..5].join("\n");
+    kept.push('\n');
+    kept.push_str(&lines[5][..lines[5].len() / 2]);
+    std::fs::write(part.join("journal.jsonl"), kept).unwrap();
+    let (resumed, stderr) = eval_baselines(&part);
+    assert!(
+        stderr.contains("5 units done earlier, 7 run now"),
+        "{stderr}"
+    );
+    assert_eq!(without_timings(&resumed), without_timings(&results));
+    let journal = std::fs::read_to_string(part.join("journal.jsonl")).unwrap();
+    assert_eq!(journal.lines().count(), 12, "the torn line was cut off");
+    // the units' own figures come from the journal: the resumed run's kept units agree
+    let units: Vec<Value> = journal
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    let original: Vec<Value> = lines[..5]
+        .iter()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    assert_eq!(units[..5], original[..]);
+}
+
+/// Words of `text` joined by single spaces (miette wraps long messages behind a `│`).
+fn words(text: &str) -> String {
+    text.replace('│', " ")
+        .split_whitespace()
+        .collect::<Vec<_>>()
+        .join(" ")
+}
+
+fn fails_with(args: &[&str], message: &str) {
+    let run = dgcs(args);
+    let stderr = String::from_utf8_lossy(&run.stderr);
+    assert_eq!(run.status.code(), Some(1), "{args:?}: {stderr}");
+    assert!(words(&stderr).contains(message), "{args:?}: {stderr}");
+    assert!(!stderr.contains("panicked"), "{stderr}");
+}
+
+#[test]
+fn bad_input_is_refused_with_a_clear_message() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("o");
+    let file = pick_place();
+    let (file, out_s) = (path(&file), path(&out));
+    let base = [
+        "eval",
+        file,
+        "--scenes",
+        "1",
+        "--repeats",
+        "1",
+        "--out",
+        out_s,
+    ];
+    let with = |extra: &[&'static str]| [&base[..], extra].concat();
+    fails_with(&with(&["--seeders", "rand,rnd"]), "unknown seeder `rnd`");
+    fails_with(&with(&["--seeders", "deep"]), "needs a trained model");
+    fails_with(
+        &with(&["--seeders", "rand_data"]),
+        "needs the training dataset",
+    );
+    let missing = dir.path().join("no_model");
+    fails_with(
+        &[
+            &with(&["--seeders", "deep", "--model"])[..],
+            &[path(&missing)],
+        ]
+        .concat(),
+        path(&missing),
+    );
+    fails_with(
+        &with(&["--seeders", "rand", "--first", "10"]),
+        "evaluation problems are numbered from 1000000",
+    );
+    // a directory made with another cap refuses to mix units
+    ok(&dgcs(&with(&["--seeders", "rand", "--trials", "2"])));
+    fails_with(
+        &with(&["--seeders", "rand", "--trials", "3"]),
+        "made with --trials 2, not 3",
+    );
+}
+
+#[test]
+fn a_tiny_ablation_runs_end_to_end_and_its_models_seed_the_benchmark() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("abl");
+    let (file, data) = (pick_place(), training_data());
+    let ablation = |json: bool| {
+        let mut args = vec![
+            "ablation",
+            path(&file),
+            "--data",
+            path(&data),
+            "--out",
+            path(&out),
+            "--instances",
+            "2",
+            "--samples",
+            "6",
+            "--reference-per-scene",
+            "4",
+            "--steps",
+            "2",
+        ];
+        if json {
+            args.push("--json");
+        }
+        let run = dgcs(&args);
+        ok(&run);
+        run
+    };
+    let run = ablation(true);
+    let table: Value = serde_json::from_slice(&run.stdout).unwrap();
+    let rows = table["rows"].as_array().unwrap();
+    let labels: Vec<&str> = rows.iter().map(|r| r["label"].as_str().unwrap()).collect();
+    assert_eq!(
+        labels,
+        [
+            "Big NN",
+            "Big NN + analytical",
+            "Structure NN",
+            "Structure NN + analytical"
+        ]
+    );
+    let reference: Vec<u64> = serde_json::from_value(table["reference"].clone()).unwrap();
+    assert_eq!(reference.len(), 2);
+    assert!(reference.iter().all(|&n| n <= 4));
+    for r in rows {
+        let rate = &r["success_rate"];
+        assert_eq!(rate["n"], 2, "{r}");
+        assert!((0.0..=1.0).contains(&rate["mean"].as_f64().unwrap()));
+        assert!(r["seeds"]["error"]["mean"].as_f64().unwrap() >= 0.0);
+        let with_reference = reference.iter().filter(|&&n| n > 0).count() as u64;
+        assert_eq!(
+            r["seeds"]["coverage"]["n"].as_u64().unwrap(),
+            with_reference
+        );
+        if let Some(c) = r["seeds"]["coverage"]["mean"].as_f64() {
+            assert!(c > 0.0, "seeds lie off the reference solutions: {r}");
+        }
+        assert!(r["solutions"]["coverage"]["n"].as_u64().unwrap() <= with_reference);
+    }
+    for model in [
+        "joint",
+        "joint_no_analytic",
+        "structured",
+        "structured_no_analytic",
+    ] {
+        assert!(out.join(model).join("manifest.json").is_file(), "{model}");
+    }
+    let md = std::fs::read_to_string(out.join("table.md")).unwrap();
+    assert!(md.contains("| Structure NN + analytical |"), "{md}");
+    assert_eq!(
+        md.lines().filter(|l| l.starts_with("| ")).count(),
+        5,
+        "{md}"
+    );
+    // a rerun trains nothing and measures nothing again
+    let again = ablation(true);
+    let stderr = String::from_utf8_lossy(&again.stderr);
+    assert!(
+        stderr.contains("8 units done earlier, 0 run now"),
+        "{stderr}"
+    );
+    let again: Value = serde_json::from_slice(&again.stdout).unwrap();
+    assert_eq!(again["rows"], table["rows"]);
+
+    // the structured model seeds the benchmark, the same way twice
+    let deep = |o: &str| {
+        let run = dgcs(&[
+            "eval",
+            path(&pick_place()),
+            "--model",
+            path(&out.join("structured")),
+            "--seeders",
+            "deep,rand",
+            "--scenes",
+            "2",
+            "--repeats",
+            "2",
+            "--trials",
+            "2",
+            "--out",
+            path(&dir.path().join(o)),
+            "--json",
+        ]);
+        ok(&run);
+        serde_json::from_slice::<Value>(&run.stdout).unwrap()
+    };
+    let a = deep("e1");
+    check_consistent(&a, 2, 2, &["deep", "rand"]);
+    assert_eq!(without_timings(&deep("e2")), without_timings(&a));
+}
