@@ -99,7 +99,7 @@ pub fn run(args: Args) -> miette::Result<()> {
             quiet: false,
         });
         ctrl_c.hard.store(false, Ordering::SeqCst);
-        result.map_err(|e| format!("{e:?}"))
+        result.map_err(|e| e.to_string())
     };
     let spec = Spec {
         first: args.first,

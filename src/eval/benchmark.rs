@@ -148,6 +148,9 @@ pub struct SeederSummary {
     /// Sample standard deviation (n − 1) over the repetitions of each repetition's mean
     /// trials over the problems; 0 with one repetition.
     pub mean_trials_std: f64,
+    /// Sample standard deviation over the problems of each problem's mean trials over the
+    /// repetitions: how much problems differ (the paper's ± may be this one).
+    pub mean_trials_std_problems: f64,
     /// Problems solved (a feasible seed within the cap), mean over repetitions.
     pub solved: f64,
     /// Problems solved in at least one repetition.
@@ -525,9 +528,12 @@ pub fn summarize(units: &[&Unit], scenes: &[u64], repeats: usize, cap: usize) ->
         .map(|r| grid.iter().map(|row| trials(row[r]) as f64).sum::<f64>() / n_scenes)
         .collect();
     let (mean_trials, mean_trials_std) = mean_std(&per_repeat).unwrap_or((f64::NAN, 0.0));
+    let per_scene: Vec<f64> = grid
+        .iter()
+        .map(|row| row.iter().map(|u| trials(u) as f64).sum::<f64>() / repeats as f64)
+        .collect();
     let mut histogram = vec![0usize; cap];
-    for row in &grid {
-        let mean = row.iter().map(|u| trials(u) as f64).sum::<f64>() / repeats as f64;
+    for mean in &per_scene {
         let bin = (mean.floor() as usize).clamp(1, cap) - 1;
         histogram[bin] += 1;
     }
@@ -555,6 +561,7 @@ pub fn summarize(units: &[&Unit], scenes: &[u64], repeats: usize, cap: usize) ->
         success_rate: feasible as f64 / seeds.max(1) as f64,
         mean_trials,
         mean_trials_std,
+        mean_trials_std_problems: mean_std(&per_scene).map_or(0.0, |m| m.1),
         solved: cumulative_solved.last().copied().unwrap_or(0.0),
         solved_any: grid
             .iter()
@@ -643,6 +650,9 @@ mod tests {
         assert!((s.mean_trials - 7.0 / 3.0).abs() < 1e-12);
         let std = ((2.0f64 - 7.0 / 3.0).powi(2) * 2.0).sqrt();
         assert!((s.mean_trials_std - std).abs() < 1e-12);
+        // per-scene means 2, 3, 2
+        let std = ((1.0f64 / 9.0 + 4.0 / 9.0 + 1.0 / 9.0) / 2.0).sqrt();
+        assert!((s.mean_trials_std_problems - std).abs() < 1e-12);
         // per-scene means 2, 3, 2 → bins [2,3) twice and the cap once
         assert_eq!(s.histogram, vec![0, 2, 1]);
         // within 1 trial: 1 (rep 0) + 0 → 0.5; within 2: 2 + 1 → 1.5; within 3: 2 + 2 → 2
