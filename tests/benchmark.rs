@@ -86,7 +86,12 @@ fn without_timings(results: &Value) -> Value {
     r.as_object_mut().unwrap().remove("machine");
     for s in r["seeders"].as_object_mut().unwrap().values_mut() {
         let s = s.as_object_mut().unwrap();
-        for key in ["wall_s", "all_trials_s", "projection_ms"] {
+        for key in [
+            "wall_s",
+            "wall_s_per_repeat",
+            "all_trials_s",
+            "projection_ms",
+        ] {
             assert!(s.remove(key).is_some(), "{key} missing");
         }
     }

@@ -137,6 +137,13 @@ pub struct Percentiles {
     pub p90: f64,
 }
 
+/// A mean and a sample standard deviation.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct MeanStd {
+    pub mean: f64,
+    pub std: f64,
+}
+
 /// One seeder's benchmark results (the keys of `results.json`).
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct SeederSummary {
@@ -159,6 +166,9 @@ pub struct SeederSummary {
     /// benchmark costs when each problem stops at its first feasible seed. Seconds of one
     /// thread (units ran side by side on `machine.threads` threads).
     pub wall_s: f64,
+    /// `wall_s` of each repetition (one pass over the problems): mean and sample standard
+    /// deviation over the repetitions, as the paper reports its benchmark times.
+    pub wall_s_per_repeat: MeanStd,
     /// Sum of the whole units' times (every seed projected, for the success rate), seconds
     /// of one thread.
     pub all_trials_s: f64,
@@ -547,6 +557,10 @@ pub fn summarize(units: &[&Unit], scenes: &[u64], repeats: usize, cap: usize) ->
             count as f64 / repeats as f64
         })
         .collect();
+    let wall_per_repeat: Vec<f64> = (0..repeats)
+        .map(|r| grid.iter().map(|row| row[r].solve_s).sum())
+        .collect();
+    let (wall_mean, wall_std) = mean_std(&wall_per_repeat).unwrap_or((0.0, 0.0));
     let cells: Vec<&Unit> = grid.iter().flatten().copied().collect();
     let seeds: usize = cells.iter().map(|u| u.feasible.len()).sum();
     let feasible: usize = cells
@@ -568,6 +582,10 @@ pub fn summarize(units: &[&Unit], scenes: &[u64], repeats: usize, cap: usize) ->
             .filter(|row| row.iter().any(|u| solved(u)))
             .count(),
         wall_s: cells.iter().map(|u| u.solve_s).sum(),
+        wall_s_per_repeat: MeanStd {
+            mean: wall_mean,
+            std: wall_std,
+        },
         all_trials_s: cells.iter().map(|u| u.unit_s).sum(),
         projection_ms: Percentiles {
             median: crate::data::solve::percentile(&mut times, 0.5),
@@ -661,6 +679,13 @@ mod tests {
         assert_eq!(s.solved_any, 2);
         assert!((s.success_rate - 5.0 / 18.0).abs() < 1e-12);
         assert_eq!(s.wall_s, 3.0);
+        assert_eq!(
+            s.wall_s_per_repeat,
+            MeanStd {
+                mean: 1.5,
+                std: 0.0
+            }
+        );
         assert_eq!(s.all_trials_s, 6.0);
         assert_eq!(s.seed_error, 2.0);
     }
