@@ -538,7 +538,7 @@ mod tests {
                 .offset
         };
         let (h, p, tl, tr) = (offset("h"), offset("p"), offset("tl"), offset("tr"));
-        let mut seeder = RandSeeder::new(problem, &robots);
+        let seeder = RandSeeder::new(problem, &robots);
         let mut rng = ChaCha8Rng::seed_from_u64(5);
         let mut x = vec![0.0; problem.dim()];
         let up = nalgebra::Vector3::z();
