@@ -35,6 +35,7 @@ fn pick_place() -> ModelSpec {
         given: g,
         channels,
         constraints: vec![],
+        targets: vec![],
     };
     use Channel::*;
     ModelSpec::new(
@@ -78,6 +79,8 @@ fn job(out: &std::path::Path, config: TrainConfig) -> TrainJob<'static> {
         variant: Variant::Structured,
         config,
         analytic: None,
+        targets: None,
+        scenes: &[],
         plan_hash: "bench".into(),
         out: out.to_owned(),
         progress: false,

@@ -754,12 +754,13 @@ fn compile_json_reports_each_factors_module_sizes() {
     let modules = json["modules"].as_array().unwrap();
     assert_eq!(modules.len(), factors.len());
     // the networks read each SE3 variable as position and rotation matrix (12 numbers):
-    // p and t are SE3, q1 and q2 joint vectors
+    // p and t are SE3, q1 and q2 joint vectors; q1 and q2 also read the gripper pose that
+    // pick and put_down require (a frame target, 12 more)
     let width =
         |key: &str| -> Vec<u64> { modules.iter().map(|m| m[key].as_u64().unwrap()).collect() };
     assert_eq!(
         width("conditioning"),
-        [0, 12, 12, 24],
+        [0, 12, 24, 36],
         "p, t|p, q1|t, q2|t,p"
     );
     let read_outputs = [12, 12, 7, 7];

@@ -174,3 +174,95 @@ fn the_demo_prints_the_three_seeders_and_writes_its_figures() {
         }
     }
 }
+
+/// Runs `dgcs ARGS` and returns its parsed JSON stdout (the command must succeed).
+fn dgcs_json(args: &[&str], out: &std::path::Path) -> serde_json::Value {
+    let run = Command::new(env!("CARGO_BIN_EXE_dgcs"))
+        .args(args)
+        .arg("--out")
+        .arg(out)
+        .output()
+        .unwrap();
+    assert!(
+        run.status.success(),
+        "{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
+    serde_json::from_slice(&run.stdout).unwrap()
+}
+
+/// A CI-sized, seeded model must beat Rand on its own evaluation scenes: a sampler that
+/// learned nothing, or whose networks fail, cannot pass. The chain report of the same model
+/// must list each module's constraints, and module 1 (no conditioning variables) must see
+/// the same distribution on data and in the chain.
+#[test]
+fn a_trained_deep_seeder_beats_rand_and_its_chain_report_reads() {
+    let out = tempfile::tempdir().unwrap();
+    let json = dgcs_json(
+        &[
+            "demo",
+            "--json",
+            "--train-scenes",
+            "80",
+            "--steps",
+            "150",
+            "--eval-scenes",
+            "8",
+            "--trials",
+            "5",
+        ],
+        out.path(),
+    );
+    let s = |name: &str, key: &str| json["seeders"][name][key].as_f64().unwrap();
+    let (deep, rand) = (s("deep", "success_rate"), s("rand", "success_rate"));
+    assert!(deep > rand + 0.1, "deep {deep} vs rand {rand}");
+    assert!(
+        s("deep", "mean_trials") < s("rand", "mean_trials"),
+        "{json}"
+    );
+    assert!(s("deep", "seed_error") < s("rand", "seed_error"), "{json}");
+
+    let report = Command::new(env!("CARGO_BIN_EXE_dgcs"))
+        .arg("diagnose")
+        .arg(pick_place())
+        .arg("--model")
+        .arg(out.path().join("model"))
+        .arg("--data")
+        .arg(out.path().join("data"))
+        .args(["--solutions", "8", "--samples", "32", "--json"])
+        .output()
+        .unwrap();
+    assert!(
+        report.status.success(),
+        "{}",
+        String::from_utf8_lossy(&report.stderr)
+    );
+    let r: serde_json::Value = serde_json::from_slice(&report.stdout).unwrap();
+    let factors = r["factors"].as_array().unwrap();
+    let names: Vec<&str> = factors
+        .iter()
+        .map(|f| f["factor"].as_str().unwrap())
+        .collect();
+    assert_eq!(names, ["p", "t|p", "q1|t", "q2|t,p"]);
+    let constraints: Vec<&str> = factors[2]["constraints"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|c| c["constraint"].as_str().unwrap())
+        .collect();
+    assert!(constraints.contains(&"pick"), "{constraints:?}");
+    for f in factors {
+        for key in ["data_conditioned", "chain_conditioned"] {
+            let v = f[key].as_f64().unwrap();
+            assert!(v.is_finite() && v >= 0.0, "{f}");
+        }
+    }
+    let (d, c) = (
+        factors[0]["data_conditioned"].as_f64().unwrap(),
+        factors[0]["chain_conditioned"].as_f64().unwrap(),
+    );
+    assert!(
+        (d - c).abs() <= 0.5 * d.max(c) + 1e-3,
+        "module p has no conditioning: {d} vs {c}"
+    );
+}

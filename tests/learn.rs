@@ -12,7 +12,7 @@ use dgcs::check::problem::Channel;
 use dgcs::learn::checkpoint::Manifest;
 use dgcs::learn::dataset::TrainSet;
 use dgcs::learn::train::{train, Analytic, TrainJob};
-use dgcs::learn::{FactorSpec, LearnError, ModelSpec, Slot, TrainConfig, Variant};
+use dgcs::learn::{FactorSpec, LearnError, ModelSpec, Slot, SlotKind, TrainConfig, Variant};
 use dgcs::runtime::ModelSampler;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -24,7 +24,7 @@ fn slot(name: &str, offset: usize, dim: usize) -> Slot {
         name: name.into(),
         offset,
         dim,
-        se3: false,
+        kind: SlotKind::Vector,
     }
 }
 
@@ -40,6 +40,7 @@ fn spec() -> ModelSpec {
                 given: vec![],
                 channels: vec![Channel::Goal],
                 constraints: vec![0],
+                targets: vec![],
             },
             FactorSpec {
                 name: "b|a".into(),
@@ -47,6 +48,7 @@ fn spec() -> ModelSpec {
                 given: vec![a],
                 channels: vec![],
                 constraints: vec![1],
+                targets: vec![],
             },
         ],
     )
@@ -158,6 +160,8 @@ fn job<'a>(out: &std::path::Path, c: TrainConfig, a: Option<&'a dyn Analytic>) -
         variant: Variant::Structured,
         config: c,
         analytic: a,
+        targets: None,
+        scenes: &[],
         plan_hash: HASH.into(),
         out: out.to_owned(),
         progress: false,
@@ -343,11 +347,12 @@ fn pick_place_plan_trains_with_its_features() {
     };
     let sizes = dgcs::learn::module_sizes(&plan, &c);
     assert_eq!(sizes[3].generator_out, 7);
-    // t and p enter as position and rotation matrix, 12 numbers each
-    assert_eq!(sizes[3].conditioning, 24);
+    // t and p enter as position and rotation matrix, 12 numbers each, then the target of
+    // the gripper that put_down implies (12 more)
+    assert_eq!(sizes[3].conditioning, 36);
     assert_eq!(
         sizes[3].generator_in,
-        c.noise_dim + c.noise_modes + 24 + c.embedding
+        c.noise_dim + c.noise_modes + 36 + c.embedding
     );
     assert_eq!(sizes[0].image_channels, 3);
 
@@ -378,12 +383,17 @@ fn pick_place_plan_trains_with_its_features() {
         features: &features,
         scenes: &scenes,
     };
+    let targets = dgcs::learn::problem::FeatureTargets {
+        features: &features,
+    };
     let dir = tempfile::tempdir().unwrap();
     let j = TrainJob {
         spec: spec.clone(),
         variant: Variant::Structured,
         config: c,
         analytic: Some(&analytic),
+        targets: Some(&targets),
+        scenes: &scenes,
         plan_hash: plan.hash(),
         out: dir.path().to_owned(),
         progress: false,
@@ -396,10 +406,8 @@ fn pick_place_plan_trains_with_its_features() {
     for row in &s.last {
         assert!(row.analytic > 0.0 && row.analytic.is_finite(), "{row:?}");
     }
-    let sampler = ModelSampler::load(dir.path(), &plan.hash(), &spec).unwrap();
-    let emb = sampler
-        .embed_scene(&dgcs::geometry::image::render_image(&scenes[0]))
-        .unwrap();
+    let sampler = ModelSampler::load_for_plan(dir.path(), &plan).unwrap();
+    let emb = sampler.embed(&scenes[0]).unwrap();
     let xs = sampler.sample(&emb, 5, &mut rng).unwrap();
     for x in &xs {
         for q in [3, 10] {
@@ -475,4 +483,63 @@ fn cli_bad_inputs_are_clear_errors() {
     let out = dgcs(&["train", &cg, "--data", d, "--out", d, "--variant", "big"]);
     assert_eq!(out.status.code(), Some(1));
     assert!(String::from_utf8_lossy(&out.stderr).contains("unknown variant `big`"));
+}
+
+/// The frame target of a module is where its robot frame must be, in the robot's base frame:
+/// for pick-and-place's q2 (put_down: gripper(q2) · t == p) it is base⁻¹ · p · t⁻¹, whatever
+/// q2 is; q1 reads the box's start pose from the scene the same way; p and t read none.
+#[test]
+fn frame_targets_are_the_required_frame_pose_in_the_robot_base() {
+    use dgcs::features::Features;
+    use dgcs::geometry::distribution::SceneDistribution;
+    use dgcs::learn::train::FrameTargets;
+    use nalgebra::{Isometry3, Matrix3, Quaternion, Translation3, UnitQuaternion};
+
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+    let plan = dgcs::compile::compile_file(&root.join("problems/pick_place.cg")).unwrap();
+    let spec = dgcs::learn::model_spec(&plan);
+    let names: Vec<Vec<&str>> = spec
+        .factors
+        .iter()
+        .map(|f| f.targets.iter().map(|t| t.name.as_str()).collect())
+        .collect();
+    assert_eq!(names, [vec![], vec![], vec!["pick"], vec!["put_down"]]);
+    let features = Features::load(&plan.problem).unwrap();
+    let dist = SceneDistribution::from_yaml_file(&plan.problem.scene).unwrap();
+    let scene = dist.generate(3).unwrap();
+    let base = scene.robot_bases[0].isometry();
+    let mut rng = ChaCha8Rng::seed_from_u64(5);
+    let pose = |v: &[f64]| {
+        let q = UnitQuaternion::from_quaternion(Quaternion::new(v[3], v[4], v[5], v[6]));
+        Isometry3::from_parts(Translation3::new(v[0], v[1], v[2]), q)
+    };
+    let src = dgcs::learn::problem::FeatureTargets {
+        features: &features,
+    };
+    for _ in 0..5 {
+        let x: Vec<f64> = (0..spec.x_dim)
+            .map(|_| rng.random_range(-1.0..1.0))
+            .collect();
+        let t = Tensor::from_vec(x.clone(), (1, spec.x_dim), &candle_core::Device::Cpu).unwrap();
+        let (p, tt) = (pose(&x[0..7]), pose(&x[7..14]));
+        let start = scene.objects[0].start;
+        for (f, want) in [
+            (3, base.inverse() * p * tt.inverse()),
+            (2, base.inverse() * start * tt.inverse()),
+        ] {
+            let got = src.frame_targets(&spec.factors[f], &t, &[&scene]).unwrap();
+            let g = got.to_vec2::<f64>().unwrap()[0].clone();
+            assert_eq!(g.len(), 12);
+            let w = want.translation.vector;
+            for k in 0..3 {
+                assert!((g[k] - w[k]).abs() < 1e-9, "{g:?} vs {want}");
+            }
+            let r: Matrix3<f64> = *want.rotation.to_rotation_matrix().matrix();
+            for col in 0..3 {
+                for row in 0..3 {
+                    assert!((g[3 + 3 * col + row] - r[(row, col)]).abs() < 1e-9, "{g:?}");
+                }
+            }
+        }
+    }
 }

@@ -91,6 +91,10 @@ pub fn run(args: Args) -> miette::Result<()> {
     let results = evaluate(&file, &data_dir, &model_dir, &args)?;
     let table = format_table(&results, args.eval_scenes as usize, args.trials);
     let figures = write_figures(&results, &args.out, args.trials);
+    let warning = deep_warning(&results);
+    if let Some(w) = &warning {
+        eprintln!("warning: {w}");
+    }
     if args.json {
         let seeders: serde_json::Map<String, serde_json::Value> = results
             .iter()
@@ -116,6 +120,7 @@ pub fn run(args: Args) -> miette::Result<()> {
             "evaluation_scenes": args.eval_scenes,
             "trials": args.trials,
             "seeders": seeders,
+            "warnings": warning.iter().collect::<Vec<_>>(),
         });
         println!("{}", serde_json::to_string_pretty(&out).into_diagnostic()?);
     } else {
@@ -126,6 +131,24 @@ pub fn run(args: Args) -> miette::Result<()> {
         }
     }
     Ok(())
+}
+
+/// Deep must never be silently worse than the baseline it is meant to beat.
+fn deep_warning(results: &[SeederResult]) -> Option<String> {
+    let rate = |name: &str| {
+        results
+            .iter()
+            .find(|r| r.name == name)
+            .map(|r| r.success_rate)
+    };
+    let (deep, data) = (rate("deep")?, rate("rand_data")?);
+    (deep < data).then(|| {
+        format!(
+            "Deep seeds projected to feasible less often than Rand Data's ({deep:.3} < {data:.3}): \
+             the learned sampler is worse than replaying training solutions on these scenes; \
+             `dgcs diagnose` shows which module breaks the chain"
+        )
+    })
 }
 
 fn stage(n: usize, what: &str, args: &Args) {

@@ -16,6 +16,7 @@ mod check_features;
 mod compile;
 mod data;
 mod demo;
+mod diagnose;
 mod features;
 mod sample;
 mod scene;
@@ -48,6 +49,9 @@ pub enum Command {
     Train(train::Args),
     /// Sample seeds from a trained model, project them, report the feasible ones.
     Sample(sample::Args),
+    /// Where a trained model's sampling chain breaks: each module's constraint violation on
+    /// data conditioning and on its upstream modules' samples.
+    Diagnose(diagnose::Args),
     /// The main job: data, training and Deep vs Rand vs Rand Data on the built-in problem.
     Demo(demo::Args),
 }
@@ -63,6 +67,7 @@ pub fn run(cli: Cli) -> miette::Result<()> {
         Command::Data(a) => data::run(a),
         Command::Train(a) => train::run(a),
         Command::Sample(a) => sample::run(a),
+        Command::Diagnose(a) => diagnose::run(a),
         Command::Demo(a) => demo::run(a),
     }
 }

@@ -31,6 +31,9 @@ pub struct Args {
     /// Random seed of the noise.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
+    /// Print the unprojected seeds and each constraint's violation instead of projecting.
+    #[arg(long)]
+    pub raw: bool,
 }
 
 pub fn run(args: Args) -> miette::Result<()> {
@@ -39,6 +42,9 @@ pub fn run(args: Args) -> miette::Result<()> {
     }
     let inst = super::Instance::load(&args.file)?;
     let scene = inst.scene(args.scene)?;
+    if args.raw {
+        return raw(&args, &inst, &scene);
+    }
     // All n seeds come from one batched pass through the modules.
     let mut seeder =
         ModelSeeder::load(&args.model, &inst.plan, args.n).map_err(|e| miette!("{e}"))?;
@@ -93,6 +99,65 @@ pub fn run(args: Args) -> miette::Result<()> {
             solutions.len(),
             png.display()
         );
+    }
+    Ok(())
+}
+
+/// `--raw`: the seeds as the networks give them, with each constraint's mean squared
+/// violation over the seeds, so a module whose outputs leave the manifold shows by name.
+fn raw(
+    args: &Args,
+    inst: &super::Instance,
+    scene: &crate::geometry::scene::Scene,
+) -> miette::Result<()> {
+    let plan = &inst.plan;
+    let sampler = crate::runtime::ModelSampler::load_for_plan(&args.model, plan)
+        .map_err(|e| miette!("{e}"))?;
+    let t = std::time::Instant::now();
+    let emb = sampler.embed(scene).map_err(|e| miette!("{e}"))?;
+    let mut rng = ChaCha8Rng::seed_from_u64(args.seed);
+    let seeds = sampler
+        .sample(&emb, args.n, &mut rng)
+        .map_err(|e| miette!("{e}"))?;
+    let network_ms = t.elapsed().as_secs_f64() * 1e3;
+    let problem = &plan.problem;
+    let all = inst.features.all();
+    let per_seed = crate::runtime::report::squared_violations(&inst.features, &all, &seeds, scene);
+    let n = seeds.len() as f64;
+    let mean: Vec<f64> = (0..all.len())
+        .map(|k| per_seed.iter().map(|r| r[k]).sum::<f64>() / n)
+        .collect();
+    let errors: Vec<f64> = per_seed.iter().map(|r| r.iter().sum()).collect();
+    if args.json {
+        let constraints: serde_json::Map<String, serde_json::Value> = all
+            .iter()
+            .zip(&mean)
+            .map(|(&c, m)| (problem.constraints[c].name.clone(), serde_json::json!(m)))
+            .collect();
+        let v = serde_json::json!({
+            "seeds": seeds
+                .iter()
+                .map(|x| crate::data::solve::named_values(problem, x))
+                .collect::<Vec<_>>(),
+            "seed_error": errors,
+            "constraints": constraints,
+            "network_ms": network_ms,
+        });
+        let text = serde_json::to_string_pretty(&v)
+            .map_err(|e| miette!("cannot serialize the result: {e}"))?;
+        println!("{text}");
+        return Ok(());
+    }
+    println!(
+        "{} scene {}: {} raw model seeds ({network_ms:.2} ms), mean seed error {:.4}",
+        problem.name,
+        args.scene,
+        seeds.len(),
+        errors.iter().sum::<f64>() / n
+    );
+    println!("{:<24} {:>14}", "constraint", "mean ‖φ‖²");
+    for (&c, m) in all.iter().zip(&mean) {
+        println!("{:<24} {:>14.5}", problem.constraints[c].name, m);
     }
     Ok(())
 }

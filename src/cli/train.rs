@@ -4,7 +4,7 @@ use std::sync::Arc;
 
 use crate::features::Features;
 use crate::learn::dataset::TrainSet;
-use crate::learn::problem::FeatureAnalytic;
+use crate::learn::problem::{FeatureAnalytic, FeatureTargets};
 use crate::learn::train::{train, TrainJob};
 use crate::learn::{model_spec, TrainConfig, Variant};
 
@@ -73,6 +73,9 @@ pub fn run(args: Args) -> miette::Result<()> {
         features: &features,
         scenes: &data.scenes,
     };
+    let targets = FeatureTargets {
+        features: &features,
+    };
     let stop = Arc::new(AtomicBool::new(false));
     {
         let stop = stop.clone();
@@ -85,6 +88,8 @@ pub fn run(args: Args) -> miette::Result<()> {
         variant,
         config,
         analytic: (!args.no_analytic).then_some(&analytic as &dyn crate::learn::train::Analytic),
+        targets: Some(&targets),
+        scenes: &data.scenes,
         plan_hash: plan.hash(),
         out: args.out.clone(),
         progress: !args.quiet,

@@ -14,8 +14,12 @@ use crate::geometry::scene::Scene;
 /// (a learned model whose networks fail) returns an error, which stops the run: a failing
 /// seeder must never pass for one whose seeds merely project badly.
 pub trait Seeder {
-    fn seed(&mut self, scene: &Scene, rng: &mut ChaCha8Rng, out: &mut [f64])
-        -> Result<(), SeedError>;
+    fn seed(
+        &mut self,
+        scene: &Scene,
+        rng: &mut ChaCha8Rng,
+        out: &mut [f64],
+    ) -> Result<(), SeedError>;
 }
 
 /// Why a seeder produced no seed.
@@ -534,7 +538,7 @@ mod tests {
                 .offset
         };
         let (h, p, tl, tr) = (offset("h"), offset("p"), offset("tl"), offset("tr"));
-        let mut seeder = RandSeeder::new(problem, &robots);
+        let seeder = RandSeeder::new(problem, &robots);
         let mut rng = ChaCha8Rng::seed_from_u64(5);
         let mut x = vec![0.0; problem.dim()];
         let up = nalgebra::Vector3::z();

@@ -101,7 +101,7 @@ fn rand_draws_every_variable_from_its_reference_set() {
     let scene = empty_scene(4);
     let robot = arm();
     let limits = robot.limits.clone();
-    let mut seeder = RandSeeder::new(&problem, &[robot]);
+    let seeder = RandSeeder::new(&problem, &[robot]);
     let mut rng = ChaCha8Rng::seed_from_u64(9);
     let mut x = vec![0.0; problem.dim()];
     for _ in 0..200 {

@@ -1017,3 +1017,86 @@ impl Features {
         Ok(rows)
     }
 }
+
+impl PosePlan {
+    /// Whether the robot frame moved by the joints at `q` (global offset) appears in it.
+    fn moves_frame(&self, q: usize) -> bool {
+        match self {
+            PosePlan::Frame { q: s, .. } => s.global == q,
+            PosePlan::Compose(a, b) => a.moves_frame(q) || b.moves_frame(q),
+            PosePlan::Inverse(a) => a.moves_frame(q),
+            _ => false,
+        }
+    }
+
+    /// Solves `self == other` for the frame moved by `q`: its pose as an expression of the
+    /// other terms, and the frame itself. `None` when the frame does not appear exactly once.
+    fn isolate(&self, other: PosePlan, q: usize) -> Option<(PosePlan, &PosePlan)> {
+        let inv = |p: PosePlan| PosePlan::Inverse(Box::new(p));
+        let compose = |a: PosePlan, b: PosePlan| PosePlan::Compose(Box::new(a), Box::new(b));
+        match self {
+            PosePlan::Frame { q: s, .. } if s.global == q => Some((other, self)),
+            PosePlan::Compose(a, b) => match (a.moves_frame(q), b.moves_frame(q)) {
+                // a · b = o  ⇒  a = o · b⁻¹, b = a⁻¹ · o
+                (true, false) => a.isolate(compose(other, inv((**b).clone())), q),
+                (false, true) => b.isolate(compose(inv((**a).clone()), other), q),
+                _ => None,
+            },
+            PosePlan::Inverse(a) => a.isolate(inv(other), q),
+            _ => None,
+        }
+    }
+}
+
+impl Features {
+    /// For the pose equality `constraint`, the pose the robot frame moved by the joints at
+    /// `x[q..]` must take for it to hold, computed from the constraint's other terms and
+    /// expressed in the robot's root frame (its base): `[B, 12]`, the position and then the
+    /// rotation matrix's three columns. A sampler of those joints given the other terms then
+    /// has an inverse-kinematics target to read instead of a chain of transforms to infer.
+    /// `None` when the constraint is not a pose equality with that frame on one side once.
+    pub fn frame_target_batch(
+        &self,
+        constraint: usize,
+        q: usize,
+        x: &Tensor,
+        sb: &SceneBatch,
+    ) -> Result<Option<Tensor>> {
+        let Plan::Pose { lhs, rhs } = &self.constraints[constraint].plan else {
+            return Ok(None);
+        };
+        let solved = match (lhs.moves_frame(q), rhs.moves_frame(q)) {
+            (true, false) => lhs.isolate(rhs.clone(), q),
+            (false, true) => rhs.isolate(lhs.clone(), q),
+            _ => None,
+        };
+        let Some((target, frame)) = solved else {
+            return Ok(None);
+        };
+        let PosePlan::Frame { robot, base, .. } = frame else {
+            return Ok(None);
+        };
+        let mut ctx = Ctx {
+            x,
+            sb,
+            fk: Vec::new(),
+        };
+        let world = self.pose_batch(&target, &mut ctx)?;
+        let root = match base {
+            Some(s) => ctx.se2(s)?,
+            None => ctx.sb.bases[*robot].clone().ok_or_else(|| {
+                candle_core::Error::Msg(format!(
+                    "robot {} has no base in the batch",
+                    self.robots[*robot].name
+                ))
+            })?,
+        };
+        let local = root.inverse()?.compose(&world)?;
+        let mut cols: Vec<Sc> = local.p.0.to_vec();
+        for m in 0..3 {
+            cols.extend(local.q.axis(m)?.0);
+        }
+        let t: Vec<Tensor> = cols.iter().map(|c| c.tensor(x)).collect::<Result<_>>()?;
+        Ok(Some(Tensor::cat(&t, 1)?))
+    }
+}

@@ -16,7 +16,9 @@ use super::{io_err, LearnError, Result};
 pub const WEIGHTS: &str = "model.safetensors";
 pub const MANIFEST: &str = "manifest.json";
 /// 2: SE3 variables enter the networks as position and rotation matrix.
-pub(crate) const FORMAT: u32 = 2;
+/// 3: SE2 headings enter as (cos θ, sin θ) and leave through atan2; outputs are bounded to
+/// the data's range (the normalizer keeps min and max).
+pub(crate) const FORMAT: u32 = 3;
 
 /// What a model directory holds.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -36,8 +38,12 @@ pub struct Manifest {
 }
 
 impl Manifest {
+    /// Every module has run all its steps (chain fine-tuning included).
     pub fn finished(&self) -> bool {
-        self.steps_done.iter().all(|&s| s >= self.config.steps)
+        self.steps_done
+            .iter()
+            .zip(&self.spec.factors)
+            .all(|(&s, f)| s >= super::train::target_steps(f, &self.config, self.analytic))
     }
 
     /// Reads `dir/manifest.json`; `Ok(None)` when there is none yet.
@@ -47,16 +53,26 @@ impl Manifest {
             return Ok(None);
         }
         let text = std::fs::read_to_string(&path).map_err(io_err(&path))?;
-        let m: Self = serde_json::from_str(&text).map_err(|e| LearnError::Manifest {
+        let unreadable = |e: serde_json::Error| LearnError::Manifest {
             path: path.clone(),
             message: e.to_string(),
-        })?;
-        if m.format != FORMAT {
+        };
+        // The format first: an older model's fields need not parse as this version's.
+        let value: serde_json::Value = serde_json::from_str(&text).map_err(unreadable)?;
+        let format = value.get("format").and_then(serde_json::Value::as_u64);
+        if format != Some(u64::from(FORMAT)) {
+            let found = format.map_or("no format".to_string(), |f| format!("format {f}"));
             return Err(LearnError::Manifest {
-                path,
-                message: format!("format {} is not the supported format {FORMAT}", m.format),
+                path: path.clone(),
+                message: format!(
+                    "{found}, but this dgcs reads format {FORMAT} (since format 3, SE2 headings \
+                     enter the networks as cos/sin and outputs are bounded); the weights \
+                     cannot be converted: train the model again with `dgcs train` into a new \
+                     --out directory"
+                ),
             });
         }
+        let m: Self = serde_json::from_value(value).map_err(unreadable)?;
         if m.steps_done.len() != m.spec.factors.len() {
             return Err(LearnError::Manifest {
                 path,
@@ -111,6 +127,7 @@ impl Manifest {
         let mut a = self.config.clone();
         let b = config;
         a.steps = b.steps;
+        a.chain_steps = b.chain_steps;
         a.checkpoint_every = b.checkpoint_every;
         a.log_every = b.log_every;
         if &a == b {
@@ -213,6 +230,8 @@ mod tests {
             normalizer: Normalizer {
                 mean: vec![0.0; 28],
                 std: vec![1.0; 28],
+                min: vec![-1.0; 28],
+                max: vec![1.0; 28],
             },
             steps_done: vec![0; 4],
             spec,
@@ -262,6 +281,21 @@ mod tests {
         c.hidden = vec![64];
         let e = m.check_config(Path::new("d"), &c).unwrap_err().to_string();
         assert!(e.contains("hidden") || e.contains("64"), "{e}");
+    }
+
+    #[test]
+    fn an_older_format_is_refused_with_how_to_convert() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut v = serde_json::to_value(manifest()).unwrap();
+        v["format"] = serde_json::json!(2);
+        // format 2 had no slot kinds nor ranges: the refusal must not depend on them
+        v["normalizer"].as_object_mut().unwrap().remove("min");
+        std::fs::write(dir.path().join(MANIFEST), v.to_string()).unwrap();
+        let e = Manifest::load(dir.path()).unwrap_err().to_string();
+        assert!(
+            e.contains("format 2") && e.contains("dgcs train") && e.contains("manifest.json"),
+            "{e}"
+        );
     }
 
     #[test]

@@ -39,8 +39,12 @@ pub struct TrainConfig {
     pub embedding: usize,
     /// Negative slope of the leaky ReLU (critics stay piecewise linear).
     pub leaky_slope: f64,
-    /// Generator updates per factor.
+    /// Generator updates per factor on the data's marginals (phase 1).
     pub steps: usize,
+    /// Further generator updates of each factor with conditioning variables (chain
+    /// fine-tuning, phase 2): the analytic term is also taken on conditioning sampled by the
+    /// upstream modules, which is what the factor gets at run time. 0 turns it off.
+    pub chain_steps: usize,
     pub batch_size: usize,
     /// Save a checkpoint every this many generator updates.
     pub checkpoint_every: usize,
@@ -66,6 +70,7 @@ impl Default for TrainConfig {
             embedding: 128,
             leaky_slope: 0.2,
             steps: 1500,
+            chain_steps: 0,
             batch_size: 128,
             checkpoint_every: 250,
             log_every: 10,

@@ -24,19 +24,21 @@ pub struct LossRow {
     pub penalty: f32,
     /// −E D(fake) + β·analytic (the generator minimizes it).
     pub generator: f32,
-    /// E‖φ(G(z, c); τ)‖² (NaN-free: 0 when the factor has no features).
+    /// E‖φ(G(z, c); τ)‖² with c from the data (NaN-free: 0 when the factor has no features).
     pub analytic: f32,
+    /// The same with c sampled by the upstream modules (chain fine-tuning; 0 before it).
+    pub chain: f32,
 }
 
-pub const CSV_HEADER: &str = "factor,step,critic,wasserstein,penalty,generator,analytic";
+pub const CSV_HEADER: &str = "factor,step,critic,wasserstein,penalty,generator,analytic,chain";
 
 pub fn to_csv(rows: &[LossRow]) -> String {
     let mut s = String::from(CSV_HEADER);
     s.push('\n');
     for r in rows {
         s.push_str(&format!(
-            "{},{},{},{},{},{},{}\n",
-            r.factor, r.step, r.critic, r.wasserstein, r.penalty, r.generator, r.analytic
+            "{},{},{},{},{},{},{},{}\n",
+            r.factor, r.step, r.critic, r.wasserstein, r.penalty, r.generator, r.analytic, r.chain
         ));
     }
     s
@@ -50,8 +52,8 @@ pub fn read_csv(path: &Path) -> Result<Vec<LossRow>> {
     let mut rows = Vec::new();
     for (i, line) in text.lines().enumerate().skip(1) {
         let f: Vec<&str> = line.split(',').collect();
-        if f.len() != 7 {
-            return Err(bad(i + 1, "expected 7 fields"));
+        if f.len() != 8 {
+            return Err(bad(i + 1, "expected 8 fields"));
         }
         let int = |k: usize| f[k].parse::<usize>().map_err(|_| bad(i + 1, "bad integer"));
         let num = |k: usize| f[k].parse::<f32>().map_err(|_| bad(i + 1, "bad number"));
@@ -63,6 +65,7 @@ pub fn read_csv(path: &Path) -> Result<Vec<LossRow>> {
             penalty: num(4)?,
             generator: num(5)?,
             analytic: num(6)?,
+            chain: num(7)?,
         });
     }
     Ok(rows)
@@ -112,10 +115,11 @@ fn draw(
     let root = BitMapBackend::with_buffer(buf, size).into_drawing_area();
     root.fill(&WHITE)?;
     let panels = root.split_evenly((n, 1));
-    let series: [Series; 3] = [
+    let series: [Series; 4] = [
         ("wasserstein", BLUE, |r| r.wasserstein),
         ("generator", RED, |r| r.generator),
         ("analytic", GREEN, |r| r.analytic),
+        ("chain", MAGENTA, |r| r.chain),
     ];
     for (f, panel) in panels.iter().enumerate() {
         let mine: Vec<&LossRow> = rows.iter().filter(|r| r.factor == f).collect();
@@ -181,6 +185,7 @@ mod tests {
                 penalty: 0.01,
                 generator: 1.0 - i as f32 * 0.05,
                 analytic: 2.0 / (1.0 + i as f32),
+                chain: if i > 10 { 1.0 / i as f32 } else { 0.0 },
             })
             .collect()
     }

@@ -1,11 +1,11 @@
 //! Training tensors: the dataset's solutions (the marginals each factor trains on), the
 //! pooled scene images (cached: the pooling has no parameters), and the per-coordinate scaling the networks work in.
 
-use candle_core::{Device, Tensor, D};
+use candle_core::{DType, Device, Tensor, D};
 use serde::{Deserialize, Serialize};
 
 use super::nets::{n_patches, pool, IMAGE_C, IMAGE_H, IMAGE_W};
-use super::spec::{FactorSpec, ModelSpec, Slot};
+use super::spec::{FactorSpec, ModelSpec, Slot, SlotKind};
 use super::{LearnError, Result};
 
 /// Makes a stored assignment canonical: unit quaternions with qw ≥ 0 (q and −q are the same
@@ -19,11 +19,14 @@ pub fn canonicalize(x: &mut [f64], quaternion_offsets: &[usize]) {
     }
 }
 
-/// Per-coordinate mean and standard deviation of x over the training data.
+/// Per-coordinate statistics of x over the training data: mean and standard deviation (the
+/// networks' scaling) and the range, which bounds the generators' outputs.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Normalizer {
     pub mean: Vec<f32>,
     pub std: Vec<f32>,
+    pub min: Vec<f32>,
+    pub max: Vec<f32>,
 }
 
 impl Normalizer {
@@ -31,8 +34,14 @@ impl Normalizer {
     pub fn fit(rows: &[Vec<f64>], dim: usize) -> Self {
         let n = rows.len().max(1) as f64;
         let mut mean = vec![0.0f64; dim];
+        let mut min = vec![f64::INFINITY; dim];
+        let mut max = vec![f64::NEG_INFINITY; dim];
         for r in rows {
             mean.iter_mut().zip(r).for_each(|(m, v)| *m += v / n);
+            for (i, &v) in r.iter().enumerate() {
+                min[i] = min[i].min(v);
+                max[i] = max[i].max(v);
+            }
         }
         let mut var = vec![0.0f64; dim];
         for r in rows {
@@ -40,17 +49,65 @@ impl Normalizer {
                 .zip(r.iter().zip(&mean))
                 .for_each(|(s, (v, m))| *s += (v - m) * (v - m) / n);
         }
+        let f = |v: &[f64]| v.iter().map(|&a| a as f32).collect::<Vec<f32>>();
+        if rows.is_empty() {
+            min.fill(0.0);
+            max.fill(0.0);
+        }
         Self {
-            mean: mean.iter().map(|&m| m as f32).collect(),
+            mean: f(&mean),
             std: var.iter().map(|&v| v.sqrt().max(1e-2) as f32).collect(),
+            min: f(&min),
+            max: f(&max),
         }
     }
+
+    /// The bounds of coordinate `i` in standardized units: the data's range widened by a
+    /// tenth of itself and a tenth of a standard deviation on each side, so the generator
+    /// can reach every value the data holds but cannot extrapolate far beyond them.
+    fn scaled_bounds(&self, i: usize) -> (f32, f32) {
+        let lo = (self.min[i] - self.mean[i]) / self.std[i];
+        let hi = (self.max[i] - self.mean[i]) / self.std[i];
+        let widen = 0.1 * (hi - lo) + 0.1;
+        (lo - widen, hi + widen)
+    }
+}
+
+/// Slope of the bounded decoding outside the data's range: small enough that a generator
+/// cannot extrapolate far (a raw output 100 standard deviations out lands 1 out), non-zero so
+/// that the losses still pull it back.
+const LEAK: f64 = 0.01;
+
+/// How one output variable leaves the generator: which columns of its output it takes and
+/// how they become data units.
+enum Decode {
+    /// Standardized coordinates through a leaky clamp to their bounds: the identity inside,
+    /// slope [`LEAK`] outside (a squash such as tanh that bends inside the range too made
+    /// the toy model of tests/learn.rs collapse its spread).
+    Bounded {
+        mean: Tensor,
+        std: Tensor,
+        lo: Tensor,
+        hi: Tensor,
+    },
+    /// A quaternion: de-standardized, then normalized.
+    Quaternion { mean: Tensor, std: Tensor },
+    /// A heading from (cos, sin): atan2.
+    Heading,
+}
+
+/// One piece of the generator's output: columns `at..at + len` decode to `dim` coordinates.
+struct Piece {
+    at: usize,
+    len: usize,
+    decode: Decode,
 }
 
 /// Moves one factor's variables between x (data units) and the networks' scaled coordinates.
 pub struct FactorCodec {
     outputs: Vec<Slot>,
     given: Vec<Slot>,
+    pieces: Vec<Piece>,
     out_mean: Tensor,
     out_std: Tensor,
     given_mean: Tensor,
@@ -60,17 +117,56 @@ pub struct FactorCodec {
 
 impl FactorCodec {
     pub fn new(f: &FactorSpec, norm: &Normalizer, device: &Device) -> Result<Self> {
-        let pick = |slots: &[Slot], v: &[f32]| -> candle_core::Result<Tensor> {
-            let vals: Vec<f32> = slots
-                .iter()
-                .flat_map(|s| v[s.offset..s.offset + s.dim].iter().copied())
-                .collect();
+        let row = |vals: Vec<f32>| -> candle_core::Result<Tensor> {
             let n = vals.len();
             Tensor::from_vec(vals, (1, n), device)
         };
+        let pick = |slots: &[Slot], v: &[f32]| -> candle_core::Result<Tensor> {
+            row(slots
+                .iter()
+                .flat_map(|s| v[s.offset..s.offset + s.dim].iter().copied())
+                .collect())
+        };
+        let range = |a: usize, n: usize, v: &[f32]| row(v[a..a + n].to_vec());
+        let bounded = |a: usize, n: usize| -> candle_core::Result<Decode> {
+            let (lo, hi): (Vec<f32>, Vec<f32>) = (a..a + n).map(|i| norm.scaled_bounds(i)).unzip();
+            Ok(Decode::Bounded {
+                mean: range(a, n, &norm.mean)?,
+                std: range(a, n, &norm.std)?,
+                lo: row(lo)?,
+                hi: row(hi)?,
+            })
+        };
+        let mut pieces = Vec::new();
+        let mut at = 0;
+        for s in &f.outputs {
+            let o = s.offset;
+            let mut push = |len: usize, decode: Decode| {
+                pieces.push(Piece { at, len, decode });
+                at += len;
+            };
+            match s.kind {
+                SlotKind::Vector => push(s.dim, bounded(o, s.dim)?),
+                SlotKind::Se3 => {
+                    push(3, bounded(o, 3)?);
+                    push(
+                        4,
+                        Decode::Quaternion {
+                            mean: range(o + 3, 4, &norm.mean)?,
+                            std: range(o + 3, 4, &norm.std)?,
+                        },
+                    );
+                }
+                SlotKind::Se2 => {
+                    push(2, bounded(o, 2)?);
+                    push(2, Decode::Heading);
+                }
+            }
+        }
         Ok(Self {
             outputs: f.outputs.clone(),
             given: f.given.clone(),
+            pieces,
             out_mean: pick(&f.outputs, &norm.mean)?,
             out_std: pick(&f.outputs, &norm.std)?,
             given_mean: pick(&f.given, &norm.mean)?,
@@ -90,9 +186,9 @@ impl FactorCodec {
         Tensor::cat(&parts, 1)
     }
 
-    /// The factor's outputs taken from x [B, x_dim], scaled (the generator's coordinates).
-    pub fn outputs_of(&self, x: &Tensor) -> candle_core::Result<Tensor> {
-        self.scale_outputs(&Self::gather(&self.outputs, x)?)
+    /// The factor's outputs taken from x [B, x_dim] (data units, f32).
+    pub fn raw_outputs_of(&self, x: &Tensor) -> candle_core::Result<Tensor> {
+        Self::gather(&self.outputs, x)
     }
 
     /// The factor's outputs taken from x, as the critic reads them.
@@ -101,7 +197,8 @@ impl FactorCodec {
     }
 
     /// Output values in data units as the critic reads them: scaled coordinates, each SE3
-    /// pose as scaled position and rotation matrix ([`Slot::net_dim`]).
+    /// pose as scaled position and rotation matrix, each SE2 pose as scaled position and
+    /// (cos θ, sin θ) ([`Slot::net_dim`]).
     pub fn critic_view(&self, raw: &Tensor) -> candle_core::Result<Tensor> {
         net_view(&self.outputs, raw, &self.out_mean, &self.out_std)
     }
@@ -116,32 +213,55 @@ impl FactorCodec {
         net_view(&self.given, &g, &self.given_mean, &self.given_std)
     }
 
-    /// Output values in data units → scaled.
-    pub fn scale_outputs(&self, raw: &Tensor) -> candle_core::Result<Tensor> {
-        raw.broadcast_sub(&self.out_mean)?
-            .broadcast_div(&self.out_std)
+    /// Generator output [B, out_gen_dim] → data units [B, out_dim]: bounded coordinates,
+    /// unit quaternions, headings in (−π, π].
+    pub fn decode(&self, y: &Tensor) -> candle_core::Result<Tensor> {
+        let parts = self
+            .pieces
+            .iter()
+            .map(|p| {
+                let y = y.narrow(1, p.at, p.len)?;
+                match &p.decode {
+                    Decode::Bounded { mean, std, lo, hi } => {
+                        let clamped = y.broadcast_maximum(lo)?.broadcast_minimum(hi)?;
+                        let scaled = (&clamped + ((&y - &clamped)? * LEAK)?)?;
+                        scaled.broadcast_mul(std)?.broadcast_add(mean)
+                    }
+                    Decode::Quaternion { mean, std } => {
+                        let q = y.broadcast_mul(std)?.broadcast_add(mean)?;
+                        let n = (q.sqr()?.sum_keepdim(1)? + 1e-12)?.sqrt()?;
+                        q.broadcast_div(&n)
+                    }
+                    Decode::Heading => atan2(&y.narrow(1, 1, 1)?, &y.narrow(1, 0, 1)?),
+                }
+            })
+            .collect::<candle_core::Result<Vec<_>>>()?;
+        Tensor::cat(&parts, 1)
     }
 
-    /// Generator output (scaled) → data units, with SE3 quaternions normalized.
-    pub fn decode(&self, y: &Tensor) -> candle_core::Result<Tensor> {
-        let raw = y
-            .broadcast_mul(&self.out_std)?
-            .broadcast_add(&self.out_mean)?;
-        if !self.outputs.iter().any(|s| s.se3) {
-            return Ok(raw);
-        }
+    /// The generator output that decodes to `raw` (data units [B, out_dim]), the inverse of
+    /// [`decode`](Self::decode) for values inside the bounds (outside, the nearest inside).
+    pub fn encode(&self, raw: &Tensor) -> candle_core::Result<Tensor> {
         let mut parts = Vec::new();
-        let mut at = 0;
-        for s in &self.outputs {
-            if s.se3 {
-                parts.push(raw.narrow(1, at, 3)?);
-                let q = raw.narrow(1, at + 3, 4)?;
-                let n = (q.sqr()?.sum_keepdim(1)? + 1e-12)?.sqrt()?;
-                parts.push(q.broadcast_div(&n)?);
+        let mut col = 0;
+        for p in &self.pieces {
+            let dim = if matches!(p.decode, Decode::Heading) {
+                1
             } else {
-                parts.push(raw.narrow(1, at, s.dim)?);
-            }
-            at += s.dim;
+                p.len
+            };
+            let v = raw.narrow(1, col, dim)?;
+            col += dim;
+            parts.push(match &p.decode {
+                Decode::Bounded { mean, std, lo, hi } => {
+                    let scaled = v.broadcast_sub(mean)?.broadcast_div(std)?;
+                    let clamped = scaled.broadcast_maximum(lo)?.broadcast_minimum(hi)?;
+                    // outside the bounds the decoder's slope is LEAK: undo it
+                    (&clamped + ((scaled - &clamped)? / LEAK)?)?
+                }
+                Decode::Quaternion { mean, std } => v.broadcast_sub(mean)?.broadcast_div(std)?,
+                Decode::Heading => Tensor::cat(&[v.cos()?, v.sin()?], 1)?,
+            });
         }
         Tensor::cat(&parts, 1)
     }
@@ -171,10 +291,27 @@ impl FactorCodec {
     }
 }
 
+/// atan2(s, c) elementwise with its exact first derivative: the value is computed on the
+/// host (candle has no atan2), and a term that is zero at the point carries the gradient
+/// ∂θ/∂s = c/r², ∂θ/∂c = −s/r². The generator's loss needs only first derivatives.
+fn atan2(s: &Tensor, c: &Tensor) -> candle_core::Result<Tensor> {
+    let (s0, c0) = (s.detach(), c.detach());
+    let sv = s0.to_dtype(DType::F64)?.flatten_all()?.to_vec1::<f64>()?;
+    let cv = c0.to_dtype(DType::F64)?.flatten_all()?.to_vec1::<f64>()?;
+    let theta: Vec<f64> = sv.iter().zip(&cv).map(|(s, c)| s.atan2(*c)).collect();
+    let theta = Tensor::from_vec(theta, s.shape(), s.device())?.to_dtype(s.dtype())?;
+    let r2 = ((c0.sqr()? + s0.sqr()?)? + 1e-12)?;
+    // c0·s − s0·c is exactly 0 at (c0, s0): IEEE products commute.
+    let zero = ((&c0 * s)? - (&s0 * c)?)?.broadcast_div(&r2)?;
+    theta + zero
+}
+
 /// Variables `slots` (packed in `raw`, data units) as the networks read them: standardized
 /// coordinates, except that an SE3 pose becomes its standardized position and its rotation
-/// matrix. The matrix is the same for q and −q, so the data's quaternion signs (which flip
-/// at random for rotations near 180°, e.g. every top grasp) do not split a mode in two.
+/// matrix, and an SE2 pose its standardized position and (cos θ, sin θ). The matrix is the
+/// same for q and −q, so the data's quaternion signs (which flip at random for rotations
+/// near 180°, e.g. every top grasp) do not split a mode in two; (cos θ, sin θ) keeps headings
+/// on either side of ±π together.
 fn net_view(
     slots: &[Slot],
     raw: &Tensor,
@@ -182,17 +319,24 @@ fn net_view(
     std: &Tensor,
 ) -> candle_core::Result<Tensor> {
     let scaled = raw.broadcast_sub(mean)?.broadcast_div(std)?;
-    if !slots.iter().any(|s| s.se3) {
+    if slots.iter().all(|s| s.kind == SlotKind::Vector) {
         return Ok(scaled);
     }
     let mut parts = Vec::new();
     let mut at = 0;
     for s in slots {
-        if s.se3 {
-            parts.push(scaled.narrow(1, at, 3)?);
-            parts.push(rotation_matrix(&raw.narrow(1, at + 3, 4)?)?);
-        } else {
-            parts.push(scaled.narrow(1, at, s.dim)?);
+        match s.kind {
+            SlotKind::Se3 => {
+                parts.push(scaled.narrow(1, at, 3)?);
+                parts.push(rotation_matrix(&raw.narrow(1, at + 3, 4)?)?);
+            }
+            SlotKind::Se2 => {
+                parts.push(scaled.narrow(1, at, 2)?);
+                let theta = raw.narrow(1, at + 2, 1)?;
+                parts.push(theta.cos()?);
+                parts.push(theta.sin()?);
+            }
+            SlotKind::Vector => parts.push(scaled.narrow(1, at, s.dim)?),
         }
         at += s.dim;
     }
@@ -378,7 +522,7 @@ mod tests {
         let x = Tensor::from_vec(flat, (5, 28), &dev).unwrap();
         let f = &spec.factors[1]; // t | p
         let codec = FactorCodec::new(f, &norm, &dev).unwrap();
-        let y = codec.outputs_of(&x).unwrap();
+        let y = codec.encode(&codec.raw_outputs_of(&x).unwrap()).unwrap();
         let back = codec.decode(&y).unwrap();
         let want = x.narrow(1, 7, 7).unwrap();
         let err = (back - &want).unwrap().abs().unwrap().max_all().unwrap();
@@ -423,5 +567,115 @@ mod tests {
         // the matrix is a rotation: its first row has unit length
         let row: f32 = a[3..6].iter().map(|v| v * v).sum();
         assert!((row - 1.0).abs() < 1e-4, "{row}");
+    }
+
+    /// A base r (SE2, x y θ) given a joint vector: the layout of the handover's `rl|h`.
+    fn base_factor() -> FactorSpec {
+        let slot = |name: &str, offset, dim, kind| Slot {
+            name: name.into(),
+            offset,
+            dim,
+            kind,
+        };
+        FactorSpec {
+            name: "r|q".into(),
+            outputs: vec![slot("r", 2, 3, SlotKind::Se2)],
+            given: vec![slot("q", 0, 2, SlotKind::Vector)],
+            channels: vec![],
+            constraints: vec![],
+            targets: vec![],
+        }
+    }
+
+    fn rows_with_headings(headings: &[f64]) -> Vec<Vec<f64>> {
+        headings
+            .iter()
+            .enumerate()
+            .map(|(i, &t)| vec![i as f64 * 0.1, -0.3, 0.5 + 0.05 * i as f64, 1.0, t])
+            .collect()
+    }
+
+    #[test]
+    fn headings_enter_as_cos_sin_and_leave_through_atan2() {
+        let dev = Device::Cpu;
+        let f = base_factor();
+        // headings on both sides of ±π: one mode, though the raw values are 6 rad apart
+        let rows = rows_with_headings(&[3.1, -3.1, 3.0, -3.05, 2.9]);
+        let norm = Normalizer::fit(&rows, 5);
+        let codec = FactorCodec::new(&f, &norm, &dev).unwrap();
+        let flat: Vec<f32> = rows.iter().flatten().map(|&v| v as f32).collect();
+        let x = Tensor::from_vec(flat, (5, 5), &dev).unwrap();
+        let view = codec.critic_input_of(&x).unwrap().to_vec2::<f32>().unwrap();
+        assert_eq!(view[0].len(), 4);
+        // cos θ ≈ −1 for all, sin θ changes sign but stays small
+        for (v, r) in view.iter().zip(&rows) {
+            assert!((v[2] - r[4].cos() as f32).abs() < 1e-5, "{v:?}");
+            assert!((v[3] - r[4].sin() as f32).abs() < 1e-5, "{v:?}");
+        }
+        let back = codec
+            .decode(&codec.encode(&codec.raw_outputs_of(&x).unwrap()).unwrap())
+            .unwrap()
+            .to_vec2::<f32>()
+            .unwrap();
+        for (b, r) in back.iter().zip(&rows) {
+            for k in 0..3 {
+                assert!((b[k] as f64 - r[2 + k]).abs() < 1e-4, "{b:?} vs {r:?}");
+            }
+        }
+    }
+
+    #[test]
+    fn the_heading_gradient_is_the_derivative_of_atan2() {
+        let dev = Device::Cpu;
+        let (c, s) = (-0.6f64, 0.3f64);
+        let cv = candle_core::Var::new(&[[c]], &dev).unwrap();
+        let sv = candle_core::Var::new(&[[s]], &dev).unwrap();
+        let theta = atan2(sv.as_tensor(), cv.as_tensor()).unwrap();
+        let value = theta.to_vec2::<f64>().unwrap()[0][0];
+        assert!((value - s.atan2(c)).abs() < 1e-12);
+        let g = theta.sum_all().unwrap().backward().unwrap();
+        let dc = g.get(cv.as_tensor()).unwrap().to_vec2::<f64>().unwrap()[0][0];
+        let ds = g.get(sv.as_tensor()).unwrap().to_vec2::<f64>().unwrap()[0][0];
+        let h = 1e-6;
+        let fd_c = (s.atan2(c + h) - s.atan2(c - h)) / (2.0 * h);
+        let fd_s = ((s + h).atan2(c) - (s - h).atan2(c)) / (2.0 * h);
+        assert!((dc - fd_c).abs() < 1e-8, "{dc} vs {fd_c}");
+        assert!((ds - fd_s).abs() < 1e-8, "{ds} vs {fd_s}");
+    }
+
+    #[test]
+    fn decoded_outputs_stay_near_the_data_range_whatever_the_network_says() {
+        let dev = Device::Cpu;
+        let f = base_factor();
+        let rows = rows_with_headings(&[0.1, 0.2, -0.4, 0.3]);
+        let norm = Normalizer::fit(&rows, 5);
+        let codec = FactorCodec::new(&f, &norm, &dev).unwrap();
+        // a generator gone wild: ±100 standard deviations (lands at most 1 out: slope 0.01)
+        let y = Tensor::from_vec(
+            vec![100.0f32, -100.0, 5.0, -2.0, -100.0, 100.0, -5.0, 7.0],
+            (2, 4),
+            &dev,
+        )
+        .unwrap();
+        let out = codec.decode(&y).unwrap().to_vec2::<f32>().unwrap();
+        for o in &out {
+            for k in 0..2 {
+                let (lo, hi) = (norm.min[2 + k], norm.max[2 + k]);
+                let slack = 0.1 * (hi - lo) + 1.1 * norm.std[2 + k] + 1e-4;
+                assert!(o[k] >= lo - slack && o[k] <= hi + slack, "{o:?}");
+            }
+            assert!(o[2].abs() <= std::f32::consts::PI + 1e-6, "{o:?}");
+        }
+        // inside the range the decoding is the identity on standardized values
+        let (lo, hi) = norm.scaled_bounds(2);
+        let y0 = lo + 0.3 * (hi - lo);
+        let y = Tensor::from_vec(vec![y0, 0.0, 1.0, 0.0], (1, 4), &dev).unwrap();
+        let out = codec.decode(&y).unwrap().to_vec2::<f32>().unwrap();
+        let want = norm.mean[2] + norm.std[2] * y0;
+        assert!(
+            (out[0][0] - want).abs() < 1e-4 * norm.std[2],
+            "{} vs {want}",
+            out[0][0]
+        );
     }
 }

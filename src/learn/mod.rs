@@ -21,7 +21,7 @@ use std::path::PathBuf;
 pub use config::TrainConfig;
 pub use nets::ModuleSizes;
 pub use problem::{model_spec, module_sizes};
-pub use spec::{FactorSpec, ModelSpec, Slot, Variant};
+pub use spec::{FactorSpec, ModelSpec, Slot, SlotKind, Variant};
 
 /// Errors of the learning phase.
 #[derive(Debug, thiserror::Error)]

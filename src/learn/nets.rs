@@ -63,7 +63,7 @@ impl ModuleSizes {
             }
             n + linear_params(prev, output)
         };
-        let (g, o, oc) = (f.given_net_dim(), f.out_dim(), f.out_net_dim());
+        let (g, o, oc) = (f.given_net_dim(), f.out_gen_dim(), f.out_net_dim());
         Self {
             factor: f.name.clone(),
             image_channels: channels,
@@ -313,7 +313,7 @@ impl FactorNets {
         f: &FactorSpec,
         c: &TrainConfig,
     ) -> candle_core::Result<Self> {
-        let (o, oc, g) = (f.out_dim(), f.out_net_dim(), f.given_net_dim());
+        let (o, oc, g) = (f.out_gen_dim(), f.out_net_dim(), f.given_net_dim());
         let z = c.noise_dim + c.noise_modes;
         let generator = Conditioned::new(init, vb.pp("gen"), f, c, z + g, o)?;
         let critic = Conditioned::new(init, vb.pp("critic"), f, c, oc + g, 1)?;

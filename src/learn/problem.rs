@@ -5,8 +5,9 @@ use candle_core::{DType, Tensor};
 
 use super::config::TrainConfig;
 use super::nets::ModuleSizes;
-use super::spec::{FactorSpec, ModelSpec, Slot};
-use super::train::Analytic;
+use super::spec::{FactorSpec, FrameTarget, ModelSpec, Slot, SlotKind};
+use super::train::{Analytic, FrameTargets};
+use crate::check::problem::{ConstraintKind, PoseExpr, Problem, VarId};
 use crate::check::VarType;
 use crate::features::{Features, SceneBatch};
 use crate::geometry::scene::Scene;
@@ -21,7 +22,11 @@ pub fn model_spec(plan: &Plan) -> ModelSpec {
             name: var.name.clone(),
             offset: var.offset,
             dim: var.dim,
-            se3: var.ty == VarType::Se3,
+            kind: match var.ty {
+                VarType::Se3 => SlotKind::Se3,
+                VarType::Se2 => SlotKind::Se2,
+                VarType::R { .. } | VarType::Joints { .. } => SlotKind::Vector,
+            },
         }
     };
     let factors = plan
@@ -32,6 +37,7 @@ pub fn model_spec(plan: &Plan) -> ModelSpec {
             let given: Vec<Slot> = f.conditioning.iter().map(|&v| slot(v)).collect();
             FactorSpec {
                 name: FactorSpec::default_name(&outputs, &given),
+                targets: frame_targets(p, &f.outputs, &f.conditioning, &f.constraints),
                 outputs,
                 given,
                 channels: f.channels.clone(),
@@ -41,6 +47,48 @@ pub fn model_spec(plan: &Plan) -> ModelSpec {
         .collect();
     // The plan is checked: every variable sampled once, conditioning sampled before.
     ModelSpec::new(p.dim(), factors).expect("a compiled plan samples every variable once")
+}
+
+/// The frame targets of a factor: each attached pose equality in which one robot frame moved
+/// by an output joint variable appears once, and whose other variables are all conditioning.
+fn frame_targets(
+    p: &Problem,
+    outputs: &[VarId],
+    given: &[VarId],
+    constraints: &[usize],
+) -> Vec<FrameTarget> {
+    let mut out = Vec::new();
+    for &c in constraints {
+        let con = &p.constraints[c];
+        let ConstraintKind::Pose { lhs, rhs } = &con.kind else {
+            continue;
+        };
+        for &q in outputs {
+            if !matches!(p.variables[q].ty, VarType::Joints { .. }) {
+                continue;
+            }
+            let moved = frames_moved_by(lhs, q) + frames_moved_by(rhs, q);
+            let others_given = con.variables.iter().all(|v| *v == q || given.contains(v));
+            if moved == 1 && others_given {
+                out.push(FrameTarget {
+                    constraint: c,
+                    name: con.name.clone(),
+                    q: p.variables[q].offset,
+                });
+            }
+        }
+    }
+    out
+}
+
+/// How many robot frames moved by joints `q` the expression holds.
+fn frames_moved_by(e: &PoseExpr, q: VarId) -> usize {
+    match e {
+        PoseExpr::Frame { q: v, .. } => usize::from(*v == q),
+        PoseExpr::Compose { a, b } => frames_moved_by(a, q) + frames_moved_by(b, q),
+        PoseExpr::Inverse { a } => frames_moved_by(a, q),
+        PoseExpr::Var { .. } | PoseExpr::Start { .. } => 0,
+    }
 }
 
 /// Input and output sizes of each structured module of `plan` (for `dgcs compile`).
@@ -69,5 +117,41 @@ impl Analytic for FeatureAnalytic<'_> {
         let sb = SceneBatch::new(&batch, self.features.problem(), DType::F32, x_full.device())?;
         self.features
             .violation_batch(&factor.constraints, x_full, &sb)
+    }
+}
+
+/// Frame targets through the problem's candle features, for any scenes.
+pub struct FeatureTargets<'a> {
+    pub features: &'a Features,
+}
+
+impl FrameTargets for FeatureTargets<'_> {
+    fn frame_targets(
+        &self,
+        factor: &FactorSpec,
+        x_full: &Tensor,
+        scenes: &[&Scene],
+    ) -> candle_core::Result<Tensor> {
+        let sb = SceneBatch::new(
+            scenes,
+            self.features.problem(),
+            x_full.dtype(),
+            x_full.device(),
+        )?;
+        let parts = factor
+            .targets
+            .iter()
+            .map(|t| {
+                self.features
+                    .frame_target_batch(t.constraint, t.q, x_full, &sb)?
+                    .ok_or_else(|| {
+                        candle_core::Error::Msg(format!(
+                            "constraint `{}` gives no frame target for factor `{}`",
+                            t.name, factor.name
+                        ))
+                    })
+            })
+            .collect::<candle_core::Result<Vec<_>>>()?;
+        Tensor::cat(&parts, 1)
     }
 }

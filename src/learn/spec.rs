@@ -7,24 +7,44 @@ use serde::{Deserialize, Serialize};
 
 use crate::check::problem::Channel;
 
+/// What a variable's coordinates are, which decides how they enter and leave the networks.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum SlotKind {
+    /// Independent coordinates (joints, R^n): standardized, outputs bounded to the data's range.
+    Vector,
+    /// x y z qw qx qy qz: the quaternion is normalized on output.
+    Se3,
+    /// x y θ: the heading is periodic, so it enters as (cos θ, sin θ) and leaves as atan2.
+    Se2,
+}
+
 /// One variable as the networks see it: its coordinates `offset..offset + dim` of x.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
 pub struct Slot {
     pub name: String,
     pub offset: usize,
     pub dim: usize,
-    /// SE3 variables store x y z qw qx qy qz; their quaternion is normalized on output.
-    pub se3: bool,
+    pub kind: SlotKind,
 }
 
 impl Slot {
     /// Width of the variable as the networks read it: an SE3 pose as its position and its
-    /// rotation matrix (12), since a quaternion and its negative are the same rotation.
+    /// rotation matrix (12), since a quaternion and its negative are the same rotation; an
+    /// SE2 pose as its position and (cos θ, sin θ) (4), so headings near ±π stay close.
     pub fn net_dim(&self) -> usize {
-        if self.se3 {
-            12
-        } else {
-            self.dim
+        match self.kind {
+            SlotKind::Se3 => 12,
+            SlotKind::Se2 => 4,
+            SlotKind::Vector => self.dim,
+        }
+    }
+
+    /// Width of the generator's output for the variable: an SE2 heading as (cos, sin).
+    pub fn gen_dim(&self) -> usize {
+        match self.kind {
+            SlotKind::Se2 => 4,
+            _ => self.dim,
         }
     }
 }
@@ -40,7 +60,29 @@ pub struct FactorSpec {
     pub channels: Vec<Channel>,
     /// Indices of the problem's constraints attached to this factor (its analytic term).
     pub constraints: Vec<usize>,
+    /// Frame targets computed from the conditioning and the scene that both networks read
+    /// beside the conditioning variables (see [`FrameTarget`]).
+    #[serde(default)]
+    pub targets: Vec<FrameTarget>,
 }
+
+/// A pose equality attached to a factor that moves a robot frame by the factor's joints,
+/// whose other terms are all conditioning variables or scene poses: the frame's required
+/// pose in the robot's base frame is an input the networks can read (12 numbers: position
+/// and rotation matrix), so an arm's module learns inverse kinematics of one target instead
+/// of composing the transforms itself.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct FrameTarget {
+    /// Index of the constraint in the problem.
+    pub constraint: usize,
+    /// Its name, for reports.
+    pub name: String,
+    /// Offset in x of the joints that move the frame.
+    pub q: usize,
+}
+
+/// Width of one frame target as the networks read it.
+pub const FRAME_TARGET_DIM: usize = 12;
 
 impl FactorSpec {
     pub fn out_dim(&self) -> usize {
@@ -51,14 +93,20 @@ impl FactorSpec {
         self.given.iter().map(|s| s.dim).sum()
     }
 
+    /// Width of the generator's output layer (see [`Slot::gen_dim`]).
+    pub fn out_gen_dim(&self) -> usize {
+        self.outputs.iter().map(Slot::gen_dim).sum()
+    }
+
     /// Width of the outputs as the critic reads them (see [`Slot::net_dim`]).
     pub fn out_net_dim(&self) -> usize {
         self.outputs.iter().map(Slot::net_dim).sum()
     }
 
-    /// Width of the conditioning variables as both networks read them.
+    /// Width of the conditioning as both networks read it: the variables, then the frame
+    /// targets.
     pub fn given_net_dim(&self) -> usize {
-        self.given.iter().map(Slot::net_dim).sum()
+        self.given.iter().map(Slot::net_dim).sum::<usize>() + FRAME_TARGET_DIM * self.targets.len()
     }
 
     /// The name built from output and conditioning variable names.
@@ -154,8 +202,11 @@ impl ModelSpec {
                 }
             }
             for o in &f.outputs {
-                if o.se3 && o.dim != 7 {
+                if o.kind == SlotKind::Se3 && o.dim != 7 {
                     return Err(format!("SE3 variable `{}` must have 7 coordinates", o.name));
+                }
+                if o.kind == SlotKind::Se2 && o.dim != 3 {
+                    return Err(format!("SE2 variable `{}` must have 3 coordinates", o.name));
                 }
                 for i in o.offset..o.offset + o.dim {
                     match sampled.get_mut(i) {
@@ -204,6 +255,7 @@ impl ModelSpec {
                 given: vec![],
                 channels,
                 constraints,
+                targets: vec![],
             }],
         }
     }
@@ -221,7 +273,7 @@ impl ModelSpec {
             .factors
             .iter()
             .flat_map(|f| f.outputs.iter())
-            .filter(|s| s.se3)
+            .filter(|s| s.kind == SlotKind::Se3)
             .map(|s| s.offset + 3)
             .collect();
         q.sort();
@@ -238,7 +290,7 @@ pub(crate) mod tests {
             name: name.into(),
             offset,
             dim,
-            se3,
+            kind: if se3 { SlotKind::Se3 } else { SlotKind::Vector },
         }
     }
 
@@ -254,6 +306,7 @@ pub(crate) mod tests {
             given: g,
             channels: ch,
             constraints: c,
+            targets: vec![],
         };
         use Channel::*;
         ModelSpec::new(
@@ -299,6 +352,7 @@ pub(crate) mod tests {
             given: vec![b.clone()],
             channels: vec![],
             constraints: vec![],
+            targets: vec![],
         };
         let g = FactorSpec {
             name: "b".into(),
@@ -306,6 +360,7 @@ pub(crate) mod tests {
             given: vec![],
             channels: vec![],
             constraints: vec![],
+            targets: vec![],
         };
         let e = ModelSpec::new(4, vec![f, g]).unwrap_err();
         assert!(e.contains("before it is sampled"), "{e}");

@@ -19,6 +19,7 @@ use super::nets::{latent, FactorNets, ModuleSizes, ParamInit};
 use super::spec::{FactorSpec, ModelSpec, Variant};
 use super::wgan;
 use super::{LearnError, Result};
+use crate::geometry::scene::Scene;
 
 /// The analytic term's features: violations of a factor's constraints for a batch.
 pub trait Analytic: Sync {
@@ -33,6 +34,17 @@ pub trait Analytic: Sync {
     ) -> candle_core::Result<Tensor>;
 }
 
+/// Frame targets ([`crate::learn::spec::FrameTarget`]) of a factor for a batch.
+pub trait FrameTargets: Sync {
+    /// `x_full` [B, x_dim] (data units), `scenes` the scene of each row: [B, 12·targets].
+    fn frame_targets(
+        &self,
+        factor: &FactorSpec,
+        x_full: &Tensor,
+        scenes: &[&Scene],
+    ) -> candle_core::Result<Tensor>;
+}
+
 /// Everything one training run needs besides the data.
 pub struct TrainJob<'a> {
     /// The modules of the problem (structured); the variant decides what is trained.
@@ -41,6 +53,10 @@ pub struct TrainJob<'a> {
     pub config: TrainConfig,
     /// `None` trains without the analytic term (`--no-analytic`).
     pub analytic: Option<&'a dyn Analytic>,
+    /// Computes the factors' frame targets; needed when any factor has one.
+    pub targets: Option<&'a dyn FrameTargets>,
+    /// The dataset's scenes, indexed like the data's scene indices (for frame targets).
+    pub scenes: &'a [Scene],
     pub plan_hash: String,
     pub out: PathBuf,
     pub progress: bool,
@@ -198,17 +214,32 @@ pub fn train(job: &TrainJob, data: &TrainSet) -> Result<TrainSummary> {
         Vec::new()
     };
 
-    let total: usize = spec.factors.len() * c.steps;
-    let already: usize = manifest.steps_done.iter().map(|&s| s.min(c.steps)).sum();
+    let targets: Vec<usize> = spec
+        .factors
+        .iter()
+        .map(|f| target_steps(f, c, job.analytic.is_some()))
+        .collect();
+    let total: usize = targets.iter().sum();
+    let already: usize = manifest
+        .steps_done
+        .iter()
+        .zip(&targets)
+        .map(|(&s, &t)| s.min(t))
+        .sum();
     let bar = progress_bar(job.progress, total, already);
     let names: Vec<String> = spec.factors.iter().map(|f| f.name.clone()).collect();
-    let pending: Vec<usize> = (0..model.nets.len())
+    let first: Vec<usize> = (0..model.nets.len())
         .filter(|&i| manifest.steps_done[i] < c.steps)
         .collect();
-    let workers = std::thread::available_parallelism()
-        .map_or(1, |n| n.get())
-        .min(pending.len())
-        .max(1);
+    let chained: Vec<usize> = (0..model.nets.len())
+        .filter(|&i| manifest.steps_done[i] < targets[i])
+        .collect();
+    let in_chain_phase = manifest.steps_done.iter().any(|&s| s > c.steps);
+    let data_targets = spec
+        .factors
+        .iter()
+        .map(|f| data_frame_targets(job, f, data))
+        .collect::<Result<Vec<_>>>()?;
     let run = Run {
         job,
         data,
@@ -222,26 +253,23 @@ pub fn train(job: &TrainJob, data: &TrainSet) -> Result<TrainSummary> {
             steps_run: 0,
         }),
         weights: RwLock::new(()),
+        targets: &targets,
+        data_targets: &data_targets,
         halt: AtomicBool::new(false),
-        next: AtomicUsize::new(0),
-        pending: &pending,
     };
-    // The modules are independent (each trains on data marginals with its own random
-    // streams), so they train side by side, one per core, each on one thread: for these
-    // small matrices candle's own threads cost more in synchronization than they gain.
-    let outcome = with_single_threaded_ops(|| {
-        std::thread::scope(|scope| {
-            let handles: Vec<_> = (0..workers).map(|_| scope.spawn(|| run.worker())).collect();
-            let results: Vec<Result<()>> = handles
-                .into_iter()
-                .map(|h| {
-                    h.join().unwrap_or_else(|_| {
-                        Err(LearnError::Data("a training thread panicked".into()))
-                    })
-                })
-                .collect();
-            results.into_iter().find(|r| r.is_err()).unwrap_or(Ok(()))
-        })
+    // Phase 1: every module on the data's marginals. Phase 2 (chain fine-tuning): the modules
+    // with conditioning continue with an analytic term on conditioning sampled by the
+    // upstream modules as they were at the end of phase 1 (a snapshot, so that the modules
+    // stay independent and training reproduces whatever the thread timing).
+    let outcome = with_single_threaded_ops(|| -> Result<()> {
+        if !in_chain_phase {
+            run.phase(&first, None)?;
+        }
+        if chained.is_empty() {
+            return Ok(());
+        }
+        let frozen = Frozen::snapshot(&model, &spec, c, &run, &job.out, in_chain_phase)?;
+        run.phase(&chained, Some(&frozen))
     });
     let state = run
         .state
@@ -268,6 +296,144 @@ pub fn train(job: &TrainJob, data: &TrainSet) -> Result<TrainSummary> {
         resumed,
         last,
     })
+}
+
+/// The frame targets of every data row for factor `f` ([N, 12·targets]), computed once:
+/// the data do not change during training.
+fn data_frame_targets(job: &TrainJob, f: &FactorSpec, data: &TrainSet) -> Result<Option<Tensor>> {
+    if f.targets.is_empty() {
+        return Ok(None);
+    }
+    let src = job.targets.ok_or_else(|| {
+        LearnError::Data(format!(
+            "factor `{}` reads frame targets but the training job computes none",
+            f.name
+        ))
+    })?;
+    let n = data.len() as u32;
+    let mut parts = Vec::new();
+    for start in (0..n).step_by(512) {
+        let rows: Vec<u32> = (start..n.min(start + 512)).collect();
+        let batch = data.batch(&rows)?;
+        let sc: Vec<&Scene> = batch
+            .scenes
+            .iter()
+            .map(|&s| {
+                job.scenes.get(s).ok_or_else(|| {
+                    LearnError::Data(format!("data row refers to scene {s}, which the job lacks"))
+                })
+            })
+            .collect::<Result<_>>()?;
+        parts.push(src.frame_targets(f, &batch.x, &sc)?);
+    }
+    Ok(Some(Tensor::cat(&parts, 0)?.to_dtype(DType::F32)?))
+}
+
+/// Generator steps module `f` trains in all: `steps`, plus `chain_steps` of chain fine-tuning
+/// when it has conditioning variables to be exposed to and the analytic term is on.
+pub(crate) fn target_steps(f: &FactorSpec, c: &TrainConfig, analytic: bool) -> usize {
+    if analytic && !f.given.is_empty() {
+        c.steps + c.chain_steps
+    } else {
+        c.steps
+    }
+}
+
+/// File of the phase-1 weights, kept in the model directory while chain fine-tuning runs,
+/// so a resumed run samples the same upstream conditioning.
+pub const PHASE1_WEIGHTS: &str = "phase1.safetensors";
+
+/// The modules as they were at the end of phase 1, read-only: they sample the upstream
+/// conditioning of chain fine-tuning.
+pub struct Frozen {
+    model: Model,
+    codecs: Vec<FactorCodec>,
+}
+
+impl Frozen {
+    /// Copies the phase-1 weights (saving them to [`PHASE1_WEIGHTS`]) or, on a resumed
+    /// chain phase, reads them back.
+    fn snapshot(
+        model: &Model,
+        spec: &ModelSpec,
+        c: &TrainConfig,
+        run: &Run,
+        out: &Path,
+        resumed: bool,
+    ) -> Result<Self> {
+        let path = out.join(PHASE1_WEIGHTS);
+        let device = Device::Cpu;
+        let mut copy = Model::build(spec, c, &device)?;
+        if resumed {
+            if !path.exists() {
+                return Err(LearnError::Manifest {
+                    path,
+                    message: "chain fine-tuning began but its phase-1 weights are missing; \
+                              train again into a new --out directory"
+                        .into(),
+                });
+            }
+            copy.varmap.load(&path).map_err(|e| LearnError::Manifest {
+                path: path.clone(),
+                message: format!("unreadable phase-1 weights: {e}"),
+            })?;
+        } else {
+            run.checkpoint()?;
+            let tmp = crate::files::tmp_sibling(&path);
+            model.varmap.save(&tmp)?;
+            std::fs::rename(&tmp, &path).map_err(super::io_err(&path))?;
+            copy.varmap.load(&path).map_err(|e| LearnError::Manifest {
+                path: path.clone(),
+                message: format!("unreadable phase-1 weights: {e}"),
+            })?;
+        }
+        let normalizer = run.lock_state().manifest.normalizer.clone();
+        let codecs = spec
+            .factors
+            .iter()
+            .map(|f| FactorCodec::new(f, &normalizer, &device))
+            .collect::<Result<Vec<_>>>()?;
+        Ok(Self {
+            model: copy,
+            codecs,
+        })
+    }
+
+    /// `x` [B, x_dim] with the variables of modules `0..i` resampled in order, each module
+    /// conditioned on the ones before it and on the rows' images; no gradient flows back.
+    fn upstream(
+        &self,
+        i: usize,
+        x: &Tensor,
+        batch: (Option<&Tensor>, &[usize]),
+        trainer: &FactorTrainer,
+        rng: &mut ChaCha8Rng,
+    ) -> Result<Tensor> {
+        let (patches, scenes) = batch;
+        let mut x = x.clone();
+        for (nets, codec) in self.model.nets.iter().zip(&self.codecs).take(i) {
+            let emb = patches
+                .map(|p| nets.generator.embed(p))
+                .transpose()?
+                .flatten();
+            let mut given = codec.given_of(&x)?;
+            if !nets.spec.targets.is_empty() {
+                let src = trainer.targets.ok_or_else(|| {
+                    LearnError::Data(format!(
+                        "factor `{}` reads frame targets but none can be computed",
+                        nets.spec.name
+                    ))
+                })?;
+                let sc: Vec<&Scene> = scenes.iter().map(|&s| &trainer.scenes[s]).collect();
+                let t = src.frame_targets(&nets.spec, &x, &sc)?;
+                given = Tensor::cat(&[given, t.to_dtype(x.dtype())?], 1)?;
+            }
+            let z = latent(rng, x.dim(0)?, nets.noise_dim, nets.noise_modes, x.device())?;
+            let raw = codec.decode(&nets.generate(&z, &given, emb.as_ref())?)?;
+            x = codec.insert(&x, &raw)?;
+        }
+        Ok(x.detach())
+    }
 }
 
 /// Runs `f` with candle's matmul and element-wise kernels on the calling thread, then restores
@@ -302,9 +468,10 @@ struct Run<'a> {
     /// Set when a module failed (non-finite loss): the others stop without saving, so the
     /// last good checkpoint stays.
     halt: AtomicBool,
-    /// Index into `pending` of the next module to train.
-    next: AtomicUsize,
-    pending: &'a [usize],
+    /// Generator steps each module trains in all (phase 1 and chain fine-tuning).
+    targets: &'a [usize],
+    /// Each module's frame targets of every data row ([N, 12·targets]; None without).
+    data_targets: &'a [Option<Tensor>],
 }
 
 struct RunState {
@@ -315,8 +482,34 @@ struct RunState {
 }
 
 impl Run<'_> {
-    /// Trains modules until none is left.
-    fn worker(&self) -> Result<()> {
+    /// Trains the `pending` modules side by side, one per core, each on one thread: they are
+    /// independent (own data batches, own random streams), and for these small matrices
+    /// candle's own threads cost more in synchronization than they gain. With `frozen`, the
+    /// modules train to their full target (chain fine-tuning), else to `steps`.
+    fn phase(&self, pending: &[usize], frozen: Option<&Frozen>) -> Result<()> {
+        let workers = std::thread::available_parallelism()
+            .map_or(1, |n| n.get())
+            .min(pending.len())
+            .max(1);
+        let next = AtomicUsize::new(0);
+        std::thread::scope(|scope| {
+            let handles: Vec<_> = (0..workers)
+                .map(|_| scope.spawn(|| self.worker(pending, &next, frozen)))
+                .collect();
+            let results: Vec<Result<()>> = handles
+                .into_iter()
+                .map(|h| {
+                    h.join().unwrap_or_else(|_| {
+                        Err(LearnError::Data("a training thread panicked".into()))
+                    })
+                })
+                .collect();
+            results.into_iter().find(|r| r.is_err()).unwrap_or(Ok(()))
+        })
+    }
+
+    /// Trains modules of `pending` until none is left.
+    fn worker(&self, pending: &[usize], next: &AtomicUsize, frozen: Option<&Frozen>) -> Result<()> {
         // candle reads CANDLE_GRAD_DO_NOT_DETACH once per thread: check it took on this one
         if !wgan::second_order_works()? {
             return Err(LearnError::Data(
@@ -324,15 +517,19 @@ impl Run<'_> {
             ));
         }
         loop {
-            let k = self.next.fetch_add(1, Ordering::SeqCst);
-            let Some(&i) = self.pending.get(k) else {
+            let k = next.fetch_add(1, Ordering::SeqCst);
+            let Some(&i) = pending.get(k) else {
                 return Ok(());
             };
-            self.train_module(i)?;
+            let until = match frozen {
+                Some(_) => self.targets[i],
+                None => self.job.config.steps.min(self.targets[i]),
+            };
+            self.train_module(i, until, frozen)?;
         }
     }
 
-    fn train_module(&self, i: usize) -> Result<()> {
+    fn train_module(&self, i: usize, until: usize, frozen: Option<&Frozen>) -> Result<()> {
         let (job, c) = (self.job, &self.job.config);
         let device = Device::Cpu;
         let nets = &self.model.nets[i];
@@ -348,9 +545,15 @@ impl Run<'_> {
             data: self.data,
             config: c,
             analytic: job.analytic,
+            chain: frozen
+                .filter(|_| !nets.spec.given.is_empty())
+                .map(|f| (f, i)),
+            data_targets: self.data_targets[i].as_ref(),
+            targets: job.targets,
+            scenes: job.scenes,
         };
         let mut step = self.lock_state().manifest.steps_done[i];
-        while step < c.steps {
+        while step < until {
             if self.halt.load(Ordering::SeqCst) {
                 return Ok(());
             }
@@ -378,20 +581,20 @@ impl Run<'_> {
                 let mut st = self.lock_state();
                 st.manifest.steps_done[i] = step;
                 st.steps_run += 1;
-                if step.is_multiple_of(c.log_every) || step == c.steps {
+                if step.is_multiple_of(c.log_every) || step == until {
                     self.bar.set_message(format!(
                         "{} W {:.3} G {:.3} φ {:.4}",
                         nets.spec.name, row.wasserstein, row.generator, row.analytic
                     ));
                     st.rows.push(row.clone());
                 }
-                if step == c.steps {
+                if step == self.targets[i] {
                     st.last.push(row);
                 }
             }
             self.bar.inc(1);
             let stop = job.stop.load(Ordering::SeqCst);
-            if step.is_multiple_of(c.checkpoint_every) || step == c.steps || stop {
+            if step.is_multiple_of(c.checkpoint_every) || step == until || stop {
                 self.checkpoint()?;
             }
             if stop {
@@ -483,9 +686,38 @@ struct FactorTrainer<'a> {
     data: &'a TrainSet,
     config: &'a TrainConfig,
     analytic: Option<&'a dyn Analytic>,
+    /// In chain fine-tuning: the phase-1 snapshot and this module's index in it.
+    chain: Option<(&'a Frozen, usize)>,
+    data_targets: Option<&'a Tensor>,
+    targets: Option<&'a dyn FrameTargets>,
+    scenes: &'a [Scene],
 }
 
 impl FactorTrainer<'_> {
+    /// The module's conditioning as the networks read it: the conditioning variables of `x`,
+    /// then the frame targets (those of the data rows `rows` when `x` holds them unchanged,
+    /// else computed from `x` on the scenes).
+    fn conditioning(&self, x: &Tensor, rows: Option<&[u32]>, scenes: &[usize]) -> Result<Tensor> {
+        let given = self.codec.given_of(x)?;
+        if self.nets.spec.targets.is_empty() {
+            return Ok(given);
+        }
+        let t = match (rows, self.data_targets) {
+            (Some(r), Some(all)) => all.index_select(&Tensor::new(r, x.device())?, 0)?,
+            _ => {
+                let src = self.targets.ok_or_else(|| {
+                    LearnError::Data(format!(
+                        "factor `{}` reads frame targets but none can be computed",
+                        self.nets.spec.name
+                    ))
+                })?;
+                let sc: Vec<&Scene> = scenes.iter().map(|&s| &self.scenes[s]).collect();
+                src.frame_targets(&self.nets.spec, x, &sc)?
+            }
+        };
+        Ok(Tensor::cat(&[given, t.to_dtype(x.dtype())?], 1)?)
+    }
+
     fn sample_rows(&self, rng: &mut ChaCha8Rng) -> Vec<u32> {
         let n = self.data.len() as u32;
         (0..self.config.batch_size)
@@ -523,8 +755,9 @@ impl FactorTrainer<'_> {
         let c = self.config;
         let mut critic = None;
         for _ in 0..c.critic_steps {
-            let batch = self.data.batch(&self.sample_rows(rng))?;
-            let given = self.codec.given_of(&batch.x)?;
+            let rows = self.sample_rows(rng);
+            let batch = self.data.batch(&rows)?;
+            let given = self.conditioning(&batch.x, Some(&rows), &batch.scenes)?;
             let real = self.codec.critic_input_of(&batch.x)?;
             let p = batch.patches.as_ref();
             let g_emb = p
@@ -550,8 +783,9 @@ impl FactorTrainer<'_> {
         }
         let critic = critic.expect("critic_steps >= 1");
 
-        let batch = self.data.batch(&self.sample_rows(rng))?;
-        let given = self.codec.given_of(&batch.x)?;
+        let rows = self.sample_rows(rng);
+        let batch = self.data.batch(&rows)?;
+        let given = self.conditioning(&batch.x, Some(&rows), &batch.scenes)?;
         let p = batch.patches.as_ref();
         let g_emb = p
             .map(|p| self.nets.generator.embed(p))
@@ -570,12 +804,36 @@ impl FactorTrainer<'_> {
             }
             _ => None,
         };
+        // Chain fine-tuning: the same rows with every earlier module's variables sampled by
+        // the snapshot, so the module learns to satisfy its constraints on the conditioning it
+        // gets at run time (the critic knows only the data's, so only the analytic term).
+        let chain = match (self.analytic, self.chain) {
+            (Some(a), Some((frozen, i))) => {
+                let x_chain = frozen.upstream(
+                    i,
+                    &batch.x,
+                    (batch.patches.as_ref(), &batch.scenes),
+                    self,
+                    rng,
+                )?;
+                let given_c = self.conditioning(&x_chain, None, &batch.scenes)?;
+                let (_, raw_c) = self.fake(rng, &given_c, g_emb.as_ref())?;
+                let x_full = self.codec.insert(&x_chain, &raw_c)?;
+                let v = a.violation(&self.nets.spec, &x_full, &batch.scenes)?;
+                Some(wgan::analytic_term(&v.to_dtype(DType::F32)?)?)
+            }
+            _ => None,
+        };
+        let analytic_sum = match (&analytic, &chain) {
+            (Some(a), Some(ch)) => Some((a + ch)?),
+            (a, _) => a.clone(),
+        };
         let loss = wgan::generator_loss(
             self.nets,
             &fake,
             &given,
             d_emb.as_ref(),
-            analytic.as_ref(),
+            analytic_sum.as_ref(),
             c.beta,
         )?;
         descend(opts.gen.0, &loss, opts.gen.1)?;
@@ -587,6 +845,7 @@ impl FactorTrainer<'_> {
             penalty: scalar(&critic.penalty)?,
             generator: scalar(&loss)?,
             analytic: analytic.as_ref().map(scalar).transpose()?.unwrap_or(0.0),
+            chain: chain.as_ref().map(scalar).transpose()?.unwrap_or(0.0),
         })
     }
 }

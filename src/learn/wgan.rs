@@ -122,7 +122,7 @@ mod tests {
             name: n.into(),
             offset: o,
             dim: d,
-            se3: false,
+            kind: crate::learn::spec::SlotKind::Vector,
         };
         FactorSpec {
             name: "a|b".into(),
@@ -130,6 +130,7 @@ mod tests {
             given: vec![slot("b", 0, 2)],
             channels: vec![],
             constraints: vec![],
+            targets: vec![],
         }
     }
 

@@ -7,11 +7,16 @@ use std::path::Path;
 use candle_core::{DType, Device, Tensor};
 use rand_chacha::ChaCha8Rng;
 
+use crate::features::Features;
+use crate::geometry::scene::Scene;
 use crate::learn::checkpoint::{self, Manifest};
 use crate::learn::dataset::FactorCodec;
 use crate::learn::nets::{latent, pool};
+use crate::learn::train::FrameTargets;
 use crate::learn::train::Model;
 use crate::learn::{LearnError, ModelSpec, Result};
+
+pub mod report;
 
 /// A trained model ready to sample.
 pub struct ModelSampler {
@@ -19,10 +24,13 @@ pub struct ModelSampler {
     codecs: Vec<FactorCodec>,
     pub manifest: Manifest,
     device: Device,
+    /// The problem's features, for modules that read frame targets.
+    features: Option<Features>,
 }
 
-/// One scene's image embeddings, one per module (None for modules without channels).
-pub struct SceneEmbedding(Vec<Option<Tensor>>);
+/// One scene's image embeddings, one per module (None for modules without channels), and
+/// the scene itself when the modules read frame targets from it.
+pub struct SceneEmbedding(Vec<Option<Tensor>>, Option<Scene>);
 
 impl ModelSampler {
     /// Loads `dir`, checking it was trained for `plan_hash` with the modules `spec` (the
@@ -34,6 +42,22 @@ impl ModelSampler {
         })?;
         manifest.check_matches(dir, plan_hash, &spec.for_variant(manifest.variant))?;
         Self::from_manifest(dir, manifest)
+    }
+
+    /// Loads `dir` for `plan`, with the plan's features for the modules' frame targets.
+    pub fn load_for_plan(dir: &Path, plan: &crate::graph::Plan) -> Result<Self> {
+        let mut s = Self::load(dir, &plan.hash(), &crate::learn::model_spec(plan))?;
+        if s.manifest
+            .spec
+            .factors
+            .iter()
+            .any(|f| !f.targets.is_empty())
+        {
+            let features = Features::load(&plan.problem)
+                .map_err(|e| LearnError::Data(format!("features of the problem: {e}")))?;
+            s.features = Some(features);
+        }
+        Ok(s)
     }
 
     fn from_manifest(dir: &Path, manifest: Manifest) -> Result<Self> {
@@ -51,11 +75,51 @@ impl ModelSampler {
             codecs,
             manifest,
             device,
+            features: None,
         })
     }
 
     pub fn x_dim(&self) -> usize {
         self.manifest.spec.x_dim
+    }
+
+    /// The modules, in sampling order.
+    pub fn spec(&self) -> &ModelSpec {
+        &self.manifest.spec
+    }
+
+    /// Runs module `i` alone on each row of `x` [n, x_dim] (f32, data units): its
+    /// conditioning is read from `x`, its outputs replace theirs, the rest is kept.
+    pub fn run_module(
+        &self,
+        scene: &SceneEmbedding,
+        x: &Tensor,
+        i: usize,
+        rng: &mut ChaCha8Rng,
+    ) -> Result<Tensor> {
+        let (nets, codec) = (&self.model.nets[i], &self.codecs[i]);
+        let n = x.dim(0)?;
+        let mut given = codec.given_of(x)?;
+        if !nets.spec.targets.is_empty() {
+            let (Some(features), Some(s)) = (&self.features, &scene.1) else {
+                return Err(LearnError::Data(format!(
+                    "module `{}` reads frame targets: load the model with its problem \
+                     (ModelSampler::load_for_plan) and embed scenes with `embed`",
+                    nets.spec.name
+                )));
+            };
+            let scenes = vec![s; n];
+            let t = crate::learn::problem::FeatureTargets { features }
+                .frame_targets(&nets.spec, x, &scenes)?;
+            given = Tensor::cat(&[given, t.to_dtype(x.dtype())?], 1)?;
+        }
+        let emb = scene.0[i]
+            .as_ref()
+            .map(|e| e.broadcast_as((n, e.dim(1)?)))
+            .transpose()?;
+        let z = latent(rng, n, nets.noise_dim, nets.noise_modes, &self.device)?;
+        let raw = codec.decode(&nets.generate(&z, &given, emb.as_ref())?)?;
+        Ok(codec.insert(x, &raw)?)
     }
 
     /// Embeds a scene's CHW image (4×64×128) for every module that sees the image.
@@ -82,7 +146,14 @@ impl ModelSampler {
                 None => Ok(None),
             })
             .collect::<candle_core::Result<Vec<_>>>()?;
-        Ok(SceneEmbedding(embs))
+        Ok(SceneEmbedding(embs, None))
+    }
+
+    /// Embeds `scene` (its image) and keeps it for the modules' frame targets.
+    pub fn embed(&self, scene: &Scene) -> Result<SceneEmbedding> {
+        let mut e = self.embed_scene(&crate::geometry::image::render_image(scene))?;
+        e.1 = Some(scene.clone());
+        Ok(e)
     }
 
     /// `n` seeds for one scene as a tensor [n, x_dim] (f32, data units).
@@ -106,17 +177,8 @@ impl ModelSampler {
         first: usize,
         rng: &mut ChaCha8Rng,
     ) -> Result<Tensor> {
-        let n = x.dim(0)?;
-        let modules = self.model.nets.iter().zip(&self.codecs).zip(&scene.0);
-        for ((nets, codec), emb) in modules.skip(first) {
-            let given = codec.given_of(&x)?;
-            let emb = emb
-                .as_ref()
-                .map(|e| e.broadcast_as((n, e.dim(1)?)))
-                .transpose()?;
-            let z = latent(rng, n, nets.noise_dim, nets.noise_modes, &self.device)?;
-            let raw = codec.decode(&nets.generate(&z, &given, emb.as_ref())?)?;
-            x = codec.insert(&x, &raw)?;
+        for i in first..self.model.nets.len() {
+            x = self.run_module(scene, &x, i, rng)?;
         }
         Ok(x)
     }
@@ -166,8 +228,7 @@ impl BatchedSeeds {
     ) -> Result<()> {
         let t = std::time::Instant::now();
         if self.scene != Some(scene.number) {
-            let image = crate::geometry::image::render_image(scene);
-            self.embedding = Some(self.sampler.embed_scene(&image)?);
+            self.embedding = Some(self.sampler.embed(scene)?);
             self.scene = Some(scene.number);
             self.queue.clear();
         }
@@ -192,7 +253,7 @@ pub struct ModelSeeder {
 impl ModelSeeder {
     /// Loads the model in `dir` for `plan`; `batch` seeds are sampled per network call.
     pub fn load(dir: &Path, plan: &crate::graph::Plan, batch: usize) -> Result<Self> {
-        let sampler = ModelSampler::load(dir, &plan.hash(), &crate::learn::model_spec(plan))?;
+        let sampler = ModelSampler::load_for_plan(dir, plan)?;
         Ok(Self {
             seeds: BatchedSeeds::new(sampler, batch),
         })
