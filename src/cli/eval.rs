@@ -74,7 +74,7 @@ pub fn run(args: Args) -> miette::Result<()> {
     let robots = load_robots(&plan.problem).map_err(|e| miette!("{e}"))?;
     let sampler = match (&args.model, needs(SeederKind::Deep)) {
         (Some(dir), true) => {
-            let sampler = ModelSampler::load(dir, &plan.hash(), &crate::learn::model_spec(plan))
+            let sampler = ModelSampler::load_for_plan(dir, plan)
                 .map_err(|e| miette!("--model {}: {e}", dir.display()))?;
             let fp = model_fingerprint(dir).map_err(|e| miette!("--model: {e}"))?;
             Some((sampler, fp))

@@ -17,6 +17,7 @@ mod check_features;
 mod compile;
 mod data;
 mod demo;
+mod diagnose;
 mod eval;
 mod features;
 mod sample;
@@ -50,6 +51,9 @@ pub enum Command {
     Train(train::Args),
     /// Sample seeds from a trained model, project them, report the feasible ones.
     Sample(sample::Args),
+    /// Where a trained model's sampling chain breaks: each module's constraint violation on
+    /// data conditioning and on its upstream modules' samples.
+    Diagnose(diagnose::Args),
     /// The main job: data, training and Deep vs Rand vs Rand Data on the built-in problem.
     Demo(demo::Args),
     /// The paper's benchmark: trials to solve per seeder over many problems and repetitions.
@@ -69,6 +73,7 @@ pub fn run(cli: Cli) -> miette::Result<()> {
         Command::Data(a) => data::run(a),
         Command::Train(a) => train::run(a),
         Command::Sample(a) => sample::run(a),
+        Command::Diagnose(a) => diagnose::run(a),
         Command::Demo(a) => demo::run(a),
         Command::Eval(a) => eval::run(a),
         Command::Ablation(a) => ablation::run(a),

@@ -330,14 +330,13 @@ pub fn run(
     hooks.stage("sampling, projecting and measuring");
     hooks.units((VARIANTS.len() * instances.len()) as u64, resumed as u64);
     let needed: HashSet<usize> = todo.iter().map(|t| t.0).collect();
-    let spec_of_plan = crate::learn::model_spec(plan);
     let samplers: Vec<Option<ModelSampler>> = (0..VARIANTS.len())
         .map(|v| {
             if !needed.contains(&v) {
                 return Ok(None);
             }
             let dir = out.join(VARIANTS[v].name);
-            ModelSampler::load(&dir, &plan.hash(), &spec_of_plan)
+            ModelSampler::load_for_plan(&dir, plan)
                 .map(Some)
                 .map_err(|e| AblationError::Run(format!("{}: {e}", dir.display())))
         })

@@ -65,10 +65,9 @@ impl Seeder for ModelSeeds<'_> {
         };
         if self.queue.is_empty() {
             if self.embedding.is_none() {
-                let image = crate::geometry::image::render_image(scene);
                 self.embedding = Some(
                     self.sampler
-                        .embed_scene(&image)
+                        .embed(scene)
                         .map_err(|e| fail(e.to_string()))?,
                 );
             }
