@@ -10,18 +10,18 @@ use criterion::{criterion_group, criterion_main, Criterion, Throughput};
 use dgcs::check::problem::Channel;
 use dgcs::learn::dataset::TrainSet;
 use dgcs::learn::train::{train, TrainJob};
-use dgcs::learn::{FactorSpec, ModelSpec, Slot, TrainConfig, Variant};
+use dgcs::learn::{FactorSpec, ModelSpec, Slot, SlotKind, TrainConfig, Variant};
 use dgcs::runtime::ModelSampler;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
 /// The pick-and-place chain p → t → q1 → q2 (SE3, SE3, 7 joints, 7 joints).
 fn pick_place() -> ModelSpec {
-    let s = |name: &str, offset, dim, se3| Slot {
+    let s = |name: &str, offset, dim, se3: bool| Slot {
         name: name.into(),
         offset,
         dim,
-        se3,
+        kind: if se3 { SlotKind::Se3 } else { SlotKind::Vector },
     };
     let (p, t, q1, q2) = (
         s("p", 0, 7, true),

@@ -6,7 +6,7 @@
 use std::path::Path;
 
 use criterion::{criterion_group, criterion_main, Criterion};
-use dgcs::data::{load_robots, RandSeeder, SceneSolver, Seeder};
+use dgcs::data::{load_robots, RandSeeder, SceneSolver};
 use dgcs::features::{verdict, Features, Tolerances};
 use dgcs::geometry::distribution::SceneDistribution;
 use dgcs::geometry::scene::Scene;
@@ -48,7 +48,7 @@ fn load(name: &str, scenes: u64) -> Problem {
 /// `per_scene` Rand seeds for each scene.
 fn rand_seeds(p: &Problem, per_scene: usize) -> Vec<(usize, Vec<f64>)> {
     let robots = load_robots(&p.plan.problem).expect("robots");
-    let mut seeder = RandSeeder::new(&p.plan.problem, &robots);
+    let seeder = RandSeeder::new(&p.plan.problem, &robots);
     let mut rng = ChaCha8Rng::seed_from_u64(1);
     let mut out = Vec::new();
     for (i, scene) in p.scenes.iter().enumerate() {

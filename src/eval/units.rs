@@ -65,11 +65,7 @@ impl Seeder for ModelSeeds<'_> {
         };
         if self.queue.is_empty() {
             if self.embedding.is_none() {
-                self.embedding = Some(
-                    self.sampler
-                        .embed(scene)
-                        .map_err(|e| fail(e.to_string()))?,
-                );
+                self.embedding = Some(self.sampler.embed(scene).map_err(|e| fail(e.to_string()))?);
             }
             let emb = self.embedding.as_ref().expect("embedded above");
             self.queue = self
