@@ -35,6 +35,9 @@ pub(crate) struct SphereModel {
     /// (link index, centre in the link frame, radius)
     spheres: Vec<(usize, [f64; 3], f64)>,
     groups: Vec<(usize, Range<usize>)>,
+    /// Per group, a ball in its link's frame that holds all its spheres (centre, radius):
+    /// a row skips the spheres of groups whose balls are far apart.
+    bounds: Vec<([f64; 3], f64)>,
 }
 
 impl SphereModel {
@@ -57,7 +60,26 @@ impl SphereModel {
         if spheres.is_empty() {
             return Err(format!("{} declares no spheres", model.source.display()));
         }
-        Ok(SphereModel { spheres, groups })
+        let bounds = groups
+            .iter()
+            .map(|(_, range)| {
+                let members = &spheres[range.clone()];
+                let centre = members
+                    .iter()
+                    .fold(Vector3::zeros(), |a, s| a + Vector3::from(s.1))
+                    / members.len().max(1) as f64;
+                let radius = members
+                    .iter()
+                    .map(|s| (Vector3::from(s.1) - centre).norm() + s.2)
+                    .fold(0.0, f64::max);
+                ([centre.x, centre.y, centre.z], radius)
+            })
+            .collect();
+        Ok(SphereModel {
+            spheres,
+            groups,
+            bounds,
+        })
     }
 
     pub fn len(&self) -> usize {
@@ -227,6 +249,8 @@ pub(crate) struct PlacedBox {
     r: Matrix3<f64>,
     rt: Matrix3<f64>,
     h: Vector3<f64>,
+    /// Radius of the bounding ball, |h|.
+    reach: f64,
 }
 
 impl PlacedBox {
@@ -236,14 +260,24 @@ impl PlacedBox {
             c: iso.translation.vector,
             r,
             rt: r.transpose(),
+            reach: h.norm(),
             h,
         }
+    }
+
+    /// Whether every point of the ball (`p`, `radius`) is at least `limit` from the box's
+    /// bounding ball.
+    fn ball_is_far(&self, p: &Vector3<f64>, radius: f64, limit: f64) -> bool {
+        let far = limit + radius + self.reach;
+        far <= 0.0 || (p - self.c).norm_squared() >= far * far
     }
 
     /// As [`point_box`]; `None` when the box's bounding ball is already `limit` away.
     fn distance(&self, p: &Vector3<f64>, limit: f64) -> Option<(f64, Vector3<f64>)> {
         let rel = p - self.c;
-        if rel.norm() - self.h.norm() >= limit {
+        // |rel| − |h| ≥ limit, without the square root
+        let far = limit + self.reach;
+        if far <= 0.0 || rel.norm_squared() >= far * far {
             return None;
         }
         let l = self.rt * rel;
@@ -293,10 +327,16 @@ impl Features {
                 };
                 let fk = &mut ws.fk[slot][..k.robot.links.len()];
                 k.fk(&x[q.global..q.global + k.robot.dof()], &base_iso, fk);
-                for (c, (link, l, _)) in
-                    ws.centers[slot].iter_mut().zip(self.spheres[*robot].iter())
-                {
+                let model = &self.spheres[*robot];
+                for (c, (link, l, _)) in ws.centers[slot].iter_mut().zip(model.iter()) {
                     let w = fk[link] * nalgebra::Point3::from(Vector3::from(l));
+                    *c = [w.x, w.y, w.z];
+                }
+                for (c, ((link, _), (l, _))) in ws.group_centers[slot]
+                    .iter_mut()
+                    .zip(model.groups.iter().zip(&model.bounds))
+                {
+                    let w = fk[*link] * nalgebra::Point3::from(Vector3::from(*l));
                     *c = [w.x, w.y, w.z];
                 }
             }
@@ -330,6 +370,7 @@ impl Features {
     }
 
     #[allow(clippy::too_many_arguments)]
+    #[inline(never)]
     pub(crate) fn eval_collision(
         &self,
         bodies: &[BodyPlan],
@@ -343,6 +384,15 @@ impl Features {
     ) {
         let want = jac.is_some();
         let n = jac.as_ref().map_or(0, |j| j.len() / pairs.len().max(1));
+        // Below the row floor any value will do: a row comes out below it once no pair is
+        // closer than margin − floor, so farther pairs need no measuring (the slack keeps
+        // the reported margin − cutoff strictly below the floor).
+        let cutoff = if ws.row_floor > f64::NEG_INFINITY {
+            let d = margin - ws.row_floor;
+            (d + 1e-9 * (1.0 + d.abs())).min(FAR)
+        } else {
+            FAR
+        };
         let mut current: (Option<usize>, Option<usize>) = (None, None);
         let (mut ps, mut po) = (
             Prepared {
@@ -373,29 +423,64 @@ impl Features {
                 BodyPlan::Robot { robot, .. } => self.spheres[*robot].spheres[i].2,
                 _ => ps.half.norm() / 2.0,
             };
-            // closest pair: (distance, sphere index, other primitive index, gradient wrt centre)
-            let mut best = (FAR, usize::MAX, usize::MAX, Vector3::zeros());
-            for i in range {
-                let c = Vector3::from(ws.centers[0][i]);
-                let r = radius(i);
-                match &bodies[p.other] {
-                    BodyPlan::Robot { robot, .. } => {
-                        for (j, (_, _, r2)) in self.spheres[*robot].iter().enumerate() {
-                            let delta = c - Vector3::from(ws.centers[1][j]);
-                            let dist = delta.norm();
-                            if dist - r - r2 < best.0 {
-                                best = (dist - r - r2, i, j, delta / dist);
+            // a ball around all spheres of the row: an object's eight spheres lie within
+            // |h| of its centre
+            let (bc, br) = match (side, p.group) {
+                (BodyPlan::Robot { robot, .. }, Some(g)) => (
+                    Vector3::from(ws.group_centers[0][g]),
+                    self.spheres[*robot].bounds[g].1,
+                ),
+                _ => (ws.body_jets[0].iso.translation.vector, ps.half.norm()),
+            };
+            // closest pair: (distance, sphere index, other primitive index, gradient wrt centre);
+            // pairs at least `cutoff` apart are not measured
+            let mut best = (cutoff, usize::MAX, usize::MAX, Vector3::zeros());
+            match &bodies[p.other] {
+                BodyPlan::Robot { robot, .. } => {
+                    let model = &self.spheres[*robot];
+                    for (h, (_, others)) in model.groups.iter().enumerate() {
+                        // no pair of the two groups can come closer than their balls
+                        let near = best.0 + br + model.bounds[h].1;
+                        let gap = bc - Vector3::from(ws.group_centers[1][h]);
+                        if near <= 0.0 || gap.norm_squared() >= near * near {
+                            continue;
+                        }
+                        for i in range.clone() {
+                            let c = Vector3::from(ws.centers[0][i]);
+                            let r = radius(i);
+                            for j in others.clone() {
+                                let r2 = model.spheres[j].2;
+                                let delta = c - Vector3::from(ws.centers[1][j]);
+                                // dist − r − r2 < best needs dist < best + r + r2
+                                let near = best.0 + r + r2;
+                                if near <= 0.0 || delta.norm_squared() >= near * near {
+                                    continue;
+                                }
+                                let dist = delta.norm();
+                                if dist - r - r2 < best.0 {
+                                    best = (dist - r - r2, i, j, delta / dist);
+                                }
                             }
                         }
                     }
-                    BodyPlan::Object { .. } => {
+                }
+                BodyPlan::Object { .. } => {
+                    for i in range {
+                        let c = Vector3::from(ws.centers[0][i]);
                         let (d, g) = point_box(&c, &ws.body_jets[1].iso, &po.half);
-                        if d - r < best.0 {
-                            best = (d - r, i, 0, g);
+                        if d - radius(i) < best.0 {
+                            best = (d - radius(i), i, 0, g);
                         }
                     }
-                    BodyPlan::Obstacles(_) | BodyPlan::Table => {
-                        for (j, b) in ws.boxes.iter().enumerate() {
+                }
+                BodyPlan::Obstacles(_) | BodyPlan::Table => {
+                    for (j, b) in ws.boxes.iter().enumerate() {
+                        if b.ball_is_far(&bc, br, best.0) {
+                            continue;
+                        }
+                        for i in range.clone() {
+                            let c = Vector3::from(ws.centers[0][i]);
+                            let r = radius(i);
                             if let Some((d, g)) = b.distance(&c, best.0 + r) {
                                 if d - r < best.0 {
                                     best = (d - r, i, j, g);
@@ -410,7 +495,7 @@ impl Features {
                 continue;
             };
             let (_, i, k, g) = best;
-            if i == usize::MAX || out[row] < ws.jacobian_floor {
+            if i == usize::MAX || out[row] < ws.row_floor {
                 continue;
             }
             let jrow = &mut j[row * n..(row + 1) * n];

@@ -204,6 +204,8 @@ pub struct Workspace {
     fk: [Vec<Isometry3<f64>>; 2],
     fk_scratch: Vec<Isometry3<f64>>,
     centers: [Vec<[f64; 3]>; 2],
+    /// World centres of the bounding balls of a robot's sphere groups, per slot.
+    group_centers: [Vec<[f64; 3]>; 2],
     /// Boxes of the other body of a collision row (obstacles, table), placed once per row run.
     boxes: Vec<collision::PlacedBox>,
     link_jet: Vec<Twist>,
@@ -211,17 +213,19 @@ pub struct Workspace {
     local_jac: Vec<f64>,
     tape_val: Vec<f64>,
     tape_grad: Vec<f64>,
-    /// Collision rows whose value lies below this get a zero Jacobian row.
-    jacobian_floor: f64,
+    /// Collision rows whose value lies below this get a zero Jacobian row and may report
+    /// any value below it.
+    row_floor: f64,
 }
 
 impl Workspace {
     /// From now on, collision rows (inequalities) whose value is below `floor` get a zero
-    /// Jacobian row instead of their exact one. A solver that reads only rows near activity
-    /// saves most of the collision Jacobians this way; `f64::NEG_INFINITY` (the default)
-    /// keeps every row exact.
-    pub fn set_jacobian_floor(&mut self, floor: f64) {
-        self.jacobian_floor = floor;
+    /// Jacobian row instead of their exact one, and report some value below `floor` (a
+    /// lower bound on the distance suffices, so far pairs are not measured). A solver that
+    /// reads only rows near activity saves most of the collision work this way;
+    /// `f64::NEG_INFINITY` (the default) keeps every row exact.
+    pub fn set_row_floor(&mut self, floor: f64) {
+        self.row_floor = floor;
     }
 }
 
@@ -387,6 +391,12 @@ impl Features {
             .max()
             .unwrap_or(0)
             .max(8);
+        let groups = self
+            .spheres
+            .iter()
+            .map(|s| s.groups().len())
+            .max()
+            .unwrap_or(0);
         let rows = self
             .constraints
             .iter()
@@ -400,13 +410,14 @@ impl Features {
             fk: [fk(), fk()],
             fk_scratch: fk(),
             centers: [vec![[0.0; 3]; spheres], vec![[0.0; 3]; spheres]],
+            group_centers: [vec![[0.0; 3]; groups], vec![[0.0; 3]; groups]],
             boxes: Vec::with_capacity(8),
             link_jet: vec![[0.0; 6]; n],
             link_jet2: vec![[0.0; 6]; n],
             local_jac: vec![0.0; rows * n],
             tape_val: Vec::new(),
             tape_grad: Vec::new(),
-            jacobian_floor: f64::NEG_INFINITY,
+            row_floor: f64::NEG_INFINITY,
         }
     }
 
@@ -457,6 +468,44 @@ impl Features {
             }
             row += nr;
         }
+    }
+
+    /// The coordinates of x that constraint `constraint` reads, in the order of its
+    /// Jacobian's columns in [`Features::eval_local`].
+    pub fn columns(&self, constraint: usize) -> Vec<usize> {
+        self.constraints[constraint]
+            .locals
+            .vars
+            .iter()
+            .flat_map(|&(_, _, global, d)| global..global + d)
+            .collect()
+    }
+
+    /// As [`Features::eval`], with each constraint's Jacobian over its own coordinates only
+    /// ([`Features::columns`]): `jac` holds, constraint after constraint, its rows ×
+    /// columns row-major. The projection's layout: full rows would be mostly zeros.
+    pub fn eval_local(
+        &self,
+        constraints: &[usize],
+        x: &[f64],
+        scene: &Scene,
+        ws: &mut Workspace,
+        phi: &mut [f64],
+        jac: &mut [f64],
+    ) {
+        assert_eq!(x.len(), self.problem.dim(), "x has the wrong dimension");
+        let (mut row, mut at) = (0, 0);
+        for &ci in constraints {
+            let c = &self.constraints[ci];
+            let (nr, n) = (c.rows.len(), c.locals.dim);
+            let lj = &mut jac[at..at + nr * n];
+            lj.fill(0.0);
+            self.eval_constraint(c, x, scene, ws, &mut phi[row..row + nr], Some(lj));
+            row += nr;
+            at += nr * n;
+        }
+        assert_eq!(row, phi.len(), "phi has the wrong length");
+        assert_eq!(at, jac.len(), "jac has the wrong length");
     }
 
     /// Checks that `scene` holds every entity and robot base the constraints read.

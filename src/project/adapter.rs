@@ -5,7 +5,7 @@ use crate::check::problem::Sense;
 use crate::features::{Features, Workspace};
 use crate::geometry::scene::Scene;
 
-use super::Residuals;
+use super::{Residuals, RowGroup, Sparsity};
 
 /// Residuals of `constraints` of a problem on a scene; reusable across scenes.
 pub struct FeatureResiduals<'a> {
@@ -18,36 +18,51 @@ pub struct FeatureResiduals<'a> {
     order: Vec<usize>,
     /// Name of the constraint of each placed row.
     labels: Vec<String>,
-    /// Whether `order` is the identity (then eval writes straight into the caller's rows).
-    in_order: bool,
+    /// The Jacobian's layout: [`Features::eval_local`]'s blocks, one group per run of rows
+    /// of one constraint and one sense, so `eval` writes the caller's values directly.
+    sparsity: Sparsity,
     raw_phi: Vec<f64>,
-    raw_jac: Vec<f64>,
 }
 
 impl<'a> FeatureResiduals<'a> {
     pub fn new(features: &'a Features, constraints: &[usize], scene: &Scene) -> Self {
         let problem = features.problem();
-        let mut eq = Vec::new();
-        let mut ineq = Vec::new();
-        let mut row = 0;
+        // runs of rows of one constraint and one sense: (sense, first raw row, rows,
+        // constraint, offset of the run's values)
+        let mut runs: Vec<(Sense, usize, usize, usize, usize)> = Vec::new();
+        let (mut row, mut at) = (0, 0);
         for &c in constraints {
-            for r in features.rows(c) {
-                match r.sense {
-                    Sense::Eq => eq.push((row, c)),
-                    Sense::Ineq => ineq.push((row, c)),
+            let width = features.columns(c).len();
+            for (k, r) in features.rows(c).iter().enumerate() {
+                match runs.last_mut() {
+                    Some(run) if run.3 == c && run.0 == r.sense && k > 0 => run.2 += 1,
+                    _ => runs.push((r.sense, row, 1, c, at + k * width)),
                 }
                 row += 1;
             }
+            at += features.rows(c).len() * width;
         }
-        let n_eq = eq.len();
-        let placed: Vec<(usize, usize)> = eq.into_iter().chain(ineq).collect();
-        let order: Vec<usize> = placed.iter().map(|p| p.0).collect();
-        let labels = placed
+        let mut order = Vec::with_capacity(row);
+        let mut labels = Vec::with_capacity(row);
+        let mut groups = Vec::with_capacity(runs.len());
+        for sense in [Sense::Eq, Sense::Ineq] {
+            for &(_, first, len, c, offset) in runs.iter().filter(|r| r.0 == sense) {
+                groups.push(RowGroup {
+                    rows: order.len()..order.len() + len,
+                    columns: features.columns(c),
+                    offset,
+                });
+                order.extend(first..first + len);
+                labels.extend(std::iter::repeat_n(problem.constraints[c].name.clone(), len));
+            }
+        }
+        let n_eq = runs
             .iter()
-            .map(|p| problem.constraints[p.1].name.clone())
-            .collect();
-        let in_order = order.iter().enumerate().all(|(k, &r)| k == r);
-        let dim = problem.dim();
+            .filter(|r| r.0 == Sense::Eq)
+            .map(|r| r.2)
+            .sum();
+        let sparsity = Sparsity::new(problem.dim(), row, groups);
+        debug_assert_eq!(sparsity.len(), at);
         FeatureResiduals {
             features,
             constraints: constraints.to_vec(),
@@ -55,14 +70,9 @@ impl<'a> FeatureResiduals<'a> {
             ws: features.workspace(),
             n_eq,
             raw_phi: vec![0.0; row],
-            raw_jac: if in_order {
-                Vec::new()
-            } else {
-                vec![0.0; row * dim]
-            },
             order,
             labels,
-            in_order,
+            sparsity,
         }
     }
 
@@ -108,31 +118,21 @@ impl Residuals for FeatureResiduals<'_> {
         self.order.len() - self.n_eq
     }
 
+    fn sparsity(&self) -> Sparsity {
+        self.sparsity.clone()
+    }
+
     fn eval(&mut self, x: &[f64], phi: &mut [f64], jac: &mut [f64]) {
-        let f = self.features;
-        if self.in_order {
-            f.eval(
-                &self.constraints,
-                x,
-                &self.scene,
-                &mut self.ws,
-                phi,
-                Some(jac),
-            );
-            return;
-        }
-        f.eval(
+        self.features.eval_local(
             &self.constraints,
             x,
             &self.scene,
             &mut self.ws,
             &mut self.raw_phi,
-            Some(&mut self.raw_jac),
+            jac,
         );
-        let n = x.len();
-        for (k, &r) in self.order.iter().enumerate() {
-            phi[k] = self.raw_phi[r];
-            jac[k * n..(k + 1) * n].copy_from_slice(&self.raw_jac[r * n..(r + 1) * n]);
+        for (p, &r) in phi.iter_mut().zip(&self.order) {
+            *p = self.raw_phi[r];
         }
     }
 
@@ -140,7 +140,7 @@ impl Residuals for FeatureResiduals<'_> {
         &self.labels[row]
     }
 
-    fn set_jacobian_floor(&mut self, floor: f64) {
-        self.ws.set_jacobian_floor(floor);
+    fn set_row_floor(&mut self, floor: f64) {
+        self.ws.set_row_floor(floor);
     }
 }

@@ -1,18 +1,20 @@
 //! Gauss–Newton projections: Levenberg–Marquardt on the violation (the default) and the
 //! augmented Lagrangian around it.
 
-use super::linalg::{cholesky, cholesky_solve, normal_equations};
-use super::{Manifold, Options, Residuals};
+use super::linalg::{cholesky, cholesky_solve, elimination_order, normal_equations};
+use super::{Manifold, Options, Residuals, Sparsity};
 
-/// Buffers shared by the solvers, sized once for (n_x, rows).
+/// Buffers shared by the solvers, sized once for the rows' Jacobian layout.
 #[derive(Debug, Clone)]
 pub struct Workspace {
     pub n_x: usize,
     pub n_rows: usize,
+    pub sparsity: Sparsity,
     /// Current iterate; the solution after a solve.
     pub x: Vec<f64>,
     /// φ at `x` (raw rows: eq then ineq).
     pub phi: Vec<f64>,
+    /// Jacobian entries at `x` in the layout `sparsity`.
     pub jac: Vec<f64>,
     seed: Vec<f64>,
     x_try: Vec<f64>,
@@ -26,24 +28,33 @@ pub struct Workspace {
     /// Augmented-Lagrangian shift λ/μ per row (zero for plain Levenberg–Marquardt).
     shift: Vec<f64>,
     h: Vec<f64>,
-    /// Cholesky factor of the damped normal matrix.
+    /// Cholesky factor of the damped normal matrix, rows and columns in `order`.
     l: Vec<f64>,
+    /// Fill-reducing elimination order of the columns.
+    order: Vec<usize>,
+    /// Scratch of the factorization and the solve.
+    col: Vec<f64>,
+    idx: Vec<usize>,
     g: Vec<f64>,
+    /// Per-group blocks of the normal equations.
+    scratch: Vec<f64>,
     pub(super) dx: Vec<f64>,
 }
 
 impl Workspace {
-    pub fn new(n_x: usize, n_rows: usize) -> Workspace {
+    pub fn new(sparsity: Sparsity) -> Workspace {
+        let (n_x, n_rows) = (sparsity.n_x(), sparsity.n_rows());
+        let w = sparsity.max_width();
         Workspace {
             n_x,
             n_rows,
             x: vec![0.0; n_x],
             phi: vec![0.0; n_rows],
-            jac: vec![0.0; n_rows * n_x],
+            jac: vec![0.0; sparsity.len()],
             seed: vec![0.0; n_x],
             x_try: vec![0.0; n_x],
             phi_try: vec![0.0; n_rows],
-            jac_try: vec![0.0; n_rows * n_x],
+            jac_try: vec![0.0; sparsity.len()],
             r: vec![0.0; n_rows],
             active: vec![false; n_rows],
             r_try: vec![0.0; n_rows],
@@ -51,8 +62,13 @@ impl Workspace {
             shift: vec![0.0; n_rows],
             h: vec![0.0; n_x * n_x],
             l: vec![0.0; n_x * n_x],
+            order: elimination_order(&sparsity),
+            col: vec![0.0; n_x],
+            idx: vec![0; n_x],
             g: vec![0.0; n_x],
+            scratch: vec![0.0; w * w + w],
             dx: vec![0.0; n_x],
+            sparsity,
         }
     }
 
@@ -76,7 +92,6 @@ impl Workspace {
     /// One damped Gauss–Newton step from the rows at `x` into `dx` (no shift, no proximity).
     /// False when the damped normal matrix is singular.
     pub(super) fn damped_step(&mut self, n_eq: usize, margin: f64, lambda: f64) -> bool {
-        let n = self.n_x;
         self.shift.fill(0.0);
         residual(
             &self.phi,
@@ -87,24 +102,38 @@ impl Workspace {
             &mut self.active,
         );
         normal_equations(
+            &self.sparsity,
             &self.jac,
             &self.r,
             &self.active,
-            n,
             &mut self.h,
             &mut self.g,
+            &mut self.scratch,
         );
-        self.l.copy_from_slice(&self.h);
-        for a in 0..n {
-            self.l[a * n + a] += lambda;
+        self.solve_damped(lambda)
+    }
+
+    /// `dx = −(H + λI)⁻¹ g`, factoring in the elimination order. False when H + λI is not
+    /// positive definite.
+    fn solve_damped(&mut self, lambda: f64) -> bool {
+        let n = self.n_x;
+        for (a, &pa) in self.order.iter().enumerate() {
+            let (row, h) = (&mut self.l[a * n..a * n + a + 1], &self.h[pa * n..(pa + 1) * n]);
+            for (v, &pb) in row.iter_mut().zip(&self.order) {
+                *v = h[pb];
+            }
+            row[a] += lambda;
         }
-        if !cholesky(&mut self.l, n) {
+        if !cholesky(&mut self.l, n, &mut self.col, &mut self.idx) {
             return false;
         }
-        for a in 0..n {
-            self.dx[a] = -self.g[a];
+        for (c, &pa) in self.col.iter_mut().zip(&self.order) {
+            *c = -self.g[pa];
         }
-        cholesky_solve(&self.l, n, &mut self.dx);
+        cholesky_solve(&self.l, n, &mut self.col);
+        for (&c, &pa) in self.col.iter().zip(&self.order) {
+            self.dx[pa] = c;
+        }
         true
     }
 }
@@ -210,7 +239,15 @@ fn gauss_newton<R: Residuals>(
             return it;
         }
         if !fresh_normal {
-            normal_equations(&ws.jac, &ws.r, &ws.active, n, &mut ws.h, &mut ws.g);
+            normal_equations(
+                &ws.sparsity,
+                &ws.jac,
+                &ws.r,
+                &ws.active,
+                &mut ws.h,
+                &mut ws.g,
+                &mut ws.scratch,
+            );
             if w > 0.0 {
                 for a in 0..n {
                     ws.h[a * n + a] += w;
@@ -219,19 +256,10 @@ fn gauss_newton<R: Residuals>(
             }
             fresh_normal = true;
         }
-        let l = &mut ws.l;
-        l.copy_from_slice(&ws.h);
-        for a in 0..n {
-            l[a * n + a] += lambda;
-        }
-        if !cholesky(l, n) {
+        if !ws.solve_damped(lambda) {
             lambda *= 10.0;
             continue;
         }
-        for a in 0..n {
-            ws.dx[a] = -ws.g[a];
-        }
-        cholesky_solve(l, n, &mut ws.dx);
         clip(&mut ws.dx, opts.max_step);
         for a in 0..n {
             ws.x_try[a] = ws.x[a] + ws.dx[a];

@@ -1,35 +1,60 @@
 //! Small dense linear algebra on preallocated row-major buffers (no allocation).
 
+use super::sparsity::Sparsity;
+
 /// `h = jᵀ j` (n × n, upper and lower filled) and `g = jᵀ r`, over the rows where
-/// `active[row]` holds. `j` is row-major rows × n. Each row touches only the span between
-/// its first and last nonzero entry (a constraint involves few variables).
+/// `active[row]` holds; `j` holds the entries in the layout `s`. Each group's rows are summed
+/// into a small dense block over its own columns first (a constraint involves few
+/// variables), which is then added into `h`. `scratch` holds at least w² + w values, w the
+/// widest group.
 pub fn normal_equations(
+    s: &Sparsity,
     j: &[f64],
     r: &[f64],
     active: &[bool],
-    n: usize,
     h: &mut [f64],
     g: &mut [f64],
+    scratch: &mut [f64],
 ) {
+    let n = s.n_x();
     h.fill(0.0);
     g.fill(0.0);
-    for (jr, (&ri, &on)) in j.chunks_exact(n).zip(r.iter().zip(active)) {
-        if !on {
-            continue;
-        }
-        let Some(lo) = jr.iter().position(|&v| v != 0.0) else {
-            continue;
-        };
-        let hi = n - jr.iter().rev().position(|&v| v != 0.0).unwrap_or(0);
-        for a in lo..hi {
-            let ja = jr[a];
-            if ja == 0.0 {
+    for group in s.groups() {
+        let w = group.width();
+        let (gram, rest) = scratch.split_at_mut(w * w);
+        let gl = &mut rest[..w];
+        let mut any = false;
+        for row in group.rows.clone() {
+            if !active[row] {
                 continue;
             }
-            g[a] += ja * ri;
-            let ha = &mut h[a * n + a..a * n + hi];
-            for (hb, &jb) in ha.iter_mut().zip(&jr[a..hi]) {
-                *hb += ja * jb;
+            if !any {
+                gram.fill(0.0);
+                gl.fill(0.0);
+                any = true;
+            }
+            let jr = group.row(j, row);
+            let ri = r[row];
+            for a in 0..w {
+                let ja = jr[a];
+                if ja == 0.0 {
+                    continue;
+                }
+                gl[a] += ja * ri;
+                for (hb, &jb) in gram[a * w + a..(a + 1) * w].iter_mut().zip(&jr[a..]) {
+                    *hb += ja * jb;
+                }
+            }
+        }
+        if !any {
+            continue;
+        }
+        for (a, &ga) in group.columns.iter().enumerate() {
+            g[ga] += gl[a];
+            for (b, &gb) in group.columns.iter().enumerate().skip(a) {
+                let v = gram[a * w + b];
+                let (lo, hi) = if ga <= gb { (ga, gb) } else { (gb, ga) };
+                h[lo * n + hi] += v;
             }
         }
     }
@@ -54,20 +79,14 @@ fn dot(a: &[f64], b: &[f64]) -> f64 {
     (acc[0] + acc[1]) + (acc[2] + acc[3]) + tail
 }
 
-/// In-place Cholesky factorization of the symmetric positive definite n × n `a` (lower
-/// triangle holds L afterwards). False when `a` is not positive definite.
+/// In-place Cholesky factorization of the symmetric positive definite n × n `a` (the lower
+/// triangle is read, and holds L afterwards). False when `a` is not positive definite.
 ///
-/// Right-looking: after each pivot the trailing rows are updated by independent axpys, which
-/// keeps the divisions and square roots off the critical path.
-pub fn cholesky(a: &mut [f64], n: usize) -> bool {
-    let mut col = [0.0f64; 64];
-    let mut col_heap = Vec::new();
-    let col: &mut [f64] = if n <= col.len() {
-        &mut col[..n]
-    } else {
-        col_heap.resize(n, 0.0);
-        &mut col_heap
-    };
+/// Right-looking and sparse: after each pivot only the rows and columns where the pivot's
+/// column is nonzero are updated (`scratch`: at least n values and n indices), so an order
+/// that keeps the factor sparse ([`elimination_order`]) saves most of the work.
+#[inline(never)]
+pub fn cholesky(a: &mut [f64], n: usize, col: &mut [f64], idx: &mut [usize]) -> bool {
     for k in 0..n {
         let d = a[k * n + k];
         if d <= 0.0 || !d.is_finite() {
@@ -76,25 +95,64 @@ pub fn cholesky(a: &mut [f64], n: usize) -> bool {
         let d = d.sqrt();
         a[k * n + k] = d;
         let inv = 1.0 / d;
+        let mut m = 0;
         for i in k + 1..n {
-            a[i * n + k] *= inv;
-            col[i] = a[i * n + k];
-        }
-        for i in k + 1..n {
-            let lik = col[i];
-            if lik == 0.0 {
-                continue; // no coupling (yet) between these variables
+            let v = a[i * n + k];
+            if v != 0.0 {
+                let v = v * inv;
+                a[i * n + k] = v;
+                col[m] = v;
+                idx[m] = i;
+                m += 1;
             }
-            let row = &mut a[i * n + k + 1..i * n + i + 1];
-            for (v, &c) in row.iter_mut().zip(&col[k + 1..=i]) {
-                *v -= lik * c;
+        }
+        for p in 0..m {
+            let (i, lik) = (idx[p], col[p]);
+            let row = &mut a[i * n..(i + 1) * n];
+            for (&j, &ljk) in idx[..=p].iter().zip(&col[..=p]) {
+                row[j] -= lik * ljk;
             }
         }
     }
     true
 }
 
+/// A fill-reducing order of the columns for factoring the normal matrix of rows laid out
+/// as `s`: greedy minimum degree on the graph where each group's columns are all coupled
+/// (ties go to the lower column, so a dense layout keeps its order).
+pub fn elimination_order(s: &Sparsity) -> Vec<usize> {
+    let n = s.n_x();
+    let mut adj = vec![false; n * n];
+    for g in s.groups() {
+        for &a in &g.columns {
+            for &b in &g.columns {
+                adj[a * n + b] = true;
+            }
+        }
+    }
+    let mut done = vec![false; n];
+    let mut order = Vec::with_capacity(n);
+    for _ in 0..n {
+        let degree = |v: usize| (0..n).filter(|&u| u != v && !done[u] && adj[v * n + u]).count();
+        let v = (0..n)
+            .filter(|&v| !done[v])
+            .min_by_key(|&v| (degree(v), v))
+            .expect("a column is left");
+        done[v] = true;
+        order.push(v);
+        // eliminating v couples all its remaining neighbours
+        let nb: Vec<usize> = (0..n).filter(|&u| !done[u] && adj[v * n + u]).collect();
+        for &a in &nb {
+            for &b in &nb {
+                adj[a * n + b] = true;
+            }
+        }
+    }
+    order
+}
+
 /// Solves L Lᵀ x = b with the factor from [`cholesky`]; `b` is overwritten by x.
+#[inline(never)]
 pub fn cholesky_solve(l: &[f64], n: usize, b: &mut [f64]) {
     for i in 0..n {
         let row = &l[i * n..i * n + i];
@@ -111,6 +169,7 @@ pub fn cholesky_solve(l: &[f64], n: usize, b: &mut [f64]) {
 
 #[cfg(test)]
 mod tests {
+    use super::super::sparsity::RowGroup;
     use super::*;
 
     #[test]
@@ -120,7 +179,9 @@ mod tests {
         let n = 3;
         let mut a = [0.0; 9];
         let mut g = [0.0; 3];
-        normal_equations(&m, &[1.0, 0.0, 0.0], &[true; 3], n, &mut a, &mut g);
+        let s = Sparsity::dense(3, n);
+        let mut scratch = vec![0.0; n * n + n];
+        normal_equations(&s, &m, &[1.0, 0.0, 0.0], &[true; 3], &mut a, &mut g, &mut scratch);
         for i in 0..n {
             a[i * n + i] += 1.0;
         }
@@ -130,7 +191,7 @@ mod tests {
         for i in 0..n {
             b[i] = (0..n).map(|k| a0[i * n + k] * x_true[k]).sum();
         }
-        assert!(cholesky(&mut a, n));
+        assert!(cholesky(&mut a, n, &mut [0.0; 3], &mut [0; 3]));
         cholesky_solve(&a, n, &mut b);
         for i in 0..n {
             assert!((b[i] - x_true[i]).abs() < 1e-12, "{b:?}");
@@ -152,7 +213,9 @@ mod tests {
         }
         let res: Vec<f64> = (0..rows).map(|r| (r % 5) as f64 - 2.0).collect();
         let (mut h, mut g) = (vec![0.0; n * n], vec![0.0; n]);
-        normal_equations(&m, &res, &vec![true; rows], n, &mut h, &mut g);
+        let s = Sparsity::dense(rows, n);
+        let mut scratch = vec![0.0; n * n + n];
+        normal_equations(&s, &m, &res, &vec![true; rows], &mut h, &mut g, &mut scratch);
         let jm = nalgebra::DMatrix::from_row_slice(rows, n, &m);
         let h_ref = jm.transpose() * &jm + nalgebra::DMatrix::identity(n, n) * 0.1;
         let g_ref = jm.transpose() * nalgebra::DVector::from_vec(res);
@@ -164,7 +227,7 @@ mod tests {
             }
         }
         let mut x = g.clone();
-        assert!(cholesky(&mut h, n));
+        assert!(cholesky(&mut h, n, &mut [0.0; 28], &mut [0; 28]));
         cholesky_solve(&h, n, &mut x);
         let x_ref = h_ref.cholesky().unwrap().solve(&g_ref);
         for a in 0..n {
@@ -180,6 +243,100 @@ mod tests {
     #[test]
     fn cholesky_rejects_an_indefinite_matrix() {
         let mut a = [1.0, 2.0, 2.0, 1.0];
-        assert!(!cholesky(&mut a, 2));
+        assert!(!cholesky(&mut a, 2, &mut [0.0; 2], &mut [0; 2]));
+    }
+
+    /// Rows in three groups over columns {0, 1, 5}, {2, 3} and {5, 4, 2}, stored out of order.
+    fn grouped() -> (Sparsity, Vec<f64>, usize) {
+        let groups = vec![
+            RowGroup {
+                rows: 0..3,
+                columns: vec![0, 1, 5],
+                offset: 4,
+            },
+            RowGroup {
+                rows: 3..5,
+                columns: vec![2, 3],
+                offset: 0,
+            },
+            RowGroup {
+                rows: 5..7,
+                columns: vec![5, 4, 2],
+                offset: 13,
+            },
+        ];
+        let s = Sparsity::new(6, 7, groups);
+        let values: Vec<f64> = (0..s.len())
+            .map(|k| ((k * 37) % 11) as f64 / 3.0 - 1.6)
+            .collect();
+        (s, values, 6)
+    }
+
+    #[test]
+    fn grouped_normal_equations_match_the_dense_ones_over_active_rows() {
+        let (s, values, n) = grouped();
+        let rows = s.n_rows();
+        let mut dense = vec![0.0; rows * n];
+        s.to_dense(&values, &mut dense);
+        let r: Vec<f64> = (0..rows).map(|k| k as f64 - 2.5).collect();
+        let active = [true, false, true, true, true, false, true];
+        let (mut h, mut g) = (vec![0.0; n * n], vec![0.0; n]);
+        let mut scratch = vec![0.0; s.max_width().pow(2) + s.max_width()];
+        normal_equations(&s, &values, &r, &active, &mut h, &mut g, &mut scratch);
+        for a in 0..n {
+            let ga: f64 = (0..rows)
+                .filter(|&k| active[k])
+                .map(|k| dense[k * n + a] * r[k])
+                .sum();
+            assert!((g[a] - ga).abs() < 1e-12, "g[{a}] {} vs {ga}", g[a]);
+            for b in 0..n {
+                let hab: f64 = (0..rows)
+                    .filter(|&k| active[k])
+                    .map(|k| dense[k * n + a] * dense[k * n + b])
+                    .sum();
+                assert!((h[a * n + b] - hab).abs() < 1e-12, "h[{a}][{b}]");
+            }
+        }
+    }
+
+    #[test]
+    fn factoring_in_the_elimination_order_solves_the_system() {
+        let (s, values, n) = grouped();
+        let order = elimination_order(&s);
+        let mut sorted = order.clone();
+        sorted.sort_unstable();
+        assert_eq!(sorted, (0..n).collect::<Vec<_>>());
+        let rows = s.n_rows();
+        let (mut h, mut g) = (vec![0.0; n * n], vec![0.0; n]);
+        let mut scratch = vec![0.0; 12];
+        let r: Vec<f64> = (0..rows).map(|k| (k % 3) as f64 - 1.0).collect();
+        normal_equations(&s, &values, &r, &[true; 7], &mut h, &mut g, &mut scratch);
+        let mut l = vec![0.0; n * n];
+        for a in 0..n {
+            for b in 0..n {
+                l[a * n + b] = h[order[a] * n + order[b]] + if a == b { 0.1 } else { 0.0 };
+            }
+        }
+        assert!(cholesky(&mut l, n, &mut [0.0; 6], &mut [0; 6]));
+        let mut y: Vec<f64> = order.iter().map(|&c| g[c]).collect();
+        cholesky_solve(&l, n, &mut y);
+        let hm = nalgebra::DMatrix::from_row_slice(n, n, &h) + nalgebra::DMatrix::identity(n, n) * 0.1;
+        let x_ref = hm.cholesky().unwrap().solve(&nalgebra::DVector::from_vec(g.clone()));
+        for (k, &c) in order.iter().enumerate() {
+            assert!((y[k] - x_ref[c]).abs() < 1e-10, "column {c}");
+        }
+    }
+
+    #[test]
+    fn minimum_degree_eliminates_the_leaves_of_a_star_before_its_hub() {
+        let group = |c: usize| RowGroup {
+            rows: c - 1..c,
+            columns: vec![0, c],
+            offset: 2 * (c - 1),
+        };
+        let s = Sparsity::new(4, 3, vec![group(1), group(2), group(3)]);
+        assert_eq!(elimination_order(&s), [1, 2, 3, 0]);
+        // a dense layout keeps its order
+        assert_eq!(elimination_order(&Sparsity::dense(2, 4)), [0, 1, 2, 3]);
     }
 }

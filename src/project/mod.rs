@@ -10,25 +10,34 @@ mod adapter;
 mod gauss_newton;
 mod linalg;
 mod manifold;
+mod sparsity;
 mod sqp;
 
 use std::time::Duration;
 
 pub use adapter::FeatureResiduals;
 pub use manifold::Manifold;
+pub use sparsity::{RowGroup, Sparsity};
 
 /// Constraint rows of a problem instance, evaluated with their Jacobian.
 pub trait Residuals {
     fn n_x(&self) -> usize;
     fn n_eq(&self) -> usize;
     fn n_ineq(&self) -> usize;
-    /// Eq rows then ineq rows (feasible when ≤ 0); `jac` row-major (n_eq + n_ineq) × n_x.
+    /// Where `eval` stores the Jacobian's entries; the default is every entry, row-major
+    /// (n_eq + n_ineq) × n_x.
+    fn sparsity(&self) -> Sparsity {
+        Sparsity::dense(self.n_eq() + self.n_ineq(), self.n_x())
+    }
+    /// Eq rows then ineq rows (feasible when ≤ 0); `jac` the entries in the layout of
+    /// [`Residuals::sparsity`].
     fn eval(&mut self, x: &[f64], phi: &mut [f64], jac: &mut [f64]);
     /// Name of the constraint a row belongs to (several rows may share one name).
     fn row_label(&self, row: usize) -> &str;
-    /// Tells the implementation that the solver will not read the Jacobian of inequality
-    /// rows below `floor` (it may leave them zero); `f64::NEG_INFINITY` asks for all rows.
-    fn set_jacobian_floor(&mut self, _floor: f64) {}
+    /// Tells the implementation that the solver needs neither the Jacobian nor the exact
+    /// value of inequality rows below `floor`: it may leave their Jacobian zero and report
+    /// any value below `floor` for them. `f64::NEG_INFINITY` asks for every row exactly.
+    fn set_row_floor(&mut self, _floor: f64) {}
 }
 
 /// Which algorithm projects.
@@ -151,12 +160,12 @@ pub struct Projector {
 }
 
 impl Projector {
-    /// A projector for `n_x` coordinates with `n_eq` + `n_ineq` rows on `manifold`.
-    pub fn new(options: Options, manifold: Manifold, n_x: usize, n_rows: usize) -> Projector {
+    /// A projector for rows whose Jacobian has the layout `sparsity` on `manifold`.
+    pub fn new(options: Options, manifold: Manifold, sparsity: Sparsity) -> Projector {
         Projector {
             options,
             manifold,
-            ws: gauss_newton::Workspace::new(n_x, n_rows),
+            ws: gauss_newton::Workspace::new(sparsity),
         }
     }
 
@@ -166,12 +175,7 @@ impl Projector {
         manifold: Manifold,
         residuals: &R,
     ) -> Projector {
-        Projector::new(
-            options,
-            manifold,
-            residuals.n_x(),
-            residuals.n_eq() + residuals.n_ineq(),
-        )
+        Projector::new(options, manifold, residuals.sparsity())
     }
 
     /// Projects `seed` onto the constraints of `residuals`.
@@ -179,7 +183,7 @@ impl Projector {
         assert_eq!(seed.len(), residuals.n_x(), "seed has the wrong dimension");
         let start = std::time::Instant::now();
         // Levenberg–Marquardt reads only the rows within the margin of activity
-        residuals.set_jacobian_floor(match self.options.method {
+        residuals.set_row_floor(match self.options.method {
             Method::LevenbergMarquardt => -self.options.ineq_margin,
             Method::AugmentedLagrangian | Method::Sqp => f64::NEG_INFINITY,
         });

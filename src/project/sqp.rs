@@ -29,6 +29,7 @@ pub fn sqp<R: Residuals>(
     let p = CscMatrix::identity(n);
     let q = vec![0.0; n];
     let mut previous = f64::INFINITY;
+    let mut dense = vec![0.0; n_rows * n];
     for it in 0..opts.max_iterations {
         res.eval(&ws.x, &mut ws.phi, &mut ws.jac);
         if converged(&ws.phi, n_eq, opts.tol) {
@@ -39,11 +40,12 @@ pub fn sqp<R: Residuals>(
             return it;
         }
         previous = violation;
+        ws.sparsity.to_dense(&ws.jac, &mut dense);
         // rows: J_eq dx = −φ_eq; J_in dx ≤ −φ_in − margin; |dx_i| ≤ max_step
         let (mut ri, mut ci, mut vi) = (Vec::new(), Vec::new(), Vec::new());
         for row in 0..n_rows {
             for col in 0..n {
-                let v = ws.jac[row * n + col];
+                let v = dense[row * n + col];
                 if v != 0.0 {
                     ri.push(row);
                     ci.push(col);
