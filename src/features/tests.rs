@@ -534,7 +534,7 @@ fn features_can_be_shared_between_threads() {
 }
 
 #[test]
-fn a_jacobian_floor_zeroes_only_the_collision_rows_below_it() {
+fn a_row_floor_changes_only_the_collision_rows_below_it() {
     let f = pick_place();
     let scene = fixtures::scene();
     let all = f.all();
@@ -543,22 +543,26 @@ fn a_jacobian_floor_zeroes_only_the_collision_rows_below_it() {
     let mut ws = f.workspace();
     let (mut phi, mut jac) = (vec![0.0; rows], vec![0.0; rows * dim]);
     let (mut phi_f, mut jac_f) = (vec![0.0; rows], vec![0.0; rows * dim]);
+    let floor = -0.05;
     let (mut zeroed, mut kept) = (0, 0);
     for _ in 0..20 {
         let x = random_assignment(&f, &mut rng);
-        ws.set_jacobian_floor(f64::NEG_INFINITY);
+        ws.set_row_floor(f64::NEG_INFINITY);
         f.eval(&all, &x, &scene, &mut ws, &mut phi, Some(&mut jac));
-        ws.set_jacobian_floor(-0.05);
+        ws.set_row_floor(floor);
         f.eval(&all, &x, &scene, &mut ws, &mut phi_f, Some(&mut jac_f));
-        assert_eq!(phi, phi_f, "the floor must not change the values");
         for r in 0..rows {
             let (exact, floored) = (&jac[r * dim..(r + 1) * dim], &jac_f[r * dim..(r + 1) * dim]);
-            if exact == floored {
+            if phi[r] >= floor {
+                // at or above the floor: value and Jacobian exact
+                assert_eq!(phi_f[r], phi[r], "row {r}");
+                assert_eq!(exact, floored, "row {r}");
                 kept += 1;
             } else {
-                assert!(phi[r] < -0.05, "row {r} at {} lost its Jacobian", phi[r]);
-                assert!(floored.iter().all(|&v| v == 0.0));
-                zeroed += 1;
+                // below it: some value below the floor that bounds the exact one, no Jacobian
+                assert!(phi_f[r] < floor && phi_f[r] >= phi[r], "row {r}: {} vs {}", phi_f[r], phi[r]);
+                assert!(floored.iter().all(|&v| v == 0.0) || exact == floored);
+                zeroed += usize::from(exact != floored);
             }
         }
     }

@@ -1,8 +1,8 @@
 //! Gauss–Newton projections: Levenberg–Marquardt on the violation (the default) and the
 //! augmented Lagrangian around it.
 
-use super::linalg::{cholesky, cholesky_solve, elimination_order, normal_equations};
-use super::{Manifold, Options, Residuals, Sparsity};
+use super::linalg::{active_norm2, cholesky, cholesky_solve, normal_equations, Elimination};
+use super::{Manifold, Options, Residuals, RowGroup, Sparsity};
 
 /// Buffers shared by the solvers, sized once for the rows' Jacobian layout.
 #[derive(Debug, Clone)]
@@ -27,17 +27,22 @@ pub struct Workspace {
     active_try: Vec<bool>,
     /// Augmented-Lagrangian shift λ/μ per row (zero for plain Levenberg–Marquardt).
     shift: Vec<f64>,
-    h: Vec<f64>,
-    /// Cholesky factor of the damped normal matrix, rows and columns in `order`.
-    l: Vec<f64>,
-    /// Fill-reducing elimination order of the columns.
+    /// Fill-reducing elimination order: `order[p]` is the column of x at position p, and
+    /// `pos` the inverse. The normal equations are built in this order (`normal`: the
+    /// layout with positions for columns), so the factorization needs no reordering.
     order: Vec<usize>,
-    /// Scratch of the factorization and the solve.
+    pos: Vec<usize>,
+    normal: Sparsity,
+    /// Lower triangle of the normal matrix and the gradient, in positions.
+    h: Vec<f64>,
+    g: Vec<f64>,
+    /// Cholesky factor of the damped normal matrix and its inverse diagonal.
+    l: Vec<f64>,
+    inv: Vec<f64>,
+    /// Scratch: the group blocks of the normal equations; the factorization's column.
+    scratch: Vec<f64>,
     col: Vec<f64>,
     idx: Vec<usize>,
-    g: Vec<f64>,
-    /// Per-group blocks of the normal equations.
-    scratch: Vec<f64>,
     pub(super) dx: Vec<f64>,
 }
 
@@ -45,6 +50,18 @@ impl Workspace {
     pub fn new(sparsity: Sparsity) -> Workspace {
         let (n_x, n_rows) = (sparsity.n_x(), sparsity.n_rows());
         let w = sparsity.max_width();
+        let elim = Elimination::new(&sparsity);
+        let pos = elim.positions();
+        let groups = sparsity
+            .groups()
+            .iter()
+            .map(|g| RowGroup {
+                rows: g.rows.clone(),
+                columns: g.columns.iter().map(|&c| pos[c]).collect(),
+                offset: g.offset,
+            })
+            .collect();
+        let normal = Sparsity::new(n_x, n_rows, groups);
         Workspace {
             n_x,
             n_rows,
@@ -60,13 +77,16 @@ impl Workspace {
             r_try: vec![0.0; n_rows],
             active_try: vec![false; n_rows],
             shift: vec![0.0; n_rows],
+            order: elim.order,
+            pos,
+            normal,
             h: vec![0.0; n_x * n_x],
+            g: vec![0.0; n_x],
             l: vec![0.0; n_x * n_x],
-            order: elimination_order(&sparsity),
+            inv: vec![0.0; n_x],
+            scratch: vec![0.0; w * w + w],
             col: vec![0.0; n_x],
             idx: vec![0; n_x],
-            g: vec![0.0; n_x],
-            scratch: vec![0.0; w * w + w],
             dx: vec![0.0; n_x],
             sparsity,
         }
@@ -89,6 +109,27 @@ impl Workspace {
         manifold.retract(&mut self.x);
     }
 
+    /// The normal equations of the active rows at `x` (plus `w` on the diagonal and the
+    /// proximity gradient, for the augmented Lagrangian), in positions.
+    fn build_normal(&mut self, w: f64) {
+        normal_equations(
+            &self.normal,
+            &self.jac,
+            &self.r,
+            &self.active,
+            &mut self.h,
+            &mut self.g,
+            &mut self.scratch,
+        );
+        if w > 0.0 {
+            let n = self.n_x;
+            for (a, &p) in self.pos.iter().enumerate() {
+                self.h[p * n + p] += w;
+                self.g[p] += w * (self.x[a] - self.seed[a]);
+            }
+        }
+    }
+
     /// One damped Gauss–Newton step from the rows at `x` into `dx` (no shift, no proximity).
     /// False when the damped normal matrix is singular.
     pub(super) fn damped_step(&mut self, n_eq: usize, margin: f64, lambda: f64) -> bool {
@@ -101,40 +142,38 @@ impl Workspace {
             &mut self.r,
             &mut self.active,
         );
-        normal_equations(
-            &self.sparsity,
-            &self.jac,
-            &self.r,
-            &self.active,
-            &mut self.h,
-            &mut self.g,
-            &mut self.scratch,
-        );
+        self.build_normal(0.0);
         self.solve_damped(lambda)
     }
 
-    /// `dx = −(H + λI)⁻¹ g`, factoring in the elimination order. False when H + λI is not
-    /// positive definite.
+    /// `dx = −(H + λI)⁻¹ g`. False when H + λI is not positive definite.
     fn solve_damped(&mut self, lambda: f64) -> bool {
         let n = self.n_x;
-        for (a, &pa) in self.order.iter().enumerate() {
-            let (row, h) = (&mut self.l[a * n..a * n + a + 1], &self.h[pa * n..(pa + 1) * n]);
-            for (v, &pb) in row.iter_mut().zip(&self.order) {
-                *v = h[pb];
-            }
-            row[a] += lambda;
+        for a in 0..n {
+            let row = a * n..a * n + a + 1;
+            self.l[row.clone()].copy_from_slice(&self.h[row]);
+            self.l[a * n + a] += lambda;
         }
-        if !cholesky(&mut self.l, n, &mut self.col, &mut self.idx) {
+        if !cholesky(&mut self.l, n, &mut self.inv, &mut self.col, &mut self.idx) {
             return false;
         }
-        for (c, &pa) in self.col.iter_mut().zip(&self.order) {
-            *c = -self.g[pa];
+        for (c, &g) in self.col.iter_mut().zip(&self.g) {
+            *c = -g;
         }
-        cholesky_solve(&self.l, n, &mut self.col);
-        for (&c, &pa) in self.col.iter().zip(&self.order) {
-            self.dx[pa] = c;
+        cholesky_solve(&self.l, n, &self.inv, &mut self.col);
+        for (&c, &a) in self.col.iter().zip(&self.order) {
+            self.dx[a] = c;
         }
         true
+    }
+
+    /// Decrease of the Gauss–Newton model ½‖r + J dx‖² (+ ½ w ‖x + dx − seed‖²) for the
+    /// step in `dx`: −gᵀdx − ½ (‖J dx‖² + w ‖dx‖²).
+    fn model_decrease(&self, w: f64) -> f64 {
+        let gdx: f64 = self.pos.iter().zip(&self.dx).map(|(&p, d)| self.g[p] * d).sum();
+        let curvature = active_norm2(&self.sparsity, &self.jac, &self.active, &self.dx)
+            + w * self.dx.iter().map(|d| d * d).sum::<f64>();
+        -gdx - 0.5 * curvature
     }
 }
 
@@ -176,17 +215,6 @@ fn residual(
         cost += 0.5 * r[i] * r[i];
     }
     cost
-}
-
-/// Decrease of the Gauss–Newton model ½‖r + J dx‖² for the step: −gᵀdx − ½ dxᵀ H dx.
-fn model_decrease(h: &[f64], g: &[f64], dx: &[f64]) -> f64 {
-    let n = dx.len();
-    let mut d = 0.0;
-    for (a, row) in h.chunks_exact(n).enumerate() {
-        let hdx: f64 = row.iter().zip(dx).map(|(x, y)| x * y).sum();
-        d -= dx[a] * (g[a] + 0.5 * hdx);
-    }
-    d
 }
 
 fn proximity(x: &[f64], seed: &[f64]) -> f64 {
@@ -239,21 +267,7 @@ fn gauss_newton<R: Residuals>(
             return it;
         }
         if !fresh_normal {
-            normal_equations(
-                &ws.sparsity,
-                &ws.jac,
-                &ws.r,
-                &ws.active,
-                &mut ws.h,
-                &mut ws.g,
-                &mut ws.scratch,
-            );
-            if w > 0.0 {
-                for a in 0..n {
-                    ws.h[a * n + a] += w;
-                    ws.g[a] += w * (ws.x[a] - ws.seed[a]);
-                }
-            }
+            ws.build_normal(w);
             fresh_normal = true;
         }
         if !ws.solve_damped(lambda) {
@@ -264,7 +278,7 @@ fn gauss_newton<R: Residuals>(
         for a in 0..n {
             ws.x_try[a] = ws.x[a] + ws.dx[a];
         }
-        let predicted = model_decrease(&ws.h, &ws.g, &ws.dx);
+        let predicted = ws.model_decrease(w);
         manifold.retract(&mut ws.x_try);
         res.eval(&ws.x_try, &mut ws.phi_try, &mut ws.jac_try);
         let cost_try = residual(

@@ -1,12 +1,15 @@
-//! Small dense linear algebra on preallocated row-major buffers (no allocation).
+//! Small dense linear algebra on preallocated row-major buffers (no allocation), and the
+//! sparse normal equations of grouped Jacobians.
+
+use std::ops::Range;
 
 use super::sparsity::Sparsity;
 
-/// `h = jᵀ j` (n × n, upper and lower filled) and `g = jᵀ r`, over the rows where
-/// `active[row]` holds; `j` holds the entries in the layout `s`. Each group's rows are summed
-/// into a small dense block over its own columns first (a constraint involves few
-/// variables), which is then added into `h`. `scratch` holds at least w² + w values, w the
-/// widest group.
+/// The lower triangle of `h = jᵀ j` (n × n; the strict upper triangle is left zero) and
+/// `g = jᵀ r`, over the rows where `active[row]` holds; `j` holds the entries in the layout
+/// `s`. Each group's rows are summed into a small dense block over its own columns first (a
+/// constraint involves few variables), which is then added into `h`. `scratch` holds at
+/// least w² + w values, w the widest group.
 pub fn normal_equations(
     s: &Sparsity,
     j: &[f64],
@@ -52,17 +55,30 @@ pub fn normal_equations(
         for (a, &ga) in group.columns.iter().enumerate() {
             g[ga] += gl[a];
             for (b, &gb) in group.columns.iter().enumerate().skip(a) {
-                let v = gram[a * w + b];
-                let (lo, hi) = if ga <= gb { (ga, gb) } else { (gb, ga) };
-                h[lo * n + hi] += v;
+                h[ga.max(gb) * n + ga.min(gb)] += gram[a * w + b];
             }
         }
     }
-    for a in 0..n {
-        for b in 0..a {
-            h[a * n + b] = h[b * n + a];
+}
+
+/// ‖J dx‖² over the active rows (J in the layout `s`): the Gauss–Newton model's curvature
+/// along a step, without forming J dx for the inactive rows.
+pub fn active_norm2(s: &Sparsity, j: &[f64], active: &[bool], dx: &[f64]) -> f64 {
+    let mut sum = 0.0;
+    for group in s.groups() {
+        for row in group.rows.clone() {
+            if active[row] {
+                let v: f64 = group
+                    .row(j, row)
+                    .iter()
+                    .zip(&group.columns)
+                    .map(|(&jv, &c)| jv * dx[c])
+                    .sum();
+                sum += v * v;
+            }
         }
     }
+    sum
 }
 
 /// Σ aᵢ bᵢ with four accumulators, so that the loop vectorizes.
@@ -79,14 +95,104 @@ fn dot(a: &[f64], b: &[f64]) -> f64 {
     (acc[0] + acc[1]) + (acc[2] + acc[3]) + tail
 }
 
+/// The order in which the normal matrix is factored: columns grouped into blocks that are
+/// eliminated together (a variable's coordinates, which every row touches alike), the
+/// blocks in a fill-reducing order.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Elimination {
+    /// `order[p]` is the column of x at position p.
+    pub order: Vec<usize>,
+    /// Consecutive ranges of positions, one per block, in elimination order.
+    pub blocks: Vec<Range<usize>>,
+}
+
+impl Elimination {
+    /// Blocks are the runs of consecutive columns that lie in the same row groups; they are
+    /// ordered by greedy minimum degree (the summed size of the coupled blocks, each group
+    /// coupling all its columns), ties to the lower column, so a dense layout keeps its order.
+    pub fn new(s: &Sparsity) -> Elimination {
+        let n = s.n_x();
+        let mut member: Vec<Vec<usize>> = vec![Vec::new(); n];
+        for (k, g) in s.groups().iter().enumerate() {
+            for &c in &g.columns {
+                member[c].push(k);
+            }
+        }
+        let mut spans: Vec<Range<usize>> = Vec::new();
+        for c in 0..n {
+            match spans.last_mut() {
+                Some(b) if member[b.start] == member[c] => b.end = c + 1,
+                _ => spans.push(c..c + 1),
+            }
+        }
+        let nb = spans.len();
+        let block_of: Vec<usize> = spans
+            .iter()
+            .enumerate()
+            .flat_map(|(b, r)| r.clone().map(move |_| b))
+            .collect();
+        let mut adj = vec![false; nb * nb];
+        for g in s.groups() {
+            for &a in &g.columns {
+                for &c in &g.columns {
+                    adj[block_of[a] * nb + block_of[c]] = true;
+                }
+            }
+        }
+        let mut done = vec![false; nb];
+        let mut order = Vec::with_capacity(n);
+        let mut blocks = Vec::with_capacity(nb);
+        for _ in 0..nb {
+            let degree = |v: usize| -> usize {
+                (0..nb)
+                    .filter(|&u| u != v && !done[u] && adj[v * nb + u])
+                    .map(|u| spans[u].len())
+                    .sum()
+            };
+            let v = (0..nb)
+                .filter(|&v| !done[v])
+                .min_by_key(|&v| (degree(v), v))
+                .expect("a block is left");
+            done[v] = true;
+            blocks.push(order.len()..order.len() + spans[v].len());
+            order.extend(spans[v].clone());
+            // eliminating v couples all its remaining neighbours
+            let nb_of_v: Vec<usize> = (0..nb).filter(|&u| !done[u] && adj[v * nb + u]).collect();
+            for &a in &nb_of_v {
+                for &c in &nb_of_v {
+                    adj[a * nb + c] = true;
+                }
+            }
+        }
+        Elimination { order, blocks }
+    }
+
+    /// Where each column of x sits in the order.
+    pub fn positions(&self) -> Vec<usize> {
+        let mut pos = vec![0; self.order.len()];
+        for (p, &c) in self.order.iter().enumerate() {
+            pos[c] = p;
+        }
+        pos
+    }
+}
+
 /// In-place Cholesky factorization of the symmetric positive definite n × n `a` (the lower
-/// triangle is read, and holds L afterwards). False when `a` is not positive definite.
+/// triangle is read, and holds L afterwards); `inv` receives the reciprocals of L's
+/// diagonal. False when `a` is not positive definite.
 ///
-/// Right-looking and sparse: after each pivot only the rows and columns where the pivot's
-/// column is nonzero are updated (`scratch`: at least n values and n indices), so an order
-/// that keeps the factor sparse ([`elimination_order`]) saves most of the work.
-#[inline(never)]
-pub fn cholesky(a: &mut [f64], n: usize, col: &mut [f64], idx: &mut [usize]) -> bool {
+/// Right-looking and sparse: after each pivot only the pairs of rows where the pivot's column
+/// is nonzero are updated (`col`, `idx`: scratch of n values and indices), so in an order
+/// that keeps the factor sparse ([`Elimination`]) most entries are never touched. The
+/// updates of one pivot are independent, which keeps the square roots and divisions off
+/// the critical path.
+pub fn cholesky(
+    a: &mut [f64],
+    n: usize,
+    inv: &mut [f64],
+    col: &mut [f64],
+    idx: &mut [usize],
+) -> bool {
     for k in 0..n {
         let d = a[k * n + k];
         if d <= 0.0 || !d.is_finite() {
@@ -94,12 +200,12 @@ pub fn cholesky(a: &mut [f64], n: usize, col: &mut [f64], idx: &mut [usize]) -> 
         }
         let d = d.sqrt();
         a[k * n + k] = d;
-        let inv = 1.0 / d;
+        inv[k] = 1.0 / d;
         let mut m = 0;
         for i in k + 1..n {
             let v = a[i * n + k];
             if v != 0.0 {
-                let v = v * inv;
+                let v = v * inv[k];
                 a[i * n + k] = v;
                 col[m] = v;
                 idx[m] = i;
@@ -117,49 +223,14 @@ pub fn cholesky(a: &mut [f64], n: usize, col: &mut [f64], idx: &mut [usize]) -> 
     true
 }
 
-/// A fill-reducing order of the columns for factoring the normal matrix of rows laid out
-/// as `s`: greedy minimum degree on the graph where each group's columns are all coupled
-/// (ties go to the lower column, so a dense layout keeps its order).
-pub fn elimination_order(s: &Sparsity) -> Vec<usize> {
-    let n = s.n_x();
-    let mut adj = vec![false; n * n];
-    for g in s.groups() {
-        for &a in &g.columns {
-            for &b in &g.columns {
-                adj[a * n + b] = true;
-            }
-        }
-    }
-    let mut done = vec![false; n];
-    let mut order = Vec::with_capacity(n);
-    for _ in 0..n {
-        let degree = |v: usize| (0..n).filter(|&u| u != v && !done[u] && adj[v * n + u]).count();
-        let v = (0..n)
-            .filter(|&v| !done[v])
-            .min_by_key(|&v| (degree(v), v))
-            .expect("a column is left");
-        done[v] = true;
-        order.push(v);
-        // eliminating v couples all its remaining neighbours
-        let nb: Vec<usize> = (0..n).filter(|&u| !done[u] && adj[v * n + u]).collect();
-        for &a in &nb {
-            for &b in &nb {
-                adj[a * n + b] = true;
-            }
-        }
-    }
-    order
-}
-
-/// Solves L Lᵀ x = b with the factor from [`cholesky`]; `b` is overwritten by x.
-#[inline(never)]
-pub fn cholesky_solve(l: &[f64], n: usize, b: &mut [f64]) {
+/// Solves L Lᵀ x = b with the factor and `inv` from [`cholesky`]; `b` is overwritten by x.
+pub fn cholesky_solve(l: &[f64], n: usize, inv: &[f64], b: &mut [f64]) {
     for i in 0..n {
         let row = &l[i * n..i * n + i];
-        b[i] = (b[i] - dot(row, &b[..i])) / l[i * n + i];
+        b[i] = (b[i] - dot(row, &b[..i])) * inv[i];
     }
     for i in (0..n).rev() {
-        b[i] /= l[i * n + i];
+        b[i] *= inv[i];
         let xi = b[i];
         for (bk, &lik) in b[..i].iter_mut().zip(&l[i * n..i * n + i]) {
             *bk -= lik * xi;
@@ -172,6 +243,24 @@ mod tests {
     use super::super::sparsity::RowGroup;
     use super::*;
 
+    /// The full symmetric matrix from the lower triangle `normal_equations` fills.
+    fn symmetric(h: &mut [f64], n: usize) {
+        for a in 0..n {
+            for b in a + 1..n {
+                h[a * n + b] = h[b * n + a];
+            }
+        }
+    }
+
+    fn factor_and_solve(a: &mut [f64], n: usize, b: &mut [f64]) -> bool {
+        let (mut inv, mut col, mut idx) = (vec![0.0; n], vec![0.0; n], vec![0; n]);
+        if !cholesky(a, n, &mut inv, &mut col, &mut idx) {
+            return false;
+        }
+        cholesky_solve(a, n, &inv, b);
+        true
+    }
+
     #[test]
     fn cholesky_solves_a_spd_system() {
         // a = mᵀ m + I for a fixed m
@@ -182,6 +271,7 @@ mod tests {
         let s = Sparsity::dense(3, n);
         let mut scratch = vec![0.0; n * n + n];
         normal_equations(&s, &m, &[1.0, 0.0, 0.0], &[true; 3], &mut a, &mut g, &mut scratch);
+        symmetric(&mut a, n);
         for i in 0..n {
             a[i * n + i] += 1.0;
         }
@@ -191,8 +281,7 @@ mod tests {
         for i in 0..n {
             b[i] = (0..n).map(|k| a0[i * n + k] * x_true[k]).sum();
         }
-        assert!(cholesky(&mut a, n, &mut [0.0; 3], &mut [0; 3]));
-        cholesky_solve(&a, n, &mut b);
+        assert!(factor_and_solve(&mut a, n, &mut b));
         for i in 0..n {
             assert!((b[i] - x_true[i]).abs() < 1e-12, "{b:?}");
         }
@@ -216,6 +305,7 @@ mod tests {
         let s = Sparsity::dense(rows, n);
         let mut scratch = vec![0.0; n * n + n];
         normal_equations(&s, &m, &res, &vec![true; rows], &mut h, &mut g, &mut scratch);
+        symmetric(&mut h, n);
         let jm = nalgebra::DMatrix::from_row_slice(rows, n, &m);
         let h_ref = jm.transpose() * &jm + nalgebra::DMatrix::identity(n, n) * 0.1;
         let g_ref = jm.transpose() * nalgebra::DVector::from_vec(res);
@@ -227,8 +317,7 @@ mod tests {
             }
         }
         let mut x = g.clone();
-        assert!(cholesky(&mut h, n, &mut [0.0; 28], &mut [0; 28]));
-        cholesky_solve(&h, n, &mut x);
+        assert!(factor_and_solve(&mut h, n, &mut x));
         let x_ref = h_ref.cholesky().unwrap().solve(&g_ref);
         for a in 0..n {
             assert!(
@@ -243,7 +332,7 @@ mod tests {
     #[test]
     fn cholesky_rejects_an_indefinite_matrix() {
         let mut a = [1.0, 2.0, 2.0, 1.0];
-        assert!(!cholesky(&mut a, 2, &mut [0.0; 2], &mut [0; 2]));
+        assert!(!factor_and_solve(&mut a, 2, &mut [0.0; 2]));
     }
 
     /// Rows in three groups over columns {0, 1, 5}, {2, 3} and {5, 4, 2}, stored out of order.
@@ -283,6 +372,13 @@ mod tests {
         let (mut h, mut g) = (vec![0.0; n * n], vec![0.0; n]);
         let mut scratch = vec![0.0; s.max_width().pow(2) + s.max_width()];
         normal_equations(&s, &values, &r, &active, &mut h, &mut g, &mut scratch);
+        let dx: Vec<f64> = (0..n).map(|c| c as f64 * 0.3 - 0.7).collect();
+        let mut norm2 = 0.0;
+        for k in (0..rows).filter(|&k| active[k]) {
+            let v: f64 = (0..n).map(|c| dense[k * n + c] * dx[c]).sum();
+            norm2 += v * v;
+        }
+        assert!((active_norm2(&s, &values, &active, &dx) - norm2).abs() < 1e-12);
         for a in 0..n {
             let ga: f64 = (0..rows)
                 .filter(|&k| active[k])
@@ -294,7 +390,8 @@ mod tests {
                     .filter(|&k| active[k])
                     .map(|k| dense[k * n + a] * dense[k * n + b])
                     .sum();
-                assert!((h[a * n + b] - hab).abs() < 1e-12, "h[{a}][{b}]");
+                let want = if b <= a { hab } else { 0.0 };
+                assert!((h[a * n + b] - want).abs() < 1e-12, "h[{a}][{b}]");
             }
         }
     }
@@ -302,27 +399,33 @@ mod tests {
     #[test]
     fn factoring_in_the_elimination_order_solves_the_system() {
         let (s, values, n) = grouped();
-        let order = elimination_order(&s);
-        let mut sorted = order.clone();
+        let e = Elimination::new(&s);
+        let mut sorted = e.order.clone();
         sorted.sort_unstable();
         assert_eq!(sorted, (0..n).collect::<Vec<_>>());
+        let pos = e.positions();
+        assert!((0..n).all(|c| e.order[pos[c]] == c));
         let rows = s.n_rows();
         let (mut h, mut g) = (vec![0.0; n * n], vec![0.0; n]);
         let mut scratch = vec![0.0; 12];
         let r: Vec<f64> = (0..rows).map(|k| (k % 3) as f64 - 1.0).collect();
         normal_equations(&s, &values, &r, &[true; 7], &mut h, &mut g, &mut scratch);
+        symmetric(&mut h, n);
         let mut l = vec![0.0; n * n];
         for a in 0..n {
             for b in 0..n {
-                l[a * n + b] = h[order[a] * n + order[b]] + if a == b { 0.1 } else { 0.0 };
+                l[a * n + b] = h[e.order[a] * n + e.order[b]] + if a == b { 0.1 } else { 0.0 };
             }
         }
-        assert!(cholesky(&mut l, n, &mut [0.0; 6], &mut [0; 6]));
-        let mut y: Vec<f64> = order.iter().map(|&c| g[c]).collect();
-        cholesky_solve(&l, n, &mut y);
-        let hm = nalgebra::DMatrix::from_row_slice(n, n, &h) + nalgebra::DMatrix::identity(n, n) * 0.1;
-        let x_ref = hm.cholesky().unwrap().solve(&nalgebra::DVector::from_vec(g.clone()));
-        for (k, &c) in order.iter().enumerate() {
+        let mut y: Vec<f64> = e.order.iter().map(|&c| g[c]).collect();
+        assert!(factor_and_solve(&mut l, n, &mut y));
+        let hm = nalgebra::DMatrix::from_row_slice(n, n, &h)
+            + nalgebra::DMatrix::identity(n, n) * 0.1;
+        let x_ref = hm
+            .cholesky()
+            .unwrap()
+            .solve(&nalgebra::DVector::from_vec(g.clone()));
+        for (k, &c) in e.order.iter().enumerate() {
             assert!((y[k] - x_ref[c]).abs() < 1e-10, "column {c}");
         }
     }
@@ -335,8 +438,11 @@ mod tests {
             offset: 2 * (c - 1),
         };
         let s = Sparsity::new(4, 3, vec![group(1), group(2), group(3)]);
-        assert_eq!(elimination_order(&s), [1, 2, 3, 0]);
-        // a dense layout keeps its order
-        assert_eq!(elimination_order(&Sparsity::dense(2, 4)), [0, 1, 2, 3]);
+        let e = Elimination::new(&s);
+        assert_eq!(e.order, [1, 2, 3, 0]);
+        assert_eq!(e.blocks, [0..1, 1..2, 2..3, 3..4]);
+        // a dense layout is one block in its own order
+        let e = Elimination::new(&Sparsity::dense(2, 4));
+        assert_eq!((e.order, e.blocks), (vec![0, 1, 2, 3], vec![0..4]));
     }
 }
