@@ -265,13 +265,6 @@ impl PlacedBox {
         }
     }
 
-    /// Whether every point of the ball (`p`, `radius`) is at least `limit` from the box's
-    /// bounding ball.
-    fn ball_is_far(&self, p: &Vector3<f64>, radius: f64, limit: f64) -> bool {
-        let far = limit + radius + self.reach;
-        far <= 0.0 || (p - self.c).norm_squared() >= far * far
-    }
-
     /// As [`point_box`]; `None` when the box's bounding ball is already `limit` away.
     fn distance(&self, p: &Vector3<f64>, limit: f64) -> Option<(f64, Vector3<f64>)> {
         let rel = p - self.c;
@@ -328,10 +321,8 @@ impl Features {
                 let fk = &mut ws.fk[slot][..k.robot.links.len()];
                 k.fk(&x[q.global..q.global + k.robot.dof()], &base_iso, fk);
                 let model = &self.spheres[*robot];
-                for (c, (link, l, _)) in ws.centers[slot].iter_mut().zip(model.iter()) {
-                    let w = fk[link] * nalgebra::Point3::from(Vector3::from(l));
-                    *c = [w.x, w.y, w.z];
-                }
+                // sphere centres are placed per group when a row first needs them
+                ws.placed[slot].fill(false);
                 for (c, ((link, _), (l, _))) in ws.group_centers[slot]
                     .iter_mut()
                     .zip(model.groups.iter().zip(&model.bounds))
@@ -369,8 +360,23 @@ impl Features {
         Prepared { half }
     }
 
+    /// Places the sphere centres of group `g` of the robot in workspace slot `slot`, unless
+    /// they already are.
+    fn place_group(&self, robot: RobotId, slot: usize, g: usize, ws: &mut Workspace) {
+        if ws.placed[slot][g] {
+            return;
+        }
+        let model = &self.spheres[robot];
+        let (link, range) = &model.groups[g];
+        let pose = ws.fk[slot][*link];
+        for i in range.clone() {
+            let w = pose * nalgebra::Point3::from(Vector3::from(model.spheres[i].1));
+            ws.centers[slot][i] = [w.x, w.y, w.z];
+        }
+        ws.placed[slot][g] = true;
+    }
+
     #[allow(clippy::too_many_arguments)]
-    #[inline(never)]
     pub(crate) fn eval_collision(
         &self,
         bodies: &[BodyPlan],
@@ -435,6 +441,15 @@ impl Features {
             // closest pair: (distance, sphere index, other primitive index, gradient wrt centre);
             // pairs at least `cutoff` apart are not measured
             let mut best = (cutoff, usize::MAX, usize::MAX, Vector3::zeros());
+            let own = match (side, p.group) {
+                (BodyPlan::Robot { robot, .. }, Some(g)) => Some((*robot, g)),
+                _ => None,
+            };
+            let place_own = |ws: &mut Workspace| {
+                if let Some((robot, g)) = own {
+                    self.place_group(robot, 0, g, ws);
+                }
+            };
             match &bodies[p.other] {
                 BodyPlan::Robot { robot, .. } => {
                     let model = &self.spheres[*robot];
@@ -445,6 +460,8 @@ impl Features {
                         if near <= 0.0 || gap.norm_squared() >= near * near {
                             continue;
                         }
+                        place_own(ws);
+                        self.place_group(*robot, 1, h, ws);
                         for i in range.clone() {
                             let c = Vector3::from(ws.centers[0][i]);
                             let r = radius(i);
@@ -465,6 +482,7 @@ impl Features {
                     }
                 }
                 BodyPlan::Object { .. } => {
+                    place_own(ws);
                     for i in range {
                         let c = Vector3::from(ws.centers[0][i]);
                         let (d, g) = point_box(&c, &ws.body_jets[1].iso, &po.half);
@@ -474,10 +492,15 @@ impl Features {
                     }
                 }
                 BodyPlan::Obstacles(_) | BodyPlan::Table => {
-                    for (j, b) in ws.boxes.iter().enumerate() {
-                        if b.ball_is_far(&bc, br, best.0) {
-                            continue;
+                    for j in 0..ws.boxes.len() {
+                        // a signed distance changes by at most the distance moved, so the
+                        // distance of the ball's centre bounds every sphere of the group
+                        match ws.boxes[j].distance(&bc, best.0 + br) {
+                            Some((d, _)) if d - br < best.0 => {}
+                            _ => continue,
                         }
+                        place_own(ws);
+                        let b = &ws.boxes[j];
                         for i in range.clone() {
                             let c = Vector3::from(ws.centers[0][i]);
                             let r = radius(i);

@@ -204,8 +204,10 @@ pub struct Workspace {
     fk: [Vec<Isometry3<f64>>; 2],
     fk_scratch: Vec<Isometry3<f64>>,
     centers: [Vec<[f64; 3]>; 2],
-    /// World centres of the bounding balls of a robot's sphere groups, per slot.
+    /// World centres of the bounding balls of a robot's sphere groups, per slot, and
+    /// whether a group's sphere centres are placed yet.
     group_centers: [Vec<[f64; 3]>; 2],
+    placed: [Vec<bool>; 2],
     /// Boxes of the other body of a collision row (obstacles, table), placed once per row run.
     boxes: Vec<collision::PlacedBox>,
     link_jet: Vec<Twist>,
@@ -411,6 +413,7 @@ impl Features {
             fk_scratch: fk(),
             centers: [vec![[0.0; 3]; spheres], vec![[0.0; 3]; spheres]],
             group_centers: [vec![[0.0; 3]; groups], vec![[0.0; 3]; groups]],
+            placed: [vec![false; groups], vec![false; groups]],
             boxes: Vec::with_capacity(8),
             link_jet: vec![[0.0; 6]; n],
             link_jet2: vec![[0.0; 6]; n],
