@@ -6,7 +6,7 @@
 use std::path::Path;
 
 use criterion::{criterion_group, criterion_main, Criterion};
-use dgcs::data::{load_robots, RandSeeder, SceneSolver, Seeder};
+use dgcs::data::{load_robots, RandSeeder, SceneSolver};
 use dgcs::features::{verdict, Features, Tolerances};
 use dgcs::geometry::distribution::SceneDistribution;
 use dgcs::geometry::scene::Scene;
@@ -48,7 +48,7 @@ fn load(name: &str, scenes: u64) -> Problem {
 /// `per_scene` Rand seeds for each scene.
 fn rand_seeds(p: &Problem, per_scene: usize) -> Vec<(usize, Vec<f64>)> {
     let robots = load_robots(&p.plan.problem).expect("robots");
-    let mut seeder = RandSeeder::new(&p.plan.problem, &robots);
+    let seeder = RandSeeder::new(&p.plan.problem, &robots);
     let mut rng = ChaCha8Rng::seed_from_u64(1);
     let mut out = Vec::new();
     for (i, scene) in p.scenes.iter().enumerate() {
@@ -127,8 +127,12 @@ fn run_seeds(p: &Problem, method: Method, seeds: &[(usize, Vec<f64>)], passes: u
 
 fn report(name: &str, run: &SeedRun) {
     println!(
-        "{name}: {} of {} seeds feasible (exact verdict); per-seed projection median {:.3} ms, p90 {:.3} ms",
-        run.feasible, run.seeds, run.median_ms, run.p90_ms
+        "{name}: {} of {} seeds feasible ({:.1} %, exact verdict); per-seed projection median {:.3} ms, p90 {:.3} ms",
+        run.feasible,
+        run.seeds,
+        100.0 * run.feasible as f64 / run.seeds as f64,
+        run.median_ms,
+        run.p90_ms
     );
 }
 
@@ -160,12 +164,13 @@ fn pick_and_place(c: &mut Criterion) {
             );
         }
     }
+    // the two-robot and two-object problems (62 coordinates), timed like pick-and-place
     for other in ["handover", "assembly"] {
         let q = load(other, 10);
         let seeds = rand_seeds(&q, 50);
         report(
             &format!("{other}/lm/rand"),
-            &run_seeds(&q, Method::LevenbergMarquardt, &seeds, 1),
+            &run_seeds(&q, Method::LevenbergMarquardt, &seeds, 3),
         );
     }
 }

@@ -14,8 +14,12 @@ use crate::geometry::scene::Scene;
 /// (a learned model whose networks fail) returns an error, which stops the run: a failing
 /// seeder must never pass for one whose seeds merely project badly.
 pub trait Seeder {
-    fn seed(&mut self, scene: &Scene, rng: &mut ChaCha8Rng, out: &mut [f64])
-        -> Result<(), SeedError>;
+    fn seed(
+        &mut self,
+        scene: &Scene,
+        rng: &mut ChaCha8Rng,
+        out: &mut [f64],
+    ) -> Result<(), SeedError>;
 }
 
 /// Why a seeder produced no seed.

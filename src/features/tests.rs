@@ -560,7 +560,12 @@ fn a_row_floor_changes_only_the_collision_rows_below_it() {
                 kept += 1;
             } else {
                 // below it: some value below the floor that bounds the exact one, no Jacobian
-                assert!(phi_f[r] < floor && phi_f[r] >= phi[r], "row {r}: {} vs {}", phi_f[r], phi[r]);
+                assert!(
+                    phi_f[r] < floor && phi_f[r] >= phi[r],
+                    "row {r}: {} vs {}",
+                    phi_f[r],
+                    phi[r]
+                );
                 assert!(floored.iter().all(|&v| v == 0.0) || exact == floored);
                 zeroed += usize::from(exact != floored);
             }

@@ -53,14 +53,13 @@ impl<'a> FeatureResiduals<'a> {
                     offset,
                 });
                 order.extend(first..first + len);
-                labels.extend(std::iter::repeat_n(problem.constraints[c].name.clone(), len));
+                labels.extend(std::iter::repeat_n(
+                    problem.constraints[c].name.clone(),
+                    len,
+                ));
             }
         }
-        let n_eq = runs
-            .iter()
-            .filter(|r| r.0 == Sense::Eq)
-            .map(|r| r.2)
-            .sum();
+        let n_eq = runs.iter().filter(|r| r.0 == Sense::Eq).map(|r| r.2).sum();
         let sparsity = Sparsity::new(problem.dim(), row, groups);
         debug_assert_eq!(sparsity.len(), at);
         FeatureResiduals {

@@ -170,7 +170,12 @@ impl Workspace {
     /// Decrease of the Gauss–Newton model ½‖r + J dx‖² (+ ½ w ‖x + dx − seed‖²) for the
     /// step in `dx`: −gᵀdx − ½ (‖J dx‖² + w ‖dx‖²).
     fn model_decrease(&self, w: f64) -> f64 {
-        let gdx: f64 = self.pos.iter().zip(&self.dx).map(|(&p, d)| self.g[p] * d).sum();
+        let gdx: f64 = self
+            .pos
+            .iter()
+            .zip(&self.dx)
+            .map(|(&p, d)| self.g[p] * d)
+            .sum();
         let curvature = active_norm2(&self.sparsity, &self.jac, &self.active, &self.dx)
             + w * self.dx.iter().map(|d| d * d).sum::<f64>();
         -gdx - 0.5 * curvature

@@ -284,7 +284,15 @@ mod tests {
         let mut g = [0.0; 3];
         let s = Sparsity::dense(3, n);
         let mut scratch = vec![0.0; n * n + n];
-        normal_equations(&s, &m, &[1.0, 0.0, 0.0], &[true; 3], &mut a, &mut g, &mut scratch);
+        normal_equations(
+            &s,
+            &m,
+            &[1.0, 0.0, 0.0],
+            &[true; 3],
+            &mut a,
+            &mut g,
+            &mut scratch,
+        );
         symmetric(&mut a, n);
         for i in 0..n {
             a[i * n + i] += 1.0;
@@ -318,7 +326,15 @@ mod tests {
         let (mut h, mut g) = (vec![0.0; n * n], vec![0.0; n]);
         let s = Sparsity::dense(rows, n);
         let mut scratch = vec![0.0; n * n + n];
-        normal_equations(&s, &m, &res, &vec![true; rows], &mut h, &mut g, &mut scratch);
+        normal_equations(
+            &s,
+            &m,
+            &res,
+            &vec![true; rows],
+            &mut h,
+            &mut g,
+            &mut scratch,
+        );
         symmetric(&mut h, n);
         let jm = nalgebra::DMatrix::from_row_slice(rows, n, &m);
         let h_ref = jm.transpose() * &jm + nalgebra::DMatrix::identity(n, n) * 0.1;
@@ -433,8 +449,8 @@ mod tests {
         }
         let mut y: Vec<f64> = e.order.iter().map(|&c| g[c]).collect();
         assert!(factor_and_solve(&mut l, n, &mut y));
-        let hm = nalgebra::DMatrix::from_row_slice(n, n, &h)
-            + nalgebra::DMatrix::identity(n, n) * 0.1;
+        let hm =
+            nalgebra::DMatrix::from_row_slice(n, n, &h) + nalgebra::DMatrix::identity(n, n) * 0.1;
         let x_ref = hm
             .cholesky()
             .unwrap()
@@ -458,6 +474,7 @@ mod tests {
         assert_eq!(e.blocks, [0..1, 1..2, 2..3, 3..4]);
         // a dense layout is one block in its own order
         let e = Elimination::new(&Sparsity::dense(2, 4));
-        assert_eq!((e.order, e.blocks), (vec![0, 1, 2, 3], vec![0..4]));
+        assert_eq!(e.order, [0, 1, 2, 3]);
+        assert_eq!((e.blocks.len(), e.blocks[0].clone()), (1, 0..4));
     }
 }

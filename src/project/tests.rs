@@ -214,4 +214,3 @@ fn wrap_angle_maps_into_the_half_open_interval() {
 fn squared_violation_counts_only_violated_inequalities() {
     assert_eq!(squared_violation(&[0.5, -2.0, 3.0], 1), 0.25 + 9.0);
 }
-
