@@ -127,8 +127,12 @@ fn run_seeds(p: &Problem, method: Method, seeds: &[(usize, Vec<f64>)], passes: u
 
 fn report(name: &str, run: &SeedRun) {
     println!(
-        "{name}: {} of {} seeds feasible (exact verdict); per-seed projection median {:.3} ms, p90 {:.3} ms",
-        run.feasible, run.seeds, run.median_ms, run.p90_ms
+        "{name}: {} of {} seeds feasible ({:.1} %, exact verdict); per-seed projection median {:.3} ms, p90 {:.3} ms",
+        run.feasible,
+        run.seeds,
+        100.0 * run.feasible as f64 / run.seeds as f64,
+        run.median_ms,
+        run.p90_ms
     );
 }
 
@@ -160,12 +164,13 @@ fn pick_and_place(c: &mut Criterion) {
             );
         }
     }
+    // the two-robot and two-object problems (62 coordinates), timed like pick-and-place
     for other in ["handover", "assembly"] {
         let q = load(other, 10);
         let seeds = rand_seeds(&q, 50);
         report(
             &format!("{other}/lm/rand"),
-            &run_seeds(&q, Method::LevenbergMarquardt, &seeds, 1),
+            &run_seeds(&q, Method::LevenbergMarquardt, &seeds, 3),
         );
     }
 }

@@ -1,43 +1,84 @@
-//! Small dense linear algebra on preallocated row-major buffers (no allocation).
+//! Small dense linear algebra on preallocated row-major buffers (no allocation), and the
+//! sparse normal equations of grouped Jacobians.
 
-/// `h = jᵀ j` (n × n, upper and lower filled) and `g = jᵀ r`, over the rows where
-/// `active[row]` holds. `j` is row-major rows × n. Each row touches only the span between
-/// its first and last nonzero entry (a constraint involves few variables).
+use std::ops::Range;
+
+use super::sparsity::Sparsity;
+
+/// The lower triangle of `h = jᵀ j` (n × n; the strict upper triangle is left zero) and
+/// `g = jᵀ r`, over the rows where `active[row]` holds; `j` holds the entries in the layout
+/// `s`. Each group's rows are summed into a small dense block over its own columns first (a
+/// constraint involves few variables), which is then added into `h`. `scratch` holds at
+/// least w² + w values, w the widest group.
 pub fn normal_equations(
+    s: &Sparsity,
     j: &[f64],
     r: &[f64],
     active: &[bool],
-    n: usize,
     h: &mut [f64],
     g: &mut [f64],
+    scratch: &mut [f64],
 ) {
+    let n = s.n_x();
     h.fill(0.0);
     g.fill(0.0);
-    for (jr, (&ri, &on)) in j.chunks_exact(n).zip(r.iter().zip(active)) {
-        if !on {
-            continue;
-        }
-        let Some(lo) = jr.iter().position(|&v| v != 0.0) else {
-            continue;
-        };
-        let hi = n - jr.iter().rev().position(|&v| v != 0.0).unwrap_or(0);
-        for a in lo..hi {
-            let ja = jr[a];
-            if ja == 0.0 {
+    for group in s.groups() {
+        let w = group.width();
+        let (gram, rest) = scratch.split_at_mut(w * w);
+        let gl = &mut rest[..w];
+        let mut any = false;
+        for row in group.rows.clone() {
+            if !active[row] {
                 continue;
             }
-            g[a] += ja * ri;
-            let ha = &mut h[a * n + a..a * n + hi];
-            for (hb, &jb) in ha.iter_mut().zip(&jr[a..hi]) {
-                *hb += ja * jb;
+            if !any {
+                gram.fill(0.0);
+                gl.fill(0.0);
+                any = true;
+            }
+            let jr = group.row(j, row);
+            let ri = r[row];
+            for a in 0..w {
+                let ja = jr[a];
+                if ja == 0.0 {
+                    continue;
+                }
+                gl[a] += ja * ri;
+                for (hb, &jb) in gram[a * w + a..(a + 1) * w].iter_mut().zip(&jr[a..]) {
+                    *hb += ja * jb;
+                }
+            }
+        }
+        if !any {
+            continue;
+        }
+        for (a, &ga) in group.columns.iter().enumerate() {
+            g[ga] += gl[a];
+            for (b, &gb) in group.columns.iter().enumerate().skip(a) {
+                h[ga.max(gb) * n + ga.min(gb)] += gram[a * w + b];
             }
         }
     }
-    for a in 0..n {
-        for b in 0..a {
-            h[a * n + b] = h[b * n + a];
+}
+
+/// ‖J dx‖² over the active rows (J in the layout `s`): the Gauss–Newton model's curvature
+/// along a step, without forming J dx for the inactive rows.
+pub fn active_norm2(s: &Sparsity, j: &[f64], active: &[bool], dx: &[f64]) -> f64 {
+    let mut sum = 0.0;
+    for group in s.groups() {
+        for row in group.rows.clone() {
+            if active[row] {
+                let v: f64 = group
+                    .row(j, row)
+                    .iter()
+                    .zip(&group.columns)
+                    .map(|(&jv, &c)| jv * dx[c])
+                    .sum();
+                sum += v * v;
+            }
         }
     }
+    sum
 }
 
 /// Σ aᵢ bᵢ with four accumulators, so that the loop vectorizes.
@@ -54,20 +95,104 @@ fn dot(a: &[f64], b: &[f64]) -> f64 {
     (acc[0] + acc[1]) + (acc[2] + acc[3]) + tail
 }
 
-/// In-place Cholesky factorization of the symmetric positive definite n × n `a` (lower
-/// triangle holds L afterwards). False when `a` is not positive definite.
+/// The order in which the normal matrix is factored: columns grouped into blocks that are
+/// eliminated together (a variable's coordinates, which every row touches alike), the
+/// blocks in a fill-reducing order.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Elimination {
+    /// `order[p]` is the column of x at position p.
+    pub order: Vec<usize>,
+    /// Consecutive ranges of positions, one per block, in elimination order.
+    pub blocks: Vec<Range<usize>>,
+}
+
+impl Elimination {
+    /// Blocks are the runs of consecutive columns that lie in the same row groups; they are
+    /// ordered by greedy minimum degree (the summed size of the coupled blocks, each group
+    /// coupling all its columns), ties to the lower column, so a dense layout keeps its order.
+    pub fn new(s: &Sparsity) -> Elimination {
+        let n = s.n_x();
+        let mut member: Vec<Vec<usize>> = vec![Vec::new(); n];
+        for (k, g) in s.groups().iter().enumerate() {
+            for &c in &g.columns {
+                member[c].push(k);
+            }
+        }
+        let mut spans: Vec<Range<usize>> = Vec::new();
+        for c in 0..n {
+            match spans.last_mut() {
+                Some(b) if member[b.start] == member[c] => b.end = c + 1,
+                _ => spans.push(c..c + 1),
+            }
+        }
+        let nb = spans.len();
+        let block_of: Vec<usize> = spans
+            .iter()
+            .enumerate()
+            .flat_map(|(b, r)| r.clone().map(move |_| b))
+            .collect();
+        let mut adj = vec![false; nb * nb];
+        for g in s.groups() {
+            for &a in &g.columns {
+                for &c in &g.columns {
+                    adj[block_of[a] * nb + block_of[c]] = true;
+                }
+            }
+        }
+        let mut done = vec![false; nb];
+        let mut order = Vec::with_capacity(n);
+        let mut blocks = Vec::with_capacity(nb);
+        for _ in 0..nb {
+            let degree = |v: usize| -> usize {
+                (0..nb)
+                    .filter(|&u| u != v && !done[u] && adj[v * nb + u])
+                    .map(|u| spans[u].len())
+                    .sum()
+            };
+            let v = (0..nb)
+                .filter(|&v| !done[v])
+                .min_by_key(|&v| (degree(v), v))
+                .expect("a block is left");
+            done[v] = true;
+            blocks.push(order.len()..order.len() + spans[v].len());
+            order.extend(spans[v].clone());
+            // eliminating v couples all its remaining neighbours
+            let nb_of_v: Vec<usize> = (0..nb).filter(|&u| !done[u] && adj[v * nb + u]).collect();
+            for &a in &nb_of_v {
+                for &c in &nb_of_v {
+                    adj[a * nb + c] = true;
+                }
+            }
+        }
+        Elimination { order, blocks }
+    }
+
+    /// Where each column of x sits in the order.
+    pub fn positions(&self) -> Vec<usize> {
+        let mut pos = vec![0; self.order.len()];
+        for (p, &c) in self.order.iter().enumerate() {
+            pos[c] = p;
+        }
+        pos
+    }
+}
+
+/// In-place Cholesky factorization of the symmetric positive definite n × n `a` (the lower
+/// triangle is read, and holds L afterwards); `inv` receives the reciprocals of L's
+/// diagonal. False when `a` is not positive definite.
 ///
-/// Right-looking: after each pivot the trailing rows are updated by independent axpys, which
-/// keeps the divisions and square roots off the critical path.
-pub fn cholesky(a: &mut [f64], n: usize) -> bool {
-    let mut col = [0.0f64; 64];
-    let mut col_heap = Vec::new();
-    let col: &mut [f64] = if n <= col.len() {
-        &mut col[..n]
-    } else {
-        col_heap.resize(n, 0.0);
-        &mut col_heap
-    };
+/// Right-looking and sparse: after each pivot only the pairs of rows where the pivot's column
+/// is nonzero are updated (`col`, `idx`: scratch of n values and indices), so in an order
+/// that keeps the factor sparse ([`Elimination`]) most entries are never touched. The
+/// updates of one pivot are independent, which keeps the square roots and divisions off
+/// the critical path.
+pub fn cholesky(
+    a: &mut [f64],
+    n: usize,
+    inv: &mut [f64],
+    col: &mut [f64],
+    idx: &mut [usize],
+) -> bool {
     for k in 0..n {
         let d = a[k * n + k];
         if d <= 0.0 || !d.is_finite() {
@@ -75,33 +200,51 @@ pub fn cholesky(a: &mut [f64], n: usize) -> bool {
         }
         let d = d.sqrt();
         a[k * n + k] = d;
-        let inv = 1.0 / d;
+        inv[k] = 1.0 / d;
+        let mut m = 0;
         for i in k + 1..n {
-            a[i * n + k] *= inv;
-            col[i] = a[i * n + k];
-        }
-        for i in k + 1..n {
-            let lik = col[i];
-            if lik == 0.0 {
-                continue; // no coupling (yet) between these variables
+            let v = a[i * n + k];
+            col[i] = 0.0;
+            if v != 0.0 {
+                let v = v * inv[k];
+                a[i * n + k] = v;
+                col[i] = v;
+                idx[m] = i;
+                m += 1;
             }
-            let row = &mut a[i * n + k + 1..i * n + i + 1];
-            for (v, &c) in row.iter_mut().zip(&col[k + 1..=i]) {
-                *v -= lik * c;
+        }
+        if 2 * m > n - k {
+            // a dense enough column (the trailing part of the matrix): whole row spans
+            // vectorize better than scattered entries; zeros subtract nothing
+            for &i in &idx[..m] {
+                let lik = col[i];
+                let row = &mut a[i * n + k + 1..i * n + i + 1];
+                for (v, &c) in row.iter_mut().zip(&col[k + 1..=i]) {
+                    *v -= lik * c;
+                }
+            }
+        } else {
+            for p in 0..m {
+                let i = idx[p];
+                let lik = col[i];
+                let row = &mut a[i * n..(i + 1) * n];
+                for &j in &idx[..=p] {
+                    row[j] -= lik * col[j];
+                }
             }
         }
     }
     true
 }
 
-/// Solves L Lᵀ x = b with the factor from [`cholesky`]; `b` is overwritten by x.
-pub fn cholesky_solve(l: &[f64], n: usize, b: &mut [f64]) {
+/// Solves L Lᵀ x = b with the factor and `inv` from [`cholesky`]; `b` is overwritten by x.
+pub fn cholesky_solve(l: &[f64], n: usize, inv: &[f64], b: &mut [f64]) {
     for i in 0..n {
         let row = &l[i * n..i * n + i];
-        b[i] = (b[i] - dot(row, &b[..i])) / l[i * n + i];
+        b[i] = (b[i] - dot(row, &b[..i])) * inv[i];
     }
     for i in (0..n).rev() {
-        b[i] /= l[i * n + i];
+        b[i] *= inv[i];
         let xi = b[i];
         for (bk, &lik) in b[..i].iter_mut().zip(&l[i * n..i * n + i]) {
             *bk -= lik * xi;
@@ -111,7 +254,26 @@ pub fn cholesky_solve(l: &[f64], n: usize, b: &mut [f64]) {
 
 #[cfg(test)]
 mod tests {
+    use super::super::sparsity::RowGroup;
     use super::*;
+
+    /// The full symmetric matrix from the lower triangle `normal_equations` fills.
+    fn symmetric(h: &mut [f64], n: usize) {
+        for a in 0..n {
+            for b in a + 1..n {
+                h[a * n + b] = h[b * n + a];
+            }
+        }
+    }
+
+    fn factor_and_solve(a: &mut [f64], n: usize, b: &mut [f64]) -> bool {
+        let (mut inv, mut col, mut idx) = (vec![0.0; n], vec![0.0; n], vec![0; n]);
+        if !cholesky(a, n, &mut inv, &mut col, &mut idx) {
+            return false;
+        }
+        cholesky_solve(a, n, &inv, b);
+        true
+    }
 
     #[test]
     fn cholesky_solves_a_spd_system() {
@@ -120,7 +282,18 @@ mod tests {
         let n = 3;
         let mut a = [0.0; 9];
         let mut g = [0.0; 3];
-        normal_equations(&m, &[1.0, 0.0, 0.0], &[true; 3], n, &mut a, &mut g);
+        let s = Sparsity::dense(3, n);
+        let mut scratch = vec![0.0; n * n + n];
+        normal_equations(
+            &s,
+            &m,
+            &[1.0, 0.0, 0.0],
+            &[true; 3],
+            &mut a,
+            &mut g,
+            &mut scratch,
+        );
+        symmetric(&mut a, n);
         for i in 0..n {
             a[i * n + i] += 1.0;
         }
@@ -130,8 +303,7 @@ mod tests {
         for i in 0..n {
             b[i] = (0..n).map(|k| a0[i * n + k] * x_true[k]).sum();
         }
-        assert!(cholesky(&mut a, n));
-        cholesky_solve(&a, n, &mut b);
+        assert!(factor_and_solve(&mut a, n, &mut b));
         for i in 0..n {
             assert!((b[i] - x_true[i]).abs() < 1e-12, "{b:?}");
         }
@@ -152,7 +324,18 @@ mod tests {
         }
         let res: Vec<f64> = (0..rows).map(|r| (r % 5) as f64 - 2.0).collect();
         let (mut h, mut g) = (vec![0.0; n * n], vec![0.0; n]);
-        normal_equations(&m, &res, &vec![true; rows], n, &mut h, &mut g);
+        let s = Sparsity::dense(rows, n);
+        let mut scratch = vec![0.0; n * n + n];
+        normal_equations(
+            &s,
+            &m,
+            &res,
+            &vec![true; rows],
+            &mut h,
+            &mut g,
+            &mut scratch,
+        );
+        symmetric(&mut h, n);
         let jm = nalgebra::DMatrix::from_row_slice(rows, n, &m);
         let h_ref = jm.transpose() * &jm + nalgebra::DMatrix::identity(n, n) * 0.1;
         let g_ref = jm.transpose() * nalgebra::DVector::from_vec(res);
@@ -164,8 +347,7 @@ mod tests {
             }
         }
         let mut x = g.clone();
-        assert!(cholesky(&mut h, n));
-        cholesky_solve(&h, n, &mut x);
+        assert!(factor_and_solve(&mut h, n, &mut x));
         let x_ref = h_ref.cholesky().unwrap().solve(&g_ref);
         for a in 0..n {
             assert!(
@@ -180,6 +362,119 @@ mod tests {
     #[test]
     fn cholesky_rejects_an_indefinite_matrix() {
         let mut a = [1.0, 2.0, 2.0, 1.0];
-        assert!(!cholesky(&mut a, 2));
+        assert!(!factor_and_solve(&mut a, 2, &mut [0.0; 2]));
+    }
+
+    /// Rows in three groups over columns {0, 1, 5}, {2, 3} and {5, 4, 2}, stored out of order.
+    fn grouped() -> (Sparsity, Vec<f64>, usize) {
+        let groups = vec![
+            RowGroup {
+                rows: 0..3,
+                columns: vec![0, 1, 5],
+                offset: 4,
+            },
+            RowGroup {
+                rows: 3..5,
+                columns: vec![2, 3],
+                offset: 0,
+            },
+            RowGroup {
+                rows: 5..7,
+                columns: vec![5, 4, 2],
+                offset: 13,
+            },
+        ];
+        let s = Sparsity::new(6, 7, groups);
+        let values: Vec<f64> = (0..s.len())
+            .map(|k| ((k * 37) % 11) as f64 / 3.0 - 1.6)
+            .collect();
+        (s, values, 6)
+    }
+
+    #[test]
+    fn grouped_normal_equations_match_the_dense_ones_over_active_rows() {
+        let (s, values, n) = grouped();
+        let rows = s.n_rows();
+        let mut dense = vec![0.0; rows * n];
+        s.to_dense(&values, &mut dense);
+        let r: Vec<f64> = (0..rows).map(|k| k as f64 - 2.5).collect();
+        let active = [true, false, true, true, true, false, true];
+        let (mut h, mut g) = (vec![0.0; n * n], vec![0.0; n]);
+        let mut scratch = vec![0.0; s.max_width().pow(2) + s.max_width()];
+        normal_equations(&s, &values, &r, &active, &mut h, &mut g, &mut scratch);
+        let dx: Vec<f64> = (0..n).map(|c| c as f64 * 0.3 - 0.7).collect();
+        let mut norm2 = 0.0;
+        for k in (0..rows).filter(|&k| active[k]) {
+            let v: f64 = (0..n).map(|c| dense[k * n + c] * dx[c]).sum();
+            norm2 += v * v;
+        }
+        assert!((active_norm2(&s, &values, &active, &dx) - norm2).abs() < 1e-12);
+        for a in 0..n {
+            let ga: f64 = (0..rows)
+                .filter(|&k| active[k])
+                .map(|k| dense[k * n + a] * r[k])
+                .sum();
+            assert!((g[a] - ga).abs() < 1e-12, "g[{a}] {} vs {ga}", g[a]);
+            for b in 0..n {
+                let hab: f64 = (0..rows)
+                    .filter(|&k| active[k])
+                    .map(|k| dense[k * n + a] * dense[k * n + b])
+                    .sum();
+                let want = if b <= a { hab } else { 0.0 };
+                assert!((h[a * n + b] - want).abs() < 1e-12, "h[{a}][{b}]");
+            }
+        }
+    }
+
+    #[test]
+    fn factoring_in_the_elimination_order_solves_the_system() {
+        let (s, values, n) = grouped();
+        let e = Elimination::new(&s);
+        let mut sorted = e.order.clone();
+        sorted.sort_unstable();
+        assert_eq!(sorted, (0..n).collect::<Vec<_>>());
+        let pos = e.positions();
+        assert!((0..n).all(|c| e.order[pos[c]] == c));
+        let rows = s.n_rows();
+        let (mut h, mut g) = (vec![0.0; n * n], vec![0.0; n]);
+        let mut scratch = vec![0.0; 12];
+        let r: Vec<f64> = (0..rows).map(|k| (k % 3) as f64 - 1.0).collect();
+        normal_equations(&s, &values, &r, &[true; 7], &mut h, &mut g, &mut scratch);
+        symmetric(&mut h, n);
+        let mut l = vec![0.0; n * n];
+        for a in 0..n {
+            for b in 0..n {
+                l[a * n + b] = h[e.order[a] * n + e.order[b]] + if a == b { 0.1 } else { 0.0 };
+            }
+        }
+        let mut y: Vec<f64> = e.order.iter().map(|&c| g[c]).collect();
+        assert!(factor_and_solve(&mut l, n, &mut y));
+        let hm =
+            nalgebra::DMatrix::from_row_slice(n, n, &h) + nalgebra::DMatrix::identity(n, n) * 0.1;
+        let x_ref = hm
+            .cholesky()
+            .unwrap()
+            .solve(&nalgebra::DVector::from_vec(g.clone()));
+        for (k, &c) in e.order.iter().enumerate() {
+            assert!((y[k] - x_ref[c]).abs() < 1e-10, "column {c}");
+        }
+    }
+
+    #[test]
+    fn minimum_degree_eliminates_the_leaves_of_a_star_first() {
+        let group = |c: usize| RowGroup {
+            rows: c - 1..c,
+            columns: vec![0, c],
+            offset: 2 * (c - 1),
+        };
+        let s = Sparsity::new(4, 3, vec![group(1), group(2), group(3)]);
+        let e = Elimination::new(&s);
+        // the hub (degree 3) waits until it ties with the last leaf
+        assert_eq!(e.order, [1, 2, 0, 3]);
+        assert_eq!(e.blocks, [0..1, 1..2, 2..3, 3..4]);
+        // a dense layout is one block in its own order
+        let e = Elimination::new(&Sparsity::dense(2, 4));
+        assert_eq!(e.order, [0, 1, 2, 3]);
+        assert_eq!((e.blocks.len(), e.blocks[0].clone()), (1, 0..4));
     }
 }
