@@ -130,18 +130,21 @@ fn a_failing_seeder_stops_the_comparison_with_its_error() {
 
 /// Runs a tiny `dgcs demo --json` in `out` and returns its JSON.
 fn tiny_demo(out: &std::path::Path) -> serde_json::Value {
-    let run = Command::new(env!("CARGO_BIN_EXE_dgcs"))
-        .args(["demo", "--json", "--train-scenes", "12", "--steps", "3"])
-        .args(["--eval-scenes", "2", "--trials", "2", "--out"])
-        .arg(out)
-        .output()
-        .unwrap();
-    assert!(
-        run.status.success(),
-        "{}",
-        String::from_utf8_lossy(&run.stderr)
-    );
-    serde_json::from_slice(&run.stdout).unwrap()
+    dgcs_json(
+        &[
+            "demo",
+            "--json",
+            "--train-scenes",
+            "12",
+            "--steps",
+            "3",
+            "--eval-scenes",
+            "2",
+            "--trials",
+            "2",
+        ],
+        out,
+    )
 }
 
 #[test]
