@@ -18,7 +18,6 @@
 use std::collections::{BTreeMap, HashSet};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::Mutex;
 
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
@@ -32,7 +31,7 @@ use crate::learn::Variant;
 use crate::project::Options;
 use crate::runtime::ModelSampler;
 
-use super::journal::{Journal, JournalError};
+use super::journal::{Collector, Journal, JournalError};
 use super::metrics::{coverage, precision};
 use super::units::{mean_std, model_fingerprint, unit_rng, Machine, ModelSeeds};
 
@@ -342,11 +341,9 @@ pub fn run(
         })
         .collect::<Result<_, _>>()?;
 
-    let journal = Mutex::new(journal);
-    let finished = Mutex::new(Vec::new());
-    let failure: Mutex<Option<AblationError>> = Mutex::new(None);
+    let collector: Collector<_, AblationError> = Collector::new(journal, stop);
     todo.par_iter().for_each(|&(v, i)| {
-        if stop.load(Ordering::Relaxed) {
+        if collector.stopped() {
             return;
         }
         let sampler = samplers[v].as_ref().expect("loaded above");
@@ -358,26 +355,10 @@ pub fn run(
             scene,
             reference,
             spec.samples,
-        )
-        .and_then(|unit| {
-            journal.lock().expect("journal lock").append(&unit)?;
-            Ok(unit)
-        });
-        match result {
-            Ok(unit) => {
-                hooks.unit_done(&unit);
-                finished.lock().expect("finished lock").push(unit);
-            }
-            Err(e) => {
-                stop.store(true, Ordering::Relaxed);
-                failure.lock().expect("failure lock").get_or_insert(e);
-            }
-        }
+        );
+        collector.record(result, |unit| hooks.unit_done(unit));
     });
-    if let Some(e) = failure.into_inner().expect("failure lock") {
-        return Err(e);
-    }
-    let finished = finished.into_inner().expect("finished lock");
+    let finished = collector.finish()?;
     let ran = finished.len();
     if ran < todo.len() {
         return Ok(interrupted(resumed, ran));

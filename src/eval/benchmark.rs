@@ -12,8 +12,7 @@
 
 use std::collections::{BTreeMap, HashSet};
 use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::Mutex;
+use std::sync::atomic::AtomicBool;
 
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
@@ -24,7 +23,7 @@ use crate::geometry::scene::Scene;
 use crate::project::Options;
 use crate::runtime::ModelSampler;
 
-use super::journal::{Journal, JournalError};
+use super::journal::{Collector, Journal, JournalError};
 use super::metrics::trials_to_solve;
 use super::units::{mean_std, unit_rng, Machine, ModelSeeds};
 
@@ -301,9 +300,7 @@ pub fn run(
         }
     }
     progress.start((resumed + todo.len()) as u64, resumed as u64);
-    let journal = Mutex::new(journal);
-    let finished = Mutex::new(Vec::new());
-    let failure: Mutex<Option<BenchError>> = Mutex::new(None);
+    let collector: Collector<_, BenchError> = Collector::new(journal, stop);
     let rand_data = inputs
         .training
         .as_ref()
@@ -316,7 +313,7 @@ pub fn run(
     todo.par_iter().for_each_init(
         || (inputs.rand.clone(), rand_data.clone()),
         |(rand, data), &(kind, i, repeat)| {
-            if stop.load(Ordering::Relaxed) {
+            if collector.stopped() {
                 return;
             }
             let scene = &inputs.scenes[i];
@@ -339,27 +336,11 @@ pub fn run(
                 repeat,
                 spec.trials,
             )
-            .map_err(BenchError::from)
-            .and_then(|unit| {
-                journal.lock().expect("journal lock").append(&unit)?;
-                Ok(unit)
-            });
-            match result {
-                Ok(unit) => {
-                    progress.unit_done(&unit);
-                    finished.lock().expect("finished lock").push(unit);
-                }
-                Err(e) => {
-                    stop.store(true, Ordering::Relaxed);
-                    failure.lock().expect("failure lock").get_or_insert(e);
-                }
-            }
+            .map_err(BenchError::from);
+            collector.record(result, |unit| progress.unit_done(unit));
         },
     );
-    if let Some(e) = failure.into_inner().expect("failure lock") {
-        return Err(e);
-    }
-    let finished = finished.into_inner().expect("finished lock");
+    let finished = collector.finish()?;
     let ran = finished.len();
     if ran < todo.len() {
         return Ok(Outcome {

@@ -7,6 +7,9 @@ use std::fs::{File, OpenOptions};
 use std::io::{BufRead, BufReader, Seek, SeekFrom, Write};
 use std::path::{Path, PathBuf};
 
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Mutex;
+
 use serde::de::DeserializeOwned;
 use serde::Serialize;
 
@@ -71,6 +74,57 @@ impl Journal {
                 path: self.path.clone(),
                 message: e.to_string(),
             })
+    }
+}
+
+/// What the workers of a parallel run share: each finished unit is appended to the journal
+/// and kept; the first error is kept and raises `stop`, so the others end after their unit.
+pub struct Collector<'a, T, E> {
+    journal: Mutex<Journal>,
+    finished: Mutex<Vec<T>>,
+    failure: Mutex<Option<E>>,
+    stop: &'a AtomicBool,
+}
+
+impl<'a, T: Serialize, E: From<JournalError>> Collector<'a, T, E> {
+    pub fn new(journal: Journal, stop: &'a AtomicBool) -> Self {
+        Self {
+            journal: Mutex::new(journal),
+            finished: Mutex::new(Vec::new()),
+            failure: Mutex::new(None),
+            stop,
+        }
+    }
+
+    /// Whether a worker should stop (an error, or an interruption from outside).
+    pub fn stopped(&self) -> bool {
+        self.stop.load(Ordering::Relaxed)
+    }
+
+    /// Journals and keeps a finished unit (calling `done` on it), or records the error.
+    pub fn record(&self, result: Result<T, E>, done: impl FnOnce(&T)) {
+        let result = result.and_then(|unit| {
+            self.journal.lock().expect("journal lock").append(&unit)?;
+            Ok(unit)
+        });
+        match result {
+            Ok(unit) => {
+                done(&unit);
+                self.finished.lock().expect("finished lock").push(unit);
+            }
+            Err(e) => {
+                self.stop.store(true, Ordering::Relaxed);
+                self.failure.lock().expect("failure lock").get_or_insert(e);
+            }
+        }
+    }
+
+    /// The units finished by this run, or the first error.
+    pub fn finish(self) -> Result<Vec<T>, E> {
+        if let Some(e) = self.failure.into_inner().expect("failure lock") {
+            return Err(e);
+        }
+        Ok(self.finished.into_inner().expect("finished lock"))
     }
 }
 

@@ -197,13 +197,22 @@ pub fn cumulative_solved(
             });
         }
     }
+    render_png(path, |buffer| {
+        draw_lines(buffer, series, problems as f64, font_available())
+    })
+}
+
+/// Draws a figure of [`PLOT_SIZE`] on a white buffer with `draw` and writes it to `path` as
+/// a PNG, atomically.
+fn render_png(
+    path: &Path,
+    draw: impl FnOnce(&mut [u8]) -> Result<(), String>,
+) -> Result<(), PlotError> {
     let (w, h) = PLOT_SIZE;
     let mut buffer = vec![255u8; (w * h * 3) as usize];
-    draw_lines(&mut buffer, series, problems as f64, font_available()).map_err(|message| {
-        PlotError::Draw {
-            path: path.to_path_buf(),
-            message,
-        }
+    draw(&mut buffer).map_err(|message| PlotError::Draw {
+        path: path.to_path_buf(),
+        message,
     })?;
     let picture = image::RgbImage::from_raw(w, h, buffer).ok_or_else(|| PlotError::Draw {
         path: path.to_path_buf(),
@@ -335,21 +344,8 @@ fn grouped_bars(
     path: &Path,
     text: bool,
 ) -> Result<(), PlotError> {
-    let (w, h) = PLOT_SIZE;
-    let mut buffer = vec![255u8; (w * h * 3) as usize];
-    draw_bars(&mut buffer, bars, groups, legend, y_max, texts, text).map_err(|message| {
-        PlotError::Draw {
-            path: path.to_path_buf(),
-            message,
-        }
-    })?;
-    let picture = image::RgbImage::from_raw(w, h, buffer).ok_or_else(|| PlotError::Draw {
-        path: path.to_path_buf(),
-        message: "figure buffer has the wrong size".into(),
-    })?;
-    save_png_atomically(&picture, path).map_err(|message| PlotError::Write {
-        path: path.to_path_buf(),
-        message,
+    render_png(path, |buffer| {
+        draw_bars(buffer, bars, groups, legend, y_max, texts, text)
     })
 }
 
