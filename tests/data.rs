@@ -208,3 +208,27 @@ fn an_object_out_of_reach_reports_the_pick_constraint() {
     assert!(json["projection_ms"]["median"].as_f64().unwrap() > 0.0);
     assert!(json["seed_error"].as_f64().unwrap() > 1.0);
 }
+
+/// A problem class none of the code was written for (one mobile arm picking and placing,
+/// `problems/mobile_pick_place.cg`) is only a new file: it compiles, and the data generator
+/// solves most of its scenes with solutions that pass the exact verdict.
+#[test]
+fn a_new_problem_class_gets_verified_solutions() {
+    let (plan, features, dist) = load("mobile_pick_place");
+    let dir = tempfile::tempdir().unwrap();
+    let opts = GenerateOptions::new(1, false);
+    let stop = AtomicBool::new(false);
+    let progress = StopAfter {
+        done: AtomicUsize::new(0),
+        stop_after: usize::MAX,
+        stop: &stop,
+    };
+    generate(&plan, &dist, dir.path(), 0..10, &opts, &progress, &stop).unwrap();
+    let data = Dataset::load(dir.path(), &plan).unwrap();
+    assert!(data.solutions.len() >= 8, "{} of 10", data.solutions.len());
+    for s in &data.solutions {
+        let scene = &data.scenes[s.scene];
+        let v = verdict(&features, &s.x, scene, Tolerances::default());
+        assert!(v.feasible, "{:?}", v.violated().collect::<Vec<_>>());
+    }
+}

@@ -1,0 +1,27 @@
+# Mobile pick-and-place scene distribution (see docs/geometry.md for the schema): one
+# mobile Panda stands in front of the table's long side; the box starts near the left end
+# and must reach the goal region near the right end (the handover's table, box, goal and
+# obstacles). Lengths in metres, angles in degrees.
+table: {size: [1.0, 0.5], thickness: 0.05}
+clearance: 0.03
+base_areas:
+  # where the mobile base (its arm mount, at table-top height) may stand: 0.25-0.35 m
+  # in front of the table's long side, so the base body clears the table
+  front_area: {center: [0.0, -0.55], size: [0.2, 0.1]}
+objects:
+  box:
+    size: [[0.04, 0.06], [0.04, 0.06], [0.04, 0.06]]
+    x: [-0.38, -0.2]
+    y: [-0.12, 0.12]
+    yaw_deg: [-90, 90]
+regions:
+  goal:
+    center: [[0.24, 0.34], [-0.08, 0.08]]
+    size: [[0.12, 0.16], [0.12, 0.16]]
+obstacles:
+  obstacles:
+    count: [3, 5]
+    size: [[0.04, 0.10], [0.04, 0.10], [0.06, 0.20]]
+    x: [-0.44, 0.44]
+    y: [-0.2, 0.2]
+    yaw_deg: [-90, 90]
