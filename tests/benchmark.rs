@@ -236,7 +236,11 @@ fn bad_input_is_refused_with_a_clear_message() {
         out_s,
     ];
     let with = |extra: &[&'static str]| [&base[..], extra].concat();
-    fails_with(&with(&["--seeders", "rand,rnd"]), "unknown seeder `rnd`");
+    fails_with(&with(&["--seeders", "rand,rnd"]), "invalid value 'rnd'");
+    fails_with(
+        &with(&["--seeders", "rand,rand"]),
+        "seeder `rand` is listed twice",
+    );
     fails_with(&with(&["--seeders", "deep"]), "needs a trained model");
     fails_with(
         &with(&["--seeders", "rand_data"]),

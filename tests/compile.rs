@@ -778,3 +778,24 @@ fn compile_json_reports_each_factors_module_sizes() {
         assert_eq!(m["generator_in"].as_u64().unwrap(), gin);
     }
 }
+
+/// A closed output pipe (`dgcs compile F | head -1`) ends the process quietly: no panic
+/// message, no Rust panic exit code.
+#[test]
+fn closed_stdout_pipe_does_not_panic() {
+    use std::process::Stdio;
+    let mut child = Command::new(env!("CARGO_BIN_EXE_dgcs"))
+        .args(["compile", "--json"])
+        .arg(problem_path("handover.cg"))
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("dgcs runs");
+    // close the read end before dgcs writes anything
+    drop(child.stdout.take());
+    let out = child.wait_with_output().expect("dgcs ends");
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!stderr.contains("panicked"), "{stderr}");
+    assert!(!stderr.contains("Broken pipe"), "{stderr}");
+    assert_ne!(out.status.code(), Some(101), "{stderr}");
+}

@@ -482,7 +482,11 @@ fn cli_bad_inputs_are_clear_errors() {
 
     let out = dgcs(&["train", &cg, "--data", d, "--out", d, "--variant", "big"]);
     assert_eq!(out.status.code(), Some(1));
-    assert!(String::from_utf8_lossy(&out.stderr).contains("unknown variant `big`"));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("invalid value 'big'") && err.contains("structured, joint"),
+        "{err}"
+    );
 }
 
 /// The frame target of a module is where its robot frame must be, in the robot's base frame:
@@ -542,4 +546,79 @@ fn frame_targets_are_the_required_frame_pose_in_the_robot_base() {
             }
         }
     }
+}
+
+/// The reached pose of a target frame (forward kinematics in the robot's base, what the
+/// inverse-kinematics augmentation trains against) is the required pose once the equality
+/// holds: with p set to base · F · t for the reached F, the required pose base⁻¹ · p · t⁻¹
+/// is F again.
+#[test]
+fn frame_poses_are_forward_kinematics_in_the_robot_base() {
+    use dgcs::features::Features;
+    use dgcs::geometry::distribution::SceneDistribution;
+    use dgcs::learn::train::FrameTargets;
+    use nalgebra::{Isometry3, Matrix3, Quaternion, Rotation3, Translation3, UnitQuaternion};
+
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+    let plan = dgcs::compile::compile_file(&root.join("problems/pick_place.cg")).unwrap();
+    let spec = dgcs::learn::model_spec(&plan);
+    let features = Features::load(&plan.problem).unwrap();
+    let dist = SceneDistribution::from_yaml_file(&plan.problem.scene).unwrap();
+    let scene = dist.generate(4).unwrap();
+    let base = scene.robot_bases[0].isometry();
+    let src = dgcs::learn::problem::FeatureTargets {
+        features: &features,
+    };
+    let pose = |v: &[f64]| {
+        let q = UnitQuaternion::from_quaternion(Quaternion::new(v[3], v[4], v[5], v[6]));
+        Isometry3::from_parts(Translation3::new(v[0], v[1], v[2]), q)
+    };
+    let dev = candle_core::Device::Cpu;
+    let mut rng = ChaCha8Rng::seed_from_u64(9);
+    let put_down = &spec.factors[3];
+    let mut moved = 0.0;
+    for _ in 0..5 {
+        let mut x: Vec<f64> = (0..spec.x_dim)
+            .map(|_| rng.random_range(-1.0..1.0))
+            .collect();
+        let t = Tensor::from_vec(x.clone(), (1, spec.x_dim), &dev).unwrap();
+        let f = src
+            .frame_poses(put_down, &t, &[&scene])
+            .unwrap()
+            .to_vec2::<f64>()
+            .unwrap()[0]
+            .clone();
+        assert_eq!(f.len(), 12);
+        let r = Matrix3::from_column_slice(&f[3..12]);
+        let reached = Isometry3::from_parts(
+            Translation3::new(f[0], f[1], f[2]),
+            UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(r)),
+        );
+        // the reached pose is a rigid transform, and it depends on q2
+        assert!((r.transpose() * r - Matrix3::identity()).norm() < 1e-9);
+        let p = base * reached * pose(&x[7..14]);
+        let before = x[0..3].to_vec();
+        x[0..3].copy_from_slice(p.translation.vector.as_slice());
+        let q = p.rotation.quaternion();
+        x[3..7].copy_from_slice(&[q.w, q.i, q.j, q.k]);
+        moved += (0..3).map(|k| (x[k] - before[k]).abs()).sum::<f64>();
+        let t = Tensor::from_vec(x.clone(), (1, spec.x_dim), &dev).unwrap();
+        let want = src
+            .frame_targets(put_down, &t, &[&scene])
+            .unwrap()
+            .to_vec2::<f64>()
+            .unwrap()[0]
+            .clone();
+        for k in 0..12 {
+            assert!((want[k] - f[k]).abs() < 1e-9, "{want:?} vs {f:?}");
+        }
+        let again = src
+            .frame_poses(put_down, &t, &[&scene])
+            .unwrap()
+            .to_vec2::<f64>()
+            .unwrap()[0]
+            .clone();
+        assert_eq!(again, f, "the reached pose reads q2 only, not p");
+    }
+    assert!(moved > 0.1, "the random p was far from the reached one");
 }

@@ -5,7 +5,6 @@ use miette::{miette, IntoDiagnostic};
 
 use crate::data::{Progress, Record, EVALUATION_START};
 use crate::eval::ablation::{self, Hooks, InstanceUnit, Spec, VariantSpec};
-use crate::learn::Variant;
 
 use super::eval::Bar;
 
@@ -90,10 +89,7 @@ pub fn run(args: Args) -> miette::Result<()> {
             data: args.data.clone(),
             out: dir.to_path_buf(),
             config: args.config.clone(),
-            variant: match v.variant {
-                Variant::Structured => "structured".into(),
-                Variant::Joint => "joint".into(),
-            },
+            variant: v.variant,
             no_analytic: !v.analytic,
             steps: args.steps,
             quiet: false,

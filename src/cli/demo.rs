@@ -36,8 +36,8 @@ pub struct Args {
     #[arg(long, default_value_t = 10)]
     pub trials: usize,
     /// Model variant for the ablation: structured (one module per factor) or joint (Big NN).
-    #[arg(long, default_value = "structured")]
-    pub variant: String,
+    #[arg(long, value_enum, default_value_t = crate::learn::Variant::Structured)]
+    pub variant: crate::learn::Variant,
     /// Train without the analytic term (ablation).
     #[arg(long)]
     pub no_analytic: bool,
@@ -77,7 +77,7 @@ pub fn run(args: Args) -> miette::Result<()> {
         data: data_dir.clone(),
         out: model_dir.clone(),
         config: args.config.clone(),
-        variant: args.variant.clone(),
+        variant: args.variant,
         no_analytic: args.no_analytic,
         steps: Some(args.steps),
         quiet: false,

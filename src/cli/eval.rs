@@ -30,8 +30,13 @@ pub struct Args {
     #[arg(long, default_value_t = 10)]
     pub trials: usize,
     /// Comma-separated seeders: deep, rand, rand_data.
-    #[arg(long, default_value = "deep,rand,rand_data")]
-    pub seeders: String,
+    #[arg(
+        long,
+        value_enum,
+        value_delimiter = ',',
+        default_value = "deep,rand,rand_data"
+    )]
+    pub seeders: Vec<SeederKind>,
     /// Training dataset (needed by the rand_data seeder).
     #[arg(long)]
     pub data: Option<PathBuf>,
@@ -44,7 +49,7 @@ pub struct Args {
 }
 
 pub fn run(args: Args) -> miette::Result<()> {
-    let seeders = SeederKind::parse_list(&args.seeders).map_err(|e| miette!("--seeders: {e}"))?;
+    let seeders = SeederKind::distinct(&args.seeders).map_err(|e| miette!("--seeders: {e}"))?;
     if args.first < EVALUATION_START {
         return Err(miette!(
             "--first {}: evaluation problems are numbered from {EVALUATION_START} (training scenes lie below)",

@@ -60,6 +60,7 @@ pub fn run(args: Args) -> miette::Result<()> {
     )
     .map_err(|e| miette!("{e}"))?;
     let network_ms = seeder.seeds.network_s * 1e3;
+    let device = crate::learn::device_name(&crate::learn::device());
     let solutions: Vec<Vec<f64>> = report
         .trials
         .iter()
@@ -74,6 +75,7 @@ pub fn run(args: Args) -> miette::Result<()> {
     if args.json {
         let mut v = report.to_json(&inst.plan.problem);
         v["network_ms"] = serde_json::json!(network_ms);
+        v["device"] = serde_json::json!(device);
         let text = serde_json::to_string_pretty(&v)
             .map_err(|e| miette!("cannot serialize the result: {e}"))?;
         println!("{text}");
@@ -81,7 +83,8 @@ pub fn run(args: Args) -> miette::Result<()> {
     }
     let (median, p90) = report.projection_ms();
     println!(
-        "{} scene {}: {} model seeds ({network_ms:.2} ms in the networks), {} feasible after \
+        "{} scene {}: {} model seeds ({network_ms:.2} ms in the networks on {device}), {} \
+         feasible after \
          projection; first feasible trial: {}; projection median {median:.3} ms, p90 \
          {p90:.3} ms; mean seed error {:.3}",
         inst.plan.problem.name,
@@ -142,6 +145,7 @@ fn raw(
             "seed_error": errors,
             "constraints": constraints,
             "network_ms": network_ms,
+            "device": crate::learn::device_name(&crate::learn::device()),
         });
         let text = serde_json::to_string_pretty(&v)
             .map_err(|e| miette!("cannot serialize the result: {e}"))?;
@@ -149,10 +153,11 @@ fn raw(
         return Ok(());
     }
     println!(
-        "{} scene {}: {} raw model seeds ({network_ms:.2} ms), mean seed error {:.4}",
+        "{} scene {}: {} raw model seeds ({network_ms:.2} ms on {}), mean seed error {:.4}",
         problem.name,
         args.scene,
         seeds.len(),
+        crate::learn::device_name(&crate::learn::device()),
         errors.iter().sum::<f64>() / n
     );
     println!("{:<24} {:>14}", "constraint", "mean ‖φ‖²");

@@ -18,9 +18,9 @@ pub struct Args {
     /// Scene number.
     #[arg(long, default_value_t = 1_000_000)]
     pub scene: u64,
-    /// Seeder: rand, data or model.
-    #[arg(long, default_value = "rand")]
-    pub seeder: String,
+    /// Seeder.
+    #[arg(long, value_enum, default_value_t = SeederArg::Rand)]
+    pub seeder: SeederArg,
     /// Dataset directory (for --seeder data).
     #[arg(long)]
     pub data: Option<PathBuf>,
@@ -36,23 +36,34 @@ pub struct Args {
     /// Random seed of the seeder.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
-    /// Projection method: lm (Levenberg–Marquardt, default), al (augmented Lagrangian) or
-    /// sqp (clarabel).
-    #[arg(long, default_value = "lm")]
-    pub method: String,
+    /// Projection method: lm (Levenberg–Marquardt), al (augmented Lagrangian) or sqp
+    /// (clarabel).
+    #[arg(long, value_enum, default_value_t = Method::LevenbergMarquardt)]
+    pub method: Method,
     /// Most projection iterations per seed.
     #[arg(long, default_value_t = Options::default().max_iterations)]
     pub max_iterations: usize,
 }
 
+/// The seeders `dgcs solve` can run.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum SeederArg {
+    /// Rand: each variable uniform around its reference.
+    Rand,
+    /// Rand Data: a solution of another scene from `--data`.
+    Data,
+    /// The learned model from `--model`.
+    Model,
+}
+
 /// The seeder named on the command line.
 fn seeder(args: &Args, inst: &Instance) -> miette::Result<Box<dyn Seeder>> {
-    match args.seeder.as_str() {
-        "rand" => {
+    match args.seeder {
+        SeederArg::Rand => {
             let robots = data::load_robots(&inst.plan.problem).map_err(|e| miette!("{e}"))?;
             Ok(Box::new(RandSeeder::new(&inst.plan.problem, &robots)))
         }
-        "data" => {
+        SeederArg::Data => {
             let dir = args.data.as_ref().ok_or_else(|| {
                 miette!("--seeder data needs --data DIR (a dataset made by `dgcs data`)")
             })?;
@@ -72,10 +83,7 @@ fn seeder(args: &Args, inst: &Instance) -> miette::Result<Box<dyn Seeder>> {
                     )
                 })
         }
-        "model" => model_seeder(args, inst),
-        other => Err(miette!(
-            "unknown seeder '{other}' (expected rand, data or model)"
-        )),
+        SeederArg::Model => model_seeder(args, inst),
     }
 }
 
@@ -91,7 +99,7 @@ fn model_seeder(args: &Args, inst: &Instance) -> miette::Result<Box<dyn Seeder>>
 }
 
 pub fn run(args: Args) -> miette::Result<()> {
-    let method: Method = args.method.parse().map_err(|e: String| miette!("{e}"))?;
+    let method = args.method;
     let inst = Instance::load(&args.file)?;
     let scene = inst.scene(args.scene)?;
     let mut seeder = seeder(&args, &inst)?;
@@ -120,7 +128,11 @@ pub fn run(args: Args) -> miette::Result<()> {
     let problem = &inst.plan.problem;
     println!(
         "{} scene {}: {} seeder, {} trials",
-        problem.name, args.scene, args.seeder, args.trials
+        problem.name,
+        args.scene,
+        clap::ValueEnum::to_possible_value(&args.seeder)
+            .map_or_else(String::new, |v| v.get_name().to_string()),
+        args.trials
     );
     for (i, t) in report.trials.iter().enumerate() {
         let what = if t.solution.is_some() {

@@ -23,8 +23,8 @@ pub struct Args {
     #[arg(long)]
     pub config: Option<PathBuf>,
     /// structured (one module per factor) or joint (one module for all variables).
-    #[arg(long, default_value = "structured")]
-    pub variant: String,
+    #[arg(long, value_enum, default_value_t = Variant::Structured)]
+    pub variant: Variant,
     /// Train without the analytic term.
     #[arg(long)]
     pub no_analytic: bool,
@@ -37,10 +37,7 @@ pub struct Args {
 }
 
 pub fn run(args: Args) -> miette::Result<()> {
-    let variant: Variant = args
-        .variant
-        .parse()
-        .map_err(|e: String| miette::miette!("--variant: {e}"))?;
+    let variant = args.variant;
     let plan = crate::compile_file(&args.file).map_err(|e| crate::diagnostics::report(&e))?;
     let mut config = match &args.config {
         Some(p) => TrainConfig::load(p).map_err(|e| miette::miette!("{e}"))?,
@@ -65,7 +62,7 @@ pub fn run(args: Args) -> miette::Result<()> {
         |s| crate::geometry::image::render_image(&data.scenes[s]),
         &solutions,
         config.patch,
-        &candle_core::Device::Cpu,
+        &crate::learn::device(),
     )
     .map_err(|e| miette::miette!("{}: {e}", args.data.display()))?;
     let features = Features::load(&plan.problem).map_err(|e| miette::miette!("{e}"))?;
@@ -98,9 +95,10 @@ pub fn run(args: Args) -> miette::Result<()> {
     let t = std::time::Instant::now();
     let summary = train(&job, &set).map_err(|e| miette::miette!("{e}"))?;
     eprintln!(
-        "trained {} module(s) of {} ({} steps run{}, {:.1} s); model in {}",
+        "trained {} module(s) of {} on {} ({} steps run{}, {:.1} s); model in {}",
         summary.manifest.spec.factors.len(),
         plan.problem.name,
+        crate::learn::device_name(&crate::learn::device()),
         summary.steps_run,
         if summary.resumed { ", resumed" } else { "" },
         t.elapsed().as_secs_f64(),

@@ -34,13 +34,14 @@ const FORMAT: &str = "dgcs-benchmark";
 const VERSION: u32 = 1;
 
 /// A seeder of the benchmark.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, clap::ValueEnum)]
 pub enum SeederKind {
     /// The trained model (`--model`).
     Deep,
     /// Random seeds around each variable's reference.
     Rand,
     /// Solutions of training problems (`--data`).
+    #[value(name = "rand_data")]
     RandData,
 }
 
@@ -55,22 +56,14 @@ impl SeederKind {
         }
     }
 
-    /// A comma-separated list of names (`deep,rand,rand_data`), each at most once.
-    pub fn parse_list(text: &str) -> Result<Vec<SeederKind>, String> {
-        let mut out = Vec::new();
-        for name in text.split(',').map(str::trim) {
-            let kind = SeederKind::ALL
-                .into_iter()
-                .find(|k| k.name() == name)
-                .ok_or_else(|| {
-                    format!("unknown seeder `{name}` (expected deep, rand or rand_data)")
-                })?;
-            if out.contains(&kind) {
-                return Err(format!("seeder `{name}` is listed twice"));
+    /// The list of `--seeders`, refused when a seeder is listed twice.
+    pub fn distinct(list: &[SeederKind]) -> Result<Vec<SeederKind>, String> {
+        for (i, k) in list.iter().enumerate() {
+            if list[..i].contains(k) {
+                return Err(format!("seeder `{}` is listed twice", k.name()));
             }
-            out.push(kind);
         }
-        Ok(out)
+        Ok(list.to_vec())
     }
 }
 
@@ -680,13 +673,17 @@ mod tests {
     }
 
     #[test]
-    fn seeder_lists_parse_and_reject_unknown_names() {
-        assert_eq!(
-            SeederKind::parse_list("rand, rand_data").unwrap(),
-            vec![SeederKind::Rand, SeederKind::RandData]
-        );
-        let e = SeederKind::parse_list("deep,rnd").unwrap_err();
-        assert!(e.contains("unknown seeder `rnd`"), "{e}");
-        assert!(SeederKind::parse_list("rand,rand").is_err());
+    fn seeder_lists_parse_by_name_and_reject_repeats() {
+        use clap::ValueEnum;
+        let parsed: Vec<SeederKind> = ["rand", "rand_data"]
+            .iter()
+            .map(|n| SeederKind::from_str(n, false).unwrap())
+            .collect();
+        assert_eq!(parsed, vec![SeederKind::Rand, SeederKind::RandData]);
+        assert!(SeederKind::from_str("rnd", false).is_err());
+        for k in SeederKind::ALL {
+            assert_eq!(SeederKind::from_str(k.name(), false), Ok(k));
+        }
+        assert!(SeederKind::distinct(&[SeederKind::Rand, SeederKind::Rand]).is_err());
     }
 }

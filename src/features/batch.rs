@@ -1018,6 +1018,15 @@ impl Features {
     }
 }
 
+/// Which pose of an isolated robot frame [`Features::frame_in_base`] computes.
+#[derive(Clone, Copy)]
+enum FrameSide {
+    /// The pose the other terms of the equality require.
+    Required,
+    /// The pose forward kinematics gives.
+    Actual,
+}
+
 impl PosePlan {
     /// Whether the robot frame moved by the joints at `q` (global offset) appears in it.
     fn moves_frame(&self, q: usize) -> bool {
@@ -1062,6 +1071,31 @@ impl Features {
         x: &Tensor,
         sb: &SceneBatch,
     ) -> Result<Option<Tensor>> {
+        self.frame_in_base(constraint, q, x, sb, FrameSide::Required)
+    }
+
+    /// For the same pose equality as [`frame_target_batch`](Self::frame_target_batch), the
+    /// pose the frame *has* with the joints at `x[q..]`, in the robot's root frame: `[B, 12]`
+    /// in the same layout, differentiable in `x`. Sampling joints whose pose equals a given
+    /// target is then a loss on these 12 numbers (forward kinematics without the scene).
+    pub fn frame_pose_batch(
+        &self,
+        constraint: usize,
+        q: usize,
+        x: &Tensor,
+        sb: &SceneBatch,
+    ) -> Result<Option<Tensor>> {
+        self.frame_in_base(constraint, q, x, sb, FrameSide::Actual)
+    }
+
+    fn frame_in_base(
+        &self,
+        constraint: usize,
+        q: usize,
+        x: &Tensor,
+        sb: &SceneBatch,
+        side: FrameSide,
+    ) -> Result<Option<Tensor>> {
         let Plan::Pose { lhs, rhs } = &self.constraints[constraint].plan else {
             return Ok(None);
         };
@@ -1081,7 +1115,10 @@ impl Features {
             sb,
             fk: Vec::new(),
         };
-        let world = self.pose_batch(&target, &mut ctx)?;
+        let world = match side {
+            FrameSide::Required => self.pose_batch(&target, &mut ctx)?,
+            FrameSide::Actual => self.pose_batch(frame, &mut ctx)?,
+        };
         let root = match base {
             Some(s) => ctx.se2(s)?,
             None => ctx.sb.bases[*robot].clone().ok_or_else(|| {

@@ -18,7 +18,8 @@ pub const MANIFEST: &str = "manifest.json";
 /// 2: SE3 variables enter the networks as position and rotation matrix.
 /// 3: SE2 headings enter as (cos θ, sin θ) and leave through atan2; outputs are bounded to
 /// the data's range (the normalizer keeps min and max).
-pub(crate) const FORMAT: u32 = 3;
+/// 4: frame-target positions enter standardized (the normalizer keeps their scaling).
+pub(crate) const FORMAT: u32 = 4;
 
 /// What a model directory holds.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -65,8 +66,9 @@ impl Manifest {
             return Err(LearnError::Manifest {
                 path: path.clone(),
                 message: format!(
-                    "{found}, but this dgcs reads format {FORMAT} (since format 3, SE2 headings \
-                     enter the networks as cos/sin and outputs are bounded); the weights \
+                    "{found}, but this dgcs reads format {FORMAT} (format 3: SE2 headings enter \
+                     the networks as cos/sin and outputs are bounded; format 4: frame targets \
+                     enter standardized); the weights \
                      cannot be converted: train the model again with `dgcs train` into a new \
                      --out directory"
                 ),
@@ -232,6 +234,7 @@ mod tests {
                 std: vec![1.0; 28],
                 min: vec![-1.0; 28],
                 max: vec![1.0; 28],
+                targets: Default::default(),
             },
             steps_done: vec![0; 4],
             spec,

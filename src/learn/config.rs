@@ -45,6 +45,15 @@ pub struct TrainConfig {
     /// fine-tuning, phase 2): the analytic term is also taken on conditioning sampled by the
     /// upstream modules, which is what the factor gets at run time. 0 turns it off.
     pub chain_steps: usize,
+    /// Inverse-kinematics augmentation of modules that read frame targets: each generator
+    /// update also asks the module to reach targets made by forward kinematics of the data's
+    /// joints moved by this many of their standard deviations (Gaussian), weighted like the
+    /// analytic term. The data hold one solution per scene; this gives the arm's inverse
+    /// kinematics targets all around them. 0 turns it off.
+    pub ik_noise: f64,
+    /// Generator updates on the inverse-kinematics augmentation alone after each full
+    /// generator update (cheap: no critic), for modules that read frame targets.
+    pub ik_updates: usize,
     pub batch_size: usize,
     /// Save a checkpoint every this many generator updates.
     pub checkpoint_every: usize,
@@ -71,6 +80,8 @@ impl Default for TrainConfig {
             leaky_slope: 0.2,
             steps: 1500,
             chain_steps: 0,
+            ik_noise: 0.5,
+            ik_updates: 0,
             batch_size: 128,
             checkpoint_every: 250,
             log_every: 10,
@@ -135,7 +146,11 @@ impl TrainConfig {
                 return Err(format!("`{key}` must be a positive number"));
             }
         }
-        for (key, value) in [("lambda", self.lambda), ("beta", self.beta)] {
+        for (key, value) in [
+            ("lambda", self.lambda),
+            ("beta", self.beta),
+            ("ik_noise", self.ik_noise),
+        ] {
             if !(value.is_finite() && value >= 0.0) {
                 return Err(format!("`{key}` must be a non-negative number"));
             }

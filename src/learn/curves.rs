@@ -28,17 +28,27 @@ pub struct LossRow {
     pub analytic: f32,
     /// The same with c sampled by the upstream modules (chain fine-tuning; 0 before it).
     pub chain: f32,
+    /// The inverse-kinematics augmentation's squared distance to its targets (0 without).
+    pub ik: f32,
 }
 
-pub const CSV_HEADER: &str = "factor,step,critic,wasserstein,penalty,generator,analytic,chain";
+pub const CSV_HEADER: &str = "factor,step,critic,wasserstein,penalty,generator,analytic,chain,ik";
 
 pub fn to_csv(rows: &[LossRow]) -> String {
     let mut s = String::from(CSV_HEADER);
     s.push('\n');
     for r in rows {
         s.push_str(&format!(
-            "{},{},{},{},{},{},{},{}\n",
-            r.factor, r.step, r.critic, r.wasserstein, r.penalty, r.generator, r.analytic, r.chain
+            "{},{},{},{},{},{},{},{},{}\n",
+            r.factor,
+            r.step,
+            r.critic,
+            r.wasserstein,
+            r.penalty,
+            r.generator,
+            r.analytic,
+            r.chain,
+            r.ik
         ));
     }
     s
@@ -52,8 +62,8 @@ pub fn read_csv(path: &Path) -> Result<Vec<LossRow>> {
     let mut rows = Vec::new();
     for (i, line) in text.lines().enumerate().skip(1) {
         let f: Vec<&str> = line.split(',').collect();
-        if f.len() != 8 {
-            return Err(bad(i + 1, "expected 8 fields"));
+        if f.len() != 9 {
+            return Err(bad(i + 1, "expected 9 fields"));
         }
         let int = |k: usize| f[k].parse::<usize>().map_err(|_| bad(i + 1, "bad integer"));
         let num = |k: usize| f[k].parse::<f32>().map_err(|_| bad(i + 1, "bad number"));
@@ -66,6 +76,7 @@ pub fn read_csv(path: &Path) -> Result<Vec<LossRow>> {
             generator: num(5)?,
             analytic: num(6)?,
             chain: num(7)?,
+            ik: num(8)?,
         });
     }
     Ok(rows)
@@ -115,11 +126,12 @@ fn draw(
     let root = BitMapBackend::with_buffer(buf, size).into_drawing_area();
     root.fill(&WHITE)?;
     let panels = root.split_evenly((n, 1));
-    let series: [Series; 4] = [
+    let series: [Series; 5] = [
         ("wasserstein", BLUE, |r| r.wasserstein),
         ("generator", RED, |r| r.generator),
         ("analytic", GREEN, |r| r.analytic),
         ("chain", MAGENTA, |r| r.chain),
+        ("ik", CYAN, |r| r.ik),
     ];
     for (f, panel) in panels.iter().enumerate() {
         let mine: Vec<&LossRow> = rows.iter().filter(|r| r.factor == f).collect();
@@ -186,6 +198,7 @@ mod tests {
                 generator: 1.0 - i as f32 * 0.05,
                 analytic: 2.0 / (1.0 + i as f32),
                 chain: if i > 10 { 1.0 / i as f32 } else { 0.0 },
+                ik: 0.5 / (i + 1) as f32,
             })
             .collect()
     }

@@ -27,6 +27,43 @@ pub struct Normalizer {
     pub std: Vec<f32>,
     pub min: Vec<f32>,
     pub max: Vec<f32>,
+    /// The frame targets' scaling per factor (by name), fitted on the data's targets.
+    #[serde(default)]
+    pub targets: std::collections::BTreeMap<String, TargetScale>,
+}
+
+/// How a factor's frame targets enter the networks: positions standardized with the data's
+/// mean and standard deviation (a pick target spreads over ±10 cm, which unscaled is a weak
+/// input next to standardized ones), rotation-matrix entries as they are (already in [−1, 1]).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TargetScale {
+    pub mean: Vec<f32>,
+    pub std: Vec<f32>,
+}
+
+/// Smallest standard deviation a target position is divided by, metres.
+const TARGET_STD_FLOOR: f64 = 0.01;
+
+impl TargetScale {
+    /// Fits on raw targets [N, 12·k] (position, then the rotation matrix's columns, per
+    /// target).
+    pub fn fit(targets: &Tensor) -> candle_core::Result<Self> {
+        let rows = targets.to_dtype(DType::F64)?.to_vec2::<f64>()?;
+        let width = targets.dim(1)?;
+        let n = rows.len().max(1) as f64;
+        let mut mean = vec![0.0f32; width];
+        let mut std = vec![1.0f32; width];
+        for c in 0..width {
+            if c % super::spec::FRAME_TARGET_DIM >= 3 {
+                continue;
+            }
+            let m = rows.iter().map(|r| r[c]).sum::<f64>() / n;
+            let v = rows.iter().map(|r| (r[c] - m) * (r[c] - m)).sum::<f64>() / n;
+            mean[c] = m as f32;
+            std[c] = v.sqrt().max(TARGET_STD_FLOOR) as f32;
+        }
+        Ok(Self { mean, std })
+    }
 }
 
 impl Normalizer {
@@ -59,6 +96,7 @@ impl Normalizer {
             std: var.iter().map(|&v| v.sqrt().max(1e-2) as f32).collect(),
             min: f(&min),
             max: f(&max),
+            targets: Default::default(),
         }
     }
 
@@ -112,6 +150,8 @@ pub struct FactorCodec {
     out_std: Tensor,
     given_mean: Tensor,
     given_std: Tensor,
+    /// The frame targets' scaling (mean, std) [1, 12·k]; None when the factor reads none.
+    target_scale: Option<(Tensor, Tensor)>,
     x_dim: usize,
 }
 
@@ -163,7 +203,31 @@ impl FactorCodec {
                 }
             }
         }
+        let target_scale = if f.targets.is_empty() {
+            None
+        } else {
+            let ts = norm.targets.get(&f.name).ok_or_else(|| {
+                LearnError::Data(format!(
+                    "factor `{}` reads frame targets but the model has no scaling for them",
+                    f.name
+                ))
+            })?;
+            if ts.mean.len() != super::spec::FRAME_TARGET_DIM * f.targets.len()
+                || ts.std.len() != ts.mean.len()
+            {
+                return Err(LearnError::Data(format!(
+                    "the frame-target scaling of factor `{}` has {} coordinates, its {} \
+                     targets need {}",
+                    f.name,
+                    ts.mean.len(),
+                    f.targets.len(),
+                    super::spec::FRAME_TARGET_DIM * f.targets.len()
+                )));
+            }
+            Some((row(ts.mean.clone())?, row(ts.std.clone())?))
+        };
         Ok(Self {
+            target_scale,
             outputs: f.outputs.clone(),
             given: f.given.clone(),
             pieces,
@@ -211,6 +275,22 @@ impl FactorCodec {
             return Ok(g);
         }
         net_view(&self.given, &g, &self.given_mean, &self.given_std)
+    }
+
+    /// The conditioning as the networks read it: `given` ([`given_of`](Self::given_of)), then
+    /// the raw frame targets [B, 12·k] (data units, from [`crate::learn::train::FrameTargets`])
+    /// scaled by the data's statistics.
+    pub fn with_targets(&self, given: Tensor, targets: &Tensor) -> candle_core::Result<Tensor> {
+        let Some((mean, std)) = &self.target_scale else {
+            return Err(candle_core::Error::Msg(
+                "frame targets given to a factor that reads none".into(),
+            ));
+        };
+        let t = targets
+            .to_dtype(given.dtype())?
+            .broadcast_sub(mean)?
+            .broadcast_div(std)?;
+        Tensor::cat(&[given, t], 1)
     }
 
     /// Generator output [B, out_gen_dim] → data units [B, out_dim]: bounded coordinates,

@@ -62,6 +62,35 @@ pub enum LearnError {
 
 pub type Result<T> = std::result::Result<T, LearnError>;
 
+/// What candle reads from the process environment, set once: it keeps the graph of its
+/// backward pass (`CANDLE_GRAD_DO_NOT_DETACH`), without which the gradient penalty's
+/// parameter gradient is silently zero. Call it at start-up, before any thread exists (the
+/// `dgcs` binary does; `cargo test` and `cargo bench` set the variable through
+/// `.cargo/config.toml`): changing the environment while threads run is a data race.
+pub fn prepare_process() {
+    std::env::set_var("CANDLE_GRAD_DO_NOT_DETACH", "1");
+}
+
+/// The device every network and tensor of training and sampling lives on, chosen here only:
+/// the first CUDA device when dgcs is built with `--features cuda` and one is present, else
+/// the CPU.
+pub fn device() -> candle_core::Device {
+    #[cfg(feature = "cuda")]
+    if let Ok(d) = candle_core::Device::new_cuda(0) {
+        return d;
+    }
+    candle_core::Device::Cpu
+}
+
+/// A short name of a device for reports (`cpu`, `cuda:0`).
+pub fn device_name(device: &candle_core::Device) -> String {
+    match device.location() {
+        candle_core::DeviceLocation::Cpu => "cpu".into(),
+        candle_core::DeviceLocation::Cuda { gpu_id } => format!("cuda:{gpu_id}"),
+        candle_core::DeviceLocation::Metal { gpu_id } => format!("metal:{gpu_id}"),
+    }
+}
+
 /// Attaches a path to an I/O error.
 pub(crate) fn io_err(path: impl Into<PathBuf>) -> impl FnOnce(std::io::Error) -> LearnError {
     let path = path.into();

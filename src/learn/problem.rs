@@ -125,12 +125,21 @@ pub struct FeatureTargets<'a> {
     pub features: &'a Features,
 }
 
-impl FrameTargets for FeatureTargets<'_> {
-    fn frame_targets(
+impl FeatureTargets<'_> {
+    /// Each of the factor's frame targets through `one` (required or reached pose), side by
+    /// side: [B, 12·targets].
+    fn per_target(
         &self,
         factor: &FactorSpec,
         x_full: &Tensor,
         scenes: &[&Scene],
+        one: impl Fn(
+            &Features,
+            usize,
+            usize,
+            &Tensor,
+            &SceneBatch,
+        ) -> candle_core::Result<Option<Tensor>>,
     ) -> candle_core::Result<Tensor> {
         let sb = SceneBatch::new(
             scenes,
@@ -142,16 +151,34 @@ impl FrameTargets for FeatureTargets<'_> {
             .targets
             .iter()
             .map(|t| {
-                self.features
-                    .frame_target_batch(t.constraint, t.q, x_full, &sb)?
-                    .ok_or_else(|| {
-                        candle_core::Error::Msg(format!(
-                            "constraint `{}` gives no frame target for factor `{}`",
-                            t.name, factor.name
-                        ))
-                    })
+                one(self.features, t.constraint, t.q, x_full, &sb)?.ok_or_else(|| {
+                    candle_core::Error::Msg(format!(
+                        "constraint `{}` gives no frame target for factor `{}`",
+                        t.name, factor.name
+                    ))
+                })
             })
             .collect::<candle_core::Result<Vec<_>>>()?;
         Tensor::cat(&parts, 1)
+    }
+}
+
+impl FrameTargets for FeatureTargets<'_> {
+    fn frame_targets(
+        &self,
+        factor: &FactorSpec,
+        x_full: &Tensor,
+        scenes: &[&Scene],
+    ) -> candle_core::Result<Tensor> {
+        self.per_target(factor, x_full, scenes, Features::frame_target_batch)
+    }
+
+    fn frame_poses(
+        &self,
+        factor: &FactorSpec,
+        x_full: &Tensor,
+        scenes: &[&Scene],
+    ) -> candle_core::Result<Tensor> {
+        self.per_target(factor, x_full, scenes, Features::frame_pose_batch)
     }
 }

@@ -159,24 +159,13 @@ mod channel_names {
 }
 
 /// Structured (one module per factor, the paper's "Structure NN") or joint ("Big NN").
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
 #[serde(rename_all = "snake_case")]
 pub enum Variant {
+    /// One module per factor.
     Structured,
+    /// One module for all variables.
     Joint,
-}
-
-impl std::str::FromStr for Variant {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
-        match s {
-            "structured" => Ok(Self::Structured),
-            "joint" => Ok(Self::Joint),
-            other => Err(format!(
-                "unknown variant `{other}` (expected `structured` or `joint`)"
-            )),
-        }
-    }
 }
 
 /// The modules of a model, in sampling (topological) order.

@@ -14,7 +14,7 @@ use rand_chacha::ChaCha8Rng;
 use super::checkpoint::{self, Manifest};
 use super::config::TrainConfig;
 use super::curves::{self, LossRow};
-use super::dataset::{FactorCodec, TrainSet};
+use super::dataset::{FactorCodec, TargetScale, TrainSet};
 use super::nets::{latent, FactorNets, ModuleSizes, ParamInit};
 use super::spec::{FactorSpec, ModelSpec, Variant};
 use super::wgan;
@@ -38,6 +38,15 @@ pub trait Analytic: Sync {
 pub trait FrameTargets: Sync {
     /// `x_full` [B, x_dim] (data units), `scenes` the scene of each row: [B, 12·targets].
     fn frame_targets(
+        &self,
+        factor: &FactorSpec,
+        x_full: &Tensor,
+        scenes: &[&Scene],
+    ) -> candle_core::Result<Tensor>;
+
+    /// The poses the target frames have with the joints of `x_full` (forward kinematics, in
+    /// the same layout as the targets), differentiable in `x_full`.
+    fn frame_poses(
         &self,
         factor: &FactorSpec,
         x_full: &Tensor,
@@ -146,19 +155,32 @@ fn scalar(t: &Tensor) -> Result<f32> {
 
 /// Trains (or resumes training of) the model in `job.out` on `data`.
 pub fn train(job: &TrainJob, data: &TrainSet) -> Result<TrainSummary> {
-    wgan::enable_second_order();
     if !wgan::second_order_works()? {
         return Err(LearnError::Data(
-            "candle dropped the gradient of the gradient penalty (CANDLE_GRAD_DO_NOT_DETACH \
-             was read before it was set); set CANDLE_GRAD_DO_NOT_DETACH=1 in the environment"
+            "candle dropped the gradient of the gradient penalty: set \
+             CANDLE_GRAD_DO_NOT_DETACH=1 in the environment, or call \
+             dgcs::learn::prepare_process() at start-up"
                 .into(),
         ));
     }
-    let device = Device::Cpu;
+    let device = super::device();
     let spec = job.spec.for_variant(job.variant);
     let c = &job.config;
     let mut model = Model::build(&spec, c, &device)?;
     let csv_path = job.out.join("losses.csv");
+    let data_targets = spec
+        .factors
+        .iter()
+        .map(|f| data_frame_targets(job, f, data))
+        .collect::<Result<Vec<_>>>()?;
+    let mut normalizer = data.normalizer.clone();
+    for (f, t) in spec.factors.iter().zip(&data_targets) {
+        if let Some(t) = t {
+            normalizer
+                .targets
+                .insert(f.name.clone(), TargetScale::fit(t)?);
+        }
+    }
 
     let (manifest, resumed) = match Manifest::load(&job.out)? {
         Some(m) => {
@@ -198,7 +220,7 @@ pub fn train(job: &TrainJob, data: &TrainSet) -> Result<TrainSummary> {
                 sizes: spec.factors.iter().map(|f| ModuleSizes::of(f, c)).collect(),
                 spec: spec.clone(),
                 config: c.clone(),
-                normalizer: data.normalizer.clone(),
+                normalizer,
                 steps_done: vec![0; spec.factors.len()],
             },
             false,
@@ -235,11 +257,6 @@ pub fn train(job: &TrainJob, data: &TrainSet) -> Result<TrainSummary> {
         .filter(|&i| manifest.steps_done[i] < targets[i])
         .collect();
     let in_chain_phase = manifest.steps_done.iter().any(|&s| s > c.steps);
-    let data_targets = spec
-        .factors
-        .iter()
-        .map(|f| data_frame_targets(job, f, data))
-        .collect::<Result<Vec<_>>>()?;
     let run = Run {
         job,
         data,
@@ -261,7 +278,7 @@ pub fn train(job: &TrainJob, data: &TrainSet) -> Result<TrainSummary> {
     // with conditioning continue with an analytic term on conditioning sampled by the
     // upstream modules as they were at the end of phase 1 (a snapshot, so that the modules
     // stay independent and training reproduces whatever the thread timing).
-    let outcome = with_single_threaded_ops(|| -> Result<()> {
+    let outcome = (|| -> Result<()> {
         if !in_chain_phase {
             run.phase(&first, None)?;
         }
@@ -270,7 +287,7 @@ pub fn train(job: &TrainJob, data: &TrainSet) -> Result<TrainSummary> {
         }
         let frozen = Frozen::snapshot(&model, &spec, c, &run, &job.out, in_chain_phase)?;
         run.phase(&chained, Some(&frozen))
-    });
+    })();
     let state = run
         .state
         .into_inner()
@@ -362,7 +379,7 @@ impl Frozen {
         resumed: bool,
     ) -> Result<Self> {
         let path = out.join(PHASE1_WEIGHTS);
-        let device = Device::Cpu;
+        let device = super::device();
         let mut copy = Model::build(spec, c, &device)?;
         if resumed {
             if !path.exists() {
@@ -426,7 +443,7 @@ impl Frozen {
                 })?;
                 let sc: Vec<&Scene> = scenes.iter().map(|&s| &trainer.scenes[s]).collect();
                 let t = src.frame_targets(&nets.spec, &x, &sc)?;
-                given = Tensor::cat(&[given, t.to_dtype(x.dtype())?], 1)?;
+                given = codec.with_targets(given, &t)?;
             }
             let z = latent(rng, x.dim(0)?, nets.noise_dim, nets.noise_modes, x.device())?;
             let raw = codec.decode(&nets.generate(&z, &given, emb.as_ref())?)?;
@@ -434,24 +451,6 @@ impl Frozen {
         }
         Ok(x.detach())
     }
-}
-
-/// Runs `f` with candle's matmul and element-wise kernels on the calling thread, then restores
-/// the environment (candle reads `RAYON_NUM_THREADS` at every matmul).
-fn with_single_threaded_ops<R>(f: impl FnOnce() -> R) -> R {
-    let keys = ["RAYON_NUM_THREADS", "CANDLE_NUM_THREADS"];
-    let before: Vec<Option<std::ffi::OsString>> = keys.iter().map(std::env::var_os).collect();
-    for k in keys {
-        std::env::set_var(k, "1");
-    }
-    let out = f();
-    for (k, v) in keys.iter().zip(before) {
-        match v {
-            Some(v) => std::env::set_var(k, v),
-            None => std::env::remove_var(k),
-        }
-    }
-    out
 }
 
 /// What the training threads share.
@@ -494,7 +493,7 @@ impl Run<'_> {
         let next = AtomicUsize::new(0);
         std::thread::scope(|scope| {
             let handles: Vec<_> = (0..workers)
-                .map(|_| scope.spawn(|| self.worker(pending, &next, frozen)))
+                .map(|_| scope.spawn(|| self.worker_on_one_thread(pending, &next, frozen)))
                 .collect();
             let results: Vec<Result<()>> = handles
                 .into_iter()
@@ -506,6 +505,22 @@ impl Run<'_> {
                 .collect();
             results.into_iter().find(|r| r.is_err()).unwrap_or(Ok(()))
         })
+    }
+
+    /// [`worker`](Self::worker) inside a thread pool of its own with one thread, so candle's
+    /// matmuls (which run on the current rayon pool) stay on this thread: for these small
+    /// matrices, splitting them costs more than it gains (docs/learning.md).
+    fn worker_on_one_thread(
+        &self,
+        pending: &[usize],
+        next: &AtomicUsize,
+        frozen: Option<&Frozen>,
+    ) -> Result<()> {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(1)
+            .build()
+            .map_err(|e| LearnError::Data(format!("cannot start a training thread: {e}")))?;
+        pool.install(|| self.worker(pending, next, frozen))
     }
 
     /// Trains modules of `pending` until none is left.
@@ -531,7 +546,7 @@ impl Run<'_> {
 
     fn train_module(&self, i: usize, until: usize, frozen: Option<&Frozen>) -> Result<()> {
         let (job, c) = (self.job, &self.job.config);
-        let device = Device::Cpu;
+        let device = super::device();
         let nets = &self.model.nets[i];
         let normalizer = self.lock_state().manifest.normalizer.clone();
         let codec = FactorCodec::new(&nets.spec, &normalizer, &device)?;
@@ -551,6 +566,10 @@ impl Run<'_> {
             data_targets: self.data_targets[i].as_ref(),
             targets: job.targets,
             scenes: job.scenes,
+            ik: match job.analytic {
+                Some(_) => IkJitter::new(&nets.spec, &normalizer, c.ik_noise, &device)?,
+                None => None,
+            },
         };
         let mut step = self.lock_state().manifest.steps_done[i];
         while step < until {
@@ -691,6 +710,65 @@ struct FactorTrainer<'a> {
     data_targets: Option<&'a Tensor>,
     targets: Option<&'a dyn FrameTargets>,
     scenes: &'a [Scene],
+    /// How the inverse-kinematics augmentation moves the data's joints (None: off).
+    ik: Option<IkJitter>,
+}
+
+/// Per coordinate of x: the Gaussian step of the inverse-kinematics augmentation (zero off
+/// the targets' joints) and the data's range it stays in, [1, x_dim] each.
+struct IkJitter {
+    scale: Tensor,
+    lo: Tensor,
+    hi: Tensor,
+}
+
+impl IkJitter {
+    /// None when the factor reads no frame targets or the augmentation is off.
+    fn new(
+        f: &FactorSpec,
+        norm: &super::dataset::Normalizer,
+        noise: f64,
+        device: &Device,
+    ) -> Result<Option<Self>> {
+        if f.targets.is_empty() || noise <= 0.0 {
+            return Ok(None);
+        }
+        let n = norm.mean.len();
+        let mut scale = vec![0f32; n];
+        let mut lo = vec![f32::MIN; n];
+        let mut hi = vec![f32::MAX; n];
+        for t in &f.targets {
+            let slot = f.outputs.iter().find(|s| s.offset == t.q).ok_or_else(|| {
+                LearnError::Data(format!(
+                    "frame target `{}` of factor `{}` is moved by joints it does not sample",
+                    t.name, f.name
+                ))
+            })?;
+            for i in slot.offset..slot.offset + slot.dim {
+                scale[i] = (noise * f64::from(norm.std[i])) as f32;
+                lo[i] = norm.min[i];
+                hi[i] = norm.max[i];
+            }
+        }
+        let row = |v: Vec<f32>| Tensor::from_vec(v, (1, n), device);
+        Ok(Some(Self {
+            scale: row(scale)?,
+            lo: row(lo)?,
+            hi: row(hi)?,
+        }))
+    }
+
+    /// `x` with the targets' joints moved at random, inside the data's range.
+    fn jitter(&self, x: &Tensor, rng: &mut ChaCha8Rng) -> Result<Tensor> {
+        let (b, n) = x.dims2()?;
+        let eps: Vec<f32> = (0..b * n)
+            .map(|_| rng.sample::<f32, _>(rand_distr::StandardNormal))
+            .collect();
+        let eps = Tensor::from_vec(eps, (b, n), x.device())?;
+        Ok((x + eps.broadcast_mul(&self.scale)?)?
+            .broadcast_maximum(&self.lo)?
+            .broadcast_minimum(&self.hi)?)
+    }
 }
 
 impl FactorTrainer<'_> {
@@ -715,7 +793,7 @@ impl FactorTrainer<'_> {
                 src.frame_targets(&self.nets.spec, x, &sc)?
             }
         };
-        Ok(Tensor::cat(&[given, t.to_dtype(x.dtype())?], 1)?)
+        Ok(self.codec.with_targets(given, &t)?)
     }
 
     fn sample_rows(&self, rng: &mut ChaCha8Rng) -> Vec<u32> {
@@ -742,6 +820,37 @@ impl FactorTrainer<'_> {
         )?;
         let raw = self.codec.decode(&self.nets.generate(&z, given, emb)?)?;
         Ok((self.codec.critic_view(&raw)?, raw))
+    }
+
+    /// The inverse-kinematics augmentation: the data rows' target joints moved at random,
+    /// their frames' poses (forward kinematics) given as the targets, and the mean squared
+    /// distance between those and the poses the generator's joints reach.
+    fn ik_term(
+        &self,
+        jitter: &IkJitter,
+        x: &Tensor,
+        scenes: &[usize],
+        emb: Option<&Tensor>,
+        rng: &mut ChaCha8Rng,
+    ) -> Result<Tensor> {
+        let src = self.targets.ok_or_else(|| {
+            LearnError::Data(format!(
+                "factor `{}` reads frame targets but none can be computed",
+                self.nets.spec.name
+            ))
+        })?;
+        let sc: Vec<&Scene> = scenes.iter().map(|&s| &self.scenes[s]).collect();
+        let moved = jitter.jitter(x, rng)?;
+        let wanted = src
+            .frame_poses(&self.nets.spec, &moved, &sc)?
+            .to_dtype(DType::F32)?
+            .detach();
+        let given = self.codec.with_targets(self.codec.given_of(x)?, &wanted)?;
+        let (_, raw) = self.fake(rng, &given, emb)?;
+        let reached = src
+            .frame_poses(&self.nets.spec, &self.codec.insert(x, &raw)?, &sc)?
+            .to_dtype(DType::F32)?;
+        Ok((reached - wanted)?.sqr()?.sum(1)?.mean_all()?)
     }
 
     /// `critic_steps` critic updates, then one generator update.
@@ -824,10 +933,21 @@ impl FactorTrainer<'_> {
             }
             _ => None,
         };
-        let analytic_sum = match (&analytic, &chain) {
-            (Some(a), Some(ch)) => Some((a + ch)?),
-            (a, _) => a.clone(),
+        let ik = match &self.ik {
+            Some(jitter) => {
+                Some(self.ik_term(jitter, &batch.x, &batch.scenes, g_emb.as_ref(), rng)?)
+            }
+            None => None,
         };
+        let analytic_sum = [&analytic, &chain, &ik].into_iter().flatten().try_fold(
+            None::<Tensor>,
+            |acc, t| -> Result<Option<Tensor>> {
+                Ok(Some(match acc {
+                    Some(a) => (a + t)?,
+                    None => t.clone(),
+                }))
+            },
+        )?;
         let loss = wgan::generator_loss(
             self.nets,
             &fake,
@@ -837,6 +957,25 @@ impl FactorTrainer<'_> {
             c.beta,
         )?;
         descend(opts.gen.0, &loss, opts.gen.1)?;
+        let mut ik_value = ik.as_ref().map(scalar).transpose()?.unwrap_or(0.0);
+        // further generator updates on the inverse-kinematics augmentation alone: a fraction
+        // of a full step's cost (no critic, no penalty), they teach the arm's inverse
+        // kinematics around the data without adding data
+        if let Some(jitter) = &self.ik {
+            for _ in 0..c.ik_updates {
+                let rows = self.sample_rows(rng);
+                let batch = self.data.batch(&rows)?;
+                let emb = batch
+                    .patches
+                    .as_ref()
+                    .map(|p| self.nets.generator.embed(p))
+                    .transpose()?
+                    .flatten();
+                let term = self.ik_term(jitter, &batch.x, &batch.scenes, emb.as_ref(), rng)?;
+                ik_value = scalar(&term)?;
+                descend(opts.gen.0, &(term * c.beta)?, opts.gen.1)?;
+            }
+        }
         Ok(LossRow {
             factor,
             step,
@@ -846,6 +985,7 @@ impl FactorTrainer<'_> {
             generator: scalar(&loss)?,
             analytic: analytic.as_ref().map(scalar).transpose()?.unwrap_or(0.0),
             chain: chain.as_ref().map(scalar).transpose()?.unwrap_or(0.0),
+            ik: ik_value,
         })
     }
 }

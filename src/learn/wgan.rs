@@ -4,13 +4,6 @@ use candle_core::{Tensor, Var};
 
 use super::nets::FactorNets;
 
-/// Asks candle to keep the graph of its backward pass (`CANDLE_GRAD_DO_NOT_DETACH`), without
-/// which the penalty's parameter gradient is silently zero. Candle reads the variable once per
-/// thread, at that thread's first backward, so call this before any backward runs.
-pub fn enable_second_order() {
-    std::env::set_var("CANDLE_GRAD_DO_NOT_DETACH", "1");
-}
-
 /// Checks on a one-weight example that a gradient of a gradient reaches the parameter on this
 /// thread: d/dw (d/dx (w·x)²)... here penalty(w) = (|w| − 1)², whose derivative at w = 3 is 4.
 pub fn second_order_works() -> candle_core::Result<bool> {
@@ -145,13 +138,11 @@ mod tests {
     /// finite differences (f64, leaky ReLU critic).
     #[test]
     fn second_order_check_passes_with_the_switch() {
-        enable_second_order();
         assert!(second_order_works().unwrap());
     }
 
     #[test]
     fn penalty_parameter_gradient_matches_finite_differences() {
-        enable_second_order();
         let dev = Device::Cpu;
         let c = TrainConfig {
             hidden: vec![6, 5],
@@ -282,7 +273,6 @@ mod tests {
     #[test]
     fn critic_estimates_the_distance_between_shifted_gaussians() {
         use candle_nn::Optimizer;
-        enable_second_order();
         let dev = Device::Cpu;
         let c = TrainConfig {
             hidden: vec![32, 32],

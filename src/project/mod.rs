@@ -41,29 +41,18 @@ pub trait Residuals {
 }
 
 /// Which algorithm projects.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
 pub enum Method {
     /// Damped Gauss–Newton on eq rows and violated ineq rows (the default).
+    #[value(name = "lm")]
     LevenbergMarquardt,
     /// Augmented Lagrangian (rai/KOMO style): outer multiplier updates around Gauss–Newton
     /// steps on a proximity term ‖x − x̃‖² plus the shifted penalties.
+    #[value(name = "al")]
     AugmentedLagrangian,
     /// Sequential QP: each step solves the linearized problem with clarabel.
+    #[value(name = "sqp")]
     Sqp,
-}
-
-impl std::str::FromStr for Method {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Method, String> {
-        match s {
-            "lm" => Ok(Method::LevenbergMarquardt),
-            "al" => Ok(Method::AugmentedLagrangian),
-            "sqp" => Ok(Method::Sqp),
-            other => Err(format!(
-                "unknown projection method '{other}' (expected lm, al or sqp)"
-            )),
-        }
-    }
 }
 
 /// Settings of a projection. Tolerances are in the constraints' units (metres, radians).

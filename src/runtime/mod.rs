@@ -61,7 +61,7 @@ impl ModelSampler {
     }
 
     fn from_manifest(dir: &Path, manifest: Manifest) -> Result<Self> {
-        let device = Device::Cpu;
+        let device = crate::learn::device();
         let mut model = Model::build(&manifest.spec, &manifest.config, &device)?;
         checkpoint::load_weights(dir, &mut model.varmap)?;
         let codecs = manifest
@@ -84,6 +84,11 @@ impl ModelSampler {
     }
 
     /// The modules, in sampling order.
+    /// The device the networks run on.
+    pub fn device(&self) -> &Device {
+        &self.device
+    }
+
     pub fn spec(&self) -> &ModelSpec {
         &self.manifest.spec
     }
@@ -111,7 +116,7 @@ impl ModelSampler {
             let scenes = vec![s; n];
             let t = crate::learn::problem::FeatureTargets { features }
                 .frame_targets(&nets.spec, x, &scenes)?;
-            given = Tensor::cat(&[given, t.to_dtype(x.dtype())?], 1)?;
+            given = codec.with_targets(given, &t)?;
         }
         let emb = scene.0[i]
             .as_ref()

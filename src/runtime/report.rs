@@ -98,7 +98,7 @@ pub fn chain_report(
     mut on_pair: impl FnMut(),
 ) -> Result<ChainReport> {
     let spec = sampler.spec().clone();
-    let dev = candle_core::Device::Cpu;
+    let dev = sampler.device().clone();
     let nf = spec.factors.len();
     // sums[f][c] = (data, chain)
     let mut sums: Vec<Vec<(f64, f64)>> = spec
