@@ -2,12 +2,21 @@
 //! reference set read from the scene; *Rand Data* returns a solution of another instance.
 //! The sequential sampler that builds data from Rand lives in `generate`.
 
+use std::collections::HashMap;
+use std::sync::Arc;
+
+use nalgebra::{Isometry3, Matrix3, Quaternion, Rotation3, Translation3, UnitQuaternion, Vector3};
 use rand::seq::IndexedRandom;
-use rand::Rng;
+use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
-use crate::check::problem::{ConstraintKind, Problem, VarId, VarType};
-use crate::geometry::robot::Robot;
+use crate::check::problem::{
+    BinOp, Cmp, ConstraintKind, Expr, Func, PoseExpr, Problem, RobotId, VarId, VarType,
+};
+use crate::features::expr::SceneRef;
+use crate::features::GRASP_FACE_MARGIN;
+use crate::geometry::collision::{exact_signed_distance, link_shape, PlacedShape};
+use crate::geometry::robot::{se2_to_isometry, Gripper, Robot};
 use crate::geometry::scene::Scene;
 
 /// Writes a seed for all of x into `out` (length `Problem::dim()`). A seeder that cannot
@@ -41,57 +50,285 @@ pub fn load_robots(problem: &Problem) -> Result<Vec<Robot>, crate::geometry::rob
 
 /// Height of the workspace box over the table that Rand draws free poses from, metres.
 pub const WORKSPACE_HEIGHT: f64 = 0.4;
-/// Largest tilt of Rand's top-down grasp reference, radians.
-pub const GRASP_TILT: f64 = 0.5;
 /// Margin around the table where bases without a base area are drawn, metres.
 pub const BASE_MARGIN: f64 = 0.6;
-/// Height range over the table of Rand's in-the-air reference, metres: near the
-/// shoulder height of a Panda mounted at table-top height, where both arms reach.
-pub const HANDOVER_HEIGHT: (f64, f64) = (0.2, 0.4);
-/// Half extent of the in-the-air reference around the two areas' midpoint, metres.
-pub const HANDOVER_SPREAD: f64 = 0.1;
+/// Forward-kinematics samples in the reach cloud of each robot frame that holds something.
+pub const REACH_SAMPLES: usize = 16384;
+/// A reach-cloud point within this distance of a position reaches it, metres.
+pub const REACH_RADIUS: f64 = 0.1;
+/// … with its approach (the frame's z axis) within this angle of the wanted one, radians.
+pub const REACH_ANGLE: f64 = 0.8;
+/// Draws of a held pose tried until one meets every check; then the best one is kept.
+pub const HELD_TRIES: usize = 64;
+/// Clearance Rand's references keep between two hands on one object, and of hands and
+/// held objects over the table top, metres.
+pub const CLEARANCE: f64 = 0.005;
+/// Half side of the cube around a coupled pose (`assembly`, `p == h`) in which its
+/// partner's reference position is drawn, metres.
+pub const NEAR_SPREAD: f64 = 0.08;
+
+/// Where a robot's root stands when Rand asks what it reaches.
+#[derive(Debug, Clone, PartialEq)]
+enum Mount {
+    /// A fixed robot: the scene's base pose of the robot named so.
+    Scene(String),
+    /// A mobile robot whose base variable is kept in this base area (any heading).
+    Area(String),
+    /// A mobile robot with a free base: it can stand anywhere, Rand assumes it reaches.
+    Anywhere,
+}
+
+/// The positions and orientations a robot frame reaches: forward kinematics of joint
+/// vectors drawn uniformly within the limits, in the robot's root frame, binned in cells
+/// of [`REACH_RADIUS`] (fixed robots by position; mobile ones, whose heading is free, by
+/// horizontal distance from the root and height).
+#[derive(Debug)]
+struct Cloud {
+    pos: Vec<Vector3<f64>>,
+    rot: Vec<UnitQuaternion<f64>>,
+    grid: HashMap<[i32; 3], Vec<u32>>,
+    mobile: bool,
+}
+
+fn cell(v: f64) -> i32 {
+    (v / REACH_RADIUS).floor() as i32
+}
+
+impl Cloud {
+    fn new(robot: &Robot, link: usize, mobile: bool) -> Cloud {
+        let mut rng = ChaCha8Rng::seed_from_u64(0x5EED_C10D ^ link as u64);
+        let mut q = vec![0.0; robot.dof()];
+        let mut fk = Vec::new();
+        let mut cloud = Cloud {
+            pos: Vec::with_capacity(REACH_SAMPLES),
+            rot: Vec::with_capacity(REACH_SAMPLES),
+            grid: HashMap::new(),
+            mobile,
+        };
+        for i in 0..REACH_SAMPLES {
+            for (v, &(lo, hi)) in q.iter_mut().zip(&robot.limits) {
+                *v = uniform(&mut rng, lo, hi);
+            }
+            robot.forward_kinematics(&q, &mut fk);
+            let p = fk[link];
+            let key = cloud.key(&p.translation.vector);
+            cloud.grid.entry(key).or_default().push(i as u32);
+            cloud.pos.push(p.translation.vector);
+            cloud.rot.push(p.rotation);
+        }
+        cloud
+    }
+
+    fn key(&self, p: &Vector3<f64>) -> [i32; 3] {
+        if self.mobile {
+            [cell(p.xy().norm()), cell(p.z), 0]
+        } else {
+            [cell(p.x), cell(p.y), cell(p.z)]
+        }
+    }
+
+    /// Calls `f` on the samples within [`REACH_RADIUS`] of `p` (root frame; for a mobile
+    /// robot: of its horizontal distance, widened by `slack`, and height) until it
+    /// returns true; whether one did.
+    fn any_near(&self, p: &Vector3<f64>, slack: f64, mut f: impl FnMut(usize) -> bool) -> bool {
+        let k = self.key(p);
+        let wide = ((REACH_RADIUS + slack) / REACH_RADIUS).ceil() as i32;
+        let (r0, r1, r2) = if self.mobile {
+            (wide, 1, 0)
+        } else {
+            (1, 1, 1)
+        };
+        let rho = p.xy().norm();
+        for a in -r0..=r0 {
+            for b in -r1..=r1 {
+                for c in -r2..=r2 {
+                    let Some(list) = self.grid.get(&[k[0] + a, k[1] + b, k[2] + c]) else {
+                        continue;
+                    };
+                    for &i in list {
+                        let s = &self.pos[i as usize];
+                        let close = if self.mobile {
+                            (s.xy().norm() - rho).abs() <= REACH_RADIUS + slack
+                                && (s.z - p.z).abs() <= REACH_RADIUS
+                        } else {
+                            (s - p).norm() <= REACH_RADIUS
+                        };
+                        if close && f(i as usize) {
+                            return true;
+                        }
+                    }
+                }
+            }
+        }
+        false
+    }
+}
+
+/// A robot frame that holds something, with its reach and its hand.
+#[derive(Debug)]
+struct Arm {
+    robot: usize,
+    link: String,
+    cloud: Cloud,
+    hand: Gripper,
+}
+
+/// Where a grasp holds its object.
+#[derive(Debug, Clone, PartialEq)]
+enum At {
+    /// The object's start pose (the scene's).
+    Start(String),
+    /// An SE3 variable.
+    Var(VarId),
+}
+
+/// One pose equality `robot.frame(q[, base]) * t == at`.
+#[derive(Debug, Clone)]
+struct Hold {
+    arm: usize,
+    mount: Mount,
+    grasp: Option<VarId>,
+    at: At,
+}
+
+/// The reference of a grasp variable (`grasp(object, t)`).
+#[derive(Debug, Clone)]
+struct GraspRef {
+    object: String,
+    /// The frame that holds it (the first pose equality that composes it).
+    arm: Option<usize>,
+    /// Where it holds the object.
+    holds: Vec<Hold>,
+    /// An earlier grasp of the same object by another hand, held at the same time.
+    partner: Option<VarId>,
+}
 
 /// Where Rand draws one variable from.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone)]
 enum Draw {
     /// Uniform within the joint limits.
     Joints(Vec<(f64, f64)>),
     /// Position in the workspace box over the table, uniform random rotation.
     FreePose,
     /// Upright on the table inside a region (the `place` reference): position in the
-    /// rectangle at half the object's height, random yaw. `flipped`: upside down (the
-    /// `place` constraint allows either), for an object put down by the second hand of a
-    /// handover, which holds it from the side opposite the first hand's top-down grasp.
+    /// rectangle at half the object's height, random yaw, and the face down for which the
+    /// hands that put it there (`holders`) have the most grasps they can reach with.
     OnRegion {
         region: String,
         object: String,
-        flipped: bool,
+        holders: Vec<Hold>,
     },
-    /// Object pose in the gripper (the `grasp` reference): centre within the box's half
-    /// sizes of the TCP; rotation such that, with the object at its start pose, the
-    /// gripper approaches from above (TCP z down) with a uniform yaw and a tilt of up to
-    /// [`GRASP_TILT`]. The `nth` grasp of the same object (two grippers on one box, as in
-    /// a handover) is tilted a further 90° per earlier grasp, so the hands approach from
-    /// different sides.
-    InGripper { object: String, nth: usize },
-    /// The second grasp of an object already held (a handover): the hands face each
-    /// other, this approach opposite the earlier grasp's (the variable at `other`'s
-    /// offset) with the fingers crossed at 90°, so the two hands clear each other on a
-    /// small box. Centre within the box's half sizes.
-    OppositeGrasp { object: String, other: usize },
-    /// A pose held in the air by a mobile robot standing in base area `from`, met by the
-    /// robot standing in `to` (handover, assembly): between the two areas at
-    /// [`HANDOVER_HEIGHT`] over the table, rotated such that the holder's top-down
-    /// reference grasp (any yaw) makes its gripper approach horizontally toward `to`.
-    InTheAir {
-        object: String,
-        from: String,
-        to: String,
+    /// A pose held by robot frames (`robot.frame(q) * t == v`): the first holder's reach
+    /// cloud composed with a reference of its grasp, kept when every other holder (and
+    /// the holders of coupled poses, `also`) reaches it, the object and the hand clear the
+    /// table, and the inequalities `checks` hold; near the coupled pose `near` if any.
+    Held {
+        object: Option<String>,
+        holders: Vec<Hold>,
+        also: Vec<(usize, Mount)>,
+        near: Option<VarId>,
+        checks: Vec<usize>,
     },
+    /// A grasp: one of the 24 axis-aligned rotations of the box in the tool frame that the
+    /// hand's opening allows (and, with a partner, whose approach is opposite or
+    /// perpendicular to the partner's, the hands clear of each other), preferring those
+    /// reachable at the most holds; centred between the fingers.
+    Grasp(GraspRef),
     /// Planar base in a base area, or around the table without one; uniform heading.
     Base { area: Option<String> },
     /// Each coordinate uniform in [−1, 1].
     Vector(usize),
+}
+
+/// An algebraic inequality `lhs <= rhs` Rand checks on its references, resolved once.
+#[derive(Debug, Clone)]
+enum Term {
+    Const(f64),
+    Slice(usize, usize),
+    Scene(SceneRef),
+    Vector(Vec<Term>),
+    Neg(Box<Term>),
+    Binary(BinOp, Box<Term>, Box<Term>),
+    Call(Func, Vec<Term>),
+}
+
+impl Term {
+    fn new(problem: &Problem, e: &Expr) -> Option<Term> {
+        Some(match e {
+            Expr::Const { value } => Term::Const(*value),
+            Expr::Slice { var, start, len } => {
+                Term::Slice(problem.variables.get(*var)?.offset + start, *len)
+            }
+            Expr::SceneValue { entity, field } => {
+                Term::Scene(SceneRef::parse(problem, *entity, field)?)
+            }
+            Expr::Vector { items } => Term::Vector(
+                items
+                    .iter()
+                    .map(|i| Term::new(problem, i))
+                    .collect::<Option<_>>()?,
+            ),
+            Expr::Neg { a } => Term::Neg(Box::new(Term::new(problem, a)?)),
+            Expr::Binary { op, a, b } => Term::Binary(
+                *op,
+                Box::new(Term::new(problem, a)?),
+                Box::new(Term::new(problem, b)?),
+            ),
+            Expr::Call { func, args } => Term::Call(
+                *func,
+                args.iter()
+                    .map(|i| Term::new(problem, i))
+                    .collect::<Option<_>>()?,
+            ),
+        })
+    }
+
+    fn eval(&self, x: &[f64], scene: &Scene) -> Vec<f64> {
+        let zip = |a: Vec<f64>, b: Vec<f64>, f: &dyn Fn(f64, f64) -> f64| -> Vec<f64> {
+            let n = a.len().max(b.len());
+            (0..n)
+                .map(|i| f(a[i.min(a.len() - 1)], b[i.min(b.len() - 1)]))
+                .collect()
+        };
+        match self {
+            Term::Const(v) => vec![*v],
+            Term::Slice(at, len) => x[*at..*at + *len].to_vec(),
+            Term::Scene(s) => vec![s.value(scene)],
+            Term::Vector(items) => items.iter().flat_map(|i| i.eval(x, scene)).collect(),
+            Term::Neg(a) => a.eval(x, scene).into_iter().map(|v| -v).collect(),
+            Term::Binary(op, a, b) => {
+                let (a, b) = (a.eval(x, scene), b.eval(x, scene));
+                match op {
+                    BinOp::Add => zip(a, b, &|u, v| u + v),
+                    BinOp::Sub => zip(a, b, &|u, v| u - v),
+                    BinOp::Mul => zip(a, b, &|u, v| u * v),
+                    BinOp::Div => zip(a, b, &|u, v| u / v),
+                }
+            }
+            Term::Call(func, args) => {
+                let mut v: Vec<Vec<f64>> = args.iter().map(|a| a.eval(x, scene)).collect();
+                let first = v.first().cloned().unwrap_or_default();
+                let map = |f: fn(f64) -> f64| first.iter().map(|&u| f(u)).collect();
+                match func {
+                    Func::Sqrt => map(f64::sqrt),
+                    Func::Sin => map(f64::sin),
+                    Func::Cos => map(f64::cos),
+                    Func::Abs => map(f64::abs),
+                    Func::Norm => vec![first.iter().map(|u| u * u).sum::<f64>().sqrt()],
+                    Func::Min | Func::Max | Func::Dot if v.len() == 2 => {
+                        let b = v.pop().unwrap_or_default();
+                        let a = v.pop().unwrap_or_default();
+                        match func {
+                            Func::Min => zip(a, b, &f64::min),
+                            Func::Max => zip(a, b, &f64::max),
+                            _ => vec![a.iter().zip(&b).map(|(u, w)| u * w).sum()],
+                        }
+                    }
+                    _ => vec![f64::NAN],
+                }
+            }
+        }
+    }
 }
 
 /// The *Rand* baseline.
@@ -99,19 +336,68 @@ enum Draw {
 pub struct RandSeeder {
     /// (offset in x, how to draw) per variable, by `VarId`.
     draws: Vec<(usize, Draw)>,
+    /// The order a full draw takes: every variable after those its reference reads.
+    order: Vec<VarId>,
+    /// Rank of each variable in `order`.
+    rank: Vec<usize>,
+    arms: Arc<Vec<Arm>>,
+    /// Inequalities `lhs <= rhs` Rand checks (indexed by `Draw::Held::checks`).
+    checks: Arc<Vec<(Term, Term)>>,
+    /// The 24 rotations that map the box axes onto the tool frame's axes.
+    rotations: Arc<Vec<UnitQuaternion<f64>>>,
+}
+
+/// The pose equality `robot.frame(q[, base]) * t == v` (either side, `* t` optional) with
+/// `v` an SE3 variable or an object's start pose: (robot, link, base, t, where).
+fn hold_of(problem: &Problem, kind: &ConstraintKind) -> Option<(RobotId, String, Option<VarId>, Option<VarId>, At)> {
+    let ConstraintKind::Pose { lhs, rhs } = kind else {
+        return None;
+    };
+    let se3 = |v: VarId| matches!(problem.variables.get(v).map(|v| v.ty), Some(VarType::Se3));
+    let frame = |e: &PoseExpr| match e {
+        PoseExpr::Frame {
+            robot, link, base, ..
+        } => Some((*robot, link.clone(), *base, None)),
+        PoseExpr::Compose { a, b } => match (a.as_ref(), b.as_ref()) {
+            (
+                PoseExpr::Frame {
+                    robot, link, base, ..
+                },
+                PoseExpr::Var { var },
+            ) if se3(*var) => Some((*robot, link.clone(), *base, Some(*var))),
+            _ => None,
+        },
+        _ => None,
+    };
+    let at = |e: &PoseExpr| match e {
+        PoseExpr::Var { var } if se3(*var) => Some(At::Var(*var)),
+        PoseExpr::Start { object } => problem
+            .entities
+            .get(*object)
+            .map(|o| At::Start(o.name.clone())),
+        _ => None,
+    };
+    let (f, a) = match (frame(lhs), at(rhs)) {
+        (Some(f), Some(a)) => (f, a),
+        _ => (frame(rhs)?, at(lhs)?),
+    };
+    Some((f.0, f.1, f.2, f.3, a))
 }
 
 impl RandSeeder {
-    /// Reads each variable's reference set from its type and the constraints that use it.
-    /// `robots[i]` is the model of `problem.robots[i]`.
+    /// Reads each variable's reference set from its type, the constraints that use it
+    /// and the robot models. `robots[i]` is the model of `problem.robots[i]`.
     pub fn new(problem: &Problem, robots: &[Robot]) -> RandSeeder {
-        let name = |e: usize| problem.entities[e].name.clone();
+        let name = |e: usize| problem.entities.get(e).map_or(String::new(), |e| e.name.clone());
+        let nvar = problem.variables.len();
         let mut draws: Vec<(usize, Draw)> = problem
             .variables
             .iter()
             .map(|v| {
                 let d = match v.ty {
-                    VarType::Joints { robot } => Draw::Joints(robots[robot].limits.clone()),
+                    VarType::Joints { robot } => {
+                        Draw::Joints(robots.get(robot).map_or(Vec::new(), |r| r.limits.clone()))
+                    }
                     VarType::Se3 => Draw::FreePose,
                     VarType::Se2 => Draw::Base { area: None },
                     VarType::R { n } => Draw::Vector(n),
@@ -119,69 +405,269 @@ impl RandSeeder {
                 (v.offset, d)
             })
             .collect();
-        let mut grasps = Vec::new();
+        // sampling position of each variable: its sampler's index
+        let sampled = |v: VarId| {
+            problem
+                .samplers
+                .iter()
+                .position(|s| s.outputs.contains(&v))
+                .unwrap_or(problem.samplers.len())
+        };
+        let area_of = |base: VarId| {
+            problem.constraints.iter().find_map(|c| match c.kind {
+                ConstraintKind::InArea { base: b, area } if b == base => Some(name(area)),
+                _ => None,
+            })
+        };
+        // every pose equality that holds something, with its frame's reach and hand
+        let mut arms: Vec<Arm> = Vec::new();
+        let mut holds: Vec<Hold> = Vec::new();
         for c in &problem.constraints {
-            match &c.kind {
+            let Some((robot, link, base, grasp, at)) = hold_of(problem, &c.kind) else {
+                continue;
+            };
+            let (Some(model), decl) = (robots.get(robot), problem.robots.get(robot)) else {
+                continue;
+            };
+            let Some(li) = model.link_index(&link) else {
+                continue;
+            };
+            let mobile = decl.is_some_and(|d| d.mobile);
+            let arm = match arms.iter().position(|a| a.robot == robot && a.link == link) {
+                Some(a) => a,
+                None => {
+                    arms.push(Arm {
+                        robot,
+                        link: link.clone(),
+                        cloud: Cloud::new(model, li, mobile),
+                        hand: model.gripper(li),
+                    });
+                    arms.len() - 1
+                }
+            };
+            let mount = match (mobile, base) {
+                (false, _) => Mount::Scene(decl.map_or(model.name.clone(), |d| d.name.clone())),
+                (true, Some(b)) => area_of(b).map_or(Mount::Anywhere, Mount::Area),
+                (true, None) => Mount::Anywhere,
+            };
+            holds.push(Hold {
+                arm,
+                mount,
+                grasp,
+                at,
+            });
+        }
+        // grasps, and which of them hold an object another hand already holds
+        let mut grasps: Vec<(VarId, usize)> = Vec::new(); // (t, object entity)
+        for c in &problem.constraints {
+            if let ConstraintKind::Grasp { rel, object } = c.kind {
+                let mine: Vec<Hold> = holds
+                    .iter()
+                    .filter(|h| h.grasp == Some(rel))
+                    .cloned()
+                    .collect();
+                if rel < nvar {
+                    draws[rel].1 = Draw::Grasp(GraspRef {
+                        object: name(object),
+                        arm: mine.first().map(|h| h.arm),
+                        holds: mine,
+                        partner: None,
+                    });
+                    grasps.push((rel, object));
+                }
+            }
+        }
+        for &(t, object) in &grasps {
+            let shares = |u: VarId| {
+                let at = |g: VarId| holds.iter().filter(move |h| h.grasp == Some(g));
+                at(t).any(|h| {
+                    matches!(h.at, At::Var(_))
+                        && at(u).any(|k| k.at == h.at && k.arm != h.arm)
+                })
+            };
+            let partner = grasps
+                .iter()
+                .filter(|&&(u, o)| o == object && u != t && sampled(u) < sampled(t) && shares(u))
+                .min_by_key(|&&(u, _)| sampled(u))
+                .map(|g| g.0);
+            if let Draw::Grasp(g) = &mut draws[t].1 {
+                g.partner = partner;
+            }
+        }
+        // placements, bases
+        for c in &problem.constraints {
+            match c.kind {
                 ConstraintKind::Place {
                     pose,
                     object,
                     region,
-                } => {
-                    draws[*pose].1 = Draw::OnRegion {
-                        region: name(*region),
-                        object: name(*object),
-                        flipped: false,
+                } if pose < nvar => {
+                    draws[pose].1 = Draw::OnRegion {
+                        region: name(region),
+                        object: name(object),
+                        holders: holds
+                            .iter()
+                            .filter(|h| h.at == At::Var(pose))
+                            .cloned()
+                            .collect(),
                     }
                 }
-                ConstraintKind::Grasp { rel, object } => {
-                    let earlier = grasps.iter().find(|&&(o, _)| o == *object).map(|g| g.1);
-                    let nth = grasps.iter().filter(|&&(o, _)| o == *object).count();
-                    grasps.push((*object, *rel));
-                    draws[*rel].1 = match (earlier, held_in_the_air(problem, *rel)) {
-                        (Some(other), true) => Draw::OppositeGrasp {
-                            object: name(*object),
-                            other: problem.variables[other].offset,
-                        },
-                        _ => Draw::InGripper {
-                            object: name(*object),
-                            nth,
-                        },
-                    }
-                }
-                ConstraintKind::InArea { base, area } => {
-                    draws[*base].1 = Draw::Base {
-                        area: Some(name(*area)),
+                ConstraintKind::InArea { base, area } if base < nvar => {
+                    draws[base].1 = Draw::Base {
+                        area: Some(name(area)),
                     }
                 }
                 _ => {}
             }
         }
-        for (v, draw) in draws.clone().iter().enumerate() {
-            if !matches!(draw.1, Draw::OnRegion { .. }) {
+        // poses held in the air: the holder whose grasp has no partner draws first
+        let partnered: Vec<bool> = draws
+            .iter()
+            .map(|d| matches!(&d.1, Draw::Grasp(r) if r.partner.is_some()))
+            .collect();
+        let has_partner = |g: Option<VarId>| g.is_some_and(|g| partnered[g]);
+        for v in 0..nvar {
+            if !matches!(draws[v].1, Draw::FreePose) {
                 continue;
             }
-            let opposite = problem
-                .constraints
+            let mut holders: Vec<Hold> = holds
                 .iter()
-                .filter_map(|c| holder_of(&c.kind, v, &grasps))
-                .any(|(_, t, _)| matches!(draws[t].1, Draw::OppositeGrasp { .. }));
-            if let Draw::OnRegion { flipped, .. } = &mut draws[v].1 {
-                *flipped = opposite;
+                .filter(|h| h.at == At::Var(v))
+                .cloned()
+                .collect();
+            if holders.is_empty() {
+                continue;
+            }
+            holders.sort_by_key(|h| (has_partner(h.grasp), h.grasp.map_or(usize::MAX, sampled)));
+            let object = holders[0].grasp.and_then(|g| match &draws[g].1 {
+                Draw::Grasp(r) => Some(r.object.clone()),
+                _ => None,
+            });
+            draws[v].1 = Draw::Held {
+                object,
+                holders,
+                also: Vec::new(),
+                near: None,
+                checks: Vec::new(),
+            };
+        }
+        // coupled held poses: the later one is drawn near the earlier, which the later's
+        // holders must reach as well
+        for c in &problem.constraints {
+            let pair = match &c.kind {
+                ConstraintKind::Assembly { pose_a, pose_b, .. } => Some((*pose_a, *pose_b)),
+                ConstraintKind::Pose {
+                    lhs: PoseExpr::Var { var: a },
+                    rhs: PoseExpr::Var { var: b },
+                } => Some((*a, *b)),
+                _ => None,
+            };
+            let Some((a, b)) = pair else { continue };
+            if a >= nvar || b >= nvar || a == b {
+                continue;
+            }
+            let (first, second) = if sampled(b) < sampled(a) { (b, a) } else { (a, b) };
+            let later: Vec<(usize, Mount)> = match &draws[second].1 {
+                Draw::Held { holders, near: None, .. } => {
+                    holders.iter().map(|h| (h.arm, h.mount.clone())).collect()
+                }
+                _ => continue,
+            };
+            if let Draw::Held { also, .. } = &mut draws[first].1 {
+                also.extend(later);
+            } else {
+                continue;
+            }
+            if let Draw::Held { near, .. } = &mut draws[second].1 {
+                *near = Some(first);
             }
         }
-        for (v, object, from, to) in in_the_air(problem, &grasps) {
-            if matches!(draws[v].1, Draw::FreePose) {
-                draws[v].1 = Draw::InTheAir {
-                    object: name(object),
-                    from: name(from),
-                    to: name(to),
-                };
+        // the order of a full draw: a reference after the variables it reads
+        let mut deps: Vec<Vec<VarId>> = vec![Vec::new(); nvar];
+        for (v, (_, d)) in draws.iter().enumerate() {
+            let grasp_reads = |g: &GraspRef, except: Option<VarId>| {
+                let mut r: Vec<VarId> = g
+                    .holds
+                    .iter()
+                    .filter_map(|h| match h.at {
+                        At::Var(w) if Some(w) != except => Some(w),
+                        _ => None,
+                    })
+                    .collect();
+                r.extend(g.partner);
+                r
+            };
+            deps[v] = match d {
+                Draw::Grasp(g) => grasp_reads(g, None),
+                Draw::Held { near, .. } => near.iter().copied().collect(),
+                Draw::OnRegion { holders, .. } => holders
+                    .iter()
+                    .filter_map(|h| h.grasp)
+                    .flat_map(|g| match &draws[g].1 {
+                        Draw::Grasp(r) => grasp_reads(r, Some(v)),
+                        _ => Vec::new(),
+                    })
+                    .collect(),
+                _ => Vec::new(),
+            };
+            deps[v].retain(|&w| w != v && w < nvar);
+        }
+        let mut order = Vec::with_capacity(nvar);
+        let mut done = vec![false; nvar];
+        while order.len() < nvar {
+            let ready = (0..nvar)
+                .filter(|&v| !done[v])
+                .filter(|&v| deps[v].iter().all(|&w| done[w]))
+                .min_by_key(|&v| (sampled(v), v));
+            // a cycle (none of the rules makes one) is broken in sampling order
+            let v = ready.unwrap_or_else(|| {
+                (0..nvar)
+                    .filter(|&v| !done[v])
+                    .min_by_key(|&v| (sampled(v), v))
+                    .expect("some variable is left")
+            });
+            done[v] = true;
+            order.push(v);
+        }
+        let mut rank = vec![0; nvar];
+        for (i, &v) in order.iter().enumerate() {
+            rank[v] = i;
+        }
+        // inequalities on a held pose that the variables drawn before it settle
+        let mut checks = Vec::new();
+        for c in &problem.constraints {
+            let ConstraintKind::Algebraic {
+                lhs,
+                cmp: Cmp::Le,
+                rhs,
+            } = &c.kind
+            else {
+                continue;
+            };
+            let Some(&last) = c.variables.iter().max_by_key(|&&v| rank.get(v).copied().unwrap_or(0))
+            else {
+                continue;
+            };
+            let (Some(l), Some(r)) = (Term::new(problem, lhs), Term::new(problem, rhs)) else {
+                continue;
+            };
+            if let Some((_, Draw::Held { checks: list, .. })) = draws.get_mut(last) {
+                list.push(checks.len());
+                checks.push((l, r));
             }
         }
-        RandSeeder { draws }
+        RandSeeder {
+            draws,
+            order,
+            rank,
+            arms: Arc::new(arms),
+            checks: Arc::new(checks),
+            rotations: Arc::new(box_rotations()),
+        }
     }
 
-    /// Draws only the listed variables into their slots of `out`.
+    /// Draws only the listed variables into their slots of `out`, each after those its
+    /// reference reads.
     pub fn seed_variables(
         &self,
         vars: &[VarId],
@@ -189,19 +675,432 @@ impl RandSeeder {
         rng: &mut ChaCha8Rng,
         out: &mut [f64],
     ) {
-        for &v in vars {
-            let (offset, draw) = &self.draws[v];
-            draw_into(draw, scene, rng, out, *offset);
+        let mut vars = vars.to_vec();
+        vars.sort_by_key(|&v| self.rank[v]);
+        for v in vars {
+            self.draw_var(v, scene, rng, out);
         }
     }
-}
 
-impl RandSeeder {
     /// Draws every variable around its reference (Rand cannot fail).
     pub fn draw(&self, scene: &Scene, rng: &mut ChaCha8Rng, out: &mut [f64]) {
-        for (offset, draw) in &self.draws {
-            draw_into(draw, scene, rng, out, *offset);
+        for &v in &self.order {
+            self.draw_var(v, scene, rng, out);
         }
+    }
+
+    fn draw_var(&self, v: VarId, scene: &Scene, rng: &mut ChaCha8Rng, x: &mut [f64]) {
+        let (offset, draw) = &self.draws[v];
+        let offset = *offset;
+        match draw {
+            Draw::OnRegion {
+                region,
+                object,
+                holders,
+            } => self.draw_on_region(v, region, object, holders, scene, rng, x),
+            Draw::Held {
+                object,
+                holders,
+                also,
+                near,
+                checks,
+            } => {
+                let pose = self.draw_held(v, object.as_deref(), holders, also, *near, checks, scene, rng, x);
+                write_pose(&pose, &mut x[offset..offset + 7]);
+            }
+            Draw::Grasp(g) => {
+                let pose = self.draw_grasp(g, scene, rng, x, None, None);
+                write_pose(&pose, &mut x[offset..offset + 7]);
+            }
+            _ => draw_simple(draw, scene, rng, &mut x[offset..]),
+        }
+    }
+
+    /// The pose stored at `at` (x or the scene); `trial` replaces one variable's.
+    fn pose_at(
+        &self,
+        at: &At,
+        scene: &Scene,
+        x: &[f64],
+        trial: Option<(VarId, &Isometry3<f64>)>,
+    ) -> Option<Isometry3<f64>> {
+        match at {
+            At::Start(o) => scene.object(o).map(|o| o.start),
+            At::Var(w) => match trial {
+                Some((t, iso)) if t == *w => Some(*iso),
+                _ => read_pose(&x[self.draws[*w].0..]),
+            },
+        }
+    }
+
+    /// Whether the arm, standing at `mount`, reaches the world position `p` with an
+    /// approach `ok` accepts.
+    fn reaches(
+        &self,
+        arm: usize,
+        mount: &Mount,
+        scene: &Scene,
+        p: &Vector3<f64>,
+        ok: &dyn Fn(&Vector3<f64>) -> bool,
+    ) -> bool {
+        let arm = &self.arms[arm];
+        let approach = arm.hand.approach;
+        match mount {
+            Mount::Anywhere => true,
+            Mount::Scene(name) => {
+                let base = scene
+                    .robot_base(name)
+                    .map_or_else(Isometry3::identity, |b| b.isometry());
+                let local = base.inverse_transform_point(&(*p).into()).coords;
+                arm.cloud.any_near(&local, 0.0, |i| {
+                    ok(&(base.rotation * (arm.cloud.rot[i] * approach)))
+                })
+            }
+            Mount::Area(a) => {
+                let Some(r) = scene.base_area(a) else {
+                    return true;
+                };
+                let d = Vector3::new(p.x - r.center[0], p.y - r.center[1], 0.0);
+                let slack = 0.5 * (r.size[0].hypot(r.size[1]));
+                let target = Vector3::new(d.norm(), 0.0, p.z);
+                let heading = d.y.atan2(d.x);
+                arm.cloud.any_near(&target, slack, |i| {
+                    let s = arm.cloud.pos[i];
+                    let turn = UnitQuaternion::from_axis_angle(
+                        &Vector3::z_axis(),
+                        heading - s.y.atan2(s.x),
+                    );
+                    ok(&(turn * (arm.cloud.rot[i] * approach)))
+                })
+            }
+        }
+    }
+
+    /// Whether the hand at tool pose `tool` can hold the object there: it clears the table
+    /// top and its arm reaches the pose with about that approach.
+    fn can_hold(&self, hold: &Hold, tool: &Isometry3<f64>, scene: &Scene) -> bool {
+        let hand = &self.arms[hold.arm].hand;
+        if !hand_clears_table(hand, tool, scene) {
+            return false;
+        }
+        let want = tool.rotation * hand.approach;
+        let cos = REACH_ANGLE.cos();
+        self.reaches(
+            hold.arm,
+            &hold.mount,
+            scene,
+            &tool.translation.vector,
+            &|a| a.dot(&want) >= cos,
+        )
+    }
+
+    /// The rotations of the box in the tool frame a grasp may take, and how many of its
+    /// holds (all but `skip`) each reaches; only the best-scoring ones are returned.
+    fn grasp_options(
+        &self,
+        g: &GraspRef,
+        scene: &Scene,
+        x: &[f64],
+        skip: Option<VarId>,
+        trial: Option<(VarId, &Isometry3<f64>)>,
+    ) -> (Vec<UnitQuaternion<f64>>, usize) {
+        let size = scene.object(&g.object).map_or([0.05; 3], |o| o.size);
+        let hand = g.arm.map(|a| &self.arms[a].hand);
+        let mut options: Vec<UnitQuaternion<f64>> = self
+            .rotations
+            .iter()
+            .filter(|r| match hand {
+                Some(Gripper {
+                    fingers: Some(f),
+                    opening: Some(o),
+                    ..
+                }) => extent(&size, r, f) <= *o,
+                _ => true,
+            })
+            .copied()
+            .collect();
+        if let (Some(p), Some(hand)) = (g.partner, hand) {
+            let other = match &self.draws[p].1 {
+                Draw::Grasp(r) => r.arm.map(|a| &self.arms[a].hand),
+                _ => None,
+            };
+            if let (Some(other), Some(first)) = (other, read_pose(&x[self.draws[p].0..])) {
+                let a1 = first.rotation.inverse() * other.approach;
+                let allowed: Vec<UnitQuaternion<f64>> = options
+                    .iter()
+                    .filter(|r| {
+                        let d = (r.inverse() * hand.approach).dot(&a1);
+                        (d < -0.99 || d.abs() < 0.01)
+                            && hands_clear(other, &first, hand, &Isometry3::from_parts(Translation3::identity(), **r))
+                    })
+                    .copied()
+                    .collect();
+                if !allowed.is_empty() {
+                    options = allowed;
+                }
+            }
+        }
+        let mut best = 0;
+        let mut scored: Vec<(UnitQuaternion<f64>, usize)> = Vec::with_capacity(options.len());
+        for r in options {
+            let t = Isometry3::from_parts(Translation3::identity(), r);
+            let score = g
+                .holds
+                .iter()
+                .filter(|h| !matches!(h.at, At::Var(w) if Some(w) == skip))
+                .filter(|h| {
+                    self.pose_at(&h.at, scene, x, trial)
+                        .is_some_and(|p| self.can_hold(h, &(p * t.inverse()), scene))
+                })
+                .count();
+            best = best.max(score);
+            scored.push((r, score));
+        }
+        let list = scored
+            .into_iter()
+            .filter(|s| s.1 == best)
+            .map(|s| s.0)
+            .collect();
+        (list, best)
+    }
+
+    /// A grasp reference: a best rotation, the box centred between the fingers and
+    /// uniform within the face margins along the other two tool axes.
+    fn draw_grasp(
+        &self,
+        g: &GraspRef,
+        scene: &Scene,
+        rng: &mut ChaCha8Rng,
+        x: &[f64],
+        skip: Option<VarId>,
+        trial: Option<(VarId, &Isometry3<f64>)>,
+    ) -> Isometry3<f64> {
+        let size = scene.object(&g.object).map_or([0.05; 3], |o| o.size);
+        let (options, _) = self.grasp_options(g, scene, x, skip, trial);
+        let r = options
+            .choose(rng)
+            .copied()
+            .unwrap_or_else(|| UnitQuaternion::from_quaternion(random_unit(rng)));
+        let hand = g.arm.map(|a| &self.arms[a].hand);
+        let partner = g.partner.and_then(|p| {
+            let other = match &self.draws[p].1 {
+                Draw::Grasp(o) => o.arm.map(|a| &self.arms[a].hand),
+                _ => None,
+            }?;
+            Some((other, read_pose(&x[self.draws[p].0..])?))
+        });
+        let nominal = Isometry3::from_parts(Translation3::identity(), r);
+        let Some(Gripper {
+            fingers: Some(f), ..
+        }) = hand
+        else {
+            let p = Vector3::from_fn(|k, _| uniform(rng, -size[k] / 2.0, size[k] / 2.0));
+            return Isometry3::from_parts(Translation3::from(p), r);
+        };
+        let a = hand.map_or(Vector3::z(), |h| h.approach);
+        let s = a.cross(f);
+        for _ in 0..8 {
+            let along = |d: &Vector3<f64>, rng: &mut ChaCha8Rng| {
+                let h = (extent(&size, &r, d) / 2.0 - GRASP_FACE_MARGIN).max(0.0);
+                uniform(rng, -h, h)
+            };
+            let p = a * along(&a, rng) + s * along(&s, rng);
+            let t = Isometry3::from_parts(Translation3::from(p), r);
+            match (partner, hand) {
+                (Some((other, first)), Some(hand)) if !hands_clear(other, &first, hand, &t) => {}
+                _ => return t,
+            }
+        }
+        nominal
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn draw_held(
+        &self,
+        v: VarId,
+        object: Option<&str>,
+        holders: &[Hold],
+        also: &[(usize, Mount)],
+        near: Option<VarId>,
+        checks: &[usize],
+        scene: &Scene,
+        rng: &mut ChaCha8Rng,
+        x: &mut [f64],
+    ) -> Isometry3<f64> {
+        let src = &holders[0];
+        let offset = self.draws[v].0;
+        let grasp = src.grasp.and_then(|g| match &self.draws[g].1 {
+            Draw::Grasp(r) => Some(r),
+            _ => None,
+        });
+        let size = object.and_then(|o| scene.object(o)).map(|o| o.size);
+        let anchor = near.and_then(|n| read_pose(&x[self.draws[n].0..]));
+        let mut best: Option<(usize, Isometry3<f64>)> = None;
+        let wanted = 2 + checks.len() + holders.len() - 1 + also.len();
+        for _ in 0..HELD_TRIES {
+            let tool = match anchor {
+                Some(a) => {
+                    let p = a.translation.vector
+                        + Vector3::from_fn(|_, _| uniform(rng, -NEAR_SPREAD, NEAR_SPREAD));
+                    let rot = self
+                        .rotation_near(src, scene, &p, rng)
+                        .unwrap_or_else(|| UnitQuaternion::from_quaternion(random_unit(rng)));
+                    Isometry3::from_parts(Translation3::from(p), rot)
+                }
+                None => self.tool_sample(src, scene, rng),
+            };
+            let t = grasp.map_or_else(Isometry3::identity, |g| {
+                self.draw_grasp(g, scene, rng, x, Some(v), None)
+            });
+            let pose = tool * t;
+            write_pose(&pose, &mut x[offset..offset + 7]);
+            let mut score = 0;
+            score += size.is_none_or(|s| lowest(&pose, &s) >= CLEARANCE) as usize;
+            score += hand_clears_table(&self.arms[src.arm].hand, &tool, scene) as usize;
+            for &c in checks {
+                let (l, r) = &self.checks[c];
+                let (l, r) = (l.eval(x, scene), r.eval(x, scene));
+                let n = l.len().max(r.len());
+                score += (0..n).all(|i| l[i.min(l.len() - 1)] <= r[i.min(r.len() - 1)]) as usize;
+            }
+            let a1 = tool.rotation * self.arms[src.arm].hand.approach;
+            let p = pose.translation.vector;
+            for h in &holders[1..] {
+                let second = h.grasp.is_some_and(|g| {
+                    matches!(&self.draws[g].1, Draw::Grasp(r) if r.partner.is_some() && r.partner == src.grasp)
+                });
+                let (cos, sin) = (REACH_ANGLE.cos(), REACH_ANGLE.sin());
+                let ok = |a: &Vector3<f64>| !second || a.dot(&a1) <= -cos || a.dot(&a1).abs() <= sin;
+                score += self.reaches(h.arm, &h.mount, scene, &p, &ok) as usize;
+            }
+            for (arm, mount) in also {
+                score += self.reaches(*arm, mount, scene, &p, &|_| true) as usize;
+            }
+            if score == wanted {
+                return pose;
+            }
+            if best.is_none_or(|b| score > b.0) {
+                best = Some((score, pose));
+            }
+        }
+        best.map_or_else(Isometry3::identity, |b| b.1)
+    }
+
+    /// A world pose of the holder's frame drawn from its reach cloud.
+    fn tool_sample(&self, hold: &Hold, scene: &Scene, rng: &mut ChaCha8Rng) -> Isometry3<f64> {
+        let cloud = &self.arms[hold.arm].cloud;
+        let i = rng.random_range(0..cloud.pos.len());
+        let local = Isometry3::from_parts(Translation3::from(cloud.pos[i]), cloud.rot[i]);
+        self.mount_pose(&hold.mount, scene, rng) * local
+    }
+
+    /// Where the root stands: the scene's base, or a random pose in the base area (or
+    /// around the table) with a uniform heading.
+    fn mount_pose(&self, mount: &Mount, scene: &Scene, rng: &mut ChaCha8Rng) -> Isometry3<f64> {
+        match mount {
+            Mount::Scene(name) => scene
+                .robot_base(name)
+                .map_or_else(Isometry3::identity, |b| b.isometry()),
+            Mount::Area(a) => {
+                let mut b = [0.0; 3];
+                draw_simple(&Draw::Base { area: Some(a.clone()) }, scene, rng, &mut b);
+                se2_to_isometry(b[0], b[1], b[2])
+            }
+            Mount::Anywhere => {
+                let mut b = [0.0; 3];
+                draw_simple(&Draw::Base { area: None }, scene, rng, &mut b);
+                se2_to_isometry(b[0], b[1], b[2])
+            }
+        }
+    }
+
+    /// The world orientation of a reach-cloud sample of the holder near world position `p`.
+    fn rotation_near(
+        &self,
+        hold: &Hold,
+        scene: &Scene,
+        p: &Vector3<f64>,
+        rng: &mut ChaCha8Rng,
+    ) -> Option<UnitQuaternion<f64>> {
+        let cloud = &self.arms[hold.arm].cloud;
+        let mut found = Vec::new();
+        match &hold.mount {
+            Mount::Scene(name) => {
+                let base = scene
+                    .robot_base(name)
+                    .map_or_else(Isometry3::identity, |b| b.isometry());
+                let local = base.inverse_transform_point(&(*p).into()).coords;
+                cloud.any_near(&local, 0.0, |i| {
+                    found.push(base.rotation * cloud.rot[i]);
+                    false
+                });
+            }
+            Mount::Area(a) => {
+                let r = scene.base_area(a)?;
+                let d = Vector3::new(p.x - r.center[0], p.y - r.center[1], 0.0);
+                let slack = 0.5 * r.size[0].hypot(r.size[1]);
+                let heading = d.y.atan2(d.x);
+                cloud.any_near(&Vector3::new(d.norm(), 0.0, p.z), slack, |i| {
+                    let s = cloud.pos[i];
+                    let turn = UnitQuaternion::from_axis_angle(
+                        &Vector3::z_axis(),
+                        heading - s.y.atan2(s.x),
+                    );
+                    found.push(turn * cloud.rot[i]);
+                    false
+                });
+            }
+            Mount::Anywhere => {}
+        }
+        found.choose(rng).copied()
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn draw_on_region(
+        &self,
+        v: VarId,
+        region: &str,
+        object: &str,
+        holders: &[Hold],
+        scene: &Scene,
+        rng: &mut ChaCha8Rng,
+        x: &mut [f64],
+    ) {
+        let [len, wid] = scene.table.size;
+        let (c, s) = scene
+            .region(region)
+            .map_or(([0.0, 0.0], [len, wid]), |r| (r.center, r.size));
+        let p = Vector3::new(
+            uniform(rng, c[0] - s[0] / 2.0, c[0] + s[0] / 2.0),
+            uniform(rng, c[1] - s[1] / 2.0, c[1] + s[1] / 2.0),
+            scene.object(object).map_or(0.0, |o| o.size[2] / 2.0),
+        );
+        let yaw = UnitQuaternion::from_axis_angle(
+            &Vector3::z_axis(),
+            uniform(rng, -std::f64::consts::PI, std::f64::consts::PI),
+        );
+        let flip = UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f64::consts::PI);
+        let faces = [yaw, yaw * flip];
+        let mut scores = [0usize; 2];
+        for (k, r) in faces.iter().enumerate() {
+            let iso = Isometry3::from_parts(Translation3::from(p), *r);
+            for h in holders {
+                if let Some(Draw::Grasp(g)) = h.grasp.map(|g| &self.draws[g].1) {
+                    scores[k] += self.grasp_options(g, scene, x, None, Some((v, &iso))).1;
+                }
+            }
+        }
+        let k = match scores[0].cmp(&scores[1]) {
+            std::cmp::Ordering::Greater => 0,
+            std::cmp::Ordering::Less => 1,
+            std::cmp::Ordering::Equal if holders.is_empty() => 0,
+            std::cmp::Ordering::Equal => rng.random_range(0..2),
+        };
+        let offset = self.draws[v].0;
+        write_pose(
+            &Isometry3::from_parts(Translation3::from(p), faces[k]),
+            &mut x[offset..offset + 7],
+        );
     }
 }
 
@@ -215,6 +1114,90 @@ impl Seeder for RandSeeder {
         self.draw(scene, rng, out);
         Ok(())
     }
+}
+
+/// The 24 proper rotations that permute the axes (with signs).
+fn box_rotations() -> Vec<UnitQuaternion<f64>> {
+    let perms = [[0, 1, 2], [0, 2, 1], [1, 0, 2], [1, 2, 0], [2, 0, 1], [2, 1, 0]];
+    let mut out = Vec::with_capacity(24);
+    for p in perms {
+        for signs in 0..8 {
+            let mut m = Matrix3::zeros();
+            for (i, &row) in p.iter().enumerate() {
+                m[(row, i)] = if signs & (1 << i) != 0 { -1.0 } else { 1.0 };
+            }
+            if m.determinant() > 0.0 {
+                out.push(UnitQuaternion::from_rotation_matrix(
+                    &Rotation3::from_matrix_unchecked(m),
+                ));
+            }
+        }
+    }
+    out
+}
+
+/// Extent of a box of full sizes `size` at rotation `r` along the unit direction `d`.
+fn extent(size: &[f64; 3], r: &UnitQuaternion<f64>, d: &Vector3<f64>) -> f64 {
+    (0..3)
+        .map(|k| size[k] * (r * Vector3::ith(k, 1.0)).dot(d).abs())
+        .sum()
+}
+
+/// Height of the lowest point of a box of full sizes `size` at `pose`.
+fn lowest(pose: &Isometry3<f64>, size: &[f64; 3]) -> f64 {
+    pose.translation.z - extent(size, &pose.rotation.inverse(), &Vector3::z()) / 2.0
+}
+
+/// Whether every shape of the hand at tool pose `tool` that stands over the table top
+/// stays [`CLEARANCE`] above it.
+fn hand_clears_table(hand: &Gripper, tool: &Isometry3<f64>, scene: &Scene) -> bool {
+    let [len, wid] = scene.table.size;
+    hand.shapes.iter().all(|s| {
+        let at = tool * s.origin;
+        let c = at.translation.vector;
+        let over = c.x.abs() <= len / 2.0 && c.y.abs() <= wid / 2.0;
+        !over || c.z - s.geometry.half_extent(&(at.rotation.inverse() * Vector3::z())) >= CLEARANCE
+    })
+}
+
+/// Whether two hands holding one box, at grasps `ta` and `tb` (the box in each tool
+/// frame), keep [`CLEARANCE`] apart (exact geometry of their collision shapes).
+fn hands_clear(a: &Gripper, ta: &Isometry3<f64>, b: &Gripper, tb: &Isometry3<f64>) -> bool {
+    let place = |h: &Gripper, t: &Isometry3<f64>| -> Vec<PlacedShape> {
+        let tool = t.inverse();
+        h.shapes
+            .iter()
+            .map(|s| {
+                let (local, shape) = link_shape(s);
+                (tool * local, shape)
+            })
+            .collect()
+    };
+    exact_signed_distance(&place(a, ta), &place(b, tb)) > CLEARANCE
+}
+
+fn read_pose(c: &[f64]) -> Option<Isometry3<f64>> {
+    let q = Quaternion::new(c[3], c[4], c[5], c[6]);
+    let n = q.norm();
+    (n > 1e-9 && c[..7].iter().all(|v| v.is_finite())).then(|| {
+        Isometry3::from_parts(
+            Translation3::new(c[0], c[1], c[2]),
+            UnitQuaternion::new_unchecked(q / n),
+        )
+    })
+}
+
+fn write_pose(p: &Isometry3<f64>, out: &mut [f64]) {
+    let t = p.translation.vector;
+    let q = p.rotation;
+    let s = if q.w < 0.0 { -1.0 } else { 1.0 };
+    out[..7].copy_from_slice(&[t.x, t.y, t.z, s * q.w, s * q.i, s * q.j, s * q.k]);
+}
+
+fn random_unit(rng: &mut ChaCha8Rng) -> Quaternion<f64> {
+    let mut q = [0.0; 4];
+    random_quaternion(rng, &mut q);
+    Quaternion::new(q[0], q[1], q[2], q[3])
 }
 
 fn uniform(rng: &mut ChaCha8Rng, lo: f64, hi: f64) -> f64 {
@@ -241,96 +1224,9 @@ pub fn random_quaternion(rng: &mut ChaCha8Rng, out: &mut [f64]) {
     }
 }
 
-/// The mobile robot's base variable and the grasp variable of a pose constraint
-/// `robot.frame(q, base) * t == v` (either side), where `t` is in `grasps`.
-fn holder_of(
-    kind: &ConstraintKind,
-    v: VarId,
-    grasps: &[(usize, VarId)],
-) -> Option<(VarId, VarId, usize)> {
-    use crate::check::problem::PoseExpr;
-    let ConstraintKind::Pose { lhs, rhs } = kind else {
-        return None;
-    };
-    let held = match (lhs, rhs) {
-        (h, PoseExpr::Var { var }) | (PoseExpr::Var { var }, h) if *var == v => h,
-        _ => return None,
-    };
-    let PoseExpr::Compose { a, b } = held else {
-        return None;
-    };
-    match (a.as_ref(), b.as_ref()) {
-        (
-            PoseExpr::Frame {
-                base: Some(base), ..
-            },
-            PoseExpr::Var { var: t },
-        ) => grasps.iter().find(|g| g.1 == *t).map(|g| (*base, *t, g.0)),
-        _ => None,
-    }
-}
-
-/// Whether grasp variable `t` holds its object at some pose variable in the air (the
-/// pose is not placed on a region).
-fn held_in_the_air(problem: &Problem, t: VarId) -> bool {
-    problem.constraints.iter().any(|c| match &c.kind {
-        ConstraintKind::Pose { lhs, rhs } => {
-            let uses_t = |e: &crate::check::problem::PoseExpr| {
-                matches!(e, crate::check::problem::PoseExpr::Compose { b, .. }
-                    if matches!(b.as_ref(), crate::check::problem::PoseExpr::Var { var } if *var == t))
-            };
-            let free_var = |e: &crate::check::problem::PoseExpr| match e {
-                crate::check::problem::PoseExpr::Var { var } => !problem
-                    .constraints
-                    .iter()
-                    .any(|c| matches!(c.kind, ConstraintKind::Place { pose, .. } if pose == *var)),
-                _ => false,
-            };
-            (uses_t(lhs) && free_var(rhs)) || (uses_t(rhs) && free_var(lhs))
-        }
-        _ => false,
-    })
-}
-
-/// SE3 variables held in the air by a mobile robot in a base area, with the object, the
-/// holder's area and another base area (the one the other robot stands in). The holder
-/// is the robot whose grasp of the object comes first.
-fn in_the_air(problem: &Problem, grasps: &[(usize, VarId)]) -> Vec<(VarId, usize, usize, usize)> {
-    let area_of = |base: VarId| {
-        problem.constraints.iter().find_map(|c| match c.kind {
-            ConstraintKind::InArea { base: b, area } if b == base => Some(area),
-            _ => None,
-        })
-    };
-    let mut found = Vec::new();
-    for (v, var) in problem.variables.iter().enumerate() {
-        if !matches!(var.ty, VarType::Se3) {
-            continue;
-        }
-        let mut holders: Vec<(VarId, VarId, usize)> = problem
-            .constraints
-            .iter()
-            .filter_map(|c| holder_of(&c.kind, v, grasps))
-            .collect();
-        holders.sort_by_key(|h| grasps.iter().position(|g| g.1 == h.1));
-        let Some(&(base, _, object)) = holders.first() else {
-            continue;
-        };
-        let Some(from) = area_of(base) else { continue };
-        let to = problem.constraints.iter().find_map(|c| match c.kind {
-            ConstraintKind::InArea { area, .. } if area != from => Some(area),
-            _ => None,
-        });
-        if let Some(to) = to {
-            found.push((v, object, from, to));
-        }
-    }
-    found
-}
-
-fn draw_into(draw: &Draw, scene: &Scene, rng: &mut ChaCha8Rng, x: &mut [f64], offset: usize) {
+/// The draws that read nothing but the scene.
+fn draw_simple(draw: &Draw, scene: &Scene, rng: &mut ChaCha8Rng, out: &mut [f64]) {
     let [len, wid] = scene.table.size;
-    let (before, out) = x.split_at_mut(offset);
     match draw {
         Draw::Joints(limits) => {
             for (o, &(lo, hi)) in out.iter_mut().zip(limits) {
@@ -342,89 +1238,6 @@ fn draw_into(draw: &Draw, scene: &Scene, rng: &mut ChaCha8Rng, x: &mut [f64], of
             out[1] = uniform(rng, -wid / 2.0, wid / 2.0);
             out[2] = uniform(rng, 0.0, WORKSPACE_HEIGHT);
             random_quaternion(rng, &mut out[3..7]);
-        }
-        Draw::OnRegion {
-            region,
-            object,
-            flipped,
-        } => {
-            let (c, s) = scene
-                .region(region)
-                .map_or(([0.0, 0.0], [len, wid]), |r| (r.center, r.size));
-            out[0] = uniform(rng, c[0] - s[0] / 2.0, c[0] + s[0] / 2.0);
-            out[1] = uniform(rng, c[1] - s[1] / 2.0, c[1] + s[1] / 2.0);
-            out[2] = scene.object(object).map_or(0.0, |o| o.size[2] / 2.0);
-            let yaw = uniform(rng, -std::f64::consts::PI, std::f64::consts::PI);
-            let (c, s) = ((yaw / 2.0).cos(), (yaw / 2.0).sin());
-            if *flipped {
-                // Rz(yaw) · Rx(π)
-                out[3..7].copy_from_slice(&[0.0, c, s, 0.0]);
-            } else {
-                out[3..7].copy_from_slice(&[c, 0.0, 0.0, s]);
-            }
-            if out[3] < 0.0 {
-                out[3..7].iter_mut().for_each(|v| *v = -*v);
-            }
-        }
-        Draw::InGripper { object, nth } => {
-            use nalgebra::{UnitQuaternion, Vector3};
-            let obj = scene.object(object);
-            let size = obj.map_or([0.05; 3], |o| o.size);
-            for k in 0..3 {
-                out[k] = uniform(rng, -size[k] / 2.0, size[k] / 2.0);
-            }
-            let start = obj.map_or(UnitQuaternion::identity(), |o| o.start.rotation);
-            let yaw = uniform(rng, -std::f64::consts::PI, std::f64::consts::PI);
-            let tilt_axis = uniform(rng, -std::f64::consts::PI, std::f64::consts::PI);
-            let side = *nth as f64 * std::f64::consts::FRAC_PI_2;
-            let tilt = UnitQuaternion::from_scaled_axis(
-                Vector3::new(tilt_axis.cos(), tilt_axis.sin(), 0.0)
-                    * (side + uniform(rng, 0.0, GRASP_TILT)),
-            );
-            let down = UnitQuaternion::from_euler_angles(std::f64::consts::PI, 0.0, 0.0);
-            let tcp = UnitQuaternion::from_euler_angles(0.0, 0.0, yaw) * down * tilt;
-            let t = tcp.inverse() * start;
-            let s = if t.w < 0.0 { -1.0 } else { 1.0 };
-            out[3..7].copy_from_slice(&[s * t.w, s * t.i, s * t.j, s * t.k]);
-        }
-        Draw::OppositeGrasp { object, other } => {
-            use nalgebra::{Matrix3, Quaternion, Rotation3, UnitQuaternion};
-            let size = scene.object(object).map_or([0.05; 3], |o| o.size);
-            for k in 0..3 {
-                out[k] = uniform(rng, -size[k] / 2.0, size[k] / 2.0);
-            }
-            let q = &before[other + 3..other + 7];
-            let earlier = UnitQuaternion::from_quaternion(Quaternion::new(q[0], q[1], q[2], q[3]));
-            // this TCP in the earlier one's frame: z opposite, y along the earlier x
-            let m = Rotation3::from_matrix_unchecked(Matrix3::new(
-                0.0, 1.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, -1.0,
-            ));
-            let t = UnitQuaternion::from_rotation_matrix(&m).inverse() * earlier;
-            let s = if t.w < 0.0 { -1.0 } else { 1.0 };
-            out[3..7].copy_from_slice(&[s * t.w, s * t.i, s * t.j, s * t.k]);
-        }
-        Draw::InTheAir { object, from, to } => {
-            use nalgebra::{UnitQuaternion, Vector3};
-            let (a, b) = (
-                scene.base_area(from).map_or([0.0, 0.0], |r| r.center),
-                scene.base_area(to).map_or([0.0, 0.0], |r| r.center),
-            );
-            let mid = [(a[0] + b[0]) / 2.0, (a[1] + b[1]) / 2.0];
-            out[0] = uniform(rng, mid[0] - HANDOVER_SPREAD, mid[0] + HANDOVER_SPREAD);
-            out[1] = uniform(rng, mid[1] - HANDOVER_SPREAD, mid[1] + HANDOVER_SPREAD);
-            out[2] = uniform(rng, HANDOVER_HEIGHT.0, HANDOVER_HEIGHT.1);
-            let heading = (b[1] - a[1]).atan2(b[0] - a[0]);
-            // TCP z horizontal along the heading, any roll about it
-            let approach = UnitQuaternion::from_euler_angles(0.0, 0.0, heading)
-                * UnitQuaternion::from_axis_angle(&Vector3::y_axis(), std::f64::consts::FRAC_PI_2);
-            let roll = uniform(rng, -std::f64::consts::PI, std::f64::consts::PI);
-            let start = scene
-                .object(object)
-                .map_or(UnitQuaternion::identity(), |o| o.start.rotation);
-            let down = UnitQuaternion::from_euler_angles(std::f64::consts::PI, 0.0, 0.0);
-            let r = approach * UnitQuaternion::from_euler_angles(0.0, 0.0, roll) * down * start;
-            let s = if r.w < 0.0 { -1.0 } else { 1.0 };
-            out[3..7].copy_from_slice(&[s * r.w, s * r.i, s * r.j, s * r.k]);
         }
         Draw::Base { area } => {
             let (c, s) = area.as_deref().and_then(|a| scene.base_area(a)).map_or(
@@ -443,6 +1256,7 @@ fn draw_into(draw: &Draw, scene: &Scene, rng: &mut ChaCha8Rng, x: &mut [f64], of
                 *o = uniform(rng, -1.0, 1.0);
             }
         }
+        Draw::OnRegion { .. } | Draw::Held { .. } | Draw::Grasp(_) => {}
     }
 }
 
@@ -515,57 +1329,5 @@ mod tests {
         }
         assert_eq!(seen, [true, true]);
         assert!(RandDataSeeder::new(Vec::new()).is_none());
-    }
-
-    fn rotation(x: &[f64]) -> nalgebra::UnitQuaternion<f64> {
-        nalgebra::UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(x[3], x[4], x[5], x[6]))
-    }
-
-    #[test]
-    fn handover_reference_faces_the_hands_and_flips_the_placement() {
-        let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
-        let plan = crate::compile_file(&root.join("problems/handover.cg")).expect("compiles");
-        let problem = &plan.problem;
-        let robots = load_robots(problem).expect("robots load");
-        let dist = crate::geometry::distribution::SceneDistribution::from_yaml_file(&problem.scene)
-            .expect("scene distribution");
-        let offset = |n: &str| {
-            problem
-                .variables
-                .iter()
-                .find(|v| v.name == n)
-                .expect("variable")
-                .offset
-        };
-        let (h, p, tl, tr) = (offset("h"), offset("p"), offset("tl"), offset("tr"));
-        let seeder = RandSeeder::new(problem, &robots);
-        let mut rng = ChaCha8Rng::seed_from_u64(5);
-        let mut x = vec![0.0; problem.dim()];
-        let up = nalgebra::Vector3::z();
-        for n in 0..20 {
-            let scene = dist.generate(n).expect("scene");
-            seeder.draw(&scene, &mut rng, &mut x);
-            // h between the base areas (centres at x = ±0.75), at a height both arms reach
-            assert!(
-                x[h].abs() <= HANDOVER_SPREAD + 1e-12 && x[h + 1].abs() <= HANDOVER_SPREAD + 1e-12
-            );
-            assert!((HANDOVER_HEIGHT.0..=HANDOVER_HEIGHT.1).contains(&x[h + 2]));
-            let left = rotation(&x[h..]) * rotation(&x[tl..]).inverse();
-            let right = rotation(&x[h..]) * rotation(&x[tr..]).inverse();
-            let (zl, zr) = (left * up, right * up);
-            // the left hand approaches toward the right base, within the grasp tilt
-            assert!(zl.x > GRASP_TILT.cos() - 1e-9, "scene {n}: {zl:?}");
-            // the hands face each other, the fingers crossed
-            assert!((zl.dot(&zr) + 1.0).abs() < 1e-9);
-            assert!(
-                ((left * nalgebra::Vector3::x()).dot(&(right * nalgebra::Vector3::y())) - 1.0)
-                    .abs()
-                    < 1e-9
-            );
-            // the right hand puts the box down upside down, approaching it from above
-            assert!((rotation(&x[p..]) * up).z < -1.0 + 1e-9);
-            let place = rotation(&x[p..]) * rotation(&x[tr..]).inverse();
-            assert!((place * up).z < -(GRASP_TILT.cos()) + 1e-9, "scene {n}");
-        }
     }
 }

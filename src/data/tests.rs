@@ -113,17 +113,20 @@ fn rand_draws_every_variable_from_its_reference_set() {
         );
         assert_eq!(x[2], 0.03);
         assert!(x[4] == 0.0 && x[5] == 0.0);
-        // t: within the box's half sizes of the TCP, unit quaternion, and with the box at
-        // its start pose the gripper approaches from above (TCP z within the tilt of down)
+        // t: within the box's half sizes of the TCP, unit quaternion, and (no hand holds
+        // it in this problem, so nothing prefers one) one of the rotations that put the
+        // box's axes on the tool frame's axes
         assert!(x[7].abs() <= 0.02 && x[8].abs() <= 0.025 && x[9].abs() <= 0.03);
         let n: f64 = x[10..14].iter().map(|v| v * v).sum();
         assert!((n - 1.0).abs() < 1e-12);
         let t = nalgebra::UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(
             x[10], x[11], x[12], x[13],
         ));
-        let tcp = scene.objects[0].start.rotation * t.inverse();
-        let approach = tcp * nalgebra::Vector3::z();
-        assert!(approach.z <= -(GRASP_TILT.cos()) + 1e-9, "{approach:?}");
+        let m = t.to_rotation_matrix();
+        assert!(
+            m.matrix().iter().all(|v| v.abs() < 1e-9 || (v.abs() - 1.0).abs() < 1e-9),
+            "{m:?}"
+        );
         // q: within the joint limits
         for (v, (lo, hi)) in x[14..].iter().zip(&limits) {
             assert!((lo..=hi).contains(&v), "{v} not in [{lo}, {hi}]");

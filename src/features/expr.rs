@@ -26,7 +26,7 @@ pub(crate) enum SceneRef {
 }
 
 impl SceneRef {
-    fn parse(problem: &Problem, entity: usize, field: &str) -> Option<SceneRef> {
+    pub(crate) fn parse(problem: &Problem, entity: usize, field: &str) -> Option<SceneRef> {
         let e = problem.entities.get(entity)?;
         let name = e.name.clone();
         let (head, axis) = match field.split_once('.') {

@@ -10,7 +10,7 @@
 mod batch;
 pub mod check;
 mod collision;
-mod expr;
+pub(crate) mod expr;
 #[doc(hidden)]
 pub mod fixtures;
 mod kin;

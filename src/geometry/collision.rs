@@ -36,6 +36,12 @@ fn parry_shape(g: &ShapeGeometry) -> (SharedShape, Isometry3<f64>) {
     }
 }
 
+/// A URDF collision element as a parry shape placed in its link's frame.
+pub fn link_shape(c: &super::robot::CollisionShape) -> PlacedShape {
+    let (shape, axis) = parry_shape(&c.geometry);
+    (c.origin * axis, shape)
+}
+
 /// A robot's collision shapes, built once, placed at any (q, base) without rebuilding them.
 #[derive(Debug, Clone)]
 pub struct RobotGeometry {

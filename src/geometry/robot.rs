@@ -365,3 +365,101 @@ pub fn joint_transform(motion: JointMotion, value: f64) -> Isometry3<f64> {
         ),
     }
 }
+
+/// The two-finger hand around a tool frame, read from the URDF: the links rigidly attached
+/// to the frame (through fixed joints, and prismatic ones at their upper limit, i.e. open)
+/// and, among their leaves, the two fingers farthest apart across the approach.
+#[derive(Debug, Clone)]
+pub struct Gripper {
+    /// Approach direction in the tool frame: its z axis (the convention of every tool
+    /// frame a `.cg` file declares).
+    pub approach: Vector3<f64>,
+    /// Unit axis from one finger to the other in the tool frame, across the approach;
+    /// `None` when the hand has no two fingers.
+    pub fingers: Option<Vector3<f64>>,
+    /// Distance between the two fingers' frames across the approach (open), metres.
+    pub opening: Option<f64>,
+    /// Collision shapes of the hand's links in the tool frame.
+    pub shapes: Vec<CollisionShape>,
+}
+
+impl Robot {
+    /// The hand rigidly attached to link `tool` (see [`Gripper`]).
+    pub fn gripper(&self, tool: usize) -> Gripper {
+        let rigid = |l: &Link| matches!(l.motion, JointMotion::Fixed) || l.q_index.is_none();
+        // the topmost link the tool is rigidly attached to
+        let mut root = tool;
+        while let Some(p) = self.links[root].parent {
+            if !rigid(&self.links[root]) {
+                break;
+            }
+            root = p;
+        }
+        // poses relative to `root` of the links attached to it through fixed or prismatic
+        // joints (prismatic at the upper limit)
+        let mut rel: Vec<Option<Isometry3<f64>>> = vec![None; self.links.len()];
+        rel[root] = Some(Isometry3::identity());
+        for (i, l) in self.links.iter().enumerate() {
+            let (Some(p), true) = (l.parent, i != root) else {
+                continue;
+            };
+            let Some(parent) = rel[p] else { continue };
+            let motion = match (l.motion, l.q_index) {
+                (JointMotion::Prismatic { .. }, Some(k)) => {
+                    joint_transform(l.motion, self.limits[k].1)
+                }
+                (JointMotion::Fixed, _) | (_, None) => Isometry3::identity(),
+                _ => continue,
+            };
+            rel[i] = Some(parent * l.origin * motion);
+        }
+        let tool_inv = rel[tool].unwrap_or_else(Isometry3::identity).inverse();
+        let approach = Vector3::z();
+        let has_child = |i: usize| self.links.iter().any(|l| l.parent == Some(i));
+        let leaves: Vec<Vector3<f64>> = (0..self.links.len())
+            .filter(|&i| i != tool && !has_child(i))
+            .filter_map(|i| rel[i].map(|r| (tool_inv * r).translation.vector))
+            .collect();
+        let mut best: Option<(f64, Vector3<f64>)> = None;
+        for (a, pa) in leaves.iter().enumerate() {
+            for pb in &leaves[a + 1..] {
+                let d = pa - pb;
+                let across = d - approach * d.dot(&approach);
+                let w = across.norm();
+                if w > 1e-6 && best.is_none_or(|(bw, _)| w > bw) {
+                    best = Some((w, across / w));
+                }
+            }
+        }
+        let shapes = (0..self.links.len())
+            .filter_map(|i| rel[i].map(|r| (i, tool_inv * r)))
+            .flat_map(|(i, pose)| {
+                self.collision[i].iter().map(move |c| CollisionShape {
+                    origin: pose * c.origin,
+                    geometry: c.geometry,
+                })
+            })
+            .collect();
+        Gripper {
+            approach,
+            fingers: best.map(|b| b.1),
+            opening: best.map(|b| b.0),
+            shapes,
+        }
+    }
+}
+
+impl ShapeGeometry {
+    /// Half extent of the shape along the unit direction `d` given in its own frame
+    /// (its support distance from the centre).
+    pub fn half_extent(&self, d: &Vector3<f64>) -> f64 {
+        match *self {
+            ShapeGeometry::Box { size } => (0..3).map(|k| d[k].abs() * size[k] / 2.0).sum(),
+            ShapeGeometry::Cylinder { radius, length } => {
+                d.z.abs() * length / 2.0 + radius * (1.0 - d.z * d.z).max(0.0).sqrt()
+            }
+            ShapeGeometry::Capsule { radius, length } => d.z.abs() * length / 2.0 + radius,
+            ShapeGeometry::Sphere { radius } => radius,
+        }
+    }
+}
