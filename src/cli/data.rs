@@ -30,6 +30,9 @@ pub struct Args {
     /// Seeds tried per scene at most (default 20 per wanted solution, 50 for --reference).
     #[arg(long)]
     pub max_attempts: Option<usize>,
+    /// Print the summary as JSON on stdout (with `failures`: where attempts stopped, per stage)
+    #[arg(long)]
+    pub json: bool,
 }
 
 /// An indicatif bar: scenes done of all, rate and ETA.
@@ -89,5 +92,15 @@ pub fn run(args: Args) -> miette::Result<()> {
             ""
         }
     );
+    let wanted = summary.generated * args.per_scene;
+    if !summary.failures.is_empty() && (summary.solutions < wanted || summary.unsolved > 0) {
+        eprint!("{}", summary.failures.table());
+    }
+    if args.json {
+        println!(
+            "{}",
+            serde_json::to_string_pretty(&summary).map_err(|e| miette!("{e}"))?
+        );
+    }
     Ok(())
 }

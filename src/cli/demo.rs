@@ -65,6 +65,7 @@ pub fn run(args: Args) -> miette::Result<()> {
         per_scene: 1,
         reference: false,
         max_attempts: None,
+        json: false,
     })?;
 
     stage(

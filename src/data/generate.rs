@@ -56,6 +56,100 @@ struct Stage<'a> {
     residuals: FeatureResiduals<'a>,
     projector: Projector,
     outputs: Vec<usize>,
+    /// The variables it samples, by name ("q3", "(rl, rr)").
+    label: String,
+}
+
+/// Where the sequential sampler's attempts stopped: per stage (or the final verdict), how
+/// many attempts it stopped and which constraints were left violated how often.
+#[derive(Debug, Clone, Default, PartialEq, serde::Serialize)]
+pub struct StageFailures {
+    /// The variables the stage samples, or `verdict` for the final exact check.
+    pub stage: String,
+    /// Attempts that stopped here (after the stage's redraws).
+    pub attempts: usize,
+    /// Constraint name and the number of those attempts it was violated in, most first.
+    pub constraints: Vec<(String, usize)>,
+}
+
+/// Failure counts of many attempts, in stage order.
+#[derive(Debug, Clone, Default, PartialEq, serde::Serialize)]
+pub struct Failures(pub Vec<StageFailures>);
+
+impl Failures {
+    fn record<'n>(&mut self, stage: &str, names: impl IntoIterator<Item = &'n str>) {
+        let i = match self.0.iter().position(|s| s.stage == stage) {
+            Some(i) => i,
+            None => {
+                self.0.push(StageFailures {
+                    stage: stage.to_string(),
+                    ..StageFailures::default()
+                });
+                self.0.len() - 1
+            }
+        };
+        let s = &mut self.0[i];
+        s.attempts += 1;
+        for n in names {
+            match s.constraints.iter_mut().find(|c| c.0 == n) {
+                Some(c) => c.1 += 1,
+                None => s.constraints.push((n.to_string(), 1)),
+            }
+        }
+    }
+
+    /// Adds `other`'s counts; stages keep the order `order` gives (stage labels).
+    pub fn merge(&mut self, other: &Failures) {
+        for o in &other.0 {
+            match self.0.iter_mut().find(|s| s.stage == o.stage) {
+                Some(s) => {
+                    s.attempts += o.attempts;
+                    for (n, k) in &o.constraints {
+                        match s.constraints.iter_mut().find(|c| &c.0 == n) {
+                            Some(c) => c.1 += k,
+                            None => s.constraints.push((n.clone(), *k)),
+                        }
+                    }
+                }
+                None => self.0.push(o.clone()),
+            }
+        }
+    }
+
+    /// Sorts stages into `order` (labels; others last) and constraints by count.
+    fn sort(&mut self, order: &[String]) {
+        let rank = |s: &StageFailures| order.iter().position(|o| *o == s.stage).unwrap_or(usize::MAX);
+        self.0.sort_by_key(rank);
+        for s in &mut self.0 {
+            s.constraints.sort_by(|a, b| b.1.cmp(&a.1).then(a.0.cmp(&b.0)));
+        }
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.0.is_empty()
+    }
+
+    /// A short table: one line per stage with the constraints left violated.
+    pub fn table(&self) -> String {
+        let mut out = String::from("attempts stopped by the sequential sampler, per stage:\n");
+        let width = self.0.iter().map(|s| s.stage.len()).max().unwrap_or(5).max(5);
+        out.push_str(&format!("  {:width$}  {:>8}  constraints left violated (attempts)\n", "stage", "stopped"));
+        for s in &self.0 {
+            let list: Vec<String> = s
+                .constraints
+                .iter()
+                .take(6)
+                .map(|(n, k)| format!("{n} {k}"))
+                .collect();
+            out.push_str(&format!(
+                "  {:width$}  {:>8}  {}\n",
+                s.stage,
+                s.attempts,
+                if list.is_empty() { "-".to_string() } else { list.join(", ") }
+            ));
+        }
+        out
+    }
 }
 
 /// Per-thread solver state for one problem.
@@ -68,6 +162,8 @@ pub struct SceneSolver<'a> {
     /// All constraints at once.
     full: Stage<'a>,
     x: Vec<f64>,
+    /// Where the sequential attempts since the last [`SceneSolver::take_failures`] stopped.
+    failures: Failures,
 }
 
 impl<'a> SceneSolver<'a> {
@@ -83,10 +179,19 @@ impl<'a> SceneSolver<'a> {
         let stage = |constraints: &[usize], outputs: Vec<usize>| {
             let residuals = FeatureResiduals::new(features, constraints, &placeholder);
             let projector = Projector::for_residuals(options, manifold.clone(), &residuals);
+            let names: Vec<&str> = outputs
+                .iter()
+                .filter_map(|&v| problem.variables.get(v).map(|v| v.name.as_str()))
+                .collect();
+            let label = match names.len() {
+                1 => names[0].to_string(),
+                _ => format!("({})", names.join(", ")),
+            };
             Stage {
                 residuals,
                 projector,
                 outputs,
+                label,
             }
         };
         let mut stages = Vec::new();
@@ -109,7 +214,21 @@ impl<'a> SceneSolver<'a> {
             stages,
             full,
             x: vec![0.0; problem.dim()],
+            failures: Failures::default(),
         }
+    }
+
+    /// The failure counts gathered since the last call (sequential attempts only).
+    pub fn take_failures(&mut self) -> Failures {
+        let order: Vec<String> = self
+            .stages
+            .iter()
+            .map(|s| s.label.clone())
+            .chain(std::iter::once(VERDICT_STAGE.to_string()))
+            .collect();
+        let mut f = std::mem::take(&mut self.failures);
+        f.sort(&order);
+        f
     }
 
     fn set_scene(&mut self, scene: &Scene) {
@@ -138,12 +257,15 @@ impl<'a> SceneSolver<'a> {
         for stage in &mut self.stages {
             let start = self.x.clone();
             let mut ok = false;
+            let mut left = Vec::new();
             for _ in 0..=retries {
                 self.seeder
                     .seed_variables(&stage.outputs, scene, rng, &mut self.x);
                 projections += 1;
                 let out = stage.projector.project(&mut stage.residuals, &self.x);
-                if out.is_feasible() {
+                if let crate::project::Outcome::Infeasible { violations, .. } = &out {
+                    left = violations.iter().map(|v| v.constraint.clone()).collect();
+                } else {
                     self.x.copy_from_slice(out.x());
                     ok = true;
                     break;
@@ -151,11 +273,17 @@ impl<'a> SceneSolver<'a> {
                 self.x.copy_from_slice(&start);
             }
             if !ok {
+                self.failures
+                    .record(&stage.label, left.iter().map(String::as_str));
                 return (None, projections);
             }
         }
-        let pass = verdict(self.features, &self.x, scene, tol).feasible;
-        (pass.then(|| self.x.clone()), projections)
+        let v = verdict(self.features, &self.x, scene, tol);
+        if !v.feasible {
+            self.failures
+                .record(VERDICT_STAGE, v.violated().map(|c| c.name.as_str()));
+        }
+        (v.feasible.then(|| self.x.clone()), projections)
     }
 
     /// One random restart: a full Rand seed projected onto all constraints at once,
@@ -200,6 +328,9 @@ impl<'a> SceneSolver<'a> {
     }
 }
 
+/// The stage name of the final exact check in [`Failures`].
+pub const VERDICT_STAGE: &str = "verdict";
+
 /// A scene with nothing in it, used until a solver is given a real one.
 fn empty_like() -> Scene {
     Scene {
@@ -224,6 +355,29 @@ pub fn scene_rng(number: u64, reference: bool) -> ChaCha8Rng {
         0x005E_ED0F_DA7A
     };
     ChaCha8Rng::seed_from_u64(number.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ salt)
+}
+
+/// The labels of the sequential stages of `plan` in order, then [`VERDICT_STAGE`].
+fn stage_labels(plan: &Plan) -> Vec<String> {
+    let mut out = Vec::new();
+    let mut pending: Vec<&str> = Vec::new();
+    for f in &plan.factors {
+        pending.extend(
+            f.outputs
+                .iter()
+                .filter_map(|&v| plan.problem.variables.get(v).map(|v| v.name.as_str())),
+        );
+        if f.constraints.is_empty() {
+            continue;
+        }
+        out.push(match pending.len() {
+            1 => pending[0].to_string(),
+            _ => format!("({})", pending.join(", ")),
+        });
+        pending.clear();
+    }
+    out.push(VERDICT_STAGE.to_string());
+    out
 }
 
 /// Why a generation stopped.
@@ -257,6 +411,8 @@ pub struct Summary {
     pub unsolved: usize,
     pub interrupted: bool,
     pub seconds: f64,
+    /// Where the sequential sampler's failed attempts stopped (empty for reference sets).
+    pub failures: Failures,
 }
 
 /// Progress reports of [`generate`]: called once per finished scene.
@@ -300,6 +456,7 @@ pub fn generate(
     let writer = Mutex::new(writer);
     let failure: Mutex<Option<GenerateError>> = Mutex::new(None);
     let tally = Mutex::new((0usize, 0usize, 0usize));
+    let failures = Mutex::new(Failures::default());
     todo.par_iter().for_each_init(
         || SceneSolver::new(plan, &features, &robots, opts.projection),
         |solver, &number| {
@@ -311,6 +468,10 @@ pub fn generate(
                 .map_err(GenerateError::from)
                 .and_then(|scene| {
                     let record = solver.solve_scene(&scene, opts);
+                    failures
+                        .lock()
+                        .expect("failures lock")
+                        .merge(&solver.take_failures());
                     writer.lock().expect("writer lock").append(&record)?;
                     Ok(record)
                 });
@@ -338,6 +499,9 @@ pub fn generate(
     summary.unsolved = unsolved;
     summary.interrupted = summary.resumed + generated < count as usize;
     summary.seconds = started.elapsed().as_secs_f64();
+    let mut failures = failures.into_inner().expect("failures lock");
+    failures.sort(&stage_labels(plan));
+    summary.failures = failures;
     Ok(summary)
 }
 

@@ -7,7 +7,10 @@ pub mod seeders;
 pub mod solve;
 
 pub use dataset::{DataError, Dataset, DatasetWriter, Meta, Record, Solution, EVALUATION_START};
-pub use generate::{generate, GenerateError, GenerateOptions, Progress, SceneSolver, Summary};
+pub use generate::{
+    generate, Failures, GenerateError, GenerateOptions, Progress, SceneSolver, StageFailures,
+    Summary,
+};
 pub use seeders::{load_robots, RandDataSeeder, RandSeeder, SeedError, Seeder};
 pub use solve::{solve, SolveReport, Trial};
 

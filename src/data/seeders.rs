@@ -3,7 +3,7 @@
 //! The sequential sampler that builds data from Rand lives in `generate`.
 
 use std::collections::HashMap;
-use std::sync::Arc;
+use std::sync::{Arc, Mutex};
 
 use nalgebra::{Isometry3, Matrix3, Quaternion, Rotation3, Translation3, UnitQuaternion, Vector3};
 use rand::seq::IndexedRandom;
@@ -58,6 +58,15 @@ pub const REACH_SAMPLES: usize = 16384;
 pub const REACH_RADIUS: f64 = 0.1;
 /// … with its approach (the frame's z axis) within this angle of the wanted one, radians.
 pub const REACH_ANGLE: f64 = 0.8;
+/// Reach-cloud points a held pose's reference needs near it, with a fitting approach,
+/// for each robot that holds it: more than one keeps the references off the border of the
+/// reachable set, where the projection seldom converges.
+pub const REACH_DENSITY: usize = 3;
+/// Reach-cloud points counted at most when comparing held poses' reach densities.
+pub const DENSITY_CAP: usize = 24;
+/// Held-pose draws that meet every check among which Rand keeps the one that its holders
+/// reach most densely (the least dense holder counts).
+pub const HELD_KEEP: usize = 8;
 /// Draws of a held pose tried until one meets every check; then the best one is kept.
 pub const HELD_TRIES: usize = 64;
 /// Clearance Rand's references keep between two hands on one object, and of hands and
@@ -86,6 +95,11 @@ enum Mount {
 struct Cloud {
     pos: Vec<Vector3<f64>>,
     rot: Vec<UnitQuaternion<f64>>,
+    /// The frame's z axis (the approach) of each sample.
+    app: Vec<Vector3<f64>>,
+    /// The approach in the sample's cylindrical frame about the root's z axis (radial,
+    /// tangential, vertical), for mobile robots whose heading is free.
+    cyl: Vec<Vector3<f64>>,
     grid: HashMap<[i32; 3], Vec<u32>>,
     mobile: bool,
 }
@@ -102,6 +116,8 @@ impl Cloud {
         let mut cloud = Cloud {
             pos: Vec::with_capacity(REACH_SAMPLES),
             rot: Vec::with_capacity(REACH_SAMPLES),
+            app: Vec::with_capacity(REACH_SAMPLES),
+            cyl: Vec::with_capacity(REACH_SAMPLES),
             grid: HashMap::new(),
             mobile,
         };
@@ -115,6 +131,10 @@ impl Cloud {
             cloud.grid.entry(key).or_default().push(i as u32);
             cloud.pos.push(p.translation.vector);
             cloud.rot.push(p.rotation);
+            let a = p.rotation * Vector3::z();
+            let (er, et) = radial(&p.translation.vector);
+            cloud.cyl.push(Vector3::new(a.dot(&er), a.dot(&et), a.z));
+            cloud.app.push(a);
         }
         cloud
     }
@@ -345,6 +365,9 @@ pub struct RandSeeder {
     checks: Arc<Vec<(Term, Term)>>,
     /// The 24 rotations that map the box axes onto the tool frame's axes.
     rotations: Arc<Vec<UnitQuaternion<f64>>>,
+    /// Second grasps the hands allow, by (the first hand's arm, the second's, the first
+    /// grasp's rotation snapped to `rotations`): indices into `rotations`, computed on first use.
+    allowed: Arc<Mutex<HashMap<(usize, usize, usize), Vec<usize>>>>,
 }
 
 /// The pose equality `robot.frame(q[, base]) * t == v` (either side, `* t` optional) with
@@ -663,6 +686,7 @@ impl RandSeeder {
             arms: Arc::new(arms),
             checks: Arc::new(checks),
             rotations: Arc::new(box_rotations()),
+            allowed: Arc::new(Mutex::new(HashMap::new())),
         }
     }
 
@@ -734,7 +758,7 @@ impl RandSeeder {
     }
 
     /// Whether the arm, standing at `mount`, reaches the world position `p` with an
-    /// approach `ok` accepts.
+    /// approach `ok` accepts: `n` of its reach-cloud points do.
     fn reaches(
         &self,
         arm: usize,
@@ -742,36 +766,52 @@ impl RandSeeder {
         scene: &Scene,
         p: &Vector3<f64>,
         ok: &dyn Fn(&Vector3<f64>) -> bool,
+        n: usize,
     ) -> bool {
+        self.reach_count(arm, mount, scene, p, ok, n) >= n
+    }
+
+    /// How many of the arm's reach-cloud points reach `p` with an approach `ok` accepts,
+    /// counted up to `n` (`n` for an arm that stands anywhere or in a missing area).
+    fn reach_count(
+        &self,
+        arm: usize,
+        mount: &Mount,
+        scene: &Scene,
+        p: &Vector3<f64>,
+        ok: &dyn Fn(&Vector3<f64>) -> bool,
+        n: usize,
+    ) -> usize {
         let arm = &self.arms[arm];
-        let approach = arm.hand.approach;
+        let mut found = 0;
+        let mut ok = |a: &Vector3<f64>| {
+            found += ok(a) as usize;
+            found >= n
+        };
         match mount {
-            Mount::Anywhere => true,
+            Mount::Anywhere => n,
             Mount::Scene(name) => {
                 let base = scene
                     .robot_base(name)
                     .map_or_else(Isometry3::identity, |b| b.isometry());
                 let local = base.inverse_transform_point(&(*p).into()).coords;
-                arm.cloud.any_near(&local, 0.0, |i| {
-                    ok(&(base.rotation * (arm.cloud.rot[i] * approach)))
-                })
+                let mut want = |a: &Vector3<f64>| ok(&(base.rotation * a));
+                arm.cloud.any_near(&local, 0.0, |i| want(&arm.cloud.app[i]));
+                found
             }
             Mount::Area(a) => {
                 let Some(r) = scene.base_area(a) else {
-                    return true;
+                    return n;
                 };
                 let d = Vector3::new(p.x - r.center[0], p.y - r.center[1], 0.0);
                 let slack = 0.5 * (r.size[0].hypot(r.size[1]));
                 let target = Vector3::new(d.norm(), 0.0, p.z);
-                let heading = d.y.atan2(d.x);
+                let (er, et) = radial(&d);
                 arm.cloud.any_near(&target, slack, |i| {
-                    let s = arm.cloud.pos[i];
-                    let turn = UnitQuaternion::from_axis_angle(
-                        &Vector3::z_axis(),
-                        heading - s.y.atan2(s.x),
-                    );
-                    ok(&(turn * (arm.cloud.rot[i] * approach)))
-                })
+                    let c = arm.cloud.cyl[i];
+                    ok(&(er * c.x + et * c.y + Vector3::z() * c.z))
+                });
+                found
             }
         }
     }
@@ -791,6 +831,7 @@ impl RandSeeder {
             scene,
             &tool.translation.vector,
             &|a| a.dot(&want) >= cos,
+            1,
         )
     }
 
@@ -819,20 +860,19 @@ impl RandSeeder {
             })
             .copied()
             .collect();
-        if let (Some(p), Some(hand)) = (g.partner, hand) {
+        if let (Some(p), Some(_)) = (g.partner, hand) {
             let other = match &self.draws[p].1 {
-                Draw::Grasp(r) => r.arm.map(|a| &self.arms[a].hand),
+                Draw::Grasp(r) => r.arm,
                 _ => None,
             };
-            if let (Some(other), Some(first)) = (other, read_pose(&x[self.draws[p].0..])) {
-                let a1 = first.rotation.inverse() * other.approach;
+            if let (Some(other), Some(first), Some(mine)) =
+                (other, read_pose(&x[self.draws[p].0..]), g.arm)
+            {
+                let snapped = self.snap(&first.rotation);
+                let allowed = self.allowed_second((other, mine, snapped));
                 let allowed: Vec<UnitQuaternion<f64>> = options
                     .iter()
-                    .filter(|r| {
-                        let d = (r.inverse() * hand.approach).dot(&a1);
-                        (d < -0.99 || d.abs() < 0.01)
-                            && hands_clear(other, &first, hand, &Isometry3::from_parts(Translation3::identity(), **r))
-                    })
+                    .filter(|r| allowed.contains(&self.snap(r)))
                     .copied()
                     .collect();
                 if !allowed.is_empty() {
@@ -864,6 +904,41 @@ impl RandSeeder {
         (list, best)
     }
 
+    /// The index of the rotation in `rotations` closest to `r`.
+    fn snap(&self, r: &UnitQuaternion<f64>) -> usize {
+        (0..self.rotations.len())
+            .max_by(|&a, &b| {
+                let d = |i: usize| self.rotations[i].coords.dot(&r.coords).abs();
+                d(a).total_cmp(&d(b))
+            })
+            .unwrap_or(0)
+    }
+
+    /// Rotations (indices) a second hand may grasp the box at when the first holds it at
+    /// rotation `first` (an index): approach opposite or perpendicular to the first's,
+    /// and the two hands, both centred on the box, clear of each other. Cached.
+    fn allowed_second(&self, key: (usize, usize, usize)) -> Vec<usize> {
+        if let Some(v) = self.allowed.lock().ok().and_then(|m| m.get(&key).cloned()) {
+            return v;
+        }
+        let (other, hand, first) = (&self.arms[key.0].hand, &self.arms[key.1].hand, key.2);
+        let ra = self.rotations[first];
+        let a1 = ra.inverse() * other.approach;
+        let ta = Isometry3::from_parts(Translation3::identity(), ra);
+        let list: Vec<usize> = (0..self.rotations.len())
+            .filter(|&i| {
+                let r = self.rotations[i];
+                let d = (r.inverse() * hand.approach).dot(&a1);
+                (d < -0.99 || d.abs() < 0.01)
+                    && hands_clear(other, &ta, hand, &Isometry3::from_parts(Translation3::identity(), r))
+            })
+            .collect();
+        if let Ok(mut m) = self.allowed.lock() {
+            m.insert(key, list.clone());
+        }
+        list
+    }
+
     /// A grasp reference: a best rotation, the box centred between the fingers and
     /// uniform within the face margins along the other two tool axes.
     fn draw_grasp(
@@ -875,8 +950,20 @@ impl RandSeeder {
         skip: Option<VarId>,
         trial: Option<(VarId, &Isometry3<f64>)>,
     ) -> Isometry3<f64> {
-        let size = scene.object(&g.object).map_or([0.05; 3], |o| o.size);
         let (options, _) = self.grasp_options(g, scene, x, skip, trial);
+        self.grasp_from(g, &options, scene, rng, x)
+    }
+
+    /// A grasp at one of `options`, placed as [`RandSeeder::draw_grasp`] says.
+    fn grasp_from(
+        &self,
+        g: &GraspRef,
+        options: &[UnitQuaternion<f64>],
+        scene: &Scene,
+        rng: &mut ChaCha8Rng,
+        x: &[f64],
+    ) -> Isometry3<f64> {
+        let size = scene.object(&g.object).map_or([0.05; 3], |o| o.size);
         let r = options
             .choose(rng)
             .copied()
@@ -935,28 +1022,49 @@ impl RandSeeder {
         });
         let size = object.and_then(|o| scene.object(o)).map(|o| o.size);
         let anchor = near.and_then(|n| read_pose(&x[self.draws[n].0..]));
-        let mut best: Option<(usize, Isometry3<f64>)> = None;
-        let wanted = 2 + checks.len() + holders.len() - 1 + also.len();
+        let options = grasp.map_or_else(Vec::new, |g| self.grasp_options(g, scene, x, Some(v), None).0);
+        let mut best: Option<(usize, usize, Isometry3<f64>)> = None;
+        let wanted = 3 + checks.len() + holders.len() - 1 + also.len();
+        let mut passed = 0;
         for _ in 0..HELD_TRIES {
             let tool = match anchor {
                 Some(a) => {
+                    // beside the coupled pose, on the side of this holder's root, held by a
+                    // hand that approaches toward it (the two hands on opposite sides)
+                    let root = self.mount_pose(&src.mount, scene, rng).translation.vector;
+                    let d = root - a.translation.vector;
+                    let dir = Vector3::new(d.x, d.y, 0.0)
+                        .try_normalize(1e-9)
+                        .unwrap_or_else(Vector3::x);
                     let p = a.translation.vector
-                        + Vector3::from_fn(|_, _| uniform(rng, -NEAR_SPREAD, NEAR_SPREAD));
+                        + dir * uniform(rng, 0.0, NEAR_SPREAD)
+                        + Vector3::from_fn(|_, _| uniform(rng, -NEAR_SPREAD, NEAR_SPREAD) / 2.0);
                     let rot = self
-                        .rotation_near(src, scene, &p, rng)
+                        .rotation_near(src, scene, &p, -dir, rng)
                         .unwrap_or_else(|| UnitQuaternion::from_quaternion(random_unit(rng)));
                     Isometry3::from_parts(Translation3::from(p), rot)
                 }
                 None => self.tool_sample(src, scene, rng),
             };
             let t = grasp.map_or_else(Isometry3::identity, |g| {
-                self.draw_grasp(g, scene, rng, x, Some(v), None)
+                self.grasp_from(g, &options, scene, rng, x)
             });
             let pose = tool * t;
             write_pose(&pose, &mut x[offset..offset + 7]);
             let mut score = 0;
             score += size.is_none_or(|s| lowest(&pose, &s) >= CLEARANCE) as usize;
             score += hand_clears_table(&self.arms[src.arm].hand, &tool, scene) as usize;
+            let a0 = tool.rotation * self.arms[src.arm].hand.approach;
+            let cos = REACH_ANGLE.cos();
+            let mut density = self.reach_count(
+                src.arm,
+                &src.mount,
+                scene,
+                &tool.translation.vector,
+                &|a| a.dot(&a0) >= cos,
+                DENSITY_CAP,
+            );
+            score += (density >= REACH_DENSITY) as usize;
             for &c in checks {
                 let (l, r) = &self.checks[c];
                 let (l, r) = (l.eval(x, scene), r.eval(x, scene));
@@ -971,19 +1079,24 @@ impl RandSeeder {
                 });
                 let (cos, sin) = (REACH_ANGLE.cos(), REACH_ANGLE.sin());
                 let ok = |a: &Vector3<f64>| !second || a.dot(&a1) <= -cos || a.dot(&a1).abs() <= sin;
-                score += self.reaches(h.arm, &h.mount, scene, &p, &ok) as usize;
+                let n = self.reach_count(h.arm, &h.mount, scene, &p, &ok, DENSITY_CAP);
+                density = density.min(n);
+                score += (n >= REACH_DENSITY) as usize;
             }
             for (arm, mount) in also {
-                score += self.reaches(*arm, mount, scene, &p, &|_| true) as usize;
+                let n = self.reach_count(*arm, mount, scene, &p, &|_| true, DENSITY_CAP);
+                density = density.min(n);
+                score += (n >= REACH_DENSITY) as usize;
             }
-            if score == wanted {
-                return pose;
+            if best.is_none_or(|b| (score, density) > (b.0, b.1)) {
+                best = Some((score, density, pose));
             }
-            if best.is_none_or(|b| score > b.0) {
-                best = Some((score, pose));
+            passed += (score == wanted) as usize;
+            if passed >= HELD_KEEP {
+                break;
             }
         }
-        best.map_or_else(Isometry3::identity, |b| b.1)
+        best.map_or_else(Isometry3::identity, |b| b.2)
     }
 
     /// A world pose of the holder's frame drawn from its reach cloud.
@@ -1014,16 +1127,20 @@ impl RandSeeder {
         }
     }
 
-    /// The world orientation of a reach-cloud sample of the holder near world position `p`.
+    /// The world orientation of a reach-cloud sample of the holder near world position
+    /// `p`, one of the quarter whose approach is closest to `prefer`.
     fn rotation_near(
         &self,
         hold: &Hold,
         scene: &Scene,
         p: &Vector3<f64>,
+        prefer: Vector3<f64>,
         rng: &mut ChaCha8Rng,
     ) -> Option<UnitQuaternion<f64>> {
         let cloud = &self.arms[hold.arm].cloud;
-        let mut found = Vec::new();
+        // (sample, its approach in the world)
+        let mut found: Vec<(usize, Vector3<f64>)> = Vec::new();
+        let turn = |i: usize| -> UnitQuaternion<f64> { cloud.rot[i] };
         match &hold.mount {
             Mount::Scene(name) => {
                 let base = scene
@@ -1031,28 +1148,29 @@ impl RandSeeder {
                     .map_or_else(Isometry3::identity, |b| b.isometry());
                 let local = base.inverse_transform_point(&(*p).into()).coords;
                 cloud.any_near(&local, 0.0, |i| {
-                    found.push(base.rotation * cloud.rot[i]);
+                    found.push((i, base.rotation * cloud.app[i]));
                     false
                 });
+                let best = best_quarter(&mut found, &prefer, rng)?;
+                Some(base.rotation * turn(best))
             }
             Mount::Area(a) => {
                 let r = scene.base_area(a)?;
                 let d = Vector3::new(p.x - r.center[0], p.y - r.center[1], 0.0);
                 let slack = 0.5 * r.size[0].hypot(r.size[1]);
-                let heading = d.y.atan2(d.x);
+                let (er, et) = radial(&d);
                 cloud.any_near(&Vector3::new(d.norm(), 0.0, p.z), slack, |i| {
-                    let s = cloud.pos[i];
-                    let turn = UnitQuaternion::from_axis_angle(
-                        &Vector3::z_axis(),
-                        heading - s.y.atan2(s.x),
-                    );
-                    found.push(turn * cloud.rot[i]);
+                    let c = cloud.cyl[i];
+                    found.push((i, er * c.x + et * c.y + Vector3::z() * c.z));
                     false
                 });
+                let best = best_quarter(&mut found, &prefer, rng)?;
+                let s = cloud.pos[best];
+                let heading = d.y.atan2(d.x) - s.y.atan2(s.x);
+                Some(UnitQuaternion::from_axis_angle(&Vector3::z_axis(), heading) * turn(best))
             }
-            Mount::Anywhere => {}
+            Mount::Anywhere => None,
         }
-        found.choose(rng).copied()
     }
 
     #[allow(clippy::too_many_arguments)]
@@ -1114,6 +1232,26 @@ impl Seeder for RandSeeder {
         self.draw(scene, rng, out);
         Ok(())
     }
+}
+
+/// Unit radial and tangential directions about the z axis at horizontal offset `d`.
+fn radial(d: &Vector3<f64>) -> (Vector3<f64>, Vector3<f64>) {
+    let er = Vector3::new(d.x, d.y, 0.0)
+        .try_normalize(1e-12)
+        .unwrap_or_else(Vector3::x);
+    (er, Vector3::new(-er.y, er.x, 0.0))
+}
+
+/// A random one of the quarter of `found` (sample, approach) whose approach is closest
+/// to `prefer`.
+fn best_quarter(
+    found: &mut [(usize, Vector3<f64>)],
+    prefer: &Vector3<f64>,
+    rng: &mut ChaCha8Rng,
+) -> Option<usize> {
+    found.sort_unstable_by(|a, b| b.1.dot(prefer).total_cmp(&a.1.dot(prefer)));
+    let n = found.len().div_ceil(4);
+    found[..n].choose(rng).map(|f| f.0)
 }
 
 /// The 24 proper rotations that permute the axes (with signs).
