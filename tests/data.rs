@@ -232,3 +232,87 @@ fn a_new_problem_class_gets_verified_solutions() {
         assert!(v.feasible, "{:?}", v.violated().collect::<Vec<_>>());
     }
 }
+
+/// A handover between two fixed-base arms (`problems/gallery/fixed_handover.cg`, the
+/// handover without the mobile bases): Rand's references come from the arms' reach and
+/// the hands' geometry, and the sequential sampler solves most scenes.
+#[test]
+fn a_fixed_base_handover_gets_verified_solutions() {
+    let (plan, features, dist) = load("gallery/fixed_handover");
+    let dir = tempfile::tempdir().unwrap();
+    let opts = GenerateOptions::new(1, false);
+    let stop = AtomicBool::new(false);
+    let progress = StopAfter {
+        done: AtomicUsize::new(0),
+        stop_after: usize::MAX,
+        stop: &stop,
+    };
+    generate(&plan, &dist, dir.path(), 0..10, &opts, &progress, &stop).unwrap();
+    let data = Dataset::load(dir.path(), &plan).unwrap();
+    assert!(data.solutions.len() >= 8, "{} of 10", data.solutions.len());
+    for s in &data.solutions {
+        let scene = &data.scenes[s.scene];
+        let v = verdict(&features, &s.x, scene, Tolerances::default());
+        assert!(v.feasible, "{:?}", v.violated().collect::<Vec<_>>());
+    }
+}
+
+/// The trap of issue 12: `collision_free(box at p, …, table, margin = 1 cm)` on a box that
+/// `place` puts on the table. No scene is solved, and the summary says where: every
+/// attempt stops at the stage that samples `p`, with `lifted` violated.
+#[test]
+fn an_infeasible_problem_reports_which_constraints_stopped_the_attempts() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("problems");
+    let dir = tempfile::tempdir().unwrap();
+    let file = dir.path().join("trap.cg");
+    let text = format!(
+        r#"problem trap
+scene "{scene}"
+robot panda "{urdf}" {{ frame gripper = "panda_hand_tcp" }}
+table table
+object box
+region goal
+obstacles obstacles
+var p, t: SE3
+var q: joints(panda)
+constraint place_box: place(box at p, goal)
+constraint lifted: collision_free(box at p, obstacles, table, margin = 1 cm)
+constraint grasp_box: grasp(box, t)
+constraint pick: panda.gripper(q) * t == box.start
+constraint limits: joint_limits(q)
+sample p
+sample t given (p)
+sample q given (t)
+"#,
+        scene = root.join("pick_place.scene.yaml").display(),
+        urdf = root.join("panda/panda.urdf").display(),
+    );
+    std::fs::write(&file, text).unwrap();
+    let plan = dgcs::compile_file(&file).expect("compiles");
+    let dist = SceneDistribution::from_yaml_file(&plan.problem.scene).expect("scenes");
+    let mut opts = GenerateOptions::new(1, false);
+    opts.max_attempts = 4;
+    let stop = AtomicBool::new(false);
+    let progress = StopAfter {
+        done: AtomicUsize::new(0),
+        stop_after: usize::MAX,
+        stop: &stop,
+    };
+    let out = dir.path().join("data");
+    let summary = generate(&plan, &dist, &out, 0..3, &opts, &progress, &stop).unwrap();
+    assert_eq!((summary.solutions, summary.unsolved), (0, 3), "{summary:?}");
+    let stages = &summary.failures.0;
+    assert_eq!(stages.len(), 1, "{stages:?}");
+    assert_eq!(stages[0].stage, "p");
+    assert_eq!(stages[0].attempts, 12);
+    assert_eq!(
+        stages[0].constraints[0],
+        ("lifted".to_string(), 12),
+        "{stages:?}"
+    );
+    let table = summary.failures.table();
+    assert!(table.contains("lifted 12"), "{table}");
+    let json = serde_json::to_value(&summary).unwrap();
+    assert_eq!(json["failures"][0]["stage"], "p");
+    assert_eq!(json["failures"][0]["attempts"], 12);
+}

@@ -118,10 +118,16 @@ impl Failures {
 
     /// Sorts stages into `order` (labels; others last) and constraints by count.
     fn sort(&mut self, order: &[String]) {
-        let rank = |s: &StageFailures| order.iter().position(|o| *o == s.stage).unwrap_or(usize::MAX);
+        let rank = |s: &StageFailures| {
+            order
+                .iter()
+                .position(|o| *o == s.stage)
+                .unwrap_or(usize::MAX)
+        };
         self.0.sort_by_key(rank);
         for s in &mut self.0 {
-            s.constraints.sort_by(|a, b| b.1.cmp(&a.1).then(a.0.cmp(&b.0)));
+            s.constraints
+                .sort_by(|a, b| b.1.cmp(&a.1).then(a.0.cmp(&b.0)));
         }
     }
 
@@ -132,8 +138,17 @@ impl Failures {
     /// A short table: one line per stage with the constraints left violated.
     pub fn table(&self) -> String {
         let mut out = String::from("attempts stopped by the sequential sampler, per stage:\n");
-        let width = self.0.iter().map(|s| s.stage.len()).max().unwrap_or(5).max(5);
-        out.push_str(&format!("  {:width$}  {:>8}  constraints left violated (attempts)\n", "stage", "stopped"));
+        let width = self
+            .0
+            .iter()
+            .map(|s| s.stage.len())
+            .max()
+            .unwrap_or(5)
+            .max(5);
+        out.push_str(&format!(
+            "  {:width$}  {:>8}  constraints left violated (attempts)\n",
+            "stage", "stopped"
+        ));
         for s in &self.0 {
             let list: Vec<String> = s
                 .constraints
@@ -145,7 +160,11 @@ impl Failures {
                 "  {:width$}  {:>8}  {}\n",
                 s.stage,
                 s.attempts,
-                if list.is_empty() { "-".to_string() } else { list.join(", ") }
+                if list.is_empty() {
+                    "-".to_string()
+                } else {
+                    list.join(", ")
+                }
             ));
         }
         out

@@ -153,11 +153,7 @@ impl Cloud {
     fn any_near(&self, p: &Vector3<f64>, slack: f64, mut f: impl FnMut(usize) -> bool) -> bool {
         let k = self.key(p);
         let wide = ((REACH_RADIUS + slack) / REACH_RADIUS).ceil() as i32;
-        let (r0, r1, r2) = if self.mobile {
-            (wide, 1, 0)
-        } else {
-            (1, 1, 1)
-        };
+        let (r0, r1, r2) = if self.mobile { (wide, 1, 0) } else { (1, 1, 1) };
         let rho = p.xy().norm();
         for a in -r0..=r0 {
             for b in -r1..=r1 {
@@ -372,7 +368,10 @@ pub struct RandSeeder {
 
 /// The pose equality `robot.frame(q[, base]) * t == v` (either side, `* t` optional) with
 /// `v` an SE3 variable or an object's start pose: (robot, link, base, t, where).
-fn hold_of(problem: &Problem, kind: &ConstraintKind) -> Option<(RobotId, String, Option<VarId>, Option<VarId>, At)> {
+fn hold_of(
+    problem: &Problem,
+    kind: &ConstraintKind,
+) -> Option<(RobotId, String, Option<VarId>, Option<VarId>, At)> {
     let ConstraintKind::Pose { lhs, rhs } = kind else {
         return None;
     };
@@ -411,7 +410,12 @@ impl RandSeeder {
     /// Reads each variable's reference set from its type, the constraints that use it
     /// and the robot models. `robots[i]` is the model of `problem.robots[i]`.
     pub fn new(problem: &Problem, robots: &[Robot]) -> RandSeeder {
-        let name = |e: usize| problem.entities.get(e).map_or(String::new(), |e| e.name.clone());
+        let name = |e: usize| {
+            problem
+                .entities
+                .get(e)
+                .map_or(String::new(), |e| e.name.clone())
+        };
         let nvar = problem.variables.len();
         let mut draws: Vec<(usize, Draw)> = problem
             .variables
@@ -504,8 +508,7 @@ impl RandSeeder {
             let shares = |u: VarId| {
                 let at = |g: VarId| holds.iter().filter(move |h| h.grasp == Some(g));
                 at(t).any(|h| {
-                    matches!(h.at, At::Var(_))
-                        && at(u).any(|k| k.at == h.at && k.arm != h.arm)
+                    matches!(h.at, At::Var(_)) && at(u).any(|k| k.at == h.at && k.arm != h.arm)
                 })
             };
             let partner = grasps
@@ -589,11 +592,17 @@ impl RandSeeder {
             if a >= nvar || b >= nvar || a == b {
                 continue;
             }
-            let (first, second) = if sampled(b) < sampled(a) { (b, a) } else { (a, b) };
+            let (first, second) = if sampled(b) < sampled(a) {
+                (b, a)
+            } else {
+                (a, b)
+            };
             let later: Vec<(usize, Mount)> = match &draws[second].1 {
-                Draw::Held { holders, near: None, .. } => {
-                    holders.iter().map(|h| (h.arm, h.mount.clone())).collect()
-                }
+                Draw::Held {
+                    holders,
+                    near: None,
+                    ..
+                } => holders.iter().map(|h| (h.arm, h.mount.clone())).collect(),
                 _ => continue,
             };
             if let Draw::Held { also, .. } = &mut draws[first].1 {
@@ -667,7 +676,10 @@ impl RandSeeder {
             else {
                 continue;
             };
-            let Some(&last) = c.variables.iter().max_by_key(|&&v| rank.get(v).copied().unwrap_or(0))
+            let Some(&last) = c
+                .variables
+                .iter()
+                .max_by_key(|&&v| rank.get(v).copied().unwrap_or(0))
             else {
                 continue;
             };
@@ -729,7 +741,17 @@ impl RandSeeder {
                 near,
                 checks,
             } => {
-                let pose = self.draw_held(v, object.as_deref(), holders, also, *near, checks, scene, rng, x);
+                let pose = self.draw_held(
+                    v,
+                    object.as_deref(),
+                    holders,
+                    also,
+                    *near,
+                    checks,
+                    scene,
+                    rng,
+                    x,
+                );
                 write_pose(&pose, &mut x[offset..offset + 7]);
             }
             Draw::Grasp(g) => {
@@ -930,7 +952,12 @@ impl RandSeeder {
                 let r = self.rotations[i];
                 let d = (r.inverse() * hand.approach).dot(&a1);
                 (d < -0.99 || d.abs() < 0.01)
-                    && hands_clear(other, &ta, hand, &Isometry3::from_parts(Translation3::identity(), r))
+                    && hands_clear(
+                        other,
+                        &ta,
+                        hand,
+                        &Isometry3::from_parts(Translation3::identity(), r),
+                    )
             })
             .collect();
         if let Ok(mut m) = self.allowed.lock() {
@@ -1022,7 +1049,9 @@ impl RandSeeder {
         });
         let size = object.and_then(|o| scene.object(o)).map(|o| o.size);
         let anchor = near.and_then(|n| read_pose(&x[self.draws[n].0..]));
-        let options = grasp.map_or_else(Vec::new, |g| self.grasp_options(g, scene, x, Some(v), None).0);
+        let options = grasp.map_or_else(Vec::new, |g| {
+            self.grasp_options(g, scene, x, Some(v), None).0
+        });
         let mut best: Option<(usize, usize, Isometry3<f64>)> = None;
         let wanted = 3 + checks.len() + holders.len() - 1 + also.len();
         let mut passed = 0;
@@ -1078,7 +1107,8 @@ impl RandSeeder {
                     matches!(&self.draws[g].1, Draw::Grasp(r) if r.partner.is_some() && r.partner == src.grasp)
                 });
                 let (cos, sin) = (REACH_ANGLE.cos(), REACH_ANGLE.sin());
-                let ok = |a: &Vector3<f64>| !second || a.dot(&a1) <= -cos || a.dot(&a1).abs() <= sin;
+                let ok =
+                    |a: &Vector3<f64>| !second || a.dot(&a1) <= -cos || a.dot(&a1).abs() <= sin;
                 let n = self.reach_count(h.arm, &h.mount, scene, &p, &ok, DENSITY_CAP);
                 density = density.min(n);
                 score += (n >= REACH_DENSITY) as usize;
@@ -1116,7 +1146,14 @@ impl RandSeeder {
                 .map_or_else(Isometry3::identity, |b| b.isometry()),
             Mount::Area(a) => {
                 let mut b = [0.0; 3];
-                draw_simple(&Draw::Base { area: Some(a.clone()) }, scene, rng, &mut b);
+                draw_simple(
+                    &Draw::Base {
+                        area: Some(a.clone()),
+                    },
+                    scene,
+                    rng,
+                    &mut b,
+                );
                 se2_to_isometry(b[0], b[1], b[2])
             }
             Mount::Anywhere => {
@@ -1256,7 +1293,14 @@ fn best_quarter(
 
 /// The 24 proper rotations that permute the axes (with signs).
 fn box_rotations() -> Vec<UnitQuaternion<f64>> {
-    let perms = [[0, 1, 2], [0, 2, 1], [1, 0, 2], [1, 2, 0], [2, 0, 1], [2, 1, 0]];
+    let perms = [
+        [0, 1, 2],
+        [0, 2, 1],
+        [1, 0, 2],
+        [1, 2, 0],
+        [2, 0, 1],
+        [2, 1, 0],
+    ];
     let mut out = Vec::with_capacity(24);
     for p in perms {
         for signs in 0..8 {
@@ -1294,7 +1338,11 @@ fn hand_clears_table(hand: &Gripper, tool: &Isometry3<f64>, scene: &Scene) -> bo
         let at = tool * s.origin;
         let c = at.translation.vector;
         let over = c.x.abs() <= len / 2.0 && c.y.abs() <= wid / 2.0;
-        !over || c.z - s.geometry.half_extent(&(at.rotation.inverse() * Vector3::z())) >= CLEARANCE
+        !over
+            || c.z
+                - s.geometry
+                    .half_extent(&(at.rotation.inverse() * Vector3::z()))
+                >= CLEARANCE
     })
 }
 
@@ -1467,5 +1515,167 @@ mod tests {
         }
         assert_eq!(seen, [true, true]);
         assert!(RandDataSeeder::new(Vec::new()).is_none());
+    }
+}
+
+#[cfg(test)]
+mod graph_tests {
+    use super::*;
+
+    fn load(
+        file: &str,
+    ) -> (
+        crate::graph::Plan,
+        RandSeeder,
+        crate::geometry::distribution::SceneDistribution,
+    ) {
+        let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+        let plan = crate::compile_file(&root.join(file)).expect("compiles");
+        let robots = load_robots(&plan.problem).expect("robots load");
+        let dist =
+            crate::geometry::distribution::SceneDistribution::from_yaml_file(&plan.problem.scene)
+                .expect("scene distribution");
+        let seeder = RandSeeder::new(&plan.problem, &robots);
+        (plan, seeder, dist)
+    }
+
+    fn var(plan: &crate::graph::Plan, name: &str) -> VarId {
+        plan.problem.variable(name).expect("variable")
+    }
+
+    #[test]
+    fn the_hand_geometry_comes_from_the_urdf() {
+        let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+        let robot = Robot::from_urdf_file(&root.join("problems/panda/panda.urdf")).unwrap();
+        let tcp = robot.link_index("panda_hand_tcp").unwrap();
+        let hand = robot.gripper(tcp);
+        // the finger frames stand 4 cm either side of the TCP's y axis
+        assert!((hand.opening.unwrap() - 0.08).abs() < 1e-9, "{hand:?}");
+        assert!(
+            (hand.fingers.unwrap().y.abs() - 1.0).abs() < 1e-9,
+            "{hand:?}"
+        );
+        assert_eq!(hand.approach, Vector3::z());
+        // hand box, two finger boxes and the flange cylinder, rigid with the TCP
+        assert_eq!(hand.shapes.len(), 4);
+    }
+
+    #[test]
+    fn fixed_handover_references_lie_where_both_arms_reach_and_the_hands_face_each_other() {
+        let (plan, seeder, dist) = load("problems/gallery/fixed_handover.cg");
+        let problem = &plan.problem;
+        let (h, tl, tr, p) = (
+            var(&plan, "h"),
+            var(&plan, "tl"),
+            var(&plan, "tr"),
+            var(&plan, "p"),
+        );
+        let Draw::Held { holders, .. } = &seeder.draws[h].1 else {
+            panic!("h is held: {:?}", seeder.draws[h].1)
+        };
+        assert_eq!(holders.len(), 2);
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        let mut x = vec![0.0; problem.dim()];
+        let pose = |x: &[f64], v: VarId| read_pose(&x[seeder.draws[v].0..]).unwrap();
+        let mut opposite = 0;
+        for n in 0..20 {
+            let scene = dist.generate(n).expect("scene");
+            seeder.draw(&scene, &mut rng, &mut x);
+            let (hp, tlp, trp, pp) = (pose(&x, h), pose(&x, tl), pose(&x, tr), pose(&x, p));
+            let box_size = scene.object("box").unwrap().size;
+            // h: where both arms' reach clouds have a point, over the `in_the_air` bound
+            for hold in holders {
+                assert!(
+                    seeder.reaches(
+                        hold.arm,
+                        &hold.mount,
+                        &scene,
+                        &hp.translation.vector,
+                        &|_| true,
+                        1
+                    ),
+                    "scene {n}: {hp:?} out of {:?}'s reach",
+                    hold.mount
+                );
+            }
+            assert!(
+                hp.translation.z >= box_size[2] / 2.0 + 0.1,
+                "scene {n}: {hp:?}"
+            );
+            // the first hand picks from above
+            let start = scene.object("box").unwrap().start;
+            assert!(
+                ((start * tlp.inverse()).rotation * Vector3::z()).z < -0.99,
+                "scene {n}"
+            );
+            // the second grasp is not the first's rotation: its approach (in the box
+            // frame) is opposite or perpendicular, and the two hands clear each other
+            let (a1, a2) = (
+                tlp.rotation.inverse() * Vector3::z(),
+                trp.rotation.inverse() * Vector3::z(),
+            );
+            let d = a1.dot(&a2);
+            assert!(d < -0.99 || d.abs() < 0.01, "scene {n}: {a1:?} {a2:?}");
+            opposite += (d < -0.99) as usize;
+            let hand = &seeder.arms[0].hand;
+            let nominal =
+                |t: &Isometry3<f64>| Isometry3::from_parts(Translation3::identity(), t.rotation);
+            assert!(
+                hands_clear(hand, &nominal(&tlp), hand, &nominal(&trp)),
+                "scene {n}"
+            );
+            // the right hand puts the box down approaching from above
+            assert!(
+                ((pp * trp.inverse()).rotation * Vector3::z()).z < -0.99,
+                "scene {n}"
+            );
+        }
+        assert!(opposite >= 10, "{opposite} of 20 opposite");
+    }
+
+    #[test]
+    fn pick_place_places_upright_and_grasps_from_above_at_both_holds() {
+        let (plan, seeder, dist) = load("problems/pick_place.cg");
+        let (p, t) = (var(&plan, "p"), var(&plan, "t"));
+        let mut rng = ChaCha8Rng::seed_from_u64(8);
+        let mut x = vec![0.0; plan.problem.dim()];
+        for n in 0..20 {
+            let scene = dist.generate(n).expect("scene");
+            seeder.draw(&scene, &mut rng, &mut x);
+            let pp = read_pose(&x[seeder.draws[p].0..]).unwrap();
+            let tp = read_pose(&x[seeder.draws[t].0..]).unwrap();
+            assert!((pp.rotation * Vector3::z()).z > 0.999, "scene {n}");
+            let start = scene.object("box").unwrap().start;
+            for at in [start, pp] {
+                assert!(
+                    ((at * tp.inverse()).rotation * Vector3::z()).z < -0.99,
+                    "scene {n}"
+                );
+            }
+            // centred between the fingers (the tool frame's y)
+            assert!(tp.translation.y.abs() < 1e-12);
+        }
+    }
+
+    #[test]
+    fn an_inequality_on_a_held_pose_is_respected() {
+        // handover: `in_the_air: h.z >= box.size.z / 2 + 10 cm`
+        let (plan, seeder, dist) = load("problems/handover.cg");
+        let h = var(&plan, "h");
+        let Draw::Held { checks, .. } = &seeder.draws[h].1 else {
+            panic!("h is held")
+        };
+        assert_eq!(checks.len(), 1);
+        let mut rng = ChaCha8Rng::seed_from_u64(2);
+        let mut x = vec![0.0; plan.problem.dim()];
+        for n in 0..20 {
+            let scene = dist.generate(n).expect("scene");
+            seeder.draw(&scene, &mut rng, &mut x);
+            let z = x[seeder.draws[h].0 + 2];
+            assert!(
+                z >= scene.object("box").unwrap().size[2] / 2.0 + 0.1,
+                "scene {n}: {z}"
+            );
+        }
     }
 }

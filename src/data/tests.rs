@@ -124,7 +124,9 @@ fn rand_draws_every_variable_from_its_reference_set() {
         ));
         let m = t.to_rotation_matrix();
         assert!(
-            m.matrix().iter().all(|v| v.abs() < 1e-9 || (v.abs() - 1.0).abs() < 1e-9),
+            m.matrix()
+                .iter()
+                .all(|v| v.abs() < 1e-9 || (v.abs() - 1.0).abs() < 1e-9),
             "{m:?}"
         );
         // q: within the joint limits
