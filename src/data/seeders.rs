@@ -347,6 +347,12 @@ impl Term {
     }
 }
 
+/// (first hand's arm, second hand's arm, first grasp's rotation index).
+type SecondKey = (usize, usize, usize);
+
+/// What a holding pose equality reads: (robot, link, base, grasp, where).
+type HoldOf = (RobotId, String, Option<VarId>, Option<VarId>, At);
+
 /// The *Rand* baseline.
 #[derive(Debug, Clone)]
 pub struct RandSeeder {
@@ -363,15 +369,12 @@ pub struct RandSeeder {
     rotations: Arc<Vec<UnitQuaternion<f64>>>,
     /// Second grasps the hands allow, by (the first hand's arm, the second's, the first
     /// grasp's rotation snapped to `rotations`): indices into `rotations`, computed on first use.
-    allowed: Arc<Mutex<HashMap<(usize, usize, usize), Vec<usize>>>>,
+    allowed: Arc<Mutex<HashMap<SecondKey, Vec<usize>>>>,
 }
 
 /// The pose equality `robot.frame(q[, base]) * t == v` (either side, `* t` optional) with
 /// `v` an SE3 variable or an object's start pose: (robot, link, base, t, where).
-fn hold_of(
-    problem: &Problem,
-    kind: &ConstraintKind,
-) -> Option<(RobotId, String, Option<VarId>, Option<VarId>, At)> {
+fn hold_of(problem: &Problem, kind: &ConstraintKind) -> Option<HoldOf> {
     let ConstraintKind::Pose { lhs, rhs } = kind else {
         return None;
     };
