@@ -390,7 +390,7 @@ fn pick_place_plan_trains_with_its_features() {
     let j = TrainJob {
         spec: spec.clone(),
         variant: Variant::Structured,
-        config: c,
+        config: c.clone(),
         analytic: Some(&analytic),
         targets: Some(&targets),
         scenes: &scenes,
@@ -414,6 +414,37 @@ fn pick_place_plan_trains_with_its_features() {
             let n: f64 = x[q..q + 4].iter().map(|v| v * v).sum();
             assert!((n - 1.0).abs() < 1e-4, "quaternion norm² {n}");
         }
+    }
+
+    // The inverse-kinematics augmentation runs on the arm modules only (the ones with frame
+    // targets) and learns: its distance to the targets falls over 40 steps.
+    let ik = TrainConfig {
+        steps: 40,
+        log_every: 1,
+        ik_noise: 0.5,
+        ik_updates: 2,
+        lr_generator: 1e-3,
+        ..c
+    };
+    let dir = tempfile::tempdir().unwrap();
+    let j = TrainJob {
+        config: ik,
+        out: dir.path().to_owned(),
+        ..j
+    };
+    train(&j, &set).unwrap();
+    let rows = dgcs::learn::curves::read_csv(&dir.path().join("losses.csv")).unwrap();
+    for f in 0..4 {
+        let mine: Vec<f32> = rows.iter().filter(|r| r.factor == f).map(|r| r.ik).collect();
+        assert_eq!(mine.len(), 40);
+        if f < 2 {
+            assert!(mine.iter().all(|&v| v == 0.0), "factor {f}: {mine:?}");
+            continue;
+        }
+        assert!(mine.iter().all(|&v| v > 0.0 && v.is_finite()), "{mine:?}");
+        let first = mine[..8].iter().sum::<f32>() / 8.0;
+        let last = mine[32..].iter().sum::<f32>() / 8.0;
+        assert!(last < 0.7 * first, "factor {f}: {first} -> {last}");
     }
 }
 

@@ -80,7 +80,7 @@ impl Default for TrainConfig {
             leaky_slope: 0.2,
             steps: 1500,
             chain_steps: 0,
-            ik_noise: 0.5,
+            ik_noise: 0.0,
             ik_updates: 0,
             batch_size: 128,
             checkpoint_every: 250,

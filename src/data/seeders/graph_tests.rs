@@ -1,0 +1,159 @@
+//! The Rand seeder's graph-derived references on shipped and gallery problems.
+use super::*;
+
+fn load(
+    file: &str,
+) -> (
+    crate::graph::Plan,
+    RandSeeder,
+    crate::geometry::distribution::SceneDistribution,
+) {
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+    let plan = crate::compile_file(&root.join(file)).expect("compiles");
+    let robots = load_robots(&plan.problem).expect("robots load");
+    let dist =
+        crate::geometry::distribution::SceneDistribution::from_yaml_file(&plan.problem.scene)
+            .expect("scene distribution");
+    let seeder = RandSeeder::new(&plan.problem, &robots);
+    (plan, seeder, dist)
+}
+
+fn var(plan: &crate::graph::Plan, name: &str) -> VarId {
+    plan.problem.variable(name).expect("variable")
+}
+
+#[test]
+fn the_hand_geometry_comes_from_the_urdf() {
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+    let robot = Robot::from_urdf_file(&root.join("problems/panda/panda.urdf")).unwrap();
+    let tcp = robot.link_index("panda_hand_tcp").unwrap();
+    let hand = robot.gripper(tcp);
+    // the finger frames stand 4 cm either side of the TCP's y axis
+    assert!((hand.opening.unwrap() - 0.08).abs() < 1e-9, "{hand:?}");
+    assert!(
+        (hand.fingers.unwrap().y.abs() - 1.0).abs() < 1e-9,
+        "{hand:?}"
+    );
+    assert_eq!(hand.approach, Vector3::z());
+    // hand box, two finger boxes and the flange cylinder, rigid with the TCP
+    assert_eq!(hand.shapes.len(), 4);
+}
+
+#[test]
+fn fixed_handover_references_lie_where_both_arms_reach_and_the_hands_face_each_other() {
+    let (plan, seeder, dist) = load("problems/gallery/fixed_handover.cg");
+    let problem = &plan.problem;
+    let (h, tl, tr, p) = (
+        var(&plan, "h"),
+        var(&plan, "tl"),
+        var(&plan, "tr"),
+        var(&plan, "p"),
+    );
+    let Draw::Held { holders, .. } = &seeder.draws[h].1 else {
+        panic!("h is held: {:?}", seeder.draws[h].1)
+    };
+    assert_eq!(holders.len(), 2);
+    let mut rng = ChaCha8Rng::seed_from_u64(5);
+    let mut x = vec![0.0; problem.dim()];
+    let pose = |x: &[f64], v: VarId| read_pose(&x[seeder.draws[v].0..]).unwrap();
+    let mut opposite = 0;
+    for n in 0..20 {
+        let scene = dist.generate(n).expect("scene");
+        seeder.draw(&scene, &mut rng, &mut x);
+        let (hp, tlp, trp, pp) = (pose(&x, h), pose(&x, tl), pose(&x, tr), pose(&x, p));
+        let box_size = scene.object("box").unwrap().size;
+        // h: where both arms' reach clouds have a point, over the `in_the_air` bound
+        for hold in holders {
+            assert!(
+                seeder.reaches(
+                    hold.arm,
+                    &hold.mount,
+                    &scene,
+                    &hp.translation.vector,
+                    &|_| true,
+                    1
+                ),
+                "scene {n}: {hp:?} out of {:?}'s reach",
+                hold.mount
+            );
+        }
+        assert!(
+            hp.translation.z >= box_size[2] / 2.0 + 0.1,
+            "scene {n}: {hp:?}"
+        );
+        // the first hand picks from above
+        let start = scene.object("box").unwrap().start;
+        assert!(
+            ((start * tlp.inverse()).rotation * Vector3::z()).z < -0.99,
+            "scene {n}"
+        );
+        // the second grasp is not the first's rotation: its approach (in the box
+        // frame) is opposite or perpendicular, and the two hands clear each other
+        let (a1, a2) = (
+            tlp.rotation.inverse() * Vector3::z(),
+            trp.rotation.inverse() * Vector3::z(),
+        );
+        let d = a1.dot(&a2);
+        assert!(d < -0.99 || d.abs() < 0.01, "scene {n}: {a1:?} {a2:?}");
+        opposite += (d < -0.99) as usize;
+        let hand = &seeder.arms[0].hand;
+        let nominal =
+            |t: &Isometry3<f64>| Isometry3::from_parts(Translation3::identity(), t.rotation);
+        assert!(
+            hands_clear(hand, &nominal(&tlp), hand, &nominal(&trp)),
+            "scene {n}"
+        );
+        // the right hand puts the box down approaching from above
+        assert!(
+            ((pp * trp.inverse()).rotation * Vector3::z()).z < -0.99,
+            "scene {n}"
+        );
+    }
+    assert!(opposite >= 10, "{opposite} of 20 opposite");
+}
+
+#[test]
+fn pick_place_places_upright_and_grasps_from_above_at_both_holds() {
+    let (plan, seeder, dist) = load("problems/pick_place.cg");
+    let (p, t) = (var(&plan, "p"), var(&plan, "t"));
+    let mut rng = ChaCha8Rng::seed_from_u64(8);
+    let mut x = vec![0.0; plan.problem.dim()];
+    for n in 0..20 {
+        let scene = dist.generate(n).expect("scene");
+        seeder.draw(&scene, &mut rng, &mut x);
+        let pp = read_pose(&x[seeder.draws[p].0..]).unwrap();
+        let tp = read_pose(&x[seeder.draws[t].0..]).unwrap();
+        assert!((pp.rotation * Vector3::z()).z > 0.999, "scene {n}");
+        let start = scene.object("box").unwrap().start;
+        for at in [start, pp] {
+            assert!(
+                ((at * tp.inverse()).rotation * Vector3::z()).z < -0.99,
+                "scene {n}"
+            );
+        }
+        // centred between the fingers (the tool frame's y)
+        assert!(tp.translation.y.abs() < 1e-12);
+    }
+}
+
+#[test]
+fn an_inequality_on_a_held_pose_is_respected() {
+    // handover: `in_the_air: h.z >= box.size.z / 2 + 10 cm`
+    let (plan, seeder, dist) = load("problems/handover.cg");
+    let h = var(&plan, "h");
+    let Draw::Held { checks, .. } = &seeder.draws[h].1 else {
+        panic!("h is held")
+    };
+    assert_eq!(checks.len(), 1);
+    let mut rng = ChaCha8Rng::seed_from_u64(2);
+    let mut x = vec![0.0; plan.problem.dim()];
+    for n in 0..20 {
+        let scene = dist.generate(n).expect("scene");
+        seeder.draw(&scene, &mut rng, &mut x);
+        let z = x[seeder.draws[h].0 + 2];
+        assert!(
+            z >= scene.object("box").unwrap().size[2] / 2.0 + 0.1,
+            "scene {n}: {z}"
+        );
+    }
+}
