@@ -89,6 +89,8 @@ fn job(out: &std::path::Path, config: TrainConfig) -> TrainJob<'static> {
 }
 
 fn bench(c: &mut Criterion) {
+    // as the dgcs binary does, before any thread (criterion runs benches on this one)
+    dgcs::learn::prepare_process();
     let spec = pick_place();
     let steps = 10;
     let config = TrainConfig {

@@ -27,6 +27,8 @@ fn dgcs(args: &[&str]) {
 }
 
 fn main() {
+    // as the dgcs binary does: candle's env and the thread counts, before any thread
+    dgcs::learn::prepare_process();
     let temp = tempfile::tempdir().expect("temporary directory");
     let dir = std::env::var_os("DGCS_BENCH_DIR")
         .map(std::path::PathBuf::from)

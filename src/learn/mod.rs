@@ -62,13 +62,28 @@ pub enum LearnError {
 
 pub type Result<T> = std::result::Result<T, LearnError>;
 
-/// What candle reads from the process environment, set once: it keeps the graph of its
-/// backward pass (`CANDLE_GRAD_DO_NOT_DETACH`), without which the gradient penalty's
-/// parameter gradient is silently zero. Call it at start-up, before any thread exists (the
-/// `dgcs` binary does; `cargo test` and `cargo bench` set the variable through
-/// `.cargo/config.toml`): changing the environment while threads run is a data race.
+/// Sets up the process once, at start-up, before any thread exists (the `dgcs` binary and
+/// the benches call it; changing the environment while threads run is a data race):
+/// - candle keeps the graph of its backward pass (`CANDLE_GRAD_DO_NOT_DETACH`), without which
+///   the gradient penalty's parameter gradient is silently zero (`cargo test` gets it from
+///   `.cargo/config.toml`);
+/// - rayon's global pool, where data generation and evaluation run in parallel, is built with
+///   an explicit thread count (the user's `RAYON_NUM_THREADS`, else one per core), and then
+///   candle's kernels are told to stay on their calling thread (candle reads
+///   `RAYON_NUM_THREADS` at every matmul): for these small matrices splitting a matmul costs
+///   more than it gains, and training runs one module per core instead (docs/learning.md).
 pub fn prepare_process() {
     std::env::set_var("CANDLE_GRAD_DO_NOT_DETACH", "1");
+    let threads = std::env::var("RAYON_NUM_THREADS")
+        .ok()
+        .and_then(|v| v.parse::<usize>().ok())
+        .filter(|&n| n > 0)
+        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
+    // fails only if the pool was already built, which leaves it as it was
+    let _ = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build_global();
+    std::env::set_var("RAYON_NUM_THREADS", "1");
 }
 
 /// The device every network and tensor of training and sampling lives on, chosen here only:

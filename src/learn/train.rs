@@ -493,7 +493,7 @@ impl Run<'_> {
         let next = AtomicUsize::new(0);
         std::thread::scope(|scope| {
             let handles: Vec<_> = (0..workers)
-                .map(|_| scope.spawn(|| self.worker_on_one_thread(pending, &next, frozen)))
+                .map(|_| scope.spawn(|| self.worker(pending, &next, frozen)))
                 .collect();
             let results: Vec<Result<()>> = handles
                 .into_iter()
@@ -505,22 +505,6 @@ impl Run<'_> {
                 .collect();
             results.into_iter().find(|r| r.is_err()).unwrap_or(Ok(()))
         })
-    }
-
-    /// [`worker`](Self::worker) inside a thread pool of its own with one thread, so candle's
-    /// matmuls (which run on the current rayon pool) stay on this thread: for these small
-    /// matrices, splitting them costs more than it gains (docs/learning.md).
-    fn worker_on_one_thread(
-        &self,
-        pending: &[usize],
-        next: &AtomicUsize,
-        frozen: Option<&Frozen>,
-    ) -> Result<()> {
-        let pool = rayon::ThreadPoolBuilder::new()
-            .num_threads(1)
-            .build()
-            .map_err(|e| LearnError::Data(format!("cannot start a training thread: {e}")))?;
-        pool.install(|| self.worker(pending, next, frozen))
     }
 
     /// Trains modules of `pending` until none is left.
