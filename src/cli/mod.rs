@@ -23,6 +23,7 @@ mod features;
 mod sample;
 mod scene;
 mod solve;
+mod spheres;
 mod train;
 
 /// Structured deep generative models for sampling on constraint manifolds.
@@ -60,6 +61,8 @@ pub enum Command {
     Eval(eval::Args),
     /// The paper's Table 1: four model variants trained and measured against a reference set.
     Ablation(ablation::Args),
+    /// Write a robot's collision sphere file from its URDF <collision> primitives.
+    Spheres(spheres::Args),
 }
 
 /// Runs one parsed command line.
@@ -77,6 +80,7 @@ pub fn run(cli: Cli) -> miette::Result<()> {
         Command::Demo(a) => demo::run(a),
         Command::Eval(a) => eval::run(a),
         Command::Ablation(a) => ablation::run(a),
+        Command::Spheres(a) => spheres::run(a),
     }
 }
 

@@ -10,6 +10,7 @@
 mod batch;
 pub mod check;
 mod collision;
+pub mod cover;
 pub(crate) mod expr;
 #[doc(hidden)]
 pub mod fixtures;

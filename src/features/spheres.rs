@@ -17,6 +17,14 @@ pub enum SpheresError {
     Yaml(#[from] YamlError),
     #[error("sphere model {}: {message}", path.display())]
     Invalid { path: PathBuf, message: String },
+    /// No file: `dgcs spheres URDF` writes one.
+    #[error(
+        "sphere model cannot read {}: no such file; `dgcs spheres {}` writes it from the \
+         URDF's <collision> primitives",
+        path.display(),
+        urdf.display()
+    )]
+    Missing { path: PathBuf, urdf: PathBuf },
 }
 
 /// One link's spheres: centre in the link frame and radius, metres.
@@ -46,6 +54,12 @@ impl RobotSpheres {
 
     /// Reads a sphere YAML file and checks it against the robot's links.
     pub fn from_yaml_file(path: &Path, robot: &Robot) -> Result<RobotSpheres, SpheresError> {
+        if matches!(path.try_exists(), Ok(false)) {
+            return Err(SpheresError::Missing {
+                path: path.to_path_buf(),
+                urdf: robot.source.clone(),
+            });
+        }
         let map = read_yaml(path)?;
         Self::from_map(map, path, robot)
     }

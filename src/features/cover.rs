@@ -1,0 +1,385 @@
+//! Sphere covers of URDF collision primitives (`dgcs spheres`): the spheres contain each
+//! primitive, and the excess (how far their union reaches beyond the primitive's surface) is
+//! measured numerically against the exact primitive.
+//!
+//! Boxes: a grid of cells, each in its circumscribed sphere. Cylinders: slices along the axis,
+//! each a centre disk and rings of annular sectors in their smallest enclosing spheres, thin
+//! slices at the ends where the caps need them. Capsules: the cylinder part plus a sphere at
+//! each end. Spheres: themselves. The grid with the fewest spheres whose excess is at most
+//! the bound is chosen; when none fits under the count cap, the one with the least excess.
+
+use nalgebra::{Isometry3, Point3, Vector3};
+
+use crate::geometry::robot::{CollisionShape, Robot, ShapeGeometry};
+
+/// Default bound on the excess, metres.
+pub const DEFAULT_MAX_EXCESS: f64 = 0.015;
+/// Default cap on the spheres of one primitive.
+pub const DEFAULT_MAX_SPHERES: usize = 64;
+/// Written centres are rounded to this (metres); radii are rounded up to keep containment.
+const GRID: f64 = 1e-4;
+
+/// The spheres `[x, y, z, r]` (link frame) of one primitive and their measured excess.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ShapeCover {
+    pub spheres: Vec<[f64; 4]>,
+    pub excess: f64,
+}
+
+/// One link's cover: all its primitives' spheres and the largest excess among them.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LinkCover {
+    pub link: String,
+    pub shapes: usize,
+    pub spheres: Vec<[f64; 4]>,
+    pub excess: f64,
+}
+
+/// Distance from a point (shape frame) to the primitive; 0 inside.
+pub fn distance_to_shape(g: &ShapeGeometry, p: &Vector3<f64>) -> f64 {
+    match *g {
+        ShapeGeometry::Box { size } => {
+            let q = Vector3::new(
+                (p.x.abs() - size[0] / 2.0).max(0.0),
+                (p.y.abs() - size[1] / 2.0).max(0.0),
+                (p.z.abs() - size[2] / 2.0).max(0.0),
+            );
+            q.norm()
+        }
+        ShapeGeometry::Cylinder { radius, length } => {
+            let dr = ((p.x * p.x + p.y * p.y).sqrt() - radius).max(0.0);
+            let dz = (p.z.abs() - length / 2.0).max(0.0);
+            (dr * dr + dz * dz).sqrt()
+        }
+        ShapeGeometry::Capsule { radius, length } => {
+            let z = p.z.clamp(-length / 2.0, length / 2.0);
+            ((p - Vector3::new(0.0, 0.0, z)).norm() - radius).max(0.0)
+        }
+        ShapeGeometry::Sphere { radius } => (p.norm() - radius).max(0.0),
+    }
+}
+
+/// `n` nearly uniform unit directions (Fibonacci sphere).
+fn directions(n: usize) -> Vec<Vector3<f64>> {
+    let golden = std::f64::consts::PI * (3.0 - 5f64.sqrt());
+    (0..n)
+        .map(|i| {
+            let z = 1.0 - 2.0 * (i as f64 + 0.5) / n as f64;
+            let s = (1.0 - z * z).max(0.0).sqrt();
+            let t = golden * i as f64;
+            Vector3::new(s * t.cos(), s * t.sin(), z)
+        })
+        .collect()
+}
+
+/// The largest distance from the boundary of ball (c, r) to the primitive: sampled
+/// directions, the best few refined by a local search.
+fn ball_excess(g: &ShapeGeometry, c: &Vector3<f64>, r: f64, dirs: &[Vector3<f64>]) -> f64 {
+    let f = |u: &Vector3<f64>| distance_to_shape(g, &(c + u * r));
+    let mut scored: Vec<(f64, Vector3<f64>)> = dirs.iter().map(|u| (f(u), *u)).collect();
+    scored.sort_by(|a, b| b.0.total_cmp(&a.0));
+    let mut best = scored.first().map_or(0.0, |s| s.0);
+    for &(mut value, mut u) in scored.iter().take(4) {
+        let mut step = 0.1;
+        while step > 1e-5 {
+            let a = u
+                .cross(&Vector3::x())
+                .try_normalize(1e-9)
+                .unwrap_or(Vector3::y());
+            let b = u.cross(&a);
+            let mut improved = false;
+            for t in [a, -a, b, -b] {
+                let v = (u + t * step).normalize();
+                let fv = f(&v);
+                if fv > value {
+                    (value, u, improved) = (fv, v, true);
+                }
+            }
+            if !improved {
+                step /= 2.0;
+            }
+        }
+        best = f64::max(best, value);
+    }
+    best
+}
+
+/// Box cells: half sizes `a`, grid `n`; the circumscribed sphere of each cell.
+fn box_balls(a: [f64; 3], n: [usize; 3]) -> Vec<[f64; 4]> {
+    let h: Vec<f64> = (0..3).map(|k| a[k] / n[k] as f64).collect();
+    let r = (h[0] * h[0] + h[1] * h[1] + h[2] * h[2]).sqrt();
+    let centre = |k: usize, i: usize| -a[k] + h[k] * (2 * i + 1) as f64;
+    let mut out = Vec::with_capacity(n[0] * n[1] * n[2]);
+    for i in 0..n[0] {
+        for j in 0..n[1] {
+            for l in 0..n[2] {
+                out.push([centre(0, i), centre(1, j), centre(2, l), r]);
+            }
+        }
+    }
+    out
+}
+
+/// Smallest enclosing ball of the annular sector r0..r1, |angle| <= alpha (centre on the
+/// bisector at distance rc): (rc, planar radius).
+fn sector_ball(r0: f64, r1: f64, alpha: f64) -> (f64, f64) {
+    let worst = |rc: f64| {
+        [r0, r1]
+            .iter()
+            .map(|&rho| rho * rho + rc * rc - 2.0 * rho * rc * alpha.cos())
+            .fold(0.0, f64::max)
+    };
+    let (mut lo, mut hi) = (0.0, r1);
+    for _ in 0..80 {
+        let (m1, m2) = (lo + (hi - lo) / 3.0, hi - (hi - lo) / 3.0);
+        if worst(m1) < worst(m2) {
+            hi = m2;
+        } else {
+            lo = m1;
+        }
+    }
+    let rc = (lo + hi) / 2.0;
+    (rc, worst(rc).sqrt())
+}
+
+/// A cylinder slab z0..z1 of radius `radius` in `rings` rings; `k` scales the sectors'
+/// arc length against their radial width. Groups: one per ring (rotationally symmetric).
+fn slab_balls(radius: f64, z0: f64, z1: f64, rings: usize, k: f64) -> Vec<Vec<[f64; 4]>> {
+    let (zm, hz) = ((z0 + z1) / 2.0, (z1 - z0) / 2.0);
+    let mut groups = Vec::with_capacity(rings);
+    for i in 0..rings {
+        let r0 = radius * i as f64 / rings as f64;
+        let r1 = radius * (i + 1) as f64 / rings as f64;
+        if i == 0 {
+            groups.push(vec![[0.0, 0.0, zm, (r1 * r1 + hz * hz).sqrt()]]);
+            continue;
+        }
+        let arc = std::f64::consts::TAU * (r0 + r1) / 2.0;
+        let n = ((arc / ((r1 - r0) * k)).ceil() as usize).max(3);
+        let alpha = std::f64::consts::PI / n as f64;
+        let (rc, planar) = sector_ball(r0, r1, alpha);
+        let r = (planar * planar + hz * hz).sqrt();
+        groups.push(
+            (0..n)
+                .map(|s| {
+                    let t = 2.0 * alpha * s as f64;
+                    [rc * t.cos(), rc * t.sin(), zm, r]
+                })
+                .collect(),
+        );
+    }
+    groups
+}
+
+/// Candidate cylinder covers (groups of symmetric balls): uniform slices, or thin end
+/// slabs in rings with single axis balls between them.
+fn cylinder_candidates(radius: f64, length: f64) -> Vec<Vec<Vec<[f64; 4]>>> {
+    let half = length / 2.0;
+    let ks = [0.7, 1.0, 1.4, 2.0];
+    let mut out = Vec::new();
+    for nz in 1..=16 {
+        for rings in 1..=4 {
+            for &k in &ks {
+                let dz = length / nz as f64;
+                let mut c = Vec::new();
+                for s in 0..nz {
+                    let z0 = -half + dz * s as f64;
+                    c.extend(slab_balls(radius, z0, z0 + dz, rings, k));
+                }
+                out.push(c);
+            }
+        }
+    }
+    for f in [0.04, 0.07, 0.1, 0.15, 0.2, 0.25, 0.3] {
+        let t = length * f;
+        for rings in 1..=4 {
+            for &k in &ks {
+                for m in 1..=12 {
+                    let mut c = slab_balls(radius, -half, -half + t, rings, k);
+                    c.extend(slab_balls(radius, half - t, half, rings, k));
+                    let dz = (length - 2.0 * t) / m as f64;
+                    for s in 0..m {
+                        let z0 = -half + t + dz * s as f64;
+                        c.extend(slab_balls(radius, z0, z0 + dz, 1, k));
+                    }
+                    out.push(c);
+                }
+            }
+        }
+    }
+    out
+}
+
+/// Picks the fewest balls with excess <= `max_excess` under `cap`, else the least excess.
+fn choose(
+    g: &ShapeGeometry,
+    candidates: Vec<Vec<Vec<[f64; 4]>>>,
+    extra: &[[f64; 4]],
+    max_excess: f64,
+    cap: usize,
+) -> Vec<[f64; 4]> {
+    let dirs = directions(160);
+    let count = |c: &Vec<Vec<[f64; 4]>>| c.iter().map(Vec::len).sum::<usize>() + extra.len();
+    let min_count = candidates.iter().map(count).min().unwrap_or(0);
+    let scored: Vec<(usize, f64, Vec<Vec<[f64; 4]>>)> = candidates
+        .into_iter()
+        .filter(|c| count(c) <= cap.max(min_count))
+        .map(|c| {
+            let e = c
+                .iter()
+                .filter_map(|group| group.first())
+                .map(|b| ball_excess(g, &Vector3::new(b[0], b[1], b[2]), b[3], &dirs))
+                .fold(0.0, f64::max);
+            (count(&c), e, c)
+        })
+        .collect();
+    let fits = scored.iter().any(|s| s.1 <= max_excess);
+    let best = scored
+        .into_iter()
+        .filter(|s| !fits || s.1 <= max_excess)
+        .min_by(|a, b| {
+            if fits {
+                a.0.cmp(&b.0).then(a.1.total_cmp(&b.1))
+            } else {
+                a.1.total_cmp(&b.1).then(a.0.cmp(&b.0))
+            }
+        });
+    let mut balls: Vec<[f64; 4]> = best.map(|b| b.2.concat()).unwrap_or_default();
+    balls.extend_from_slice(extra);
+    balls
+}
+
+/// Balls in the shape's own frame covering the primitive.
+fn local_cover(g: &ShapeGeometry, max_excess: f64, cap: usize) -> Vec<[f64; 4]> {
+    match *g {
+        ShapeGeometry::Sphere { radius } => vec![[0.0, 0.0, 0.0, radius]],
+        ShapeGeometry::Box { size } => {
+            let a = [size[0] / 2.0, size[1] / 2.0, size[2] / 2.0];
+            let mut candidates = Vec::new();
+            for nx in 1..=cap.max(1) {
+                for ny in 1..=cap.max(1) / nx {
+                    for nz in 1..=cap.max(1) / (nx * ny) {
+                        // one group: its first ball, a corner cell's, reaches farthest
+                        candidates.push(vec![box_balls(a, [nx, ny, nz])]);
+                    }
+                }
+            }
+            choose(g, candidates, &[], max_excess, cap)
+        }
+        ShapeGeometry::Cylinder { radius, length } => {
+            choose(g, cylinder_candidates(radius, length), &[], max_excess, cap)
+        }
+        ShapeGeometry::Capsule { radius, length } => {
+            let ends = [
+                [0.0, 0.0, -length / 2.0, radius],
+                [0.0, 0.0, length / 2.0, radius],
+            ];
+            if length <= 0.0 {
+                return vec![[0.0, 0.0, 0.0, radius]];
+            }
+            let cap = cap.saturating_sub(2).max(1);
+            choose(
+                g,
+                cylinder_candidates(radius, length),
+                &ends,
+                max_excess,
+                cap,
+            )
+        }
+    }
+}
+
+/// Largest excess of balls (link frame) over the shape, measured finely.
+pub fn measure_excess(shape: &CollisionShape, spheres: &[[f64; 4]]) -> f64 {
+    let dirs = directions(2000);
+    let inv: Isometry3<f64> = shape.origin.inverse();
+    spheres
+        .iter()
+        .map(|s| {
+            let c = inv * Point3::new(s[0], s[1], s[2]);
+            ball_excess(&shape.geometry, &c.coords, s[3], &dirs)
+        })
+        .fold(0.0, f64::max)
+}
+
+/// Covers one primitive: balls in the link frame (origin applied), rounded outward.
+pub fn cover_shape(shape: &CollisionShape, max_excess: f64, max_spheres: usize) -> ShapeCover {
+    let round = |v: f64| (v / GRID).round() * GRID;
+    let spheres: Vec<[f64; 4]> = local_cover(&shape.geometry, max_excess, max_spheres)
+        .into_iter()
+        .map(|b| {
+            let c = shape.origin * Point3::new(b[0], b[1], b[2]);
+            let rc = Point3::new(round(c.x), round(c.y), round(c.z));
+            // up to the grid (less 1e-13 m of float noise, so 0.05 stays 0.05)
+            let r = ((b[3] + (rc - c).norm()) / GRID - 1e-9).ceil() * GRID;
+            [rc.x, rc.y, rc.z, r]
+        })
+        .collect();
+    let excess = measure_excess(shape, &spheres);
+    ShapeCover { spheres, excess }
+}
+
+/// Covers every link that has collision primitives, in the robot's link order.
+pub fn cover_robot(robot: &Robot, max_excess: f64, max_spheres: usize) -> Vec<LinkCover> {
+    robot
+        .links
+        .iter()
+        .zip(robot.collision_shapes())
+        .filter(|(_, shapes)| !shapes.is_empty())
+        .map(|(link, shapes)| {
+            let covers: Vec<ShapeCover> = shapes
+                .iter()
+                .map(|s| cover_shape(s, max_excess, max_spheres))
+                .collect();
+            LinkCover {
+                link: link.name.clone(),
+                shapes: shapes.len(),
+                excess: covers.iter().map(|c| c.excess).fold(0.0, f64::max),
+                spheres: covers.into_iter().flat_map(|c| c.spheres).collect(),
+            }
+        })
+        .collect()
+}
+
+/// The sphere file text (the format [`super::RobotSpheres`] reads).
+pub fn to_yaml(robot: &Robot, covers: &[LinkCover], max_excess: f64) -> String {
+    let total: usize = covers.iter().map(|c| c.spheres.len()).sum();
+    let worst = covers.iter().map(|c| c.excess).fold(0.0, f64::max);
+    let file = robot
+        .source
+        .file_name()
+        .map_or_else(String::new, |n| n.to_string_lossy().into_owned());
+    let mut s = format!(
+        "# Collision spheres of {file}, written by `dgcs spheres` from its <collision> \
+         primitives:\n# link name -> [x, y, z, r] in the link frame, metres. The spheres \
+         contain every primitive;\n# largest excess beyond a primitive {worst:.4} m \
+         (bound asked {max_excess}). {total} spheres.\n"
+    );
+    let num = |v: f64| {
+        let t = format!("{:.4}", v);
+        let t = t.trim_end_matches('0').trim_end_matches('.').to_string();
+        if t == "-0" {
+            "0".to_string()
+        } else {
+            t
+        }
+    };
+    for c in covers {
+        s.push_str(&format!(
+            "{}:  # {} spheres, excess {:.4}\n",
+            c.link,
+            c.spheres.len(),
+            c.excess
+        ));
+        for b in &c.spheres {
+            s.push_str(&format!(
+                "  - [{}, {}, {}, {}]\n",
+                num(b[0]),
+                num(b[1]),
+                num(b[2]),
+                num(b[3])
+            ));
+        }
+    }
+    s
+}

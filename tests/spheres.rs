@@ -1,0 +1,276 @@
+//! `dgcs spheres`: generated sphere files contain every primitive, stay within the excess
+//! bound, load as sphere models, and bad URDFs are clear errors.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use dgcs::features::cover::{cover_robot, measure_excess, to_yaml, DEFAULT_MAX_EXCESS};
+use dgcs::features::RobotSpheres;
+use dgcs::geometry::robot::{CollisionShape, Robot, ShapeGeometry};
+use nalgebra::{Point3, Vector3};
+use rand::{Rng, SeedableRng};
+
+const TEST_URDF: &str = r#"<robot name="shapes">
+  <link name="base">
+    <collision><origin xyz="0.1 0 0.05" rpy="0 0 0.3"/><geometry><box size="0.2 0.1 0.1"/></geometry></collision>
+  </link>
+  <link name="arm">
+    <collision><origin xyz="0 0 0.15" rpy="0.4 0 0"/><geometry><cylinder radius="0.04" length="0.3"/></geometry></collision>
+    <collision><origin xyz="0 0.02 0.32" rpy="0 0 0"/><geometry><sphere radius="0.05"/></geometry></collision>
+  </link>
+  <joint name="j1" type="revolute">
+    <parent link="base"/><child link="arm"/><origin xyz="0 0 0.1" rpy="0 0 0"/>
+    <axis xyz="0 0 1"/><limit lower="-1" upper="1" effort="1" velocity="1"/>
+  </joint>
+</robot>
+"#;
+
+fn panda_urdf() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("problems/panda/panda.urdf")
+}
+
+fn write_test_urdf(dir: &Path) -> PathBuf {
+    let path = dir.join("shapes.urdf");
+    std::fs::write(&path, TEST_URDF).unwrap();
+    path
+}
+
+/// A uniform random point inside the primitive, in its link frame.
+fn point_inside(shape: &CollisionShape, rng: &mut impl Rng) -> Point3<f64> {
+    let mut u = |h: f64| rng.random_range(-h..=h);
+    let local = match shape.geometry {
+        ShapeGeometry::Box { size } => {
+            Vector3::new(u(size[0] / 2.0), u(size[1] / 2.0), u(size[2] / 2.0))
+        }
+        ShapeGeometry::Cylinder { radius, length } => loop {
+            let p = Vector3::new(u(radius), u(radius), u(length / 2.0));
+            if p.x * p.x + p.y * p.y <= radius * radius {
+                break p;
+            }
+        },
+        ShapeGeometry::Capsule { radius, length } => loop {
+            let p = Vector3::new(u(radius), u(radius), u(length / 2.0 + radius));
+            let z = p.z.clamp(-length / 2.0, length / 2.0);
+            if (p - Vector3::new(0.0, 0.0, z)).norm() <= radius {
+                break p;
+            }
+        },
+        ShapeGeometry::Sphere { radius } => loop {
+            let p = Vector3::new(u(radius), u(radius), u(radius));
+            if p.norm() <= radius {
+                break p;
+            }
+        },
+    };
+    shape.origin * Point3::from(local)
+}
+
+/// Containment of random points, on the surface included, and the reported excess.
+fn check_robot(robot: &Robot, max_excess: f64, max_spheres: usize) -> usize {
+    let covers = cover_robot(robot, max_excess, max_spheres);
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+    let mut total = 0;
+    for (link, shapes) in robot.links.iter().zip(robot.collision_shapes()) {
+        if shapes.is_empty() {
+            assert!(covers.iter().all(|c| c.link != link.name));
+            continue;
+        }
+        let cover = covers.iter().find(|c| c.link == link.name).unwrap();
+        total += cover.spheres.len();
+        for shape in shapes {
+            for _ in 0..4000 {
+                let p = point_inside(shape, &mut rng);
+                let inside = cover
+                    .spheres
+                    .iter()
+                    .any(|s| (p - Point3::new(s[0], s[1], s[2])).norm() <= s[3] + 1e-12);
+                assert!(
+                    inside,
+                    "{}: point {p} of {shape:?} outside every sphere",
+                    link.name
+                );
+            }
+            let own: Vec<[f64; 4]> =
+                dgcs::features::cover::cover_shape(shape, max_excess, max_spheres).spheres;
+            assert!(
+                own.len() <= max_spheres.max(3),
+                "{}: {} spheres",
+                link.name,
+                own.len()
+            );
+            // corners of boxes and cylinders (the farthest points) are contained too
+            let e = measure_excess(shape, &own);
+            assert!(e <= cover.excess + 1e-12);
+        }
+        assert!(cover.excess.is_finite() && cover.excess >= 0.0);
+    }
+    total
+}
+
+#[test]
+fn test_urdf_cover_contains_its_primitives_within_the_bound() {
+    let dir = tempfile::tempdir().unwrap();
+    let robot = Robot::from_urdf_file(&write_test_urdf(dir.path())).unwrap();
+    check_robot(&robot, DEFAULT_MAX_EXCESS, 64);
+    let covers = cover_robot(&robot, DEFAULT_MAX_EXCESS, 64);
+    for c in &covers {
+        assert!(
+            c.excess <= DEFAULT_MAX_EXCESS,
+            "{}: excess {}",
+            c.link,
+            c.excess
+        );
+    }
+    let arm = covers.iter().find(|c| c.link == "arm").unwrap();
+    assert!(
+        arm.spheres.contains(&[0.0, 0.02, 0.32, 0.05]),
+        "a sphere is itself"
+    );
+    // a loose bound needs fewer spheres
+    let loose: usize = cover_robot(&robot, 0.05, 64)
+        .iter()
+        .map(|c| c.spheres.len())
+        .sum();
+    let tight: usize = covers.iter().map(|c| c.spheres.len()).sum();
+    assert!(loose < tight, "{loose} vs {tight}");
+}
+
+#[test]
+fn panda_cover_contains_every_primitive_and_loads() {
+    let robot = Robot::from_urdf_file(&panda_urdf()).unwrap();
+    let total = check_robot(&robot, DEFAULT_MAX_EXCESS, 64);
+    let covers = cover_robot(&robot, DEFAULT_MAX_EXCESS, 64);
+    for c in &covers {
+        // panda_link0's box (0.23 x 0.18 x 0.14) needs more than 64 spheres for 1.5 cm
+        let bound = if c.link == "panda_link0" {
+            0.02
+        } else {
+            DEFAULT_MAX_EXCESS
+        };
+        assert!(c.excess <= bound, "{}: excess {}", c.link, c.excess);
+    }
+    let text = to_yaml(&robot, &covers, DEFAULT_MAX_EXCESS);
+    let model =
+        RobotSpheres::from_yaml_str(&text, Path::new("panda.spheres.yaml"), &robot).unwrap();
+    assert_eq!(model.sphere_count(), total);
+    for (l, c) in model.links.iter().zip(&covers) {
+        assert_eq!(l.link, c.link);
+        for (a, b) in l.spheres.iter().zip(&c.spheres) {
+            for k in 0..4 {
+                assert!((a[k] - b[k]).abs() < 1e-9, "{a:?} written as {b:?}");
+            }
+        }
+    }
+}
+
+#[test]
+fn missing_sphere_file_names_the_command_that_writes_it() {
+    let dir = tempfile::tempdir().unwrap();
+    let urdf = write_test_urdf(dir.path());
+    let robot = Robot::from_urdf_file(&urdf).unwrap();
+    let path = RobotSpheres::path_for_urdf(&urdf);
+    let err = RobotSpheres::from_yaml_file(&path, &robot)
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("shapes.spheres.yaml"), "{err}");
+    assert!(
+        err.contains(&format!("dgcs spheres {}", urdf.display())),
+        "{err}"
+    );
+}
+
+#[test]
+fn cli_writes_a_loadable_file_and_refuses_to_overwrite() {
+    let exe = env!("CARGO_BIN_EXE_dgcs");
+    let dir = tempfile::tempdir().unwrap();
+    let urdf = write_test_urdf(dir.path());
+    let out = Command::new(exe)
+        .arg("spheres")
+        .arg(&urdf)
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{stdout}{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(
+        stdout.contains("base") && stdout.contains("arm") && stdout.contains("total"),
+        "{stdout}"
+    );
+    let file = dir.path().join("shapes.spheres.yaml");
+    let robot = Robot::from_urdf_file(&urdf).unwrap();
+    let model = RobotSpheres::from_yaml_file(&file, &robot).unwrap();
+    assert_eq!(model.links.len(), 2);
+    assert!(!dir.path().join("shapes.spheres.yaml.tmp").exists());
+
+    let again = Command::new(exe)
+        .arg("spheres")
+        .arg(&urdf)
+        .output()
+        .unwrap();
+    assert_eq!(again.status.code(), Some(1));
+    assert!(String::from_utf8_lossy(&again.stderr).contains("--force"));
+
+    let other = dir.path().join("other.yaml");
+    let out = Command::new(exe)
+        .args(["spheres", "--max-excess", "0.04", "--out"])
+        .arg(&other)
+        .arg(&urdf)
+        .output()
+        .unwrap();
+    assert!(out.status.success());
+    let loose = RobotSpheres::from_yaml_file(&other, &robot).unwrap();
+    assert!(loose.sphere_count() < model.sphere_count());
+
+    let bad = Command::new(exe)
+        .args(["spheres", "--max-excess", "-1"])
+        .arg(&urdf)
+        .output()
+        .unwrap();
+    assert_eq!(bad.status.code(), Some(1));
+}
+
+#[test]
+fn cli_errors_name_the_link_and_the_file() {
+    let exe = env!("CARGO_BIN_EXE_dgcs");
+    let dir = tempfile::tempdir().unwrap();
+    let mesh = dir.path().join("mesh.urdf");
+    std::fs::write(
+        &mesh,
+        r#"<robot name="m"><link name="gripper_base"><collision><geometry><mesh filename="package://m/base.stl"/></geometry></collision></link></robot>"#,
+    )
+    .unwrap();
+    let out = Command::new(exe)
+        .arg("spheres")
+        .arg(&mesh)
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(1));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("gripper_base") && err.contains("base.stl") && err.contains("mesh.urdf"),
+        "{err}"
+    );
+    assert!(!dir.path().join("mesh.spheres.yaml").exists());
+
+    for (name, text) in [
+        ("broken.urdf", "<robot name=\"b\"><link"),
+        ("missing.urdf", ""),
+    ] {
+        let path = dir.path().join(name);
+        if !text.is_empty() {
+            std::fs::write(&path, text).unwrap();
+        }
+        let out = Command::new(exe)
+            .arg("spheres")
+            .arg(&path)
+            .output()
+            .unwrap();
+        assert_eq!(out.status.code(), Some(1));
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(err.contains(name), "{err}");
+        assert!(!err.contains("panicked"), "{err}");
+    }
+}
