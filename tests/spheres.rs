@@ -17,6 +17,7 @@ const TEST_URDF: &str = r#"<robot name="shapes">
   <link name="arm">
     <collision><origin xyz="0 0 0.15" rpy="0.4 0 0"/><geometry><cylinder radius="0.04" length="0.3"/></geometry></collision>
     <collision><origin xyz="0 0.02 0.32" rpy="0 0 0"/><geometry><sphere radius="0.05"/></geometry></collision>
+    <collision><origin xyz="0.05 0 0.2" rpy="0 1.2 0"/><geometry><capsule radius="0.03" length="0.1"/></geometry></collision>
   </link>
   <joint name="j1" type="revolute">
     <parent link="base"/><child link="arm"/><origin xyz="0 0 0.1" rpy="0 0 0"/>

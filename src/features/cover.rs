@@ -104,6 +104,9 @@ fn ball_excess(g: &ShapeGeometry, c: &Vector3<f64>, r: f64, dirs: &[Vector3<f64>
     best
 }
 
+/// A candidate cover: groups of balls; a group's first ball reaches as far as any of it.
+type Candidate = Vec<Vec<[f64; 4]>>;
+
 /// Box cells: half sizes `a`, grid `n`; the circumscribed sphere of each cell.
 fn box_balls(a: [f64; 3], n: [usize; 3]) -> Vec<[f64; 4]> {
     let h: Vec<f64> = (0..3).map(|k| a[k] / n[k] as f64).collect();
@@ -142,14 +145,24 @@ fn sector_ball(r0: f64, r1: f64, alpha: f64) -> (f64, f64) {
     (rc, worst(rc).sqrt())
 }
 
-/// A cylinder slab z0..z1 of radius `radius` in `rings` rings; `k` scales the sectors'
-/// arc length against their radial width. Groups: one per ring (rotationally symmetric).
-fn slab_balls(radius: f64, z0: f64, z1: f64, rings: usize, k: f64) -> Vec<Vec<[f64; 4]>> {
+/// How a cylinder slab is split: `n` rings with boundaries at `radius · (i/n)^(1/bias)`
+/// (bias > 1: thinner outer rings), sectors of arc length `k` times their radial width.
+#[derive(Clone, Copy)]
+struct Rings {
+    n: usize,
+    k: f64,
+    bias: f64,
+}
+
+/// A cylinder slab z0..z1 of radius `radius` split into rings of sectors. Groups: one per
+/// ring (rotationally symmetric).
+fn slab_balls(radius: f64, z0: f64, z1: f64, rings: Rings) -> Vec<Vec<[f64; 4]>> {
     let (zm, hz) = ((z0 + z1) / 2.0, (z1 - z0) / 2.0);
-    let mut groups = Vec::with_capacity(rings);
-    for i in 0..rings {
-        let r0 = radius * i as f64 / rings as f64;
-        let r1 = radius * (i + 1) as f64 / rings as f64;
+    let Rings { n: count, k, bias } = rings;
+    let edge = |i: usize| radius * (i as f64 / count as f64).powf(1.0 / bias);
+    let mut groups = Vec::with_capacity(count);
+    for i in 0..count {
+        let (r0, r1) = (edge(i), edge(i + 1));
         if i == 0 {
             groups.push(vec![[0.0, 0.0, zm, (r1 * r1 + hz * hz).sqrt()]]);
             continue;
@@ -173,18 +186,30 @@ fn slab_balls(radius: f64, z0: f64, z1: f64, rings: usize, k: f64) -> Vec<Vec<[f
 
 /// Candidate cylinder covers (groups of symmetric balls): uniform slices, or thin end
 /// slabs in rings with single axis balls between them.
-fn cylinder_candidates(radius: f64, length: f64) -> Vec<Vec<Vec<[f64; 4]>>> {
+fn cylinder_candidates(radius: f64, length: f64) -> Vec<Candidate> {
     let half = length / 2.0;
-    let ks = [0.7, 1.0, 1.4, 2.0];
+    let mut splits = vec![Rings {
+        n: 1,
+        k: 1.0,
+        bias: 1.0,
+    }];
+    for n in 2..=4 {
+        for k in [0.7, 1.0, 1.4, 2.0] {
+            for bias in [1.0, 1.6] {
+                splits.push(Rings { n, k, bias });
+            }
+        }
+    }
+    let axis = splits[0];
     let mut out = Vec::new();
     for nz in 1..=16 {
-        for rings in 1..=4 {
-            for &k in &ks {
+        for &rings in &splits {
+            {
                 let dz = length / nz as f64;
                 let mut c = Vec::new();
                 for s in 0..nz {
                     let z0 = -half + dz * s as f64;
-                    c.extend(slab_balls(radius, z0, z0 + dz, rings, k));
+                    c.extend(slab_balls(radius, z0, z0 + dz, rings));
                 }
                 out.push(c);
             }
@@ -192,15 +217,15 @@ fn cylinder_candidates(radius: f64, length: f64) -> Vec<Vec<Vec<[f64; 4]>>> {
     }
     for f in [0.04, 0.07, 0.1, 0.15, 0.2, 0.25, 0.3] {
         let t = length * f;
-        for rings in 1..=4 {
-            for &k in &ks {
+        for &rings in &splits {
+            {
                 for m in 1..=12 {
-                    let mut c = slab_balls(radius, -half, -half + t, rings, k);
-                    c.extend(slab_balls(radius, half - t, half, rings, k));
+                    let mut c = slab_balls(radius, -half, -half + t, rings);
+                    c.extend(slab_balls(radius, half - t, half, rings));
                     let dz = (length - 2.0 * t) / m as f64;
                     for s in 0..m {
                         let z0 = -half + t + dz * s as f64;
-                        c.extend(slab_balls(radius, z0, z0 + dz, 1, k));
+                        c.extend(slab_balls(radius, z0, z0 + dz, axis));
                     }
                     out.push(c);
                 }
@@ -213,15 +238,15 @@ fn cylinder_candidates(radius: f64, length: f64) -> Vec<Vec<Vec<[f64; 4]>>> {
 /// Picks the fewest balls with excess <= `max_excess` under `cap`, else the least excess.
 fn choose(
     g: &ShapeGeometry,
-    candidates: Vec<Vec<Vec<[f64; 4]>>>,
+    candidates: Vec<Candidate>,
     extra: &[[f64; 4]],
     max_excess: f64,
     cap: usize,
 ) -> Vec<[f64; 4]> {
     let dirs = directions(160);
-    let count = |c: &Vec<Vec<[f64; 4]>>| c.iter().map(Vec::len).sum::<usize>() + extra.len();
+    let count = |c: &Candidate| c.iter().map(Vec::len).sum::<usize>() + extra.len();
     let min_count = candidates.iter().map(count).min().unwrap_or(0);
-    let scored: Vec<(usize, f64, Vec<Vec<[f64; 4]>>)> = candidates
+    let scored: Vec<(usize, f64, Candidate)> = candidates
         .into_iter()
         .filter(|c| count(c) <= cap.max(min_count))
         .map(|c| {
