@@ -10,6 +10,14 @@ use dgcs::geometry::robot::{CollisionShape, Robot, ShapeGeometry};
 use nalgebra::{Point3, Vector3};
 use rand::{Rng, SeedableRng};
 
+/// Stderr with miette's frame and line wrapping (at spaces and after '/') taken out.
+fn squeeze(t: &[u8]) -> String {
+    String::from_utf8_lossy(t)
+        .replace('│', "")
+        .split_whitespace()
+        .collect()
+}
+
 const TEST_URDF: &str = r#"<robot name="shapes">
   <link name="base">
     <collision><origin xyz="0.1 0 0.05" rpy="0 0 0.3"/><geometry><box size="0.2 0.1 0.1"/></geometry></collision>
@@ -249,7 +257,7 @@ fn cli_errors_name_the_link_and_the_file() {
         .output()
         .unwrap();
     assert_eq!(out.status.code(), Some(1));
-    let err = String::from_utf8_lossy(&out.stderr);
+    let err = squeeze(&out.stderr);
     assert!(
         err.contains("gripper_base") && err.contains("base.stl") && err.contains("mesh.urdf"),
         "{err}"
@@ -270,8 +278,47 @@ fn cli_errors_name_the_link_and_the_file() {
             .output()
             .unwrap();
         assert_eq!(out.status.code(), Some(1));
-        let err = String::from_utf8_lossy(&out.stderr);
+        let err = squeeze(&out.stderr);
         assert!(err.contains(name), "{err}");
         assert!(!err.contains("panicked"), "{err}");
     }
+}
+
+#[test]
+fn a_problem_without_a_sphere_file_works_after_dgcs_spheres() {
+    let exe = env!("CARGO_BIN_EXE_dgcs");
+    let problems = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("problems");
+    let dir = tempfile::tempdir().unwrap();
+    std::fs::create_dir(dir.path().join("panda")).unwrap();
+    for f in ["pick_place.cg", "pick_place.scene.yaml", "panda/panda.urdf"] {
+        std::fs::copy(problems.join(f), dir.path().join(f)).unwrap();
+    }
+    let cg = dir.path().join("pick_place.cg");
+    let solve = || {
+        Command::new(exe)
+            .args(["solve", "--scene", "3", "--trials", "3"])
+            .arg(&cg)
+            .output()
+            .unwrap()
+    };
+    let out = solve();
+    assert_eq!(out.status.code(), Some(1));
+    // miette wraps long lines (also after '/'): compare with all whitespace taken out
+    let err = squeeze(&out.stderr);
+    let urdf = dir.path().join("panda/panda.urdf");
+    let want = squeeze(format!("`dgcs spheres {}`", urdf.display()).as_bytes());
+    assert!(err.contains(&want), "{err}");
+    let made = Command::new(exe)
+        .arg("spheres")
+        .arg(&urdf)
+        .output()
+        .unwrap();
+    assert!(made.status.success());
+    let out = solve();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(String::from_utf8_lossy(&out.stdout).contains("feasible"));
 }
