@@ -8,6 +8,9 @@ use crate::features::cover::{cover_robot, to_yaml, DEFAULT_MAX_EXCESS, DEFAULT_M
 use crate::features::RobotSpheres;
 use crate::geometry::robot::Robot;
 
+/// Largest `--max-spheres` accepted (the grid search grows with it).
+const MAX_SPHERES_LIMIT: usize = 4096;
+
 /// Arguments of `dgcs spheres`.
 #[derive(Debug, clap::Args)]
 pub struct Args {
@@ -34,8 +37,11 @@ pub fn run(args: Args) -> miette::Result<()> {
             args.max_excess
         ));
     }
-    if args.max_spheres == 0 {
-        return Err(miette!("--max-spheres must be at least 1"));
+    if !(1..=MAX_SPHERES_LIMIT).contains(&args.max_spheres) {
+        return Err(miette!(
+            "--max-spheres must be 1 to {MAX_SPHERES_LIMIT}, got {}",
+            args.max_spheres
+        ));
     }
     let robot = Robot::from_urdf_file(&args.urdf).map_err(|e| miette!("{e}"))?;
     let out = args
@@ -64,7 +70,7 @@ pub fn run(args: Args) -> miette::Result<()> {
     );
     for c in &covers {
         let flag = if c.excess > args.max_excess {
-            "  above the bound: --max-spheres caps it"
+            "  above the bound: no grid tried reaches it within --max-spheres"
         } else {
             ""
         };

@@ -280,16 +280,35 @@ fn local_cover(g: &ShapeGeometry, max_excess: f64, cap: usize) -> Vec<[f64; 4]> 
         ShapeGeometry::Sphere { radius } => vec![[0.0, 0.0, 0.0, radius]],
         ShapeGeometry::Box { size } => {
             let a = [size[0] / 2.0, size[1] / 2.0, size[2] / 2.0];
-            let mut candidates = Vec::new();
-            for nx in 1..=cap.max(1) {
-                for ny in 1..=cap.max(1) / nx {
-                    for nz in 1..=cap.max(1) / (nx * ny) {
-                        // one group: its first ball, a corner cell's, reaches farthest
-                        candidates.push(vec![box_balls(a, [nx, ny, nz])]);
+            // every cell is alike and a corner cell's sphere reaches farthest: score grids
+            // by that one sphere, build only the chosen grid
+            let dirs = directions(160);
+            let cap = cap.max(1);
+            let mut scored = Vec::new();
+            for nx in 1..=cap {
+                for ny in 1..=cap / nx {
+                    for nz in 1..=cap / (nx * ny) {
+                        let h = [a[0] / nx as f64, a[1] / ny as f64, a[2] / nz as f64];
+                        let c = Vector3::new(h[0] - a[0], h[1] - a[1], h[2] - a[2]);
+                        let r = Vector3::from(h).norm();
+                        let e = ball_excess(g, &c, r, &dirs);
+                        scored.push((nx * ny * nz, e, [nx, ny, nz]));
                     }
                 }
             }
-            choose(g, candidates, &[], max_excess, cap)
+            let fits = scored.iter().any(|s| s.1 <= max_excess);
+            let best = scored
+                .into_iter()
+                .filter(|s| !fits || s.1 <= max_excess)
+                .min_by(|x, y| {
+                    if fits {
+                        x.0.cmp(&y.0).then(x.1.total_cmp(&y.1))
+                    } else {
+                        x.1.total_cmp(&y.1).then(x.0.cmp(&y.0))
+                    }
+                })
+                .map_or([1, 1, 1], |s| s.2);
+            box_balls(a, best)
         }
         ShapeGeometry::Cylinder { radius, length } => {
             choose(g, cylinder_candidates(radius, length), &[], max_excess, cap)
