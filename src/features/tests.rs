@@ -326,18 +326,21 @@ fn violation_batch_relus_inequalities_and_backpropagates() {
 /// (sphere distance, exact distance) of the robot at random joints to the obstacles and to
 /// the table, in scenes whose obstacles are moved next to the arm.
 fn sphere_and_exact_distances(samples: usize) -> Vec<(f64, f64)> {
+    sphere_and_exact_distances_of(&pick_place(), samples)
+}
+
+fn sphere_and_exact_distances_of(f: &Features, samples: usize) -> Vec<(f64, f64)> {
     use crate::geometry::collision::{
         exact_signed_distance, obstacle_shapes, table_shape, RobotGeometry,
     };
-    let f = pick_place();
-    let c = index(&f, "free1");
+    let c = index(f, "free1");
     let mut geo = RobotGeometry::new(&f.robots[0].robot);
     let mut rng = ChaCha8Rng::seed_from_u64(21);
     let mut out = Vec::new();
     let mut ws = f.workspace();
     let rows = f.rows(c).to_vec();
     for _ in 0..samples {
-        let x = random_assignment(&f, &mut rng);
+        let x = random_assignment(f, &mut rng);
         let mut scene = fixtures::scene();
         // obstacles scattered around the arm's reach
         for o in scene.obstacles[0].1.iter_mut() {
@@ -389,6 +392,40 @@ fn spheres_are_conservative_and_close_to_the_exact_geometry() {
             "sphere {s}, exact {e}"
         );
     }
+}
+
+#[test]
+fn generated_spheres_are_conservative_within_their_measured_excess() {
+    let shipped = pick_place();
+    let robot = shipped.robots[0].robot.clone();
+    let covers = cover::cover_robot(&robot, cover::DEFAULT_MAX_EXCESS, 64);
+    let excess = covers.iter().map(|c| c.excess).fold(0.0, f64::max);
+    let text = cover::to_yaml(&robot, &covers, cover::DEFAULT_MAX_EXCESS);
+    let spheres =
+        RobotSpheres::from_yaml_str(&text, std::path::Path::new("gen.spheres.yaml"), &robot)
+            .unwrap();
+    let f = Features::new(shipped.problem(), vec![robot], vec![spheres]).unwrap();
+    let d = sphere_and_exact_distances_of(&f, 300);
+    let near: Vec<&(f64, f64)> = d.iter().filter(|(_, e)| *e < 0.3).collect();
+    assert!(
+        near.iter().any(|(_, e)| *e < 0.0),
+        "some configurations collide"
+    );
+    let mut worst: f64 = 0.0;
+    for (s, e) in near {
+        assert!(
+            *s <= e + 1e-9,
+            "spheres must contain the shapes: sphere {s}, exact {e}"
+        );
+        if *e > 0.0 {
+            worst = worst.max(e - s);
+            assert!(
+                e - s <= excess + 1e-6,
+                "sphere {s}, exact {e}, excess {excess}"
+            );
+        }
+    }
+    eprintln!("generated spheres: excess {excess:.4}, largest undercut measured {worst:.4}");
 }
 
 #[test]
