@@ -204,31 +204,27 @@ fn cylinder_candidates(radius: f64, length: f64) -> Vec<Candidate> {
     let mut out = Vec::new();
     for nz in 1..=16 {
         for &rings in &splits {
-            {
-                let dz = length / nz as f64;
-                let mut c = Vec::new();
-                for s in 0..nz {
-                    let z0 = -half + dz * s as f64;
-                    c.extend(slab_balls(radius, z0, z0 + dz, rings));
-                }
-                out.push(c);
+            let dz = length / nz as f64;
+            let mut c = Vec::new();
+            for s in 0..nz {
+                let z0 = -half + dz * s as f64;
+                c.extend(slab_balls(radius, z0, z0 + dz, rings));
             }
+            out.push(c);
         }
     }
     for f in [0.04, 0.07, 0.1, 0.15, 0.2, 0.25, 0.3] {
         let t = length * f;
         for &rings in &splits {
-            {
-                for m in 1..=12 {
-                    let mut c = slab_balls(radius, -half, -half + t, rings);
-                    c.extend(slab_balls(radius, half - t, half, rings));
-                    let dz = (length - 2.0 * t) / m as f64;
-                    for s in 0..m {
-                        let z0 = -half + t + dz * s as f64;
-                        c.extend(slab_balls(radius, z0, z0 + dz, axis));
-                    }
-                    out.push(c);
+            for m in 1..=12 {
+                let mut c = slab_balls(radius, -half, -half + t, rings);
+                c.extend(slab_balls(radius, half - t, half, rings));
+                let dz = (length - 2.0 * t) / m as f64;
+                for s in 0..m {
+                    let z0 = -half + t + dz * s as f64;
+                    c.extend(slab_balls(radius, z0, z0 + dz, axis));
                 }
+                out.push(c);
             }
         }
     }
