@@ -435,11 +435,7 @@ fn pick_place_plan_trains_with_its_features() {
     train(&j, &set).unwrap();
     let rows = dgcs::learn::curves::read_csv(&dir.path().join("losses.csv")).unwrap();
     for f in 0..4 {
-        let mine: Vec<f32> = rows
-            .iter()
-            .filter(|r| r.factor == f)
-            .map(|r| r.ik)
-            .collect();
+        let mine: Vec<f32> = rows.iter().filter(|r| r.factor == f).map(|r| r.ik).collect();
         assert_eq!(mine.len(), 40);
         if f < 2 {
             assert!(mine.iter().all(|&v| v == 0.0), "factor {f}: {mine:?}");
