@@ -257,6 +257,37 @@ fn a_fixed_base_handover_gets_verified_solutions() {
     }
 }
 
+/// Two more problem classes that are only `.cg` files: a fixed arm handing over to a mobile
+/// one, and one arm moving two boxes in sequence (the placed box_a an obstacle for box_b's
+/// pick and place). Each gets verified solutions on most of 10 scenes (400 scenes: 370 and
+/// 363 solved, docs/data.md).
+#[test]
+fn gallery_problems_get_verified_solutions() {
+    for name in ["gallery/mixed_handover", "gallery/two_boxes"] {
+        let (plan, features, dist) = load(name);
+        let dir = tempfile::tempdir().unwrap();
+        let opts = GenerateOptions::new(1, false);
+        let stop = AtomicBool::new(false);
+        let progress = StopAfter {
+            done: AtomicUsize::new(0),
+            stop_after: usize::MAX,
+            stop: &stop,
+        };
+        generate(&plan, &dist, dir.path(), 0..10, &opts, &progress, &stop).unwrap();
+        let data = Dataset::load(dir.path(), &plan).unwrap();
+        assert!(
+            data.solutions.len() >= 7,
+            "{name}: {} of 10",
+            data.solutions.len()
+        );
+        for s in &data.solutions {
+            let scene = &data.scenes[s.scene];
+            let v = verdict(&features, &s.x, scene, Tolerances::default());
+            assert!(v.feasible, "{name}: {:?}", v.violated().collect::<Vec<_>>());
+        }
+    }
+}
+
 /// The trap of issue 12: `collision_free(box at p, …, table, margin = 1 cm)` on a box that
 /// `place` puts on the table. No scene is solved, and the summary says where: every
 /// attempt stops at the stage that samples `p`, with `lifted` violated.
