@@ -26,7 +26,15 @@ fn json_of_success(out: &std::process::Output) -> serde_json::Value {
 
 #[test]
 fn every_shipped_problem_has_features_for_every_constraint() {
-    for name in ["pick_place", "handover", "assembly"] {
+    for name in [
+        "pick_place",
+        "handover",
+        "assembly",
+        "mobile_pick_place",
+        "gallery/fixed_handover",
+        "gallery/mixed_handover",
+        "gallery/two_boxes",
+    ] {
         let plan = dgcs::compile_file(Path::new(&problem(name))).unwrap();
         let f = Features::load(&plan.problem).unwrap();
         let dist = SceneDistribution::from_yaml_file(&plan.problem.scene).unwrap();
@@ -161,4 +169,25 @@ fn features_prints_each_constraint_and_rejects_bad_assignments() {
         .unwrap();
     assert_eq!(out.status.code(), Some(1));
     assert!(String::from_utf8_lossy(&out.stderr).contains("/nonexistent/x.json"));
+}
+
+/// The grasp feature reads the gripper opening from the URDF of the hand that holds the
+/// grasp variable; a grasp no robot frame holds has no opening, and says so.
+#[test]
+fn a_grasp_without_a_holding_hand_is_an_error_naming_it() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("problems");
+    let text = std::fs::read_to_string(root.join("pick_place.cg")).unwrap();
+    // drop the two pose equalities that hold t
+    let cut: String = text
+        .lines()
+        .filter(|l| !l.contains("* t =="))
+        .map(|l| format!("{l}\n"))
+        .collect();
+    assert_ne!(cut, text);
+    let plan = dgcs::compile::compile_str(&cut, &root.join("t.cg")).unwrap();
+    let e = Features::load(&plan.problem).unwrap_err().to_string();
+    assert!(
+        e.contains("grasp_box") && e.contains("no robot frame holds 't'"),
+        "{e}"
+    );
 }

@@ -10,7 +10,7 @@ use crate::check::problem::{EntityKind, Problem, Sense};
 use crate::geometry::scene::Scene;
 
 use super::collision::{BodyPlan, PairPlan, FAR};
-use super::kinds::{ASSEMBLY_FACE_MARGIN, GRASP_FACE_MARGIN, GRIPPER_OPENING};
+use super::kinds::{ASSEMBLY_FACE_MARGIN, GRASP_FACE_MARGIN};
 use super::{Features, Plan, PosePlan, Slot};
 
 /// A scalar of the batched evaluation: a folded constant or a tensor.
@@ -698,7 +698,11 @@ impl Features {
                 }
                 rows
             }
-            Plan::Grasp { rel, object } => {
+            Plan::Grasp {
+                rel,
+                object,
+                opening,
+            } => {
                 let t = ctx.se3(rel)?;
                 let size = &ctx.sb.object(object).1;
                 let axes = [t.q.axis(0)?, t.q.axis(1)?, t.q.axis(2)?];
@@ -721,7 +725,7 @@ impl Features {
                 }
                 let comp = |i: usize| [&axes[0].0[i], &axes[1].0[i], &axes[2].0[i]];
                 let s = [&size.0[0], &size.0[1], &size.0[2]];
-                let mut width = C(-GRIPPER_OPENING);
+                let mut width = C(-*opening);
                 for m in 0..3 {
                     width = width.add(&s[m].mul(&ay[m])?)?;
                 }

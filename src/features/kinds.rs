@@ -6,9 +6,6 @@ use crate::geometry::scene::Scene;
 
 use super::kin::{planar_isometry, v3, w3, PoseJet, Twist};
 use super::{Compiled, Features, Plan, PosePlan, Workspace};
-
-/// Gripper opening of the two-finger hand (fingers fixed fully open), metres.
-pub const GRIPPER_OPENING: f64 = 0.08;
 /// The fingertip centre stays this far inside the grasped face's edges, metres.
 pub const GRASP_FACE_MARGIN: f64 = 0.01;
 /// Box b's centre stays this far inside the contact face of box a, metres.
@@ -122,7 +119,11 @@ impl Features {
                     }
                 }
             }
-            Plan::Grasp { rel, object } => {
+            Plan::Grasp {
+                rel,
+                object,
+                opening,
+            } => {
                 let size = scene.object(object).map_or([f64::NAN; 3], |o| o.size);
                 let jet = &mut ws.jets[0];
                 jet.set_se3(&x[rel.global..rel.global + 7], rel.local, want);
@@ -142,7 +143,7 @@ impl Features {
                     axes[k].z,
                     axes[j].z,
                     p.y,
-                    width - GRIPPER_OPENING,
+                    width - opening,
                     p.x - hj,
                     -p.x - hj,
                     p.z - hi,

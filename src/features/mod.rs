@@ -23,7 +23,7 @@ use nalgebra::Isometry3;
 
 pub use batch::SceneBatch;
 pub use collision::{FAR, SPHERE_EXCESS_BOUND};
-pub use kinds::{ASSEMBLY_FACE_MARGIN, GRASP_FACE_MARGIN, GRIPPER_OPENING};
+pub use kinds::{ASSEMBLY_FACE_MARGIN, GRASP_FACE_MARGIN};
 pub use spheres::{LinkSpheres, RobotSpheres, SpheresError};
 pub use verdict::{verdict, ConstraintVerdict, Tolerances, Verdict};
 
@@ -147,6 +147,8 @@ pub(crate) enum Plan {
     Grasp {
         rel: Slot,
         object: String,
+        /// The holding gripper's opening (metres), from its URDF ([`Robot::gripper`]).
+        opening: f64,
     },
     Place {
         pose: Slot,
@@ -537,6 +539,60 @@ impl Features {
         Ok(())
     }
 
+    /// The opening of the gripper that holds grasp variable `t`: the hand at the robot frame
+    /// `f` of a pose equality `robot.f(q…) * t == …` (either side), read from its URDF. Every
+    /// hand holding `t` must open as wide (one grasp feature serves them all).
+    fn grasp_opening(&self, t: VarId) -> Result<f64, String> {
+        let name = &self.problem.variables[t].name;
+        let mut found: Vec<(usize, String, Option<f64>)> = Vec::new();
+        for c in &self.problem.constraints {
+            let ConstraintKind::Pose { lhs, rhs } = &c.kind else {
+                continue;
+            };
+            for side in [lhs, rhs] {
+                let PoseExpr::Compose { a, b } = side else {
+                    continue;
+                };
+                let (PoseExpr::Frame { robot, link, .. }, PoseExpr::Var { var }) =
+                    (a.as_ref(), b.as_ref())
+                else {
+                    continue;
+                };
+                if *var != t {
+                    continue;
+                }
+                let model = &self.robots[*robot].robot;
+                let tool = model.link_index(link).ok_or_else(|| {
+                    format!("robot '{}' has no link '{link}'", self.robots[*robot].name)
+                })?;
+                found.push((*robot, link.clone(), model.gripper(tool).opening));
+            }
+        }
+        let Some((robot, link, opening)) = found.first().cloned() else {
+            return Err(format!(
+                "no robot frame holds '{name}' (as in `robot.gripper(q) * {name} == …`), so \
+                 no gripper says how wide the grasp may be"
+            ));
+        };
+        let robot_name = &self.robots[robot].name;
+        let opening = opening.ok_or_else(|| {
+            format!(
+                "the hand at link '{link}' of robot '{robot_name}' has no two fingers (no \
+                 prismatic finger joints below it in the URDF), so it cannot hold '{name}'"
+            )
+        })?;
+        if let Some((r, l, o)) = found.iter().find(|f| f.2 != Some(opening)) {
+            return Err(format!(
+                "'{name}' is held by the hand at '{link}' of '{robot_name}' (opening {opening} \
+                 m) and by the one at '{l}' of '{}' (opening {}): one grasp feature cannot \
+                 serve both; use a grasp variable per hand",
+                self.robots[*r].name,
+                o.map_or("none".into(), |o| format!("{o} m"))
+            ));
+        }
+        Ok(opening)
+    }
+
     fn compile(&self, c: &crate::check::problem::Constraint) -> Result<Compiled, FeatureError> {
         let err = |message: String| FeatureError::Constraint {
             constraint: c.name.clone(),
@@ -588,6 +644,7 @@ impl Features {
                 (Plan::Pose { lhs, rhs }, rows)
             }
             ConstraintKind::Grasp { rel, object } => {
+                let opening = self.grasp_opening(*rel).map_err(err)?;
                 let rel = slot(*rel, "an SE3 pose", ty(*rel) == Some(VarType::Se3))?;
                 let object = entity(*object, EntityKind::Object)?;
                 let rows = vec![
@@ -601,7 +658,14 @@ impl Features {
                     ineq("in face +z"),
                     ineq("in face -z"),
                 ];
-                (Plan::Grasp { rel, object }, rows)
+                (
+                    Plan::Grasp {
+                        rel,
+                        object,
+                        opening,
+                    },
+                    rows,
+                )
             }
             ConstraintKind::Place {
                 pose,
