@@ -1,6 +1,6 @@
-//! Hand-built problems and scenes for tests, benchmarks and `check-features` examples: the
-//! paper's pick-and-place chain (Fig. 2) with the built-in Panda, independent of the `.cg`
-//! front end and the scene generator.
+//! Hand-built problems and scenes for the features' unit tests: the paper's pick-and-place
+//! chain (Fig. 2) with the built-in Panda, independent of the `.cg` front end and the scene
+//! generator. Test-only: not part of the library's public surface.
 
 use std::f64::consts::FRAC_PI_2;
 use std::path::PathBuf;

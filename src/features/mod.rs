@@ -12,8 +12,8 @@ pub mod check;
 mod collision;
 pub mod cover;
 pub(crate) mod expr;
-#[doc(hidden)]
-pub mod fixtures;
+#[cfg(test)]
+mod fixtures;
 mod kin;
 mod kinds;
 pub mod spheres;
