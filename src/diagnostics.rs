@@ -60,6 +60,7 @@ fn check_code(e: &CheckError) -> &'static str {
         UnknownFrame { .. } => "dgcs::unknown_frame",
         NoVariables { .. } => "dgcs::no_variables",
         NotAConstraint { .. } => "dgcs::not_a_constraint",
+        RestingContact { .. } => "dgcs::resting_contact",
         MissingScene { .. } => "dgcs::missing_scene",
         NoProblem { .. } => "dgcs::empty_problem",
     }

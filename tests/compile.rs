@@ -799,3 +799,40 @@ fn closed_stdout_pipe_does_not_panic() {
     assert!(!stderr.contains("Broken pipe"), "{stderr}");
     assert_ne!(out.status.code(), Some(101), "{stderr}");
 }
+
+/// A `collision_free` that keeps a placed object a margin off the table contradicts the
+/// `place` that rests it there (issue 12's trap): an error naming both, with both places.
+#[test]
+fn resting_contact_with_a_margin_is_an_error_naming_both_constraints() {
+    let e = errors(&with(
+        "constraint place_box: place(box at p, goal)\n\
+         constraint lifted: collision_free(box at p, obstacles, table, margin = 1 cm)",
+    ));
+    assert_starts(
+        &e,
+        "problems/t.cg:14:1: error[dgcs::resting_contact]: `lifted` keeps `box` 0.01 m away \
+         from the table, but `place_box` puts it on the table",
+    );
+    assert_contains(&e, "help: an object resting on the table touches it");
+    // the place constraint is the diagnostic's second location
+    let Err(err) = compile(&with(
+        "constraint place_box: place(box at p, goal)\n\
+         constraint lifted: collision_free(box at p, obstacles, table, margin = 1 cm)",
+    )) else {
+        panic!("compiled")
+    };
+    let (_, _, diags) = dgcs::diagnostics::diagnose(&err);
+    let (span, label) = diags[0].secondary.clone().expect("a second location");
+    assert_eq!(label, "puts it on the table here");
+    assert!(span.start < diags[0].span.unwrap().start);
+    // without the table, or with no margin, the same bodies are fine
+    for ok in [
+        "constraint lifted: collision_free(box at p, obstacles, margin = 1 cm)",
+        "constraint lifted: collision_free(box at p, obstacles, table)",
+    ] {
+        let src = with(&format!(
+            "constraint place_box: place(box at p, goal)\n{ok}"
+        ));
+        assert!(compile(&src).is_ok(), "{ok}");
+    }
+}

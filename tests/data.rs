@@ -288,9 +288,11 @@ fn gallery_problems_get_verified_solutions() {
     }
 }
 
-/// The trap of issue 12: `collision_free(box at p, …, table, margin = 1 cm)` on a box that
-/// `place` puts on the table. No scene is solved, and the summary says where: every
-/// attempt stops at the stage that samples `p`, with `lifted` violated.
+/// A problem that contradicts itself where the compiler cannot see it: `place` rests the box
+/// on the table and `lifted` asks for it 30 cm up. No scene is solved, and the summary says
+/// where: every attempt stops at the stage that samples `p`, with `lifted` violated. (The
+/// trap of issue 12, a `collision_free` keeping the placed box off the table, is now a
+/// compile error: tests/compile.rs.)
 #[test]
 fn an_infeasible_problem_reports_which_constraints_stopped_the_attempts() {
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("problems");
@@ -307,7 +309,7 @@ obstacles obstacles
 var p, t: SE3
 var q: joints(panda)
 constraint place_box: place(box at p, goal)
-constraint lifted: collision_free(box at p, obstacles, table, margin = 1 cm)
+constraint lifted: p.z >= 30 cm
 constraint grasp_box: grasp(box, t)
 constraint pick: panda.gripper(q) * t == box.start
 constraint limits: joint_limits(q)

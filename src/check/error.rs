@@ -92,6 +92,20 @@ pub enum CheckError {
     NoVariables { name: String, span: Span },
     #[error("not a constraint: {message}")]
     NotAConstraint { message: String, span: Span },
+    #[error(
+        "`{collision}` keeps `{object}` {margin} m away from the table, but `{place}` puts it \
+         on the table: no assignment satisfies both"
+    )]
+    RestingContact {
+        object: String,
+        place: String,
+        collision: String,
+        margin: f64,
+        /// The collision constraint.
+        span: Span,
+        /// The place constraint.
+        first: Span,
+    },
     #[error("the problem has no `scene` declaration")]
     MissingScene { span: Span },
     #[error("the problem declares no variables")]
@@ -121,6 +135,7 @@ impl CheckError {
             | UnknownFrame { span, .. }
             | NoVariables { span, .. }
             | NotAConstraint { span, .. }
+            | RestingContact { span, .. }
             | MissingScene { span }
             | NoProblem { span } => *span,
         }
@@ -148,6 +163,7 @@ impl CheckError {
             UnknownFrame { .. } => "no such link".into(),
             NoVariables { .. } => "only scene values here".into(),
             NotAConstraint { .. } => "this expression".into(),
+            RestingContact { .. } => "the object and the table, with a margin".into(),
             MissingScene { .. } => "add `scene \"FILE.scene.yaml\"`".into(),
             NoProblem { .. } => "nothing to sample".into(),
         }
@@ -170,6 +186,10 @@ impl CheckError {
                 ..
             } => Some(format!("did you mean `{s}`?")),
             UnknownType { .. } => Some("types are SE3, SE2, R<n> and joints(robot)".into()),
+            RestingContact { object, .. } => Some(format!(
+                "an object resting on the table touches it: list `{object} at …` in a \
+                 separate `collision_free` without `table`"
+            )),
             DuplicateName { .. } => {
                 Some("robots, entities, variables and constraints share one namespace".into())
             }
@@ -203,6 +223,7 @@ impl CheckError {
                 Some((*first, "first declared here"))
             }
             SampledTwice { first, .. } => Some((*first, "first sampled here")),
+            RestingContact { first, .. } => Some((*first, "puts it on the table here")),
             _ => None,
         }
     }

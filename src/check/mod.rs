@@ -34,6 +34,7 @@ pub fn check(file: &ast::File, source: &Path) -> Result<Problem, Vec<CheckError>
     let mut c = Checker::new(source);
     c.declarations(file);
     c.constraints(file);
+    c.resting_contacts();
     c.samplers(file);
     if c.errors.is_empty() {
         Ok(c.problem)
@@ -54,6 +55,41 @@ struct Checker {
 }
 
 impl Checker {
+    /// A `place(o at v, …)` rests `o` on the table, so a `collision_free` that keeps `o at v`
+    /// a positive margin from the table contradicts it: reported here, naming both, rather
+    /// than found by a data run that solves nothing.
+    fn resting_contacts(&mut self) {
+        use problem::{Body, ConstraintKind, PoseExpr};
+        let constraints = &self.problem.constraints;
+        let mut found = Vec::new();
+        for place in constraints {
+            let ConstraintKind::Place { pose, object, .. } = place.kind else {
+                continue;
+            };
+            for c in constraints {
+                let ConstraintKind::CollisionFree { bodies, margin } = &c.kind else {
+                    continue;
+                };
+                let rests = bodies.iter().any(|b| {
+                    matches!(b, Body::Object { object: o, pose: PoseExpr::Var { var } }
+                        if *o == object && *var == pose)
+                });
+                let table = bodies.iter().any(|b| matches!(b, Body::Table { .. }));
+                if rests && table && *margin > 0.0 {
+                    found.push(CheckError::RestingContact {
+                        object: self.problem.entities[object].name.clone(),
+                        place: place.name.clone(),
+                        collision: c.name.clone(),
+                        margin: *margin,
+                        span: c.span,
+                        first: place.span,
+                    });
+                }
+            }
+        }
+        self.errors.extend(found);
+    }
+
     fn new(source: &Path) -> Checker {
         let name = source
             .file_stem()
