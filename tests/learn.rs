@@ -657,3 +657,78 @@ fn frame_poses_are_forward_kinematics_in_the_robot_base() {
     }
     assert!(moved > 0.1, "the random p was far from the reached one");
 }
+
+/// A gallery problem through the whole learning path with the binary: data, a short
+/// training with the problem's features, and raw seeds. Its four arm modules read frame
+/// targets, the placed box_a conditions box_b's modules, and every seed is finite, with unit
+/// quaternions, joints near their limits, and the device is reported.
+#[test]
+fn a_gallery_problem_trains_and_samples_end_to_end() {
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+    let cg = root.join("problems/gallery/two_boxes.cg");
+    let cg = cg.to_str().unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("data");
+    let model = dir.path().join("model");
+    let (data, model) = (data.to_str().unwrap(), model.to_str().unwrap());
+    let ok = |out: std::process::Output| {
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        out
+    };
+    ok(dgcs(&["data", cg, "--scenes", "12", "--out", data]));
+    let out = ok(dgcs(&[
+        "train", cg, "--data", data, "--out", model, "--steps", "6", "--quiet",
+    ]));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("on cpu"));
+    let manifest: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(dir.path().join("model/manifest.json")).unwrap())
+            .unwrap();
+    let with_targets: Vec<&str> = manifest["spec"]["factors"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|f| !f["targets"].as_array().unwrap().is_empty())
+        .map(|f| f["name"].as_str().unwrap())
+        .collect();
+    assert_eq!(
+        with_targets,
+        ["q1|ta", "q2|ta,pa", "q3|tb,pa", "q4|tb,pb,pa"]
+    );
+    let out = ok(dgcs(&[
+        "sample", cg, "--model", model, "--scene", "1000002", "-n", "16", "--raw", "--json",
+    ]));
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(v["device"], "cpu");
+    let seeds = v["seeds"].as_array().unwrap();
+    assert_eq!(seeds.len(), 16);
+    let limits =
+        dgcs::geometry::robot::Robot::from_urdf_file(&root.join("problems/panda/panda.urdf"))
+            .unwrap()
+            .limits;
+    for s in seeds {
+        for (name, values) in s.as_object().unwrap() {
+            let x: Vec<f64> = values
+                .as_array()
+                .unwrap()
+                .iter()
+                .map(|v| v.as_f64().unwrap())
+                .collect();
+            assert!(x.iter().all(|v| v.is_finite()), "{name}: {x:?}");
+            if name.starts_with('p') || name.starts_with('t') {
+                let n: f64 = x[3..7].iter().map(|v| v * v).sum();
+                assert!((n - 1.0).abs() < 1e-4, "{name}: quaternion norm² {n}");
+            } else {
+                // joints: near their limits' range at worst (outputs are bounded to the
+                // data's range, widened by a tenth)
+                for (v, (lo, hi)) in x.iter().zip(&limits) {
+                    let pad = 0.2 * (hi - lo);
+                    assert!(*v > lo - pad && *v < hi + pad, "{name}: {x:?}");
+                }
+            }
+        }
+    }
+}
