@@ -11,9 +11,9 @@ use dgcs::geometry::collision::{
     exact_signed_distance, scene_obstacle_shapes, table_shape, RobotGeometry,
 };
 use dgcs::geometry::distribution::SceneDistribution;
-use dgcs::geometry::draw::render_topdown;
 use dgcs::geometry::image::{render_image_into, IMAGE_LEN};
 use dgcs::geometry::robot::Robot;
+use dgcs::picture::render_topdown;
 
 fn geometry(c: &mut Criterion) {
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("problems");

@@ -2,9 +2,12 @@
 //!
 //! The modules follow the pipeline, and data flows one way through them:
 //! `syntax` (text → AST) → `check` (AST → typed [`check::Problem`]) → `graph`
-//! (problem → factor DAG [`graph::Plan`]) → `geometry` (robots, scenes, images) →
-//! `features` (φ(x; τ)) → `project` (Π(x̃)) → `data` (seeders, datasets) →
-//! `learn` (WGAN modules) → `runtime` (sampling) → `eval` (metrics, demo).
+//! (problem → factor DAG [`graph::Plan`]) → `features` (φ(x; τ)) → `project` (Π(x̃)) →
+//! `data` (seeders, datasets) → `learn` (WGAN modules) → `runtime` (sampling) → `eval`
+//! (metrics, demo). Beside them: `geometry` (URDF robots, scenes, the image τ, exact
+//! collision) knows no problem types, so every stage from `check` on may use it; `picture`
+//! (top-down pictures of problems and samples) reads `check` and `geometry`, for the later
+//! stages and the CLI.
 
 pub mod check;
 pub mod cli;
@@ -17,6 +20,7 @@ pub mod files;
 pub mod geometry;
 pub mod graph;
 pub mod learn;
+pub mod picture;
 pub mod project;
 pub mod runtime;
 pub mod syntax;

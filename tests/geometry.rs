@@ -679,12 +679,12 @@ mod draw {
     use super::reach::{solve_ik, top_grasp};
     use dgcs::check::problem::Problem;
     use dgcs::geometry::distribution::SceneDistribution;
-    use dgcs::geometry::draw::{
+    use dgcs::geometry::robot::{se2_to_isometry, Robot};
+    use dgcs::geometry::scene::Scene;
+    use dgcs::picture::{
         darker, draw_topdown, render_topdown, DrawError, View, BACKGROUND, OBSTACLE,
         SAMPLE_COLOURS, START_OBJECT,
     };
-    use dgcs::geometry::robot::{se2_to_isometry, Robot};
-    use dgcs::geometry::scene::Scene;
     use image::{Rgb, RgbImage};
     use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
     use rand::SeedableRng;

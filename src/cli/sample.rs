@@ -69,7 +69,7 @@ pub fn run(args: Args) -> miette::Result<()> {
     if let Some(png) = &args.png {
         let problem = &inst.plan.problem;
         let robots = crate::data::load_robots(problem).map_err(|e| miette!("{e}"))?;
-        crate::geometry::draw::draw_topdown(&scene, problem, &robots, &solutions, png)
+        crate::picture::draw_topdown(&scene, problem, &robots, &solutions, png)
             .map_err(|e| miette!("{e}"))?;
     }
     if args.json {

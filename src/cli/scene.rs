@@ -2,10 +2,10 @@ use std::path::{Path, PathBuf};
 
 use crate::check::problem::Problem;
 use crate::geometry::distribution::SceneDistribution;
-use crate::geometry::draw::draw_topdown;
 use crate::geometry::image::write_channels_png;
 use crate::geometry::robot::Robot;
 use crate::geometry::scene::Scene;
+use crate::picture::draw_topdown;
 
 /// Arguments of `dgcs scene`.
 #[derive(Debug, clap::Args)]

@@ -12,7 +12,7 @@ use std::path::{Path, PathBuf};
 use plotters::prelude::*;
 use plotters::style::text_anchor::{HPos, Pos, VPos};
 
-use crate::geometry::draw::{font_available, save_png_atomically, FAMILY};
+use crate::picture::{font_available, save_png_atomically, FAMILY};
 
 /// Width and height of every figure in pixels.
 pub const PLOT_SIZE: (u32, u32) = (800, 480);

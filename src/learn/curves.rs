@@ -1,13 +1,13 @@
 //! Loss curves: one CSV row per logged step and a PNG plot per run.
 //!
-//! Text in the plot needs a font (`geometry::draw::font_available`); without one the curves
+//! Text in the plot needs a font (`picture::font_available`); without one the curves
 //! are drawn without labels (the CSV header and docs/learning.md carry the legend).
 
 use std::path::Path;
 
 use plotters::prelude::*;
 
-use crate::geometry::draw::{font_available, FAMILY};
+use crate::picture::{font_available, FAMILY};
 
 use super::checkpoint::write_atomic;
 use super::{io_err, LearnError, Result};

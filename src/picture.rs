@@ -1,4 +1,5 @@
-//! Top-down pictures of a scene and of candidate assignments, for people to look at.
+//! Top-down pictures of a scene and of candidate assignments, for people to look at (after
+//! `check` and `geometry` in the pipeline: it reads the problem's variables and robots).
 //!
 //! [`draw_topdown`] paints the table, goal regions, base areas, obstacles, objects at their
 //! start poses and fixed robot bases, then overlays each assignment in its own colour
@@ -13,11 +14,11 @@ use std::path::{Path, PathBuf};
 use image::{Rgb, RgbImage};
 use nalgebra::{Isometry3, Point3, Quaternion, Translation3, UnitQuaternion, Vector3};
 
-use super::robot::{se2_to_isometry, Robot, ShapeGeometry};
-use super::scene::{Rect, Scene};
 use crate::check::problem::{
     Body, ConstraintKind, EntityKind, PoseExpr, Problem, RobotId, VarId, VarType,
 };
+use crate::geometry::robot::{se2_to_isometry, Robot, ShapeGeometry};
+use crate::geometry::scene::{Rect, Scene};
 
 /// Pixels per metre of table length: a 1 m table is 768 px wide.
 pub const TABLE_PX: f64 = 768.0;
