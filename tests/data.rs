@@ -214,23 +214,8 @@ fn an_object_out_of_reach_reports_the_pick_constraint() {
 /// solves most of its scenes with solutions that pass the exact verdict.
 #[test]
 fn a_new_problem_class_gets_verified_solutions() {
-    let (plan, features, dist) = load("mobile_pick_place");
-    let dir = tempfile::tempdir().unwrap();
-    let opts = GenerateOptions::new(1, false);
-    let stop = AtomicBool::new(false);
-    let progress = StopAfter {
-        done: AtomicUsize::new(0),
-        stop_after: usize::MAX,
-        stop: &stop,
-    };
-    generate(&plan, &dist, dir.path(), 0..10, &opts, &progress, &stop).unwrap();
-    let data = Dataset::load(dir.path(), &plan).unwrap();
-    assert!(data.solutions.len() >= 8, "{} of 10", data.solutions.len());
-    for s in &data.solutions {
-        let scene = &data.scenes[s.scene];
-        let v = verdict(&features, &s.x, scene, Tolerances::default());
-        assert!(v.feasible, "{:?}", v.violated().collect::<Vec<_>>());
-    }
+    let solved = verified_solutions("mobile_pick_place");
+    assert!(solved >= 8, "{solved} of 10");
 }
 
 /// A handover between two fixed-base arms (`problems/gallery/fixed_handover.cg`, the
@@ -238,7 +223,14 @@ fn a_new_problem_class_gets_verified_solutions() {
 /// the hands' geometry, and the sequential sampler solves most scenes.
 #[test]
 fn a_fixed_base_handover_gets_verified_solutions() {
-    let (plan, features, dist) = load("gallery/fixed_handover");
+    let solved = verified_solutions("gallery/fixed_handover");
+    assert!(solved >= 8, "{solved} of 10");
+}
+
+/// Scenes 0..10 of `problems/{name}.cg` through the sequential sampler: how many got a
+/// solution, each checked to pass the exact verdict.
+fn verified_solutions(name: &str) -> usize {
+    let (plan, features, dist) = load(name);
     let dir = tempfile::tempdir().unwrap();
     let opts = GenerateOptions::new(1, false);
     let stop = AtomicBool::new(false);
@@ -249,12 +241,12 @@ fn a_fixed_base_handover_gets_verified_solutions() {
     };
     generate(&plan, &dist, dir.path(), 0..10, &opts, &progress, &stop).unwrap();
     let data = Dataset::load(dir.path(), &plan).unwrap();
-    assert!(data.solutions.len() >= 8, "{} of 10", data.solutions.len());
     for s in &data.solutions {
         let scene = &data.scenes[s.scene];
         let v = verdict(&features, &s.x, scene, Tolerances::default());
-        assert!(v.feasible, "{:?}", v.violated().collect::<Vec<_>>());
+        assert!(v.feasible, "{name}: {:?}", v.violated().collect::<Vec<_>>());
     }
+    data.solutions.len()
 }
 
 /// Two more problem classes that are only `.cg` files: a fixed arm handing over to a mobile
@@ -264,27 +256,8 @@ fn a_fixed_base_handover_gets_verified_solutions() {
 #[test]
 fn gallery_problems_get_verified_solutions() {
     for name in ["gallery/mixed_handover", "gallery/two_boxes"] {
-        let (plan, features, dist) = load(name);
-        let dir = tempfile::tempdir().unwrap();
-        let opts = GenerateOptions::new(1, false);
-        let stop = AtomicBool::new(false);
-        let progress = StopAfter {
-            done: AtomicUsize::new(0),
-            stop_after: usize::MAX,
-            stop: &stop,
-        };
-        generate(&plan, &dist, dir.path(), 0..10, &opts, &progress, &stop).unwrap();
-        let data = Dataset::load(dir.path(), &plan).unwrap();
-        assert!(
-            data.solutions.len() >= 7,
-            "{name}: {} of 10",
-            data.solutions.len()
-        );
-        for s in &data.solutions {
-            let scene = &data.scenes[s.scene];
-            let v = verdict(&features, &s.x, scene, Tolerances::default());
-            assert!(v.feasible, "{name}: {:?}", v.violated().collect::<Vec<_>>());
-        }
+        let solved = verified_solutions(name);
+        assert!(solved >= 7, "{name}: {solved} of 10");
     }
 }
 

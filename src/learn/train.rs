@@ -435,13 +435,7 @@ impl Frozen {
                 .flatten();
             let mut given = codec.given_of(&x)?;
             if !nets.spec.targets.is_empty() {
-                let src = trainer.targets.ok_or_else(|| {
-                    LearnError::Data(format!(
-                        "factor `{}` reads frame targets but none can be computed",
-                        nets.spec.name
-                    ))
-                })?;
-                let sc: Vec<&Scene> = scenes.iter().map(|&s| &trainer.scenes[s]).collect();
+                let (src, sc) = trainer.frame_source(&nets.spec, scenes)?;
                 let t = src.frame_targets(&nets.spec, &x, &sc)?;
                 given = codec.with_targets(given, &t)?;
             }
@@ -767,17 +761,26 @@ impl FactorTrainer<'_> {
         let t = match (rows, self.data_targets) {
             (Some(r), Some(all)) => all.index_select(&Tensor::new(r, x.device())?, 0)?,
             _ => {
-                let src = self.targets.ok_or_else(|| {
-                    LearnError::Data(format!(
-                        "factor `{}` reads frame targets but none can be computed",
-                        self.nets.spec.name
-                    ))
-                })?;
-                let sc: Vec<&Scene> = scenes.iter().map(|&s| &self.scenes[s]).collect();
+                let (src, sc) = self.frame_source(&self.nets.spec, scenes)?;
                 src.frame_targets(&self.nets.spec, x, &sc)?
             }
         };
         Ok(self.codec.with_targets(given, &t)?)
+    }
+
+    /// What computes module `f`'s frame targets, and the scenes of the dataset rows `scenes`.
+    fn frame_source(
+        &self,
+        f: &FactorSpec,
+        scenes: &[usize],
+    ) -> Result<(&dyn FrameTargets, Vec<&Scene>)> {
+        let src = self.targets.ok_or_else(|| {
+            LearnError::Data(format!(
+                "factor `{}` reads frame targets but none can be computed",
+                f.name
+            ))
+        })?;
+        Ok((src, scenes.iter().map(|&s| &self.scenes[s]).collect()))
     }
 
     fn sample_rows(&self, rng: &mut ChaCha8Rng) -> Vec<u32> {
@@ -817,13 +820,7 @@ impl FactorTrainer<'_> {
         emb: Option<&Tensor>,
         rng: &mut ChaCha8Rng,
     ) -> Result<Tensor> {
-        let src = self.targets.ok_or_else(|| {
-            LearnError::Data(format!(
-                "factor `{}` reads frame targets but none can be computed",
-                self.nets.spec.name
-            ))
-        })?;
-        let sc: Vec<&Scene> = scenes.iter().map(|&s| &self.scenes[s]).collect();
+        let (src, sc) = self.frame_source(&self.nets.spec, scenes)?;
         let moved = jitter.jitter(x, rng)?;
         let wanted = src
             .frame_poses(&self.nets.spec, &moved, &sc)?
