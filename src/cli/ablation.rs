@@ -85,6 +85,8 @@ pub fn run(args: Args) -> miette::Result<()> {
         // training resumes from its checkpoints, so Ctrl-C may end it at once
         ctrl_c.hard.store(true, Ordering::SeqCst);
         let result = super::train::run(super::train::Args {
+            library: None,
+            fine_tune: 0,
             file: args.file.clone(),
             data: args.data.clone(),
             out: dir.to_path_buf(),

@@ -14,6 +14,9 @@ pub struct Args {
     /// Training configuration (YAML) whose widths size the modules (default config otherwise).
     #[arg(long)]
     pub config: Option<PathBuf>,
+    /// Report, per factor, the library module it can reuse or why it needs training.
+    #[arg(long)]
+    pub library: Option<PathBuf>,
 }
 
 pub fn run(args: Args) -> miette::Result<()> {
@@ -23,10 +26,18 @@ pub fn run(args: Args) -> miette::Result<()> {
         None => crate::learn::TrainConfig::default(),
     };
     let modules = crate::learn::module_sizes(&plan, &config);
+    let reuse = args
+        .library
+        .as_deref()
+        .map(|lib| super::library::ReusePlan::load(&plan, lib, None))
+        .transpose()?;
     if args.json {
         let mut json = plan.to_json();
         json["modules"] = serde_json::to_value(&modules)
             .map_err(|e| miette::miette!("cannot serialize the module sizes: {e}"))?;
+        if let Some(r) = &reuse {
+            json["reuse"] = r.to_json();
+        }
         let text = serde_json::to_string_pretty(&json)
             .map_err(|e| miette::miette!("cannot serialize the plan: {e}"))?;
         println!("{text}");
@@ -49,6 +60,11 @@ pub fn run(args: Args) -> miette::Result<()> {
                 m.critic_in,
                 m.critic_params
             );
+        }
+        if let Some(r) = &reuse {
+            println!();
+            r.print(&mut std::io::stdout())
+                .map_err(|e| miette::miette!("cannot print: {e}"))?;
         }
     }
     Ok(())

@@ -44,6 +44,15 @@ pub struct Args {
     /// Training configuration (YAML); --steps overrides its steps.
     #[arg(long)]
     pub config: Option<PathBuf>,
+    /// Module reuse (docs/reuse.md): also evaluate the library's modules zero-shot (factors
+    /// the library does not cover seeded by Rand, and said so) and a model fine-tuned
+    /// from them, beside the model trained from scratch.
+    #[arg(long)]
+    pub library: Option<PathBuf>,
+    /// With --library: fine-tuning steps of the reused modules (default: a quarter of
+    /// --steps).
+    #[arg(long, requires = "library")]
+    pub fine_tune: Option<usize>,
 }
 
 /// The main job: a small dataset, a structured model trained with the analytic term, then
@@ -73,23 +82,36 @@ pub fn run(args: Args) -> miette::Result<()> {
         "training the structured model with the analytic term",
         &args,
     );
-    super::train::run(super::train::Args {
-        file: file.clone(),
-        data: data_dir.clone(),
-        out: model_dir.clone(),
-        config: args.config.clone(),
-        variant: args.variant,
-        no_analytic: args.no_analytic,
-        steps: Some(args.steps),
-        quiet: false,
-    })?;
+    let train = |out: &Path, library: Option<PathBuf>, fine_tune: usize| -> miette::Result<f64> {
+        let started = std::time::Instant::now();
+        super::train::run(super::train::Args {
+            library,
+            fine_tune,
+            file: file.clone(),
+            data: data_dir.clone(),
+            out: out.to_path_buf(),
+            config: args.config.clone(),
+            variant: args.variant,
+            no_analytic: args.no_analytic,
+            steps: Some(args.steps),
+            quiet: false,
+        })?;
+        Ok(started.elapsed().as_secs_f64())
+    };
+    let mut train_s = vec![("deep".to_string(), train(&model_dir, None, 0)?)];
+    let fine_tuned_dir = args.out.join("model_fine_tuned");
+    if let Some(lib) = &args.library {
+        let steps = args.fine_tune.unwrap_or(args.steps / 4);
+        let t = train(&fine_tuned_dir, Some(lib.clone()), steps)?;
+        train_s.push(("deep_fine_tuned".into(), t));
+    }
 
     stage(
         3,
         "projecting Deep, Rand and Rand Data seeds on new scenes",
         &args,
     );
-    let results = evaluate(&file, &data_dir, &model_dir, &args)?;
+    let results = evaluate(&file, &data_dir, &model_dir, &fine_tuned_dir, &args)?;
     let table = format_table(&results, args.eval_scenes as usize, args.trials);
     let figures = write_figures(&results, &args.out, args.trials);
     let warning = deep_warning(&results);
@@ -108,6 +130,7 @@ pub fn run(args: Args) -> miette::Result<()> {
                         "solved_scenes": r.solved_scenes,
                         "seed_error": r.seed_error,
                         "projection_ms_median": r.projection_ms_median,
+                        "train_s": train_s.iter().find(|(n, _)| *n == r.name).map(|(_, t)| *t),
                     }),
                 )
             })
@@ -126,6 +149,9 @@ pub fn run(args: Args) -> miette::Result<()> {
         println!("{}", serde_json::to_string_pretty(&out).into_diagnostic()?);
     } else {
         println!("{table}");
+        for (name, t) in &train_s {
+            println!("training time of {name}: {t:.0} s");
+        }
         match figures {
             Ok(paths) => println!("figures: {}", paths.join(", ")),
             Err(e) => eprintln!("figures not written: {e}"),
@@ -163,6 +189,7 @@ fn evaluate(
     file: &Path,
     data_dir: &Path,
     model_dir: &Path,
+    fine_tuned_dir: &Path,
     args: &Args,
 ) -> miette::Result<Vec<SeederResult>> {
     let inst = super::Instance::load(file)?;
@@ -182,6 +209,26 @@ fn evaluate(
         ("rand".into(), Box::new(RandSeeder::new(problem, &robots))),
         ("rand_data".into(), Box::new(rand_data)),
     ];
+    if let Some(lib) = &args.library {
+        let reuse = super::library::ReusePlan::load(&inst.plan, lib, None)?;
+        if !args.json {
+            reuse
+                .print(&mut std::io::stderr())
+                .map_err(|e| miette!("cannot print: {e}"))?;
+        }
+        let fallback = Box::new(RandSeeder::new(problem, &robots));
+        let zero = ModelSeeder::from_library(
+            &inst.plan,
+            &reuse.reuse(),
+            args.trials.max(1),
+            Some(fallback),
+        )
+        .map_err(|e| miette!("{}: {e}", lib.display()))?;
+        let tuned = ModelSeeder::load(fine_tuned_dir, &inst.plan, args.trials.max(1))
+            .map_err(|e| miette!("{}: {e}", fine_tuned_dir.display()))?;
+        seeders.push(("deep_zero_shot".into(), Box::new(zero)));
+        seeders.push(("deep_fine_tuned".into(), Box::new(tuned)));
+    }
     let total = args.eval_scenes * seeders.len() as u64;
     let bar = if args.json {
         ProgressBar::hidden()

@@ -20,6 +20,7 @@ mod demo;
 mod diagnose;
 mod eval;
 mod features;
+mod library;
 mod sample;
 mod scene;
 mod solve;
@@ -63,6 +64,8 @@ pub enum Command {
     Ablation(ablation::Args),
     /// Write a robot's collision sphere file from its URDF <collision> primitives.
     Spheres(spheres::Args),
+    /// A library of trained modules that other problems reuse: add a model, list modules.
+    Library(library::Args),
 }
 
 /// Runs one parsed command line.
@@ -81,6 +84,7 @@ pub fn run(cli: Cli) -> miette::Result<()> {
         Command::Eval(a) => eval::run(a),
         Command::Ablation(a) => ablation::run(a),
         Command::Spheres(a) => spheres::run(a),
+        Command::Library(a) => library::run(a),
     }
 }
 

@@ -6,7 +6,6 @@ use rand_chacha::ChaCha8Rng;
 
 use crate::features::Tolerances;
 use crate::project::Options;
-use crate::runtime::ModelSeeder;
 
 /// Arguments of `dgcs sample`.
 #[derive(Debug, clap::Args)]
@@ -14,8 +13,15 @@ pub struct Args {
     /// The .cg file.
     pub file: PathBuf,
     /// Model directory.
-    #[arg(long)]
-    pub model: PathBuf,
+    #[arg(long, required_unless_present = "library")]
+    pub model: Option<PathBuf>,
+    /// Sample with library modules alone (no training), instead of --model.
+    #[arg(long, conflicts_with = "model")]
+    pub library: Option<PathBuf>,
+    /// With --library: seed the factors it does not cover with this baseline (and say so);
+    /// without, such a factor is an error.
+    #[arg(long, value_enum, requires = "library")]
+    pub fallback: Option<super::solve::Fallback>,
     /// Scene number.
     #[arg(long, default_value_t = 1_000_000)]
     pub scene: u64,
@@ -46,8 +52,13 @@ pub fn run(args: Args) -> miette::Result<()> {
         return raw(&args, &inst, &scene);
     }
     // All n seeds come from one batched pass through the modules.
-    let mut seeder =
-        ModelSeeder::load(&args.model, &inst.plan, args.n).map_err(|e| miette!("{e}"))?;
+    let mut seeder = super::solve::load_model_seeder(
+        args.model.as_deref(),
+        args.library.as_deref(),
+        args.fallback,
+        &inst,
+        args.n,
+    )?;
     let mut rng = ChaCha8Rng::seed_from_u64(args.seed);
     let report = crate::data::solve(
         &inst.features,
@@ -114,8 +125,24 @@ fn raw(
     scene: &crate::geometry::scene::Scene,
 ) -> miette::Result<()> {
     let plan = &inst.plan;
-    let sampler = crate::runtime::ModelSampler::load_for_plan(&args.model, plan)
-        .map_err(|e| miette!("{e}"))?;
+    let sampler = match (&args.model, &args.library) {
+        (Some(dir), _) => crate::runtime::ModelSampler::load_for_plan(dir, plan)
+            .map_err(|e| miette!("{}: {e}", dir.display()))?,
+        (None, Some(lib)) => {
+            let reuse = super::library::ReusePlan::load(plan, lib, None)?;
+            let missing = reuse.uncovered();
+            if !missing.is_empty() {
+                return Err(miette!(
+                    "{}: --raw needs a module for every factor; none for {}",
+                    lib.display(),
+                    missing.join(", ")
+                ));
+            }
+            crate::runtime::ModelSampler::from_library(plan, &reuse.reuse())
+                .map_err(|e| miette!("{}: {e}", lib.display()))?
+        }
+        (None, None) => return Err(miette!("--model DIR or --library LIB is needed")),
+    };
     let t = std::time::Instant::now();
     let emb = sampler.embed(scene).map_err(|e| miette!("{e}"))?;
     let mut rng = ChaCha8Rng::seed_from_u64(args.seed);

@@ -27,6 +27,12 @@ pub struct Args {
     /// Model directory (for --seeder model).
     #[arg(long)]
     pub model: Option<PathBuf>,
+    /// Library of trained modules (for --seeder model without --model: no training).
+    #[arg(long, conflicts_with = "model")]
+    pub library: Option<PathBuf>,
+    /// With --library: seed the factors it does not cover with this baseline.
+    #[arg(long, value_enum, requires = "library")]
+    pub fallback: Option<Fallback>,
     /// Number of seeds to project.
     #[arg(long, default_value_t = 10)]
     pub trials: usize,
@@ -87,14 +93,56 @@ fn seeder(args: &Args, inst: &Instance) -> miette::Result<Box<dyn Seeder>> {
     }
 }
 
-/// Hook for the learned seeder (`--seeder model --model DIR`): the learning runtime
-/// (src/runtime) provides it and is wired in here.
-fn model_seeder(args: &Args, inst: &Instance) -> miette::Result<Box<dyn Seeder>> {
-    let dir = args.model.as_ref().ok_or_else(|| {
-        miette!("--seeder model needs --model DIR (a model made by `dgcs train`)")
+/// Baselines that can seed the factors a library does not cover.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Fallback {
+    /// The graph-derived Rand seeder.
+    Rand,
+}
+
+/// The learned seeder: a trained model (`--model DIR`) or library modules alone
+/// (`--library LIB`, with `--fallback rand` for the factors it lacks).
+pub(crate) fn load_model_seeder(
+    model: Option<&std::path::Path>,
+    library: Option<&std::path::Path>,
+    fallback: Option<Fallback>,
+    inst: &Instance,
+    batch: usize,
+) -> miette::Result<crate::runtime::ModelSeeder> {
+    if let Some(lib) = library {
+        let reuse = super::library::ReusePlan::load(&inst.plan, lib, None)?;
+        let base = match fallback {
+            Some(Fallback::Rand) => {
+                let robots = data::load_robots(&inst.plan.problem).map_err(|e| miette!("{e}"))?;
+                let missing = reuse.uncovered();
+                if !missing.is_empty() {
+                    eprintln!(
+                        "no library module for {}: seeded by Rand (--fallback rand)",
+                        missing.join(", ")
+                    );
+                }
+                Some(Box::new(RandSeeder::new(&inst.plan.problem, &robots)) as Box<dyn Seeder>)
+            }
+            None => None,
+        };
+        return crate::runtime::ModelSeeder::from_library(&inst.plan, &reuse.reuse(), batch, base)
+            .map_err(|e| miette!("{}: {e}", lib.display()));
+    }
+    let dir = model.ok_or_else(|| {
+        miette!("--seeder model needs --model DIR (a model made by `dgcs train`) or --library LIB")
     })?;
-    let seeder = crate::runtime::ModelSeeder::load(dir, &inst.plan, args.trials)
-        .map_err(|e| miette!("{e}"))?;
+    crate::runtime::ModelSeeder::load(dir, &inst.plan, batch)
+        .map_err(|e| miette!("{}: {e}", dir.display()))
+}
+
+fn model_seeder(args: &Args, inst: &Instance) -> miette::Result<Box<dyn Seeder>> {
+    let seeder = load_model_seeder(
+        args.model.as_deref(),
+        args.library.as_deref(),
+        args.fallback,
+        inst,
+        args.trials,
+    )?;
     Ok(Box::new(seeder))
 }
 

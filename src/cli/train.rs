@@ -31,6 +31,13 @@ pub struct Args {
     /// Override the config's number of generator steps per module.
     #[arg(long)]
     pub steps: Option<usize>,
+    /// Reuse the modules of this library for the factors it covers and train the rest.
+    #[arg(long)]
+    pub library: Option<PathBuf>,
+    /// With --library: continue the reused modules for this many generator steps on the
+    /// new data (0: use them as they are).
+    #[arg(long, default_value_t = 0, requires = "library")]
+    pub fine_tune: usize,
     /// No progress bar.
     #[arg(long)]
     pub quiet: bool,
@@ -50,7 +57,27 @@ pub fn run(args: Args) -> miette::Result<()> {
             .map_err(|e| miette::miette!("--steps: {e}"))?;
     }
     let data = crate::data::Dataset::load(&args.data, &plan).map_err(|e| miette::miette!("{e}"))?;
-    let spec = model_spec(&plan);
+    let mut spec = model_spec(&plan);
+    let reuse = match &args.library {
+        None => Vec::new(),
+        Some(lib) => {
+            if variant != Variant::Structured {
+                return Err(miette::miette!(
+                    "--library reuses per-factor modules: it needs --variant structured"
+                ));
+            }
+            let r = super::library::ReusePlan::load(&plan, lib, Some(&config))?;
+            r.print(&mut std::io::stderr())
+                .map_err(|e| miette::miette!("cannot print: {e}"))?;
+            let reuse = r.reuse();
+            for (f, u) in spec.factors.iter_mut().zip(&reuse) {
+                if let Some(u) = u {
+                    *f = u.spec_for(&plan, f);
+                }
+            }
+            reuse
+        }
+    };
     let solutions: Vec<(usize, Vec<f64>)> = data
         .solutions
         .iter()
@@ -88,6 +115,10 @@ pub fn run(args: Args) -> miette::Result<()> {
         targets: Some(&targets),
         scenes: &data.scenes,
         plan_hash: plan.hash(),
+        reuse,
+        fine_tune: args.fine_tune,
+        problem: Some(std::fs::canonicalize(&args.file).unwrap_or(args.file.clone())),
+        data_dir: Some(std::fs::canonicalize(&args.data).unwrap_or(args.data.clone())),
         out: args.out.clone(),
         progress: !args.quiet,
         stop,

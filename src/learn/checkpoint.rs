@@ -2,13 +2,15 @@
 //! saying what they are (plan hash, factor signatures, sizes, config, progress). Both are
 //! written to temporary files and renamed, so a killed run leaves the previous checkpoint.
 
-use std::path::Path;
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
 
 use candle_nn::VarMap;
 use serde::{Deserialize, Serialize};
 
 use super::config::TrainConfig;
 use super::dataset::Normalizer;
+use super::library::ModuleOrigin;
 use super::nets::ModuleSizes;
 use super::spec::{ModelSpec, Variant};
 use super::{io_err, LearnError, Result};
@@ -36,6 +38,20 @@ pub struct Manifest {
     pub normalizer: Normalizer,
     /// Generator updates done, per factor.
     pub steps_done: Vec<usize>,
+    /// The problem file and dataset it was trained on (absent in models from before module
+    /// reuse; `dgcs library add --problem` supplies the problem then).
+    #[serde(default)]
+    pub problem: Option<PathBuf>,
+    #[serde(default)]
+    pub data: Option<PathBuf>,
+    /// Per module: `None` when trained here, else the library module it was taken from
+    /// (empty: all trained here).
+    #[serde(default)]
+    pub origins: Vec<Option<ModuleOrigin>>,
+    /// The scaling of reused modules, by factor name, in this problem's layout; the other
+    /// modules use `normalizer`.
+    #[serde(default)]
+    pub module_normalizers: BTreeMap<String, Normalizer>,
 }
 
 impl Manifest {
@@ -43,8 +59,35 @@ impl Manifest {
     pub fn finished(&self) -> bool {
         self.steps_done
             .iter()
-            .zip(&self.spec.factors)
-            .all(|(&s, f)| s >= super::train::target_steps(f, &self.config, self.analytic))
+            .zip(self.step_targets())
+            .all(|(&s, t)| s >= t)
+    }
+
+    /// Generator updates each module is to get: a reused module only its fine-tuning.
+    pub fn step_targets(&self) -> Vec<usize> {
+        self.spec
+            .factors
+            .iter()
+            .enumerate()
+            .map(
+                |(i, f)| match self.origins.get(i).and_then(Option::as_ref) {
+                    Some(o) => o.fine_tune,
+                    None => super::train::target_steps(f, &self.config, self.analytic),
+                },
+            )
+            .collect()
+    }
+
+    /// The scaling module `name` reads and writes its variables with.
+    pub fn normalizer_of(&self, name: &str) -> &Normalizer {
+        self.module_normalizers
+            .get(name)
+            .unwrap_or(&self.normalizer)
+    }
+
+    /// Whether module `i` came from a library.
+    pub fn reused(&self, i: usize) -> bool {
+        matches!(self.origins.get(i), Some(Some(_)))
     }
 
     /// Reads `dir/manifest.json`; `Ok(None)` when there is none yet.
@@ -81,6 +124,12 @@ impl Manifest {
                 message: "steps_done does not list one count per factor".into(),
             });
         }
+        if !m.origins.is_empty() && m.origins.len() != m.spec.factors.len() {
+            return Err(LearnError::Manifest {
+                path,
+                message: "origins does not list one entry per factor".into(),
+            });
+        }
         Ok(Some(m))
     }
 
@@ -106,7 +155,13 @@ impl Manifest {
             )));
         }
         for (i, (a, b)) in self.spec.factors.iter().zip(&spec.factors).enumerate() {
-            if a != b {
+            // a library module reads the conditioning in its own order
+            let same = if self.reused(i) {
+                in_offset_order(a) == in_offset_order(b)
+            } else {
+                a == b
+            };
+            if !same {
                 return Err(mismatch(format!(
                     "module {i}: the model's is {}, the problem's is {}",
                     signature(a),
@@ -151,6 +206,14 @@ impl Manifest {
             ),
         })
     }
+}
+
+/// The spec with its conditioning and frame targets in problem order.
+fn in_offset_order(f: &super::spec::FactorSpec) -> super::spec::FactorSpec {
+    let mut f = f.clone();
+    f.given.sort_by_key(|s| s.offset);
+    f.targets.sort_by_key(|t| t.constraint);
+    f
 }
 
 fn names(spec: &ModelSpec) -> String {
@@ -237,6 +300,10 @@ mod tests {
                 targets: Default::default(),
             },
             steps_done: vec![0; 4],
+            problem: None,
+            data: None,
+            origins: Vec::new(),
+            module_normalizers: BTreeMap::new(),
             spec,
             config,
         }

@@ -10,8 +10,10 @@ pub mod checkpoint;
 pub mod config;
 pub mod curves;
 pub mod dataset;
+pub mod library;
 pub mod nets;
 pub mod problem;
+pub mod signature;
 pub mod spec;
 pub mod train;
 pub mod wgan;
@@ -41,6 +43,8 @@ pub enum LearnError {
     Mismatch { path: PathBuf, what: String },
     #[error("training data: {0}")]
     Data(String),
+    #[error("module library: {0}")]
+    Library(String),
     #[error(
         "non-finite {which} ({value}) in factor `{factor}` at step {step}; \
          training stopped, the last good checkpoint is kept in {dir}"

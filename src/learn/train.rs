@@ -67,6 +67,14 @@ pub struct TrainJob<'a> {
     /// The dataset's scenes, indexed like the data's scene indices (for frame targets).
     pub scenes: &'a [Scene],
     pub plan_hash: String,
+    /// Per factor, a library module to start from (`spec` already holds its conditioning
+    /// in the module's order); empty: none. Reused modules are not trained, except for
+    /// `fine_tune` generator updates on this data.
+    pub reuse: Vec<Option<super::library::Reuse>>,
+    pub fine_tune: usize,
+    /// Recorded in the manifest (for `dgcs library add`).
+    pub problem: Option<PathBuf>,
+    pub data_dir: Option<PathBuf>,
     pub out: PathBuf,
     pub progress: bool,
     /// Set (e.g. by Ctrl-C) to save a checkpoint and stop.
@@ -174,7 +182,11 @@ pub fn train(job: &TrainJob, data: &TrainSet) -> Result<TrainSummary> {
         .map(|f| data_frame_targets(job, f, data))
         .collect::<Result<Vec<_>>>()?;
     let mut normalizer = data.normalizer.clone();
-    for (f, t) in spec.factors.iter().zip(&data_targets) {
+    let reuse = |i: usize| job.reuse.get(i).and_then(Option::as_ref);
+    for (i, (f, t)) in spec.factors.iter().zip(&data_targets).enumerate() {
+        if reuse(i).is_some() {
+            continue;
+        }
         if let Some(t) = t {
             normalizer
                 .targets
@@ -206,22 +218,62 @@ pub fn train(job: &TrainJob, data: &TrainSet) -> Result<TrainSummary> {
                     ),
                 });
             }
+            let wanted: Vec<Option<(String, usize)>> = (0..spec.factors.len())
+                .map(|i| reuse(i).map(|r| (r.entry.signature_hash.clone(), job.fine_tune)))
+                .collect();
+            let had: Vec<Option<(String, usize)>> = (0..spec.factors.len())
+                .map(|i| {
+                    m.origins
+                        .get(i)
+                        .cloned()
+                        .flatten()
+                        .map(|o| (o.signature_hash, o.fine_tune))
+                })
+                .collect();
+            if wanted != had {
+                return Err(LearnError::Mismatch {
+                    path: job.out.join(checkpoint::MANIFEST),
+                    what: "the checkpoint reuses other library modules (or fine-tunes them \
+                           for other step counts) than this run asks for; use a new --out \
+                           directory"
+                        .into(),
+                });
+            }
             checkpoint::load_weights(&job.out, &mut model.varmap)?;
             let mut m = m;
             m.config = c.clone();
             (m, true)
         }
         None => (
-            Manifest {
-                format: checkpoint::FORMAT,
-                plan_hash: job.plan_hash.clone(),
-                variant: job.variant,
-                analytic: job.analytic.is_some(),
-                sizes: spec.factors.iter().map(|f| ModuleSizes::of(f, c)).collect(),
-                spec: spec.clone(),
-                config: c.clone(),
-                normalizer,
-                steps_done: vec![0; spec.factors.len()],
+            {
+                let mut origins = Vec::new();
+                let mut module_normalizers = std::collections::BTreeMap::new();
+                if job.reuse.iter().any(Option::is_some) {
+                    for (i, f) in spec.factors.iter().enumerate() {
+                        let origin = reuse(i).map(|r| -> Result<_> {
+                            r.install(&model, i)?;
+                            module_normalizers
+                                .insert(f.name.clone(), r.normalizer_for(f, &normalizer));
+                            Ok(r.origin(job.fine_tune))
+                        });
+                        origins.push(origin.transpose()?);
+                    }
+                }
+                Manifest {
+                    format: checkpoint::FORMAT,
+                    plan_hash: job.plan_hash.clone(),
+                    variant: job.variant,
+                    analytic: job.analytic.is_some(),
+                    sizes: spec.factors.iter().map(|f| ModuleSizes::of(f, c)).collect(),
+                    spec: spec.clone(),
+                    config: c.clone(),
+                    normalizer,
+                    steps_done: vec![0; spec.factors.len()],
+                    problem: job.problem.clone(),
+                    data: job.data_dir.clone(),
+                    origins,
+                    module_normalizers,
+                }
             },
             false,
         ),
@@ -236,11 +288,7 @@ pub fn train(job: &TrainJob, data: &TrainSet) -> Result<TrainSummary> {
         Vec::new()
     };
 
-    let targets: Vec<usize> = spec
-        .factors
-        .iter()
-        .map(|f| target_steps(f, c, job.analytic.is_some()))
-        .collect();
+    let targets: Vec<usize> = manifest.step_targets();
     let total: usize = targets.iter().sum();
     let already: usize = manifest
         .steps_done
@@ -251,7 +299,7 @@ pub fn train(job: &TrainJob, data: &TrainSet) -> Result<TrainSummary> {
     let bar = progress_bar(job.progress, total, already);
     let names: Vec<String> = spec.factors.iter().map(|f| f.name.clone()).collect();
     let first: Vec<usize> = (0..model.nets.len())
-        .filter(|&i| manifest.steps_done[i] < c.steps)
+        .filter(|&i| manifest.steps_done[i] < c.steps.min(targets[i]))
         .collect();
     let chained: Vec<usize> = (0..model.nets.len())
         .filter(|&i| manifest.steps_done[i] < targets[i])
@@ -404,11 +452,11 @@ impl Frozen {
                 message: format!("unreadable phase-1 weights: {e}"),
             })?;
         }
-        let normalizer = run.lock_state().manifest.normalizer.clone();
+        let manifest = run.lock_state().manifest.clone();
         let codecs = spec
             .factors
             .iter()
-            .map(|f| FactorCodec::new(f, &normalizer, &device))
+            .map(|f| FactorCodec::new(f, manifest.normalizer_of(&f.name), &device))
             .collect::<Result<Vec<_>>>()?;
         Ok(Self {
             model: copy,
@@ -526,7 +574,11 @@ impl Run<'_> {
         let (job, c) = (self.job, &self.job.config);
         let device = super::device();
         let nets = &self.model.nets[i];
-        let normalizer = self.lock_state().manifest.normalizer.clone();
+        let normalizer = self
+            .lock_state()
+            .manifest
+            .normalizer_of(&nets.spec.name)
+            .clone();
         let codec = FactorCodec::new(&nets.spec, &normalizer, &device)?;
         let gen_vars = self.model.vars(&format!("f{i}.gen."));
         let critic_vars = self.model.vars(&format!("f{i}.critic."));

@@ -2,6 +2,7 @@
 //! on a batch; each module's output is written into x, where its children read their
 //! conditioning. Image embeddings are computed once per scene and broadcast to the batch.
 
+use std::collections::BTreeMap;
 use std::path::Path;
 
 use candle_core::{DType, Device, Tensor};
@@ -9,8 +10,11 @@ use rand_chacha::ChaCha8Rng;
 
 use crate::features::Features;
 use crate::geometry::scene::Scene;
+use crate::graph::Plan;
 use crate::learn::checkpoint::{self, Manifest};
 use crate::learn::dataset::FactorCodec;
+use crate::learn::dataset::Normalizer;
+use crate::learn::library::{self, architecture_difference, Reuse};
 use crate::learn::nets::{latent, pool};
 use crate::learn::train::FrameTargets;
 use crate::learn::train::Model;
@@ -21,7 +25,8 @@ pub mod report;
 /// A trained model ready to sample.
 pub struct ModelSampler {
     model: Model,
-    codecs: Vec<FactorCodec>,
+    /// `None` for a factor that no module samples (seeded by a fallback seeder instead).
+    codecs: Vec<Option<FactorCodec>>,
     pub manifest: Manifest,
     device: Device,
     /// The problem's features, for modules that read frame targets.
@@ -68,7 +73,7 @@ impl ModelSampler {
             .spec
             .factors
             .iter()
-            .map(|f| FactorCodec::new(f, &manifest.normalizer, &device))
+            .map(|f| FactorCodec::new(f, manifest.normalizer_of(&f.name), &device).map(Some))
             .collect::<Result<Vec<_>>>()?;
         Ok(Self {
             model,
@@ -77,6 +82,96 @@ impl ModelSampler {
             device,
             features: None,
         })
+    }
+
+    /// A model made of library modules alone, for `plan` (zero-shot): `reuse` holds a
+    /// module per factor, or `None` for a factor that a fallback seeder must fill (its
+    /// values in x pass through untouched).
+    pub fn from_library(plan: &Plan, reuse: &[Option<Reuse>]) -> Result<Self> {
+        let Some(first) = reuse.iter().flatten().next() else {
+            return Err(LearnError::Library(
+                "it covers none of the problem's factors".into(),
+            ));
+        };
+        let config = first.entry.config.clone();
+        for r in reuse.iter().flatten() {
+            if let Some(d) = architecture_difference(&r.entry.config, &config) {
+                return Err(LearnError::Mismatch {
+                    path: r.entry_dir.join(library::ENTRY_MANIFEST),
+                    what: format!("cannot be combined with {}: {d}", first.entry_dir.display()),
+                });
+            }
+        }
+        let mut spec = crate::learn::model_spec(plan);
+        for (f, r) in spec.factors.iter_mut().zip(reuse) {
+            if let Some(r) = r {
+                *f = r.spec_for(plan, f);
+            }
+        }
+        let device = crate::learn::device();
+        let model = Model::build(&spec, &config, &device)?;
+        let normalizer = Normalizer::fit(&[], spec.x_dim);
+        let mut module_normalizers = BTreeMap::new();
+        let mut origins = Vec::new();
+        let mut steps_done = Vec::new();
+        for (i, (f, r)) in spec.factors.iter().zip(reuse).enumerate() {
+            if let Some(r) = r {
+                r.install(&model, i)?;
+                module_normalizers.insert(f.name.clone(), r.normalizer_for(f, &normalizer));
+            }
+            origins.push(r.as_ref().map(|r| r.origin(0)));
+            steps_done.push(r.as_ref().map_or(0, |r| r.entry.provenance.steps));
+        }
+        let manifest = Manifest {
+            format: checkpoint::FORMAT,
+            plan_hash: plan.hash(),
+            variant: crate::learn::Variant::Structured,
+            analytic: reuse.iter().flatten().all(|r| r.entry.provenance.analytic),
+            sizes: spec
+                .factors
+                .iter()
+                .map(|f| crate::learn::ModuleSizes::of(f, &config))
+                .collect(),
+            spec,
+            config,
+            normalizer,
+            steps_done,
+            problem: Some(plan.problem.source.clone()),
+            data: None,
+            origins,
+            module_normalizers,
+        };
+        let codecs = manifest
+            .spec
+            .factors
+            .iter()
+            .zip(reuse)
+            .map(|(f, r)| {
+                r.as_ref()
+                    .map(|_| FactorCodec::new(f, manifest.normalizer_of(&f.name), &device))
+                    .transpose()
+            })
+            .collect::<Result<Vec<_>>>()?;
+        let features = if manifest.spec.factors.iter().any(|f| !f.targets.is_empty()) {
+            Some(
+                Features::load(&plan.problem)
+                    .map_err(|e| LearnError::Data(format!("features of the problem: {e}")))?,
+            )
+        } else {
+            None
+        };
+        Ok(Self {
+            model,
+            codecs,
+            manifest,
+            device,
+            features,
+        })
+    }
+
+    /// Whether every factor has a module (else a fallback seeder fills the others).
+    pub fn complete_model(&self) -> bool {
+        self.codecs.iter().all(Option::is_some)
     }
 
     pub fn x_dim(&self) -> usize {
@@ -102,7 +197,10 @@ impl ModelSampler {
         i: usize,
         rng: &mut ChaCha8Rng,
     ) -> Result<Tensor> {
-        let (nets, codec) = (&self.model.nets[i], &self.codecs[i]);
+        let nets = &self.model.nets[i];
+        let Some(codec) = &self.codecs[i] else {
+            return Ok(x.clone());
+        };
         let n = x.dim(0)?;
         let mut given = codec.given_of(x)?;
         if !nets.spec.targets.is_empty() {
@@ -208,6 +306,8 @@ pub struct BatchedSeeds {
     scene: Option<u64>,
     embedding: Option<SceneEmbedding>,
     queue: Vec<Vec<f64>>,
+    /// Fills the factors that no module samples (`--fallback rand`), before the modules run.
+    base: Option<Box<dyn crate::data::Seeder>>,
     /// Time spent in the networks, in seconds.
     pub network_s: f64,
 }
@@ -220,8 +320,15 @@ impl BatchedSeeds {
             scene: None,
             embedding: None,
             queue: Vec::new(),
+            base: None,
             network_s: 0.0,
         }
+    }
+
+    /// Seeds whose factors without a module come from `base`.
+    pub fn with_base(mut self, base: Box<dyn crate::data::Seeder>) -> Self {
+        self.base = Some(base);
+        self
     }
 
     /// Writes the next seed for `scene` into `out` (length x_dim).
@@ -239,7 +346,24 @@ impl BatchedSeeds {
         }
         if self.queue.is_empty() {
             let emb = self.embedding.as_ref().expect("embedded above");
-            self.queue = self.sampler.sample(emb, self.batch, rng)?;
+            self.queue = match &mut self.base {
+                None => self.sampler.sample(emb, self.batch, rng)?,
+                Some(base) => {
+                    let dim = self.sampler.x_dim();
+                    let mut rows = vec![0.0f32; self.batch * dim];
+                    let mut row = vec![0.0f64; dim];
+                    for r in 0..self.batch {
+                        base.seed(scene, rng, &mut row)
+                            .map_err(|e| LearnError::Data(e.to_string()))?;
+                        for (o, v) in rows[r * dim..(r + 1) * dim].iter_mut().zip(&row) {
+                            *o = *v as f32;
+                        }
+                    }
+                    let x = Tensor::from_vec(rows, (self.batch, dim), self.sampler.device())?;
+                    let x = self.sampler.complete(emb, x, 0, rng)?;
+                    x.to_dtype(DType::F64)?.to_vec2::<f64>()?
+                }
+            };
             self.queue.reverse();
         }
         let x = self.queue.pop().expect("refilled above");
@@ -262,6 +386,37 @@ impl ModelSeeder {
         Ok(Self {
             seeds: BatchedSeeds::new(sampler, batch),
         })
+    }
+
+    /// Library modules alone (zero-shot); factors without a module are seeded by
+    /// `fallback`, and without one they are an error that names them.
+    pub fn from_library(
+        plan: &Plan,
+        reuse: &[Option<Reuse>],
+        batch: usize,
+        fallback: Option<Box<dyn crate::data::Seeder>>,
+    ) -> Result<Self> {
+        let spec = crate::learn::model_spec(plan);
+        let missing: Vec<&str> = spec
+            .factors
+            .iter()
+            .zip(reuse)
+            .filter(|(_, r)| r.is_none())
+            .map(|(f, _)| f.name.as_str())
+            .collect();
+        if !missing.is_empty() && fallback.is_none() {
+            return Err(LearnError::Library(format!(
+                "no module for factor(s) {}: train them (`dgcs train --library`) or \
+                 seed them with `--fallback rand`",
+                missing.join(", ")
+            )));
+        }
+        let sampler = ModelSampler::from_library(plan, reuse)?;
+        let mut seeds = BatchedSeeds::new(sampler, batch);
+        if let (false, Some(f)) = (missing.is_empty(), fallback) {
+            seeds = seeds.with_base(f);
+        }
+        Ok(Self { seeds })
     }
 }
 

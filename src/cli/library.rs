@@ -1,0 +1,255 @@
+//! `dgcs library add|list`, and the reuse report that `compile`, `train`, `sample` and
+//! `solve` share when given `--library`.
+
+use std::path::{Path, PathBuf};
+
+use miette::miette;
+use serde_json::{json, Value};
+
+use crate::graph::Plan;
+use crate::learn::library::{architecture_difference, Added, FactorMatch, Library, Reuse};
+use crate::learn::signature::RobotIdentity;
+use crate::learn::TrainConfig;
+
+/// Arguments of `dgcs library`.
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    #[command(subcommand)]
+    pub action: Action,
+}
+
+#[derive(Debug, clap::Subcommand)]
+pub enum Action {
+    /// Add every module of a trained model to a library.
+    Add {
+        /// The trained model's directory.
+        model: PathBuf,
+        /// The library directory (created when missing).
+        #[arg(long)]
+        library: PathBuf,
+        /// The .cg file the model was trained on (default: the one its manifest records).
+        #[arg(long)]
+        problem: Option<PathBuf>,
+        /// Replace library modules of the same signature (default: the library's stay).
+        #[arg(long)]
+        replace: bool,
+    },
+    /// List a library's modules with their provenance.
+    List {
+        library: PathBuf,
+        /// Print JSON.
+        #[arg(long)]
+        json: bool,
+    },
+}
+
+pub fn run(args: Args) -> miette::Result<()> {
+    match args.action {
+        Action::Add {
+            model,
+            library,
+            problem,
+            replace,
+        } => add(&model, &library, problem, replace),
+        Action::List { library, json } => list(&library, json),
+    }
+}
+
+fn add(
+    model: &Path,
+    library: &Path,
+    problem: Option<PathBuf>,
+    replace: bool,
+) -> miette::Result<()> {
+    let manifest = crate::learn::checkpoint::Manifest::load(model)
+        .map_err(|e| miette!("{e}"))?
+        .ok_or_else(|| miette!("{}: no trained model here", model.display()))?;
+    let file = problem.or(manifest.problem.clone()).ok_or_else(|| {
+        miette!(
+            "{}: the model does not record its problem file (trained before module reuse); \
+             pass it with --problem FILE",
+            model.join(crate::learn::checkpoint::MANIFEST).display()
+        )
+    })?;
+    let plan = crate::compile_file(&file).map_err(|e| crate::diagnostics::report(&e))?;
+    let added = Library::add_model(library, model, &plan, replace).map_err(|e| miette!("{e}"))?;
+    for (f, (dir, what)) in manifest.spec.factors.iter().zip(&added) {
+        let what = match what {
+            Added::New => "added as",
+            Added::Kept => "already in the library (same signature), kept:",
+            Added::Replaced => "replaced the module of the same signature:",
+        };
+        println!("{:<14} {what} {}", f.name, module_name(dir));
+    }
+    let new = added.iter().filter(|(_, a)| *a != Added::Kept).count();
+    eprintln!(
+        "{new} of {} module(s) of {} written to {}",
+        added.len(),
+        plan.problem.name,
+        library.display()
+    );
+    Ok(())
+}
+
+fn list(library: &Path, as_json: bool) -> miette::Result<()> {
+    if !library.is_dir() {
+        return Err(miette!("{}: no such library directory", library.display()));
+    }
+    let lib = Library::open(library).map_err(|e| miette!("{e}"))?;
+    if as_json {
+        let modules: Vec<Value> = lib
+            .entries
+            .iter()
+            .map(|(dir, e)| {
+                json!({
+                    "module": dir.file_name().map(|n| n.to_string_lossy().to_string()),
+                    "signature": e.signature_hash,
+                    "provenance": e.provenance,
+                })
+            })
+            .collect();
+        println!("{}", json!({ "modules": modules }));
+        return Ok(());
+    }
+    println!(
+        "{:<34} {:<12} {:<18} {:>6} {:<10} {:<8} signature",
+        "module", "factor", "problem", "steps", "variant", "analytic"
+    );
+    for (dir, e) in &lib.entries {
+        let p = &e.provenance;
+        println!(
+            "{:<34} {:<12} {:<18} {:>6} {:<10} {:<8} {}",
+            dir.file_name()
+                .map_or(String::new(), |n| n.to_string_lossy().to_string()),
+            p.factor,
+            p.problem,
+            p.steps,
+            format!("{:?}", p.variant).to_lowercase(),
+            if p.analytic { "yes" } else { "no" },
+            &e.signature_hash[..12]
+        );
+    }
+    Ok(())
+}
+
+/// The library's modules for `plan`: per factor, the module it reuses (None when none
+/// matches, or when `config` is given and the module's architecture differs from it; the
+/// difference is then the reason).
+pub(crate) struct ReusePlan {
+    pub matches: Vec<FactorMatch>,
+}
+
+impl ReusePlan {
+    pub fn load(plan: &Plan, library: &Path, config: Option<&TrainConfig>) -> miette::Result<Self> {
+        if !library.is_dir() {
+            return Err(miette!("{}: no such library directory", library.display()));
+        }
+        let lib = Library::open(library).map_err(|e| miette!("{e}"))?;
+        let robots = RobotIdentity::of_problem(&plan.problem).map_err(|e| miette!("{e}"))?;
+        let mut matches = lib.match_plan(plan, &robots);
+        if let Some(c) = config {
+            for m in &mut matches {
+                if let Some(d) = m
+                    .reuse
+                    .as_ref()
+                    .and_then(|u| architecture_difference(&u.entry.config, c))
+                {
+                    let dir = m.reuse.take().map(|u| u.entry_dir).unwrap_or_default();
+                    m.closest = Some((dir, d));
+                }
+            }
+        }
+        Ok(ReusePlan { matches })
+    }
+
+    pub fn reuse(&self) -> Vec<Option<Reuse>> {
+        self.matches.iter().map(|m| m.reuse.clone()).collect()
+    }
+
+    /// The names of the factors no module covers.
+    pub fn uncovered(&self) -> Vec<&str> {
+        self.matches
+            .iter()
+            .filter(|m| m.reuse.is_none())
+            .map(|m| m.name.as_str())
+            .collect()
+    }
+
+    pub fn covered(&self) -> usize {
+        self.matches.iter().filter(|m| m.reuse.is_some()).count()
+    }
+
+    /// The `reuse` key of `--json`: one entry per factor.
+    pub fn to_json(&self) -> Value {
+        Value::Array(
+            self.matches
+                .iter()
+                .map(|m| match &m.reuse {
+                    Some(r) => json!({
+                        "factor": m.name,
+                        "module": module_name(&r.entry_dir),
+                        "source": source(r),
+                        "difference": Value::Null,
+                    }),
+                    None => json!({
+                        "factor": m.name,
+                        "module": Value::Null,
+                        "source": Value::Null,
+                        "difference": m.closest.as_ref().map(|(dir, d)| {
+                            format!("closest {}: {d}", module_name(dir))
+                        }).unwrap_or_else(|| "the library has no modules".into()),
+                    }),
+                })
+                .collect(),
+        )
+    }
+
+    /// One line per factor.
+    pub fn print(&self, out: &mut dyn std::io::Write) -> std::io::Result<()> {
+        writeln!(
+            out,
+            "module reuse ({} of {} factors covered):",
+            self.covered(),
+            self.matches.len()
+        )?;
+        for m in &self.matches {
+            match &m.reuse {
+                Some(r) => writeln!(
+                    out,
+                    "  {:<14} reuses {} ({})",
+                    m.name,
+                    module_name(&r.entry_dir),
+                    source(r)
+                )?,
+                None => writeln!(
+                    out,
+                    "  {:<14} needs training; {}",
+                    m.name,
+                    m.closest
+                        .as_ref()
+                        .map_or("the library has no modules".into(), |(dir, d)| {
+                            format!("closest {}: {d}", module_name(dir))
+                        })
+                )?,
+            }
+        }
+        Ok(())
+    }
+}
+
+fn module_name(dir: &Path) -> String {
+    dir.file_name().map_or(dir.display().to_string(), |n| {
+        n.to_string_lossy().to_string()
+    })
+}
+
+fn source(r: &Reuse) -> String {
+    let p = &r.entry.provenance;
+    format!(
+        "factor `{}` of {}, {} steps{}",
+        p.factor,
+        p.problem,
+        p.steps,
+        if p.analytic { "" } else { ", no analytic term" }
+    )
+}

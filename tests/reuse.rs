@@ -1,0 +1,354 @@
+//! Module reuse: factor signatures (equal under renaming and reordering, different under
+//! every change of what a module must learn), the library round trip, and zero-shot
+//! sampling of a problem from library modules alone.
+
+use std::path::{Path, PathBuf};
+
+use dgcs::learn::signature::{factor_signature, given_orders, RobotIdentity};
+
+fn root() -> &'static Path {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+}
+
+fn compile(path: &Path) -> dgcs::graph::Plan {
+    dgcs::compile_file(path).unwrap_or_else(|e| panic!("{}: {e:?}", path.display()))
+}
+
+/// The declared-order signature hash of every factor.
+fn declared(plan: &dgcs::graph::Plan) -> Vec<String> {
+    let robots = RobotIdentity::of_problem(&plan.problem).unwrap();
+    (0..plan.factors.len())
+        .map(|i| factor_signature(plan, &robots, i, &plan.factors[i].conditioning).hash)
+        .collect()
+}
+
+/// For factor `i` of `plan`, the conditioning orders whose signature hash is `hash`.
+fn matching_orders(plan: &dgcs::graph::Plan, i: usize, hash: &str) -> Vec<Vec<String>> {
+    let robots = RobotIdentity::of_problem(&plan.problem).unwrap();
+    given_orders(&plan.factors[i].conditioning)
+        .into_iter()
+        .filter(|o| factor_signature(plan, &robots, i, o).hash == hash)
+        .map(|o| {
+            o.iter()
+                .map(|&v| plan.problem.variables[v].name.clone())
+                .collect()
+        })
+        .collect()
+}
+
+#[test]
+fn a_renamed_and_reordered_copy_has_the_signatures_of_pick_and_place() {
+    let original = compile(&root().join("problems/pick_place.cg"));
+    let renamed = compile(&root().join("tests/reuse_support/renamed_pick_place.cg"));
+    let want = declared(&original);
+    assert_eq!(want.len(), 4);
+    let orders: Vec<Vec<Vec<String>>> = (0..4)
+        .map(|i| matching_orders(&renamed, i, &want[i]))
+        .collect();
+    assert_eq!(orders[0], [Vec::<String>::new()]);
+    assert_eq!(orders[1], [["spot"]]);
+    assert_eq!(orders[2], [["hold"]]);
+    // q2 | t, p: the copy declares (spot, hold); the module reads (hold, spot)
+    assert_eq!(orders[3], [["hold", "spot"]]);
+    // and factors of different jobs never share a signature
+    let mut unique = want.clone();
+    unique.sort();
+    unique.dedup();
+    assert_eq!(unique.len(), 4);
+}
+
+/// pick_place.cg with `edit` applied, written to `dir` with absolute paths to its scene and
+/// robot (the robot file given by `urdf`).
+fn variant(dir: &Path, name: &str, urdf: &Path, edit: impl Fn(String) -> String) -> PathBuf {
+    let text = std::fs::read_to_string(root().join("problems/pick_place.cg")).unwrap();
+    let scene = root().join("problems/pick_place.scene.yaml");
+    let text = text
+        .replace(
+            "scene \"pick_place.scene.yaml\"",
+            &format!("scene \"{}\"", scene.display()),
+        )
+        .replace("\"panda/panda.urdf\"", &format!("\"{}\"", urdf.display()));
+    let text = edit(text);
+    let path = dir.join(format!("{name}.cg"));
+    std::fs::write(&path, text).unwrap();
+    path
+}
+
+#[test]
+fn every_change_of_what_a_module_learns_breaks_its_signature() {
+    let dir = tempfile::tempdir().unwrap();
+    let panda = root().join("problems/panda/panda.urdf");
+    let base = declared(&compile(&variant(dir.path(), "same", &panda, |t| t)));
+    assert_eq!(
+        base,
+        declared(&compile(&root().join("problems/pick_place.cg")))
+    );
+    // another robot: the same URDF with one more comment is another file content
+    let other_urdf = dir.path().join("arm.urdf");
+    let mut bytes = std::fs::read(&panda).unwrap();
+    bytes.extend_from_slice(b"\n<!-- edited -->\n");
+    std::fs::write(&other_urdf, bytes).unwrap();
+    std::fs::copy(
+        root().join("problems/panda/panda.spheres.yaml"),
+        dir.path().join("arm.spheres.yaml"),
+    )
+    .unwrap();
+    type Edit = Box<dyn Fn(String) -> String>;
+    let cases: Vec<(&str, PathBuf, Edit, Vec<usize>)> = vec![
+        (
+            "margin",
+            panda.clone(),
+            Box::new(|t: String| {
+                t.replace(
+                    "pick_free:  collision_free(panda(q1), obstacles, table, margin = 1 cm)",
+                    "pick_free:  collision_free(panda(q1), obstacles, table, margin = 2 cm)",
+                )
+            }),
+            vec![2],
+        ),
+        ("robot", other_urdf, Box::new(|t| t), vec![2, 3]),
+        (
+            "kind",
+            panda.clone(),
+            Box::new(|t: String| {
+                t.replace(
+                    "constraint place_box: place(box at p, goal)",
+                    "constraint place_box: p.z == box.size.z / 2",
+                )
+            }),
+            vec![0],
+        ),
+        (
+            "channel",
+            panda.clone(),
+            Box::new(|t: String| {
+                t.replace(
+                    "sample t  given (p)      image (depth, start)",
+                    "sample t  given (p)      image (depth)",
+                )
+            }),
+            vec![1],
+        ),
+        (
+            "conditioning",
+            panda.clone(),
+            Box::new(|t: String| {
+                t.replace(
+                    "sample q2 given (t, p)   image (depth, goal, obstacles)",
+                    "sample q2 given (t)      image (depth, goal, obstacles)",
+                )
+            }),
+            vec![3],
+        ),
+    ];
+    for (name, urdf, edit, changed) in cases {
+        let path = variant(dir.path(), name, &urdf, edit);
+        if name != "robot" {
+            let same = std::fs::read_to_string(dir.path().join("same.cg")).unwrap();
+            assert_ne!(
+                std::fs::read_to_string(&path).unwrap(),
+                same,
+                "{name}: edit applied"
+            );
+        }
+        let got = declared(&compile(&path));
+        let differ: Vec<usize> = (0..4).filter(|&i| got[i] != base[i]).collect();
+        assert_eq!(differ, changed, "{name}");
+    }
+}
+
+fn dgcs(args: &[&str]) -> std::process::Output {
+    std::process::Command::new(env!("CARGO_BIN_EXE_dgcs"))
+        .args(args)
+        .output()
+        .expect("dgcs runs")
+}
+
+fn ok(out: std::process::Output) -> std::process::Output {
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    out
+}
+
+/// Raw seeds of `sample --raw --json`, per variable name.
+fn raw_seeds(out: &std::process::Output) -> Vec<serde_json::Map<String, serde_json::Value>> {
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    v["seeds"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|s| s.as_object().unwrap().clone())
+        .collect()
+}
+
+fn values(v: &serde_json::Value) -> Vec<f64> {
+    v.as_array()
+        .unwrap()
+        .iter()
+        .map(|x| x.as_f64().unwrap())
+        .collect()
+}
+
+/// A tiny pick-and-place model goes into a library; the renamed copy is then sampled from
+/// the library alone and gives exactly the seeds of the original model; a problem the
+/// library covers only in part is refused by name, or seeded by Rand with `--fallback`;
+/// training with the library trains only what it must; a corrupt entry names its file.
+#[test]
+fn library_round_trip_and_zero_shot_sampling() {
+    let pp = root().join("problems/pick_place.cg");
+    let renamed = root().join("tests/reuse_support/renamed_pick_place.cg");
+    let partial = root().join("problems/reuse/handover_to_fixed.cg");
+    let (pp, renamed, partial) = (
+        pp.to_str().unwrap(),
+        renamed.to_str().unwrap(),
+        partial.to_str().unwrap(),
+    );
+    let dir = tempfile::tempdir().unwrap();
+    let p = |name: &str| dir.path().join(name).to_str().unwrap().to_string();
+    let (data, model, lib) = (p("data"), p("model"), p("lib"));
+    ok(dgcs(&["data", pp, "--scenes", "8", "--out", &data]));
+    ok(dgcs(&[
+        "train", pp, "--data", &data, "--out", &model, "--steps", "3", "--quiet",
+    ]));
+    ok(dgcs(&["library", "add", &model, "--library", &lib]));
+    let again = ok(dgcs(&["library", "add", &model, "--library", &lib]));
+    let text = String::from_utf8_lossy(&again.stdout);
+    assert_eq!(text.matches("kept").count(), 4, "{text}");
+    let list = ok(dgcs(&["library", "list", &lib, "--json"]));
+    let v: serde_json::Value = serde_json::from_slice(&list.stdout).unwrap();
+    let modules = v["modules"].as_array().unwrap();
+    assert_eq!(modules.len(), 4);
+    for m in modules {
+        assert_eq!(m["provenance"]["problem"], "pick_place");
+        assert_eq!(m["provenance"]["steps"], 3);
+    }
+
+    // the compile report
+    let c = ok(dgcs(&["compile", renamed, "--library", &lib, "--json"]));
+    let v: serde_json::Value = serde_json::from_slice(&c.stdout).unwrap();
+    let reuse = v["reuse"].as_array().unwrap();
+    assert_eq!(reuse.len(), 4);
+    assert!(reuse
+        .iter()
+        .all(|r| r["module"].is_string() && r["difference"].is_null()));
+    let c = ok(dgcs(&["compile", partial, "--library", &lib, "--json"]));
+    let v: serde_json::Value = serde_json::from_slice(&c.stdout).unwrap();
+    let uncovered: Vec<&str> = v["reuse"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|r| r["module"].is_null())
+        .map(|r| {
+            assert!(r["difference"].as_str().unwrap().contains("in the module"));
+            r["factor"].as_str().unwrap()
+        })
+        .collect();
+    assert_eq!(
+        uncovered,
+        [
+            "h|p",
+            "rl|h",
+            "tr|h,tl",
+            "q1|rl,tl",
+            "q2|rl,tl,h",
+            "q3|tr,h,q2"
+        ]
+    );
+
+    // zero-shot on the renamed copy = the original model, variable by variable
+    let args = [
+        "--scene", "1000001", "-n", "6", "--raw", "--json", "--seed", "3",
+    ];
+    let mut a = vec!["sample", pp, "--model", &model];
+    a.extend(args);
+    let from_model = raw_seeds(&ok(dgcs(&a)));
+    let mut b = vec!["sample", renamed, "--library", &lib];
+    b.extend(args);
+    let from_library = raw_seeds(&ok(dgcs(&b)));
+    assert_eq!(from_model.len(), 6);
+    for (m, l) in from_model.iter().zip(&from_library) {
+        for (mine, theirs) in [
+            ("p", "spot"),
+            ("t", "hold"),
+            ("q1", "q_pick"),
+            ("q2", "q_place"),
+        ] {
+            let (x, y) = (values(&m[mine]), values(&l[theirs]));
+            assert!(
+                x.iter().zip(&y).all(|(u, w)| (u - w).abs() < 1e-5),
+                "{mine}: {x:?} vs {theirs}: {y:?}"
+            );
+        }
+    }
+
+    // a partly covered problem: refused by name, or seeded by Rand where uncovered
+    let solve = [
+        "solve",
+        partial,
+        "--seeder",
+        "model",
+        "--library",
+        &lib,
+        "--trials",
+        "2",
+    ];
+    let out = dgcs(&solve);
+    assert_eq!(out.status.code(), Some(1));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("q3|tr,h,q2") && err.contains("--fallback rand"),
+        "{err}"
+    );
+    let out = ok(dgcs(
+        &[&solve[..], &["--fallback", "rand", "--json"]].concat(),
+    ));
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(v["trials"], 2);
+    assert!(String::from_utf8_lossy(&out.stderr).contains("seeded by Rand"));
+
+    // training with the library: nothing to train, or only the fine-tuning
+    let train_with_library = |out: &str, fine_tune: &str| {
+        let out = ok(dgcs(&[
+            "train",
+            pp,
+            "--data",
+            &data,
+            "--out",
+            out,
+            "--steps",
+            "3",
+            "--quiet",
+            "--library",
+            &lib,
+            "--fine-tune",
+            fine_tune,
+        ]));
+        String::from_utf8_lossy(&out.stderr).to_string()
+    };
+    assert!(train_with_library(&p("reused"), "0").contains("0 steps run"));
+    assert!(train_with_library(&p("tuned"), "2").contains("8 steps run"));
+    let manifest: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(dir.path().join("tuned/manifest.json")).unwrap())
+            .unwrap();
+    for o in manifest["origins"].as_array().unwrap() {
+        assert_eq!(o["fine_tune"], 2);
+        assert!(o["provenance"]["factor"].is_string());
+    }
+
+    // a corrupt entry is an error naming its file
+    let entry = std::fs::read_dir(&lib)
+        .unwrap()
+        .next()
+        .unwrap()
+        .unwrap()
+        .path()
+        .join("module.json");
+    std::fs::write(&entry, "{ not json").unwrap();
+    let out = dgcs(&["library", "list", &lib]);
+    assert_eq!(out.status.code(), Some(1));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("module.json"), "{err}");
+}
