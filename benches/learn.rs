@@ -36,6 +36,7 @@ fn pick_place() -> ModelSpec {
         channels,
         constraints: vec![],
         targets: vec![],
+        view: Default::default(),
     };
     use Channel::*;
     ModelSpec::new(
@@ -65,7 +66,7 @@ fn dataset(spec: &ModelSpec, scenes: usize, c: &TrainConfig) -> TrainSet {
     TrainSet::new(
         spec,
         scenes,
-        |_| random_image(&mut img_rng),
+        |_, _| random_image(&mut img_rng),
         &sols,
         c.patch,
         &Device::Cpu,

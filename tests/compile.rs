@@ -474,7 +474,7 @@ fn wrong_argument_type_for_a_constraint_kind() {
         "problems/t.cg:13:26: error[dgcs::wrong_argument_type]: wrong argument for `grasp`: expected an SE3 variable, found `q` of type joints(panda)\n"
     );
     let e = errors(&with("constraint g: place(goal at p, goal)"));
-    assert!(e.contains("13:21: error[dgcs::wrong_argument_type]: wrong argument for `place`: expected a object, found `goal`, a region") || e.contains("13:21: error[dgcs::wrong_argument_type]"), "{e}");
+    assert!(e.contains("13:21: error[dgcs::wrong_argument_type]: wrong argument for `place`: expected an object, found `goal`, a region") || e.contains("13:21: error[dgcs::wrong_argument_type]"), "{e}");
     let e = errors(&with("constraint c: collision_free(panda(q), goal)"));
     assert_contains(&e, "13:40: error[dgcs::wrong_argument_type]");
 }
@@ -835,4 +835,48 @@ fn resting_contact_with_a_margin_is_an_error_naming_both_constraints() {
         ));
         assert!(compile(&src).is_ok(), "{ok}");
     }
+}
+
+#[test]
+fn image_channels_show_the_named_entities_or_the_one_the_factor_handles() {
+    let src = r#"scene "s.yaml"
+robot panda "panda/panda.urdf" { frame gripper = "panda_hand_tcp" }
+table table
+object box_a, box_b
+region goal_a, goal_b
+obstacles obstacles
+var pa, t: SE3
+var q: joints(panda)
+constraint place_a: place(box_a at pa, goal_a)
+constraint hold: grasp(box_b, t)
+constraint pick: panda.gripper(q) * t == box_b.start
+sample pa image (depth, goal, start)
+sample t given (pa) image (start(box_a, box_b), goal(goal_b))
+sample q given (t) image (depth, start, goal)
+"#;
+    let plan = compile(src).unwrap();
+    let json = plan.to_json();
+    let shows = |i: usize| json["factors"][i]["image_shows"].clone();
+    // pa: `place` names goal_a; nothing names one object's start, so start shows both
+    assert_eq!(shows(0), serde_json::json!({"goal": ["goal_a"]}));
+    // t: both objects named (every object: no narrowing), goal_b named
+    assert_eq!(shows(1), serde_json::json!({"goal": ["goal_b"]}));
+    // q: the grasp's and the pick's box_b; no place, so goal shows both regions
+    assert_eq!(shows(2), serde_json::json!({"start": ["box_b"]}));
+    assert_contains(
+        &plan.summary(),
+        "sample t given (pa) image (start, goal(goal_b))",
+    );
+
+    let bad = src.replace(
+        "image (depth, start, goal)\n",
+        "image (depth(box_a), start(goal_a))\n",
+    );
+    let e = errors(&bad);
+    assert_contains(&e, "only `start` and `goal` take entities");
+    assert_contains(
+        &e,
+        "t.cg:14:47: error[dgcs::wrong_argument_type]: wrong argument for `start`: expected an \
+         object, found `goal_a`, a region",
+    );
 }

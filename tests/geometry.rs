@@ -358,6 +358,48 @@ mod image {
         img[index(channel, row, col)]
     }
 
+    /// `start(box_b)`, `goal(region_b)`: the masks show only the named entities, the depth
+    /// channel everything on the table.
+    #[test]
+    fn a_view_restricts_the_masks_to_its_entities() {
+        use dgcs::geometry::image::{render_view, ImageView};
+        let d = dgcs::geometry::distribution::SceneDistribution::from_yaml_file(
+            &std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+                .join("problems/gallery/two_boxes.scene.yaml"),
+        )
+        .unwrap();
+        let scene = d.generate(3).unwrap();
+        let all = render_image(&scene);
+        let view = ImageView {
+            start: vec!["box_b".into()],
+            goal: vec!["region_b".into()],
+        };
+        let img = render_view(&scene, &view);
+        for (name, shown) in [("box_a", false), ("box_b", true)] {
+            let p = scene.object(name).unwrap().start.translation.vector;
+            assert_eq!(
+                value(&scene, &img, 1, p.x, p.y),
+                f32::from(u8::from(shown)),
+                "{name}"
+            );
+            assert_eq!(value(&scene, &all, 1, p.x, p.y), 1.0, "{name}");
+            assert!(value(&scene, &img, 0, p.x, p.y) > 0.0, "{name} in depth");
+        }
+        for (name, shown) in [("region_a", false), ("region_b", true)] {
+            let [x, y] = scene.region(name).unwrap().center;
+            assert_eq!(
+                value(&scene, &img, 2, x, y),
+                f32::from(u8::from(shown)),
+                "{name}"
+            );
+        }
+        // depth and obstacles are the whole scene's
+        let plane = IMAGE_H * IMAGE_W;
+        assert_eq!(img[..plane], all[..plane]);
+        assert_eq!(img[3 * plane..], all[3 * plane..]);
+        assert_eq!(render_view(&scene, &ImageView::default()), all);
+    }
+
     #[test]
     fn the_image_shows_what_the_scene_holds() {
         let d = distribution("pick_place.scene.yaml");

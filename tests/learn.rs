@@ -41,6 +41,7 @@ fn spec() -> ModelSpec {
                 channels: vec![Channel::Goal],
                 constraints: vec![0],
                 targets: vec![],
+                view: Default::default(),
             },
             FactorSpec {
                 name: "b|a".into(),
@@ -49,6 +50,7 @@ fn spec() -> ModelSpec {
                 channels: vec![],
                 constraints: vec![1],
                 targets: vec![],
+                view: Default::default(),
             },
         ],
     )
@@ -178,7 +180,7 @@ fn data(n_scenes: usize) -> TrainSet {
     TrainSet::new(
         &spec(),
         n_scenes,
-        image,
+        |s, _| image(s),
         &sols,
         16,
         &candle_core::Device::Cpu,
@@ -376,7 +378,7 @@ fn pick_place_plan_trains_with_its_features() {
     let set = TrainSet::new(
         &spec,
         scenes.len(),
-        |s| dgcs::geometry::image::render_image(&scenes[s]),
+        |s, view| dgcs::geometry::image::render_view(&scenes[s], view),
         &sols,
         c.patch,
         &candle_core::Device::Cpu,

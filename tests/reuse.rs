@@ -258,6 +258,42 @@ fn library_round_trip_and_zero_shot_sampling() {
         ]
     );
 
+    // two boxes: the pick-and-place modules serve the first box's chain and the second
+    // box's grasp; the first box's arm modules also avoid box_b at its start (shown in depth)
+    let two = root().join("problems/gallery/two_boxes.cg");
+    let c = ok(dgcs(&[
+        "compile",
+        two.to_str().unwrap(),
+        "--library",
+        &lib,
+        "--json",
+    ]));
+    let v: serde_json::Value = serde_json::from_slice(&c.stdout).unwrap();
+    let covered: Vec<(String, serde_json::Value)> = v["reuse"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|r| r["module"].is_string())
+        .map(|r| {
+            (
+                r["factor"].as_str().unwrap().to_string(),
+                r["extra_bodies"].clone(),
+            )
+        })
+        .collect();
+    let none = serde_json::json!([]);
+    let box_b = serde_json::json!(["box_b"]);
+    assert_eq!(
+        covered,
+        [
+            ("pa".to_string(), none.clone()),
+            ("ta|pa".to_string(), none.clone()),
+            ("tb|pb".to_string(), none),
+            ("q1|ta".to_string(), box_b.clone()),
+            ("q2|ta,pa".to_string(), box_b),
+        ]
+    );
+
     // zero-shot on the renamed copy = the original model, variable by variable
     let args = [
         "--scene", "1000001", "-n", "6", "--raw", "--json", "--seed", "3",

@@ -781,15 +781,32 @@ impl Checker {
     }
 
     /// An argument that must name a scene entity of the given kind.
-    fn entity_arg(&mut self, kind: &str, id: &ast::Ident, want: EntityKind) -> Option<EntityId> {
+    pub(super) fn entity_arg(
+        &mut self,
+        kind: &str,
+        id: &ast::Ident,
+        want: EntityKind,
+    ) -> Option<EntityId> {
         let wanted = format!("{want:?}").to_lowercase();
+        let a = |w: &str| {
+            if w.starts_with(['a', 'e', 'i', 'o', 'u']) {
+                "an"
+            } else {
+                "a"
+            }
+        };
         match self.lookup(&id.name) {
             Some(Symbol::Entity(e)) if self.problem.entities[e].kind == want => Some(e),
             Some(Symbol::Entity(e)) => {
                 let found = format!("{:?}", self.problem.entities[e].kind).to_lowercase();
                 self.errors.push(CheckError::WrongArgumentType {
                     kind: kind.into(),
-                    message: format!("expected a {wanted}, found `{}`, a {found}", id.name),
+                    message: format!(
+                        "expected {} {wanted}, found `{}`, {} {found}",
+                        a(&wanted),
+                        id.name,
+                        a(&found)
+                    ),
                     span: id.span,
                 });
                 None

@@ -475,7 +475,9 @@ impl Checker {
                 }
             }
             let mut chans = Vec::new();
-            for id in channels {
+            let mut shows: Vec<(Channel, Vec<EntityId>)> = Vec::new();
+            for c in channels {
+                let id = &c.name;
                 let ch = match id.name.as_str() {
                     "depth" => Channel::Depth,
                     "start" => Channel::Start,
@@ -491,13 +493,48 @@ impl Checker {
                     }
                 };
                 chans.push(ch);
+                if c.entities.is_empty() {
+                    continue;
+                }
+                let want = match ch {
+                    Channel::Start => EntityKind::Object,
+                    Channel::Goal => EntityKind::Region,
+                    _ => {
+                        self.errors.push(CheckError::WrongArgumentType {
+                            kind: id.name.clone(),
+                            message: "this channel shows the whole scene: only `start` and \
+                                      `goal` take entities"
+                                .into(),
+                            span: c.entities[0].span,
+                        });
+                        continue;
+                    }
+                };
+                let what = id.name.clone();
+                let mut ids: Vec<EntityId> = c
+                    .entities
+                    .iter()
+                    .filter_map(|e| self.entity_arg(&what, e, want))
+                    .collect();
+                ids.sort_unstable();
+                ids.dedup();
+                match shows.iter_mut().find(|(k, _)| *k == ch) {
+                    Some((_, have)) => {
+                        have.extend(ids);
+                        have.sort_unstable();
+                        have.dedup();
+                    }
+                    None => shows.push((ch, ids)),
+                }
             }
             chans.sort();
             chans.dedup();
+            shows.sort();
             self.problem.samplers.push(Sampler {
                 outputs: out_ids,
                 given: given_ids,
                 channels: chans,
+                shows,
                 span: *span,
             });
         }

@@ -275,6 +275,9 @@ pub struct Sampler {
     pub given: Vec<VarId>,
     /// Sorted, without repeats.
     pub channels: Vec<Channel>,
+    /// The entities `start(..)` and `goal(..)` name, where the line names them (sorted);
+    /// the plan fills in the defaults.
+    pub shows: Vec<(Channel, Vec<EntityId>)>,
     pub span: Span,
 }
 
@@ -394,6 +397,19 @@ impl ConstraintKind {
 }
 
 impl PoseExpr {
+    /// Calls `f` on every object whose start pose the term uses.
+    pub fn visit_starts(&self, f: &mut impl FnMut(EntityId)) {
+        match self {
+            PoseExpr::Start { object } => f(*object),
+            PoseExpr::Compose { a, b } => {
+                a.visit_starts(f);
+                b.visit_starts(f);
+            }
+            PoseExpr::Inverse { a } => a.visit_starts(f),
+            PoseExpr::Var { .. } | PoseExpr::Frame { .. } => {}
+        }
+    }
+
     /// Calls `f` on every variable the term uses, left to right.
     pub fn visit_vars(&self, f: &mut impl FnMut(VarId)) {
         match self {

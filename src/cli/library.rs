@@ -190,6 +190,7 @@ impl ReusePlan {
                         "module": module_name(&r.entry_dir),
                         "source": source(r),
                         "difference": Value::Null,
+                        "extra_bodies": r.extra_bodies,
                     }),
                     None => json!({
                         "factor": m.name,
@@ -216,10 +217,19 @@ impl ReusePlan {
             match &m.reuse {
                 Some(r) => writeln!(
                     out,
-                    "  {:<14} reuses {} ({})",
+                    "  {:<14} reuses {} ({}){}",
                     m.name,
                     module_name(&r.entry_dir),
-                    source(r)
+                    source(r),
+                    if r.extra_bodies.is_empty() {
+                        String::new()
+                    } else {
+                        format!(
+                            "; also avoids {} at its start, which the module was not trained \
+                             with: shown in depth, enforced by the projection",
+                            r.extra_bodies.join(", ")
+                        )
+                    }
                 )?,
                 None => writeln!(
                     out,

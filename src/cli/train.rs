@@ -86,7 +86,7 @@ pub fn run(args: Args) -> miette::Result<()> {
     let set = TrainSet::new(
         &spec,
         data.scenes.len(),
-        |s| crate::geometry::image::render_image(&data.scenes[s]),
+        |s, view| crate::geometry::image::render_view(&data.scenes[s], view),
         &solutions,
         config.patch,
         &crate::learn::device(),

@@ -112,6 +112,15 @@ fn for_pixels(table: &Table, f: &Footprint, mut visit: impl FnMut(usize, usize))
     }
 }
 
+/// Raises the depth channel under the footprint to its height.
+fn paint_depth(out: &mut [f32], table: &Table, f: &Footprint) {
+    let depth = (f.height / MAX_HEIGHT).clamp(0.0, 1.0) as f32;
+    for_pixels(table, f, |row, col| {
+        let d = &mut out[index(DEPTH, row, col)];
+        *d = d.max(depth);
+    });
+}
+
 /// Marks `mask` under the footprint and raises the depth channel to its height.
 fn paint(out: &mut [f32], table: &Table, f: &Footprint, mask: usize) {
     let depth = (f.height / MAX_HEIGHT).clamp(0.0, 1.0) as f32;
@@ -122,10 +131,43 @@ fn paint(out: &mut [f32], table: &Table, f: &Footprint, mask: usize) {
     });
 }
 
+/// Which entities the start and goal masks show: empty lists show every object and every
+/// region (a `sample` line's `start(box_b)`, `goal(region_b)`).
+#[derive(
+    Debug, Clone, Default, PartialEq, Eq, PartialOrd, Ord, serde::Serialize, serde::Deserialize,
+)]
+pub struct ImageView {
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub start: Vec<String>,
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub goal: Vec<String>,
+}
+
+impl ImageView {
+    /// Every object and every region.
+    pub fn shows_all(&self) -> bool {
+        self.start.is_empty() && self.goal.is_empty()
+    }
+}
+
 /// Renders the image of `scene` into `out` (length [`IMAGE_LEN`]); no allocation.
 /// Objects are drawn by their upright footprint (yaw of their start pose).
 pub fn render_image_into(scene: &Scene, out: &mut [f32]) {
+    render_view_into(scene, &ImageView::default(), out);
+}
+
+/// The image with the start and goal masks restricted to the entities of `view` (the
+/// depth channel still shows everything on the table).
+pub fn render_view(scene: &Scene, view: &ImageView) -> Vec<f32> {
+    let mut out = vec![0.0; IMAGE_LEN];
+    render_view_into(scene, view, &mut out);
+    out
+}
+
+/// [`render_view`] into `out` (length [`IMAGE_LEN`]).
+pub fn render_view_into(scene: &Scene, view: &ImageView, out: &mut [f32]) {
     assert_eq!(out.len(), IMAGE_LEN, "image buffer has the wrong length");
+    let shown = |list: &[String], name: &str| list.is_empty() || list.iter().any(|n| n == name);
     out.fill(0.0);
     let table = &scene.table;
     for region in &scene.regions {
@@ -135,7 +177,9 @@ pub fn render_image_into(scene: &Scene, out: &mut [f32]) {
             yaw: 0.0,
             height: 0.0,
         };
-        for_pixels(table, &f, |row, col| out[index(GOAL, row, col)] = 1.0);
+        if shown(&view.goal, &region.name) {
+            for_pixels(table, &f, |row, col| out[index(GOAL, row, col)] = 1.0);
+        }
     }
     for (_, boxes) in &scene.obstacles {
         for o in boxes {
@@ -156,7 +200,11 @@ pub fn render_image_into(scene: &Scene, out: &mut [f32]) {
             yaw: object.start.rotation.euler_angles().2,
             height: p.z + object.size[2] / 2.0,
         };
-        paint(out, table, &f, START);
+        if shown(&view.start, &object.name) {
+            paint(out, table, &f, START);
+        } else {
+            paint_depth(out, table, &f);
+        }
     }
 }
 

@@ -10,6 +10,7 @@ use petgraph::graph::DiGraph;
 use serde::Serialize;
 use sha2::{Digest, Sha256};
 
+use crate::check::problem::{ConstraintKind, EntityId, EntityKind, Sampler};
 use crate::check::{Channel, Problem, VarId};
 
 /// A compiled problem with its sampling structure.
@@ -36,6 +37,10 @@ pub struct Factor {
     pub equalities: Vec<usize>,
     /// The attached constraints that have inequality rows.
     pub inequalities: Vec<usize>,
+    /// The entities the `start` and `goal` channels show, where that is not every entity of
+    /// their kind (sorted; see [`Plan::new`] for the defaults).
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub shows: Vec<(Channel, Vec<EntityId>)>,
 }
 
 /// Why a checked problem has no plan (the checker rules these out for compiled files).
@@ -62,6 +67,56 @@ impl Factor {
             .map(|&v| problem.variables[v].dim)
             .sum()
     }
+}
+
+/// What a factor's `start` and `goal` channels show: the entities its line names, else by
+/// default the one object whose start pose an attached pose equality reads or that an
+/// attached grasp holds (for `start`), the one region of an attached `place` (for `goal`),
+/// else every entity of the kind. Only the bindings narrower than every entity of the kind
+/// are listed.
+fn shown_entities(problem: &Problem, f: &Factor, s: &Sampler) -> Vec<(Channel, Vec<EntityId>)> {
+    let mut starts = Vec::new();
+    let mut regions = Vec::new();
+    for &c in &f.constraints {
+        match &problem.constraints[c].kind {
+            ConstraintKind::Pose { lhs, rhs } => {
+                lhs.visit_starts(&mut |o| starts.push(o));
+                rhs.visit_starts(&mut |o| starts.push(o));
+            }
+            ConstraintKind::Grasp { object, .. } => starts.push(*object),
+            ConstraintKind::Place { region, .. } => regions.push(*region),
+            _ => {}
+        }
+    }
+    let mut out = Vec::new();
+    for (channel, kind, found) in [
+        (Channel::Start, EntityKind::Object, starts),
+        (Channel::Goal, EntityKind::Region, regions),
+    ] {
+        if !f.channels.contains(&channel) {
+            continue;
+        }
+        let all: Vec<EntityId> = (0..problem.entities.len())
+            .filter(|&e| problem.entities[e].kind == kind)
+            .collect();
+        let mut found = found;
+        found.sort_unstable();
+        found.dedup();
+        let named = s
+            .shows
+            .iter()
+            .find(|(c, _)| *c == channel)
+            .map(|(_, e)| e.clone());
+        let chosen = match named {
+            Some(e) if !e.is_empty() => e,
+            _ if found.len() == 1 => found,
+            _ => all.clone(),
+        };
+        if chosen != all {
+            out.push((channel, chosen));
+        }
+    }
+    out
 }
 
 impl Plan {
@@ -101,6 +156,7 @@ impl Plan {
                 constraints: Vec::new(),
                 equalities: Vec::new(),
                 inequalities: Vec::new(),
+                shows: Vec::new(),
             });
         }
         for (v, p) in producer.iter().enumerate() {
@@ -125,6 +181,9 @@ impl Plan {
             if constraint.kind.has_inequalities() {
                 factor.inequalities.push(c);
             }
+        }
+        for (f, s) in factors.iter_mut().zip(&problem.samplers) {
+            f.shows = shown_entities(&problem, f, s);
         }
         Ok(Plan {
             problem,

@@ -26,6 +26,21 @@ fn channel_name(c: Channel) -> &'static str {
     }
 }
 
+/// A channel as a `sample` line writes it: `start(box_a)` where it shows only some entities.
+fn channel_label(p: &Problem, f: &super::Factor, c: Channel) -> String {
+    match f.shows.iter().find(|(k, _)| *k == c) {
+        Some((_, e)) => format!(
+            "{}({})",
+            channel_name(c),
+            e.iter()
+                .map(|&e| p.entities[e].name.as_str())
+                .collect::<Vec<_>>()
+                .join(", ")
+        ),
+        None => channel_name(c).to_string(),
+    }
+}
+
 fn entity_kind_name(k: EntityKind) -> &'static str {
     match k {
         EntityKind::Table => "table",
@@ -104,7 +119,7 @@ pub(super) fn json(plan: &Plan) -> Value {
         .iter()
         .enumerate()
         .map(|(i, f)| {
-            json!({
+            let mut v = json!({
                 "index": i,
                 "outputs": f.outputs.iter().map(var).collect::<Vec<_>>(),
                 "conditioning": f.conditioning.iter().map(var).collect::<Vec<_>>(),
@@ -114,7 +129,20 @@ pub(super) fn json(plan: &Plan) -> Value {
                 "inequalities": f.inequalities.iter().map(cons).collect::<Vec<_>>(),
                 "output_dim": f.output_dim(p),
                 "conditioning_dim": f.conditioning_dim(p),
-            })
+            });
+            if !f.shows.is_empty() {
+                let shows: serde_json::Map<String, Value> = f
+                    .shows
+                    .iter()
+                    .map(|(c, e)| {
+                        let names: Vec<&str> =
+                            e.iter().map(|&e| p.entities[e].name.as_str()).collect();
+                        (channel_name(*c).to_string(), json!(names))
+                    })
+                    .collect();
+                v["image_shows"] = Value::Object(shows);
+            }
+            v
         })
         .collect();
     let edges: Vec<Value> = plan
@@ -158,7 +186,7 @@ pub(super) fn dot(plan: &Plan) -> String {
     let _ = writeln!(out, "digraph \"{}\" {{", dot_escape(&p.name));
     out.push_str("  rankdir=LR;\n  node [shape=box, fontname=\"monospace\"];\n");
     for (i, f) in plan.factors.iter().enumerate() {
-        let chans: Vec<&str> = f.channels.iter().map(|c| channel_name(*c)).collect();
+        let chans: Vec<String> = f.channels.iter().map(|&c| channel_label(p, f, c)).collect();
         let mut label = format!(
             "{} (dim {})\\nimage: {}",
             names(&f.outputs, &var),
@@ -260,11 +288,7 @@ pub(super) fn summary(plan: &Plan) -> String {
     }
     let _ = writeln!(s, "\nfactors, in sampling order:");
     for (i, f) in plan.factors.iter().enumerate() {
-        let chans: Vec<String> = f
-            .channels
-            .iter()
-            .map(|c| channel_name(*c).to_string())
-            .collect();
+        let chans: Vec<String> = f.channels.iter().map(|&c| channel_label(p, f, c)).collect();
         let _ = writeln!(
             s,
             "  {}. sample {} given ({}) image ({})",

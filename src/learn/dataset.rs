@@ -7,6 +7,7 @@ use serde::{Deserialize, Serialize};
 use super::nets::{n_patches, pool, IMAGE_C, IMAGE_H, IMAGE_W};
 use super::spec::{FactorSpec, ModelSpec, Slot, SlotKind};
 use super::{LearnError, Result};
+use crate::geometry::image::ImageView;
 
 /// Makes a stored assignment canonical: unit quaternions with qw ≥ 0 (q and −q are the same
 /// rotation; one sign keeps the data distribution from having two copies of every mode).
@@ -453,8 +454,16 @@ pub struct Batch {
     pub x: Tensor,
     /// Dataset scene index of each row.
     pub scenes: Vec<usize>,
-    /// Pooled images [B, 4, n_patches], when the model uses images.
-    pub patches: Option<Tensor>,
+    /// Per factor, the pooled images of its view [B, 4, n_patches] (None for a factor
+    /// without image channels).
+    pub patches: Vec<Option<Tensor>>,
+}
+
+impl Batch {
+    /// The pooled images factor `i` reads.
+    pub fn patches_of(&self, i: usize) -> Option<&Tensor> {
+        self.patches.get(i).and_then(Option::as_ref)
+    }
 }
 
 /// All training data as tensors.
@@ -462,18 +471,22 @@ pub struct TrainSet {
     x: Tensor,
     row_scene: Vec<usize>,
     row_scene_t: Tensor,
-    patches: Option<Tensor>,
+    /// Pooled images [scenes, 4, n_patches], one per distinct view of the factors.
+    views: Vec<Tensor>,
+    /// Per factor, the index into `views` (None without image channels).
+    view_of: Vec<Option<usize>>,
     pub normalizer: Normalizer,
     patch: usize,
 }
 
 impl TrainSet {
-    /// `image_of(s)` renders scene `s` (CHW, 4×64×128) and is called once per scene, only if
-    /// some factor uses an image; `solutions` are (scene index, x) pairs.
+    /// `image_of(s, view)` renders scene `s` (CHW, 4×64×128) as `view` shows it and is called
+    /// once per scene and distinct view of the factors with image channels; `solutions` are
+    /// (scene index, x) pairs.
     pub fn new(
         spec: &ModelSpec,
         n_scenes: usize,
-        mut image_of: impl FnMut(usize) -> Vec<f32>,
+        mut image_of: impl FnMut(usize, &ImageView) -> Vec<f32>,
         solutions: &[(usize, Vec<f64>)],
         patch: usize,
         device: &Device,
@@ -514,12 +527,29 @@ impl TrainSet {
             row_scene.len(),
             device,
         )?;
-        let patches = if spec.factors.iter().any(|f| !f.channels.is_empty()) {
-            let per = IMAGE_C * IMAGE_H * IMAGE_W;
-            let np = n_patches(patch);
+        let mut distinct: Vec<ImageView> = Vec::new();
+        let view_of: Vec<Option<usize>> = spec
+            .factors
+            .iter()
+            .map(|f| {
+                (!f.channels.is_empty()).then(|| {
+                    distinct
+                        .iter()
+                        .position(|v| *v == f.view)
+                        .unwrap_or_else(|| {
+                            distinct.push(f.view.clone());
+                            distinct.len() - 1
+                        })
+                })
+            })
+            .collect();
+        let per = IMAGE_C * IMAGE_H * IMAGE_W;
+        let np = n_patches(patch);
+        let mut views = Vec::with_capacity(distinct.len());
+        for view in &distinct {
             let mut all = Vec::with_capacity(n_scenes * IMAGE_C * np);
             for s in 0..n_scenes {
-                let img = image_of(s);
+                let img = image_of(s, view);
                 if img.len() != per {
                     return Err(LearnError::Data(format!(
                         "image of scene {s} has {} values, expected 4x64x128",
@@ -528,15 +558,14 @@ impl TrainSet {
                 }
                 all.extend(pool(&img, patch));
             }
-            Some(Tensor::from_vec(all, (n_scenes, IMAGE_C, np), device)?)
-        } else {
-            None
-        };
+            views.push(Tensor::from_vec(all, (n_scenes, IMAGE_C, np), device)?);
+        }
         Ok(Self {
             x,
             row_scene,
             row_scene_t,
-            patches,
+            views,
+            view_of,
             normalizer,
             patch,
         })
@@ -559,13 +588,20 @@ impl TrainSet {
         let idx = Tensor::new(rows, self.x.device())?;
         let x = self.x.index_select(&idx, 0)?;
         let scenes: Vec<usize> = rows.iter().map(|&r| self.row_scene[r as usize]).collect();
-        let patches = match &self.patches {
-            Some(p) => {
-                let s = self.row_scene_t.index_select(&idx, 0)?;
-                Some(p.index_select(&s, 0)?)
-            }
-            None => None,
+        let views = if self.views.is_empty() {
+            Vec::new()
+        } else {
+            let s = self.row_scene_t.index_select(&idx, 0)?;
+            self.views
+                .iter()
+                .map(|v| v.index_select(&s, 0))
+                .collect::<candle_core::Result<Vec<_>>>()?
         };
+        let patches = self
+            .view_of
+            .iter()
+            .map(|v| v.map(|v| views[v].clone()))
+            .collect();
         Ok(Batch { x, scenes, patches })
     }
 }
@@ -664,6 +700,7 @@ mod tests {
             channels: vec![],
             constraints: vec![],
             targets: vec![],
+            view: Default::default(),
         }
     }
 

@@ -140,6 +140,9 @@ pub struct Reuse {
     pub given: Vec<VarId>,
     /// For each of the module's frame targets, the index of the problem factor's target.
     pub targets: Vec<usize>,
+    /// Collision bodies of the factor that the module was not trained to avoid (objects at
+    /// their start, shown by the depth channel; the projection enforces them).
+    pub extra_bodies: Vec<String>,
 }
 
 /// What the library offers one factor of a problem.
@@ -215,18 +218,30 @@ impl Library {
         let f = &plan.factors[i];
         let declared = signature::factor_signature(plan, robots, i, &f.conditioning);
         let mut reuse = None;
-        'orders: for order in signature::given_orders(&f.conditioning) {
-            let sig = signature::factor_signature(plan, robots, i, &order);
-            for (dir, e) in &self.entries {
-                if e.signature_hash == sig.hash && e.signature == sig.value {
+        // the exact signature first, then without the image-visible extra bodies
+        'search: for relax in [false, true] {
+            for order in signature::given_orders(&f.conditioning) {
+                let sig = if relax {
+                    signature::relaxed_signature(plan, robots, i, &order)
+                } else {
+                    signature::factor_signature(plan, robots, i, &order)
+                };
+                if relax && sig.dropped.is_empty() {
+                    break 'search;
+                }
+                for (dir, e) in &self.entries {
+                    if e.signature_hash != sig.hash || e.signature != sig.value {
+                        continue;
+                    }
                     if let Some(targets) = target_map(spec, &sig, &e.target_keys) {
                         reuse = Some(Reuse {
                             entry_dir: dir.clone(),
                             entry: e.clone(),
                             given: order.clone(),
                             targets,
+                            extra_bodies: sig.dropped.clone(),
                         });
-                        break 'orders;
+                        break 'search;
                     }
                 }
             }
@@ -545,6 +560,7 @@ fn local_spec(f: &FactorSpec) -> FactorSpec {
         channels: f.channels.clone(),
         constraints: (0..f.constraints.len()).collect(),
         targets,
+        view: f.view.clone(),
     }
 }
 
@@ -595,16 +611,23 @@ impl Reuse {
 
     /// A normalizer of the problem's width whose coordinates of the module's variables are
     /// the module's (the rest copied from `base`), for `spec` = [`Reuse::spec_for`].
-    pub fn normalizer_for(&self, spec: &FactorSpec, base: &Normalizer) -> Normalizer {
+    /// With `widen`, the output bounds also cover `base`'s range: a module fine-tuned on new
+    /// data keeps the scaling its weights were trained with, but may reach the new data.
+    pub fn normalizer_for(&self, spec: &FactorSpec, base: &Normalizer, widen: bool) -> Normalizer {
         let mut n = base.clone();
         let local = &self.entry.normalizer;
         let mut at = 0;
         for s in spec.outputs.iter().chain(&spec.given) {
             for k in 0..s.dim {
-                n.mean[s.offset + k] = local.mean[at + k];
-                n.std[s.offset + k] = local.std[at + k];
-                n.min[s.offset + k] = local.min[at + k];
-                n.max[s.offset + k] = local.max[at + k];
+                let i = s.offset + k;
+                let (lo, hi) = (local.min[at + k], local.max[at + k]);
+                n.mean[i] = local.mean[at + k];
+                n.std[i] = local.std[at + k];
+                (n.min[i], n.max[i]) = if widen {
+                    (lo.min(base.min[i]), hi.max(base.max[i]))
+                } else {
+                    (lo, hi)
+                };
             }
             at += s.dim;
         }

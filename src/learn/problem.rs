@@ -7,9 +7,10 @@ use super::config::TrainConfig;
 use super::nets::ModuleSizes;
 use super::spec::{FactorSpec, FrameTarget, ModelSpec, Slot, SlotKind};
 use super::train::{Analytic, FrameTargets};
-use crate::check::problem::{ConstraintKind, PoseExpr, Problem, VarId};
+use crate::check::problem::{Channel, ConstraintKind, PoseExpr, Problem, VarId};
 use crate::check::VarType;
 use crate::features::{Features, SceneBatch};
+use crate::geometry::image::ImageView;
 use crate::geometry::scene::Scene;
 use crate::graph::Plan;
 
@@ -42,11 +43,27 @@ pub fn model_spec(plan: &Plan) -> ModelSpec {
                 given,
                 channels: f.channels.clone(),
                 constraints: f.constraints.clone(),
+                view: image_view(p, f),
             }
         })
         .collect();
     // The plan is checked: every variable sampled once, conditioning sampled before.
     ModelSpec::new(p.dim(), factors).expect("a compiled plan samples every variable once")
+}
+
+/// The names of the entities a factor's start and goal channels show.
+fn image_view(p: &Problem, f: &crate::graph::Factor) -> ImageView {
+    let names = |c: Channel| -> Vec<String> {
+        f.shows
+            .iter()
+            .find(|(k, _)| *k == c)
+            .map(|(_, e)| e.iter().map(|&e| p.entities[e].name.clone()).collect())
+            .unwrap_or_default()
+    };
+    ImageView {
+        start: names(Channel::Start),
+        goal: names(Channel::Goal),
+    }
 }
 
 /// The frame targets of a factor: each attached pose equality in which one robot frame moved

@@ -19,7 +19,9 @@ use std::path::{Path, PathBuf};
 use serde_json::{json, Map, Value};
 use sha2::{Digest, Sha256};
 
-use crate::check::problem::{Channel, EntityKind, Problem, VarId, VarType};
+use crate::check::problem::{
+    Body, Channel, ConstraintKind, EntityKind, PoseExpr, Problem, VarId, VarType,
+};
 use crate::graph::Plan;
 
 /// Why a signature could not be computed.
@@ -95,6 +97,8 @@ pub struct FactorSignature {
     /// For each attached constraint (by problem index), its canonical text: frame targets
     /// are matched across problems by it.
     pub constraint_keys: Vec<(usize, String)>,
+    /// The collision bodies a relaxed signature leaves out (objects at their start).
+    pub dropped: Vec<String>,
 }
 
 /// Keys of the serialized IR that hold a variable index.
@@ -213,8 +217,35 @@ pub fn factor_signature(
     factor: usize,
     given: &[VarId],
 ) -> FactorSignature {
+    signature_of(plan, robots, factor, given, false)
+}
+
+/// The signature without the collision bodies that the factor's image shows and that the
+/// networks need not know by name: scene objects at their start pose, when the factor sees
+/// the depth channel (which draws every object standing on the table). A module trained
+/// without such a body can serve a factor that adds it: its seeds do not avoid the body by
+/// design, and the projection enforces the factor's full constraints (docs/reuse.md).
+/// `dropped` names the bodies left out.
+pub fn relaxed_signature(
+    plan: &Plan,
+    robots: &[RobotIdentity],
+    factor: usize,
+    given: &[VarId],
+) -> FactorSignature {
+    signature_of(plan, robots, factor, given, true)
+}
+
+fn signature_of(
+    plan: &Plan,
+    robots: &[RobotIdentity],
+    factor: usize,
+    given: &[VarId],
+    relax: bool,
+) -> FactorSignature {
     let p = &plan.problem;
     let f = &plan.factors[factor];
+    let relax = relax && f.channels.contains(&Channel::Depth);
+    let mut dropped = Vec::new();
     let mut canon = Canon {
         problem: p,
         robots,
@@ -225,7 +256,22 @@ pub fn factor_signature(
     let kinds: Vec<Value> = f
         .constraints
         .iter()
-        .map(|&c| serde_json::to_value(&p.constraints[c].kind).unwrap_or(Value::Null))
+        .map(|&c| {
+            let mut kind = p.constraints[c].kind.clone();
+            if let (true, ConstraintKind::CollisionFree { bodies, .. }) = (relax, &mut kind) {
+                bodies.retain(|b| match b {
+                    Body::Object {
+                        object,
+                        pose: PoseExpr::Start { .. },
+                    } => {
+                        push_unique(&mut dropped, *object);
+                        false
+                    }
+                    _ => true,
+                });
+            }
+            serde_json::to_value(&kind).unwrap_or(Value::Null)
+        })
         .collect();
     // Pass 1: entities and robots by what they are, to sort the constraints.
     let mut order: Vec<(String, usize)> = kinds
@@ -290,31 +336,43 @@ pub fn factor_signature(
             local_robot(canon.var_type(v, &mut ro))
         })
         .collect();
-    // What each channel shows: every entity of its kinds (an entity-bound channel is not
-    // in the language yet), so the counts per kind say it all.
-    let channels: Map<String, Value> = f
-        .channels
-        .iter()
-        .map(|&c| {
-            let kinds: &[EntityKind] = match c {
-                Channel::Depth => &[EntityKind::Table, EntityKind::Object, EntityKind::Obstacles],
-                Channel::Start => &[EntityKind::Object],
-                Channel::Goal => &[EntityKind::Region],
-                Channel::Obstacles => &[EntityKind::Obstacles],
-            };
-            let counts: Map<String, Value> = kinds
-                .iter()
-                .map(|k| {
-                    let n = p.entities.iter().filter(|e| e.kind == *k).count();
-                    (json!(k).as_str().unwrap_or("?").to_string(), json!(n))
-                })
-                .collect();
-            (
-                json!(c).as_str().unwrap_or("?").to_string(),
-                Value::Object(counts),
-            )
-        })
-        .collect();
+    // What each channel shows: `depth` the whole table top (what stands there is the scene
+    // distribution's business, like the number of obstacles), the masks their entities.
+    let mut entity_order = entity_order;
+    let mut channels = Map::new();
+    for &c in &f.channels {
+        let shown: Vec<usize> = match c {
+            Channel::Depth => Vec::new(),
+            Channel::Start | Channel::Goal => {
+                let kind = if c == Channel::Start {
+                    EntityKind::Object
+                } else {
+                    EntityKind::Region
+                };
+                match f.shows.iter().find(|(k, _)| *k == c) {
+                    Some((_, e)) => e.clone(),
+                    None => (0..p.entities.len())
+                        .filter(|&e| p.entities[e].kind == kind)
+                        .collect(),
+                }
+            }
+            Channel::Obstacles => (0..p.entities.len())
+                .filter(|&e| p.entities[e].kind == EntityKind::Obstacles)
+                .collect(),
+        };
+        let names: Vec<Value> = shown
+            .iter()
+            .map(|&e| {
+                push_unique(&mut entity_order, e);
+                let k = entity_order.iter().position(|&x| x == e).unwrap_or(0);
+                Value::from(format!("e{k}"))
+            })
+            .collect();
+        channels.insert(
+            json!(c).as_str().unwrap_or("?").to_string(),
+            Value::Array(names),
+        );
+    }
     let value = json!({
         "outputs": out_types.into_iter().map(local_robot).collect::<Vec<_>>(),
         "given": given_types.into_iter().map(local_robot).collect::<Vec<_>>(),
@@ -332,6 +390,10 @@ pub fn factor_signature(
         value,
         given: given.to_vec(),
         constraint_keys,
+        dropped: dropped
+            .iter()
+            .map(|&e| p.entities[e].name.clone())
+            .collect(),
     }
 }
 

@@ -6,6 +6,7 @@
 use serde::{Deserialize, Serialize};
 
 use crate::check::problem::Channel;
+use crate::geometry::image::ImageView;
 
 /// What a variable's coordinates are, which decides how they enter and leave the networks.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -64,6 +65,9 @@ pub struct FactorSpec {
     /// beside the conditioning variables (see [`FrameTarget`]).
     #[serde(default)]
     pub targets: Vec<FrameTarget>,
+    /// Which objects and regions its start and goal channels show.
+    #[serde(default, skip_serializing_if = "ImageView::shows_all")]
+    pub view: ImageView,
 }
 
 /// A pose equality attached to a factor that moves a robot frame by the factor's joints,
@@ -245,6 +249,8 @@ impl ModelSpec {
                 channels,
                 constraints,
                 targets: vec![],
+                // one image for every variable: every object and region
+                view: ImageView::default(),
             }],
         }
     }
@@ -296,6 +302,7 @@ pub(crate) mod tests {
             channels: ch,
             constraints: c,
             targets: vec![],
+            view: Default::default(),
         };
         use Channel::*;
         ModelSpec::new(
@@ -342,6 +349,7 @@ pub(crate) mod tests {
             channels: vec![],
             constraints: vec![],
             targets: vec![],
+            view: Default::default(),
         };
         let g = FactorSpec {
             name: "b".into(),
@@ -350,6 +358,7 @@ pub(crate) mod tests {
             channels: vec![],
             constraints: vec![],
             targets: vec![],
+            view: Default::default(),
         };
         let e = ModelSpec::new(4, vec![f, g]).unwrap_err();
         assert!(e.contains("before it is sampled"), "{e}");

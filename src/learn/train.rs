@@ -252,8 +252,10 @@ pub fn train(job: &TrainJob, data: &TrainSet) -> Result<TrainSummary> {
                     for (i, f) in spec.factors.iter().enumerate() {
                         let origin = reuse(i).map(|r| -> Result<_> {
                             r.install(&model, i)?;
-                            module_normalizers
-                                .insert(f.name.clone(), r.normalizer_for(f, &normalizer));
+                            module_normalizers.insert(
+                                f.name.clone(),
+                                r.normalizer_for(f, &normalizer, job.fine_tune > 0),
+                            );
                             Ok(r.origin(job.fine_tune))
                         });
                         origins.push(origin.transpose()?);
@@ -470,14 +472,16 @@ impl Frozen {
         &self,
         i: usize,
         x: &Tensor,
-        batch: (Option<&Tensor>, &[usize]),
+        batch: (&[Option<Tensor>], &[usize]),
         trainer: &FactorTrainer,
         rng: &mut ChaCha8Rng,
     ) -> Result<Tensor> {
         let (patches, scenes) = batch;
         let mut x = x.clone();
-        for (nets, codec) in self.model.nets.iter().zip(&self.codecs).take(i) {
+        for (k, (nets, codec)) in self.model.nets.iter().zip(&self.codecs).take(i).enumerate() {
             let emb = patches
+                .get(k)
+                .and_then(Option::as_ref)
                 .map(|p| nets.generator.embed(p))
                 .transpose()?
                 .flatten();
@@ -585,6 +589,7 @@ impl Run<'_> {
         let mut opt_g = adam(gen_vars.clone(), c.lr_generator, c)?;
         let mut opt_d = adam(critic_vars.clone(), c.lr_critic, c)?;
         let factor = FactorTrainer {
+            index: i,
             nets,
             codec: &codec,
             data: self.data,
@@ -730,6 +735,8 @@ struct Optimizers<'a> {
 
 /// One factor's networks and data for its update steps.
 struct FactorTrainer<'a> {
+    /// The module's index in the model.
+    index: usize,
     nets: &'a FactorNets,
     codec: &'a FactorCodec,
     data: &'a TrainSet,
@@ -901,7 +908,7 @@ impl FactorTrainer<'_> {
             let batch = self.data.batch(&rows)?;
             let given = self.conditioning(&batch.x, Some(&rows), &batch.scenes)?;
             let real = self.codec.critic_input_of(&batch.x)?;
-            let p = batch.patches.as_ref();
+            let p = batch.patches_of(self.index);
             let g_emb = p
                 .map(|p| self.nets.generator.embed(p))
                 .transpose()?
@@ -928,7 +935,7 @@ impl FactorTrainer<'_> {
         let rows = self.sample_rows(rng);
         let batch = self.data.batch(&rows)?;
         let given = self.conditioning(&batch.x, Some(&rows), &batch.scenes)?;
-        let p = batch.patches.as_ref();
+        let p = batch.patches_of(self.index);
         let g_emb = p
             .map(|p| self.nets.generator.embed(p))
             .transpose()?
@@ -951,13 +958,8 @@ impl FactorTrainer<'_> {
         // gets at run time (the critic knows only the data's, so only the analytic term).
         let chain = match (self.analytic, self.chain) {
             (Some(a), Some((frozen, i))) => {
-                let x_chain = frozen.upstream(
-                    i,
-                    &batch.x,
-                    (batch.patches.as_ref(), &batch.scenes),
-                    self,
-                    rng,
-                )?;
+                let x_chain =
+                    frozen.upstream(i, &batch.x, (&batch.patches, &batch.scenes), self, rng)?;
                 let given_c = self.conditioning(&x_chain, None, &batch.scenes)?;
                 let (_, raw_c) = self.fake(rng, &given_c, g_emb.as_ref())?;
                 let x_full = self.codec.insert(&x_chain, &raw_c)?;
@@ -999,8 +1001,7 @@ impl FactorTrainer<'_> {
                 let rows = self.sample_rows(rng);
                 let batch = self.data.batch(&rows)?;
                 let emb = batch
-                    .patches
-                    .as_ref()
+                    .patches_of(self.index)
                     .map(|p| self.nets.generator.embed(p))
                     .transpose()?
                     .flatten();

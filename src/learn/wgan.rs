@@ -124,6 +124,7 @@ mod tests {
             channels: vec![],
             constraints: vec![],
             targets: vec![],
+            view: Default::default(),
         }
     }
 

@@ -9,6 +9,7 @@ use candle_core::{DType, Device, Tensor};
 use rand_chacha::ChaCha8Rng;
 
 use crate::features::Features;
+use crate::geometry::image::ImageView;
 use crate::geometry::scene::Scene;
 use crate::graph::Plan;
 use crate::learn::checkpoint::{self, Manifest};
@@ -117,7 +118,7 @@ impl ModelSampler {
         for (i, (f, r)) in spec.factors.iter().zip(reuse).enumerate() {
             if let Some(r) = r {
                 r.install(&model, i)?;
-                module_normalizers.insert(f.name.clone(), r.normalizer_for(f, &normalizer));
+                module_normalizers.insert(f.name.clone(), r.normalizer_for(f, &normalizer, false));
             }
             origins.push(r.as_ref().map(|r| r.origin(0)));
             steps_done.push(r.as_ref().map_or(0, |r| r.entry.provenance.steps));
@@ -225,38 +226,43 @@ impl ModelSampler {
         Ok(codec.insert(x, &raw)?)
     }
 
-    /// Embeds a scene's CHW image (4×64×128) for every module that sees the image.
+    /// Embeds a scene's CHW image (4×64×128) for every module that sees the image, the
+    /// same image for all (modules that show only some entities need [`Self::embed`]).
     pub fn embed_scene(&self, image_chw: &[f32]) -> Result<SceneEmbedding> {
-        let patch = self.manifest.config.patch;
-        let np = crate::learn::nets::n_patches(patch);
-        let needs = self
-            .model
-            .nets
-            .iter()
-            .any(|n| n.generator.encoder.is_some());
-        let patches = if needs {
-            let p = pool(image_chw, patch);
-            Some(Tensor::from_vec(p, (1, 4, np), &self.device)?)
-        } else {
-            None
-        };
-        let embs = self
-            .model
-            .nets
-            .iter()
-            .map(|n| match &patches {
-                Some(p) => n.generator.embed(p),
-                None => Ok(None),
-            })
-            .collect::<candle_core::Result<Vec<_>>>()?;
-        Ok(SceneEmbedding(embs, None))
+        self.embed_views(|_| image_chw.to_vec())
     }
 
-    /// Embeds `scene` (its image) and keeps it for the modules' frame targets.
+    /// Embeds `scene` (its image as each module's view shows it) and keeps it for the
+    /// modules' frame targets.
     pub fn embed(&self, scene: &Scene) -> Result<SceneEmbedding> {
-        let mut e = self.embed_scene(&crate::geometry::image::render_image(scene))?;
+        let mut e = self.embed_views(|view| crate::geometry::image::render_view(scene, view))?;
         e.1 = Some(scene.clone());
         Ok(e)
+    }
+
+    /// Embeds the image `image_of(view)` of each module's view, pooled once per view.
+    fn embed_views(&self, image_of: impl Fn(&ImageView) -> Vec<f32>) -> Result<SceneEmbedding> {
+        let patch = self.manifest.config.patch;
+        let np = crate::learn::nets::n_patches(patch);
+        let mut pooled: Vec<(ImageView, Tensor)> = Vec::new();
+        let mut embs = Vec::with_capacity(self.model.nets.len());
+        for n in &self.model.nets {
+            if n.generator.encoder.is_none() {
+                embs.push(None);
+                continue;
+            }
+            let view = &n.spec.view;
+            let k = match pooled.iter().position(|(v, _)| v == view) {
+                Some(k) => k,
+                None => {
+                    let p = pool(&image_of(view), patch);
+                    pooled.push((view.clone(), Tensor::from_vec(p, (1, 4, np), &self.device)?));
+                    pooled.len() - 1
+                }
+            };
+            embs.push(n.generator.embed(&pooled[k].1)?);
+        }
+        Ok(SceneEmbedding(embs, None))
     }
 
     /// `n` seeds for one scene as a tensor [n, x_dim] (f32, data units).

@@ -48,9 +48,17 @@ pub enum Item {
     Sample {
         outputs: Vec<Ident>,
         given: Vec<Ident>,
-        channels: Vec<Ident>,
+        channels: Vec<ChannelRef>,
         span: Span,
     },
+}
+
+/// An image channel of a `sample` line, `start` or `start(box_b, box_c)`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ChannelRef {
+    pub name: Ident,
+    /// The entities it shows (empty: the channel's default).
+    pub entities: Vec<Ident>,
 }
 
 /// `[mobile] robot NAME "URDF" { frame ALIAS = "LINK" ... }`

@@ -292,6 +292,8 @@ fn rule_name(rule: Rule) -> &'static str {
         Rule::type_robot => "`(`",
         Rule::cmp => "a comparison (==, <=, >=)",
         Rule::names => "a name or a parenthesized list of names",
+        Rule::channels => "an image channel or a parenthesized list of channels",
+        Rule::channel => "an image channel (depth, start, goal, obstacles)",
         Rule::ident_list => "a list of names",
         Rule::expr | Rule::term | Rule::unary | Rule::postfix | Rule::named_arg | Rule::placed => {
             "an expression"
@@ -465,11 +467,11 @@ fn item(pair: Pair<Rule>) -> Result<Item, SyntaxError> {
             let mut channels = Vec::new();
             for p in inner {
                 let is_given = p.as_rule() == Rule::given;
-                let list = names(p.into_inner().nth(1).expect("names after keyword"));
+                let list = p.into_inner().nth(1).expect("list after keyword");
                 if is_given {
-                    given = list;
+                    given = names(list);
                 } else {
-                    channels = list;
+                    channels = list.into_inner().map(channel_ref).collect();
                 }
             }
             Item::Sample {
@@ -481,6 +483,13 @@ fn item(pair: Pair<Rule>) -> Result<Item, SyntaxError> {
         }
         other => unreachable!("not an item rule: {other:?}"),
     })
+}
+
+fn channel_ref(pair: Pair<Rule>) -> ChannelRef {
+    let mut inner = pair.into_inner();
+    let name = ident(inner.next().expect("channel name"));
+    let entities = inner.next().map(ident_list).unwrap_or_default();
+    ChannelRef { name, entities }
 }
 
 fn names(pair: Pair<Rule>) -> Vec<Ident> {
