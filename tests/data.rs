@@ -261,6 +261,15 @@ fn gallery_problems_get_verified_solutions() {
     }
 }
 
+/// A second robot (problems/ur5e_pick_place.cg: a UR5e, 6 joints, with its own gripper and
+/// generated spheres) through the sequential sampler: solutions on most of 10 scenes, each
+/// passing the exact verdict (400 scenes: 398 solved, docs/gallery.md).
+#[test]
+fn a_second_robot_gets_verified_solutions() {
+    let solved = verified_solutions("ur5e_pick_place");
+    assert!(solved >= 8, "{solved} of 10");
+}
+
 /// A problem that contradicts itself where the compiler cannot see it: `place` rests the box
 /// on the table and `lifted` asks for it 30 cm up. No scene is solved, and the summary says
 /// where: every attempt stops at the stage that samples `p`, with `lifted` violated. (The
