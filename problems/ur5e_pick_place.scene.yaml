@@ -7,9 +7,10 @@
 table: {size: [1.0, 0.5], thickness: 0.05}
 clearance: 0.03
 robots:
-  # the UR5e's base stands 0.2 m off the near long edge, at table-top height; its -x axis
-  # (the direction of the stretched arm at q = 0) points along the table
-  ur5e: {x: 0.0, y: -0.45, yaw_deg: 90}
+  # the UR5e's base stands where the Panda's does, 0.2 m off the near long edge at
+  # table-top height, and like the Panda its arm at q = 0 points at the table: the UR5e's
+  # arm stretches along its base's -x axis (the Panda's along +x), hence yaw -90, not 90
+  ur5e: {x: 0.0, y: -0.45, yaw_deg: -90}
 objects:
   box:
     size: [[0.04, 0.06], [0.04, 0.06], [0.04, 0.06]]

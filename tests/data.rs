@@ -263,7 +263,7 @@ fn gallery_problems_get_verified_solutions() {
 
 /// A second robot (problems/ur5e_pick_place.cg: a UR5e, 6 joints, with its own gripper and
 /// generated spheres) through the sequential sampler: solutions on most of 10 scenes, each
-/// passing the exact verdict (400 scenes: 398 solved, docs/gallery.md).
+/// passing the exact verdict (400 scenes: 395 solved, docs/gallery.md).
 #[test]
 fn a_second_robot_gets_verified_solutions() {
     let solved = verified_solutions("ur5e_pick_place");

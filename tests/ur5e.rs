@@ -278,3 +278,58 @@ fn shipped_spheres_are_conservative_within_their_excess() {
     }
     eprintln!("UR5e spheres: largest undercut measured {worst:.6} m");
 }
+
+/// A UR5e joint spans two turns, so one pose has two angles; the data generator stores the
+/// one nearest the middle of the limits (`AngleWraps`), the same pose. The Panda's joints
+/// span less than a turn and are left alone.
+#[test]
+fn stored_angles_are_one_per_pose() {
+    use dgcs::data::generate::AngleWraps;
+    let plan = compile_problem();
+    let robot = ur5e();
+    let wraps = AngleWraps::new(&plan.problem, std::slice::from_ref(&robot));
+    let offsets: Vec<usize> = ["q1", "q2"]
+        .iter()
+        .map(|n| {
+            let v = plan.problem.variables.iter().find(|v| v.name == *n);
+            v.unwrap().offset
+        })
+        .collect();
+    let mut rng = ChaCha8Rng::seed_from_u64(8);
+    for _ in 0..50 {
+        let mut x = vec![0.0; plan.problem.dim()];
+        for &o in &offsets {
+            for (v, &(lo, hi)) in x[o..o + 6].iter_mut().zip(&robot.limits) {
+                *v = rng.random_range(lo..=hi);
+            }
+        }
+        let before = x.clone();
+        wraps.canonicalize(&mut x);
+        for &o in &offsets {
+            for (i, (&a, &b)) in x[o..o + 6].iter().zip(&before[o..o + 6]).enumerate() {
+                assert!(a.abs() <= PI + 1e-12, "joint {i}: {b} -> {a}");
+                let turns = (a - b) / std::f64::consts::TAU;
+                assert!(
+                    (turns - turns.round()).abs() < 1e-12,
+                    "joint {i}: {b} -> {a}"
+                );
+            }
+            let (f0, f1) = (
+                link_pose(&robot, &before[o..o + 6], "tool_tcp"),
+                link_pose(&robot, &x[o..o + 6], "tool_tcp"),
+            );
+            assert!((f0.to_homogeneous() - f1.to_homogeneous()).abs().max() < 1e-9);
+        }
+        // the poses p and t are not joints
+        assert_eq!(x[..offsets[0]], before[..offsets[0]]);
+    }
+    let pp = dgcs::compile_file(&problem_file("pick_place.cg")).unwrap();
+    let panda = Robot::from_urdf_file(&problem_file("panda/panda.urdf")).unwrap();
+    let panda_wraps = AngleWraps::new(&pp.problem, std::slice::from_ref(&panda));
+    let mut x: Vec<f64> = (0..pp.problem.dim())
+        .map(|i| i as f64 * 0.37 - 4.0)
+        .collect();
+    let before = x.clone();
+    panda_wraps.canonicalize(&mut x);
+    assert_eq!(x, before);
+}

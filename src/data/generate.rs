@@ -9,9 +9,10 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
 
+use crate::check::problem::{Problem, VarType};
 use crate::features::{verdict, Features, Tolerances};
 use crate::geometry::distribution::{SceneDistribution, SceneError};
-use crate::geometry::robot::Robot;
+use crate::geometry::robot::{JointMotion, Robot};
 use crate::geometry::scene::Scene;
 use crate::graph::Plan;
 use crate::project::{FeatureResiduals, Manifold, Options, Projector};
@@ -181,8 +182,51 @@ pub struct SceneSolver<'a> {
     /// All constraints at once.
     full: Stage<'a>,
     x: Vec<f64>,
+    /// Revolute joints of the assignment whose limits span more than one turn.
+    wraps: AngleWraps,
     /// Where the sequential attempts since the last [`SceneSolver::take_failures`] stopped.
     failures: Failures,
+}
+
+/// The revolute joints of a problem's `joints` variables whose limits admit one pose at
+/// several angles (a UR arm's ±2π): (index into x, lower, upper).
+#[derive(Debug, Clone, Default)]
+pub struct AngleWraps(Vec<(usize, f64, f64)>);
+
+impl AngleWraps {
+    pub fn new(problem: &Problem, robots: &[Robot]) -> AngleWraps {
+        let mut out = Vec::new();
+        for v in &problem.variables {
+            let VarType::Joints { robot } = v.ty else {
+                continue;
+            };
+            let Some(r) = robots.get(robot) else { continue };
+            for l in &r.links {
+                if let (JointMotion::Revolute { .. }, Some(k)) = (l.motion, l.q_index) {
+                    let (lo, hi) = r.limits[k];
+                    if hi - lo > std::f64::consts::TAU && k < v.dim {
+                        out.push((v.offset + k, lo, hi));
+                    }
+                }
+            }
+        }
+        AngleWraps(out)
+    }
+
+    /// Writes each such joint of `x` as the angle of the same pose (a whole number of turns
+    /// away) that lies nearest the middle of its limits, so that a dataset holds one angle
+    /// per pose; a joint outside its limits is left as it is. Robots whose joints span at
+    /// most one turn (the Panda) are unchanged.
+    pub fn canonicalize(&self, x: &mut [f64]) {
+        for &(i, lo, hi) in &self.0 {
+            let Some(v) = x.get_mut(i) else { continue };
+            let turns = ((0.5 * (lo + hi) - *v) / std::f64::consts::TAU).round();
+            let c = *v + turns * std::f64::consts::TAU;
+            if c.is_finite() && (lo..=hi).contains(&c) && (lo..=hi).contains(v) {
+                *v = c;
+            }
+        }
+    }
 }
 
 impl<'a> SceneSolver<'a> {
@@ -233,6 +277,7 @@ impl<'a> SceneSolver<'a> {
             stages,
             full,
             x: vec![0.0; problem.dim()],
+            wraps: AngleWraps::new(problem, robots),
             failures: Failures::default(),
         }
     }
@@ -297,6 +342,7 @@ impl<'a> SceneSolver<'a> {
                 return (None, projections);
             }
         }
+        self.wraps.canonicalize(&mut self.x);
         let v = verdict(self.features, &self.x, scene, tol);
         if !v.feasible {
             self.failures
@@ -319,8 +365,12 @@ impl<'a> SceneSolver<'a> {
             .full
             .projector
             .project(&mut self.full.residuals, &self.x);
-        (out.is_feasible() && verdict(self.features, out.x(), scene, tol).feasible)
-            .then(|| out.x().to_vec())
+        if !out.is_feasible() {
+            return None;
+        }
+        let mut x = out.x().to_vec();
+        self.wraps.canonicalize(&mut x);
+        verdict(self.features, &x, scene, tol).feasible.then_some(x)
     }
 
     /// Searches scene `number` for up to `per_scene` solutions.
