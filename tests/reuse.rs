@@ -388,3 +388,33 @@ fn library_round_trip_and_zero_shot_sampling() {
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("module.json"), "{err}");
 }
+
+/// `arm_inputs: targets`: the arm modules read their frame targets (in the robot's base
+/// frame) and nothing else, so they do not depend on where things are in the world.
+#[test]
+fn arm_modules_can_read_only_their_targets() {
+    use dgcs::learn::config::ArmInputs;
+    let plan = compile(&root().join("problems/pick_place.cg"));
+    let full = dgcs::learn::model_spec(&plan);
+    let targets = full.clone().with_arm_inputs(ArmInputs::Targets);
+    for (a, b) in full.factors.iter().zip(&targets.factors) {
+        if a.targets.is_empty() {
+            assert_eq!(a, b);
+        } else {
+            assert!(!a.given.is_empty() && !a.channels.is_empty(), "{}", a.name);
+            assert!(b.given.is_empty() && b.channels.is_empty(), "{}", b.name);
+            assert_eq!((&a.targets, &a.outputs), (&b.targets, &b.outputs));
+        }
+    }
+    assert_eq!(
+        targets
+            .factors
+            .iter()
+            .filter(|f| f.given.is_empty())
+            .count(),
+        3
+    );
+    let yaml = dgcs::learn::TrainConfig::from_yaml("arm_inputs: targets").unwrap();
+    assert_eq!(yaml.arm_inputs, ArmInputs::Targets);
+    assert!(dgcs::learn::TrainConfig::from_yaml("arm_inputs: joints").is_err());
+}

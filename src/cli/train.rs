@@ -57,7 +57,7 @@ pub fn run(args: Args) -> miette::Result<()> {
             .map_err(|e| miette::miette!("--steps: {e}"))?;
     }
     let data = crate::data::Dataset::load(&args.data, &plan).map_err(|e| miette::miette!("{e}"))?;
-    let mut spec = model_spec(&plan);
+    let mut spec = model_spec(&plan).with_arm_inputs(config.arm_inputs);
     let reuse = match &args.library {
         None => Vec::new(),
         Some(lib) => {

@@ -54,6 +54,11 @@ pub struct TrainConfig {
     /// Generator updates on the inverse-kinematics augmentation alone after each full
     /// generator update (cheap: no critic), for modules that read frame targets.
     pub ik_updates: usize,
+    /// What the modules that read frame targets (the arms) read besides them: `full` their
+    /// conditioning variables and image too, `targets` only the targets, which are in the
+    /// robot's base frame, so such a module does not depend on where the robot stands or
+    /// where things lie in the world (module reuse across layouts, docs/reuse.md).
+    pub arm_inputs: ArmInputs,
     pub batch_size: usize,
     /// Save a checkpoint every this many generator updates.
     pub checkpoint_every: usize,
@@ -82,12 +87,22 @@ impl Default for TrainConfig {
             chain_steps: 0,
             ik_noise: 0.0,
             ik_updates: 0,
+            arm_inputs: ArmInputs::Full,
             batch_size: 128,
             checkpoint_every: 250,
             log_every: 10,
             seed: 0,
         }
     }
+}
+
+/// See [`TrainConfig::arm_inputs`].
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ArmInputs {
+    #[default]
+    Full,
+    Targets,
 }
 
 impl TrainConfig {

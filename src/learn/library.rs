@@ -79,7 +79,17 @@ pub struct ModuleOrigin {
 
 /// Settings of the network architecture: a module can be combined with others only where
 /// these agree.
-fn architecture(c: &TrainConfig) -> (Vec<usize>, usize, usize, usize, usize, u64) {
+fn architecture(
+    c: &TrainConfig,
+) -> (
+    Vec<usize>,
+    usize,
+    usize,
+    usize,
+    usize,
+    u64,
+    super::config::ArmInputs,
+) {
     (
         c.hidden.clone(),
         c.noise_dim,
@@ -87,6 +97,7 @@ fn architecture(c: &TrainConfig) -> (Vec<usize>, usize, usize, usize, usize, u64
         c.patch,
         c.embedding,
         c.leaky_slope.to_bits(),
+        c.arm_inputs,
     )
 }
 
@@ -115,6 +126,13 @@ pub fn architecture_difference(a: &TrainConfig, b: &TrainConfig) -> Option<Strin
             "image encoder",
             format!("patch {} embedding {}", a.patch, a.embedding),
             format!("patch {} embedding {}", b.patch, b.embedding),
+        );
+    }
+    if a.arm_inputs != b.arm_inputs {
+        return d(
+            "arm_inputs",
+            format!("{:?}", a.arm_inputs).to_lowercase(),
+            format!("{:?}", b.arm_inputs).to_lowercase(),
         );
     }
     d(
@@ -288,7 +306,8 @@ impl Library {
                  go into a library",
             ));
         }
-        m.check_matches(model_dir, &plan.hash(), &super::model_spec(plan))?;
+        let expected = super::model_spec(plan).with_arm_inputs(m.config.arm_inputs);
+        m.check_matches(model_dir, &plan.hash(), &expected)?;
         let robots = RobotIdentity::of_problem(&plan.problem)
             .map_err(|e| LearnError::Data(e.to_string()))?;
         let weights_path = model_dir.join(checkpoint::WEIGHTS);
@@ -315,11 +334,15 @@ impl Library {
                     ),
                 ));
             }
-            let given: Vec<VarId> = f
-                .given
-                .iter()
-                .map(|s| var_at(plan, s))
-                .collect::<Result<_>>()?;
+            // the signature is the problem factor's, whatever the module reads of it
+            let given: Vec<VarId> = if f.given.is_empty() {
+                plan.factors[i].conditioning.clone()
+            } else {
+                f.given
+                    .iter()
+                    .map(|s| var_at(plan, s))
+                    .collect::<Result<_>>()?
+            };
             let sig = signature::factor_signature(plan, &robots, i, &given);
             let spec_local = local_spec(f);
             let keys = f
@@ -598,8 +621,19 @@ impl Reuse {
                 .cloned()
                 .expect("the order is a permutation of the factor's conditioning")
         };
+        // a module that reads only its frame targets (arm_inputs: targets) keeps doing so
+        let reads_all = !(self.entry.spec.given.is_empty() && !self.entry.spec.targets.is_empty());
         FactorSpec {
-            given: self.given.iter().map(|&v| slot_of(v)).collect(),
+            given: if reads_all {
+                self.given.iter().map(|&v| slot_of(v)).collect()
+            } else {
+                Vec::new()
+            },
+            channels: if self.entry.spec.channels.is_empty() {
+                Vec::new()
+            } else {
+                problem_spec.channels.clone()
+            },
             targets: self
                 .targets
                 .iter()

@@ -111,6 +111,7 @@ fn frames_moved_by(e: &PoseExpr, q: VarId) -> usize {
 /// Input and output sizes of each structured module of `plan` (for `dgcs compile`).
 pub fn module_sizes(plan: &Plan, config: &TrainConfig) -> Vec<ModuleSizes> {
     model_spec(plan)
+        .with_arm_inputs(config.arm_inputs)
         .factors
         .iter()
         .map(|f| ModuleSizes::of(f, config))

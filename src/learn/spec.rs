@@ -89,6 +89,11 @@ pub struct FrameTarget {
 pub const FRAME_TARGET_DIM: usize = 12;
 
 impl FactorSpec {
+    /// Whether the module reads anything sampled before it (variables or frame targets).
+    pub fn is_conditional(&self) -> bool {
+        !self.given.is_empty() || !self.targets.is_empty()
+    }
+
     pub fn out_dim(&self) -> usize {
         self.outputs.iter().map(|s| s.dim).sum()
     }
@@ -253,6 +258,19 @@ impl ModelSpec {
                 view: ImageView::default(),
             }],
         }
+    }
+
+    /// The modules as `arm_inputs` has them read: with `targets`, a module that reads frame
+    /// targets reads nothing else (no conditioning variables, no image).
+    pub fn with_arm_inputs(mut self, arm_inputs: super::config::ArmInputs) -> Self {
+        if arm_inputs == super::config::ArmInputs::Targets {
+            for f in self.factors.iter_mut().filter(|f| !f.targets.is_empty()) {
+                f.given.clear();
+                f.channels.clear();
+                f.view = ImageView::default();
+            }
+        }
+        self
     }
 
     pub fn for_variant(&self, variant: Variant) -> Self {

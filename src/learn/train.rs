@@ -399,7 +399,7 @@ fn data_frame_targets(job: &TrainJob, f: &FactorSpec, data: &TrainSet) -> Result
 /// Generator steps module `f` trains in all: `steps`, plus `chain_steps` of chain fine-tuning
 /// when it has conditioning variables to be exposed to and the analytic term is on.
 pub(crate) fn target_steps(f: &FactorSpec, c: &TrainConfig, analytic: bool) -> usize {
-    if analytic && !f.given.is_empty() {
+    if analytic && f.is_conditional() {
         c.steps + c.chain_steps
     } else {
         c.steps
@@ -596,7 +596,7 @@ impl Run<'_> {
             config: c,
             analytic: job.analytic,
             chain: frozen
-                .filter(|_| !nets.spec.given.is_empty())
+                .filter(|_| nets.spec.is_conditional())
                 .map(|f| (f, i)),
             data_targets: self.data_targets[i].as_ref(),
             targets: job.targets,

@@ -46,7 +46,10 @@ impl ModelSampler {
             path: dir.join(checkpoint::MANIFEST),
             message: "no trained model here (run `dgcs train` first)".into(),
         })?;
-        manifest.check_matches(dir, plan_hash, &spec.for_variant(manifest.variant))?;
+        let expected = spec
+            .for_variant(manifest.variant)
+            .with_arm_inputs(manifest.config.arm_inputs);
+        manifest.check_matches(dir, plan_hash, &expected)?;
         Self::from_manifest(dir, manifest)
     }
 
