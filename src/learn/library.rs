@@ -622,7 +622,7 @@ impl Reuse {
                 .expect("the order is a permutation of the factor's conditioning")
         };
         // a module that reads only its frame targets (arm_inputs: targets) keeps doing so
-        let reads_all = !(self.entry.spec.given.is_empty() && !self.entry.spec.targets.is_empty());
+        let reads_all = !self.entry.spec.given.is_empty() || self.entry.spec.targets.is_empty();
         FactorSpec {
             given: if reads_all {
                 self.given.iter().map(|&v| slot_of(v)).collect()

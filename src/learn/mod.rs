@@ -4,7 +4,9 @@
 //! The pieces: [`config`] (hyper-parameters, YAML), [`spec`] (what each module samples and
 //! from what), [`nets`] (image encoder, generator, critic), [`wgan`] (the losses),
 //! [`dataset`] (tensors for training), [`checkpoint`] (safetensors + manifest), [`curves`]
-//! (loss CSV and PNG) and [`train`] (the resumable loop).
+//! (loss CSV and PNG), [`train`] (the resumable loop), and for reusing trained modules in
+//! other problems [`signature`] (what a factor's module computes, without names) and
+//! [`library`] (a directory of modules matched to factors by signature).
 
 pub mod checkpoint;
 pub mod config;
