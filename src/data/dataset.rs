@@ -37,7 +37,7 @@ pub enum DataError {
         message: String,
     },
     #[error(
-        "{path}: dataset was made for problem '{found_problem}' (plan {found}), not for '{expected_problem}' (plan {expected})"
+        "{path}: dataset was made for problem '{found_problem}' (plan {found}), not for '{expected_problem}' (plan {expected}); a plan changes with any variable, constraint, robot or sampling line, image channels included (since 15 Dec `start` and `goal` show a factor's own object and region by default, which changes the plans of problems with several): make the data again with `dgcs data` into another --out"
     )]
     WrongPlan {
         path: PathBuf,

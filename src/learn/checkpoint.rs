@@ -171,8 +171,10 @@ impl Manifest {
         }
         if self.plan_hash != plan_hash {
             return Err(mismatch(format!(
-                "plan hash {} differs from the problem's {plan_hash} (a constraint or the \
-                 robot changed)",
+                "plan hash {} differs from the problem's {plan_hash} (a variable, constraint, \
+                 robot or sampling line changed, image channels included: since 15 Dec \
+                 `start` and `goal` show a factor's own object and region by default, which \
+                 changes the plans of problems with several); train again into a new --out",
                 self.plan_hash
             )));
         }
