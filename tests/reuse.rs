@@ -374,6 +374,27 @@ fn library_round_trip_and_zero_shot_sampling() {
         assert!(o["provenance"]["factor"].is_string());
     }
 
+    // an entry whose layout no longer fits its signature is an error naming its file
+    let t_entry = std::path::Path::new(&lib).join("pick_place-t_p/module.json");
+    let mut e: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(&t_entry).unwrap()).unwrap();
+    let saved = e.clone();
+    e["spec"]["outputs"][0]["dim"] = serde_json::json!(3);
+    for key in ["mean", "std", "min", "max"] {
+        let v = e["normalizer"][key].as_array_mut().unwrap();
+        v.drain(3..7);
+    }
+    std::fs::write(&t_entry, serde_json::to_vec(&e).unwrap()).unwrap();
+    let out = dgcs(&["compile", renamed, "--library", &lib]);
+    assert_eq!(out.status.code(), Some(1));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("pick_place-t_p") && err.contains("samples 3 coordinates"),
+        "{err}"
+    );
+    std::fs::write(&t_entry, serde_json::to_vec(&saved).unwrap()).unwrap();
+    ok(dgcs(&["compile", renamed, "--library", &lib]));
+
     // a corrupt entry is an error naming its file
     let entry = std::fs::read_dir(&lib)
         .unwrap()

@@ -146,7 +146,7 @@ impl ReusePlan {
         }
         let lib = Library::open(library).map_err(|e| miette!("{e}"))?;
         let robots = RobotIdentity::of_problem(&plan.problem).map_err(|e| miette!("{e}"))?;
-        let mut matches = lib.match_plan(plan, &robots);
+        let mut matches = lib.match_plan(plan, &robots).map_err(|e| miette!("{e}"))?;
         if let Some(c) = config {
             for m in &mut matches {
                 if let Some(d) = m

@@ -219,10 +219,19 @@ impl Library {
     }
 
     /// Matches every factor of `plan` against the library.
-    pub fn match_plan(&self, plan: &Plan, robots: &[RobotIdentity]) -> Vec<FactorMatch> {
+    /// Matches every factor of `plan` against the library. An entry whose stored spec does
+    /// not fit the signature it claims (a hand-edited or corrupt `module.json`) is an error
+    /// naming its file.
+    pub fn match_plan(&self, plan: &Plan, robots: &[RobotIdentity]) -> Result<Vec<FactorMatch>> {
         let specs = super::model_spec(plan);
         (0..plan.factors.len())
-            .map(|i| self.match_factor(plan, robots, &specs.factors[i], i))
+            .map(|i| {
+                let m = self.match_factor(plan, robots, &specs.factors[i], i);
+                if let Some(r) = &m.reuse {
+                    r.check_fits(&specs.factors[i])?;
+                }
+                Ok(m)
+            })
             .collect()
     }
 
@@ -670,6 +679,29 @@ impl Reuse {
             n.targets.insert(spec.name.clone(), t.clone());
         }
         n
+    }
+
+    /// Errors when the entry's stored layout has other widths than the factor it matched.
+    fn check_fits(&self, spec: &FactorSpec) -> Result<()> {
+        let e = &self.entry.spec;
+        let given_fits = e.given.is_empty() || e.given_dim() == spec.given_dim();
+        if e.out_dim() != spec.out_dim() || !given_fits || e.targets.len() != spec.targets.len() {
+            return Err(manifest_err(
+                &self.entry_dir.join(ENTRY_MANIFEST),
+                format!(
+                    "its module samples {} coordinates from {} (with {} frame targets), but \
+                     its signature matches factor `{}`, which samples {} from {} (with {})",
+                    e.out_dim(),
+                    e.given_dim(),
+                    e.targets.len(),
+                    spec.name,
+                    spec.out_dim(),
+                    spec.given_dim(),
+                    spec.targets.len()
+                ),
+            ));
+        }
+        Ok(())
     }
 
     /// The record the model keeps of where module came from.
