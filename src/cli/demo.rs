@@ -216,17 +216,25 @@ fn evaluate(
                 .print(&mut std::io::stderr())
                 .map_err(|e| miette!("cannot print: {e}"))?;
         }
-        let fallback = Box::new(RandSeeder::new(problem, &robots));
-        let zero = ModelSeeder::from_library(
-            &inst.plan,
-            &reuse.reuse(),
-            args.trials.max(1),
-            Some(fallback),
-        )
-        .map_err(|e| miette!("{}: {e}", lib.display()))?;
+        if reuse.covered() == 0 {
+            eprintln!(
+                "warning: {} covers none of the factors: no zero-shot row, and the \
+                 fine-tuned model was trained from scratch",
+                lib.display()
+            );
+        } else {
+            let fallback = Box::new(RandSeeder::new(problem, &robots));
+            let zero = ModelSeeder::from_library(
+                &inst.plan,
+                &reuse.reuse(),
+                args.trials.max(1),
+                Some(fallback),
+            )
+            .map_err(|e| miette!("{}: {e}", lib.display()))?;
+            seeders.push(("deep_zero_shot".into(), Box::new(zero)));
+        }
         let tuned = ModelSeeder::load(fine_tuned_dir, &inst.plan, args.trials.max(1))
             .map_err(|e| miette!("{}: {e}", fine_tuned_dir.display()))?;
-        seeders.push(("deep_zero_shot".into(), Box::new(zero)));
         seeders.push(("deep_fine_tuned".into(), Box::new(tuned)));
     }
     let total = args.eval_scenes * seeders.len() as u64;
