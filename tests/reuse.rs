@@ -226,6 +226,21 @@ fn library_round_trip_and_zero_shot_sampling() {
         assert_eq!(m["provenance"]["steps"], 3);
     }
 
+    // two factors of one model with the same signature (two_boxes' grasps): one module
+    let tb = root().join("problems/gallery/two_boxes.cg");
+    let tb = tb.to_str().unwrap();
+    let (tb_data, tb_model, tb_lib) = (p("tb_data"), p("tb_model"), p("tb_lib"));
+    ok(dgcs(&["data", tb, "--scenes", "6", "--out", &tb_data]));
+    ok(dgcs(&[
+        "train", tb, "--data", &tb_data, "--out", &tb_model, "--steps", "2", "--quiet",
+    ]));
+    let out = ok(dgcs(&["library", "add", &tb_model, "--library", &tb_lib]));
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert_eq!(text.matches("kept").count(), 1, "{text}");
+    let list = ok(dgcs(&["library", "list", &tb_lib, "--json"]));
+    let v: serde_json::Value = serde_json::from_slice(&list.stdout).unwrap();
+    assert_eq!(v["modules"].as_array().unwrap().len(), 7);
+
     // the compile report
     let c = ok(dgcs(&["compile", renamed, "--library", &lib, "--json"]));
     let v: serde_json::Value = serde_json::from_slice(&c.stdout).unwrap();

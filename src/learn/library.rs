@@ -329,7 +329,9 @@ impl Library {
             Vec::new()
         };
         std::fs::create_dir_all(lib).map_err(io_err(lib))?;
-        let existing = Library::open(lib)?;
+        // what the library holds, with the modules this call adds (two factors of one
+        // problem may share a signature: two_boxes' grasps)
+        let mut existing = Library::open(lib)?;
         let steps = m.step_targets();
         let mut added = Vec::new();
         for (i, f) in m.spec.factors.iter().enumerate() {
@@ -407,14 +409,25 @@ impl Library {
                 .entries
                 .iter()
                 .find(|(_, e)| e.signature_hash == entry.signature_hash);
-            match same {
-                Some((dir, _)) if !replace => added.push((dir.clone(), Added::Kept)),
+            let ours = |d: &PathBuf| {
+                added
+                    .iter()
+                    .any(|(a, k): &(PathBuf, Added)| a == d && *k != Added::Kept)
+            };
+            let written = match same {
+                Some((dir, _)) if !replace || ours(dir) => (dir.clone(), Added::Kept),
                 Some((dir, _)) => {
-                    std::fs::remove_dir_all(dir).map_err(io_err(dir))?;
-                    added.push((write_entry(lib, &entry, &tensors, &rows)?, Added::Replaced));
+                    let dir = dir.clone();
+                    std::fs::remove_dir_all(&dir).map_err(io_err(&dir))?;
+                    existing.entries.retain(|(d, _)| *d != dir);
+                    (write_entry(lib, &entry, &tensors, &rows)?, Added::Replaced)
                 }
-                None => added.push((write_entry(lib, &entry, &tensors, &rows)?, Added::New)),
+                None => (write_entry(lib, &entry, &tensors, &rows)?, Added::New),
+            };
+            if written.1 != Added::Kept {
+                existing.entries.push((written.0.clone(), entry));
             }
+            added.push(written);
         }
         Ok(added)
     }

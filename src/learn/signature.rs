@@ -300,7 +300,7 @@ fn signature_of(
         .iter()
         .map(|&v| canon.var_type(v, &mut robot_order))
         .collect();
-    let entity_order = seen.0.clone();
+    let mut entity_order = seen.0.clone();
     let naming = Naming::Local {
         entities: &entity_order,
         robots: &robot_order,
@@ -338,7 +338,6 @@ fn signature_of(
         .collect();
     // What each channel shows: `depth` the whole table top (what stands there is the scene
     // distribution's business, like the number of obstacles), the masks their entities.
-    let mut entity_order = entity_order;
     let mut channels = Map::new();
     for &c in &f.channels {
         let shown: Vec<usize> = match c {
