@@ -243,6 +243,10 @@ fn bad_input_is_refused_with_a_clear_message() {
     );
     fails_with(&with(&["--seeders", "deep"]), "needs a trained model");
     fails_with(
+        &with(&["--seeders", "deep_staged"]),
+        "needs a trained model",
+    );
+    fails_with(
         &with(&["--seeders", "rand_data"]),
         "needs the training dataset",
     );
@@ -360,7 +364,7 @@ fn a_tiny_ablation_runs_end_to_end_and_its_models_seed_the_benchmark() {
             "--model",
             path(&out.join("structured")),
             "--seeders",
-            "deep,rand",
+            "deep,deep_staged,rand",
             "--scenes",
             "2",
             "--repeats",
@@ -375,6 +379,6 @@ fn a_tiny_ablation_runs_end_to_end_and_its_models_seed_the_benchmark() {
         serde_json::from_slice::<Value>(&run.stdout).unwrap()
     };
     let a = deep("e1");
-    check_consistent(&a, 2, 2, &["deep", "rand"]);
+    check_consistent(&a, 2, 2, &["deep", "deep_staged", "rand"]);
     assert_eq!(without_timings(&deep("e2")), without_timings(&a));
 }

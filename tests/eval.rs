@@ -148,15 +148,23 @@ fn tiny_demo(out: &std::path::Path) -> serde_json::Value {
 }
 
 #[test]
-fn the_demo_prints_the_three_seeders_and_writes_its_figures() {
+fn the_demo_prints_the_seeders_and_writes_its_figures() {
     let out = tempfile::tempdir().unwrap();
     let json = tiny_demo(out.path());
-    for name in ["deep", "rand", "rand_data"] {
+    for name in ["deep", "deep_staged", "rand", "rand_data"] {
         let s = &json["seeders"][name];
         let rate = s["success_rate"].as_f64().unwrap();
         let trials = s["mean_trials"].as_f64().unwrap();
         assert!((0.0..=1.0).contains(&rate), "{name}: {rate}");
         assert!((1.0..=2.0).contains(&trials), "{name}: {trials}");
+        let (p, t) = (
+            s["projection_ms_median"].as_f64().unwrap(),
+            s["trial_ms_median"].as_f64().unwrap(),
+        );
+        assert!(
+            t >= p && p >= 0.0,
+            "{name}: trial {t} ms, projection {p} ms"
+        );
     }
     for file in [
         "trials_histogram.png",
@@ -168,7 +176,7 @@ fn the_demo_prints_the_three_seeders_and_writes_its_figures() {
     }
     // a rerun resumes: nothing to generate or train, the same evaluation
     let again = tiny_demo(out.path());
-    for name in ["deep", "rand", "rand_data"] {
+    for name in ["deep", "deep_staged", "rand", "rand_data"] {
         for key in ["success_rate", "mean_trials", "seed_error", "solved_scenes"] {
             assert_eq!(
                 json["seeders"][name][key], again["seeders"][name][key],
@@ -224,6 +232,12 @@ fn a_trained_deep_seeder_beats_rand_and_its_chain_report_reads() {
         "{json}"
     );
     assert!(s("deep", "seed_error") < s("rand", "seed_error"), "{json}");
+    // staged seeds were projected stage by stage: they nearly satisfy every constraint
+    assert!(
+        s("deep_staged", "seed_error") < 0.1 * s("deep", "seed_error"),
+        "{json}"
+    );
+    assert!(s("deep_staged", "success_rate") > rand, "{json}");
 
     let report = Command::new(env!("CARGO_BIN_EXE_dgcs"))
         .arg("diagnose")

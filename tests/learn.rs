@@ -411,11 +411,8 @@ fn pick_place_plan_trains_with_its_features() {
     };
     let s = train(&j, &set).unwrap();
     assert_eq!(s.manifest.steps_done, vec![3; 4]);
-    // Random assignments violate every factor's constraints.
-    assert_eq!(s.last.len(), 4);
-    for row in &s.last {
-        assert!(row.analytic > 0.0 && row.analytic.is_finite(), "{row:?}");
-    }
+
+    let mut more = c.clone();
     let sampler = ModelSampler::load_for_plan(dir.path(), &plan).unwrap();
     let emb = sampler.embed(&scenes[0]).unwrap();
     let xs = sampler.sample(&emb, 5, &mut rng).unwrap();
@@ -459,6 +456,29 @@ fn pick_place_plan_trains_with_its_features() {
         let first = mine[..8].iter().sum::<f32>() / 8.0;
         let last = mine[32..].iter().sum::<f32>() / 8.0;
         assert!(last < 0.7 * first, "factor {f}: {first} -> {last}");
+    }
+
+    // `factor_steps` gives the named module its own budget; a name that is no module is an
+    // error that lists the modules
+    more.factor_steps.insert("t|p".into(), 5);
+    let more_dir = tempfile::tempdir().unwrap();
+    let jm = TrainJob {
+        config: more.clone(),
+        out: more_dir.path().to_owned(),
+        ..j
+    };
+    assert_eq!(train(&jm, &set).unwrap().manifest.steps_done, [3, 5, 3, 3]);
+    more.factor_steps.insert("t".into(), 5);
+    let bad = TrainJob { config: more, ..jm };
+    let err = train(&bad, &set).unwrap_err().to_string();
+    assert!(
+        err.contains("`factor_steps` names `t`") && err.contains("t|p"),
+        "{err}"
+    );
+    // Random assignments violate every factor's constraints.
+    assert_eq!(s.last.len(), 4);
+    for row in &s.last {
+        assert!(row.analytic > 0.0 && row.analytic.is_finite(), "{row:?}");
     }
 }
 
@@ -532,6 +552,11 @@ fn cli_bad_inputs_are_clear_errors() {
         err.contains("invalid value 'big'") && err.contains("structured, joint"),
         "{err}"
     );
+
+    let out = dgcs(&["solve", &cg, "--seeder", "staged"]);
+    assert_eq!(out.status.code(), Some(1));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("--seeder staged needs --model"), "{err}");
 }
 
 /// The frame target of a module is where its robot frame must be, in the robot's base frame:

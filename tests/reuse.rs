@@ -264,9 +264,10 @@ fn library_round_trip_and_zero_shot_sampling() {
     assert_eq!(
         uncovered,
         [
-            "h|p",
+            "tl",
+            "tr|tl",
+            "h|p,tl,tr",
             "rl|h",
-            "tr|h,tl",
             "q1|rl,tl",
             "q2|rl,tl,h",
             "q3|tr,h,q2"

@@ -8,7 +8,12 @@ use crate::data::{load_robots, Dataset, RandDataSeeder, RandSeeder, Seeder, EVAL
 use crate::eval::compare::{compare_seeders, format_table, SeederResult};
 use crate::eval::plots::{success_bars, trials_histogram};
 use crate::project::Options;
-use crate::runtime::ModelSeeder;
+use crate::runtime::{ModelSampler, ModelSeeder, StagedSeeds};
+
+/// Redraws of a `deep_staged` stage left infeasible (as `dgcs eval --stage-retries`).
+const STAGE_RETRIES: usize = 2;
+/// Back-ups per `deep_staged` seed (as `dgcs eval --stage-backups`).
+const STAGE_BACKUPS: usize = 2;
 
 /// Arguments of `dgcs demo`.
 #[derive(Debug, clap::Args)]
@@ -130,6 +135,7 @@ pub fn run(args: Args) -> miette::Result<()> {
                         "solved_scenes": r.solved_scenes,
                         "seed_error": r.seed_error,
                         "projection_ms_median": r.projection_ms_median,
+                        "trial_ms_median": r.trial_ms_median,
                         "train_s": train_s.iter().find(|(n, _)| *n == r.name).map(|(_, t)| *t),
                     }),
                 )
@@ -168,12 +174,17 @@ fn deep_warning(results: &[SeederResult]) -> Option<String> {
             .find(|r| r.name == name)
             .map(|r| r.success_rate)
     };
-    let (deep, data) = (rate("deep")?, rate("rand_data")?);
-    (deep < data).then(|| {
+    let data = rate("rand_data")?;
+    let worse: Vec<String> = ["deep", "deep_staged"]
+        .into_iter()
+        .filter_map(|n| rate(n).filter(|r| *r < data).map(|r| format!("{n} {r:.3}")))
+        .collect();
+    (!worse.is_empty()).then(|| {
         format!(
-            "Deep seeds projected to feasible less often than Rand Data's ({deep:.3} < {data:.3}): \
+            "Deep seeds projected to feasible less often than Rand Data's ({} < {data:.3}): \
              the learned sampler is worse than replaying training solutions on these scenes; \
-             `dgcs diagnose` shows which module breaks the chain"
+             `dgcs diagnose` shows which module breaks the chain",
+            worse.join(", ")
         )
     })
 }
@@ -184,7 +195,8 @@ fn stage(n: usize, what: &str, args: &Args) {
     }
 }
 
-/// Runs the three seeders on the evaluation scenes.
+/// Runs the seeders on the evaluation scenes: Deep (plain and staged), Rand, Rand Data,
+/// and with a library the reused modules.
 fn evaluate(
     file: &Path,
     data_dir: &Path,
@@ -204,8 +216,18 @@ fn evaluate(
         .ok_or_else(|| miette!("{}: the dataset holds no solutions", data_dir.display()))?;
     let deep = ModelSeeder::load(model_dir, &inst.plan, args.trials.max(1))
         .map_err(|e| miette!("{}: {e}", model_dir.display()))?;
-    let mut seeders: Vec<(String, Box<dyn Seeder>)> = vec![
+    let staged_model = ModelSampler::load_for_plan(model_dir, &inst.plan)
+        .map_err(|e| miette!("{}: {e}", model_dir.display()))?;
+    let staged = StagedSeeds::new(
+        &staged_model,
+        &inst.features,
+        Options::default(),
+        STAGE_RETRIES,
+        STAGE_BACKUPS,
+    );
+    let mut seeders: Vec<(String, Box<dyn Seeder + '_>)> = vec![
         ("deep".into(), Box::new(deep)),
+        ("deep_staged".into(), Box::new(staged)),
         ("rand".into(), Box::new(RandSeeder::new(problem, &robots))),
         ("rand_data".into(), Box::new(rand_data)),
     ];

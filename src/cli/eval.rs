@@ -29,7 +29,7 @@ pub struct Args {
     /// Seeds per problem and repetition (also the cap of trials to solve).
     #[arg(long, default_value_t = 10)]
     pub trials: usize,
-    /// Comma-separated seeders: deep, rand, rand_data.
+    /// Comma-separated seeders: deep, deep_staged, rand, rand_data.
     #[arg(
         long,
         value_enum,
@@ -37,6 +37,13 @@ pub struct Args {
         default_value = "deep,rand,rand_data"
     )]
     pub seeders: Vec<SeederKind>,
+    /// Redraws of a `deep_staged` stage whose projection stays infeasible.
+    #[arg(long, default_value_t = 2)]
+    pub stage_retries: usize,
+    /// Back-ups of a `deep_staged` seed to the earlier module whose outputs a failed stage's
+    /// violated constraints read.
+    #[arg(long, default_value_t = 2)]
+    pub stage_backups: usize,
     /// Training dataset (needed by the rand_data seeder).
     #[arg(long)]
     pub data: Option<PathBuf>,
@@ -57,9 +64,10 @@ pub fn run(args: Args) -> miette::Result<()> {
         ));
     }
     let needs = |k| seeders.contains(&k);
-    if needs(SeederKind::Deep) && args.model.is_none() {
+    let needs_model = seeders.iter().any(|k| k.needs_model());
+    if needs_model && args.model.is_none() {
         return Err(miette!(
-            "the deep seeder needs a trained model: pass --model DIR (or leave deep out of --seeders)"
+            "a deep seeder needs a trained model: pass --model DIR (or leave deep and deep_staged out of --seeders)"
         ));
     }
     if needs(SeederKind::RandData) && args.data.is_none() {
@@ -77,7 +85,7 @@ pub fn run(args: Args) -> miette::Result<()> {
         .map(|n| inst.scene(n))
         .collect::<miette::Result<Vec<_>>>()?;
     let robots = load_robots(&plan.problem).map_err(|e| miette!("{e}"))?;
-    let sampler = match (&args.model, needs(SeederKind::Deep)) {
+    let sampler = match (&args.model, needs_model) {
         (Some(dir), true) => {
             let sampler = ModelSampler::load_for_plan(dir, plan)
                 .map_err(|e| miette!("--model {}: {e}", dir.display()))?;
@@ -116,6 +124,8 @@ pub fn run(args: Args) -> miette::Result<()> {
         repeats: args.repeats,
         trials: args.trials,
         seeders,
+        stage_retries: args.stage_retries,
+        stage_backups: args.stage_backups,
     };
     let ctrl_c = super::CtrlC::install();
     let bar = Bar::new("(seeder, problem, repetition) units");

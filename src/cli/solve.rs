@@ -7,6 +7,7 @@ use rand_chacha::ChaCha8Rng;
 use crate::data::{self, Dataset, RandDataSeeder, RandSeeder, Seeder};
 use crate::features::Tolerances;
 use crate::project::{Method, Options};
+use crate::runtime::{ModelSampler, StagedSeeds};
 
 use super::Instance;
 
@@ -60,7 +61,15 @@ pub enum SeederArg {
     Data,
     /// The learned model from `--model`.
     Model,
+    /// The learned model from `--model`, each module's draw projected onto the constraints
+    /// attached so far before the next module reads it (the `deep_staged` of `dgcs eval`).
+    Staged,
 }
+
+/// Redraws of a failed stage and back-ups per seed of `--seeder staged` (`dgcs eval`'s
+/// defaults).
+const STAGE_RETRIES: usize = 2;
+const STAGE_BACKUPS: usize = 2;
 
 /// The seeder named on the command line.
 fn seeder(args: &Args, inst: &Instance) -> miette::Result<Box<dyn Seeder>> {
@@ -90,6 +99,7 @@ fn seeder(args: &Args, inst: &Instance) -> miette::Result<Box<dyn Seeder>> {
                 })
         }
         SeederArg::Model => model_seeder(args, inst),
+        SeederArg::Staged => unreachable!("staged seeds borrow their model: built in `run`"),
     }
 }
 
@@ -150,17 +160,36 @@ pub fn run(args: Args) -> miette::Result<()> {
     let method = args.method;
     let inst = Instance::load(&args.file)?;
     let scene = inst.scene(args.scene)?;
-    let mut seeder = seeder(&args, &inst)?;
-    let mut rng = ChaCha8Rng::seed_from_u64(args.seed);
     let options = Options {
         method,
         max_iterations: args.max_iterations,
         ..Options::default()
     };
+    let staged_model;
+    let mut staged: Option<StagedSeeds> = None;
+    let mut boxed;
+    let seeder: &mut dyn Seeder = if args.seeder == SeederArg::Staged {
+        let dir = args.model.as_ref().ok_or_else(|| {
+            miette!("--seeder staged needs --model DIR (a model made by `dgcs train`)")
+        })?;
+        staged_model = ModelSampler::load_for_plan(dir, &inst.plan)
+            .map_err(|e| miette!("--model {}: {e}", dir.display()))?;
+        staged.insert(StagedSeeds::new(
+            &staged_model,
+            &inst.features,
+            options,
+            STAGE_RETRIES,
+            STAGE_BACKUPS,
+        ))
+    } else {
+        boxed = seeder(&args, &inst)?;
+        boxed.as_mut()
+    };
+    let mut rng = ChaCha8Rng::seed_from_u64(args.seed);
     let report = data::solve(
         &inst.features,
         &scene,
-        seeder.as_mut(),
+        seeder,
         args.trials,
         &mut rng,
         options,
@@ -195,11 +224,12 @@ pub fn run(args: Args) -> miette::Result<()> {
             format!("infeasible: {}", worst.join(", "))
         };
         println!(
-            "  trial {:>3}: seed error {:>9.3}, {:>3} iterations, {:>7.3} ms, {what}",
+            "  trial {:>3}: seed error {:>9.3}, {:>3} iterations, {:>7.3} ms ({:.3} ms with seeding), {what}",
             i + 1,
             t.seed_error,
             t.iterations,
-            t.projection_ms
+            t.projection_ms,
+            t.trial_ms
         );
     }
     let (median, p90) = report.projection_ms();
@@ -212,5 +242,8 @@ pub fn run(args: Args) -> miette::Result<()> {
             .map_or("none".to_string(), |t| t.to_string()),
         report.seed_error()
     );
+    if let Some(s) = &staged {
+        println!("staged seeds: {}", s.summary());
+    }
     Ok(())
 }

@@ -238,7 +238,7 @@ impl<'a> SceneSolver<'a> {
     ) -> SceneSolver<'a> {
         let problem = &plan.problem;
         let manifold = Manifold::of_problem(problem);
-        let placeholder = empty_like();
+        let placeholder = Scene::empty();
         let stage = |constraints: &[usize], outputs: Vec<usize>| {
             let residuals = FeatureResiduals::new(features, constraints, &placeholder);
             let projector = Projector::for_residuals(options, manifold.clone(), &residuals);
@@ -399,22 +399,6 @@ impl<'a> SceneSolver<'a> {
 
 /// The stage name of the final exact check in [`Failures`].
 pub const VERDICT_STAGE: &str = "verdict";
-
-/// A scene with nothing in it, used until a solver is given a real one.
-fn empty_like() -> Scene {
-    Scene {
-        number: 0,
-        table: crate::geometry::scene::Table {
-            size: [1.0, 0.5],
-            thickness: 0.05,
-        },
-        objects: Vec::new(),
-        regions: Vec::new(),
-        obstacles: Vec::new(),
-        base_areas: Vec::new(),
-        robot_bases: Vec::new(),
-    }
-}
 
 /// The random stream of one scene, the same on any thread and in any run.
 pub fn scene_rng(number: u64, reference: bool) -> ChaCha8Rng {

@@ -21,7 +21,7 @@ use crate::data::{solve, RandDataSeeder, RandSeeder, SeedError, Seeder};
 use crate::features::{Features, Tolerances};
 use crate::geometry::scene::Scene;
 use crate::project::Options;
-use crate::runtime::ModelSampler;
+use crate::runtime::{ModelSampler, StagedSeeds};
 
 use super::journal::{Collector, Journal, JournalError};
 use super::metrics::trials_to_solve;
@@ -38,6 +38,10 @@ const VERSION: u32 = 1;
 pub enum SeederKind {
     /// The trained model (`--model`).
     Deep,
+    /// The trained model, each module's draw projected onto the constraints attached so
+    /// far before the next module reads it (`runtime::StagedSeeds`).
+    #[value(name = "deep_staged")]
+    DeepStaged,
     /// Random seeds around each variable's reference.
     Rand,
     /// Solutions of training problems (`--data`).
@@ -46,11 +50,22 @@ pub enum SeederKind {
 }
 
 impl SeederKind {
-    pub const ALL: [SeederKind; 3] = [SeederKind::Deep, SeederKind::Rand, SeederKind::RandData];
+    pub const ALL: [SeederKind; 4] = [
+        SeederKind::Deep,
+        SeederKind::DeepStaged,
+        SeederKind::Rand,
+        SeederKind::RandData,
+    ];
+
+    /// Whether it needs the trained model.
+    pub fn needs_model(self) -> bool {
+        matches!(self, SeederKind::Deep | SeederKind::DeepStaged)
+    }
 
     pub fn name(self) -> &'static str {
         match self {
             SeederKind::Deep => "deep",
+            SeederKind::DeepStaged => "deep_staged",
             SeederKind::Rand => "rand",
             SeederKind::RandData => "rand_data",
         }
@@ -76,6 +91,10 @@ pub struct Spec {
     /// Seeds per problem and repetition, and the cap of trials to solve.
     pub trials: usize,
     pub seeders: Vec<SeederKind>,
+    /// Redraws of a stage of `deep_staged` left infeasible.
+    pub stage_retries: usize,
+    /// Back-ups of a `deep_staged` seed to an earlier module.
+    pub stage_backups: usize,
 }
 
 /// What the seeders need. `scenes` are the problems `spec.first ..`, in order.
@@ -256,6 +275,12 @@ pub fn run(
     for &kind in &spec.seeders {
         let source = match kind {
             SeederKind::Deep => inputs.model.as_ref().map(|m| m.1.clone()),
+            SeederKind::DeepStaged => inputs.model.as_ref().map(|m| {
+                format!(
+                    "{} stage_retries={} stage_backups={}",
+                    m.1, spec.stage_retries, spec.stage_backups
+                )
+            }),
             SeederKind::RandData => inputs.training.as_ref().map(|t| t.1.clone()),
             SeederKind::Rand => continue,
         };
@@ -263,7 +288,7 @@ pub fn run(
             BenchError::Input(format!(
                 "seeder `{}` needs {}",
                 kind.name(),
-                if kind == SeederKind::Deep {
+                if kind.needs_model() {
                     "a trained model (--model DIR)"
                 } else {
                     "the training dataset (--data DIR)"
@@ -311,6 +336,7 @@ pub fn run(
             }
             let scene = &inputs.scenes[i];
             let mut deep;
+            let mut staged;
             let seeder: &mut dyn Seeder = match kind {
                 SeederKind::Rand => rand,
                 SeederKind::RandData => data.as_mut().expect("checked above"),
@@ -319,6 +345,17 @@ pub fn run(
                     // fresh per unit: its seeds depend on the unit's stream only
                     deep = ModelSeeds::new(model, spec.trials, false);
                     &mut deep
+                }
+                SeederKind::DeepStaged => {
+                    let model = inputs.model.as_ref().expect("checked above").0;
+                    staged = StagedSeeds::new(
+                        model,
+                        inputs.features,
+                        Options::default(),
+                        spec.stage_retries,
+                        spec.stage_backups,
+                    );
+                    &mut staged
                 }
             };
             let result = run_unit(

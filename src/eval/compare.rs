@@ -28,6 +28,9 @@ pub struct SeederResult {
     pub seed_error: f64,
     /// Median projection time per seed, milliseconds.
     pub projection_ms_median: f64,
+    /// Median time per seed, seeding included (network, and a staged seeder's stage
+    /// projections), milliseconds.
+    pub trial_ms_median: f64,
 }
 
 /// Runs every seeder on every scene with `trials` seeds each. The rng of (seeder, scene) is
@@ -84,6 +87,10 @@ fn summarize(name: &str, reports: &[SolveReport], cap: usize) -> SeederResult {
         .iter()
         .flat_map(|r| r.trials.iter().map(|t| t.projection_ms))
         .collect();
+    let mut trial_times: Vec<f64> = reports
+        .iter()
+        .flat_map(|r| r.trials.iter().map(|t| t.trial_ms))
+        .collect();
     let seeds = feasible.len().max(1) as f64;
     SeederResult {
         name: name.to_string(),
@@ -97,6 +104,7 @@ fn summarize(name: &str, reports: &[SolveReport], cap: usize) -> SeederResult {
             .sum::<f64>()
             / seeds,
         projection_ms_median: crate::data::solve::percentile(&mut times, 0.5),
+        trial_ms_median: crate::data::solve::percentile(&mut trial_times, 0.5),
     }
 }
 
@@ -106,18 +114,25 @@ pub fn format_table(results: &[SeederResult], scenes: usize, trials: usize) -> S
         "{scenes} evaluation scenes, {trials} seeds each (trials to solve capped at {trials})\n\n"
     );
     s.push_str(&format!(
-        "{:<11} {:>12} {:>12} {:>8} {:>12} {:>14}\n",
-        "seeder", "success rate", "mean trials", "solved", "seed error", "projection ms"
+        "{:<15} {:>12} {:>12} {:>8} {:>12} {:>14} {:>9}\n",
+        "seeder",
+        "success rate",
+        "mean trials",
+        "solved",
+        "seed error",
+        "projection ms",
+        "trial ms"
     ));
     for r in results {
         s.push_str(&format!(
-            "{:<11} {:>12.3} {:>12.2} {:>8} {:>12.3} {:>14.3}\n",
+            "{:<15} {:>12.3} {:>12.2} {:>8} {:>12.3} {:>14.3} {:>9.3}\n",
             r.name,
             r.success_rate,
             r.mean_trials,
             format!("{}/{}", r.solved_scenes, scenes),
             r.seed_error,
-            r.projection_ms_median
+            r.projection_ms_median,
+            r.trial_ms_median
         ));
     }
     s

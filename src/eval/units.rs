@@ -75,12 +75,7 @@ impl Seeder for ModelSeeds<'_> {
             self.queue.reverse();
         }
         let x = self.queue.pop().expect("refilled above");
-        if let Some(i) = x.iter().position(|v| !v.is_finite()) {
-            return Err(fail(format!(
-                "the networks produced a non-finite coordinate {i} on scene {}",
-                scene.number
-            )));
-        }
+        crate::runtime::check_finite("deep", &x, scene)?;
         out.copy_from_slice(&x);
         if self.keep {
             self.handed.push(x);

@@ -64,6 +64,22 @@ pub struct Scene {
 }
 
 impl Scene {
+    /// A table with nothing on it: a placeholder until a solver is given a real scene.
+    pub fn empty() -> Scene {
+        Scene {
+            number: 0,
+            table: Table {
+                size: [1.0, 0.5],
+                thickness: 0.05,
+            },
+            objects: Vec::new(),
+            regions: Vec::new(),
+            obstacles: Vec::new(),
+            base_areas: Vec::new(),
+            robot_bases: Vec::new(),
+        }
+    }
+
     pub fn object(&self, name: &str) -> Option<&SceneObject> {
         self.objects.iter().find(|o| o.name == name)
     }

@@ -186,6 +186,7 @@ impl Manifest {
         let mut a = self.config.clone();
         let b = config;
         a.steps = b.steps;
+        a.factor_steps.clone_from(&b.factor_steps);
         a.chain_steps = b.chain_steps;
         a.checkpoint_every = b.checkpoint_every;
         a.log_every = b.log_every;
@@ -234,14 +235,31 @@ fn signature(f: &super::spec::FactorSpec) -> String {
             .collect::<Vec<_>>()
             .join(",")
     };
-    format!(
-        "`{}` (outputs [{}], given [{}], channels {:?}, constraints {:?})",
+    let shown = |names: &[String]| match names.len() {
+        0 => "all".to_string(),
+        _ => names.join(","),
+    };
+    let mut s = format!(
+        "`{}` (outputs [{}], given [{}], channels {:?}, constraints {:?}",
         f.name,
         slots(&f.outputs),
         slots(&f.given),
         f.channels,
         f.constraints
-    )
+    );
+    if !f.view.shows_all() {
+        s.push_str(&format!(
+            ", start shows {}, goal shows {}",
+            shown(&f.view.start),
+            shown(&f.view.goal)
+        ));
+    }
+    if !f.targets.is_empty() {
+        let t: Vec<&str> = f.targets.iter().map(|t| t.name.as_str()).collect();
+        s.push_str(&format!(", frame targets [{}]", t.join(",")));
+    }
+    s.push(')');
+    s
 }
 
 /// Writes `bytes` to `path` through a temporary file and a rename.

@@ -41,6 +41,11 @@ pub struct TrainConfig {
     pub leaky_slope: f64,
     /// Generator updates per factor on the data's marginals (phase 1).
     pub steps: usize,
+    /// Phase-1 updates of particular factors, by module name as `dgcs compile` prints it
+    /// (`tl`, `tr|h,tl`), in place of `steps`: a module whose outputs take a few discrete
+    /// values (the grasps of a box) needs more updates than the rest (docs/learning.md).
+    #[serde(skip_serializing_if = "std::collections::BTreeMap::is_empty")]
+    pub factor_steps: std::collections::BTreeMap<String, usize>,
     /// Further generator updates of each factor with conditioning variables (chain
     /// fine-tuning, phase 2): the analytic term is also taken on conditioning sampled by the
     /// upstream modules, which is what the factor gets at run time. 0 turns it off.
@@ -84,6 +89,7 @@ impl Default for TrainConfig {
             embedding: 128,
             leaky_slope: 0.2,
             steps: 1500,
+            factor_steps: Default::default(),
             chain_steps: 0,
             ik_noise: 0.0,
             ik_updates: 0,
@@ -106,6 +112,11 @@ pub enum ArmInputs {
 }
 
 impl TrainConfig {
+    /// Phase-1 generator updates of module `name`.
+    pub fn steps_of(&self, name: &str) -> usize {
+        self.factor_steps.get(name).copied().unwrap_or(self.steps)
+    }
+
     /// Reads a YAML config; missing keys take their defaults.
     pub fn load(path: &Path) -> Result<Self> {
         let text = std::fs::read_to_string(path).map_err(io_err(path))?;
@@ -142,6 +153,9 @@ impl TrainConfig {
             if value == 0 {
                 return Err(format!("`{key}` must be at least 1"));
             }
+        }
+        if let Some((name, _)) = self.factor_steps.iter().find(|(_, &v)| v == 0) {
+            return Err(format!("`factor_steps` of `{name}` must be at least 1"));
         }
         if 64 % self.patch != 0 || 128 % self.patch != 0 {
             return Err(format!(
@@ -188,6 +202,23 @@ impl TrainConfig {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn factor_steps_override_steps_for_the_named_modules_only() {
+        let c = TrainConfig::from_yaml("steps: 40\nfactor_steps:\n  tl: 90\n  \"tr|h,tl\": 70\n")
+            .unwrap();
+        assert_eq!(
+            (
+                c.steps_of("tl"),
+                c.steps_of("tr|h,tl"),
+                c.steps_of("q1|rl,tl")
+            ),
+            (90, 70, 40)
+        );
+        assert!(TrainConfig::from_yaml("factor_steps: {tl: 0}\n")
+            .unwrap_err()
+            .contains("`factor_steps` of `tl`"));
+    }
 
     #[test]
     fn partial_yaml_keeps_other_defaults() {

@@ -174,6 +174,20 @@ pub fn train(job: &TrainJob, data: &TrainSet) -> Result<TrainSummary> {
     let device = super::device();
     let spec = job.spec.for_variant(job.variant);
     let c = &job.config;
+    if let Some(name) = c
+        .factor_steps
+        .keys()
+        .find(|n| !spec.factors.iter().any(|f| &f.name == *n))
+    {
+        return Err(LearnError::Data(format!(
+            "the config's `factor_steps` names `{name}`, which is no module of this model (its modules: {})",
+            spec.factors
+                .iter()
+                .map(|f| f.name.as_str())
+                .collect::<Vec<_>>()
+                .join(", ")
+        )));
+    }
     let mut model = Model::build(&spec, c, &device)?;
     let csv_path = job.out.join("losses.csv");
     let data_targets = spec
@@ -300,13 +314,18 @@ pub fn train(job: &TrainJob, data: &TrainSet) -> Result<TrainSummary> {
         .sum();
     let bar = progress_bar(job.progress, total, already);
     let names: Vec<String> = spec.factors.iter().map(|f| f.name.clone()).collect();
+    let phase1 = |i: usize| c.steps_of(&names[i]).min(targets[i]);
     let first: Vec<usize> = (0..model.nets.len())
-        .filter(|&i| manifest.steps_done[i] < c.steps.min(targets[i]))
+        .filter(|&i| manifest.steps_done[i] < phase1(i))
         .collect();
     let chained: Vec<usize> = (0..model.nets.len())
         .filter(|&i| manifest.steps_done[i] < targets[i])
         .collect();
-    let in_chain_phase = manifest.steps_done.iter().any(|&s| s > c.steps);
+    let in_chain_phase = manifest
+        .steps_done
+        .iter()
+        .enumerate()
+        .any(|(i, &s)| s > c.steps_of(&names[i]));
     let run = Run {
         job,
         data,
@@ -396,13 +415,13 @@ fn data_frame_targets(job: &TrainJob, f: &FactorSpec, data: &TrainSet) -> Result
     Ok(Some(Tensor::cat(&parts, 0)?.to_dtype(DType::F32)?))
 }
 
-/// Generator steps module `f` trains in all: `steps`, plus `chain_steps` of chain fine-tuning
+/// Generator steps module `f` trains in all: its `steps` (or `factor_steps`), plus `chain_steps` of chain fine-tuning
 /// when it has conditioning variables to be exposed to and the analytic term is on.
 pub(crate) fn target_steps(f: &FactorSpec, c: &TrainConfig, analytic: bool) -> usize {
     if analytic && f.is_conditional() {
-        c.steps + c.chain_steps
+        c.steps_of(&f.name) + c.chain_steps
     } else {
-        c.steps
+        c.steps_of(&f.name)
     }
 }
 
@@ -568,7 +587,11 @@ impl Run<'_> {
             };
             let until = match frozen {
                 Some(_) => self.targets[i],
-                None => self.job.config.steps.min(self.targets[i]),
+                None => self
+                    .job
+                    .config
+                    .steps_of(&self.names[i])
+                    .min(self.targets[i]),
             };
             self.train_module(i, until, frozen)?;
         }

@@ -22,6 +22,9 @@ use crate::learn::train::Model;
 use crate::learn::{LearnError, ModelSpec, Result};
 
 pub mod report;
+mod staged;
+
+pub use staged::StagedSeeds;
 
 /// A trained model ready to sample.
 pub struct ModelSampler {
@@ -445,12 +448,25 @@ impl crate::data::Seeder for ModelSeeder {
         self.seeds
             .next(scene, rng, out)
             .map_err(|e| fail(e.to_string()))?;
-        match out.iter().position(|v| !v.is_finite()) {
-            Some(i) => Err(fail(format!(
+        check_finite("model", out, scene)
+    }
+}
+
+/// A seed with a non-finite coordinate is an error of `seeder`: no trained network should
+/// produce one, and a NaN seed would otherwise count as merely infeasible.
+pub fn check_finite(
+    seeder: &str,
+    x: &[f64],
+    scene: &Scene,
+) -> std::result::Result<(), crate::data::SeedError> {
+    match x.iter().position(|v| !v.is_finite()) {
+        Some(i) => Err(crate::data::SeedError {
+            seeder: seeder.into(),
+            message: format!(
                 "the networks produced a non-finite coordinate {i} on scene {}",
                 scene.number
-            ))),
-            None => Ok(()),
-        }
+            ),
+        }),
+        None => Ok(()),
     }
 }
