@@ -113,7 +113,7 @@ pub fn run(args: Args) -> miette::Result<()> {
 
     stage(
         3,
-        "projecting Deep, Rand and Rand Data seeds on new scenes",
+        "projecting Deep, Deep staged, Rand and Rand Data seeds on new scenes",
         &args,
     );
     let results = evaluate(&file, &data_dir, &model_dir, &fine_tuned_dir, &args)?;
