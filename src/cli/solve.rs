@@ -99,7 +99,8 @@ fn seeder(args: &Args, inst: &Instance) -> miette::Result<Box<dyn Seeder>> {
                 })
         }
         SeederArg::Model => model_seeder(args, inst),
-        SeederArg::Staged => unreachable!("staged seeds borrow their model: built in `run`"),
+        // staged seeds borrow their model and the features, so `run` builds them
+        SeederArg::Staged => Err(miette!("--seeder staged is built by `dgcs solve` itself")),
     }
 }
 
