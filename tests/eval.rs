@@ -239,6 +239,26 @@ fn a_trained_deep_seeder_beats_rand_and_its_chain_report_reads() {
     );
     assert!(s("deep_staged", "success_rate") > rand, "{json}");
 
+    // the trials of one scene walk the stages together: one network call per stage step
+    // serves all 8 seeds, where seed-by-seed walks need at least 8 calls per module
+    let solve = Command::new(env!("CARGO_BIN_EXE_dgcs"))
+        .arg("solve")
+        .arg(pick_place())
+        .args(["--scene", "1000000", "--seeder", "staged", "--trials", "8"])
+        .arg("--model")
+        .arg(out.path().join("model"))
+        .output()
+        .unwrap();
+    let text = String::from_utf8_lossy(&solve.stdout);
+    assert!(solve.status.success(), "{text}");
+    let calls: usize = text
+        .split(" network calls")
+        .next()
+        .and_then(|head| head.rsplit(' ').next())
+        .and_then(|n| n.parse().ok())
+        .unwrap_or_else(|| panic!("no network call count in {text}"));
+    assert!((4..4 * 8).contains(&calls), "{calls} calls: {text}");
+
     let report = Command::new(env!("CARGO_BIN_EXE_dgcs"))
         .arg("diagnose")
         .arg(pick_place())

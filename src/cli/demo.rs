@@ -8,12 +8,7 @@ use crate::data::{load_robots, Dataset, RandDataSeeder, RandSeeder, Seeder, EVAL
 use crate::eval::compare::{compare_seeders, format_table, SeederResult};
 use crate::eval::plots::{success_bars, trials_histogram};
 use crate::project::Options;
-use crate::runtime::{ModelSampler, ModelSeeder, StagedSeeds};
-
-/// Redraws of a `deep_staged` stage left infeasible (as `dgcs eval --stage-retries`).
-const STAGE_RETRIES: usize = 2;
-/// Back-ups per `deep_staged` seed (as `dgcs eval --stage-backups`).
-const STAGE_BACKUPS: usize = 2;
+use crate::runtime::{ModelSampler, ModelSeeder, StageBudget, StagedSeeds};
 
 /// Arguments of `dgcs demo`.
 #[derive(Debug, clap::Args)]
@@ -222,9 +217,9 @@ fn evaluate(
         &staged_model,
         &inst.features,
         Options::default(),
-        STAGE_RETRIES,
-        STAGE_BACKUPS,
-    );
+        StageBudget::default(),
+    )
+    .with_batch(args.trials);
     let mut seeders: Vec<(String, Box<dyn Seeder + '_>)> = vec![
         ("deep".into(), Box::new(deep)),
         ("deep_staged".into(), Box::new(staged)),

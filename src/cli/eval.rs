@@ -37,13 +37,8 @@ pub struct Args {
         default_value = "deep,rand,rand_data"
     )]
     pub seeders: Vec<SeederKind>,
-    /// Redraws of a `deep_staged` stage whose projection stays infeasible.
-    #[arg(long, default_value_t = 2)]
-    pub stage_retries: usize,
-    /// Back-ups of a `deep_staged` seed to the earlier module whose outputs a failed stage's
-    /// violated constraints read.
-    #[arg(long, default_value_t = 2)]
-    pub stage_backups: usize,
+    #[command(flatten)]
+    pub stage: super::StageArgs,
     /// Training dataset (needed by the rand_data seeder).
     #[arg(long)]
     pub data: Option<PathBuf>,
@@ -124,8 +119,7 @@ pub fn run(args: Args) -> miette::Result<()> {
         repeats: args.repeats,
         trials: args.trials,
         seeders,
-        stage_retries: args.stage_retries,
-        stage_backups: args.stage_backups,
+        stage: args.stage.budget(),
     };
     let ctrl_c = super::CtrlC::install();
     let bar = Bar::new("(seeder, problem, repetition) units");

@@ -11,6 +11,7 @@ use crate::features::Features;
 use crate::geometry::distribution::SceneDistribution;
 use crate::geometry::scene::Scene;
 use crate::graph::Plan;
+use crate::runtime::StageBudget;
 
 mod ablation;
 mod check_features;
@@ -26,6 +27,32 @@ mod scene;
 mod solve;
 mod spheres;
 mod train;
+
+/// How hard a `deep_staged` seed tries per stage (`dgcs eval`, `dgcs solve --seeder staged`).
+#[derive(Debug, Clone, clap::Args)]
+pub struct StageArgs {
+    /// Redraws of a `deep_staged` stage whose projection stays infeasible.
+    #[arg(long, default_value_t = StageBudget::default().retries)]
+    pub stage_retries: usize,
+    /// Back-ups of a `deep_staged` seed to the earlier module whose outputs a failed stage's
+    /// violated constraints read.
+    #[arg(long, default_value_t = StageBudget::default().backups)]
+    pub stage_backups: usize,
+    /// Draws per `deep_staged` stage, ranked by their violation before the best
+    /// `1 + --stage-retries` are projected.
+    #[arg(long, default_value_t = StageBudget::default().candidates)]
+    pub stage_candidates: usize,
+}
+
+impl StageArgs {
+    pub fn budget(&self) -> StageBudget {
+        StageBudget {
+            retries: self.stage_retries,
+            backups: self.stage_backups,
+            candidates: self.stage_candidates,
+        }
+    }
+}
 
 /// Structured deep generative models for sampling on constraint manifolds.
 #[derive(Debug, Parser)]

@@ -50,6 +50,8 @@ pub struct Args {
     /// Most projection iterations per seed.
     #[arg(long, default_value_t = Options::default().max_iterations)]
     pub max_iterations: usize,
+    #[command(flatten)]
+    pub stage: super::StageArgs,
 }
 
 /// The seeders `dgcs solve` can run.
@@ -65,11 +67,6 @@ pub enum SeederArg {
     /// attached so far before the next module reads it (the `deep_staged` of `dgcs eval`).
     Staged,
 }
-
-/// Redraws of a failed stage and back-ups per seed of `--seeder staged` (`dgcs eval`'s
-/// defaults).
-const STAGE_RETRIES: usize = 2;
-const STAGE_BACKUPS: usize = 2;
 
 /// The seeder named on the command line.
 fn seeder(args: &Args, inst: &Instance) -> miette::Result<Box<dyn Seeder>> {
@@ -175,13 +172,10 @@ pub fn run(args: Args) -> miette::Result<()> {
         })?;
         staged_model = ModelSampler::load_for_plan(dir, &inst.plan)
             .map_err(|e| miette!("--model {}: {e}", dir.display()))?;
-        staged.insert(StagedSeeds::new(
-            &staged_model,
-            &inst.features,
-            options,
-            STAGE_RETRIES,
-            STAGE_BACKUPS,
-        ))
+        staged.insert(
+            StagedSeeds::new(&staged_model, &inst.features, options, args.stage.budget())
+                .with_batch(args.trials),
+        )
     } else {
         boxed = seeder(&args, &inst)?;
         boxed.as_mut()

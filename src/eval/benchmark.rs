@@ -21,7 +21,7 @@ use crate::data::{solve, RandDataSeeder, RandSeeder, SeedError, Seeder};
 use crate::features::{Features, Tolerances};
 use crate::geometry::scene::Scene;
 use crate::project::Options;
-use crate::runtime::{ModelSampler, StagedSeeds};
+use crate::runtime::{ModelSampler, StageBudget, StagedSeeds};
 
 use super::journal::{Collector, Journal, JournalError};
 use super::metrics::trials_to_solve;
@@ -91,10 +91,8 @@ pub struct Spec {
     /// Seeds per problem and repetition, and the cap of trials to solve.
     pub trials: usize,
     pub seeders: Vec<SeederKind>,
-    /// Redraws of a stage of `deep_staged` left infeasible.
-    pub stage_retries: usize,
-    /// Back-ups of a `deep_staged` seed to an earlier module.
-    pub stage_backups: usize,
+    /// How hard a `deep_staged` seed tries per stage.
+    pub stage: StageBudget,
 }
 
 /// What the seeders need. `scenes` are the problems `spec.first ..`, in order.
@@ -277,8 +275,8 @@ pub fn run(
             SeederKind::Deep => inputs.model.as_ref().map(|m| m.1.clone()),
             SeederKind::DeepStaged => inputs.model.as_ref().map(|m| {
                 format!(
-                    "{} stage_retries={} stage_backups={}",
-                    m.1, spec.stage_retries, spec.stage_backups
+                    "{} stage_retries={} stage_backups={} stage_candidates={}",
+                    m.1, spec.stage.retries, spec.stage.backups, spec.stage.candidates
                 )
             }),
             SeederKind::RandData => inputs.training.as_ref().map(|t| t.1.clone()),
@@ -348,13 +346,9 @@ pub fn run(
                 }
                 SeederKind::DeepStaged => {
                     let model = inputs.model.as_ref().expect("checked above").0;
-                    staged = StagedSeeds::new(
-                        model,
-                        inputs.features,
-                        Options::default(),
-                        spec.stage_retries,
-                        spec.stage_backups,
-                    );
+                    staged =
+                        StagedSeeds::new(model, inputs.features, Options::default(), spec.stage)
+                            .with_batch(spec.trials);
                     &mut staged
                 }
             };

@@ -24,7 +24,7 @@ use crate::learn::{LearnError, ModelSpec, Result};
 pub mod report;
 mod staged;
 
-pub use staged::StagedSeeds;
+pub use staged::{StageBudget, StagedSeeds};
 
 /// A trained model ready to sample.
 pub struct ModelSampler {

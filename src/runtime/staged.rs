@@ -28,11 +28,37 @@ struct Stage<'a> {
     projector: Projector,
 }
 
+/// How hard a staged seed tries before it gives up on a stage.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct StageBudget {
+    /// Redraws of a stage whose projection stays infeasible.
+    pub retries: usize,
+    /// Back-ups per seed to an earlier module that a failed stage's constraints read.
+    pub backups: usize,
+    /// Draws per stage, ranked by their violation before any is projected (at most
+    /// `1 + retries` of them are): ranking costs a feature evaluation per draw, a
+    /// projection tens of them.
+    pub candidates: usize,
+}
+
+impl Default for StageBudget {
+    /// The budget of `dgcs demo` and `dgcs solve --seeder staged` (docs/learning.md).
+    fn default() -> Self {
+        StageBudget {
+            retries: 2,
+            backups: 2,
+            candidates: 1,
+        }
+    }
+}
+
 /// The `deep_staged` seeder: model draws projected stage by stage.
 pub struct StagedSeeds<'a> {
     sampler: &'a ModelSampler,
     stages: Vec<Option<Stage<'a>>>,
     retries: usize,
+    /// Draws per stage, ranked by their violation before any is projected.
+    candidates: usize,
     scene: Option<u64>,
     embedding: Option<SceneEmbedding>,
     phi: Vec<f64>,
@@ -42,11 +68,17 @@ pub struct StagedSeeds<'a> {
     pub infeasible: Vec<usize>,
     /// Times a seed backed up to an earlier module.
     pub backed_up: usize,
+    /// Network calls made (one per stage step of a batch, however many seeds it holds).
+    pub network_calls: usize,
     /// Seconds in the networks and in the stage projections.
     pub network_s: f64,
     pub projection_s: f64,
     /// Most back-ups per seed.
     backups: usize,
+    /// Seeds walked together per scene, and those not handed out yet.
+    batch: usize,
+    queue: Vec<Vec<f64>>,
+    queue_scene: Option<u64>,
     /// Per constraint name: the modules whose outputs it reads.
     constraint_modules: BTreeMap<String, Vec<usize>>,
 }
@@ -57,8 +89,7 @@ impl<'a> StagedSeeds<'a> {
         sampler: &'a ModelSampler,
         features: &'a Features,
         options: Options,
-        retries: usize,
-        backups: usize,
+        budget: StageBudget,
     ) -> StagedSeeds<'a> {
         let manifold = Manifold::of_problem(features.problem());
         let placeholder = Scene::empty();
@@ -106,19 +137,31 @@ impl<'a> StagedSeeds<'a> {
             .collect();
         StagedSeeds {
             sampler,
-            backups,
+            backups: budget.backups,
+            batch: 1,
+            queue: Vec::new(),
+            queue_scene: None,
             backed_up: 0,
+            network_calls: 0,
             network_s: 0.0,
             projection_s: 0.0,
             constraint_modules,
             stages,
-            retries,
+            retries: budget.retries,
+            candidates: budget.candidates.max(1),
             scene: None,
             embedding: None,
             phi: Vec::new(),
             projections: 0,
             infeasible: vec![0; sampler.spec().factors.len()],
         }
+    }
+
+    /// Seeds walked through the stages together per scene (the seeds a caller will ask
+    /// for, e.g. its trials): one network call per stage serves them all.
+    pub fn with_batch(mut self, n: usize) -> Self {
+        self.batch = n.max(1);
+        self
     }
 
     /// One line on where the stages failed: per module, the seeds whose stage stayed
@@ -134,9 +177,10 @@ impl<'a> StagedSeeds<'a> {
             .map(|(f, n)| format!("{} {n}", f.name))
             .collect();
         format!(
-            "{} stage projections ({:.1} ms), network {:.1} ms; stages left infeasible: {}; back-ups: {}",
+            "{} stage projections ({:.1} ms), {} network calls ({:.1} ms); stages left infeasible: {}; back-ups: {}",
             self.projections,
             self.projection_s * 1e3,
+            self.network_calls,
             self.network_s * 1e3,
             if failed.is_empty() {
                 "none".to_string()
@@ -147,7 +191,15 @@ impl<'a> StagedSeeds<'a> {
         )
     }
 
-    fn draw(&mut self, scene: &Scene, rng: &mut ChaCha8Rng) -> crate::learn::Result<Vec<f64>> {
+    /// `n` staged seeds for `scene`, walked through the stages in lockstep: at each step
+    /// the seeds standing at the earliest stage draw together in one network call, so a
+    /// batch of seeds costs about as many calls as one seed.
+    fn draw(
+        &mut self,
+        scene: &Scene,
+        n: usize,
+        rng: &mut ChaCha8Rng,
+    ) -> crate::learn::Result<Vec<Vec<f64>>> {
         if self.scene != Some(scene.number) {
             self.embedding = Some(self.sampler.embed(scene)?);
             self.scene = Some(scene.number);
@@ -155,88 +207,155 @@ impl<'a> StagedSeeds<'a> {
                 s.residuals.set_scene(scene);
             }
         }
-        let emb = self.embedding.as_ref().expect("embedded above");
+        let emb = self.embedding.take().expect("embedded above");
+        let result = self.walk(&emb, n, rng);
+        self.embedding = Some(emb);
+        result
+    }
+
+    fn walk(
+        &mut self,
+        emb: &SceneEmbedding,
+        n: usize,
+        rng: &mut ChaCha8Rng,
+    ) -> crate::learn::Result<Vec<Vec<f64>>> {
         let device = self.sampler.device().clone();
         let dim = self.sampler.x_dim();
-        let n = self.stages.len();
-        // x before each stage ran, for backing up to it
-        let mut before_stage: Vec<Vec<f64>> = vec![Vec::new(); n];
-        let mut x = vec![0.0f64; dim];
-        let mut backups_left = self.backups;
-        // back-ups taken from each stage
-        let mut backed_from = vec![0usize; n];
-        let mut i = 0;
-        while i < n {
-            before_stage[i].clone_from(&x);
-            // the stage's draw and its redraws in one network call
-            let draws = 1 + if self.stages[i].is_some() {
-                self.retries
+        let stages = self.stages.len();
+        let mut walks: Vec<Walk> = (0..n)
+            .map(|_| Walk::new(dim, stages, self.backups))
+            .collect();
+        // the earliest stage any unfinished seed stands at
+        while let Some(i) = walks.iter().map(|w| w.stage).filter(|&i| i < stages).min() {
+            let group: Vec<usize> = (0..n).filter(|&w| walks[w].stage == i).collect();
+            // each seed's draw and its redraws, all in one network call
+            let draws = if self.stages[i].is_some() {
+                (1 + self.retries).max(self.candidates)
             } else {
-                0
+                1
             };
-            let row: Vec<f32> = x.iter().map(|&v| v as f32).collect();
-            let before = Tensor::from_vec(row.repeat(draws), (draws, dim), &device)?;
+            let mut rows = Vec::with_capacity(group.len() * draws * dim);
+            for &w in &group {
+                let walk = &mut walks[w];
+                walk.before[i].clone_from(&walk.x);
+                for _ in 0..draws {
+                    rows.extend(walk.x.iter().map(|&v| v as f32));
+                }
+            }
+            let before = Tensor::from_vec(rows, (group.len() * draws, dim), &device)?;
             let t = std::time::Instant::now();
-            let mut drawn = rows_of(&self.sampler.run_module(emb, &before, i, rng)?)?;
+            let drawn = rows_of(&self.sampler.run_module(emb, &before, i, rng)?)?;
             self.network_s += t.elapsed().as_secs_f64();
-            let Some(stage) = self.stages[i].as_mut() else {
-                x = drawn.swap_remove(0);
-                i += 1;
-                continue;
-            };
-            let mut best: Option<(f64, Vec<f64>, Vec<String>)> = None;
-            let mut feasible = false;
-            for drawn in drawn {
-                self.projections += 1;
-                let out = stage.projector.project(&mut stage.residuals, &drawn);
-                self.projection_s += out.time().as_secs_f64();
-                let violated = match &out {
-                    Outcome::Feasible { .. } => {
-                        best = Some((0.0, out.x().to_vec(), Vec::new()));
-                        feasible = true;
-                        break;
-                    }
-                    Outcome::Infeasible { violations, .. } => violations
-                        .iter()
-                        .map(|v| v.constraint.clone())
-                        .collect::<Vec<_>>(),
-                };
-                self.phi
-                    .resize(stage.residuals.n_eq() + stage.residuals.n_ineq(), 0.0);
-                stage.residuals.eval_phi(out.x(), &mut self.phi);
-                let err = squared_violation(&self.phi, stage.residuals.n_eq());
-                if best.as_ref().is_none_or(|(e, _, _)| err < *e) {
-                    best = Some((err, out.x().to_vec(), violated));
-                }
-            }
-            let (_, projected, violated) = best.expect("at least one draw");
-            if !feasible {
-                self.infeasible[i] += 1;
-                // back up to an earlier module whose outputs the violated constraints
-                // read: its draw, not this one, may be what cannot work. The first back-up
-                // from a stage goes to the nearest such module, the next one further up.
-                let mut culprits: Vec<usize> = violated
-                    .iter()
-                    .filter_map(|name| self.constraint_modules.get(name))
-                    .flatten()
-                    .copied()
-                    .filter(|&m| m < i)
-                    .collect();
-                culprits.sort_unstable_by(|a, b| b.cmp(a));
-                culprits.dedup();
-                if let (Some(&j), true) = (culprits.get(backed_from[i]), backups_left > 0) {
-                    backups_left -= 1;
-                    backed_from[i] += 1;
-                    self.backed_up += 1;
-                    x = std::mem::take(&mut before_stage[j]);
-                    i = j;
+            self.network_calls += 1;
+            for (&w, drawn) in group.iter().zip(drawn.chunks(draws)) {
+                let walk = &mut walks[w];
+                let Some(stage) = self.stages[i].as_mut() else {
+                    walk.x.clone_from(&drawn[0]);
+                    walk.stage += 1;
                     continue;
+                };
+                let mut drawn = drawn.to_vec();
+                if drawn.len() > 1 + self.retries {
+                    drawn = stage.ranked(&mut self.phi, drawn);
                 }
+                let mut best: Option<(f64, Vec<f64>, Vec<String>)> = None;
+                let mut feasible = false;
+                for drawn in drawn.into_iter().take(1 + self.retries) {
+                    self.projections += 1;
+                    let out = stage.projector.project(&mut stage.residuals, &drawn);
+                    self.projection_s += out.time().as_secs_f64();
+                    let violated = match &out {
+                        Outcome::Feasible { .. } => {
+                            best = Some((0.0, out.x().to_vec(), Vec::new()));
+                            feasible = true;
+                            break;
+                        }
+                        Outcome::Infeasible { violations, .. } => violations
+                            .iter()
+                            .map(|v| v.constraint.clone())
+                            .collect::<Vec<_>>(),
+                    };
+                    self.phi
+                        .resize(stage.residuals.n_eq() + stage.residuals.n_ineq(), 0.0);
+                    stage.residuals.eval_phi(out.x(), &mut self.phi);
+                    let err = squared_violation(&self.phi, stage.residuals.n_eq());
+                    if best.as_ref().is_none_or(|(e, _, _)| err < *e) {
+                        best = Some((err, out.x().to_vec(), violated));
+                    }
+                }
+                let (_, projected, violated) = best.expect("at least one draw");
+                if !feasible {
+                    self.infeasible[i] += 1;
+                    // back up to an earlier module whose outputs the violated constraints
+                    // read: its draw, not this one, may be what cannot work. The first
+                    // back-up from a stage goes to the nearest such module, the next one
+                    // further up.
+                    let mut culprits: Vec<usize> = violated
+                        .iter()
+                        .filter_map(|name| self.constraint_modules.get(name))
+                        .flatten()
+                        .copied()
+                        .filter(|&m| m < i)
+                        .collect();
+                    culprits.sort_unstable_by(|a, b| b.cmp(a));
+                    culprits.dedup();
+                    if let (Some(&j), true) =
+                        (culprits.get(walk.backed_from[i]), walk.backups_left > 0)
+                    {
+                        walk.backups_left -= 1;
+                        walk.backed_from[i] += 1;
+                        self.backed_up += 1;
+                        walk.x = std::mem::take(&mut walk.before[j]);
+                        walk.stage = j;
+                        continue;
+                    }
+                }
+                walk.x = projected;
+                walk.stage += 1;
             }
-            x = projected;
-            i += 1;
         }
-        Ok(x)
+        Ok(walks.into_iter().map(|w| w.x).collect())
+    }
+}
+
+/// One seed on its way through the stages.
+struct Walk {
+    /// The stage it stands at (the number of stages when finished).
+    stage: usize,
+    x: Vec<f64>,
+    /// x before each stage ran, for backing up to it.
+    before: Vec<Vec<f64>>,
+    backups_left: usize,
+    /// Back-ups taken from each stage.
+    backed_from: Vec<usize>,
+}
+
+impl Walk {
+    fn new(dim: usize, stages: usize, backups: usize) -> Walk {
+        Walk {
+            stage: 0,
+            x: vec![0.0; dim],
+            before: vec![Vec::new(); stages],
+            backups_left: backups,
+            backed_from: vec![0; stages],
+        }
+    }
+}
+
+impl Stage<'_> {
+    /// `drawn` sorted by their squared violation of the stage's constraints, least first.
+    fn ranked(&mut self, phi: &mut Vec<f64>, drawn: Vec<Vec<f64>>) -> Vec<Vec<f64>> {
+        let stage = self;
+        phi.resize(stage.residuals.n_eq() + stage.residuals.n_ineq(), 0.0);
+        let mut scored: Vec<(f64, Vec<f64>)> = drawn
+            .into_iter()
+            .map(|x| {
+                stage.residuals.eval_phi(&x, phi);
+                (squared_violation(phi, stage.residuals.n_eq()), x)
+            })
+            .collect();
+        scored.sort_by(|a, b| a.0.total_cmp(&b.0));
+        scored.into_iter().map(|(_, x)| x).collect()
     }
 }
 
@@ -251,10 +370,15 @@ impl Seeder for StagedSeeds<'_> {
         rng: &mut ChaCha8Rng,
         out: &mut [f64],
     ) -> Result<(), SeedError> {
-        let x = self.draw(scene, rng).map_err(|e| SeedError {
-            seeder: "deep_staged".into(),
-            message: e.to_string(),
-        })?;
+        if self.queue_scene != Some(scene.number) || self.queue.is_empty() {
+            self.queue = self.draw(scene, self.batch, rng).map_err(|e| SeedError {
+                seeder: "deep_staged".into(),
+                message: e.to_string(),
+            })?;
+            self.queue.reverse();
+            self.queue_scene = Some(scene.number);
+        }
+        let x = self.queue.pop().expect("refilled above");
         super::check_finite("deep_staged", &x, scene)?;
         out.copy_from_slice(&x);
         Ok(())
