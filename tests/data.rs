@@ -331,3 +331,129 @@ sample q given (t)
     assert_eq!(json["failures"][0]["stage"], "p");
     assert_eq!(json["failures"][0]["attempts"], 12);
 }
+
+/// The sequential sampler's stage labels of `solver` for the stage indices `stages`.
+fn labels(solver: &SceneSolver, stages: &[usize]) -> Vec<String> {
+    let all = solver.stage_labels();
+    stages.iter().map(|&s| all[s].to_string()).collect()
+}
+
+/// In the handover, a failed arm stage blames the factors its violated constraints read,
+/// nearest first: the pick (`q1`) its base and then its grasp; the right arm at the
+/// handover (`q3`) its base, the pose in the air and its grasp, and through the two arms'
+/// collision check the left arm and base as well.
+#[test]
+fn a_failed_arm_stage_of_the_handover_blames_its_base_pose_and_grasp_factors() {
+    let (plan, features, _) = load("handover");
+    let robots = load_robots(&plan.problem).unwrap();
+    let solver = SceneSolver::new(&plan, &features, &robots, Options::default());
+    assert_eq!(
+        solver.stage_labels(),
+        ["p", "tl", "tr", "h", "rl", "rr", "q1", "q2", "q3", "q4"]
+    );
+    let stage = |name: &str| {
+        solver
+            .stage_labels()
+            .iter()
+            .position(|l| *l == name)
+            .unwrap()
+    };
+    let blamed = |at: &str, violated: &[&str]| {
+        labels(
+            &solver,
+            &solver
+                .culprits()
+                .before(stage(at), violated.iter().copied()),
+        )
+    };
+    assert_eq!(blamed("q1", &["pick"]), ["rl", "tl"]);
+    assert_eq!(blamed("q1", &["pick_free", "limits_q1"]), ["rl"]);
+    assert_eq!(blamed("q3", &["handover_right"]), ["rr", "h", "tr"]);
+    assert_eq!(
+        blamed("q3", &["handover_right", "handover_free"]),
+        ["q2", "rr", "rl", "h", "tr"]
+    );
+    assert_eq!(blamed("q4", &["put_down"]), ["rr", "tr", "p"]);
+    // a constraint on the failing stage's own variables blames no earlier one
+    assert!(blamed("q3", &["limits_q3"]).is_empty());
+    assert!(blamed("p", &["place_box"]).is_empty());
+    assert_eq!(
+        labels(&solver, solver.culprits().stages_read("handover_free")),
+        ["rl", "rr", "q2", "q3"]
+    );
+}
+
+/// With the box 3 m away, every pick (`q1`) fails and blames two earlier stages (`rl`,
+/// `tl`): an attempt backs up to each once at most, and never more often than the bound.
+#[test]
+fn back_ups_per_attempt_are_bounded() {
+    let (plan, features, dist) = load("handover");
+    let robots = load_robots(&plan.problem).unwrap();
+    let mut solver = SceneSolver::new(&plan, &features, &robots, Options::default());
+    let mut scene = dist.generate(1_000_000).unwrap();
+    scene.objects[0].start.translation.vector.x = 3.0;
+    let attempts = 2;
+    for (bound, per_attempt) in [(0, 0), (1, 1), (6, 2)] {
+        let mut rng = ChaCha8Rng::seed_from_u64(11);
+        for _ in 0..attempts {
+            let (found, _) =
+                solver.sequential_with_backups(&scene, &mut rng, 1, bound, Tolerances::default());
+            assert!(found.is_none());
+        }
+        let failures = solver.take_failures();
+        assert_eq!(failures.backups(), attempts * per_attempt, "{failures:?}");
+        let q1 = failures.0.iter().find(|s| s.stage == "q1").unwrap();
+        assert_eq!(q1.attempts, attempts, "{failures:?}");
+        assert_eq!(q1.backups, attempts * per_attempt, "{failures:?}");
+    }
+}
+
+/// Every line of a dataset directory's `scenes.jsonl`, sorted (the completion order
+/// depends on the threads, the lines do not).
+fn sorted_lines(dir: &Path) -> Vec<String> {
+    let text = std::fs::read_to_string(dir.join("scenes.jsonl")).unwrap();
+    let mut lines: Vec<String> = text.lines().map(str::to_string).collect();
+    lines.sort();
+    lines
+}
+
+/// With back-ups, a fixed scene range gives the same dataset in two runs, and a run
+/// interrupted after one scene and resumed gives that dataset too.
+#[test]
+fn generation_with_back_ups_is_deterministic_and_resumes() {
+    let (plan, features, dist) = load("handover");
+    let opts = GenerateOptions::new(1, false);
+    assert!(opts.stage_backups > 0);
+    let run = |dir: &Path, stop_after: usize| {
+        let stop = AtomicBool::new(false);
+        let progress = StopAfter {
+            done: AtomicUsize::new(0),
+            stop_after,
+            stop: &stop,
+        };
+        generate(&plan, &dist, dir, 0..6, &opts, &progress, &stop).unwrap()
+    };
+    let (a, b, c) = (
+        tempfile::tempdir().unwrap(),
+        tempfile::tempdir().unwrap(),
+        tempfile::tempdir().unwrap(),
+    );
+    let first = run(a.path(), usize::MAX);
+    assert!(first.backups > 0, "no back-up taken: {first:?}");
+    assert_eq!(first.backups, first.failures.backups());
+    assert!(first.attempts >= first.generated, "{first:?}");
+    run(b.path(), usize::MAX);
+    assert_eq!(sorted_lines(a.path()), sorted_lines(b.path()));
+
+    let cut = run(c.path(), 1);
+    assert!(cut.interrupted && cut.generated < 6, "{cut:?}");
+    let resumed = run(c.path(), usize::MAX);
+    assert_eq!(resumed.resumed, cut.generated);
+    assert_eq!(sorted_lines(a.path()), sorted_lines(c.path()));
+    let data = Dataset::load(c.path(), &plan).unwrap();
+    assert!(!data.solutions.is_empty());
+    for s in &data.solutions {
+        let scene = &data.scenes[s.scene];
+        assert!(verdict(&features, &s.x, scene, Tolerances::default()).feasible);
+    }
+}

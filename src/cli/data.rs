@@ -30,6 +30,10 @@ pub struct Args {
     /// Seeds tried per scene at most (default 20 per wanted solution, 50 for --reference).
     #[arg(long)]
     pub max_attempts: Option<usize>,
+    /// Back-ups per sequential attempt at most: a stage still infeasible after its redraws
+    /// goes back to the nearest earlier stage its violated constraints read (0: restart).
+    #[arg(long, default_value_t = crate::data::DEFAULT_STAGE_BACKUPS)]
+    pub stage_backups: usize,
     /// Print the summary as JSON on stdout (with `failures`: where attempts stopped, per stage)
     #[arg(long)]
     pub json: bool,
@@ -55,6 +59,7 @@ pub fn run(args: Args) -> miette::Result<()> {
     if let Some(m) = args.max_attempts {
         opts.max_attempts = m;
     }
+    opts.stage_backups = args.stage_backups;
     let stop = Arc::new(AtomicBool::new(false));
     let flag = stop.clone();
     // a second handler cannot be installed in one process; then Ctrl-C just kills the run,
@@ -79,12 +84,14 @@ pub fn run(args: Args) -> miette::Result<()> {
     .map_err(|e| miette!("{e}"))?;
     bar.finish_and_clear();
     eprintln!(
-        "{}: {} scenes done earlier, {} generated now ({} solutions, {} scenes unsolved) in {:.1} s{}",
+        "{}: {} scenes done earlier, {} generated now ({} solutions, {} scenes unsolved, {} attempts, {} back-ups) in {:.1} s{}",
         args.out.display(),
         summary.resumed,
         summary.generated,
         summary.solutions,
         summary.unsolved,
+        summary.attempts,
+        summary.backups,
         summary.seconds,
         if summary.interrupted {
             "; interrupted: rerun the same command to continue"

@@ -79,6 +79,7 @@ pub fn run(args: Args) -> miette::Result<()> {
         per_scene: 1,
         reference: false,
         max_attempts: None,
+        stage_backups: crate::data::DEFAULT_STAGE_BACKUPS,
         json: false,
     })?;
 

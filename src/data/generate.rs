@@ -17,6 +17,7 @@ use crate::geometry::scene::Scene;
 use crate::graph::Plan;
 use crate::project::{FeatureResiduals, Manifold, Options, Projector};
 
+use super::backup::{Backups, Culprits};
 use super::dataset::{DataError, DatasetWriter, Meta, Record, EVALUATION_START};
 use super::seeders::RandSeeder;
 
@@ -30,8 +31,13 @@ pub struct GenerateOptions {
     /// Reference set: each seed is a full Rand seed projected onto all constraints
     /// (random restarts); otherwise the sequential sampler.
     pub reference: bool,
-    /// Times a sequential stage redraws its own variables before the attempt restarts.
+    /// Times a sequential stage redraws its own variables before it backs up or the
+    /// attempt restarts.
     pub stage_retries: usize,
+    /// Back-ups per sequential attempt at most: a stage that stays infeasible after its
+    /// redraws goes back to the nearest earlier stage whose variables the violated
+    /// constraints read ([`Culprits`]); 0 restarts the attempt at once.
+    pub stage_backups: usize,
     pub projection: Options,
     pub tolerances: Tolerances,
 }
@@ -45,11 +51,15 @@ impl GenerateOptions {
             max_attempts: per_scene.max(1) * if reference { 50 } else { 20 },
             reference,
             stage_retries: 3,
+            stage_backups: DEFAULT_STAGE_BACKUPS,
             projection: Options::default(),
             tolerances: Tolerances::default(),
         }
     }
 }
+
+/// Back-ups per sequential attempt unless told otherwise (measured: docs/data.md).
+pub const DEFAULT_STAGE_BACKUPS: usize = 4;
 
 /// One projection stage: the constraints attached up to a factor, and the variables that
 /// factor samples.
@@ -67,8 +77,11 @@ struct Stage<'a> {
 pub struct StageFailures {
     /// The variables the stage samples, or `verdict` for the final exact check.
     pub stage: String,
-    /// Attempts that stopped here (after the stage's redraws).
+    /// Attempts that stopped here (after the stage's redraws and any back-ups).
     pub attempts: usize,
+    /// Times this stage stayed infeasible after its redraws and the attempt backed up to
+    /// an earlier stage instead of stopping.
+    pub backups: usize,
     /// Constraint name and the number of those attempts it was violated in, most first.
     pub constraints: Vec<(String, usize)>,
 }
@@ -78,7 +91,7 @@ pub struct StageFailures {
 pub struct Failures(pub Vec<StageFailures>);
 
 impl Failures {
-    fn record<'n>(&mut self, stage: &str, names: impl IntoIterator<Item = &'n str>) {
+    fn entry(&mut self, stage: &str) -> &mut StageFailures {
         let i = match self.0.iter().position(|s| s.stage == stage) {
             Some(i) => i,
             None => {
@@ -89,7 +102,15 @@ impl Failures {
                 self.0.len() - 1
             }
         };
-        let s = &mut self.0[i];
+        &mut self.0[i]
+    }
+
+    fn record_backup(&mut self, stage: &str) {
+        self.entry(stage).backups += 1;
+    }
+
+    fn record<'n>(&mut self, stage: &str, names: impl IntoIterator<Item = &'n str>) {
+        let s = self.entry(stage);
         s.attempts += 1;
         for n in names {
             match s.constraints.iter_mut().find(|c| c.0 == n) {
@@ -105,6 +126,7 @@ impl Failures {
             match self.0.iter_mut().find(|s| s.stage == o.stage) {
                 Some(s) => {
                     s.attempts += o.attempts;
+                    s.backups += o.backups;
                     for (n, k) in &o.constraints {
                         match s.constraints.iter_mut().find(|c| &c.0 == n) {
                             Some(c) => c.1 += k,
@@ -136,6 +158,11 @@ impl Failures {
         self.0.is_empty()
     }
 
+    /// Back-ups taken, over all stages.
+    pub fn backups(&self) -> usize {
+        self.0.iter().map(|s| s.backups).sum()
+    }
+
     /// A short table: one line per stage with the constraints left violated.
     pub fn table(&self) -> String {
         let mut out = String::from("attempts stopped by the sequential sampler, per stage:\n");
@@ -147,8 +174,8 @@ impl Failures {
             .unwrap_or(5)
             .max(5);
         out.push_str(&format!(
-            "  {:width$}  {:>8}  constraints left violated (attempts)\n",
-            "stage", "stopped"
+            "  {:width$}  {:>8}  {:>9}  constraints left violated (attempts)\n",
+            "stage", "stopped", "backed up"
         ));
         for s in &self.0 {
             let list: Vec<String> = s
@@ -158,9 +185,10 @@ impl Failures {
                 .map(|(n, k)| format!("{n} {k}"))
                 .collect();
             out.push_str(&format!(
-                "  {:width$}  {:>8}  {}\n",
+                "  {:width$}  {:>8}  {:>9}  {}\n",
                 s.stage,
                 s.attempts,
+                s.backups,
                 if list.is_empty() {
                     "-".to_string()
                 } else {
@@ -181,6 +209,8 @@ pub struct SceneSolver<'a> {
     stages: Vec<Stage<'a>>,
     /// All constraints at once.
     full: Stage<'a>,
+    /// Per constraint, the stages whose variables it reads (where a failed stage backs up).
+    culprits: Culprits,
     x: Vec<f64>,
     /// Revolute joints of the assignment whose limits span more than one turn.
     wraps: AngleWraps,
@@ -242,14 +272,7 @@ impl<'a> SceneSolver<'a> {
         let stage = |constraints: &[usize], outputs: Vec<usize>| {
             let residuals = FeatureResiduals::new(features, constraints, &placeholder);
             let projector = Projector::for_residuals(options, manifold.clone(), &residuals);
-            let names: Vec<&str> = outputs
-                .iter()
-                .filter_map(|&v| problem.variables.get(v).map(|v| v.name.as_str()))
-                .collect();
-            let label = match names.len() {
-                1 => names[0].to_string(),
-                _ => format!("({})", names.join(", ")),
-            };
+            let label = stage_label(problem, &outputs);
             Stage {
                 residuals,
                 projector,
@@ -257,17 +280,18 @@ impl<'a> SceneSolver<'a> {
                 label,
             }
         };
-        let mut stages = Vec::new();
-        let mut attached: Vec<usize> = Vec::new();
-        let mut pending: Vec<usize> = Vec::new();
-        for f in &plan.factors {
-            pending.extend(&f.outputs);
-            if f.constraints.is_empty() {
-                continue;
-            }
-            attached.extend(&f.constraints);
-            stages.push(stage(&attached, std::mem::take(&mut pending)));
-        }
+        let plan_stages = sequential_stages(plan);
+        let culprits = Culprits::new(
+            features,
+            &plan_stages
+                .iter()
+                .map(|s| variable_columns(problem, &s.outputs))
+                .collect::<Vec<_>>(),
+        );
+        let stages = plan_stages
+            .into_iter()
+            .map(|s| stage(&s.attached, s.outputs))
+            .collect();
         let all = features.all();
         let mut full = stage(&all, Vec::new());
         full.outputs = (0..problem.variables.len()).collect();
@@ -276,10 +300,22 @@ impl<'a> SceneSolver<'a> {
             seeder: RandSeeder::new(problem, robots),
             stages,
             full,
+            culprits,
             x: vec![0.0; problem.dim()],
             wraps: AngleWraps::new(problem, robots),
             failures: Failures::default(),
         }
+    }
+
+    /// The sequential stages' labels (the variables each samples), in sampling order.
+    pub fn stage_labels(&self) -> Vec<&str> {
+        self.stages.iter().map(|s| s.label.as_str()).collect()
+    }
+
+    /// Which stages each constraint's variables belong to (indices into
+    /// [`SceneSolver::stage_labels`]).
+    pub fn culprits(&self) -> &Culprits {
+        &self.culprits
     }
 
     /// The failure counts gathered since the last call (sequential attempts only).
@@ -305,9 +341,7 @@ impl<'a> SceneSolver<'a> {
         }
     }
 
-    /// One attempt of the sequential sampler: draw each factor's variables in sampling
-    /// order and project onto the constraints attached so far, redrawing a failed stage's
-    /// variables up to `retries` times. The final point must pass the exact verdict.
+    /// [`SceneSolver::sequential_with_backups`] with [`DEFAULT_STAGE_BACKUPS`].
     pub fn sequential(
         &mut self,
         scene: &Scene,
@@ -315,11 +349,35 @@ impl<'a> SceneSolver<'a> {
         retries: usize,
         tol: Tolerances,
     ) -> (Option<Vec<f64>>, usize) {
+        self.sequential_with_backups(scene, rng, retries, DEFAULT_STAGE_BACKUPS, tol)
+    }
+
+    /// One attempt of the sequential sampler: draw each factor's variables in sampling
+    /// order and project onto the constraints attached so far, redrawing a failed stage's
+    /// variables up to `retries` times. A stage still infeasible then backs up (at most
+    /// `backups` times in the attempt) to the nearest earlier stage whose variables the
+    /// violated constraints read, further up on its next failure, with x as it was before
+    /// that stage; without such a stage the attempt stops. The final point must pass the
+    /// exact verdict. Returns the solution and the stage projections run.
+    pub fn sequential_with_backups(
+        &mut self,
+        scene: &Scene,
+        rng: &mut ChaCha8Rng,
+        retries: usize,
+        backups: usize,
+        tol: Tolerances,
+    ) -> (Option<Vec<f64>>, usize) {
         self.set_scene(scene);
         self.seeder.draw(scene, rng, &mut self.x);
         let mut projections = 0;
-        for stage in &mut self.stages {
-            let start = self.x.clone();
+        let n = self.stages.len();
+        // x before each stage ran, to back up to it
+        let mut before_stage: Vec<Vec<f64>> = vec![Vec::new(); n];
+        let mut budget = Backups::new(n, backups);
+        let mut i = 0;
+        while i < n {
+            let stage = &mut self.stages[i];
+            before_stage[i].clone_from(&self.x);
             let mut ok = false;
             let mut left = Vec::new();
             for _ in 0..=retries {
@@ -334,13 +392,22 @@ impl<'a> SceneSolver<'a> {
                     ok = true;
                     break;
                 }
-                self.x.copy_from_slice(&start);
+                self.x.copy_from_slice(&before_stage[i]);
             }
-            if !ok {
-                self.failures
-                    .record(&stage.label, left.iter().map(String::as_str));
-                return (None, projections);
+            if ok {
+                i += 1;
+                continue;
             }
+            let culprits = self.culprits.before(i, left.iter().map(String::as_str));
+            if let Some(j) = budget.next(i, &culprits) {
+                self.failures.record_backup(&stage.label);
+                self.x.copy_from_slice(&before_stage[j]);
+                i = j;
+                continue;
+            }
+            self.failures
+                .record(&stage.label, left.iter().map(String::as_str));
+            return (None, projections);
         }
         self.wraps.canonicalize(&mut self.x);
         let v = verdict(self.features, &self.x, scene, tol);
@@ -383,8 +450,14 @@ impl<'a> SceneSolver<'a> {
             let found = if opts.reference {
                 self.restart(scene, &mut rng, opts.tolerances)
             } else {
-                self.sequential(scene, &mut rng, opts.stage_retries, opts.tolerances)
-                    .0
+                self.sequential_with_backups(
+                    scene,
+                    &mut rng,
+                    opts.stage_retries,
+                    opts.stage_backups,
+                    opts.tolerances,
+                )
+                .0
             };
             solutions.extend(found);
         }
@@ -410,27 +483,61 @@ pub fn scene_rng(number: u64, reference: bool) -> ChaCha8Rng {
     ChaCha8Rng::seed_from_u64(number.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ salt)
 }
 
-/// The labels of the sequential stages of `plan` in order, then [`VERDICT_STAGE`].
-fn stage_labels(plan: &Plan) -> Vec<String> {
+/// One sequential stage of a plan: the variables it samples and the constraints attached
+/// up to it.
+struct PlanStage {
+    outputs: Vec<usize>,
+    attached: Vec<usize>,
+}
+
+/// The sequential stages of `plan`: one per factor with constraints, which also samples the
+/// variables of the constraint-free factors just before it.
+fn sequential_stages(plan: &Plan) -> Vec<PlanStage> {
     let mut out = Vec::new();
-    let mut pending: Vec<&str> = Vec::new();
+    let mut attached: Vec<usize> = Vec::new();
+    let mut pending: Vec<usize> = Vec::new();
     for f in &plan.factors {
-        pending.extend(
-            f.outputs
-                .iter()
-                .filter_map(|&v| plan.problem.variables.get(v).map(|v| v.name.as_str())),
-        );
+        pending.extend(&f.outputs);
         if f.constraints.is_empty() {
             continue;
         }
-        out.push(match pending.len() {
-            1 => pending[0].to_string(),
-            _ => format!("({})", pending.join(", ")),
+        attached.extend(&f.constraints);
+        out.push(PlanStage {
+            outputs: std::mem::take(&mut pending),
+            attached: attached.clone(),
         });
-        pending.clear();
     }
-    out.push(VERDICT_STAGE.to_string());
     out
+}
+
+/// A stage's name in [`Failures`]: its variable, or its variables in parentheses.
+fn stage_label(problem: &Problem, outputs: &[usize]) -> String {
+    let names: Vec<&str> = outputs
+        .iter()
+        .filter_map(|&v| problem.variables.get(v).map(|v| v.name.as_str()))
+        .collect();
+    match names.len() {
+        1 => names[0].to_string(),
+        _ => format!("({})", names.join(", ")),
+    }
+}
+
+/// The columns of x that `variables` occupy.
+fn variable_columns(problem: &Problem, variables: &[usize]) -> Vec<std::ops::Range<usize>> {
+    variables
+        .iter()
+        .filter_map(|&v| problem.variables.get(v))
+        .map(|v| v.offset..v.offset + v.dim)
+        .collect()
+}
+
+/// The labels of the sequential stages of `plan` in order, then [`VERDICT_STAGE`].
+fn stage_labels(plan: &Plan) -> Vec<String> {
+    sequential_stages(plan)
+        .iter()
+        .map(|s| stage_label(&plan.problem, &s.outputs))
+        .chain(std::iter::once(VERDICT_STAGE.to_string()))
+        .collect()
 }
 
 /// Why a generation stopped.
@@ -464,6 +571,10 @@ pub struct Summary {
     pub unsolved: usize,
     pub interrupted: bool,
     pub seconds: f64,
+    /// Seeds tried over the scenes of this run (sequential attempts or restarts).
+    pub attempts: usize,
+    /// Back-ups the sequential sampler took over this run ([`Failures::backups`]).
+    pub backups: usize,
     /// Where the sequential sampler's failed attempts stopped (empty for reference sets).
     pub failures: Failures,
 }
@@ -508,7 +619,7 @@ pub fn generate(
     let started = std::time::Instant::now();
     let writer = Mutex::new(writer);
     let failure: Mutex<Option<GenerateError>> = Mutex::new(None);
-    let tally = Mutex::new((0usize, 0usize, 0usize));
+    let tally = Mutex::new((0usize, 0usize, 0usize, 0usize));
     let failures = Mutex::new(Failures::default());
     todo.par_iter().for_each_init(
         || SceneSolver::new(plan, &features, &robots, opts.projection),
@@ -534,6 +645,7 @@ pub fn generate(
                     t.0 += 1;
                     t.1 += record.solutions.len();
                     t.2 += record.solutions.is_empty() as usize;
+                    t.3 += record.attempts;
                     progress.scene_done(&record);
                 }
                 Err(e) => {
@@ -546,14 +658,16 @@ pub fn generate(
     if let Some(e) = failure.into_inner().expect("failure lock") {
         return Err(e);
     }
-    let (generated, solutions, unsolved) = tally.into_inner().expect("tally lock");
+    let (generated, solutions, unsolved, attempts) = tally.into_inner().expect("tally lock");
     summary.generated = generated;
+    summary.attempts = attempts;
     summary.solutions = solutions;
     summary.unsolved = unsolved;
     summary.interrupted = summary.resumed + generated < count as usize;
     summary.seconds = started.elapsed().as_secs_f64();
     let mut failures = failures.into_inner().expect("failures lock");
     failures.sort(&stage_labels(plan));
+    summary.backups = failures.backups();
     summary.failures = failures;
     Ok(summary)
 }
