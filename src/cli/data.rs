@@ -30,6 +30,10 @@ pub struct Args {
     /// Seeds tried per scene at most (default 20 per wanted solution, 50 for --reference).
     #[arg(long)]
     pub max_attempts: Option<usize>,
+    /// Times a sequential stage redraws its own variables before it backs up or the
+    /// attempt restarts (default 3).
+    #[arg(long)]
+    pub stage_retries: Option<usize>,
     /// Back-ups per sequential attempt at most: a stage still infeasible after its redraws
     /// goes back to the nearest earlier stage its violated constraints read (0: restart).
     #[arg(long, default_value_t = crate::data::DEFAULT_STAGE_BACKUPS)]
@@ -58,6 +62,9 @@ pub fn run(args: Args) -> miette::Result<()> {
     let mut opts = GenerateOptions::new(args.per_scene, args.reference);
     if let Some(m) = args.max_attempts {
         opts.max_attempts = m;
+    }
+    if let Some(r) = args.stage_retries {
+        opts.stage_retries = r;
     }
     opts.stage_backups = args.stage_backups;
     let stop = Arc::new(AtomicBool::new(false));

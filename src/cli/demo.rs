@@ -80,6 +80,7 @@ pub fn run(args: Args) -> miette::Result<()> {
         reference: false,
         max_attempts: None,
         stage_backups: crate::data::DEFAULT_STAGE_BACKUPS,
+        stage_retries: None,
         json: false,
     })?;
 
