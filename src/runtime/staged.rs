@@ -7,12 +7,10 @@
 //! goes on from the draw whose projection violated least. The caller still projects the
 //! finished seed onto the whole problem, so a staged seed is judged like any other.
 
-use std::collections::BTreeMap;
-
 use candle_core::{DType, Tensor};
 use rand_chacha::ChaCha8Rng;
 
-use crate::data::{SeedError, Seeder};
+use crate::data::{Backups, Culprits, SeedError, Seeder};
 use crate::features::Features;
 use crate::geometry::scene::Scene;
 use crate::project::{
@@ -46,7 +44,7 @@ impl Default for StageBudget {
     fn default() -> Self {
         StageBudget {
             retries: 2,
-            backups: 2,
+            backups: 8,
             candidates: 1,
         }
     }
@@ -79,8 +77,8 @@ pub struct StagedSeeds<'a> {
     batch: usize,
     queue: Vec<Vec<f64>>,
     queue_scene: Option<u64>,
-    /// Per constraint name: the modules whose outputs it reads.
-    constraint_modules: BTreeMap<String, Vec<usize>>,
+    /// Per constraint: the modules whose outputs it reads.
+    culprits: Culprits,
 }
 
 impl<'a> StagedSeeds<'a> {
@@ -111,30 +109,18 @@ impl<'a> StagedSeeds<'a> {
                 })
             })
             .collect();
-        let factors = &sampler.spec().factors;
-        let module_of = |col: usize| {
-            factors.iter().position(|f| {
+        let module_columns: Vec<_> = sampler
+            .spec()
+            .factors
+            .iter()
+            .map(|f| {
                 f.outputs
                     .iter()
-                    .any(|s| (s.offset..s.offset + s.dim).contains(&col))
-            })
-        };
-        let constraint_modules = features
-            .problem()
-            .constraints
-            .iter()
-            .enumerate()
-            .map(|(c, con)| {
-                let mut ms: Vec<usize> = features
-                    .columns(c)
-                    .into_iter()
-                    .filter_map(module_of)
-                    .collect();
-                ms.sort_unstable();
-                ms.dedup();
-                (con.name.clone(), ms)
+                    .map(|s| s.offset..s.offset + s.dim)
+                    .collect()
             })
             .collect();
+        let culprits = Culprits::new(features, &module_columns);
         StagedSeeds {
             sampler,
             backups: budget.backups,
@@ -145,7 +131,7 @@ impl<'a> StagedSeeds<'a> {
             network_calls: 0,
             network_s: 0.0,
             projection_s: 0.0,
-            constraint_modules,
+            culprits,
             stages,
             retries: budget.retries,
             candidates: budget.candidates.max(1),
@@ -290,20 +276,8 @@ impl<'a> StagedSeeds<'a> {
                     // read: its draw, not this one, may be what cannot work. The first
                     // back-up from a stage goes to the nearest such module, the next one
                     // further up.
-                    let mut culprits: Vec<usize> = violated
-                        .iter()
-                        .filter_map(|name| self.constraint_modules.get(name))
-                        .flatten()
-                        .copied()
-                        .filter(|&m| m < i)
-                        .collect();
-                    culprits.sort_unstable_by(|a, b| b.cmp(a));
-                    culprits.dedup();
-                    if let (Some(&j), true) =
-                        (culprits.get(walk.backed_from[i]), walk.backups_left > 0)
-                    {
-                        walk.backups_left -= 1;
-                        walk.backed_from[i] += 1;
+                    let culprits = self.culprits.before(i, violated.iter().map(String::as_str));
+                    if let Some(j) = walk.backups.next(i, &culprits) {
                         self.backed_up += 1;
                         walk.x = std::mem::take(&mut walk.before[j]);
                         walk.stage = j;
@@ -325,9 +299,7 @@ struct Walk {
     x: Vec<f64>,
     /// x before each stage ran, for backing up to it.
     before: Vec<Vec<f64>>,
-    backups_left: usize,
-    /// Back-ups taken from each stage.
-    backed_from: Vec<usize>,
+    backups: Backups,
 }
 
 impl Walk {
@@ -336,8 +308,7 @@ impl Walk {
             stage: 0,
             x: vec![0.0; dim],
             before: vec![Vec::new(); stages],
-            backups_left: backups,
-            backed_from: vec![0; stages],
+            backups: Backups::new(stages, backups),
         }
     }
 }
