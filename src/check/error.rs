@@ -93,11 +93,14 @@ pub enum CheckError {
     #[error("not a constraint: {message}")]
     NotAConstraint { message: String, span: Span },
     #[error(
-        "`{collision}` keeps `{object}` {margin} m away from the table, but `{place}` puts it \
-         on the table: no assignment satisfies both"
+        "`{collision}` keeps `{object}` {margin} m away from {on}, but `{place}` puts it \
+         on {on}: no assignment satisfies both",
+        on = support.as_ref().map_or("the table".to_string(), |s| format!("`{s}`"))
     )]
     RestingContact {
         object: String,
+        /// The object it rests on (`on = b`); `None`: the table.
+        support: Option<String>,
         place: String,
         collision: String,
         margin: f64,
@@ -186,10 +189,18 @@ impl CheckError {
                 ..
             } => Some(format!("did you mean `{s}`?")),
             UnknownType { .. } => Some("types are SE3, SE2, R<n> and joints(robot)".into()),
-            RestingContact { object, .. } => Some(format!(
-                "an object resting on the table touches it: list `{object} at …` in a \
-                 separate `collision_free` without `table`"
-            )),
+            RestingContact {
+                object, support, ..
+            } => {
+                let (on, body) = match support {
+                    Some(s) => (format!("`{s}`"), format!("`{s}`")),
+                    None => ("the table".to_string(), "`table`".to_string()),
+                };
+                Some(format!(
+                    "an object resting on {on} touches it: list `{object} at …` in a \
+                     separate `collision_free` without {body}"
+                ))
+            }
             DuplicateName { .. } => {
                 Some("robots, entities, variables and constraints share one namespace".into())
             }
@@ -223,7 +234,12 @@ impl CheckError {
                 Some((*first, "first declared here"))
             }
             SampledTwice { first, .. } => Some((*first, "first sampled here")),
-            RestingContact { first, .. } => Some((*first, "puts it on the table here")),
+            RestingContact {
+                first,
+                support: None,
+                ..
+            } => Some((*first, "puts it on the table here")),
+            RestingContact { first, .. } => Some((*first, "puts it on its support here")),
             _ => None,
         }
     }

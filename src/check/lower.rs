@@ -903,36 +903,7 @@ impl Checker {
                     object: object?,
                 })
             }
-            "place" => {
-                if !self.arity(
-                    kind,
-                    "2 arguments (`object at p`, region)",
-                    2,
-                    args.len(),
-                    kspan,
-                ) {
-                    return None;
-                }
-                let placed =
-                    self.placed_var(kind, &args[0], "`object at p` with p an SE3 variable");
-                let region = match &args[1] {
-                    Arg::Positional(e) => self.entity_expr(kind, e, EntityKind::Region),
-                    other => {
-                        self.errors.push(CheckError::WrongArgumentType {
-                            kind: kind.clone(),
-                            message: "expected a region".into(),
-                            span: other.span(),
-                        });
-                        None
-                    }
-                };
-                let (object, pose) = placed?;
-                Some(ConstraintKind::Place {
-                    pose,
-                    object,
-                    region: region?,
-                })
-            }
+            "place" => self.place(args, kspan),
             "joint_limits" => {
                 let a = positional(self)?;
                 if !self.arity(kind, "1 argument (a joints variable)", 1, a.len(), kspan) {
@@ -1042,6 +1013,171 @@ impl Checker {
                 rhs: el,
             },
         })
+    }
+
+    /// `place(o at p, region [, face = ±a] [, margin = d])` or `place(o at p, on = base, …)`.
+    fn place(&mut self, args: &[Arg], span: Span) -> Option<ConstraintKind> {
+        const KIND: &str = "place";
+        let Some(first) = args.first() else {
+            self.arity(
+                KIND,
+                "`object at p` and a region or `on = object`",
+                1,
+                0,
+                span,
+            );
+            return None;
+        };
+        let placed = self.placed_var(KIND, first, "`object at p` with p an SE3 variable");
+        let mut ok = placed.is_some();
+        let mut region: Option<(EntityId, Span)> = None;
+        let mut on: Option<(EntityId, Span)> = None;
+        let mut face = None;
+        let mut margin = None;
+        for a in &args[1..] {
+            match a {
+                Arg::Positional(e) if region.is_none() => {
+                    match self.entity_expr(KIND, e, EntityKind::Region) {
+                        Some(r) => region = Some((r, e.span)),
+                        None => ok = false,
+                    }
+                }
+                Arg::Named { name, value } => {
+                    let seen = match name.name.as_str() {
+                        "on" => {
+                            let id = self.entity_expr(KIND, value, EntityKind::Object);
+                            ok &= id.is_some();
+                            on.replace((id.unwrap_or_default(), value.span)).is_some()
+                        }
+                        "face" => {
+                            let f = self.face(value);
+                            ok &= f.is_some();
+                            face.replace(f.unwrap_or(Face::BOTTOM)).is_some()
+                        }
+                        "margin" => {
+                            let m = self.length_option(KIND, "margin", value);
+                            ok &= m.is_some();
+                            margin.replace(m.unwrap_or_default()).is_some()
+                        }
+                        _ => {
+                            let options = vec!["on", "face", "margin"];
+                            self.unknown_in("option", " of `place`", name, options);
+                            ok = false;
+                            false
+                        }
+                    };
+                    if seen {
+                        self.errors.push(CheckError::WrongArgumentType {
+                            kind: KIND.into(),
+                            message: format!("`{}` is given twice", name.name),
+                            span: name.span,
+                        });
+                        ok = false;
+                    }
+                }
+                other => {
+                    self.errors.push(CheckError::WrongArgumentType {
+                        kind: KIND.into(),
+                        message: "expected one region, then `on = `, `face = ` or `margin = `"
+                            .into(),
+                        span: other.span(),
+                    });
+                    ok = false;
+                }
+            }
+        }
+        if !ok {
+            return None;
+        }
+        let (object, pose) = placed?;
+        let support = match (region, on) {
+            (Some((region, _)), None) => Support::Region { region },
+            (None, Some((base, base_span))) => {
+                if base == object {
+                    let name = self.problem.entities[object].name.clone();
+                    self.errors.push(CheckError::WrongArgumentType {
+                        kind: KIND.into(),
+                        message: format!("`{name}` cannot rest on itself"),
+                        span: base_span,
+                    });
+                    return None;
+                }
+                Support::Object { object: base }
+            }
+            (Some(_), Some((_, s))) => {
+                self.errors.push(CheckError::WrongArgumentType {
+                    kind: KIND.into(),
+                    message: "a region and `on = ` both give the support; keep one".into(),
+                    span: s,
+                });
+                return None;
+            }
+            (None, None) => {
+                self.errors.push(CheckError::WrongArgumentCount {
+                    kind: KIND.into(),
+                    expected: "a support: a region, or `on = object`".into(),
+                    found: 0,
+                    span,
+                });
+                return None;
+            }
+        };
+        Some(ConstraintKind::Place {
+            pose,
+            object,
+            support,
+            face: face.unwrap_or(Face::BOTTOM),
+            margin: margin.unwrap_or(0.0),
+        })
+    }
+
+    /// A box face written `+x`, `-y`, `z` (the sign is optional).
+    fn face(&mut self, e: &ast::Expr) -> Option<Face> {
+        let (positive, inner) = match &e.kind {
+            Ast::Neg(a) => (false, a.as_ref()),
+            _ => (true, e),
+        };
+        let name = match &inner.kind {
+            Ast::Name(n) => Some(n.as_str()),
+            _ => None,
+        };
+        if let Some(axis) = name.and_then(|n| XYZ.iter().position(|a| *a == n)) {
+            return Some(Face { axis, positive });
+        }
+        let faces = ["+x", "-x", "+y", "-y", "+z", "-z"];
+        let written = match name {
+            Some(n) if positive => format!("+{n}"),
+            Some(n) => format!("-{n}"),
+            None => "(an expression)".into(),
+        };
+        let id = ast::Ident {
+            name: written,
+            span: e.span,
+        };
+        self.unknown_in(
+            "face",
+            " of a box (faces are +x -x +y -y +z -z)",
+            &id,
+            faces.to_vec(),
+        );
+        None
+    }
+
+    /// A number option (a length such as `margin = 1 cm`), not negative.
+    fn length_option(&mut self, kind: &str, option: &str, value: &ast::Expr) -> Option<f64> {
+        match value.kind {
+            Ast::Number { value: m, .. } if m >= 0.0 => Some(m),
+            _ => {
+                self.errors.push(CheckError::WrongArgumentType {
+                    kind: kind.into(),
+                    message: format!(
+                        "the {option} must be a non-negative number, e.g. `{option} = 1 cm`"
+                    ),
+                    span: value.span,
+                });
+                None
+            }
+        }
     }
 
     fn collision_free(&mut self, args: &[Arg], span: Span) -> Option<ConstraintKind> {

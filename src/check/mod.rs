@@ -55,15 +55,21 @@ struct Checker {
 }
 
 impl Checker {
-    /// A `place(o at v, …)` rests `o` on the table, so a `collision_free` that keeps `o at v`
-    /// a positive margin from the table contradicts it: reported here, naming both, rather
-    /// than found by a data run that solves nothing.
+    /// A `place(o at v, …)` rests `o` on its support (the table, or the object `on = b`), so a
+    /// `collision_free` that keeps `o at v` a positive margin from that support contradicts
+    /// it: reported here, naming both, rather than found by a data run that solves nothing.
     fn resting_contacts(&mut self) {
-        use problem::{Body, ConstraintKind, PoseExpr};
+        use problem::{Body, ConstraintKind, PoseExpr, Support};
         let constraints = &self.problem.constraints;
         let mut found = Vec::new();
         for place in constraints {
-            let ConstraintKind::Place { pose, object, .. } = place.kind else {
+            let ConstraintKind::Place {
+                pose,
+                object,
+                support,
+                ..
+            } = place.kind
+            else {
                 continue;
             };
             for c in constraints {
@@ -74,10 +80,26 @@ impl Checker {
                     matches!(b, Body::Object { object: o, pose: PoseExpr::Var { var } }
                         if *o == object && *var == pose)
                 });
-                let table = bodies.iter().any(|b| matches!(b, Body::Table { .. }));
-                if rests && table && *margin > 0.0 {
+                let touched = bodies.iter().any(|b| match (b, support) {
+                    (Body::Table { .. }, Support::Region { .. }) => true,
+                    (
+                        Body::Object {
+                            object: o,
+                            pose: PoseExpr::Start { .. },
+                        },
+                        Support::Object { object: base },
+                    ) => *o == base,
+                    _ => false,
+                });
+                if rests && touched && *margin > 0.0 {
                     found.push(CheckError::RestingContact {
                         object: self.problem.entities[object].name.clone(),
+                        support: match support {
+                            Support::Region { .. } => None,
+                            Support::Object { object: base } => {
+                                Some(self.problem.entities[base].name.clone())
+                            }
+                        },
                         place: place.name.clone(),
                         collision: c.name.clone(),
                         margin: *margin,

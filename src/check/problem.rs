@@ -142,6 +142,44 @@ pub enum PoseExpr {
     },
 }
 
+/// What a `place` rests an object on.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(tag = "on", rename_all = "snake_case")]
+pub enum Support {
+    /// A region of the table top (z = 0).
+    Region { region: EntityId },
+    /// The top (+z) face of another object at its start pose (an object the problem does not
+    /// move; resting on a moved one is not expressible yet).
+    Object { object: EntityId },
+}
+
+/// The face of a box that rests on the support: its outward normal is `±` box axis `axis`
+/// (0 = x, 1 = y, 2 = z). A box is symmetric, so `+a` and `-a` rest it the same way; the
+/// sign is kept only to print what the file says.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+pub struct Face {
+    pub axis: usize,
+    pub positive: bool,
+}
+
+impl Face {
+    /// The default: the box stands on its bottom (-z) face.
+    pub const BOTTOM: Face = Face {
+        axis: 2,
+        positive: false,
+    };
+}
+
+impl Support {
+    /// The region, when the support is one.
+    pub fn region(&self) -> Option<EntityId> {
+        match self {
+            Support::Region { region } => Some(*region),
+            Support::Object { .. } => None,
+        }
+    }
+}
+
 /// Comparison of an algebraic constraint. `>=` is stored as `<=` with sides swapped.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
 #[serde(rename_all = "snake_case")]
@@ -234,11 +272,15 @@ pub enum ConstraintKind {
     Pose { lhs: PoseExpr, rhs: PoseExpr },
     /// Two-finger grasp: `rel` is the object's pose in the gripper frame.
     Grasp { rel: VarId, object: EntityId },
-    /// The object rests upright on the table inside the region at pose `pose`.
+    /// The object at `pose` rests on `face` on a support, its footprint (the corners of that
+    /// face) at least `margin` inside the support's top (a region of the table, or another
+    /// object's top face).
     Place {
         pose: VarId,
         object: EntityId,
-        region: EntityId,
+        support: Support,
+        face: Face,
+        margin: f64,
     },
     /// Joint limits of the robot whose joints `q` are.
     JointLimits { q: VarId },

@@ -11,7 +11,7 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
 use crate::check::problem::{
-    BinOp, Cmp, ConstraintKind, Expr, Func, PoseExpr, Problem, RobotId, VarId, VarType,
+    BinOp, Cmp, ConstraintKind, Expr, Func, PoseExpr, Problem, RobotId, Support, VarId, VarType,
 };
 use crate::features::expr::SceneRef;
 use crate::features::GRASP_FACE_MARGIN;
@@ -529,7 +529,8 @@ impl RandSeeder {
                 ConstraintKind::Place {
                     pose,
                     object,
-                    region,
+                    support: Support::Region { region },
+                    ..
                 } if pose < nvar => {
                     draws[pose].1 = Draw::OnRegion {
                         region: name(region),

@@ -79,7 +79,9 @@ pub fn small_problem(name: &str) -> Problem {
                 kind: ConstraintKind::Place {
                     pose: 0,
                     object: 1,
-                    region: 2,
+                    support: Support::Region { region: 2 },
+                    face: Face::BOTTOM,
+                    margin: 0.0,
                 },
                 variables: vec![0],
                 span: Span::default(),

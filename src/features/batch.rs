@@ -11,7 +11,7 @@ use crate::geometry::scene::Scene;
 
 use super::collision::{BodyPlan, PairPlan, FAR};
 use super::kinds::{ASSEMBLY_FACE_MARGIN, GRASP_FACE_MARGIN};
-use super::{Features, Plan, PosePlan, Slot};
+use super::{Features, Plan, PosePlan, Slot, SupportPlan};
 
 /// A scalar of the batched evaluation: a folded constant or a tensor.
 #[derive(Debug, Clone)]
@@ -747,23 +747,47 @@ impl Features {
             Plan::Place {
                 pose,
                 object,
-                region,
+                support,
+                face,
+                margin,
             } => {
                 let p = ctx.se3(pose)?;
                 let size = &ctx.sb.object(object).1;
-                let (_, center, half) = ctx.sb.rect(region);
-                let az = p.q.axis(2)?;
-                let dx = p.p.0[0].sub(&center[0])?;
-                let dy = p.p.0[1].sub(&center[1])?;
-                vec![
-                    az.0[0].clone(),
-                    az.0[1].clone(),
-                    p.p.0[2].sub(&size.0[2].scale(0.5)?)?,
-                    dx.sub(&half[0])?,
-                    dx.neg()?.sub(&half[0])?,
-                    dy.sub(&half[1])?,
-                    dy.neg()?.sub(&half[1])?,
-                ]
+                let (origin, [sx, sy, sz], height, half) = match support {
+                    SupportPlan::Region(name) => {
+                        let (_, center, half) = ctx.sb.rect(name);
+                        let origin = V3([center[0].clone(), center[1].clone(), C(0.0)]);
+                        let axes = [
+                            V3::c([1.0, 0.0, 0.0]),
+                            V3::c([0.0, 1.0, 0.0]),
+                            V3::c([0.0, 0.0, 1.0]),
+                        ];
+                        (origin, axes, C(0.0), half.clone())
+                    }
+                    SupportPlan::Object(name) => {
+                        let (_, base, start) = ctx.sb.object(name);
+                        let axes = [start.q.axis(0)?, start.q.axis(1)?, start.q.axis(2)?];
+                        let half = [base.0[0].scale(0.5)?, base.0[1].scale(0.5)?];
+                        (start.p.clone(), axes, base.0[2].scale(0.5)?, half)
+                    }
+                };
+                let (a, b, c) = (*face, (*face + 1) % 3, (*face + 2) % 3);
+                let (normal, rb, rc) = (p.q.axis(a)?, p.q.axis(b)?, p.q.axis(c)?);
+                let (hb, hc) = (size.0[b].scale(0.5)?, size.0[c].scale(0.5)?);
+                let d = p.p.sub(&origin)?;
+                let mut rows = vec![
+                    normal.dot(&sx)?,
+                    normal.dot(&sy)?,
+                    d.dot(&sz)?.sub(&height)?.sub(&size.0[a].scale(0.5)?)?,
+                ];
+                for (e, s, k) in [(&sx, 1.0, 0), (&sx, -1.0, 0), (&sy, 1.0, 1), (&sy, -1.0, 1)] {
+                    let reach = hb
+                        .mul(&rb.dot(e)?.abs()?)?
+                        .add(&hc.mul(&rc.dot(e)?.abs()?)?)?;
+                    let inside = half[k].add(&C(-*margin))?;
+                    rows.push(d.dot(e)?.scale(s)?.add(&reach)?.sub(&inside)?);
+                }
+                rows
             }
             Plan::JointLimits { q, limits } => {
                 let mut rows = Vec::new();

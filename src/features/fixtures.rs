@@ -118,7 +118,9 @@ pub fn pick_place_problem() -> Problem {
                 ConstraintKind::Place {
                     pose: p,
                     object: bx,
-                    region: goal,
+                    support: Support::Region { region: goal },
+                    face: Face::BOTTOM,
+                    margin: 0.0,
                 },
                 vec![p],
             ),

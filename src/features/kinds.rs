@@ -5,7 +5,7 @@ use nalgebra::{Isometry3, Matrix3, Vector3};
 use crate::geometry::scene::Scene;
 
 use super::kin::{planar_isometry, v3, w3, PoseJet, Twist};
-use super::{Compiled, Features, Plan, PosePlan, Workspace};
+use super::{Compiled, Features, Plan, PosePlan, SupportPlan, Workspace};
 /// The fingertip centre stays this far inside the grasped face's edges, metres.
 pub const GRASP_FACE_MARGIN: f64 = 0.01;
 /// Box b's centre stays this far inside the contact face of box a, metres.
@@ -174,44 +174,52 @@ impl Features {
             Plan::Place {
                 pose,
                 object,
-                region,
+                support,
+                face,
+                margin,
             } => {
                 let size = scene.object(object).map_or([f64::NAN; 3], |o| o.size);
-                let (center, half) = scene
-                    .region(region)
-                    .map_or(([f64::NAN; 2], [f64::NAN; 2]), |r| {
-                        (r.center, [r.size[0] / 2.0, r.size[1] / 2.0])
-                    });
+                let top = support.top(scene);
                 let jet = &mut ws.jets[0];
                 jet.set_se3(&x[pose.global..pose.global + 7], pose.local, want);
-                let az = jet.iso.rotation * Vector3::z();
-                let p = jet.iso.translation.vector;
-                let (dx, dy) = (p.x - center[0], p.y - center[1]);
-                let vals = [
-                    az.x,
-                    az.y,
-                    p.z - size[2] / 2.0,
-                    dx - half[0],
-                    -dx - half[0],
-                    dy - half[1],
-                    -dy - half[1],
+                let r = jet.iso.rotation.to_rotation_matrix();
+                let axis = |m: usize| -> Vector3<f64> { r.matrix().column(m).into_owned() };
+                let (a, b, c) = (*face, (*face + 1) % 3, (*face + 2) % 3);
+                let (normal, rb, rc) = (axis(a), axis(b), axis(c));
+                let (hb, hc) = (size[b] / 2.0, size[c] / 2.0);
+                let d = jet.iso.translation.vector - top.origin;
+                let [sx, sy, sz] = top.axes;
+                let mut vals = [
+                    normal.dot(&sx),
+                    normal.dot(&sy),
+                    d.dot(&sz) - top.height - size[a] / 2.0,
+                    0.0,
+                    0.0,
+                    0.0,
+                    0.0,
                 ];
+                // footprint corners p ± hb r_b ± hc r_c: the farthest along ±e is
+                // ±d·e + hb |r_b·e| + hc |r_c·e|
+                let sides = [(sx, 1.0, 0), (sx, -1.0, 0), (sy, 1.0, 1), (sy, -1.0, 1)];
+                for (row, (e, s, k)) in sides.iter().enumerate() {
+                    vals[3 + row] = s * d.dot(e) + hb * rb.dot(e).abs() + hc * rc.dot(e).abs()
+                        - (top.half[*k] - margin);
+                }
                 out.copy_from_slice(&vals);
                 if let Some(j) = jac.as_deref_mut() {
                     let mut rows = j.chunks_mut(n);
-                    let (ex, ey, ez, zero) =
-                        (Vector3::x(), Vector3::y(), Vector3::z(), Vector3::zeros());
-                    let grads = [
-                        (zero, az.cross(&ex)),
-                        (zero, az.cross(&ey)),
-                        (ez, zero),
-                        (ex, zero),
-                        (-ex, zero),
-                        (ey, zero),
-                        (-ey, zero),
-                    ];
-                    for (gv, gw) in grads {
+                    let zero = Vector3::zeros();
+                    for (gv, gw) in [
+                        (zero, normal.cross(&sx)),
+                        (zero, normal.cross(&sy)),
+                        (sz, zero),
+                    ] {
                         add_row(rows.next().expect("row"), &jet.d, gv, gw);
+                    }
+                    for (e, s, _) in sides {
+                        let gw = rb.cross(&e) * (hb * super::expr::sign(rb.dot(&e)))
+                            + rc.cross(&e) * (hc * super::expr::sign(rc.dot(&e)));
+                        add_row(rows.next().expect("row"), &jet.d, e * s, gw);
                     }
                 }
             }
@@ -302,6 +310,48 @@ impl Features {
             Plan::Algebraic { tape, .. } => {
                 tape.eval(x, scene, n, &mut ws.tape_val, &mut ws.tape_grad, out, jac);
             }
+        }
+    }
+}
+
+/// The top of a `place`'s support in world coordinates: the frame its footprint rows use.
+pub(crate) struct SupportTop {
+    /// A point of the support's axis through its top's centre (the region centre at z = 0,
+    /// the supporting box's centre).
+    pub origin: Vector3<f64>,
+    /// The support frame's axes in the world; `axes[2]` is the top's normal.
+    pub axes: [Vector3<f64>; 3],
+    /// Height of the top above `origin` along `axes[2]`.
+    pub height: f64,
+    /// Half extents of the top along `axes[0]`, `axes[1]`.
+    pub half: [f64; 2],
+}
+
+impl SupportPlan {
+    /// Where the support's top is in `scene` (NaN when the scene lacks the entity).
+    pub(crate) fn top(&self, scene: &Scene) -> SupportTop {
+        let nan = SupportTop {
+            origin: Vector3::repeat(f64::NAN),
+            axes: [Vector3::repeat(f64::NAN); 3],
+            height: f64::NAN,
+            half: [f64::NAN; 2],
+        };
+        match self {
+            SupportPlan::Region(name) => scene.region(name).map_or(nan, |r| SupportTop {
+                origin: Vector3::new(r.center[0], r.center[1], 0.0),
+                axes: [Vector3::x(), Vector3::y(), Vector3::z()],
+                height: 0.0,
+                half: [r.size[0] / 2.0, r.size[1] / 2.0],
+            }),
+            SupportPlan::Object(name) => scene.object(name).map_or(nan, |o| {
+                let r = o.start.rotation.to_rotation_matrix();
+                SupportTop {
+                    origin: o.start.translation.vector,
+                    axes: [0, 1, 2].map(|m| r.matrix().column(m).into_owned()),
+                    height: o.size[2] / 2.0,
+                    half: [o.size[0] / 2.0, o.size[1] / 2.0],
+                }
+            }),
         }
     }
 }

@@ -28,7 +28,8 @@ pub use spheres::{LinkSpheres, RobotSpheres, SpheresError};
 pub use verdict::{verdict, ConstraintVerdict, Tolerances, Verdict};
 
 use crate::check::problem::{
-    Body, Cmp, ConstraintKind, EntityKind, PoseExpr, Problem, RobotId, Sense, VarId, VarType,
+    Body, Cmp, ConstraintKind, EntityKind, Face, PoseExpr, Problem, RobotId, Sense, Support, VarId,
+    VarType,
 };
 use crate::geometry::collision::RobotGeometry;
 use crate::geometry::robot::{Robot, RobotError};
@@ -137,6 +138,15 @@ impl PosePlan {
     }
 }
 
+/// What a `place` rests its object on, by entity name.
+#[derive(Debug, Clone)]
+pub(crate) enum SupportPlan {
+    /// A region of the table top: its frame is the region centre at z = 0, world-aligned.
+    Region(String),
+    /// The top face of an object at its start pose.
+    Object(String),
+}
+
 /// What a constraint evaluates, resolved once.
 #[derive(Debug, Clone)]
 pub(crate) enum Plan {
@@ -153,7 +163,11 @@ pub(crate) enum Plan {
     Place {
         pose: Slot,
         object: String,
-        region: String,
+        support: SupportPlan,
+        /// The box axis whose face rests on the support (either sign: the box is symmetric).
+        face: usize,
+        /// How far the footprint stays inside the support's top, metres.
+        margin: f64,
     },
     JointLimits {
         q: Slot,
@@ -670,22 +684,45 @@ impl Features {
             ConstraintKind::Place {
                 pose,
                 object,
-                region,
+                support,
+                face,
+                margin,
             } => {
                 let pose = slot(*pose, "an SE3 pose", ty(*pose) == Some(VarType::Se3))?;
-                let rows = vec![
-                    eq("upright x"),
-                    eq("upright y"),
-                    eq("on table"),
-                    ineq("in region +x"),
-                    ineq("in region -x"),
-                    ineq("in region +y"),
-                    ineq("in region -y"),
-                ];
+                let (support, on, inside) = match *support {
+                    Support::Region { region } => {
+                        let name = entity(region, EntityKind::Region)?;
+                        (
+                            SupportPlan::Region(name),
+                            "on table".into(),
+                            "in region".into(),
+                        )
+                    }
+                    Support::Object { object: base } => {
+                        let name = entity(base, EntityKind::Object)?;
+                        let on = format!("on {name}");
+                        (SupportPlan::Object(name), on.clone(), on)
+                    }
+                };
+                let down = if *face == Face::BOTTOM {
+                    "upright".to_string()
+                } else {
+                    format!(
+                        "{}{} face down",
+                        if face.positive { "+" } else { "-" },
+                        ["x", "y", "z"][face.axis]
+                    )
+                };
+                let mut rows = vec![eq(&format!("{down} x")), eq(&format!("{down} y")), eq(&on)];
+                for side in ["+x", "-x", "+y", "-y"] {
+                    rows.push(ineq(&format!("{inside} {side}")));
+                }
                 let plan = Plan::Place {
                     pose,
                     object: entity(*object, EntityKind::Object)?,
-                    region: entity(*region, EntityKind::Region)?,
+                    support,
+                    face: face.axis,
+                    margin: *margin,
                 };
                 (plan, rows)
             }

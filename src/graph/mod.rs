@@ -10,7 +10,7 @@ use petgraph::graph::DiGraph;
 use serde::Serialize;
 use sha2::{Digest, Sha256};
 
-use crate::check::problem::{ConstraintKind, EntityId, EntityKind, Sampler};
+use crate::check::problem::{ConstraintKind, EntityId, EntityKind, Sampler, Support};
 use crate::check::{Channel, Problem, VarId};
 
 /// A compiled problem with its sampling structure.
@@ -84,7 +84,11 @@ fn shown_entities(problem: &Problem, f: &Factor, s: &Sampler) -> Vec<(Channel, V
                 rhs.visit_starts(&mut |o| starts.push(o));
             }
             ConstraintKind::Grasp { object, .. } => starts.push(*object),
-            ConstraintKind::Place { region, .. } => regions.push(*region),
+            ConstraintKind::Place { support, .. } => match *support {
+                Support::Region { region } => regions.push(region),
+                // an object resting on another at its start pose: the start mask shows it
+                Support::Object { object } => starts.push(object),
+            },
             _ => {}
         }
     }

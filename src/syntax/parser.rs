@@ -305,6 +305,7 @@ fn rule_name(rule: Rule) -> &'static str {
         Rule::add_op => "`+` or `-`",
         Rule::mul_op => "`*` or `/`",
         Rule::neg => "`-`",
+        Rule::plus => "`+`",
         Rule::item => {
             "a declaration (problem, scene, robot, an entity kind, var, constraint, sample)"
         }
@@ -567,7 +568,7 @@ fn expr(pair: Pair<Rule>) -> Result<Expr, SyntaxError> {
             let parts: Vec<Pair<Rule>> = pair.into_inner().collect();
             let (negs, rest) = parts.split_at(parts.len() - 1);
             let mut e = expr(rest[0].clone())?;
-            for n in negs.iter().rev() {
+            for n in negs.iter().rev().filter(|n| n.as_rule() == Rule::neg) {
                 let s = Span::new(span_of(n).start, span.end);
                 e = Expr {
                     kind: ExprKind::Neg(Box::new(e)),
