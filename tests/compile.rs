@@ -4,7 +4,7 @@
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-use dgcs::check::{Channel, ConstraintKind, Sense};
+use dgcs::check::{Channel, ConstraintKind, Face, Sense, Support};
 use dgcs::diagnostics::render_plain;
 use dgcs::{compile_file, compile_str, CompileError};
 use proptest::prelude::*;
@@ -879,4 +879,149 @@ sample q given (t) image (depth, start, goal)
         "t.cg:14:47: error[dgcs::wrong_argument_type]: wrong argument for `start`: expected an \
          object, found `goal_a`, a region",
     );
+}
+
+// ---------------------------------------------------------------- place supports, faces, axis
+
+#[test]
+fn place_lowers_its_support_face_and_margin() {
+    let src = with(
+        "object base\n\
+         constraint a: place(box at p, goal)\n\
+         constraint b: place(box at p, goal, face = +y, margin = 5 mm)\n\
+         constraint c: place(box at p, on = base, face = -x)",
+    );
+    let plan = compile(&src).unwrap();
+    let kinds: Vec<&ConstraintKind> = plan.problem.constraints.iter().map(|c| &c.kind).collect();
+    let (goal, base) = (
+        plan.problem.entity("goal").unwrap(),
+        plan.problem.entity("base").unwrap(),
+    );
+    let face = |axis, positive| Face { axis, positive };
+    let place = |support, face, margin| ConstraintKind::Place {
+        pose: 0,
+        object: plan.problem.entity("box").unwrap(),
+        support,
+        face,
+        margin,
+    };
+    assert_eq!(
+        *kinds[0],
+        place(Support::Region { region: goal }, Face::BOTTOM, 0.0)
+    );
+    assert_eq!(
+        *kinds[1],
+        place(Support::Region { region: goal }, face(1, true), 0.005)
+    );
+    assert_eq!(
+        *kinds[2],
+        place(Support::Object { object: base }, face(0, false), 0.0)
+    );
+    // the rows follow the face and the support
+    let f = dgcs::features::Features::load(&plan.problem).unwrap();
+    let labels = |c: usize| -> Vec<String> { f.rows(c).iter().map(|r| r.label.clone()).collect() };
+    assert_eq!(
+        labels(0)[..4],
+        ["upright x", "upright y", "on table", "in region +x"]
+    );
+    assert_eq!(
+        labels(1)[..4],
+        [
+            "+y face down x",
+            "+y face down y",
+            "on table",
+            "in region +x"
+        ]
+    );
+    assert_eq!(labels(2)[2..4], ["on base", "on base +x"]);
+}
+
+#[test]
+fn place_with_an_unknown_face_is_an_error() {
+    let e = errors(&with("constraint a: place(box at p, goal, face = +w)"));
+    insta::assert_snapshot!("place_unknown_face", e);
+    let e = errors(&with("constraint a: place(box at p, goal, face = 2)"));
+    assert_contains(
+        &e,
+        "13:44: error[dgcs::unknown_name]: unknown face `(an expression)`",
+    );
+}
+
+#[test]
+fn place_on_a_region_or_a_robot_is_an_error() {
+    let e = errors(&with("constraint a: place(box at p, on = goal)"));
+    insta::assert_snapshot!("place_on_a_region", e);
+    let e = errors(&with("constraint a: place(box at p, on = panda)"));
+    assert_contains(
+        &e,
+        "13:36: error[dgcs::wrong_argument_type]: wrong argument for `place`",
+    );
+}
+
+#[test]
+fn place_on_itself_is_an_error() {
+    let e = errors(&with("constraint a: place(box at p, on = box)"));
+    insta::assert_snapshot!("place_on_itself", e);
+}
+
+#[test]
+fn place_needs_exactly_one_support_and_known_options() {
+    let e = errors(&with(
+        "object base\nconstraint a: place(box at p, goal, on = base)",
+    ));
+    insta::assert_snapshot!("place_two_supports", e);
+    let e = errors(&with("constraint a: place(box at p)"));
+    insta::assert_snapshot!("place_no_support", e);
+    let e = errors(&with("constraint a: place(box at p, goal, magrin = 1 cm)"));
+    insta::assert_snapshot!("place_unknown_option", e);
+    let e = errors(&with("constraint a: place(box at p, goal, margin = -1 cm)"));
+    assert_contains(&e, "the margin must be a non-negative number");
+    let e = errors(&with(
+        "constraint a: place(box at p, goal, face = x, face = y)",
+    ));
+    assert_contains(&e, "`face` is given twice");
+}
+
+/// Resting on another object is a contact too: a margin between them is a contradiction.
+#[test]
+fn resting_contact_on_a_support_object_is_an_error() {
+    let e = errors(&with(
+        "object base\n\
+         constraint stack: place(box at p, on = base)\n\
+         constraint apart: collision_free(box at p, base, margin = 1 cm)",
+    ));
+    insta::assert_snapshot!("resting_contact_on_an_object", e);
+    // the table is not its support, so a margin to the table is fine
+    let src = with(
+        "object base\n\
+         constraint stack: place(box at p, on = base)\n\
+         constraint apart: collision_free(box at p, table, margin = 1 cm)",
+    );
+    assert!(compile(&src).is_ok());
+}
+
+#[test]
+fn axis_lowers_to_a_vector_with_components() {
+    let src = with(
+        "constraint a: axis(p, y).z <= 0\n\
+         constraint b: dot(axis(p, z), axis(box.start, x)) == 0\n\
+         constraint c: [axis(t, x).x, axis(t, x).y] == [0, 0]",
+    );
+    let plan = compile(&src).unwrap();
+    let rows: Vec<usize> = plan
+        .problem
+        .constraints
+        .iter()
+        .map(|c| match &c.kind {
+            ConstraintKind::Algebraic { lhs, .. } => lhs.dim(),
+            other => panic!("{other:?}"),
+        })
+        .collect();
+    assert_eq!(rows, [1, 1, 2]);
+    let e = errors(&with("constraint a: axis(p, w).x == 0"));
+    insta::assert_snapshot!("axis_bad_axis", e);
+    let e = errors(&with("constraint a: axis(panda.gripper(q), z).z == 1"));
+    insta::assert_snapshot!("axis_of_a_robot_frame", e);
+    let e = errors(&with("constraint a: axis(p, y).w == 0"));
+    assert_contains(&e, "unknown field `w` of a vector");
 }

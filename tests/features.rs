@@ -3,8 +3,13 @@
 use std::path::Path;
 use std::process::Command;
 
+use std::f64::consts::FRAC_PI_2;
+
 use dgcs::features::{verdict, Features, Tolerances};
 use dgcs::geometry::distribution::SceneDistribution;
+use dgcs::geometry::scene::{Rect, Scene, SceneObject};
+use nalgebra::{Isometry3, Vector3};
+use rand::SeedableRng;
 
 fn dgcs() -> Command {
     Command::new(env!("CARGO_BIN_EXE_dgcs"))
@@ -190,5 +195,191 @@ fn a_grasp_without_a_holding_hand_is_an_error_naming_it() {
     assert!(
         e.contains("grasp_box") && e.contains("no robot frame holds 't'"),
         "{e}"
+    );
+}
+
+/// A problem without robots that exercises every form of `place` and the `axis` helper.
+const PLACES: &str = r#"scene "s.yaml"
+table table
+object box, base
+region goal
+var p, s: SE3
+constraint in_goal: place(box at p, goal)
+constraint in_goal_margin: place(box at p, goal, margin = 1 cm)
+constraint on_side: place(box at p, goal, face = +y)
+constraint stacked: place(box at s, on = base)
+constraint y_down: [axis(p, y).x, axis(p, y).y] == [0, 0]
+constraint y_axis: axis(p, y) == [0, 0, -1]
+constraint along_base: dot(axis(base.start, x), axis(s, x)) >= 0.5
+sample p
+sample s
+"#;
+
+fn places() -> Features {
+    let plan = dgcs::compile_str(PLACES, Path::new("problems/t.cg")).unwrap();
+    Features::load(&plan.problem).unwrap()
+}
+
+/// box 4 × 6 × 10 cm; a 12 cm square goal at the origin; a 20 × 10 × 10 cm base at
+/// (0.1, 0.1) turned 30° about z.
+fn places_scene(goal_side: f64) -> Scene {
+    let mut scene = Scene::empty();
+    scene.objects = vec![
+        SceneObject {
+            name: "box".into(),
+            size: [0.04, 0.06, 0.1],
+            start: Isometry3::translation(-0.3, 0.0, 0.05),
+        },
+        SceneObject {
+            name: "base".into(),
+            size: [0.2, 0.1, 0.1],
+            start: Isometry3::new(
+                Vector3::new(0.1, 0.1, 0.05),
+                Vector3::z() * 30f64.to_radians(),
+            ),
+        },
+    ];
+    scene.regions = vec![Rect {
+        name: "goal".into(),
+        center: [0.0, 0.0],
+        size: [goal_side, goal_side],
+    }];
+    scene
+}
+
+/// `x` with p and s set to the given isometries.
+fn at(f: &Features, p: Isometry3<f64>, s: Isometry3<f64>) -> Vec<f64> {
+    let mut x = vec![0.0; f.problem().dim()];
+    for (offset, iso) in [(0, p), (7, s)] {
+        let (t, q) = (iso.translation.vector, iso.rotation);
+        x[offset..offset + 7].copy_from_slice(&[t.x, t.y, t.z, q.w, q.i, q.j, q.k]);
+    }
+    x
+}
+
+fn rows_of(f: &Features, name: &str, x: &[f64], scene: &Scene) -> Vec<f64> {
+    let c = f
+        .problem()
+        .constraints
+        .iter()
+        .position(|c| c.name == name)
+        .unwrap();
+    let mut ws = f.workspace();
+    let mut phi = vec![0.0; f.row_count(&[c])];
+    f.eval(&[c], x, scene, &mut ws, &mut phi, None);
+    phi
+}
+
+#[track_caller]
+fn assert_rows(got: &[f64], want: &[f64]) {
+    assert_eq!(got.len(), want.len(), "{got:?}");
+    for (g, w) in got.iter().zip(want) {
+        assert!((g - w).abs() < 1e-12, "got {got:?}, want {want:?}");
+    }
+}
+
+#[test]
+fn place_keeps_the_whole_footprint_inside_its_support() {
+    let f = places();
+    let scene = places_scene(0.12);
+    let stack = Isometry3::translation(0.1, 0.1, 0.15);
+    // upright at x = 5 cm: the centre is 1 cm inside the goal's edge, the corners 1 cm out
+    let x = at(&f, Isometry3::translation(0.05, 0.0, 0.05), stack);
+    let r = rows_of(&f, "in_goal", &x, &scene);
+    assert_rows(&r, &[0.0, 0.0, 0.0, 0.01, -0.09, -0.03, -0.03]);
+    let r = rows_of(&f, "in_goal_margin", &x, &scene);
+    assert_rows(&r[3..], &[0.02, -0.08, -0.02, -0.02]);
+    // a quarter turn about z puts the 6 cm side along x
+    let turned = Isometry3::new(Vector3::new(0.05, 0.0, 0.05), Vector3::z() * FRAC_PI_2);
+    let r = rows_of(&f, "in_goal", &at(&f, turned, stack), &scene);
+    assert_rows(&r[3..], &[0.02, -0.08, -0.04, -0.04]);
+    // on the +y face: a quarter turn about x; it rests at half its y size, the 10 cm side
+    // (box z) lies along world y
+    let side = Isometry3::new(Vector3::new(0.0, 0.0, 0.03), Vector3::x() * FRAC_PI_2);
+    let r = rows_of(&f, "on_side", &at(&f, side, stack), &scene);
+    assert_rows(&r, &[0.0, 0.0, 0.0, -0.04, -0.04, -0.01, -0.01]);
+    // standing upright on its -z face is not resting on +y
+    let r = rows_of(&f, "on_side", &x, &scene);
+    assert!(r[1].abs() > 0.99, "{r:?}");
+    // on the base: on its top (z = 0.1), turned with it, centred: 8 and 2 cm from its edges
+    let base = scene.objects[1].start;
+    let on_base = base * Isometry3::translation(0.0, 0.0, 0.1);
+    let r = rows_of(&f, "stacked", &at(&f, x_iso(&x), on_base), &scene);
+    assert_rows(&r, &[0.0, 0.0, 0.0, -0.08, -0.08, -0.02, -0.02]);
+    // 5 cm along the base's short side: 0.05 + 0.03 − 0.05 = 3 cm over its edge
+    let off = base * Isometry3::translation(0.0, 0.05, 0.1);
+    let r = rows_of(&f, "stacked", &at(&f, x_iso(&x), off), &scene);
+    assert_rows(&r[3..], &[-0.08, -0.08, 0.03, -0.07]);
+}
+
+fn x_iso(x: &[f64]) -> Isometry3<f64> {
+    let q = nalgebra::UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(
+        x[3], x[4], x[5], x[6],
+    ));
+    Isometry3::from_parts(nalgebra::Translation3::new(x[0], x[1], x[2]), q)
+}
+
+#[test]
+fn place_and_axis_have_exact_jacobians_and_equal_backends() {
+    use dgcs::features::check::{backend_error, jacobian_error, random_assignment};
+    let f = places();
+    let scene = places_scene(0.12);
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+    let mut xs = Vec::new();
+    for _ in 0..20 {
+        let x = random_assignment(&f, &mut rng);
+        for c in f.all() {
+            let e = jacobian_error(&f, c, &x, &scene);
+            assert!(e <= 1e-8, "{}: {e}", f.problem().constraints[c].name);
+        }
+        xs.push(x);
+    }
+    let scenes = vec![&scene; xs.len()];
+    let e = backend_error(&f, &f.all(), &xs, &scenes).unwrap();
+    assert!(e <= 1e-12, "backend error {e}");
+}
+
+#[test]
+fn axis_is_the_rotated_local_axis_with_a_full_rank_jacobian_where_it_points_down() {
+    let f = places();
+    let scene = places_scene(0.12);
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+    let stack = Isometry3::translation(0.1, 0.1, 0.15);
+    for _ in 0..10 {
+        let x = dgcs::features::check::random_assignment(&f, &mut rng);
+        let p = x_iso(&x);
+        let want = p.rotation * Vector3::y() - Vector3::new(0.0, 0.0, -1.0);
+        assert_rows(&rows_of(&f, "y_axis", &x, &scene), want.as_slice());
+    }
+    // y pointing down (a quarter turn about x, the other way): the two horizontal rows vanish
+    // and their Jacobian over p's quaternion has rank 2, so a projection can reach them
+    let down = Isometry3::new(Vector3::new(0.0, 0.0, 0.03), -Vector3::x() * FRAC_PI_2);
+    let x = at(&f, down, stack);
+    let c = f
+        .problem()
+        .constraints
+        .iter()
+        .position(|c| c.name == "y_down")
+        .unwrap();
+    let mut ws = f.workspace();
+    let (mut phi, mut jac) = (vec![0.0; 2], vec![0.0; 2 * x.len()]);
+    f.eval(&[c], &x, &scene, &mut ws, &mut phi, Some(&mut jac));
+    assert_rows(&phi, &[0.0, 0.0]);
+    let (a, b) = jac.split_at(x.len());
+    let gram = a.iter().map(|v| v * v).sum::<f64>() * b.iter().map(|v| v * v).sum::<f64>()
+        - a.iter().zip(b).map(|(u, v)| u * v).sum::<f64>().powi(2);
+    assert!(gram > 0.1, "rank-deficient Jacobian: {jac:?}");
+}
+
+#[test]
+fn a_footprint_wider_than_its_region_is_a_scene_error() {
+    let f = places();
+    f.check_scene(&places_scene(0.12)).unwrap();
+    // 4 cm is the box's short side: with the 1 cm margin on both sides 6 cm are needed
+    let err = f.check_scene(&places_scene(0.05)).unwrap_err().to_string();
+    assert!(
+        err.contains("constraint 'in_goal_margin'")
+            && err.contains("cannot fit inside region 'goal'"),
+        "{err}"
     );
 }

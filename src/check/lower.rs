@@ -17,9 +17,56 @@ const KINDS: [&str; 6] = [
 ];
 
 /// Names of the functions of the algebraic language (`inv` is the pose inverse).
-const FUNCS: [&str; 9] = [
-    "sqrt", "sin", "cos", "abs", "min", "max", "norm", "dot", "inv",
+const FUNCS: [&str; 10] = [
+    "sqrt", "sin", "cos", "abs", "min", "max", "norm", "dot", "inv", "axis",
 ];
+
+/// The rotation matrix of a quaternion (w, x, y, z) divided by its squared norm, as sums of
+/// `coefficient · q_i · q_j`: `ROTATION[m][r]` is row r of column m (the world direction of
+/// local axis m). Homogeneous of degree 0, so it is the rotation of the normalized
+/// quaternion, and its gradient that of the normalized use of the stored four numbers.
+const ROTATION: [[&[(f64, usize, usize)]; 3]; 3] = [
+    [
+        &[(1.0, 0, 0), (1.0, 1, 1), (-1.0, 2, 2), (-1.0, 3, 3)],
+        &[(2.0, 1, 2), (2.0, 0, 3)],
+        &[(2.0, 1, 3), (-2.0, 0, 2)],
+    ],
+    [
+        &[(2.0, 1, 2), (-2.0, 0, 3)],
+        &[(1.0, 0, 0), (-1.0, 1, 1), (1.0, 2, 2), (-1.0, 3, 3)],
+        &[(2.0, 2, 3), (2.0, 0, 1)],
+    ],
+    [
+        &[(2.0, 1, 3), (2.0, 0, 2)],
+        &[(2.0, 2, 3), (-2.0, 0, 1)],
+        &[(1.0, 0, 0), (-1.0, 1, 1), (-1.0, 2, 2), (1.0, 3, 3)],
+    ],
+];
+
+/// `Σ coefficient · q_i · q_j` over the quaternion's component expressions.
+fn quadratic(q: &[Expr; 4], terms: &[(f64, usize, usize)]) -> Expr {
+    let mul = |a: Expr, b: Expr| Expr::Binary {
+        op: BinOp::Mul,
+        a: Box::new(a),
+        b: Box::new(b),
+    };
+    let term = |&(c, i, j): &(f64, usize, usize)| {
+        let product = mul(q[i].clone(), q[j].clone());
+        (c, mul(Expr::Const { value: c.abs() }, product))
+    };
+    let mut items = terms.iter().map(term);
+    let (c0, first) = items.next().expect("a term");
+    let first = if c0 < 0.0 {
+        Expr::Neg { a: Box::new(first) }
+    } else {
+        first
+    };
+    items.fold(first, |acc, (c, t)| Expr::Binary {
+        op: if c < 0.0 { BinOp::Sub } else { BinOp::Add },
+        a: Box::new(acc),
+        b: Box::new(t),
+    })
+}
 
 const XYZ: &[&str] = &["x", "y", "z"];
 const XY: &[&str] = &["x", "y"];
@@ -376,6 +423,20 @@ impl Checker {
                 unknown_field(self, " of a start pose".into(), names)
             }
             Value::PoseVar(var) => self.var_component(var, 0, None, field),
+            // a computed vector (`axis(p, y).z`, `[a, b].x`)
+            Value::Num {
+                expr: Expr::Vector { mut items },
+                dim,
+            } => match VEC_FIELDS.iter().find(|(n, s, _)| *n == f && *s < dim) {
+                Some(&(_, s, _)) => Some(Value::Num {
+                    expr: items.swap_remove(s),
+                    dim: 1,
+                }),
+                None => {
+                    let names = VEC_FIELDS[..dim.min(4)].iter().map(|c| c.0.to_string());
+                    unknown_field(self, " of a vector".into(), names.collect())
+                }
+            },
             Value::Num {
                 expr: Expr::Slice { var, start, len },
                 ..
@@ -569,6 +630,7 @@ impl Checker {
         let (n, shape) = match name {
             "min" | "max" | "dot" => (2, "2 arguments of equal dimension"),
             "inv" => (1, "1 pose argument"),
+            "axis" => (2, "2 arguments (a pose, an axis x, y or z)"),
             _ => (1, "1 argument"),
         };
         if !self.arity(name, shape, n, args.len(), span) {
@@ -577,6 +639,9 @@ impl Checker {
         if name == "inv" {
             let p = self.pose(args[0])?;
             return Some(Value::Pose(PoseExpr::Inverse { a: Box::new(p) }));
+        }
+        if name == "axis" {
+            return self.axis(args[0], args[1]);
         }
         let mut lowered = Vec::new();
         for a in &args {
@@ -613,6 +678,58 @@ impl Checker {
                 args: lowered.into_iter().map(|(e, _)| e).collect(),
             },
             dim,
+        })
+    }
+
+    /// `axis(p, m)`: the world direction of local axis m of pose p (an SE3 variable or a start
+    /// pose), lowered to arithmetic on its quaternion so that both evaluations and the
+    /// seeders read it as any other expression.
+    fn axis(&mut self, pose: &ast::Expr, axis: &ast::Expr) -> Option<Value> {
+        let p = self.value(pose);
+        let m = match &axis.kind {
+            Ast::Name(n) => XYZ.iter().position(|a| a == n),
+            _ => None,
+        };
+        if m.is_none() {
+            self.errors.push(CheckError::WrongArgumentType {
+                kind: "axis".into(),
+                message: "the second argument is a local axis: `x`, `y` or `z`".into(),
+                span: axis.span,
+            });
+        }
+        let quat: [Expr; 4] = match p? {
+            Value::PoseVar(var) if self.problem.variables[var].ty == VarType::Se3 => {
+                [3, 4, 5, 6].map(|start| Expr::Slice { var, start, len: 1 })
+            }
+            Value::Pose(PoseExpr::Start { object }) => {
+                ["qw", "qx", "qy", "qz"].map(|c| Expr::SceneValue {
+                    entity: object,
+                    field: format!("start.{c}"),
+                })
+            }
+            other => {
+                self.mismatch(
+                    "an SE3 variable or `object.start` (for a robot frame, tie an SE3 variable \
+                     to it with a pose equality)",
+                    &other,
+                    pose.span,
+                );
+                return None;
+            }
+        };
+        let column = &ROTATION[m?];
+        let norm2 = quadratic(&quat, &[(1.0, 0, 0), (1.0, 1, 1), (1.0, 2, 2), (1.0, 3, 3)]);
+        let items = column
+            .iter()
+            .map(|terms| Expr::Binary {
+                op: BinOp::Div,
+                a: Box::new(quadratic(&quat, terms)),
+                b: Box::new(norm2.clone()),
+            })
+            .collect();
+        Some(Value::Num {
+            expr: Expr::Vector { items },
+            dim: 3,
         })
     }
 

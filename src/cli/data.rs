@@ -51,6 +51,9 @@ impl Progress for Bar {
 
 pub fn run(args: Args) -> miette::Result<()> {
     let inst = super::Instance::load(&args.file)?;
+    // a scene the problem cannot use (say, a footprint wider than its region) is an error
+    // before any solving, not a run that solves nothing
+    inst.scene(args.first)?;
     let mut opts = GenerateOptions::new(args.per_scene, args.reference);
     if let Some(m) = args.max_attempts {
         opts.max_attempts = m;

@@ -201,6 +201,43 @@ pub(crate) struct Compiled {
     pub plan: Plan,
 }
 
+impl Compiled {
+    /// Why a `place`'s footprint cannot lie inside its support's top in any orientation, if
+    /// it cannot: the footprint is at least its short side wide in every direction, so a
+    /// short side (plus both margins) longer than the top's short side never fits. (A long
+    /// footprint that fits only diagonally is not caught here; its scenes just fail.)
+    fn footprint_misfit(&self, scene: &Scene) -> Option<String> {
+        let Plan::Place {
+            object,
+            support,
+            face,
+            margin,
+            ..
+        } = &self.plan
+        else {
+            return None;
+        };
+        let size = scene.object(object)?.size;
+        let top = support.top(scene);
+        let foot = size[(face + 1) % 3].min(size[(face + 2) % 3]) + 2.0 * margin;
+        let room = 2.0 * top.half[0].min(top.half[1]);
+        let (what, name) = match support {
+            SupportPlan::Region(n) => ("region", n),
+            SupportPlan::Object(n) => ("the top of", n),
+        };
+        (foot > room).then(|| {
+            format!(
+                "the footprint of '{object}' ({:.3} x {:.3} m, margin {margin} m) cannot fit \
+                 inside {what} '{name}' ({:.3} x {:.3} m)",
+                size[(face + 1) % 3],
+                size[(face + 2) % 3],
+                2.0 * top.half[0],
+                2.0 * top.half[1]
+            )
+        })
+    }
+}
+
 /// The features of one problem, built once and shared by every evaluation.
 #[derive(Debug, Clone)]
 pub struct Features {
@@ -548,6 +585,14 @@ impl Features {
         for r in &self.robots {
             if !r.mobile && r.fixed_base(scene).is_none() {
                 return Err(missing(format!("base for the fixed robot '{}'", r.name)));
+            }
+        }
+        for c in &self.constraints {
+            if let Some(message) = c.footprint_misfit(scene) {
+                return Err(FeatureError::Scene {
+                    number: scene.number,
+                    message: format!("constraint '{}': {message}", c.name),
+                });
             }
         }
         Ok(())

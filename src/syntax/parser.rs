@@ -202,7 +202,7 @@ fn from_pest(source: &str, e: pest::error::Error<Rule>) -> SyntaxError {
                         || token == "_"
                         || token.contains("..")
                         || token == "BUILTIN_RULE"
-                        || (expression && matches!(token.as_str(), "(" | "-" | "["));
+                        || (expression && matches!(token.as_str(), "(" | "-" | "+" | "["));
                     if !noise {
                         push(&mut expected, format!("`{token}`"));
                     }
@@ -575,6 +575,8 @@ fn expr(pair: Pair<Rule>) -> Result<Expr, SyntaxError> {
                     span: s,
                 };
             }
+            // an ignored `+` still belongs to what the expression covers
+            e.span.start = span.start;
             Ok(e)
         }
         Rule::postfix => {
