@@ -39,6 +39,7 @@ fn every_shipped_problem_has_features_for_every_constraint() {
         "gallery/fixed_handover",
         "gallery/mixed_handover",
         "gallery/two_boxes",
+        "gallery/stack",
         "ur5e_pick_place",
     ] {
         let plan = dgcs::compile_file(Path::new(&problem(name))).unwrap();

@@ -21,11 +21,14 @@ const FUNCS: [&str; 10] = [
     "sqrt", "sin", "cos", "abs", "min", "max", "norm", "dot", "inv", "axis",
 ];
 
+/// One term `coefficient · q_i · q_j` of a quadratic form in a quaternion's components.
+type Quadratic = (f64, usize, usize);
+
 /// The rotation matrix of a quaternion (w, x, y, z) divided by its squared norm, as sums of
 /// `coefficient · q_i · q_j`: `ROTATION[m][r]` is row r of column m (the world direction of
 /// local axis m). Homogeneous of degree 0, so it is the rotation of the normalized
 /// quaternion, and its gradient that of the normalized use of the stored four numbers.
-const ROTATION: [[&[(f64, usize, usize)]; 3]; 3] = [
+const ROTATION: [[&[Quadratic]; 3]; 3] = [
     [
         &[(1.0, 0, 0), (1.0, 1, 1), (-1.0, 2, 2), (-1.0, 3, 3)],
         &[(2.0, 1, 2), (2.0, 0, 3)],
@@ -44,13 +47,13 @@ const ROTATION: [[&[(f64, usize, usize)]; 3]; 3] = [
 ];
 
 /// `Σ coefficient · q_i · q_j` over the quaternion's component expressions.
-fn quadratic(q: &[Expr; 4], terms: &[(f64, usize, usize)]) -> Expr {
+fn quadratic(q: &[Expr; 4], terms: &[Quadratic]) -> Expr {
     let mul = |a: Expr, b: Expr| Expr::Binary {
         op: BinOp::Mul,
         a: Box::new(a),
         b: Box::new(b),
     };
-    let term = |&(c, i, j): &(f64, usize, usize)| {
+    let term = |&(c, i, j): &Quadratic| {
         let product = mul(q[i].clone(), q[j].clone());
         (c, mul(Expr::Const { value: c.abs() }, product))
     };
