@@ -17,9 +17,59 @@ const KINDS: [&str; 6] = [
 ];
 
 /// Names of the functions of the algebraic language (`inv` is the pose inverse).
-const FUNCS: [&str; 9] = [
-    "sqrt", "sin", "cos", "abs", "min", "max", "norm", "dot", "inv",
+const FUNCS: [&str; 10] = [
+    "sqrt", "sin", "cos", "abs", "min", "max", "norm", "dot", "inv", "axis",
 ];
+
+/// One term `coefficient · q_i · q_j` of a quadratic form in a quaternion's components.
+type Quadratic = (f64, usize, usize);
+
+/// The rotation matrix of a quaternion (w, x, y, z) divided by its squared norm, as sums of
+/// `coefficient · q_i · q_j`: `ROTATION[m][r]` is row r of column m (the world direction of
+/// local axis m). Homogeneous of degree 0, so it is the rotation of the normalized
+/// quaternion, and its gradient that of the normalized use of the stored four numbers.
+const ROTATION: [[&[Quadratic]; 3]; 3] = [
+    [
+        &[(1.0, 0, 0), (1.0, 1, 1), (-1.0, 2, 2), (-1.0, 3, 3)],
+        &[(2.0, 1, 2), (2.0, 0, 3)],
+        &[(2.0, 1, 3), (-2.0, 0, 2)],
+    ],
+    [
+        &[(2.0, 1, 2), (-2.0, 0, 3)],
+        &[(1.0, 0, 0), (-1.0, 1, 1), (1.0, 2, 2), (-1.0, 3, 3)],
+        &[(2.0, 2, 3), (2.0, 0, 1)],
+    ],
+    [
+        &[(2.0, 1, 3), (2.0, 0, 2)],
+        &[(2.0, 2, 3), (-2.0, 0, 1)],
+        &[(1.0, 0, 0), (-1.0, 1, 1), (-1.0, 2, 2), (1.0, 3, 3)],
+    ],
+];
+
+/// `Σ coefficient · q_i · q_j` over the quaternion's component expressions.
+fn quadratic(q: &[Expr; 4], terms: &[Quadratic]) -> Expr {
+    let mul = |a: Expr, b: Expr| Expr::Binary {
+        op: BinOp::Mul,
+        a: Box::new(a),
+        b: Box::new(b),
+    };
+    let term = |&(c, i, j): &Quadratic| {
+        let product = mul(q[i].clone(), q[j].clone());
+        (c, mul(Expr::Const { value: c.abs() }, product))
+    };
+    let mut items = terms.iter().map(term);
+    let (c0, first) = items.next().expect("a term");
+    let first = if c0 < 0.0 {
+        Expr::Neg { a: Box::new(first) }
+    } else {
+        first
+    };
+    items.fold(first, |acc, (c, t)| Expr::Binary {
+        op: if c < 0.0 { BinOp::Sub } else { BinOp::Add },
+        a: Box::new(acc),
+        b: Box::new(t),
+    })
+}
 
 const XYZ: &[&str] = &["x", "y", "z"];
 const XY: &[&str] = &["x", "y"];
@@ -376,6 +426,20 @@ impl Checker {
                 unknown_field(self, " of a start pose".into(), names)
             }
             Value::PoseVar(var) => self.var_component(var, 0, None, field),
+            // a computed vector (`axis(p, y).z`, `[a, b].x`)
+            Value::Num {
+                expr: Expr::Vector { mut items },
+                dim,
+            } => match VEC_FIELDS.iter().find(|(n, s, _)| *n == f && *s < dim) {
+                Some(&(_, s, _)) => Some(Value::Num {
+                    expr: items.swap_remove(s),
+                    dim: 1,
+                }),
+                None => {
+                    let names = VEC_FIELDS[..dim.min(4)].iter().map(|c| c.0.to_string());
+                    unknown_field(self, " of a vector".into(), names.collect())
+                }
+            },
             Value::Num {
                 expr: Expr::Slice { var, start, len },
                 ..
@@ -569,6 +633,7 @@ impl Checker {
         let (n, shape) = match name {
             "min" | "max" | "dot" => (2, "2 arguments of equal dimension"),
             "inv" => (1, "1 pose argument"),
+            "axis" => (2, "2 arguments (a pose, an axis x, y or z)"),
             _ => (1, "1 argument"),
         };
         if !self.arity(name, shape, n, args.len(), span) {
@@ -577,6 +642,9 @@ impl Checker {
         if name == "inv" {
             let p = self.pose(args[0])?;
             return Some(Value::Pose(PoseExpr::Inverse { a: Box::new(p) }));
+        }
+        if name == "axis" {
+            return self.axis(args[0], args[1]);
         }
         let mut lowered = Vec::new();
         for a in &args {
@@ -613,6 +681,58 @@ impl Checker {
                 args: lowered.into_iter().map(|(e, _)| e).collect(),
             },
             dim,
+        })
+    }
+
+    /// `axis(p, m)`: the world direction of local axis m of pose p (an SE3 variable or a start
+    /// pose), lowered to arithmetic on its quaternion so that both evaluations and the
+    /// seeders read it as any other expression.
+    fn axis(&mut self, pose: &ast::Expr, axis: &ast::Expr) -> Option<Value> {
+        let p = self.value(pose);
+        let m = match &axis.kind {
+            Ast::Name(n) => XYZ.iter().position(|a| a == n),
+            _ => None,
+        };
+        if m.is_none() {
+            self.errors.push(CheckError::WrongArgumentType {
+                kind: "axis".into(),
+                message: "the second argument is a local axis: `x`, `y` or `z`".into(),
+                span: axis.span,
+            });
+        }
+        let quat: [Expr; 4] = match p? {
+            Value::PoseVar(var) if self.problem.variables[var].ty == VarType::Se3 => {
+                [3, 4, 5, 6].map(|start| Expr::Slice { var, start, len: 1 })
+            }
+            Value::Pose(PoseExpr::Start { object }) => {
+                ["qw", "qx", "qy", "qz"].map(|c| Expr::SceneValue {
+                    entity: object,
+                    field: format!("start.{c}"),
+                })
+            }
+            other => {
+                self.mismatch(
+                    "an SE3 variable or `object.start` (for a robot frame, tie an SE3 variable \
+                     to it with a pose equality)",
+                    &other,
+                    pose.span,
+                );
+                return None;
+            }
+        };
+        let column = &ROTATION[m?];
+        let norm2 = quadratic(&quat, &[(1.0, 0, 0), (1.0, 1, 1), (1.0, 2, 2), (1.0, 3, 3)]);
+        let items = column
+            .iter()
+            .map(|terms| Expr::Binary {
+                op: BinOp::Div,
+                a: Box::new(quadratic(&quat, terms)),
+                b: Box::new(norm2.clone()),
+            })
+            .collect();
+        Some(Value::Num {
+            expr: Expr::Vector { items },
+            dim: 3,
         })
     }
 
@@ -903,36 +1023,7 @@ impl Checker {
                     object: object?,
                 })
             }
-            "place" => {
-                if !self.arity(
-                    kind,
-                    "2 arguments (`object at p`, region)",
-                    2,
-                    args.len(),
-                    kspan,
-                ) {
-                    return None;
-                }
-                let placed =
-                    self.placed_var(kind, &args[0], "`object at p` with p an SE3 variable");
-                let region = match &args[1] {
-                    Arg::Positional(e) => self.entity_expr(kind, e, EntityKind::Region),
-                    other => {
-                        self.errors.push(CheckError::WrongArgumentType {
-                            kind: kind.clone(),
-                            message: "expected a region".into(),
-                            span: other.span(),
-                        });
-                        None
-                    }
-                };
-                let (object, pose) = placed?;
-                Some(ConstraintKind::Place {
-                    pose,
-                    object,
-                    region: region?,
-                })
-            }
+            "place" => self.place(args, kspan),
             "joint_limits" => {
                 let a = positional(self)?;
                 if !self.arity(kind, "1 argument (a joints variable)", 1, a.len(), kspan) {
@@ -1042,6 +1133,171 @@ impl Checker {
                 rhs: el,
             },
         })
+    }
+
+    /// `place(o at p, region [, face = ±a] [, margin = d])` or `place(o at p, on = base, …)`.
+    fn place(&mut self, args: &[Arg], span: Span) -> Option<ConstraintKind> {
+        const KIND: &str = "place";
+        let Some(first) = args.first() else {
+            self.arity(
+                KIND,
+                "`object at p` and a region or `on = object`",
+                1,
+                0,
+                span,
+            );
+            return None;
+        };
+        let placed = self.placed_var(KIND, first, "`object at p` with p an SE3 variable");
+        let mut ok = placed.is_some();
+        let mut region: Option<(EntityId, Span)> = None;
+        let mut on: Option<(EntityId, Span)> = None;
+        let mut face = None;
+        let mut margin = None;
+        for a in &args[1..] {
+            match a {
+                Arg::Positional(e) if region.is_none() => {
+                    match self.entity_expr(KIND, e, EntityKind::Region) {
+                        Some(r) => region = Some((r, e.span)),
+                        None => ok = false,
+                    }
+                }
+                Arg::Named { name, value } => {
+                    let seen = match name.name.as_str() {
+                        "on" => {
+                            let id = self.entity_expr(KIND, value, EntityKind::Object);
+                            ok &= id.is_some();
+                            on.replace((id.unwrap_or_default(), value.span)).is_some()
+                        }
+                        "face" => {
+                            let f = self.face(value);
+                            ok &= f.is_some();
+                            face.replace(f.unwrap_or(Face::BOTTOM)).is_some()
+                        }
+                        "margin" => {
+                            let m = self.length_option(KIND, "margin", value);
+                            ok &= m.is_some();
+                            margin.replace(m.unwrap_or_default()).is_some()
+                        }
+                        _ => {
+                            let options = vec!["on", "face", "margin"];
+                            self.unknown_in("option", " of `place`", name, options);
+                            ok = false;
+                            false
+                        }
+                    };
+                    if seen {
+                        self.errors.push(CheckError::WrongArgumentType {
+                            kind: KIND.into(),
+                            message: format!("`{}` is given twice", name.name),
+                            span: name.span,
+                        });
+                        ok = false;
+                    }
+                }
+                other => {
+                    self.errors.push(CheckError::WrongArgumentType {
+                        kind: KIND.into(),
+                        message: "expected one region, then `on = `, `face = ` or `margin = `"
+                            .into(),
+                        span: other.span(),
+                    });
+                    ok = false;
+                }
+            }
+        }
+        if !ok {
+            return None;
+        }
+        let (object, pose) = placed?;
+        let support = match (region, on) {
+            (Some((region, _)), None) => Support::Region { region },
+            (None, Some((base, base_span))) => {
+                if base == object {
+                    let name = self.problem.entities[object].name.clone();
+                    self.errors.push(CheckError::WrongArgumentType {
+                        kind: KIND.into(),
+                        message: format!("`{name}` cannot rest on itself"),
+                        span: base_span,
+                    });
+                    return None;
+                }
+                Support::Object { object: base }
+            }
+            (Some(_), Some((_, s))) => {
+                self.errors.push(CheckError::WrongArgumentType {
+                    kind: KIND.into(),
+                    message: "a region and `on = ` both give the support; keep one".into(),
+                    span: s,
+                });
+                return None;
+            }
+            (None, None) => {
+                self.errors.push(CheckError::WrongArgumentCount {
+                    kind: KIND.into(),
+                    expected: "a support: a region, or `on = object`".into(),
+                    found: 0,
+                    span,
+                });
+                return None;
+            }
+        };
+        Some(ConstraintKind::Place {
+            pose,
+            object,
+            support,
+            face: face.unwrap_or(Face::BOTTOM),
+            margin: margin.unwrap_or(0.0),
+        })
+    }
+
+    /// A box face written `+x`, `-y`, `z` (the sign is optional).
+    fn face(&mut self, e: &ast::Expr) -> Option<Face> {
+        let (positive, inner) = match &e.kind {
+            Ast::Neg(a) => (false, a.as_ref()),
+            _ => (true, e),
+        };
+        let name = match &inner.kind {
+            Ast::Name(n) => Some(n.as_str()),
+            _ => None,
+        };
+        if let Some(axis) = name.and_then(|n| XYZ.iter().position(|a| *a == n)) {
+            return Some(Face { axis, positive });
+        }
+        let faces = ["+x", "-x", "+y", "-y", "+z", "-z"];
+        let written = match name {
+            Some(n) if positive => format!("+{n}"),
+            Some(n) => format!("-{n}"),
+            None => "(an expression)".into(),
+        };
+        let id = ast::Ident {
+            name: written,
+            span: e.span,
+        };
+        self.unknown_in(
+            "face",
+            " of a box (faces are +x -x +y -y +z -z)",
+            &id,
+            faces.to_vec(),
+        );
+        None
+    }
+
+    /// A number option (a length such as `margin = 1 cm`), not negative.
+    fn length_option(&mut self, kind: &str, option: &str, value: &ast::Expr) -> Option<f64> {
+        match value.kind {
+            Ast::Number { value: m, .. } if m >= 0.0 => Some(m),
+            _ => {
+                self.errors.push(CheckError::WrongArgumentType {
+                    kind: kind.into(),
+                    message: format!(
+                        "the {option} must be a non-negative number, e.g. `{option} = 1 cm`"
+                    ),
+                    span: value.span,
+                });
+                None
+            }
+        }
     }
 
     fn collision_free(&mut self, args: &[Arg], span: Span) -> Option<ConstraintKind> {

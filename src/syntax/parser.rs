@@ -202,7 +202,7 @@ fn from_pest(source: &str, e: pest::error::Error<Rule>) -> SyntaxError {
                         || token == "_"
                         || token.contains("..")
                         || token == "BUILTIN_RULE"
-                        || (expression && matches!(token.as_str(), "(" | "-" | "["));
+                        || (expression && matches!(token.as_str(), "(" | "-" | "+" | "["));
                     if !noise {
                         push(&mut expected, format!("`{token}`"));
                     }
@@ -305,6 +305,7 @@ fn rule_name(rule: Rule) -> &'static str {
         Rule::add_op => "`+` or `-`",
         Rule::mul_op => "`*` or `/`",
         Rule::neg => "`-`",
+        Rule::plus => "`+`",
         Rule::item => {
             "a declaration (problem, scene, robot, an entity kind, var, constraint, sample)"
         }
@@ -567,13 +568,15 @@ fn expr(pair: Pair<Rule>) -> Result<Expr, SyntaxError> {
             let parts: Vec<Pair<Rule>> = pair.into_inner().collect();
             let (negs, rest) = parts.split_at(parts.len() - 1);
             let mut e = expr(rest[0].clone())?;
-            for n in negs.iter().rev() {
+            for n in negs.iter().rev().filter(|n| n.as_rule() == Rule::neg) {
                 let s = Span::new(span_of(n).start, span.end);
                 e = Expr {
                     kind: ExprKind::Neg(Box::new(e)),
                     span: s,
                 };
             }
+            // an ignored `+` still belongs to what the expression covers
+            e.span.start = span.start;
             Ok(e)
         }
         Rule::postfix => {
