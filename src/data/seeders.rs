@@ -5,13 +5,16 @@
 use std::collections::HashMap;
 use std::sync::{Arc, Mutex};
 
-use nalgebra::{Isometry3, Matrix3, Quaternion, Rotation3, Translation3, UnitQuaternion, Vector3};
+use nalgebra::{
+    Isometry3, Matrix3, Quaternion, Rotation3, Translation3, Unit, UnitQuaternion, Vector3,
+};
 use rand::seq::IndexedRandom;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
 use crate::check::problem::{
-    BinOp, Cmp, ConstraintKind, Expr, Func, PoseExpr, Problem, RobotId, Support, VarId, VarType,
+    BinOp, Cmp, ConstraintKind, Expr, Face, Func, PoseExpr, Problem, RobotId, Support, VarId,
+    VarType,
 };
 use crate::features::expr::SceneRef;
 use crate::features::GRASP_FACE_MARGIN;
@@ -226,11 +229,14 @@ enum Draw {
     Joints(Vec<(f64, f64)>),
     /// Position in the workspace box over the table, uniform random rotation.
     FreePose,
-    /// Upright on the table inside a region (the `place` reference): position in the
-    /// rectangle at half the object's height, random yaw, and the face down for which the
-    /// hands that put it there (`holders`) have the most grasps they can reach with.
+    /// Resting on its support (the `place` reference): position in the support's top
+    /// rectangle (a table region, or another object's top face at its start) at the resting
+    /// face's half extent above it, random yaw, and of the two opposite faces that `face`
+    /// names the one for which the hands that put it there (`holders`) have the most grasps
+    /// they can reach with.
     OnRegion {
-        region: String,
+        support: SupportName,
+        face: Face,
         object: String,
         holders: Vec<Hold>,
     },
@@ -529,11 +535,16 @@ impl RandSeeder {
                 ConstraintKind::Place {
                     pose,
                     object,
-                    support: Support::Region { region },
+                    support,
+                    face,
                     ..
                 } if pose < nvar => {
                     draws[pose].1 = Draw::OnRegion {
-                        region: name(region),
+                        support: match support {
+                            Support::Region { region } => SupportName::Region(name(region)),
+                            Support::Object { object } => SupportName::Object(name(object)),
+                        },
+                        face,
                         object: name(object),
                         holders: holds
                             .iter()
@@ -734,10 +745,11 @@ impl RandSeeder {
         let offset = *offset;
         match draw {
             Draw::OnRegion {
-                region,
+                support,
+                face,
                 object,
                 holders,
-            } => self.draw_on_region(v, region, object, holders, scene, rng, x),
+            } => self.draw_on_support(v, support, *face, object, holders, scene, rng, x),
             Draw::Held {
                 object,
                 holders,
@@ -1215,31 +1227,54 @@ impl RandSeeder {
     }
 
     #[allow(clippy::too_many_arguments)]
-    fn draw_on_region(
+    #[allow(clippy::too_many_arguments)]
+    fn draw_on_support(
         &self,
         v: VarId,
-        region: &str,
+        support: &SupportName,
+        face: Face,
         object: &str,
         holders: &[Hold],
         scene: &Scene,
         rng: &mut ChaCha8Rng,
         x: &mut [f64],
     ) {
-        let [len, wid] = scene.table.size;
-        let (c, s) = scene
-            .region(region)
-            .map_or(([0.0, 0.0], [len, wid]), |r| (r.center, r.size));
-        let p = Vector3::new(
+        // the support's top rectangle: centre, full size, height and yaw
+        let table = ([0.0, 0.0], scene.table.size, 0.0, 0.0);
+        let (c, s, top, support_yaw) = match support {
+            SupportName::Region(r) => scene
+                .region(r)
+                .map_or(table, |r| (r.center, r.size, 0.0, 0.0)),
+            SupportName::Object(o) => scene.object(o).map_or(table, |o| {
+                let t = o.start.translation.vector;
+                let (_, _, yaw) = o.start.rotation.euler_angles();
+                (
+                    [t.x, t.y],
+                    [o.size[0], o.size[1]],
+                    t.z + o.size[2] / 2.0,
+                    yaw,
+                )
+            }),
+        };
+        let half_height = scene
+            .object(object)
+            .map_or(0.0, |o| o.size[face.axis] / 2.0);
+        let mut p = Vector3::new(
             uniform(rng, c[0] - s[0] / 2.0, c[0] + s[0] / 2.0),
             uniform(rng, c[1] - s[1] / 2.0, c[1] + s[1] / 2.0),
-            scene.object(object).map_or(0.0, |o| o.size[2] / 2.0),
+            top + half_height,
         );
+        if support_yaw != 0.0 {
+            // the rectangle turns with its object about the centre
+            let centre = Vector3::new(c[0], c[1], p.z);
+            p = centre
+                + UnitQuaternion::from_axis_angle(&Vector3::z_axis(), support_yaw) * (p - centre);
+        }
         let yaw = UnitQuaternion::from_axis_angle(
             &Vector3::z_axis(),
             uniform(rng, -std::f64::consts::PI, std::f64::consts::PI),
         );
-        let flip = UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f64::consts::PI);
-        let faces = [yaw, yaw * flip];
+        let faces = face_down_rotations(face).map(|r| yaw * r);
         let mut scores = [0usize; 2];
         for (k, r) in faces.iter().enumerate() {
             let iso = Isometry3::from_parts(Translation3::from(p), *r);
@@ -1260,6 +1295,35 @@ impl RandSeeder {
             &Isometry3::from_parts(Translation3::from(p), faces[k]),
             &mut x[offset..offset + 7],
         );
+    }
+}
+
+/// What a `place` rests its object on, by entity name.
+#[derive(Debug, Clone)]
+enum SupportName {
+    Region(String),
+    Object(String),
+}
+
+/// The two box rotations that rest it on the faces `face` names (the face with outward
+/// normal `+a` down, then `-a` down): identity and a half turn for the bottom, quarter
+/// turns about another axis for a side.
+fn face_down_rotations(face: Face) -> [UnitQuaternion<f64>; 2] {
+    use std::f64::consts::{FRAC_PI_2, PI};
+    let turn = |axis: Unit<Vector3<f64>>, a: f64| UnitQuaternion::from_axis_angle(&axis, a);
+    match face.axis {
+        // +x down: a quarter turn about y takes x to -z
+        0 => [
+            turn(Vector3::y_axis(), FRAC_PI_2),
+            turn(Vector3::y_axis(), -FRAC_PI_2),
+        ],
+        // +y down: a quarter turn about x takes y to -z
+        1 => [
+            turn(Vector3::x_axis(), -FRAC_PI_2),
+            turn(Vector3::x_axis(), FRAC_PI_2),
+        ],
+        // -z down (standing), then +z down (flipped)
+        _ => [UnitQuaternion::identity(), turn(Vector3::x_axis(), PI)],
     }
 }
 

@@ -157,3 +157,72 @@ fn an_inequality_on_a_held_pose_is_respected() {
         );
     }
 }
+
+/// `place(box_a at p, on = box_b)`: the reference rests box_a, upright, inside the top face
+/// of box_b at its start pose, whatever box_b's yaw.
+#[test]
+fn stack_references_rest_on_the_supporting_box_top() {
+    let (plan, seeder, dist) = load("problems/gallery/stack.cg");
+    let p = var(&plan, "p");
+    let mut rng = ChaCha8Rng::seed_from_u64(9);
+    let mut x = vec![0.0; plan.problem.dim()];
+    let mut turned = 0;
+    for n in 0..20 {
+        let scene = dist.generate(n).expect("scene");
+        seeder.draw(&scene, &mut rng, &mut x);
+        let pose = read_pose(&x[seeder.draws[p].0..]).unwrap();
+        let (a, b) = (scene.object("box_a").unwrap(), scene.object("box_b").unwrap());
+        let local = b.start.inverse_transform_point(&pose.translation.vector.into());
+        assert!(local.x.abs() <= b.size[0] / 2.0 + 1e-9, "scene {n}: {local:?}");
+        assert!(local.y.abs() <= b.size[1] / 2.0 + 1e-9, "scene {n}: {local:?}");
+        assert!(
+            (local.z - (b.size[2] + a.size[2]) / 2.0).abs() < 1e-9,
+            "scene {n}: {local:?}"
+        );
+        // upright: box_a's z axis is vertical
+        assert!((pose.rotation * Vector3::z()).z.abs() > 1.0 - 1e-9);
+        if b.start.rotation.angle() > 0.1 {
+            turned += 1;
+        }
+    }
+    assert!(turned > 0, "no scene turns box_b: the test shows nothing");
+}
+
+/// `face = +y`: the reference rests the box on a y face, at half its y size above the table.
+#[test]
+fn a_side_face_placement_is_drawn_lying_on_that_face() {
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+    let dir = tempfile::tempdir().unwrap();
+    let text = std::fs::read_to_string(root.join("problems/pick_place.cg"))
+        .unwrap()
+        .replace("place(box at p, goal)", "place(box at p, goal, face = +y)");
+    assert!(text.contains("face = +y"), "pick_place.cg changed its place line");
+    std::fs::write(dir.path().join("side.cg"), text).unwrap();
+    std::fs::copy(
+        root.join("problems/pick_place.scene.yaml"),
+        dir.path().join("pick_place.scene.yaml"),
+    )
+    .unwrap();
+    for urdf in ["panda"] {
+        let target = dir.path().join(urdf);
+        std::os::unix::fs::symlink(root.join("problems").join(urdf), target).unwrap();
+    }
+    let plan = crate::compile_file(&dir.path().join("side.cg")).expect("compiles");
+    let robots = load_robots(&plan.problem).expect("robots load");
+    let dist =
+        crate::geometry::distribution::SceneDistribution::from_yaml_file(&plan.problem.scene)
+            .unwrap();
+    let seeder = RandSeeder::new(&plan.problem, &robots);
+    let p = var(&plan, "p");
+    let mut rng = ChaCha8Rng::seed_from_u64(2);
+    let mut x = vec![0.0; plan.problem.dim()];
+    for n in 0..10 {
+        let scene = dist.generate(n).expect("scene");
+        seeder.draw(&scene, &mut rng, &mut x);
+        let pose = read_pose(&x[seeder.draws[p].0..]).unwrap();
+        let size = scene.object("box").unwrap().size;
+        assert!((pose.translation.z - size[1] / 2.0).abs() < 1e-9, "{pose:?}");
+        // the box's y axis is vertical: one of the y faces is down
+        assert!((pose.rotation * Vector3::y()).z.abs() > 1.0 - 1e-9, "{pose:?}");
+    }
+}
