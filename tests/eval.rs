@@ -165,6 +165,12 @@ fn the_demo_prints_the_seeders_and_writes_its_figures() {
             t >= p && p >= 0.0,
             "{name}: trial {t} ms, projection {p} ms"
         );
+        // a batch's seeding lands in its first trial: the mean carries it
+        let mean = s["trial_ms_mean"].as_f64().unwrap();
+        assert!(
+            mean.is_finite() && mean > 0.0,
+            "{name}: mean trial {mean} ms"
+        );
     }
     for file in [
         "trials_histogram.png",

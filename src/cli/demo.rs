@@ -133,6 +133,7 @@ pub fn run(args: Args) -> miette::Result<()> {
                         "seed_error": r.seed_error,
                         "projection_ms_median": r.projection_ms_median,
                         "trial_ms_median": r.trial_ms_median,
+                        "trial_ms_mean": r.trial_ms_mean,
                         "train_s": train_s.iter().find(|(n, _)| *n == r.name).map(|(_, t)| *t),
                     }),
                 )

@@ -31,6 +31,9 @@ pub struct SeederResult {
     /// Median time per seed, seeding included (network, and a staged seeder's stage
     /// projections), milliseconds.
     pub trial_ms_median: f64,
+    /// Mean time per seed, seeding included. Seeders that draw all of a scene's seeds in
+    /// one batch spend it in the first trial, so the mean, not the median, is their cost.
+    pub trial_ms_mean: f64,
 }
 
 /// Runs every seeder on every scene with `trials` seeds each. The rng of (seeder, scene) is
@@ -104,6 +107,7 @@ fn summarize(name: &str, reports: &[SolveReport], cap: usize) -> SeederResult {
             .sum::<f64>()
             / seeds,
         projection_ms_median: crate::data::solve::percentile(&mut times, 0.5),
+        trial_ms_mean: trial_times.iter().sum::<f64>() / trial_times.len().max(1) as f64,
         trial_ms_median: crate::data::solve::percentile(&mut trial_times, 0.5),
     }
 }
@@ -114,25 +118,25 @@ pub fn format_table(results: &[SeederResult], scenes: usize, trials: usize) -> S
         "{scenes} evaluation scenes, {trials} seeds each (trials to solve capped at {trials})\n\n"
     );
     s.push_str(&format!(
-        "{:<15} {:>12} {:>12} {:>8} {:>12} {:>14} {:>9}\n",
+        "{:<15} {:>12} {:>12} {:>8} {:>12} {:>14} {:>15}\n",
         "seeder",
         "success rate",
         "mean trials",
         "solved",
         "seed error",
         "projection ms",
-        "trial ms"
+        "mean trial ms"
     ));
     for r in results {
         s.push_str(&format!(
-            "{:<15} {:>12.3} {:>12.2} {:>8} {:>12.3} {:>14.3} {:>9.3}\n",
+            "{:<15} {:>12.3} {:>12.2} {:>8} {:>12.3} {:>14.3} {:>15.3}\n",
             r.name,
             r.success_rate,
             r.mean_trials,
             format!("{}/{}", r.solved_scenes, scenes),
             r.seed_error,
             r.projection_ms_median,
-            r.trial_ms_median
+            r.trial_ms_mean
         ));
     }
     s

@@ -171,10 +171,21 @@ fn stack_references_rest_on_the_supporting_box_top() {
         let scene = dist.generate(n).expect("scene");
         seeder.draw(&scene, &mut rng, &mut x);
         let pose = read_pose(&x[seeder.draws[p].0..]).unwrap();
-        let (a, b) = (scene.object("box_a").unwrap(), scene.object("box_b").unwrap());
-        let local = b.start.inverse_transform_point(&pose.translation.vector.into());
-        assert!(local.x.abs() <= b.size[0] / 2.0 + 1e-9, "scene {n}: {local:?}");
-        assert!(local.y.abs() <= b.size[1] / 2.0 + 1e-9, "scene {n}: {local:?}");
+        let (a, b) = (
+            scene.object("box_a").unwrap(),
+            scene.object("box_b").unwrap(),
+        );
+        let local = b
+            .start
+            .inverse_transform_point(&pose.translation.vector.into());
+        assert!(
+            local.x.abs() <= b.size[0] / 2.0 + 1e-9,
+            "scene {n}: {local:?}"
+        );
+        assert!(
+            local.y.abs() <= b.size[1] / 2.0 + 1e-9,
+            "scene {n}: {local:?}"
+        );
         assert!(
             (local.z - (b.size[2] + a.size[2]) / 2.0).abs() < 1e-9,
             "scene {n}: {local:?}"
@@ -196,7 +207,10 @@ fn a_side_face_placement_is_drawn_lying_on_that_face() {
     let text = std::fs::read_to_string(root.join("problems/pick_place.cg"))
         .unwrap()
         .replace("place(box at p, goal)", "place(box at p, goal, face = +y)");
-    assert!(text.contains("face = +y"), "pick_place.cg changed its place line");
+    assert!(
+        text.contains("face = +y"),
+        "pick_place.cg changed its place line"
+    );
     std::fs::write(dir.path().join("side.cg"), text).unwrap();
     std::fs::copy(
         root.join("problems/pick_place.scene.yaml"),
@@ -221,8 +235,14 @@ fn a_side_face_placement_is_drawn_lying_on_that_face() {
         seeder.draw(&scene, &mut rng, &mut x);
         let pose = read_pose(&x[seeder.draws[p].0..]).unwrap();
         let size = scene.object("box").unwrap().size;
-        assert!((pose.translation.z - size[1] / 2.0).abs() < 1e-9, "{pose:?}");
+        assert!(
+            (pose.translation.z - size[1] / 2.0).abs() < 1e-9,
+            "{pose:?}"
+        );
         // the box's y axis is vertical: one of the y faces is down
-        assert!((pose.rotation * Vector3::y()).z.abs() > 1.0 - 1e-9, "{pose:?}");
+        assert!(
+            (pose.rotation * Vector3::y()).z.abs() > 1.0 - 1e-9,
+            "{pose:?}"
+        );
     }
 }
