@@ -249,13 +249,19 @@ fn verified_solutions(name: &str) -> usize {
     data.solutions.len()
 }
 
-/// Two more problem classes that are only `.cg` files: a fixed arm handing over to a mobile
-/// one, and one arm moving two boxes in sequence (the placed box_a an obstacle for box_b's
-/// pick and place). Each gets verified solutions on most of 10 scenes (400 scenes: 370 and
-/// 363 solved, docs/data.md).
+/// More problem classes that are only `.cg` files: a fixed arm handing over to a mobile
+/// one, one arm moving two boxes in sequence (the placed box_a an obstacle for box_b's
+/// pick and place), a box put on another (`place … on = base`), and a tall box laid down on
+/// its side (`face = +x`). Each gets verified solutions on most of 10 scenes (400 scenes:
+/// 370, 363, 373 and 348 solved, docs/data.md and docs/gallery.md).
 #[test]
 fn gallery_problems_get_verified_solutions() {
-    for name in ["gallery/mixed_handover", "gallery/two_boxes"] {
+    for name in [
+        "gallery/mixed_handover",
+        "gallery/two_boxes",
+        "gallery/stack",
+        "gallery/lay_down",
+    ] {
         let solved = verified_solutions(name);
         assert!(solved >= 7, "{name}: {solved} of 10");
     }

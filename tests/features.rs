@@ -40,6 +40,7 @@ fn every_shipped_problem_has_features_for_every_constraint() {
         "gallery/mixed_handover",
         "gallery/two_boxes",
         "gallery/stack",
+        "gallery/lay_down",
         "ur5e_pick_place",
     ] {
         let plan = dgcs::compile_file(Path::new(&problem(name))).unwrap();

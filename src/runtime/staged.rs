@@ -4,8 +4,10 @@
 //! place of random ones). A stage left infeasible redraws its module up to `retries` times;
 //! if it still fails, the seed backs up to an earlier module whose outputs the violated
 //! constraints read, the nearest first (at most `backups` times per seed), and otherwise
-//! goes on from the draw whose projection violated least. The caller still projects the
-//! finished seed onto the whole problem, so a staged seed is judged like any other.
+//! goes on from the draw whose projection violated least. The seeds a caller will ask for
+//! on one scene walk the stages together, so one network call per stage step serves them
+//! all. The caller still projects the finished seed onto the whole problem, so a staged seed
+//! is judged like any other.
 
 use candle_core::{DType, Tensor};
 use rand_chacha::ChaCha8Rng;
@@ -316,13 +318,13 @@ impl Walk {
 impl Stage<'_> {
     /// `drawn` sorted by their squared violation of the stage's constraints, least first.
     fn ranked(&mut self, phi: &mut Vec<f64>, drawn: Vec<Vec<f64>>) -> Vec<Vec<f64>> {
-        let stage = self;
-        phi.resize(stage.residuals.n_eq() + stage.residuals.n_ineq(), 0.0);
+        let n_eq = self.residuals.n_eq();
+        phi.resize(n_eq + self.residuals.n_ineq(), 0.0);
         let mut scored: Vec<(f64, Vec<f64>)> = drawn
             .into_iter()
             .map(|x| {
-                stage.residuals.eval_phi(&x, phi);
-                (squared_violation(phi, stage.residuals.n_eq()), x)
+                self.residuals.eval_phi(&x, phi);
+                (squared_violation(phi, n_eq), x)
             })
             .collect();
         scored.sort_by(|a, b| a.0.total_cmp(&b.0));
