@@ -217,10 +217,7 @@ fn a_side_face_placement_is_drawn_lying_on_that_face() {
         dir.path().join("pick_place.scene.yaml"),
     )
     .unwrap();
-    for urdf in ["panda"] {
-        let target = dir.path().join(urdf);
-        std::os::unix::fs::symlink(root.join("problems").join(urdf), target).unwrap();
-    }
+    std::os::unix::fs::symlink(root.join("problems/panda"), dir.path().join("panda")).unwrap();
     let plan = crate::compile_file(&dir.path().join("side.cg")).expect("compiles");
     let robots = load_robots(&plan.problem).expect("robots load");
     let dist =
