@@ -1,8 +1,9 @@
 //! The Rand seeder's graph-derived references on shipped and gallery problems.
 use super::*;
 
+/// Loads a problem by its path from the repository root (or an absolute path).
 fn load(
-    file: &str,
+    file: impl AsRef<std::path::Path>,
 ) -> (
     crate::graph::Plan,
     RandSeeder,
@@ -218,12 +219,7 @@ fn a_side_face_placement_is_drawn_lying_on_that_face() {
     )
     .unwrap();
     std::os::unix::fs::symlink(root.join("problems/panda"), dir.path().join("panda")).unwrap();
-    let plan = crate::compile_file(&dir.path().join("side.cg")).expect("compiles");
-    let robots = load_robots(&plan.problem).expect("robots load");
-    let dist =
-        crate::geometry::distribution::SceneDistribution::from_yaml_file(&plan.problem.scene)
-            .unwrap();
-    let seeder = RandSeeder::new(&plan.problem, &robots);
+    let (plan, seeder, dist) = load(dir.path().join("side.cg"));
     let p = var(&plan, "p");
     let mut rng = ChaCha8Rng::seed_from_u64(2);
     let mut x = vec![0.0; plan.problem.dim()];
