@@ -12,12 +12,14 @@
 use std::path::{Path, PathBuf};
 
 use image::{Rgb, RgbImage};
-use nalgebra::{Isometry3, Point3, Quaternion, Translation3, UnitQuaternion, Vector3};
+use nalgebra::{
+    Isometry3, Matrix3, Point3, Quaternion, Rotation3, Translation3, UnitQuaternion, Vector3,
+};
 
 use crate::check::problem::{
     Body, ConstraintKind, EntityKind, PoseExpr, Problem, RobotId, VarId, VarType,
 };
-use crate::geometry::robot::{se2_to_isometry, Robot, ShapeGeometry};
+use crate::geometry::robot::{se2_to_isometry, Gripper, Robot, ShapeGeometry};
 use crate::geometry::scene::{Rect, Scene};
 
 /// Pixels per metre of table length: a 1 m table is 768 px wide.
@@ -51,7 +53,8 @@ const SAMPLE_FILL: f64 = 0.4;
 const SAMPLE_BASE_FILL: f64 = 0.25;
 /// Opacity of an assignment's outlines and gripper symbols.
 const SAMPLE_LINE: f64 = 0.9;
-/// Half the gap between the open finger pads of the two-finger symbol (metres).
+/// Half the gap between the finger pads of the two-finger symbol of a hand without two
+/// fingers in its URDF (metres).
 const FINGER_HALF_GAP: f64 = 0.04;
 /// Side of a drawn finger pad (metres).
 const FINGER_SIZE: f64 = 0.02;
@@ -732,21 +735,28 @@ impl Canvas {
             for w in pts.windows(2) {
                 self.line(w[0], w[1], 2.0, colour, 0.45);
             }
-            self.gripper(&(base * links[link]), colour);
+            let hand = robots[robot].gripper(link);
+            self.gripper(&(base * links[link]), &hand, colour);
         }
     }
 
-    /// The two-finger symbol at a TCP pose: finger pads at ±y, the bar joining them, and a
-    /// dot at the TCP.
-    fn gripper(&mut self, tcp: &Isometry3<f64>, colour: Rgb<u8>) {
+    /// The two-finger symbol at a TCP pose: finger pads on the hand's finger axis at its
+    /// opening (the URDF's; a Panda-sized hand along y when it has no two fingers), the bar
+    /// joining them, and a dot at the TCP.
+    fn gripper(&mut self, tcp: &Isometry3<f64>, hand: &Gripper, colour: Rgb<u8>) {
+        let fingers = hand.fingers.unwrap_or_else(Vector3::y);
+        let half_gap = hand.opening.map_or(FINGER_HALF_GAP, |o| o / 2.0);
+        // the hand's frame: side, fingers, approach
+        let axes = Matrix3::from_columns(&[fingers.cross(&hand.approach), fingers, hand.approach]);
+        let turn = UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(axes));
         let pad = [FINGER_SIZE, FINGER_SIZE / 2.0, FINGER_SIZE * 1.5];
         let mut ends = Vec::new();
         for side in [-1.0, 1.0] {
-            let centre = Translation3::new(0.0, side * (FINGER_HALF_GAP + pad[1] / 2.0), 0.0);
-            let pose = tcp * Isometry3::from_parts(centre, UnitQuaternion::identity());
+            let centre = Translation3::from(fingers * side * (half_gap + pad[1] / 2.0));
+            let pose = tcp * Isometry3::from_parts(centre, turn);
             let s = box_silhouette(pad, &pose);
             self.shape(&s, colour, darker(colour, 0.6), [SAMPLE_LINE, 1.0]);
-            let e = tcp * Point3::new(0.0, side * FINGER_HALF_GAP, 0.0);
+            let e = tcp * Point3::from(fingers * side * half_gap);
             ends.push([e.x, e.y]);
         }
         self.line(ends[0], ends[1], 2.5, colour, SAMPLE_LINE);

@@ -385,3 +385,149 @@ fn a_footprint_wider_than_its_region_is_a_scene_error() {
         "{err}"
     );
 }
+
+/// pick_place written for a Panda whose tool frame is turned a quarter about its approach
+/// (fingers along the frame's x, not y), in a temporary folder: the URDF gains the link
+/// `tcp_turned` beside `panda_hand_tcp`.
+fn turned_pick_place(dir: &Path) -> std::path::PathBuf {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("problems");
+    std::fs::create_dir_all(dir.join("panda")).unwrap();
+    let urdf = std::fs::read_to_string(root.join("panda/panda.urdf")).unwrap();
+    let turned = r#"  <link name="tcp_turned"/>
+  <joint name="tcp_turned_joint" type="fixed">
+    <parent link="panda_hand"/>
+    <child link="tcp_turned"/>
+    <origin xyz="0 0 0.1034" rpy="0 0 1.5707963267948966"/>
+  </joint>
+</robot>"#;
+    let urdf = urdf.replace("</robot>", turned);
+    std::fs::write(dir.join("panda/panda.urdf"), urdf).unwrap();
+    std::fs::copy(
+        root.join("panda/panda.spheres.yaml"),
+        dir.join("panda/panda.spheres.yaml"),
+    )
+    .unwrap();
+    std::fs::copy(
+        root.join("pick_place.scene.yaml"),
+        dir.join("pick_place.scene.yaml"),
+    )
+    .unwrap();
+    let cg = std::fs::read_to_string(root.join("pick_place.cg")).unwrap();
+    let cg = cg.replace("\"panda_hand_tcp\"", "\"tcp_turned\"");
+    assert!(cg.contains("tcp_turned"));
+    let file = dir.join("pick_place.cg");
+    std::fs::write(&file, cg).unwrap();
+    file
+}
+
+/// Grasp geometry comes from the URDF (issue 14): a hand whose fingers lie along its tool
+/// frame's x is graded like the same hand described with fingers along y. The same
+/// physical grasp (t turned with the frame) gives the same grasp rows up to the sign of
+/// each equality and the order of each inequality pair, the pose rows agree, and the
+/// turned problem keeps exact Jacobians and gets solutions.
+#[test]
+fn a_hand_with_fingers_along_its_frames_x_grasps_like_one_along_y() {
+    let dir = tempfile::tempdir().unwrap();
+    let file = turned_pick_place(dir.path());
+    let plan = dgcs::compile_file(&file).unwrap();
+    let robot =
+        dgcs::geometry::robot::Robot::from_urdf_file(&dir.path().join("panda/panda.urdf")).unwrap();
+    let hand = robot.gripper(robot.link_index("tcp_turned").unwrap());
+    assert!(
+        (hand.fingers.unwrap().x.abs() - 1.0).abs() < 1e-9,
+        "{hand:?}"
+    );
+
+    let turned = Features::load(&plan.problem).unwrap();
+    let straight = Features::load(
+        &dgcs::compile_file(Path::new(&problem("pick_place")))
+            .unwrap()
+            .problem,
+    )
+    .unwrap();
+    let dist = SceneDistribution::from_yaml_file(&plan.problem.scene).unwrap();
+    let scene = dist.generate(1_000_000).unwrap();
+    // t is the second variable (p, t, q1, q2): 7 coordinates from 7
+    let quarter = Isometry3::rotation(Vector3::z() * FRAC_PI_2);
+    let mut rng = rand::rngs::StdRng::seed_from_u64(7);
+    let mut differ = 0;
+    for _ in 0..40 {
+        let mut x = vec![0.0; plan.problem.dim()];
+        for v in x.iter_mut() {
+            *v = rand::Rng::random_range(&mut rng, -1.0..1.0);
+        }
+        let axis = Vector3::from_fn(|_, _| rand::Rng::random_range(&mut rng, -3.0..3.0));
+        let shift = Vector3::from_fn(|_, _| rand::Rng::random_range(&mut rng, -0.04..0.04));
+        let t = Isometry3::new(shift, axis);
+        let mut y = x.clone();
+        for (x, t) in [(&mut x, t), (&mut y, quarter.inverse() * t)] {
+            let (p, q) = (t.translation.vector, t.rotation);
+            x[7..14].copy_from_slice(&[p.x, p.y, p.z, q.w, q.i, q.j, q.k]);
+        }
+        let (a, b) = (
+            rows_of(&straight, "grasp_box", &x, &scene),
+            rows_of(&turned, "grasp_box", &y, &scene),
+        );
+        // equalities: finger axis ⟂ side, ⟂ approach, side face ⟂ approach, centred
+        for i in 0..4 {
+            assert!((a[i].abs() - b[i].abs()).abs() < 1e-12, "{a:?} vs {b:?}");
+        }
+        assert!((a[4] - b[4]).abs() < 1e-12, "width: {a:?} vs {b:?}");
+        for pair in [5..7, 7..9] {
+            let mut pa = a[pair.clone()].to_vec();
+            let mut pb = b[pair].to_vec();
+            pa.sort_by(f64::total_cmp);
+            pb.sort_by(f64::total_cmp);
+            assert_rows(&pb, &pa);
+        }
+        assert_rows(
+            &rows_of(&turned, "pick", &y, &scene),
+            &rows_of(&straight, "pick", &x, &scene),
+        );
+        // reading the turned frame's y as the finger axis would grade another grasp
+        differ += usize::from(
+            a.iter()
+                .zip(&rows_of(&straight, "grasp_box", &y, &scene))
+                .any(|(u, v)| (u.abs() - v.abs()).abs() > 1e-6),
+        );
+    }
+    assert!(
+        differ > 30,
+        "only {differ} of 40 grasps change when the frame turns"
+    );
+
+    let out = dgcs()
+        .args([
+            "check-features",
+            file.to_str().unwrap(),
+            "--scenes",
+            "2",
+            "--samples",
+            "2",
+            "--json",
+        ])
+        .output()
+        .unwrap();
+    let doc = json_of_success(&out);
+    assert!(
+        doc["max_jacobian_rel_err"].as_f64().unwrap() < 1e-6,
+        "{doc}"
+    );
+    assert!(doc["max_backend_abs_err"].as_f64().unwrap() < 1e-9, "{doc}");
+
+    let out = dgcs()
+        .args([
+            "data",
+            file.to_str().unwrap(),
+            "--scenes",
+            "10",
+            "--json",
+            "--out",
+        ])
+        .arg(dir.path().join("data"))
+        .output()
+        .unwrap();
+    let doc = json_of_success(&out);
+    let solved = doc["solutions"].as_u64().unwrap();
+    assert!(solved >= 8, "{solved} of 10 scenes solved\n{doc}");
+}

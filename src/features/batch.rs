@@ -160,6 +160,17 @@ impl V3 {
             a.mul(e)?.sub(&b.mul(d)?)?,
         ]))
     }
+    /// The vector's coordinates in the frame whose axes are `axes`' columns.
+    fn in_frame(&self, axes: &nalgebra::Matrix3<f64>) -> Result<V3> {
+        let coordinate = |i: usize| -> Result<Sc> {
+            let mut acc = C(0.0);
+            for (j, v) in self.0.iter().enumerate() {
+                acc = acc.add(&v.scale(axes[(j, i)])?)?;
+            }
+            Ok(acc)
+        };
+        Ok(V3([coordinate(0)?, coordinate(1)?, coordinate(2)?]))
+    }
     fn unsqueeze(&self, dim: usize) -> Result<V3> {
         Ok(V3([
             self.0[0].unsqueeze(dim)?,
@@ -702,10 +713,19 @@ impl Features {
                 rel,
                 object,
                 opening,
+                hand,
             } => {
                 let t = ctx.se3(rel)?;
                 let size = &ctx.sb.object(object).1;
-                let axes = [t.q.axis(0)?, t.q.axis(1)?, t.q.axis(2)?];
+                let mut axes = [t.q.axis(0)?, t.q.axis(1)?, t.q.axis(2)?];
+                let mut position = t.p.clone();
+                // the box in the hand's frame (side, fingers, approach as x, y, z), as in f64
+                if *hand != nalgebra::Matrix3::identity() {
+                    for a in &mut axes {
+                        *a = a.in_frame(hand)?;
+                    }
+                    position = position.in_frame(hand)?;
+                }
                 let ay: Vec<Sc> = axes.iter().map(|a| a.0[1].abs()).collect::<Result<_>>()?;
                 let az: Vec<Sc> = axes.iter().map(|a| a.0[2].abs()).collect::<Result<_>>()?;
                 // k: the axis between the fingers, the last of the most aligned with y (as in f64)
@@ -731,7 +751,7 @@ impl Features {
                 }
                 let hj = select(&mj, s)?.scale(0.5)?.add(&C(-GRASP_FACE_MARGIN))?;
                 let hi = select(&mi, s)?.scale(0.5)?.add(&C(-GRASP_FACE_MARGIN))?;
-                let [px, py, pz] = t.p.0.clone();
+                let [px, py, pz] = position.0;
                 vec![
                     select(&mk, comp(0))?,
                     select(&mk, comp(2))?,

@@ -123,13 +123,15 @@ impl Features {
                 rel,
                 object,
                 opening,
+                hand,
             } => {
                 let size = scene.object(object).map_or([f64::NAN; 3], |o| o.size);
                 let jet = &mut ws.jets[0];
                 jet.set_se3(&x[rel.global..rel.global + 7], rel.local, want);
-                let r = jet.iso.rotation.to_rotation_matrix();
-                let axes: [Vector3<f64>; 3] = [0, 1, 2].map(|m| r.matrix().column(m).into_owned());
-                let p = jet.iso.translation.vector;
+                // the box in the hand's frame (side, fingers, approach as x, y, z)
+                let r = hand.transpose() * jet.iso.rotation.to_rotation_matrix().matrix();
+                let axes: [Vector3<f64>; 3] = [0, 1, 2].map(|m| r.column(m).into_owned());
+                let p = hand.transpose() * jet.iso.translation.vector;
                 let (k, i, j) = grasp_axes(&axes);
                 let (ex, ey, ez) = (Vector3::x(), Vector3::y(), Vector3::z());
                 let zero = Vector3::zeros();
@@ -166,8 +168,9 @@ impl Features {
                         (ez, zero),
                         (-ez, zero),
                     ];
+                    // gradients in the hand's frame, turned back into the tool frame
                     for (gv, gw) in grads {
-                        add_row(rows.next().expect("row"), &jet.d, gv, gw);
+                        add_row(rows.next().expect("row"), &jet.d, hand * gv, hand * gw);
                     }
                 }
             }

@@ -19,7 +19,7 @@ mod kinds;
 pub mod spheres;
 mod verdict;
 
-use nalgebra::Isometry3;
+use nalgebra::{Isometry3, Matrix3};
 
 pub use batch::SceneBatch;
 pub use collision::{FAR, SPHERE_EXCESS_BOUND};
@@ -147,6 +147,29 @@ pub(crate) enum SupportPlan {
     Object(String),
 }
 
+/// A hand's axes as columns (side, fingers, approach), with the finger axis' sign (a
+/// two-finger hand is symmetric) chosen to stay nearest the tool frame: the identity for a
+/// hand whose fingers lie along the tool frame's ±y.
+fn hand_axes(fingers: nalgebra::Vector3<f64>, approach: nalgebra::Vector3<f64>) -> Matrix3<f64> {
+    // URDF round-off (π written to 12 digits) is not a turn of the hand
+    let fingers = fingers
+        .map(|c| if c.abs() < 1e-9 { 0.0 } else { c })
+        .normalize();
+    let axes =
+        |f: nalgebra::Vector3<f64>| Matrix3::from_columns(&[f.cross(&approach), f, approach]);
+    let (plus, minus) = (axes(fingers), axes(-fingers));
+    let (tp, tm) = (plus.trace(), minus.trace());
+    if tp > tm + 1e-12 || ((tp - tm).abs() <= 1e-12 && fingers.x >= 0.0) {
+        plus
+    } else {
+        minus
+    }
+}
+
+/// A two-finger hand as the grasp feature reads it: opening (metres) and axes
+/// ([`hand_axes`]).
+type HandShape = (f64, Matrix3<f64>);
+
 /// What a constraint evaluates, resolved once.
 #[derive(Debug, Clone)]
 pub(crate) enum Plan {
@@ -159,6 +182,10 @@ pub(crate) enum Plan {
         object: String,
         /// The holding gripper's opening (metres), from its URDF ([`Robot::gripper`]).
         opening: f64,
+        /// The gripper's axes in its tool frame as columns: side (fingers × approach),
+        /// fingers, approach. The rows are written in this frame, so a hand whose fingers
+        /// lie along the tool frame's x is graded like one whose fingers lie along y.
+        hand: Matrix3<f64>,
     },
     Place {
         pose: Slot,
@@ -598,12 +625,13 @@ impl Features {
         Ok(())
     }
 
-    /// The opening of the gripper that holds grasp variable `t`: the hand at the robot frame
-    /// `f` of a pose equality `robot.f(q…) * t == …` (either side), read from its URDF. Every
-    /// hand holding `t` must open as wide (one grasp feature serves them all).
-    fn grasp_opening(&self, t: VarId) -> Result<f64, String> {
+    /// The gripper that holds grasp variable `t`: the hand at the robot frame `f` of a pose
+    /// equality `robot.f(q…) * t == …` (either side), read from its URDF. Returns its opening
+    /// and its axes (see [`Plan::Grasp`]). Every hand holding `t` must be the same shape (one
+    /// grasp feature serves them all).
+    fn grasp_hand(&self, t: VarId) -> Result<HandShape, String> {
         let name = &self.problem.variables[t].name;
-        let mut found: Vec<(usize, String, Option<f64>)> = Vec::new();
+        let mut found: Vec<(usize, String, Option<HandShape>)> = Vec::new();
         for c in &self.problem.constraints {
             let ConstraintKind::Pose { lhs, rhs } = &c.kind else {
                 continue;
@@ -624,32 +652,50 @@ impl Features {
                 let tool = model.link_index(link).ok_or_else(|| {
                     format!("robot '{}' has no link '{link}'", self.robots[*robot].name)
                 })?;
-                found.push((*robot, link.clone(), model.gripper(tool).opening));
+                let hand = model.gripper(tool);
+                let shape = hand
+                    .opening
+                    .zip(hand.fingers)
+                    .map(|(opening, fingers)| (opening, hand_axes(fingers, hand.approach)));
+                found.push((*robot, link.clone(), shape));
             }
         }
-        let Some((robot, link, opening)) = found.first().cloned() else {
+        let Some((robot, link, shape)) = found.first().cloned() else {
             return Err(format!(
                 "no robot frame holds '{name}' (as in `robot.gripper(q) * {name} == …`), so \
                  no gripper says how wide the grasp may be"
             ));
         };
         let robot_name = &self.robots[robot].name;
-        let opening = opening.ok_or_else(|| {
+        let (opening, axes) = shape.ok_or_else(|| {
             format!(
                 "the hand at link '{link}' of robot '{robot_name}' has no two fingers (no \
                  prismatic finger joints below it in the URDF), so it cannot hold '{name}'"
             )
         })?;
-        if let Some((r, l, o)) = found.iter().find(|f| f.2 != Some(opening)) {
+        let same = |s: &Option<HandShape>| {
+            s.is_some_and(|(o, a)| o == opening && (a - axes).abs().max() < 1e-9)
+        };
+        if let Some((r, l, other)) = found.iter().find(|f| !same(&f.2)) {
+            let describe = |s: &Option<HandShape>| match s {
+                None => "no two fingers".to_string(),
+                Some((o, a)) => format!(
+                    "opening {o} m, fingers along [{:.3}, {:.3}, {:.3}] of its tool frame",
+                    a[(0, 1)],
+                    a[(1, 1)],
+                    a[(2, 1)]
+                ),
+            };
             return Err(format!(
-                "'{name}' is held by the hand at '{link}' of '{robot_name}' (opening {opening} \
-                 m) and by the one at '{l}' of '{}' (opening {}): one grasp feature cannot \
-                 serve both; use a grasp variable per hand",
+                "'{name}' is held by the hand at '{link}' of '{robot_name}' ({}) and by the \
+                 one at '{l}' of '{}' ({}): one grasp feature cannot serve both; use a grasp \
+                 variable per hand",
+                describe(&shape),
                 self.robots[*r].name,
-                o.map_or("none".into(), |o| format!("{o} m"))
+                describe(other)
             ));
         }
-        Ok(opening)
+        Ok((opening, axes))
     }
 
     fn compile(&self, c: &crate::check::problem::Constraint) -> Result<Compiled, FeatureError> {
@@ -703,7 +749,7 @@ impl Features {
                 (Plan::Pose { lhs, rhs }, rows)
             }
             ConstraintKind::Grasp { rel, object } => {
-                let opening = self.grasp_opening(*rel).map_err(err)?;
+                let (opening, hand) = self.grasp_hand(*rel).map_err(err)?;
                 let rel = slot(*rel, "an SE3 pose", ty(*rel) == Some(VarType::Se3))?;
                 let object = entity(*object, EntityKind::Object)?;
                 let rows = vec![
@@ -722,6 +768,7 @@ impl Features {
                         rel,
                         object,
                         opening,
+                        hand,
                     },
                     rows,
                 )
