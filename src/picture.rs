@@ -340,7 +340,7 @@ fn collect_frames(e: &PoseExpr, out: &mut Vec<(VarId, RobotId, Option<String>, O
             collect_frames(b, out);
         }
         PoseExpr::Inverse { a } => collect_frames(a, out),
-        PoseExpr::Var { .. } | PoseExpr::Start { .. } => {}
+        PoseExpr::Var { .. } | PoseExpr::Start { .. } | PoseExpr::Literal { .. } => {}
     }
 }
 

@@ -16,10 +16,36 @@ const KINDS: [&str; 6] = [
     "in_area",
 ];
 
-/// Names of the functions of the algebraic language (`inv` is the pose inverse).
-const FUNCS: [&str; 10] = [
-    "sqrt", "sin", "cos", "abs", "min", "max", "norm", "dot", "inv", "axis",
+/// Names of the functions of the algebraic language (`inv` is the pose inverse, `pose` the
+/// pose literal).
+const FUNCS: [&str; 11] = [
+    "sqrt", "sin", "cos", "abs", "min", "max", "norm", "dot", "inv", "axis", "pose",
 ];
+
+/// The arguments of a pose literal, in order; the first three are lengths, the rest angles.
+const LITERAL_ARGS: [&str; 6] = ["x", "y", "z", "roll", "pitch", "yaw"];
+
+/// The world coordinates of a pose term's origin or local axis, as expressions: constants
+/// for a literal, pose coordinates (evaluated by the pose kinematics) otherwise.
+fn pose_vector(pose: PoseExpr, of: PosePart) -> Expr {
+    let items = match pose.literal_isometry() {
+        Some(iso) => {
+            let v = match of {
+                PosePart::Position => iso.translation.vector,
+                _ => iso.rotation * nalgebra::Vector3::ith(of.block() - 1, 1.0),
+            };
+            v.iter().map(|&value| Expr::Const { value }).collect()
+        }
+        None => (0..3)
+            .map(|row| Expr::PoseCoordinate {
+                pose: pose.clone(),
+                of,
+                row,
+            })
+            .collect(),
+    };
+    Expr::Vector { items }
+}
 
 /// One term `coefficient · q_i · q_j` of a quadratic form in a quaternion's components.
 type Quadratic = (f64, usize, usize);
@@ -126,6 +152,27 @@ fn scene_vector(entity: EntityId, prefix: &str, comps: &[&str]) -> Expr {
     }
 }
 
+/// The value of an expression of numbers (with `+ - * /` and unary `-`), and the units it
+/// was written with; `None` where it reads anything else.
+fn constant(e: &ast::Expr) -> Option<(f64, Vec<ast::Unit>)> {
+    match &e.kind {
+        Ast::Number { value, unit } => Some((*value, unit.iter().copied().collect())),
+        Ast::Neg(a) => constant(a).map(|(v, u)| (-v, u)),
+        Ast::Binary { op, a, b } => {
+            let ((x, mut units), (y, more)) = (constant(a)?, constant(b)?);
+            units.extend(more);
+            let v = match op {
+                ast::BinOp::Add => x + y,
+                ast::BinOp::Sub => x - y,
+                ast::BinOp::Mul => x * y,
+                ast::BinOp::Div => x / y,
+            };
+            Some((v, units))
+        }
+        _ => None,
+    }
+}
+
 impl Checker {
     fn type_name(&self, ty: VarType) -> String {
         match ty {
@@ -173,7 +220,7 @@ impl Checker {
             Value::PoseVar(var) => Some(PoseExpr::Var { var }),
             other => {
                 self.mismatch(
-                    "a pose (an SE3/SE2 variable, `robot.frame(q)`, `object.start`)",
+                    "a pose (an SE3/SE2 variable, `robot.frame(q)`, `object.start`, `pose(...)`)",
                     &other,
                     span,
                 );
@@ -426,6 +473,24 @@ impl Checker {
                 unknown_field(self, " of a start pose".into(), names)
             }
             Value::PoseVar(var) => self.var_component(var, 0, None, field),
+            // a robot frame, a product, an inverse, a literal: its origin
+            Value::Pose(pose) => {
+                let pos = pose_vector(pose, PosePart::Position);
+                match (f, pos) {
+                    ("pos", pos) => Some(Value::Num { expr: pos, dim: 3 }),
+                    (_, Expr::Vector { mut items }) if XYZ.contains(&f) => {
+                        let row = XYZ.iter().position(|a| *a == f).expect("an axis");
+                        Some(Value::Num {
+                            expr: items.swap_remove(row),
+                            dim: 1,
+                        })
+                    }
+                    _ => {
+                        let names = ["pos", "x", "y", "z"].map(String::from).to_vec();
+                        unknown_field(self, " of a pose term".into(), names)
+                    }
+                }
+            }
             // a computed vector (`axis(p, y).z`, `[a, b].x`)
             Value::Num {
                 expr: Expr::Vector { mut items },
@@ -634,6 +699,7 @@ impl Checker {
             "min" | "max" | "dot" => (2, "2 arguments of equal dimension"),
             "inv" => (1, "1 pose argument"),
             "axis" => (2, "2 arguments (a pose, an axis x, y or z)"),
+            "pose" => (6, "6 numbers (x, y, z, roll, pitch, yaw)"),
             _ => (1, "1 argument"),
         };
         if !self.arity(name, shape, n, args.len(), span) {
@@ -645,6 +711,9 @@ impl Checker {
         }
         if name == "axis" {
             return self.axis(args[0], args[1]);
+        }
+        if name == "pose" {
+            return self.literal(&args);
         }
         let mut lowered = Vec::new();
         for a in &args {
@@ -684,9 +753,10 @@ impl Checker {
         })
     }
 
-    /// `axis(p, m)`: the world direction of local axis m of pose p (an SE3 variable or a start
-    /// pose), lowered to arithmetic on its quaternion so that both evaluations and the
-    /// seeders read it as any other expression.
+    /// `axis(p, m)`: the world direction of local axis m of pose term p. Of an SE3 variable
+    /// or a start pose it is lowered to arithmetic on the quaternion (so plans written before
+    /// pose coordinates existed keep their form); of a literal it is constant; of any other
+    /// term (a robot frame, a product, an SE2 variable) it is three pose coordinates.
     fn axis(&mut self, pose: &ast::Expr, axis: &ast::Expr) -> Option<Value> {
         let p = self.value(pose);
         let m = match &axis.kind {
@@ -711,13 +781,12 @@ impl Checker {
                 })
             }
             other => {
-                self.mismatch(
-                    "an SE3 variable or `object.start` (for a robot frame, tie an SE3 variable \
-                     to it with a pose equality)",
-                    &other,
-                    pose.span,
-                );
-                return None;
+                let m = m?;
+                let p = self.as_pose(other, pose.span)?;
+                return Some(Value::Num {
+                    expr: pose_vector(p, PosePart::axis(m)),
+                    dim: 3,
+                });
             }
         };
         let column = &ROTATION[m?];
@@ -733,6 +802,53 @@ impl Checker {
         Some(Value::Num {
             expr: Expr::Vector { items },
             dim: 3,
+        })
+    }
+
+    /// `pose(x, y, z, roll, pitch, yaw)`: six constant numbers; lengths may not carry an
+    /// angle unit nor angles a length unit.
+    fn literal(&mut self, args: &[&ast::Expr]) -> Option<Value> {
+        let mut values = [0.0; 6];
+        let mut ok = true;
+        for (i, a) in args.iter().enumerate() {
+            let (what, wrong) = if i < 3 {
+                (
+                    "a length",
+                    [ast::Unit::Degree, ast::Unit::Radian].as_slice(),
+                )
+            } else {
+                (
+                    "an angle",
+                    [
+                        ast::Unit::Metre,
+                        ast::Unit::Centimetre,
+                        ast::Unit::Millimetre,
+                    ]
+                    .as_slice(),
+                )
+            };
+            let problem = match constant(a) {
+                Some((v, units)) if !units.iter().any(|u| wrong.contains(u)) => {
+                    values[i] = v;
+                    continue;
+                }
+                Some(_) => format!("is {what}, so its unit must be one too"),
+                None => "must be a constant number (a pose term that moves is written with \
+                         a variable and a pose equality)"
+                    .into(),
+            };
+            self.errors.push(CheckError::WrongArgumentType {
+                kind: "pose".into(),
+                message: format!("argument {} (`{}`) {problem}", i + 1, LITERAL_ARGS[i]),
+                span: a.span,
+            });
+            ok = false;
+        }
+        ok.then(|| {
+            Value::Pose(PoseExpr::Literal {
+                position: [values[0], values[1], values[2]],
+                rpy: [values[3], values[4], values[5]],
+            })
         })
     }
 

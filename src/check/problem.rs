@@ -140,6 +140,54 @@ pub enum PoseExpr {
     Inverse {
         a: Box<PoseExpr>,
     },
+    /// A constant pose `pose(x, y, z, roll, pitch, yaw)`: metres and radians; the rotation
+    /// is `Rz(yaw) · Ry(pitch) · Rx(roll)` (fixed axes x, then y, then z).
+    Literal {
+        position: [f64; 3],
+        rpy: [f64; 3],
+    },
+}
+
+/// What a [`Expr::PoseCoordinate`] reads of its pose: the origin, or a local axis's world
+/// direction (a column of the rotation matrix).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum PosePart {
+    Position,
+    AxisX,
+    AxisY,
+    AxisZ,
+}
+
+impl PosePart {
+    /// The part for local axis `m` (0 = x, 1 = y, 2 = z).
+    pub fn axis(m: usize) -> PosePart {
+        [PosePart::AxisX, PosePart::AxisY, PosePart::AxisZ][m]
+    }
+
+    /// 0 for the position, 1 + m for local axis m: which three of a pose's twelve world
+    /// coordinates (origin, then the three axes) it reads.
+    pub fn block(self) -> usize {
+        self as usize
+    }
+}
+
+/// The rotation of `pose(…, roll, pitch, yaw)`.
+pub fn rpy_rotation(rpy: [f64; 3]) -> nalgebra::UnitQuaternion<f64> {
+    nalgebra::UnitQuaternion::from_euler_angles(rpy[0], rpy[1], rpy[2])
+}
+
+impl PoseExpr {
+    /// The pose of a literal (`None` for every other term).
+    pub fn literal_isometry(&self) -> Option<nalgebra::Isometry3<f64>> {
+        match self {
+            PoseExpr::Literal { position, rpy } => Some(nalgebra::Isometry3::from_parts(
+                nalgebra::Translation3::new(position[0], position[1], position[2]),
+                rpy_rotation(*rpy),
+            )),
+            _ => None,
+        }
+    }
 }
 
 /// What a `place` rests an object on.
@@ -243,6 +291,14 @@ pub enum Expr {
     Call {
         func: Func,
         args: Vec<Expr>,
+    },
+    /// World coordinate `row` (0 = x, 1 = y, 2 = z) of a pose term's origin or of one of its
+    /// local axes (`axis(panda.gripper(q), z).x`, `(panda.gripper(q) * t).pos`): evaluated
+    /// by the pose kinematics, for terms that are not a bare variable or start pose.
+    PoseCoordinate {
+        pose: PoseExpr,
+        of: PosePart,
+        row: usize,
     },
 }
 
@@ -448,7 +504,7 @@ impl PoseExpr {
                 b.visit_starts(f);
             }
             PoseExpr::Inverse { a } => a.visit_starts(f),
-            PoseExpr::Var { .. } | PoseExpr::Frame { .. } => {}
+            PoseExpr::Var { .. } | PoseExpr::Frame { .. } | PoseExpr::Literal { .. } => {}
         }
     }
 
@@ -456,7 +512,7 @@ impl PoseExpr {
     pub fn visit_vars(&self, f: &mut impl FnMut(VarId)) {
         match self {
             PoseExpr::Var { var } => f(*var),
-            PoseExpr::Start { .. } => {}
+            PoseExpr::Start { .. } | PoseExpr::Literal { .. } => {}
             PoseExpr::Frame { q, base, .. } => {
                 f(*q);
                 if let Some(b) = base {
@@ -477,7 +533,7 @@ impl Expr {
     /// `sqrt sin cos abs min max` act elementwise; `norm` and `dot` give one row.
     pub fn dim(&self) -> usize {
         match self {
-            Expr::Const { .. } | Expr::SceneValue { .. } => 1,
+            Expr::Const { .. } | Expr::SceneValue { .. } | Expr::PoseCoordinate { .. } => 1,
             Expr::Slice { len, .. } => *len,
             Expr::Vector { items } => items.len(),
             Expr::Neg { a } => a.dim(),
@@ -504,6 +560,7 @@ impl Expr {
                 a.visit_vars(f);
                 b.visit_vars(f);
             }
+            Expr::PoseCoordinate { pose, .. } => pose.visit_vars(f),
         }
     }
 }

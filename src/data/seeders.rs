@@ -199,6 +199,8 @@ enum At {
     Start(String),
     /// An SE3 variable.
     Var(VarId),
+    /// A constant pose (a `pose(...)` literal): known before anything is drawn.
+    Fixed(Isometry3<f64>),
 }
 
 /// One pose equality `robot.frame(q[, base]) * t == at`.
@@ -302,6 +304,8 @@ impl Term {
                     .map(|i| Term::new(problem, i))
                     .collect::<Option<_>>()?,
             ),
+            // a robot frame's coordinates need its kinematics: Rand does not check the row
+            Expr::PoseCoordinate { .. } => return None,
         })
     }
 
@@ -406,6 +410,7 @@ fn hold_of(problem: &Problem, kind: &ConstraintKind) -> Option<HoldOf> {
             .entities
             .get(*object)
             .map(|o| At::Start(o.name.clone())),
+        PoseExpr::Literal { .. } => e.literal_isometry().map(At::Fixed),
         _ => None,
     };
     let (f, a) = match (frame(lhs), at(rhs)) {
@@ -788,6 +793,7 @@ impl RandSeeder {
     ) -> Option<Isometry3<f64>> {
         match at {
             At::Start(o) => scene.object(o).map(|o| o.start),
+            At::Fixed(iso) => Some(*iso),
             At::Var(w) => match trial {
                 Some((t, iso)) if t == *w => Some(*iso),
                 _ => read_pose(&x[self.draws[*w].0..]),

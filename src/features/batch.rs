@@ -680,6 +680,13 @@ impl Features {
             } => Ok(self.link_poses(*robot, q, base.as_ref(), ctx)?[*link].clone()),
             PosePlan::Compose(a, b) => self.pose_batch(a, ctx)?.compose(&self.pose_batch(b, ctx)?),
             PosePlan::Inverse(a) => self.pose_batch(a, ctx)?.inverse(),
+            PosePlan::Const(iso) => {
+                let t = iso.translation.vector;
+                Ok(PoseT {
+                    p: V3::c([t.x, t.y, t.z]),
+                    q: Quat::c(iso.rotation),
+                })
+            }
         }
     }
 
@@ -852,7 +859,25 @@ impl Features {
                         )
                     })
                     .collect::<Result<_>>()?;
-                let t = tape.eval_batch(x, &values)?;
+                // each pose term's twelve world coordinates (origin, then axes x, y, z)
+                // each pose term's twelve world coordinates (origin, then axes x, y, z), the
+                // blocks the tape reads
+                let mut coordinates = Vec::with_capacity(12 * tape.poses.len());
+                for (leaf, p) in tape.poses.iter().enumerate() {
+                    let pose = self.pose_batch(p, ctx)?;
+                    for block in 0..4 {
+                        let v = match block {
+                            _ if !tape.reads(leaf, block) => None,
+                            0 => Some(pose.p.clone()),
+                            m => Some(pose.q.axis(m - 1)?),
+                        };
+                        for row in 0..3 {
+                            let c = v.as_ref().map(|v| v.0[row].tensor(x)).transpose()?;
+                            coordinates.push(c);
+                        }
+                    }
+                }
+                let t = tape.eval_batch(x, &values, &coordinates)?;
                 (0..tape.rows())
                     .map(|i| t.narrow(1, i, 1).map(T))
                     .collect::<Result<_>>()?

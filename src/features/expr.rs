@@ -1,13 +1,65 @@
 //! Algebraic constraints: an [`Expr`] is flattened once into a tape of scalar operations,
 //! which is then evaluated forward in f64 with gradients (dual numbers over the constraint's
 //! own coordinates) or on candle tensors for a batch. One tape, two evaluations.
+//!
+//! Pose terms inside an expression (`axis(panda.gripper(q), z)`) are leaves of the tape:
+//! the caller evaluates each with the pose kinematics (the same [`PosePlan`] code as the
+//! pose equality, with its exact twists) and hands the tape their world coordinates
+//! ([`PoseValues`]); the chain rule takes it from there.
 
 use candle_core::Tensor;
 
-use crate::check::problem::{BinOp, EntityKind, Expr, Func, Problem};
+use crate::check::problem::{BinOp, EntityKind, Expr, Func, PoseExpr, Problem};
 use crate::geometry::scene::Scene;
 
-use super::{FeatureError, Locals};
+use super::kin::{w3, PoseJet};
+use super::{FeatureError, Locals, PosePlan};
+
+/// Coordinates a pose leaf offers: its origin, then the world directions of its local x, y
+/// and z axes, three each.
+const POSE_COORDINATES: usize = 12;
+
+/// The world coordinates of a tape's pose leaves at one assignment, with their gradients
+/// over the constraint's local coordinates (workspace memory, reused between calls).
+#[derive(Debug, Clone, Default)]
+pub(crate) struct PoseValues {
+    /// `POSE_COORDINATES` per leaf.
+    val: Vec<f64>,
+    /// `n` per coordinate (row-major).
+    grad: Vec<f64>,
+    n: usize,
+}
+
+impl PoseValues {
+    pub fn clear(&mut self, n: usize) {
+        self.val.clear();
+        self.grad.clear();
+        self.n = n;
+    }
+
+    /// Appends a leaf: the origin moves with each coordinate's linear velocity, an axis `a`
+    /// with `ω × a`.
+    pub fn push(&mut self, jet: &PoseJet, want: bool) {
+        let r = jet.iso.rotation.to_rotation_matrix();
+        let axes = [0, 1, 2].map(|m| r.matrix().column(m).into_owned());
+        self.val.extend(jet.iso.translation.vector.iter());
+        for a in &axes {
+            self.val.extend(a.iter());
+        }
+        if !want {
+            return;
+        }
+        for row in 0..3 {
+            self.grad.extend(jet.d[..self.n].iter().map(|t| t[row]));
+        }
+        for a in &axes {
+            for row in 0..3 {
+                let g = jet.d[..self.n].iter().map(|t| w3(t).cross(a)[row]);
+                self.grad.extend(g);
+            }
+        }
+    }
+}
 
 /// A scene quantity an expression reads (part of τ).
 #[derive(Debug, Clone, PartialEq)]
@@ -100,6 +152,8 @@ pub(crate) enum Node {
     Abs(usize),
     Min(usize, usize),
     Max(usize, usize),
+    /// World coordinate `k % 12` of pose leaf `k / 12` (see [`PoseValues`]).
+    Pose(usize),
 }
 
 /// A flattened algebraic constraint: rows are `lhs[i] - rhs[i]`.
@@ -109,13 +163,22 @@ pub(crate) struct Tape {
     pub scene: Vec<SceneRef>,
     pub lhs: Vec<usize>,
     pub rhs: Vec<usize>,
+    /// The pose leaves, each evaluated once per evaluation of the tape.
+    pub poses: Vec<PosePlan>,
 }
+
+/// How a pose term of the constraint is resolved to its plan (the features' one definition).
+pub(crate) type PlanOf<'a> = &'a dyn Fn(&PoseExpr) -> Result<PosePlan, String>;
 
 struct Builder<'a> {
     problem: &'a Problem,
     locals: &'a Locals,
+    plan_of: PlanOf<'a>,
     nodes: Vec<Node>,
     scene: Vec<SceneRef>,
+    /// The pose leaves as written (a term read twice is one leaf) and their plans.
+    pose_terms: Vec<PoseExpr>,
+    poses: Vec<PosePlan>,
 }
 
 impl Builder<'_> {
@@ -211,6 +274,20 @@ impl Builder<'_> {
                 self.zip(a, b, f)?
             }
             Expr::Call { func, args } => self.call(*func, args)?,
+            Expr::PoseCoordinate { pose, of, row } => {
+                if *row >= 3 {
+                    return Err(format!("pose coordinate row {row} (rows are 0, 1, 2)"));
+                }
+                let leaf = match self.pose_terms.iter().position(|p| p == pose) {
+                    Some(l) => l,
+                    None => {
+                        self.poses.push((self.plan_of)(pose)?);
+                        self.pose_terms.push(pose.clone());
+                        self.poses.len() - 1
+                    }
+                };
+                vec![self.push(Node::Pose(leaf * POSE_COORDINATES + of.block() * 3 + row))]
+            }
         })
     }
 
@@ -302,6 +379,7 @@ impl Tape {
     pub fn build(
         problem: &Problem,
         locals: &Locals,
+        plan_of: PlanOf,
         lhs: &Expr,
         rhs: &Expr,
         constraint: &str,
@@ -313,8 +391,11 @@ impl Tape {
         let mut b = Builder {
             problem,
             locals,
+            plan_of,
             nodes: Vec::new(),
             scene: Vec::new(),
+            pose_terms: Vec::new(),
+            poses: Vec::new(),
         };
         let l = b.expr(lhs).map_err(err)?;
         let r = b.expr(rhs).map_err(err)?;
@@ -330,6 +411,7 @@ impl Tape {
             rhs: pick(&r),
             nodes: b.nodes,
             scene: b.scene,
+            poses: b.poses,
         })
     }
 
@@ -337,20 +419,29 @@ impl Tape {
         self.lhs.len()
     }
 
-    /// Forward evaluation with gradients over `n` local coordinates into `val` / `grad`
-    /// (workspace buffers, resized only the first time). Writes the rows into `phi` and, if
-    /// given, the local Jacobian rows (row-major, `n` columns) into `jac`.
+    /// Whether the tape reads block `block` (0: origin, 1 + m: axis m) of pose leaf `leaf`.
+    pub fn reads(&self, leaf: usize, block: usize) -> bool {
+        self.nodes
+            .iter()
+            .any(|n| matches!(*n, Node::Pose(k) if k / 3 == leaf * 4 + block))
+    }
+
+    /// Forward evaluation with gradients over `n` local coordinates into `bufs` = (values,
+    /// gradients) (workspace buffers, resized only the first time); `poses` are the pose
+    /// leaves' coordinates at `x` (with gradients when `jac` is wanted). Writes the rows into
+    /// `phi` and, if given, the local Jacobian rows (row-major, `n` columns) into `jac`.
     #[allow(clippy::too_many_arguments)]
     pub fn eval(
         &self,
         x: &[f64],
         scene: &Scene,
+        poses: &PoseValues,
         n: usize,
-        val: &mut Vec<f64>,
-        grad: &mut Vec<f64>,
+        bufs: (&mut Vec<f64>, &mut Vec<f64>),
         phi: &mut [f64],
         jac: Option<&mut [f64]>,
     ) {
+        let (val, grad) = bufs;
         let want = jac.is_some();
         let len = self.nodes.len();
         if val.len() < len {
@@ -384,14 +475,17 @@ impl Tape {
                 Node::Min(_, b) => (val[b], Some(b), 1.0, None, 0.0),
                 Node::Max(a, b) if val[a] >= val[b] => (val[a], Some(a), 1.0, None, 0.0),
                 Node::Max(_, b) => (val[b], Some(b), 1.0, None, 0.0),
+                Node::Pose(k) => (poses.val[k], None, 0.0, None, 0.0),
             };
             val[i] = v;
             if want {
                 let (head, tail) = grad.split_at_mut(i * n);
                 let g = &mut tail[..n];
                 g.fill(0.0);
-                if let Node::Coord(l, _) = *node {
-                    g[l] = 1.0;
+                match *node {
+                    Node::Coord(l, _) => g[l] = 1.0,
+                    Node::Pose(k) => g.copy_from_slice(&poses.grad[k * n..k * n + n]),
+                    _ => {}
                 }
                 for (op, f) in [(a, da), (b, db)] {
                     if let Some(op) = op {
@@ -415,8 +509,15 @@ impl Tape {
     }
 
     /// Batched evaluation: `x` is `[B, n_x]`, `scene_values[s]` the `[B, 1]` column of
-    /// scene reference `s`. Returns the `[B, rows]` raw rows.
-    pub fn eval_batch(&self, x: &Tensor, scene_values: &[Tensor]) -> candle_core::Result<Tensor> {
+    /// scene reference `s`, `pose_values[k]` that of pose coordinate `k` (as
+    /// [`Node::Pose`] numbers them; present where [`Tape::reads`] it). Returns the
+    /// `[B, rows]` raw rows.
+    pub fn eval_batch(
+        &self,
+        x: &Tensor,
+        scene_values: &[Tensor],
+        pose_values: &[Option<Tensor>],
+    ) -> candle_core::Result<Tensor> {
         let b = x.dim(0)?;
         let mut t: Vec<Tensor> = Vec::with_capacity(self.nodes.len());
         for node in &self.nodes {
@@ -435,6 +536,9 @@ impl Tape {
                 Node::Abs(a) => t[a].abs()?,
                 Node::Min(a, c) => t[a].minimum(&t[c])?,
                 Node::Max(a, c) => t[a].maximum(&t[c])?,
+                Node::Pose(k) => pose_values[k].clone().ok_or_else(|| {
+                    candle_core::Error::Msg(format!("pose coordinate {k} was not evaluated"))
+                })?,
             };
             t.push(v);
         }

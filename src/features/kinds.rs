@@ -72,6 +72,7 @@ impl Features {
                 self.eval_pose(a, x, scene, jets, fk, want);
                 jets[0].invert(want);
             }
+            PosePlan::Const(iso) => jets[0].set_const(*iso, want),
         }
     }
 
@@ -308,7 +309,15 @@ impl Features {
                 }
             }
             Plan::Algebraic { tape, .. } => {
-                tape.eval(x, scene, n, &mut ws.tape_val, &mut ws.tape_grad, out, jac);
+                let mut poses = std::mem::take(&mut ws.tape_poses);
+                poses.clear(n);
+                for p in &tape.poses {
+                    self.eval_pose(p, x, scene, &mut ws.jets, &mut ws.fk_scratch, want);
+                    poses.push(&ws.jets[0], want);
+                }
+                let bufs = (&mut ws.tape_val, &mut ws.tape_grad);
+                tape.eval(x, scene, &poses, n, bufs, out, jac);
+                ws.tape_poses = poses;
             }
         }
     }

@@ -115,6 +115,8 @@ pub(crate) enum PosePlan {
     },
     Compose(Box<PosePlan>, Box<PosePlan>),
     Inverse(Box<PosePlan>),
+    /// A pose literal.
+    Const(Isometry3<f64>),
 }
 
 impl PosePlan {
@@ -130,7 +132,7 @@ impl PosePlan {
     /// Whether no variable moves it (a scene pose).
     fn is_static(&self) -> bool {
         match self {
-            PosePlan::Start(_) => true,
+            PosePlan::Start(_) | PosePlan::Const(_) => true,
             PosePlan::Compose(a, b) => a.is_static() && b.is_static(),
             PosePlan::Inverse(a) => a.is_static(),
             _ => false,
@@ -269,6 +271,8 @@ pub struct Workspace {
     local_jac: Vec<f64>,
     tape_val: Vec<f64>,
     tape_grad: Vec<f64>,
+    /// World coordinates of a tape's pose terms and their gradients ([`expr::PoseValues`]).
+    tape_poses: expr::PoseValues,
     /// Collision rows whose value lies below this get a zero Jacobian row and may report
     /// any value below it.
     row_floor: f64,
@@ -429,6 +433,9 @@ impl Features {
                 Plan::Collision { bodies, .. } => {
                     bodies.iter().map(|b| b.depth()).max().unwrap_or(0)
                 }
+                Plan::Algebraic { tape } => {
+                    tape.poses.iter().map(PosePlan::depth).max().unwrap_or(0)
+                }
                 _ => 2,
             })
             .max()
@@ -474,6 +481,7 @@ impl Features {
             local_jac: vec![0.0; rows * n],
             tape_val: Vec::new(),
             tape_grad: Vec::new(),
+            tape_poses: expr::PoseValues::default(),
             row_floor: f64::NEG_INFINITY,
         }
     }
@@ -846,7 +854,8 @@ impl Features {
                 (plan, rows)
             }
             ConstraintKind::Algebraic { lhs, cmp, rhs } => {
-                let tape = Tape::build(&self.problem, &locals, lhs, rhs, &c.name)?;
+                let plan_of = |p: &PoseExpr| self.pose_plan(p, &locals);
+                let tape = Tape::build(&self.problem, &locals, &plan_of, lhs, rhs, &c.name)?;
                 let sense = match cmp {
                     Cmp::Eq => Sense::Eq,
                     Cmp::Le => Sense::Ineq,
@@ -911,6 +920,9 @@ impl Features {
                 Box::new(self.pose_plan(b, locals)?),
             ),
             PoseExpr::Inverse { a } => PosePlan::Inverse(Box::new(self.pose_plan(a, locals)?)),
+            PoseExpr::Literal { .. } => {
+                PosePlan::Const(e.literal_isometry().expect("a literal has a pose"))
+            }
         })
     }
 

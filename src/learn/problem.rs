@@ -104,7 +104,7 @@ fn frames_moved_by(e: &PoseExpr, q: VarId) -> usize {
         PoseExpr::Frame { q: v, .. } => usize::from(*v == q),
         PoseExpr::Compose { a, b } => frames_moved_by(a, q) + frames_moved_by(b, q),
         PoseExpr::Inverse { a } => frames_moved_by(a, q),
-        PoseExpr::Var { .. } | PoseExpr::Start { .. } => 0,
+        PoseExpr::Var { .. } | PoseExpr::Start { .. } | PoseExpr::Literal { .. } => 0,
     }
 }
 
