@@ -1020,8 +1020,167 @@ fn axis_lowers_to_a_vector_with_components() {
     assert_eq!(rows, [1, 1, 2]);
     let e = errors(&with("constraint a: axis(p, w).x == 0"));
     insta::assert_snapshot!("axis_bad_axis", e);
-    let e = errors(&with("constraint a: axis(panda.gripper(q), z).z == 1"));
-    insta::assert_snapshot!("axis_of_a_robot_frame", e);
+    let e = errors(&with("constraint a: axis(box.size, z).z == 1"));
+    insta::assert_snapshot!("axis_of_a_vector", e);
     let e = errors(&with("constraint a: axis(p, y).w == 0"));
     assert_contains(&e, "unknown field `w` of a vector");
+}
+
+// ---------------------------------------------------------------- pose terms and literals
+
+#[test]
+fn pose_terms_of_any_kind_lower_to_pose_coordinates() {
+    use dgcs::check::problem::{Expr, PoseExpr, PosePart};
+    let src = with(
+        "constraint a: [axis(panda.gripper(q), z).x, axis(panda.gripper(q), z).y] == [0, 0]\n\
+         constraint b: (panda.gripper(q) * t).pos == [0.1, 0.2, 0.3]\n\
+         constraint c: left.gripper(lq, r).z >= 10 cm\n\
+         constraint d: axis(r, x).y <= 0.5",
+    );
+    let plan = compile(&src).unwrap();
+    let lhs = |c: usize| match &plan.problem.constraints[c].kind {
+        ConstraintKind::Algebraic { lhs, rhs, .. } => (lhs.clone(), rhs.clone()),
+        other => panic!("{other:?}"),
+    };
+    let gripper = PoseExpr::Frame {
+        robot: 0,
+        link: "panda_hand_tcp".into(),
+        q: plan.problem.variable("q").unwrap(),
+        base: None,
+    };
+    let coordinate = |pose: &PoseExpr, of, row| Expr::PoseCoordinate {
+        pose: pose.clone(),
+        of,
+        row,
+    };
+    let (a, _) = lhs(0);
+    assert_eq!(
+        a,
+        Expr::Vector {
+            items: vec![
+                coordinate(&gripper, PosePart::AxisZ, 0),
+                coordinate(&gripper, PosePart::AxisZ, 1)
+            ]
+        }
+    );
+    let held = PoseExpr::Compose {
+        a: Box::new(gripper.clone()),
+        b: Box::new(PoseExpr::Var {
+            var: plan.problem.variable("t").unwrap(),
+        }),
+    };
+    let (b, _) = lhs(1);
+    let want: Vec<Expr> = (0..3)
+        .map(|row| coordinate(&held, PosePart::Position, row))
+        .collect();
+    assert_eq!(b, Expr::Vector { items: want });
+    // `>=` swaps the sides: the frame's height is the right-hand side
+    let (_, c) = lhs(2);
+    assert!(
+        matches!(
+            &c,
+            Expr::PoseCoordinate {
+                pose: PoseExpr::Frame { base: Some(_), .. },
+                of: PosePart::Position,
+                row: 2
+            }
+        ),
+        "{c:?}"
+    );
+    let (d, _) = lhs(3);
+    assert!(
+        matches!(
+            &d,
+            Expr::PoseCoordinate {
+                pose: PoseExpr::Var { .. },
+                of: PosePart::AxisX,
+                row: 1
+            }
+        ),
+        "{d:?}"
+    );
+    // the constraints depend on the frames' variables
+    let vars = |c: usize| plan.problem.constraints[c].variables.clone();
+    let (q, t, r, lq) = (
+        plan.problem.variable("q").unwrap(),
+        plan.problem.variable("t").unwrap(),
+        plan.problem.variable("r").unwrap(),
+        plan.problem.variable("lq").unwrap(),
+    );
+    assert_eq!(vars(0), [q]);
+    assert_eq!(vars(1), [q, t]);
+    assert_eq!(vars(2), [lq, r]);
+    assert_eq!(vars(3), [r]);
+}
+
+#[test]
+fn pose_literals_lower_with_units_and_fold_inside_expressions() {
+    use dgcs::check::problem::{Expr, PoseExpr};
+    use std::f64::consts::PI;
+    let src = with(
+        "constraint a: panda.gripper(q) == pose(0.4, -5 cm, 30 cm, 180 deg, 0, -3.141592653589793 rad)\n\
+         constraint b: dot(axis(p, x), axis(pose(0, 0, 0, 0, 0, 90 deg), x)) == 0\n\
+         constraint c: p.pos == pose(1, 2 mm, 0.5 + 0.25, 0, 0, 0).pos",
+    );
+    let plan = compile(&src).unwrap();
+    let ConstraintKind::Pose { rhs, .. } = &plan.problem.constraints[0].kind else {
+        panic!("not a pose equality")
+    };
+    let PoseExpr::Literal { position, rpy } = rhs else {
+        panic!("{rhs:?}")
+    };
+    assert_eq!(*position, [0.4, -0.05, 0.3]);
+    assert!((rpy[0] - PI).abs() < 1e-15 && rpy[1] == 0.0 && (rpy[2] + PI).abs() < 1e-15);
+    // a literal's axis and position are constants
+    let consts = |e: &Expr| -> Vec<f64> {
+        let Expr::Vector { items } = e else {
+            panic!("{e:?}")
+        };
+        items
+            .iter()
+            .map(|i| match i {
+                Expr::Const { value } => *value,
+                other => panic!("{other:?}"),
+            })
+            .collect()
+    };
+    let ConstraintKind::Algebraic { lhs, .. } = &plan.problem.constraints[1].kind else {
+        panic!("not algebraic")
+    };
+    let Expr::Call { args, .. } = lhs else {
+        panic!("{lhs:?}")
+    };
+    let yaw = consts(&args[1]);
+    assert!(yaw[0].abs() < 1e-15 && (yaw[1] - 1.0).abs() < 1e-15 && yaw[2] == 0.0);
+    let ConstraintKind::Algebraic { rhs, .. } = &plan.problem.constraints[2].kind else {
+        panic!("not algebraic")
+    };
+    assert_eq!(consts(rhs), [1.0, 0.002, 0.75]);
+    // the literal's values are part of the plan, so of its hash
+    let moved = compile(&src.replace("30 cm, 180 deg", "31 cm, 180 deg")).unwrap();
+    assert_ne!(plan.hash(), moved.hash());
+}
+
+#[test]
+fn bad_pose_literals_are_errors() {
+    let e = errors(&with("constraint a: panda.gripper(q) == pose(0.4, 0, 0.3)"));
+    insta::assert_snapshot!("pose_literal_arity", e);
+    let e = errors(&with(
+        "constraint a: panda.gripper(q) == pose(p.x, 0, 0.3, 0, 0, 0)",
+    ));
+    insta::assert_snapshot!("pose_literal_not_constant", e);
+    let e = errors(&with(
+        "constraint a: panda.gripper(q) == pose(0, 0, 10 deg, 0, 5 cm, 0)",
+    ));
+    assert_contains(
+        &e,
+        "13:46: error[dgcs::wrong_argument_type]: wrong argument for `pose`: argument 3 (`z`) is a length, so its unit must be one too",
+    );
+    assert_contains(&e, "argument 5 (`pitch`) is an angle");
+    let e = errors(&with(
+        "constraint a: panda.gripper(q) <= pose(0, 0, 0, 0, 0, 0)",
+    ));
+    assert_contains(&e, "error[dgcs::type_mismatch]");
+    let e = errors(&with("constraint a: panda.gripper(q).qw == 1"));
+    assert_contains(&e, "unknown field `qw` of a pose term");
 }

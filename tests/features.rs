@@ -41,6 +41,7 @@ fn every_shipped_problem_has_features_for_every_constraint() {
         "gallery/two_boxes",
         "gallery/stack",
         "gallery/lay_down",
+        "gallery/present",
         "ur5e_pick_place",
     ] {
         let plan = dgcs::compile_file(Path::new(&problem(name))).unwrap();
@@ -384,4 +385,117 @@ fn a_footprint_wider_than_its_region_is_a_scene_error() {
             && err.contains("cannot fit inside region 'goal'"),
         "{err}"
     );
+}
+
+/// Pose terms of every kind inside expressions, and pose literals (the panda URDF is the
+/// shipped one; the file is read from `problems/`).
+const FRAMES: &str = r#"scene "s.yaml"
+robot panda "panda/panda.urdf" { frame gripper = "panda_hand_tcp" }
+table table
+object box
+var t: SE3
+var q: joints(panda)
+var r: SE2
+constraint down: [axis(panda.gripper(q), z).x, axis(panda.gripper(q), z).y] == [0, 0]
+constraint held_at: (panda.gripper(q) * t).pos == [0.1, 0.2, 0.3]
+constraint high: panda.gripper(q).z >= 10 cm
+constraint square: dot(axis(inv(panda.gripper(q)) * box.start, x), axis(pose(0, 0, 0, 0, 0, 30 deg), x)) <= 0.5
+constraint shown: panda.gripper(q) * t == pose(0.4, 0, 30 cm, 180 deg, 0, 0)
+constraint literal_axis: dot(axis(t, y), axis(pose(0, 0, 0, 90 deg, 0, 0), z)) == 0
+constraint planar: axis(r, x).y <= 0.5
+sample t
+sample q given (t)
+sample r
+"#;
+
+fn frames() -> Features {
+    let plan = dgcs::compile_str(FRAMES, Path::new("problems/t.cg")).unwrap();
+    Features::load(&plan.problem).unwrap()
+}
+
+/// The box 0.4 m in front of the panda's base (yawed 0.5 rad about z), which stands at
+/// (0, −0.45) facing +y.
+fn frames_scene() -> Scene {
+    let mut scene = Scene::empty();
+    scene.objects = vec![SceneObject {
+        name: "box".into(),
+        size: [0.05, 0.05, 0.05],
+        start: Isometry3::new(Vector3::new(0.0, -0.05, 0.025), Vector3::z() * 0.5),
+    }];
+    scene.robot_bases = vec![dgcs::geometry::scene::RobotBase {
+        name: "panda".into(),
+        pose: [0.0, -0.45, FRAC_PI_2],
+        z: 0.0,
+    }];
+    scene
+}
+
+#[test]
+fn pose_terms_in_expressions_have_exact_jacobians_and_equal_backends() {
+    use dgcs::features::check::{backend_error, jacobian_error, random_assignment};
+    let f = frames();
+    let scene = frames_scene();
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
+    let mut xs = Vec::new();
+    for _ in 0..20 {
+        let x = random_assignment(&f, &mut rng);
+        for c in f.all() {
+            let e = jacobian_error(&f, c, &x, &scene);
+            assert!(e <= 1e-8, "{}: {e}", f.problem().constraints[c].name);
+        }
+        xs.push(x);
+    }
+    let scenes = vec![&scene; xs.len()];
+    let e = backend_error(&f, &f.all(), &xs, &scenes).unwrap();
+    assert!(e <= 1e-12, "backend error {e}");
+}
+
+#[test]
+fn pose_terms_in_expressions_read_the_robot_model_and_literals_their_values() {
+    let f = frames();
+    let scene = frames_scene();
+    let base = Isometry3::new(Vector3::new(0.0, -0.45, 0.0), Vector3::z() * FRAC_PI_2);
+    let tcp = f.problem().robots[0].frames[0].1.clone();
+    let link = f.robot(0).link_index(&tcp).unwrap();
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+    for _ in 0..5 {
+        let x = dgcs::features::check::random_assignment(&f, &mut rng);
+        // the robot model's own forward kinematics, not the features' one
+        let mut links = Vec::new();
+        f.robot(0).forward_kinematics(&x[7..14], &mut links);
+        let g = base * links[link];
+        let z = g.rotation * Vector3::z();
+        assert_rows(&rows_of(&f, "down", &x, &scene), &[z.x, z.y]);
+        let held = (g * x_iso(&x)).translation.vector - Vector3::new(0.1, 0.2, 0.3);
+        assert_rows(&rows_of(&f, "held_at", &x, &scene), held.as_slice());
+        assert_rows(
+            &rows_of(&f, "high", &x, &scene),
+            &[0.1 - g.translation.vector.z],
+        );
+        let start_x = (g.inverse() * scene.objects[0].start).rotation * Vector3::x();
+        let dot = start_x.x * 30f64.to_radians().cos() + start_x.y * 30f64.to_radians().sin();
+        assert_rows(&rows_of(&f, "square", &x, &scene), &[dot - 0.5]);
+        // roll 90°: the literal's z axis is world −y
+        let ty = x_iso(&x).rotation * Vector3::y();
+        assert_rows(&rows_of(&f, "literal_axis", &x, &scene), &[-ty.y]);
+        let heading = x[14 + 2];
+        assert_rows(&rows_of(&f, "planar", &x, &scene), &[heading.sin() - 0.5]);
+    }
+    // the literal pose equality vanishes where the gripper holds t at that pose:
+    // roll 180° about x turns the gripper's z straight down
+    let shown = Isometry3::from_parts(
+        nalgebra::Translation3::new(0.4, 0.0, 0.3),
+        nalgebra::UnitQuaternion::from_euler_angles(std::f64::consts::PI, 0.0, 0.0),
+    );
+    let mut x = dgcs::features::check::random_assignment(&f, &mut rng);
+    let mut links = Vec::new();
+    f.robot(0).forward_kinematics(&x[7..14], &mut links);
+    let t = (base * links[link]).inverse() * shown;
+    let (p, q) = (t.translation.vector, t.rotation);
+    x[..7].copy_from_slice(&[p.x, p.y, p.z, q.w, q.i, q.j, q.k]);
+    let r = rows_of(&f, "shown", &x, &scene);
+    assert!(r.iter().all(|v| v.abs() < 1e-12), "{r:?}");
+    x[2] += 0.01;
+    let r = rows_of(&f, "shown", &x, &scene);
+    assert!(r.iter().map(|v| v * v).sum::<f64>().sqrt() > 1e-3, "{r:?}");
 }
