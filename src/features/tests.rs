@@ -610,3 +610,28 @@ fn a_row_floor_changes_only_the_collision_rows_below_it() {
     }
     assert!(zeroed > 0 && kept > 0, "zeroed {zeroed}, kept {kept}");
 }
+
+/// A pose term read several times in one constraint is evaluated once (one tape leaf); a
+/// literal's axis never becomes a leaf (it is folded to constants by the checker).
+#[test]
+fn a_pose_term_read_twice_is_one_tape_leaf() {
+    let src = "scene \"s.yaml\"\n\
+               robot panda \"panda/panda.urdf\" { frame gripper = \"panda_hand_tcp\" }\n\
+               var q: joints(panda)\n\
+               constraint down: [axis(panda.gripper(q), z).x, axis(panda.gripper(q), z).y, \
+               panda.gripper(q).z] == [0, 0, 0.3]\n\
+               constraint turned: dot(axis(panda.gripper(q), x), axis(pose(0, 0, 0, 0, 0, 1), x)) == 0\n\
+               sample q\n";
+    let plan = crate::compile_str(src, std::path::Path::new("problems/t.cg")).unwrap();
+    let f = Features::load(&plan.problem).unwrap();
+    let leaves = |c: usize| match &f.constraints[c].plan {
+        Plan::Algebraic { tape } => (
+            tape.poses.len(),
+            (0..4).filter(|&b| tape.reads(0, b)).collect::<Vec<_>>(),
+        ),
+        _ => panic!("not algebraic"),
+    };
+    // one frame, read for its z axis (block 3) and its origin (block 0)
+    assert_eq!(leaves(0), (1, vec![0, 3]));
+    assert_eq!(leaves(1), (1, vec![1]));
+}
