@@ -1184,3 +1184,31 @@ fn bad_pose_literals_are_errors() {
     let e = errors(&with("constraint a: panda.gripper(q).qw == 1"));
     assert_contains(&e, "unknown field `qw` of a pose term");
 }
+
+/// Module reuse matches factors by signature: a factor holding the box at another literal
+/// pose is another factor.
+#[test]
+fn module_signatures_include_pose_literal_values() {
+    use dgcs::learn::signature::{factor_signature, RobotIdentity};
+    let src = |z: &str| {
+        with(&format!(
+            "constraint g: grasp(box, t)\nconstraint show: panda.gripper(q) * t == pose(0.4, 0, {z}, 0, 0, 0)"
+        ))
+    };
+    let sig = |z: &str| {
+        let plan = compile(&src(z)).unwrap();
+        let robots = RobotIdentity::of_problem(&plan.problem).unwrap();
+        let q = plan.problem.variable("q").unwrap();
+        let f = plan
+            .factors
+            .iter()
+            .position(|f| f.outputs.contains(&q))
+            .unwrap();
+        let given = plan.factors[f].conditioning.clone();
+        factor_signature(&plan, &robots, f, &given)
+    };
+    let (a, b, c) = (sig("0.3"), sig("30 cm"), sig("0.35"));
+    assert_eq!(a.hash, b.hash);
+    assert_ne!(a.hash, c.hash);
+    assert!(a.value.to_string().contains("\"position\":[0.4,0.0,0.3]"), "{}", a.value);
+}
