@@ -1210,5 +1210,9 @@ fn module_signatures_include_pose_literal_values() {
     let (a, b, c) = (sig("0.3"), sig("30 cm"), sig("0.35"));
     assert_eq!(a.hash, b.hash);
     assert_ne!(a.hash, c.hash);
-    assert!(a.value.to_string().contains("\"position\":[0.4,0.0,0.3]"), "{}", a.value);
+    assert!(
+        a.value.to_string().contains("\"position\":[0.4,0.0,0.3]"),
+        "{}",
+        a.value
+    );
 }
