@@ -1178,6 +1178,10 @@ fn bad_pose_literals_are_errors() {
     );
     assert_contains(&e, "argument 5 (`pitch`) is an angle");
     let e = errors(&with(
+        "constraint a: panda.gripper(q) == pose(1 / 0, 0, 0, 0, 0, 0)",
+    ));
+    assert_contains(&e, "argument 1 (`x`) is not a finite number (inf)");
+    let e = errors(&with(
         "constraint a: panda.gripper(q) <= pose(0, 0, 0, 0, 0, 0)",
     ));
     assert_contains(&e, "error[dgcs::type_mismatch]");

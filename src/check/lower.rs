@@ -828,6 +828,7 @@ impl Checker {
                 )
             };
             let problem = match constant(a) {
+                Some((v, _)) if !v.is_finite() => format!("is not a finite number ({v})"),
                 Some((v, units)) if !units.iter().any(|u| wrong.contains(u)) => {
                     values[i] = v;
                     continue;

@@ -129,7 +129,7 @@ impl PosePlan {
         }
     }
 
-    /// Whether no variable moves it (a scene pose).
+    /// Whether no variable moves it (a scene pose, a literal).
     fn is_static(&self) -> bool {
         match self {
             PosePlan::Start(_) | PosePlan::Const(_) => true,
