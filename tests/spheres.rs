@@ -322,3 +322,117 @@ fn a_problem_without_a_sphere_file_works_after_dgcs_spheres() {
     );
     assert!(String::from_utf8_lossy(&out.stdout).contains("feasible"));
 }
+
+/// Signed distance from a point to a box of half sizes `h` placed at `pose`.
+fn point_box_distance(p: &Point3<f64>, pose: &nalgebra::Isometry3<f64>, h: &Vector3<f64>) -> f64 {
+    let q = pose.inverse_transform_point(p).coords.abs() - h;
+    let outside = q.map(|v| v.max(0.0)).norm();
+    outside + q.max().min(0.0)
+}
+
+/// Each link's excess as the file states it (`LINK:  # N spheres, excess E`), metres.
+fn stated_excess(path: &Path) -> Vec<(String, f64)> {
+    std::fs::read_to_string(path)
+        .unwrap()
+        .lines()
+        .filter_map(|l| {
+            let (link, rest) = l.split_once(":  # ")?;
+            let e = rest.split("excess ").nth(1)?.trim().parse().ok()?;
+            Some((link.to_string(), e))
+        })
+        .collect()
+}
+
+/// Every shipped sphere file is conservative per link: at random joints, against boxes
+/// dropped near that link, the sphere distance is never larger than the exact (parry)
+/// distance of the link's URDF primitives, and where the exact distance is positive it
+/// undercuts it by at most the link's excess that the file states (rounded to 0.1 mm).
+#[test]
+fn shipped_sphere_files_are_conservative_within_their_stated_excess() {
+    use dgcs::geometry::collision::{box_at, exact_signed_distance, RobotGeometry};
+    let root = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("problems");
+    for urdf in [
+        "panda/panda.urdf",
+        "panda/mobile_panda.urdf",
+        "ur5e/ur5e.urdf",
+    ] {
+        let robot = Robot::from_urdf_file(&root.join(urdf)).unwrap();
+        let path = RobotSpheres::path_for_urdf(&root.join(urdf));
+        let model = RobotSpheres::from_yaml_file(&path, &robot).unwrap();
+        let stated = stated_excess(&path);
+        let mut geo = RobotGeometry::new(&robot);
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+        let mut poses = Vec::new();
+        let (mut near, mut colliding, mut worst) = (0, 0, 0.0f64);
+        for _ in 0..200 {
+            let q: Vec<f64> = robot
+                .limits
+                .iter()
+                .map(|&(lo, hi)| rng.random_range(lo..=hi))
+                .collect();
+            robot.forward_kinematics(&q, &mut poses);
+            for l in &model.links {
+                let link = robot.link_index(&l.link).unwrap();
+                let excess = stated
+                    .iter()
+                    .find(|(n, _)| *n == l.link)
+                    .unwrap_or_else(|| {
+                        panic!("{}: no stated excess for {}", path.display(), l.link)
+                    })
+                    .1;
+                // a box near the link: centred up to 0.25 m from its origin, any yaw and tilt
+                let size = [0.0; 3].map(|_| rng.random_range(0.03..0.2));
+                let offset = Vector3::new(0.0, 0.0, 0.0).map(|_| rng.random_range(-0.25..0.25));
+                let axis = Vector3::new(0.0, 0.0, 0.0).map(|_| rng.random_range(-1.0..1.0));
+                let pose = nalgebra::Isometry3::new(
+                    poses[link].translation.vector + offset,
+                    axis * std::f64::consts::PI,
+                );
+                let h = Vector3::from(size) / 2.0;
+                let spheres = l
+                    .spheres
+                    .iter()
+                    .map(|s| {
+                        point_box_distance(
+                            &(poses[link] * Point3::new(s[0], s[1], s[2])),
+                            &pose,
+                            &h,
+                        ) - s[3]
+                    })
+                    .fold(f64::INFINITY, f64::min);
+                let shapes = geo.place_links(&q, &nalgebra::Isometry3::identity(), |n| n == l.link);
+                let exact = exact_signed_distance(&shapes, &[box_at(size, pose)]);
+                if exact >= 0.3 {
+                    continue;
+                }
+                near += 1;
+                // where either says apart, the spheres must not measure more room than
+                // there is (penetration depths of the two models are not comparable)
+                if spheres >= 0.0 || exact >= 0.0 {
+                    assert!(
+                        spheres <= exact + 1e-9,
+                        "{}: {} sphere {spheres} above exact {exact}",
+                        path.display(),
+                        l.link
+                    );
+                }
+                if exact > 0.0 {
+                    worst = worst.max(exact - spheres);
+                    assert!(
+                        exact - spheres <= excess + 5e-5,
+                        "{}: {} sphere {spheres}, exact {exact}, stated excess {excess}",
+                        path.display(),
+                        l.link
+                    );
+                } else {
+                    colliding += 1;
+                }
+            }
+        }
+        assert!(
+            near > 500 && colliding > 50,
+            "{urdf}: {near} near, {colliding} colliding"
+        );
+        eprintln!("{urdf}: {near} near pairs, largest undercut {worst:.4} m");
+    }
+}

@@ -21,10 +21,12 @@ use super::kinds::nan_iso;
 use super::spheres::RobotSpheres;
 use super::{Features, PosePlan, Slot, Workspace};
 
-/// How much closer (metres) the sphere model of the Panda can report a body than the exact
-/// URDF collision shapes do: the spheres contain the shapes, so sphere distances are never
-/// larger than exact ones, and at most this much smaller (measured by the tests).
-pub const SPHERE_EXCESS_BOUND: f64 = 0.08;
+/// How much closer (metres) the shipped sphere model of the Panda (`panda.spheres.yaml`,
+/// written by `dgcs spheres --max-spheres 128`: 1.5 cm excess on every link) can report a
+/// body than the exact URDF collision shapes do: the spheres contain the shapes, so sphere
+/// distances are never larger than exact ones, and at most this much smaller (the tests
+/// measure it).
+pub const SPHERE_EXCESS_BOUND: f64 = 0.016;
 
 /// Distance reported when the other body has no primitives, metres.
 pub const FAR: f64 = 1.0e3;

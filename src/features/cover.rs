@@ -2,7 +2,8 @@
 //! primitive, and the excess (how far their union reaches beyond the primitive's surface) is
 //! measured numerically against the exact primitive.
 //!
-//! Boxes: a grid of cells, each in its circumscribed sphere. Cylinders: slices along the axis,
+//! Boxes: a grid of cells, each in its circumscribed sphere, or along one axis two thin end
+//! slabs of small cells around a middle block of long cells. Cylinders: slices along the axis,
 //! each a centre disk and rings of annular sectors in their smallest enclosing spheres, thin
 //! slices at the ends where the caps need them. Capsules: the cylinder part plus a sphere at
 //! each end. Spheres: themselves. The grid with the fewest spheres whose excess is at most
@@ -107,16 +108,167 @@ fn ball_excess(g: &ShapeGeometry, c: &Vector3<f64>, r: f64, dirs: &[Vector3<f64>
 /// A candidate cover: groups of balls; a group's first ball reaches as far as any of it.
 type Candidate = Vec<Vec<[f64; 4]>>;
 
-/// Box cells: half sizes `a`, grid `n`; the circumscribed sphere of each cell.
-fn box_balls(a: [f64; 3], n: [usize; 3]) -> Vec<[f64; 4]> {
-    let h: Vec<f64> = (0..3).map(|k| a[k] / n[k] as f64).collect();
+/// The circumscribed spheres of the cells of block `lo..hi` (per axis) split into `n` equal
+/// cells; the first sphere is the one at the block's `lo` corner.
+fn block_balls(lo: [f64; 3], hi: [f64; 3], n: [usize; 3]) -> Vec<[f64; 4]> {
+    let h: Vec<f64> = (0..3)
+        .map(|k| (hi[k] - lo[k]) / (2 * n[k]) as f64)
+        .collect();
     let r = (h[0] * h[0] + h[1] * h[1] + h[2] * h[2]).sqrt();
-    let centre = |k: usize, i: usize| -a[k] + h[k] * (2 * i + 1) as f64;
+    let centre = |k: usize, i: usize| lo[k] + h[k] * (2 * i + 1) as f64;
     let mut out = Vec::with_capacity(n[0] * n[1] * n[2]);
     for i in 0..n[0] {
         for j in 0..n[1] {
             for l in 0..n[2] {
                 out.push([centre(0, i), centre(1, j), centre(2, l), r]);
+            }
+        }
+    }
+    out
+}
+
+/// One block of a box cover: corners `lo`, `hi` (box frame) and its grid of equal cells.
+type Block = ([f64; 3], [f64; 3], [usize; 3]);
+
+/// A box cover: along `axis`, two end slabs `end` thick (0: none) split `end_grid` in the
+/// other two axes, and between them the middle block split into `cells`.
+///
+/// Why slabs: a uniform grid needs nearly cubic cells (a thin cell's sphere pokes out of the
+/// end faces), so a long box such as the Panda's hand gets many small spheres whose union is
+/// creased along its faces, and the hard min of a collision row then jumps between sphere
+/// pairs while another body slides along it (docs/geometry.md, "What the generated files
+/// change"). Small spheres only in the end slabs let the middle be a row of large, heavily
+/// overlapping spheres: a smooth surface, nearly a capsule.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct BoxPlan {
+    axis: usize,
+    end: f64,
+    end_grid: [usize; 2],
+    cells: [usize; 3],
+}
+
+impl BoxPlan {
+    /// The middle block, then the end slabs (if any), for half sizes `a`.
+    fn blocks(&self, a: [f64; 3]) -> Vec<Block> {
+        let k = self.axis;
+        let (lo, hi) = ([-a[0], -a[1], -a[2]], a);
+        let (mut mid_lo, mut mid_hi) = (lo, hi);
+        mid_lo[k] += self.end;
+        mid_hi[k] -= self.end;
+        let mut out = vec![(mid_lo, mid_hi, self.cells)];
+        if self.end > 0.0 {
+            let mut grid = [1; 3];
+            grid[(k + 1) % 3] = self.end_grid[0];
+            grid[(k + 2) % 3] = self.end_grid[1];
+            let (mut near_hi, mut far_lo) = (hi, lo);
+            near_hi[k] = lo[k] + self.end;
+            far_lo[k] = hi[k] - self.end;
+            out.push((lo, near_hi, grid));
+            out.push((far_lo, hi, grid));
+        }
+        out
+    }
+
+    fn count(&self) -> usize {
+        let ends = if self.end > 0.0 {
+            2 * self.end_grid[0] * self.end_grid[1]
+        } else {
+            0
+        };
+        self.cells.iter().product::<usize>() + ends
+    }
+
+    fn balls(&self, a: [f64; 3]) -> Vec<[f64; 4]> {
+        self.blocks(a)
+            .into_iter()
+            .flat_map(|(lo, hi, n)| block_balls(lo, hi, n))
+            .collect()
+    }
+}
+
+/// The entries no other beats in both count and excess (a larger grid of the same block
+/// that reaches farther is never chosen), so that slab combinations stay few.
+fn pareto<T: Copy>(mut items: Vec<(usize, f64, T)>) -> Vec<(usize, f64, T)> {
+    items.sort_by(|x, y| x.0.cmp(&y.0).then(x.1.total_cmp(&y.1)));
+    let mut best = f64::INFINITY;
+    items.retain(|item| {
+        let keep = item.1 < best;
+        best = best.min(item.1);
+        keep
+    });
+    items
+}
+
+/// Grids of at most `cap` cells.
+fn grids(cap: usize) -> Vec<[usize; 3]> {
+    let mut out = Vec::new();
+    for nx in 1..=cap {
+        for ny in 1..=cap / nx {
+            for nz in 1..=cap / (nx * ny) {
+                out.push([nx, ny, nz]);
+            }
+        }
+    }
+    out
+}
+
+/// The box covers tried, with their sphere counts and excess: uniform grids, and along
+/// each axis end slabs of several thicknesses around a middle block. A block is scored by
+/// its corner sphere (its cells are alike, and the one in the box's corner reaches
+/// farthest); a slab cover's excess is the larger of its two blocks', each scored once.
+fn box_candidates(g: &ShapeGeometry, a: [f64; 3], cap: usize) -> Vec<(usize, f64, BoxPlan)> {
+    let dirs = directions(160);
+    let corner_excess = |(lo, hi, n): Block| {
+        let h = Vector3::new(
+            (hi[0] - lo[0]) / (2 * n[0]) as f64,
+            (hi[1] - lo[1]) / (2 * n[1]) as f64,
+            (hi[2] - lo[2]) / (2 * n[2]) as f64,
+        );
+        ball_excess(g, &(Vector3::from(lo) + h), h.norm(), &dirs)
+    };
+    let uniform = grids(cap);
+    let mut out: Vec<(usize, f64, BoxPlan)> = uniform
+        .iter()
+        .map(|&cells| {
+            let plan = BoxPlan {
+                axis: 0,
+                end: 0.0,
+                end_grid: [1, 1],
+                cells,
+            };
+            (plan.count(), corner_excess(plan.blocks(a)[0]), plan)
+        })
+        .collect();
+    for axis in 0..3 {
+        for f in [0.05, 0.1, 0.15, 0.2, 0.25, 0.3, 0.35, 0.4, 0.45] {
+            let plan = |end_grid: [usize; 2], cells: [usize; 3]| BoxPlan {
+                axis,
+                end: 2.0 * a[axis] * f,
+                end_grid,
+                cells,
+            };
+            let mut ends = Vec::new();
+            for e1 in 1..=cap / 2 {
+                for e2 in 1..=(cap / 2) / e1 {
+                    let e = corner_excess(plan([e1, e2], [1; 3]).blocks(a)[1]);
+                    ends.push((e1 * e2, e, [e1, e2]));
+                }
+            }
+            let middles = uniform
+                .iter()
+                .map(|&cells| {
+                    let e = corner_excess(plan([1, 1], cells).blocks(a)[0]);
+                    (cells.iter().product(), e, cells)
+                })
+                .collect();
+            let (ends, middles) = (pareto(ends), pareto(middles));
+            for &(_, end_excess, end_grid) in &ends {
+                for &(_, middle_excess, cells) in &middles {
+                    let p = plan(end_grid, cells);
+                    if p.count() <= cap {
+                        out.push((p.count(), end_excess.max(middle_excess), p));
+                    }
+                }
             }
         }
     }
@@ -276,22 +428,7 @@ fn local_cover(g: &ShapeGeometry, max_excess: f64, cap: usize) -> Vec<[f64; 4]> 
         ShapeGeometry::Sphere { radius } => vec![[0.0, 0.0, 0.0, radius]],
         ShapeGeometry::Box { size } => {
             let a = [size[0] / 2.0, size[1] / 2.0, size[2] / 2.0];
-            // every cell is alike and a corner cell's sphere reaches farthest: score grids
-            // by that one sphere, build only the chosen grid
-            let dirs = directions(160);
-            let cap = cap.max(1);
-            let mut scored = Vec::new();
-            for nx in 1..=cap {
-                for ny in 1..=cap / nx {
-                    for nz in 1..=cap / (nx * ny) {
-                        let h = [a[0] / nx as f64, a[1] / ny as f64, a[2] / nz as f64];
-                        let c = Vector3::new(h[0] - a[0], h[1] - a[1], h[2] - a[2]);
-                        let r = Vector3::from(h).norm();
-                        let e = ball_excess(g, &c, r, &dirs);
-                        scored.push((nx * ny * nz, e, [nx, ny, nz]));
-                    }
-                }
-            }
+            let scored = box_candidates(g, a, cap.max(1));
             let fits = scored.iter().any(|s| s.1 <= max_excess);
             let best = scored
                 .into_iter()
@@ -302,9 +439,11 @@ fn local_cover(g: &ShapeGeometry, max_excess: f64, cap: usize) -> Vec<[f64; 4]> 
                     } else {
                         x.1.total_cmp(&y.1).then(x.0.cmp(&y.0))
                     }
-                })
-                .map_or([1, 1, 1], |s| s.2);
-            box_balls(a, best)
+                });
+            best.map_or_else(
+                || block_balls([-a[0], -a[1], -a[2]], a, [1, 1, 1]),
+                |b| b.2.balls(a),
+            )
         }
         ShapeGeometry::Cylinder { radius, length } => {
             choose(g, cylinder_candidates(radius, length), &[], max_excess, cap)
