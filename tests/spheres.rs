@@ -436,3 +436,28 @@ fn shipped_sphere_files_are_conservative_within_their_stated_excess() {
         eprintln!("{urdf}: {near} near pairs, largest undercut {worst:.4} m");
     }
 }
+
+/// The Panda's hand (a 0.06 × 0.2 × 0.06 box) is covered by end slabs around a row of large
+/// spheres: fewer spheres than any uniform grid within 1.5 cm needs (2 × 5 × 2 = 20), and
+/// its middle spheres each span the whole 6 × 6 cm cross-section, so that its long faces
+/// carry no crease for a collision row's closest pair to jump across.
+#[test]
+fn the_hand_box_gets_one_sphere_across_its_middle() {
+    let robot = Robot::from_urdf_file(&panda_urdf()).unwrap();
+    let hand = robot.link_index("panda_hand").unwrap();
+    let shape = &robot.collision_shapes()[hand][0];
+    assert!(matches!(shape.geometry, ShapeGeometry::Box { .. }));
+    let cover = dgcs::features::cover::cover_shape(shape, DEFAULT_MAX_EXCESS, 64);
+    assert!(
+        cover.excess <= DEFAULT_MAX_EXCESS + 1e-4,
+        "excess {}",
+        cover.excess
+    );
+    assert!(cover.spheres.len() < 20, "{} spheres", cover.spheres.len());
+    let across: Vec<&[f64; 4]> = cover
+        .spheres
+        .iter()
+        .filter(|s| s[0].abs() < 1e-9 && (s[2] - 0.03).abs() < 1e-9 && s[3] >= 0.0424)
+        .collect();
+    assert!(across.len() >= 2, "middle spheres: {across:?}");
+}
