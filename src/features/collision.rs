@@ -464,9 +464,15 @@ impl Features {
                         }
                         place_own(ws);
                         self.place_group(*robot, 1, h, ws);
+                        let other_centre = Vector3::from(ws.group_centers[1][h]);
                         for i in range.clone() {
                             let c = Vector3::from(ws.centers[0][i]);
                             let r = radius(i);
+                            // nor can this sphere come closer than the other group's ball
+                            let near = best.0 + r + model.bounds[h].1;
+                            if near <= 0.0 || (c - other_centre).norm_squared() >= near * near {
+                                continue;
+                            }
                             for j in others.clone() {
                                 let r2 = model.spheres[j].2;
                                 let delta = c - Vector3::from(ws.centers[1][j]);
@@ -484,12 +490,22 @@ impl Features {
                     }
                 }
                 BodyPlan::Object { .. } => {
-                    place_own(ws);
-                    for i in range {
-                        let c = Vector3::from(ws.centers[0][i]);
-                        let (d, g) = point_box(&c, &ws.body_jets[1].iso, &po.half);
-                        if d - radius(i) < best.0 {
-                            best = (d - radius(i), i, 0, g);
+                    // a point is at least its distance to the box centre less |h| from the
+                    // box: groups and spheres that far need no measuring
+                    let (centre, reach) = (ws.body_jets[1].iso.translation.vector, po.half.norm());
+                    let near = best.0 + br + reach;
+                    if near > 0.0 && (bc - centre).norm_squared() < near * near {
+                        place_own(ws);
+                        for i in range {
+                            let c = Vector3::from(ws.centers[0][i]);
+                            let near = best.0 + radius(i) + reach;
+                            if near <= 0.0 || (c - centre).norm_squared() >= near * near {
+                                continue;
+                            }
+                            let (d, g) = point_box(&c, &ws.body_jets[1].iso, &po.half);
+                            if d - radius(i) < best.0 {
+                                best = (d - radius(i), i, 0, g);
+                            }
                         }
                     }
                 }
