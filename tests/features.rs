@@ -322,24 +322,29 @@ fn x_iso(x: &[f64]) -> Isometry3<f64> {
     Isometry3::from_parts(nalgebra::Translation3::new(x[0], x[1], x[2]), q)
 }
 
-#[test]
-fn place_and_axis_have_exact_jacobians_and_equal_backends() {
+/// Every constraint of `f` on 20 random assignments (seed `seed`): Jacobian relative error
+/// at most 1e-8 against finite differences, and the candle rows within 1e-12 of the f64 ones.
+#[track_caller]
+fn assert_exact_and_equal_backends(f: &Features, scene: &Scene, seed: u64) {
     use dgcs::features::check::{backend_error, jacobian_error, random_assignment};
-    let f = places();
-    let scene = places_scene(0.12);
-    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
     let mut xs = Vec::new();
     for _ in 0..20 {
-        let x = random_assignment(&f, &mut rng);
+        let x = random_assignment(f, &mut rng);
         for c in f.all() {
-            let e = jacobian_error(&f, c, &x, &scene);
+            let e = jacobian_error(f, c, &x, scene);
             assert!(e <= 1e-8, "{}: {e}", f.problem().constraints[c].name);
         }
         xs.push(x);
     }
-    let scenes = vec![&scene; xs.len()];
-    let e = backend_error(&f, &f.all(), &xs, &scenes).unwrap();
+    let scenes = vec![scene; xs.len()];
+    let e = backend_error(f, &f.all(), &xs, &scenes).unwrap();
     assert!(e <= 1e-12, "backend error {e}");
+}
+
+#[test]
+fn place_and_axis_have_exact_jacobians_and_equal_backends() {
+    assert_exact_and_equal_backends(&places(), &places_scene(0.12), 7);
 }
 
 #[test]
@@ -578,22 +583,7 @@ fn frames_scene() -> Scene {
 
 #[test]
 fn pose_terms_in_expressions_have_exact_jacobians_and_equal_backends() {
-    use dgcs::features::check::{backend_error, jacobian_error, random_assignment};
-    let f = frames();
-    let scene = frames_scene();
-    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
-    let mut xs = Vec::new();
-    for _ in 0..20 {
-        let x = random_assignment(&f, &mut rng);
-        for c in f.all() {
-            let e = jacobian_error(&f, c, &x, &scene);
-            assert!(e <= 1e-8, "{}: {e}", f.problem().constraints[c].name);
-        }
-        xs.push(x);
-    }
-    let scenes = vec![&scene; xs.len()];
-    let e = backend_error(&f, &f.all(), &xs, &scenes).unwrap();
-    assert!(e <= 1e-12, "backend error {e}");
+    assert_exact_and_equal_backends(&frames(), &frames_scene(), 11);
 }
 
 #[test]
