@@ -1,6 +1,7 @@
 //! Speed of the features: f64 rows + Jacobian of the whole pick-and-place problem (the
 //! projection's inner loop), FK + geometric Jacobian of the arm, and the batched candle
-//! evaluation at batch 256 (the training loss). Numbers: docs/features.md.
+//! evaluation at batch 256 (the training loss) on pick-and-place and on two-arm Handover.
+//! Numbers: docs/features.md.
 
 use std::hint::black_box;
 use std::path::Path;
@@ -15,8 +16,11 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
 fn setup() -> (Features, Vec<Scene>) {
-    let plan =
-        dgcs::compile_file(Path::new("problems/pick_place.cg")).expect("pick_place.cg compiles");
+    setup_problem("problems/pick_place.cg")
+}
+
+fn setup_problem(path: &str) -> (Features, Vec<Scene>) {
+    let plan = dgcs::compile_file(Path::new(path)).expect("the problem compiles");
     let features = Features::load(&plan.problem).expect("features");
     let dist = SceneDistribution::from_yaml_file(&plan.problem.scene).expect("scene distribution");
     let scenes = (0..256).map(|n| dist.generate(n).expect("scene")).collect();
@@ -79,7 +83,16 @@ fn f64_features(c: &mut Criterion) {
 }
 
 fn candle_features(c: &mut Criterion) {
-    let (f, scenes) = setup();
+    for (name, path) in [
+        ("pick_place", "problems/pick_place.cg"),
+        ("handover", "problems/handover.cg"),
+    ] {
+        candle_problem(c, name, path);
+    }
+}
+
+fn candle_problem(c: &mut Criterion, name: &str, path: &str) {
+    let (f, scenes) = setup_problem(path);
     let mut rng = ChaCha8Rng::seed_from_u64(2);
     let dim = f.problem().dim();
     let flat: Vec<f32> = (0..256)
@@ -92,8 +105,8 @@ fn candle_features(c: &mut Criterion) {
     let refs: Vec<&Scene> = scenes.iter().collect();
     let batch = SceneBatch::new(&refs, f.problem(), DType::F32, &device).expect("batch");
     let all = f.all();
-    let mut group = c.benchmark_group("candle f32, batch 256");
-    group.sample_size(20);
+    let mut group = c.benchmark_group(format!("{name}: candle f32, batch 256"));
+    group.sample_size(10);
     group.bench_function("scene batch", |b| {
         b.iter(|| SceneBatch::new(&refs, f.problem(), DType::F32, &device).expect("batch"))
     });

@@ -635,3 +635,72 @@ fn pose_terms_in_expressions_read_the_robot_model_and_literals_their_values() {
     let r = rows_of(&f, "shown", &x, &scene);
     assert!(r.iter().map(|v| v * v).sum::<f64>().sqrt() > 1e-3, "{r:?}");
 }
+
+/// The training loss reads collision rows through relu and measures only the closest pair of
+/// each sample in the graph: on two-arm Handover its rows equal relu of the f64 rows, and the
+/// arm-against-arm rows include both colliding and clear samples.
+#[test]
+fn batched_two_arm_collision_rows_equal_the_f64_rows_through_relu() {
+    use candle_core::{DType, Device, Tensor};
+    use dgcs::check::problem::Sense;
+    use dgcs::features::check::random_assignment;
+    use dgcs::features::SceneBatch;
+    let plan = dgcs::compile_file(Path::new(&problem("handover"))).unwrap();
+    let f = Features::load(&plan.problem).unwrap();
+    let dist = SceneDistribution::from_yaml_file(&plan.problem.scene).unwrap();
+    let scenes: Vec<Scene> = (0..24)
+        .map(|i| dist.generate(1_000_000 + i).unwrap())
+        .collect();
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
+    let xs: Vec<Vec<f64>> = scenes
+        .iter()
+        .map(|_| random_assignment(&f, &mut rng))
+        .collect();
+    let all = f.all();
+    let (rows, dim) = (f.row_count(&all), plan.problem.dim());
+    let flat: Vec<f64> = xs.iter().flatten().copied().collect();
+    let x = Tensor::from_vec(flat, (xs.len(), dim), &Device::Cpu).unwrap();
+    let refs: Vec<&Scene> = scenes.iter().collect();
+    let batch = SceneBatch::new(&refs, f.problem(), DType::F64, &Device::Cpu).unwrap();
+    let got = f
+        .violation_batch(&all, &x, &batch)
+        .unwrap()
+        .to_vec2::<f64>()
+        .unwrap();
+    let rows_meta: Vec<_> = all.iter().flat_map(|&c| f.rows(c).to_vec()).collect();
+    let arm_rows: Vec<usize> = (0..rows)
+        .filter(|&r| {
+            rows_meta[r].label.contains("left(q2") && rows_meta[r].label.contains("vs right")
+        })
+        .collect();
+    assert!(!arm_rows.is_empty(), "no arm-against-arm rows");
+    let mut ws = f.workspace();
+    let mut phi = vec![0.0; rows];
+    let (mut hit, mut clear) = (0, 0);
+    for ((x, scene), got) in xs.iter().zip(&scenes).zip(&got) {
+        f.eval(&all, x, scene, &mut ws, &mut phi, None);
+        for r in 0..rows {
+            let want = match rows_meta[r].sense {
+                Sense::Ineq => phi[r].max(0.0),
+                Sense::Eq => phi[r],
+            };
+            assert!(
+                (want - got[r]).abs() <= 1e-9,
+                "{}: {want} vs {}",
+                rows_meta[r].label,
+                got[r]
+            );
+        }
+        for &r in &arm_rows {
+            if phi[r] > 0.0 {
+                hit += 1;
+            } else {
+                clear += 1;
+            }
+        }
+    }
+    assert!(
+        hit > 0 && clear > 0,
+        "{hit} colliding, {clear} clear arm rows"
+    );
+}

@@ -96,6 +96,14 @@ impl Sc {
             T(t) => T(t.unsqueeze(dim)?),
         })
     }
+
+    /// The same values outside the autograd graph.
+    fn detach(&self) -> Sc {
+        match self {
+            C(a) => C(*a),
+            T(t) => T(t.detach()),
+        }
+    }
 }
 
 /// sqrt with a zero gradient (not NaN) where its argument is 0.
@@ -286,6 +294,45 @@ fn column(values: impl Iterator<Item = f64>, dtype: DType, device: &Device) -> R
 struct BoxT {
     pose: PoseT,
     half: V3,
+}
+
+impl BoxT {
+    /// Position, rotation and half size as ten scalars (see [`BoxT::from_parts`]).
+    fn parts(&self) -> [&Sc; 10] {
+        let (p, q, h) = (&self.pose.p.0, &self.pose.q.0, &self.half.0);
+        [
+            &p[0], &p[1], &p[2], &q[0], &q[1], &q[2], &q[3], &h[0], &h[1], &h[2],
+        ]
+    }
+
+    fn from_parts(v: [Sc; 10]) -> BoxT {
+        let [p0, p1, p2, q0, q1, q2, q3, h0, h1, h2] = v;
+        BoxT {
+            pose: PoseT {
+                p: V3([p0, p1, p2]),
+                q: Quat([q0, q1, q2, q3]),
+            },
+            half: V3([h0, h1, h2]),
+        }
+    }
+
+    fn unsqueeze(&self, dim: usize) -> Result<BoxT> {
+        Ok(BoxT {
+            pose: self.pose.unsqueeze(dim)?,
+            half: self.half.unsqueeze(dim)?,
+        })
+    }
+
+    fn detach(&self) -> BoxT {
+        BoxT::from_parts(self.parts().map(Sc::detach))
+    }
+}
+
+/// What the sphere side of a collision row is measured against: spheres `[B, P]` with radii
+/// `[1, P]`, or boxes `[B, 1]` each with a distance offset (0, or 2·FAR for a padded slot).
+enum Primitives {
+    Spheres(V3, Tensor),
+    Boxes(Vec<(BoxT, Sc)>),
 }
 
 /// The scenes of a batch as tensors (obstacle lists padded to the batch's largest count).
@@ -511,6 +558,13 @@ fn point_box(c: &V3, b: &BoxT) -> Result<Sc> {
     outside.add(&inside)
 }
 
+/// Metres added to the bounding-ball tests of the batched collision search: its centres come
+/// from f32 tensors, so a ball test must not cull a pair that rounding alone puts outside.
+const BALL_SLACK: f64 = 1e-5;
+
+/// A sphere group's bounding ball: its centre in every sample of a batch, and its radius.
+type GroupBall = (Vec<[f64; 3]>, f64);
+
 /// (robot, joints offset, base offset) of a cached forward kinematics.
 type FkKey = (usize, usize, Option<usize>);
 
@@ -519,6 +573,10 @@ struct Ctx<'a> {
     sb: &'a SceneBatch,
     /// Link poses per (robot, joints offset, base offset) already computed.
     fk: Vec<(FkKey, Vec<PoseT>)>,
+    /// Whether inequality rows are read through relu, so that a collision row needs to be
+    /// exact only where it is positive: arm-against-arm search skips pairs at least the
+    /// margin apart.
+    clipped: bool,
 }
 
 impl Ctx<'_> {
@@ -562,7 +620,7 @@ impl Features {
         x: &Tensor,
         scenes: &SceneBatch,
     ) -> Result<Tensor> {
-        let rows = self.raw_batch(constraints, x, scenes)?;
+        let rows = self.raw_batch(constraints, x, scenes, true)?;
         let mut out = Vec::with_capacity(rows.len());
         let mut senses = constraints
             .iter()
@@ -588,7 +646,7 @@ impl Features {
         x: &Tensor,
         scenes: &SceneBatch,
     ) -> Result<Tensor> {
-        let rows = self.raw_batch(constraints, x, scenes)?;
+        let rows = self.raw_batch(constraints, x, scenes, false)?;
         if rows.is_empty() {
             return Tensor::zeros((x.dim(0)?, 0), x.dtype(), x.device());
         }
@@ -596,7 +654,13 @@ impl Features {
         Tensor::cat(&t, 1)
     }
 
-    fn raw_batch(&self, constraints: &[usize], x: &Tensor, sb: &SceneBatch) -> Result<Vec<Sc>> {
+    fn raw_batch(
+        &self,
+        constraints: &[usize],
+        x: &Tensor,
+        sb: &SceneBatch,
+        clipped: bool,
+    ) -> Result<Vec<Sc>> {
         let (b, n) = x.dims2()?;
         if n != self.problem.dim() || b != sb.len() {
             return Err(candle_core::Error::Msg(format!(
@@ -615,6 +679,7 @@ impl Features {
             x,
             sb,
             fk: Vec::new(),
+            clipped,
         };
         let mut rows = Vec::new();
         for &c in constraints {
@@ -941,6 +1006,154 @@ impl Features {
         Ok((V3([cat(&comps[0])?, cat(&comps[1])?, cat(&comps[2])?]), r))
     }
 
+    /// Per group of a robot's spheres, the centre of its bounding ball in every sample
+    /// (detached: it only decides what to measure) and its radius.
+    fn group_balls(
+        &self,
+        robot: usize,
+        q: &Slot,
+        base: Option<&Slot>,
+        ctx: &mut Ctx,
+    ) -> Result<Vec<GroupBall>> {
+        let poses = self.link_poses(robot, q, base, ctx)?;
+        let b = ctx.x.dim(0)?;
+        let model = &self.spheres[robot];
+        let values = |s: &Sc| -> Result<Vec<f64>> {
+            match s {
+                C(v) => Ok(vec![*v; b]),
+                T(t) => {
+                    let v = t.flatten_all()?.to_dtype(DType::F64)?.to_vec1::<f64>()?;
+                    Ok(if v.len() == b { v } else { vec![v[0]; b] })
+                }
+            }
+        };
+        model
+            .groups()
+            .iter()
+            .zip(model.bounds())
+            .map(|((link, _), (centre, radius))| {
+                let pose = &poses[*link];
+                let w = pose.p.add(&pose.q.rotate(&V3::c(*centre))?)?;
+                let (x, y, z) = (values(&w.0[0])?, values(&w.0[1])?, values(&w.0[2])?);
+                let c = (0..b).map(|i| [x[i], y[i], z[i]]).collect();
+                Ok((c, *radius))
+            })
+            .collect()
+    }
+
+    /// The collision rows of one run of pairs between the spheres of robot `ra` (per row, one
+    /// group, or all when `None`) and all spheres of robot `rb`: `margin −` the closest pair's
+    /// distance, `[B, 1]` each. The closest pair of every sample is found on detached f64
+    /// values with the same early outs as the f64 rows (only the chosen pair enters the
+    /// graph, so two 419-sphere arms cost B pairs per row, not B·S·P); with `clipped`, pairs
+    /// at least `margin` apart are not searched (their rows would be relu'd to 0).
+    #[allow(clippy::too_many_arguments)]
+    fn robot_pair_rows(
+        &self,
+        (ra, rb): (usize, usize),
+        groups: &[Option<usize>],
+        margin: f64,
+        clipped: bool,
+        (a, b): (&(V3, Tensor), &(V3, Tensor)),
+        (balls_a, balls_b): (&[GroupBall], &[GroupBall]),
+        like: &Tensor,
+    ) -> Result<Vec<Sc>> {
+        let points = |v: &V3| -> Result<Vec<Vec<[f64; 3]>>> {
+            let c: Vec<Vec<Vec<f64>>> =
+                v.0.iter()
+                    .map(|s| match s {
+                        T(t) => t.to_dtype(DType::F64)?.to_vec2::<f64>(),
+                        C(_) => Err(candle_core::Error::Msg("constant sphere centres".into())),
+                    })
+                    .collect::<Result<_>>()?;
+            Ok((0..c[0].len())
+                .map(|s| {
+                    (0..c[0][s].len())
+                        .map(|i| [c[0][s][i], c[1][s][i], c[2][s][i]])
+                        .collect()
+                })
+                .collect())
+        };
+        let (pa, pb) = (points(&a.0)?, points(&b.0)?);
+        let (ma, mb) = (&self.spheres[ra], &self.spheres[rb]);
+        let radii =
+            |m: &super::collision::SphereModel| -> Vec<f64> { m.iter().map(|t| t.2).collect() };
+        let (ra_, rb_) = (radii(ma), radii(mb));
+        let cutoff = if clipped { margin } else { FAR };
+        let d2 =
+            |p: &[f64; 3], q: &[f64; 3]| -> f64 { (0..3).map(|i| (p[i] - q[i]).powi(2)).sum() };
+        let (bsz, rows) = (pa.len(), groups.len());
+        // per sample and row: the chosen pair (sphere of a, sphere of b), if any is near
+        let (mut ia, mut ib, mut found) = (
+            vec![0u32; bsz * rows],
+            vec![0u32; bsz * rows],
+            vec![0u8; bsz * rows],
+        );
+        let mut rsum = vec![0.0; bsz * rows];
+        for (r, g) in groups.iter().enumerate() {
+            let own: Vec<usize> = match g {
+                Some(g) => vec![*g],
+                None => (0..ma.groups().len()).collect(),
+            };
+            for s in 0..bsz {
+                let mut best = (cutoff, None);
+                for &g in &own {
+                    let (bc, br) = (&balls_a[g].0[s], balls_a[g].1);
+                    for (h, (_, others)) in mb.groups().iter().enumerate() {
+                        // no pair of the two groups can come closer than their balls
+                        let (hc, hr) = (&balls_b[h].0[s], balls_b[h].1);
+                        let near = best.0 + br + hr + BALL_SLACK;
+                        if near <= 0.0 || d2(bc, hc) >= near * near {
+                            continue;
+                        }
+                        for i in ma.groups()[g].1.clone() {
+                            let c = &pa[s][i];
+                            let near = best.0 + ra_[i] + hr + BALL_SLACK;
+                            if near <= 0.0 || d2(c, hc) >= near * near {
+                                continue;
+                            }
+                            for j in others.clone() {
+                                let near = best.0 + ra_[i] + rb_[j];
+                                let e = d2(c, &pb[s][j]);
+                                if near <= 0.0 || e >= near * near {
+                                    continue;
+                                }
+                                let d = e.sqrt() - ra_[i] - rb_[j];
+                                if d < best.0 {
+                                    best = (d, Some((i, j)));
+                                }
+                            }
+                        }
+                    }
+                }
+                if let Some((i, j)) = best.1 {
+                    let k = s * rows + r;
+                    (ia[k], ib[k], found[k], rsum[k]) = (i as u32, j as u32, 1, ra_[i] + rb_[j]);
+                }
+            }
+        }
+        let device = like.device();
+        let ia = Tensor::from_vec(ia, (bsz, rows), device)?;
+        let ib = Tensor::from_vec(ib, (bsz, rows), device)?;
+        let pick = |v: &V3, idx: &Tensor| -> Result<V3> {
+            let g = |s: &Sc| match s {
+                T(t) => t.gather(idx, 1).map(T),
+                C(v) => Ok(C(*v)),
+            };
+            Ok(V3([g(&v.0[0])?, g(&v.0[1])?, g(&v.0[2])?]))
+        };
+        let delta = pick(&a.0, &ia)?.sub(&pick(&b.0, &ib)?)?;
+        let rsum = Tensor::from_vec(rsum, (bsz, rows), device)?.to_dtype(like.dtype())?;
+        let dist = safe_sqrt(&delta.dot(&delta)?)?.sub(&T(rsum))?;
+        let dist = full(&dist, &[bsz, rows], like)?;
+        let found = Tensor::from_vec(found, (bsz, rows), device)?;
+        let far = Tensor::full(FAR, (bsz, rows), device)?.to_dtype(like.dtype())?;
+        let closest = found.where_cond(&dist, &far)?;
+        (0..rows)
+            .map(|r| C(margin).sub(&T(closest.narrow(1, r, 1)?)))
+            .collect()
+    }
+
     fn object_batch(&self, name: &str, pose: &PosePlan, ctx: &mut Ctx) -> Result<(BoxT, V3, Sc)> {
         let pose = self.pose_batch(pose, ctx)?;
         let size = &ctx.sb.object(name).1;
@@ -981,12 +1194,56 @@ impl Features {
         let mut robot_spheres: Vec<Option<(V3, Tensor)>> = vec![None; bodies.len()];
         let mut k = 0;
         while k < pairs.len() {
-            // a run of rows that share both bodies: one distance tensor [B, S, P] for all
+            // a run of rows that share both bodies: their closest pairs are found together
             let (si, oi) = (pairs[k].spheres, pairs[k].other);
             let run = pairs[k..]
                 .iter()
                 .take_while(|p| p.spheres == si && p.other == oi)
                 .count();
+            if let (
+                BodyPlan::Robot {
+                    robot: ra,
+                    q: qa,
+                    base: ba,
+                },
+                BodyPlan::Robot {
+                    robot: rb,
+                    q: qb,
+                    base: bb,
+                },
+            ) = (&bodies[si], &bodies[oi])
+            {
+                for side in [si, oi] {
+                    if robot_spheres[side].is_none() {
+                        let (robot, q, base) = if side == si {
+                            (ra, qa, ba)
+                        } else {
+                            (rb, qb, bb)
+                        };
+                        robot_spheres[side] =
+                            Some(self.robot_spheres_batch(*robot, q, base.as_ref(), ctx)?);
+                    }
+                }
+                let balls_a = self.group_balls(*ra, qa, ba.as_ref(), ctx)?;
+                let balls_b = self.group_balls(*rb, qb, bb.as_ref(), ctx)?;
+                let groups: Vec<Option<usize>> =
+                    pairs[k..k + run].iter().map(|p| p.group).collect();
+                rows.extend(self.robot_pair_rows(
+                    (*ra, *rb),
+                    &groups,
+                    margin,
+                    ctx.clipped,
+                    (
+                        robot_spheres[si].as_ref().expect("computed above"),
+                        robot_spheres[oi].as_ref().expect("computed above"),
+                    ),
+                    (&balls_a, &balls_b),
+                    x,
+                )?);
+                k += run;
+                continue;
+            }
+            // sphere side: centres [B, S] and radii [B, S]
             let (centres, radius) = match &bodies[si] {
                 BodyPlan::Robot { robot, q, base } => {
                     if robot_spheres[si].is_none() {
@@ -994,11 +1251,11 @@ impl Features {
                             Some(self.robot_spheres_batch(*robot, q, base.as_ref(), ctx)?);
                     }
                     let (c, r) = robot_spheres[si].clone().expect("just computed");
-                    (c.unsqueeze(2)?, T(r.unsqueeze(2)?))
+                    (c, T(r))
                 }
                 BodyPlan::Object { name, pose } => {
                     let (_, c, r) = self.object_batch(name, pose, ctx)?;
-                    (c.unsqueeze(2)?, r.unsqueeze(2)?)
+                    (c, r)
                 }
                 _ => {
                     return Err(candle_core::Error::Msg(
@@ -1010,30 +1267,26 @@ impl Features {
                 T(t) => t.dim(1)?,
                 C(_) => 1,
             };
-            let mut parts: Vec<Tensor> = Vec::new();
-            let mut push = |d: Sc, pcount: usize| -> Result<()> {
-                parts.push(full(&d.sub(&radius)?, &[b, s, pcount], x)?);
-                Ok(())
-            };
-            match &bodies[oi] {
+            let sized = |v: &Sc| full(v, &[b, s], x).map(T);
+            let centres = V3([
+                sized(&centres.0[0])?,
+                sized(&centres.0[1])?,
+                sized(&centres.0[2])?,
+            ]);
+            let radius = sized(&radius)?;
+            let others = match &bodies[oi] {
                 BodyPlan::Robot { robot, q, base } => {
+                    // an object's eight spheres against every sphere of the robot
                     if robot_spheres[oi].is_none() {
                         robot_spheres[oi] =
                             Some(self.robot_spheres_batch(*robot, q, base.as_ref(), ctx)?);
                     }
                     let (c2, r2) = robot_spheres[oi].clone().expect("just computed");
-                    let n2 = r2.dim(1)?;
-                    let delta = centres.sub(&c2.unsqueeze(1)?)?;
-                    let dist = safe_sqrt(&delta.dot(&delta)?)?.sub(&T(r2.unsqueeze(1)?))?;
-                    push(dist, n2)?;
+                    Primitives::Spheres(c2, r2)
                 }
                 BodyPlan::Object { name, pose } => {
                     let (bx, _, _) = self.object_batch(name, pose, ctx)?;
-                    let bx = BoxT {
-                        pose: bx.pose.unsqueeze(2)?,
-                        half: bx.half.unsqueeze(2)?,
-                    };
-                    push(point_box(&centres, &bx)?, 1)?;
+                    Primitives::Boxes(vec![(bx, C(0.0))])
                 }
                 BodyPlan::Obstacles(name) => {
                     let slots = ctx
@@ -1042,53 +1295,144 @@ impl Features {
                         .iter()
                         .find(|o| &o.0 == name)
                         .map_or(&[][..], |o| &o.1[..]);
-                    for (bx, pad) in slots {
-                        let bx3 = BoxT {
-                            pose: bx.pose.unsqueeze(2)?,
-                            half: bx.half.unsqueeze(2)?,
-                        };
-                        let d = point_box(&centres, &bx3)?.add(&T(pad.unsqueeze(2)?))?;
-                        push(d, 1)?;
-                    }
+                    Primitives::Boxes(
+                        slots
+                            .iter()
+                            .map(|(bx, pad)| (bx.clone(), T(pad.clone())))
+                            .collect(),
+                    )
                 }
-                BodyPlan::Table => {
-                    let t = &ctx.sb.table;
-                    let bx = BoxT {
-                        pose: t.pose.unsqueeze(2)?,
-                        half: t.half.unsqueeze(2)?,
-                    };
-                    push(point_box(&centres, &bx)?, 1)?;
-                }
-            }
-            let all = if parts.is_empty() {
-                None
-            } else {
-                Some(Tensor::cat(&parts, 2)?)
+                BodyPlan::Table => Primitives::Boxes(vec![(ctx.sb.table.clone(), C(0.0))]),
             };
-            for p in &pairs[k..k + run] {
-                let closest = match &all {
-                    None => C(FAR),
-                    Some(all) => {
-                        let group = match (&bodies[si], p.group) {
-                            (BodyPlan::Robot { robot, .. }, Some(g)) => {
-                                let range = self.spheres[*robot].groups()[g].1.clone();
-                                all.narrow(1, range.start, range.len())?
-                            }
-                            _ => all.clone(),
-                        };
-                        // the first closest pair only (as in f64): a plain min would pass the
-                        // gradient to every tied pair, and sphere grids make exact ties
-                        let flat = group.flatten_from(1)?;
-                        let first = flat.argmin_keepdim(1)?;
-                        T(flat.gather(&first, 1)?.minimum(FAR)?)
+            let groups: Vec<Option<std::ops::Range<usize>>> = pairs[k..k + run]
+                .iter()
+                .map(|p| match (&bodies[si], p.group) {
+                    (BodyPlan::Robot { robot, .. }, Some(g)) => {
+                        Some(self.spheres[*robot].groups()[g].1.clone())
                     }
-                };
+                    _ => None,
+                })
+                .collect();
+            for closest in closest_pairs(&centres, &radius, &others, &groups, x)? {
                 rows.push(C(margin).sub(&closest)?);
             }
             k += run;
         }
         Ok(rows)
     }
+}
+
+/// Per row (a range of the sphere side, all of it when `None`), the distance `[B, 1]` from
+/// those spheres (centres and radii `[B, S]`) to the closest primitive, at most [`FAR`].
+///
+/// The closest pair of every sample is chosen on detached values (`[B, S, P]`, no graph),
+/// then only that pair is measured again in the graph: the gradient is that of the first
+/// closest pair, as in f64 (a plain min would pass it to every tied pair, and sphere grids
+/// make exact ties), and the backward pass costs B pairs per row, not B·S·P.
+fn closest_pairs(
+    centres: &V3,
+    radius: &Sc,
+    others: &Primitives,
+    groups: &[Option<std::ops::Range<usize>>],
+    like: &Tensor,
+) -> Result<Vec<Sc>> {
+    let b = like.dim(0)?;
+    let s = match &radius {
+        T(t) => t.dim(1)?,
+        C(_) => 1,
+    };
+    let p = match others {
+        Primitives::Spheres(_, r) => r.dim(1)?,
+        Primitives::Boxes(v) => v.len(),
+    };
+    if p == 0 {
+        return Ok(vec![C(FAR); groups.len()]);
+    }
+    // detached distances [B, S, P]
+    let cd = V3(centres.0.clone().map(|c| c.detach())).unsqueeze(2)?;
+    let rd = radius.detach().unsqueeze(2)?;
+    let all = match others {
+        Primitives::Spheres(c2, r2) => {
+            let c2 = V3(c2.0.clone().map(|c| c.detach())).unsqueeze(1)?;
+            let delta = cd.sub(&c2)?;
+            let d = safe_sqrt(&delta.dot(&delta)?)?
+                .sub(&T(r2.detach().unsqueeze(1)?))?
+                .sub(&rd)?;
+            full(&d, &[b, s, p], like)?
+        }
+        Primitives::Boxes(boxes) => {
+            let parts: Vec<Tensor> = boxes
+                .iter()
+                .map(|(bx, pad)| {
+                    let d = point_box(&cd, &bx.detach().unsqueeze(2)?)?
+                        .add(&pad.detach().unsqueeze(2)?)?
+                        .sub(&rd)?;
+                    full(&d, &[b, s, 1], like)
+                })
+                .collect::<Result<_>>()?;
+            Tensor::cat(&parts, 2)?
+        }
+    };
+    // the first closest (sphere, primitive) per sample and row
+    let rows = groups.len();
+    let (mut ia, mut jb) = (vec![0u32; b * rows], vec![0u32; b * rows]);
+    for (r, g) in groups.iter().enumerate() {
+        let range = g.clone().unwrap_or(0..s);
+        let flat = all.narrow(1, range.start, range.len())?.flatten_from(1)?;
+        let first = flat.argmin(1)?.to_vec1::<u32>()?;
+        for (sample, f) in first.into_iter().enumerate() {
+            let f = f as usize;
+            ia[sample * rows + r] = (range.start + f / p) as u32;
+            jb[sample * rows + r] = (f % p) as u32;
+        }
+    }
+    let device = like.device();
+    let ia = Tensor::from_vec(ia, (b, rows), device)?;
+    let jb = Tensor::from_vec(jb, (b, rows), device)?;
+    // gathers [B, n] → [B, rows] by an index
+    let pick = |v: &Sc, n: usize, idx: &Tensor| -> Result<Sc> {
+        match v {
+            C(a) => Ok(C(*a)),
+            T(_) => full(v, &[b, n], like)?.gather(idx, 1).map(T),
+        }
+    };
+    let c = V3([
+        pick(&centres.0[0], s, &ia)?,
+        pick(&centres.0[1], s, &ia)?,
+        pick(&centres.0[2], s, &ia)?,
+    ]);
+    let r = pick(radius, s, &ia)?;
+    let d = match others {
+        Primitives::Spheres(c2, r2) => {
+            let c2 = V3([
+                pick(&c2.0[0], p, &jb)?,
+                pick(&c2.0[1], p, &jb)?,
+                pick(&c2.0[2], p, &jb)?,
+            ]);
+            let delta = c.sub(&c2)?;
+            safe_sqrt(&delta.dot(&delta)?)?.sub(&pick(&T(r2.clone()), p, &jb)?)?
+        }
+        Primitives::Boxes(boxes) => {
+            // every part of every box side by side [B, P], then the chosen box's
+            let stacked = |k: usize| -> Result<Sc> {
+                let cols: Vec<Tensor> = boxes
+                    .iter()
+                    .map(|(bx, _)| full(bx.parts()[k], &[b, 1], like))
+                    .collect::<Result<_>>()?;
+                pick(&T(Tensor::cat(&cols, 1)?), p, &jb)
+            };
+            let parts: Vec<Sc> = (0..10).map(stacked).collect::<Result<_>>()?;
+            let bx = BoxT::from_parts(parts.try_into().expect("ten parts"));
+            let pads: Vec<Tensor> = boxes
+                .iter()
+                .map(|(_, pad)| full(pad, &[b, 1], like))
+                .collect::<Result<_>>()?;
+            let pad = pick(&T(Tensor::cat(&pads, 1)?), p, &jb)?;
+            point_box(&c, &bx)?.add(&pad)?
+        }
+    };
+    let d = full(&d.sub(&r)?, &[b, rows], like)?.minimum(FAR)?;
+    (0..rows).map(|r| d.narrow(1, r, 1).map(T)).collect()
 }
 
 /// Which pose of an isolated robot frame [`Features::frame_in_base`] computes.
@@ -1187,6 +1531,7 @@ impl Features {
             x,
             sb,
             fk: Vec::new(),
+            clipped: false,
         };
         let world = match side {
             FrameSide::Required => self.pose_batch(&target, &mut ctx)?,

@@ -95,6 +95,11 @@ impl SphereModel {
     pub fn groups(&self) -> &[(usize, Range<usize>)] {
         &self.groups
     }
+
+    /// Per group, its bounding ball in the link frame (centre, radius).
+    pub fn bounds(&self) -> &[([f64; 3], f64)] {
+        &self.bounds
+    }
 }
 
 /// A collision body with its variables resolved.
