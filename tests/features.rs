@@ -637,11 +637,12 @@ fn pose_terms_in_expressions_read_the_robot_model_and_literals_their_values() {
 }
 
 /// The training loss reads collision rows through relu and measures only the closest pair of
-/// each sample in the graph: on two-arm Handover its rows equal relu of the f64 rows, and the
-/// arm-against-arm rows include both colliding and clear samples.
+/// each sample in the graph: on two-arm Handover its rows equal relu of the f64 rows, its
+/// gradient is the f64 one (2 Jᵀ relu(φ)), and the arm-against-arm rows include both
+/// colliding and clear samples.
 #[test]
 fn batched_two_arm_collision_rows_equal_the_f64_rows_through_relu() {
-    use candle_core::{DType, Device, Tensor};
+    use candle_core::{DType, Device, Tensor, Var};
     use dgcs::check::problem::Sense;
     use dgcs::features::check::random_assignment;
     use dgcs::features::SceneBatch;
@@ -659,14 +660,14 @@ fn batched_two_arm_collision_rows_equal_the_f64_rows_through_relu() {
     let all = f.all();
     let (rows, dim) = (f.row_count(&all), plan.problem.dim());
     let flat: Vec<f64> = xs.iter().flatten().copied().collect();
-    let x = Tensor::from_vec(flat, (xs.len(), dim), &Device::Cpu).unwrap();
+    let x =
+        Var::from_tensor(&Tensor::from_vec(flat, (xs.len(), dim), &Device::Cpu).unwrap()).unwrap();
     let refs: Vec<&Scene> = scenes.iter().collect();
     let batch = SceneBatch::new(&refs, f.problem(), DType::F64, &Device::Cpu).unwrap();
-    let got = f
-        .violation_batch(&all, &x, &batch)
-        .unwrap()
-        .to_vec2::<f64>()
-        .unwrap();
+    let v = f.violation_batch(&all, x.as_tensor(), &batch).unwrap();
+    let grads = v.sqr().unwrap().sum_all().unwrap().backward().unwrap();
+    let grad = grads.get(&x).unwrap().to_vec2::<f64>().unwrap();
+    let got = v.to_vec2::<f64>().unwrap();
     let rows_meta: Vec<_> = all.iter().flat_map(|&c| f.rows(c).to_vec()).collect();
     let arm_rows: Vec<usize> = (0..rows)
         .filter(|&r| {
@@ -675,10 +676,26 @@ fn batched_two_arm_collision_rows_equal_the_f64_rows_through_relu() {
         .collect();
     assert!(!arm_rows.is_empty(), "no arm-against-arm rows");
     let mut ws = f.workspace();
-    let mut phi = vec![0.0; rows];
+    let (mut phi, mut jac) = (vec![0.0; rows], vec![0.0; rows * dim]);
     let (mut hit, mut clear) = (0, 0);
-    for ((x, scene), got) in xs.iter().zip(&scenes).zip(&got) {
-        f.eval(&all, x, scene, &mut ws, &mut phi, None);
+    for (((x, scene), got), grad) in xs.iter().zip(&scenes).zip(&got).zip(&grad) {
+        f.eval(&all, x, scene, &mut ws, &mut phi, Some(&mut jac));
+        for (k, g) in grad.iter().enumerate() {
+            let want: f64 = (0..rows)
+                .map(|r| {
+                    let active = rows_meta[r].sense == Sense::Eq || phi[r] > 0.0;
+                    if active {
+                        2.0 * phi[r] * jac[r * dim + k]
+                    } else {
+                        0.0
+                    }
+                })
+                .sum();
+            assert!(
+                (want - g).abs() <= 1e-7 * (1.0 + want.abs()),
+                "x[{k}]: {want} vs {g}"
+            );
+        }
         for r in 0..rows {
             let want = match rows_meta[r].sense {
                 Sense::Ineq => phi[r].max(0.0),
