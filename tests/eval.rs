@@ -308,4 +308,18 @@ fn a_trained_deep_seeder_beats_rand_and_its_chain_report_reads() {
         (d - c).abs() <= 0.5 * d.max(c) + 1e-3,
         "module p has no conditioning: {d} vs {c}"
     );
+    // rotation modes of the two SE3 outputs (the placement p and the grasp t)
+    let modes = r["modes"].as_array().unwrap();
+    let outputs: Vec<&str> = modes
+        .iter()
+        .map(|m| m["output"].as_str().unwrap())
+        .collect();
+    assert_eq!(outputs, ["p", "t"]);
+    for m in modes {
+        let recall = m["mode_recall"].as_f64().unwrap();
+        let largest = m["largest_sample_share"].as_f64().unwrap();
+        assert!((0.0..=1.0).contains(&recall), "{m}");
+        assert!(largest > 0.0 && largest <= 1.0, "{m}");
+        assert!(m["data_modes"].as_u64().unwrap() >= 1, "{m}");
+    }
 }

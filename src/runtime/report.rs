@@ -2,6 +2,9 @@
 //! data's conditioning (what it was trained on) and when it is fed the upstream modules'
 //! samples (what it gets at run time). A module that is good on data but bad in the chain
 //! suffers from its parents; one that is bad on both has not learned its constraints.
+//! Per SE3 output it also counts the discrete rotation modes (which axis each local axis
+//! points along) of the data and of the module's samples: a GAN that drops modes (a grasp
+//! from one of a box's four sides only) leaves every scene that needs another one unsolved.
 
 use candle_core::{DType, Tensor};
 use rand_chacha::ChaCha8Rng;
@@ -11,6 +14,7 @@ use super::ModelSampler;
 use crate::check::problem::Sense;
 use crate::features::Features;
 use crate::geometry::scene::Scene;
+use crate::learn::spec::SlotKind;
 use crate::learn::Result;
 
 /// One constraint's mean squared violation ‖φ‖² (inequalities relu'd) over the samples.
@@ -30,6 +34,62 @@ pub struct FactorReport {
     pub constraints: Vec<ConstraintReport>,
 }
 
+/// An SE3 output's rotations over discrete modes: the signed axis each local axis is nearest
+/// to (one of 48), for the solutions and for the module's samples on each solution's
+/// conditioning.
+#[derive(Debug, Clone, Serialize)]
+pub struct ModeReport {
+    pub factor: String,
+    pub output: String,
+    /// Modes holding at least [`MODE_SHARE`] of the solutions.
+    pub data_modes: usize,
+    /// The share of the solutions whose mode is among the samples drawn on their own
+    /// conditioning: near 1 for a module that keeps the data's modes, near the collapsed
+    /// mode's data share for one that always gives the same mode.
+    pub mode_recall: f64,
+    /// The share of all samples in their most frequent mode.
+    pub largest_sample_share: f64,
+}
+
+/// A mode counts when it holds at least this share of the solutions.
+pub const MODE_SHARE: f64 = 0.05;
+
+/// Below this recall a module is reported as dropping modes.
+pub const MODE_RECALL_FLOOR: f64 = 0.5;
+
+/// The rotation mode of an SE3 value `[x, y, z, w, i, j, k]`: per local axis, the index
+/// (0-5: +x, −x, +y, −y, +z, −z) of the parent axis it is nearest to.
+fn rotation_mode(v: &[f64]) -> [u8; 3] {
+    let q = nalgebra::UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(
+        v[3], v[4], v[5], v[6],
+    ));
+    let r = q.to_rotation_matrix();
+    let mut mode = [0u8; 3];
+    for (k, m) in mode.iter_mut().enumerate() {
+        let c = r.matrix().column(k);
+        let i = (0..3)
+            .max_by(|&a, &b| c[a].abs().total_cmp(&c[b].abs()))
+            .unwrap_or(0);
+        *m = (2 * i + usize::from(c[i] < 0.0)) as u8;
+    }
+    mode
+}
+
+/// Counts of each mode among `values` (SE3 slices).
+fn mode_counts<'a>(values: impl Iterator<Item = &'a [f64]>) -> (Vec<([u8; 3], usize)>, usize) {
+    let mut counts: Vec<([u8; 3], usize)> = Vec::new();
+    let mut n = 0;
+    for v in values {
+        let m = rotation_mode(v);
+        match counts.iter_mut().find(|(k, _)| *k == m) {
+            Some((_, c)) => *c += 1,
+            None => counts.push((m, 1)),
+        }
+        n += 1;
+    }
+    (counts, n)
+}
+
 /// The report over a set of (scene, solution) pairs.
 #[derive(Debug, Clone, Serialize)]
 pub struct ChainReport {
@@ -43,6 +103,8 @@ pub struct ChainReport {
     pub first_break: Option<String>,
     /// Mean ‖φ‖² of the whole assignment sampled by the chain.
     pub chain_error: f64,
+    /// Rotation modes of each SE3 output, data against the module's samples.
+    pub modes: Vec<ModeReport>,
 }
 
 /// A module breaks the chain when its chain error exceeds BREAK_RATIO × data error + BREAK_FLOOR.
@@ -108,6 +170,8 @@ pub fn chain_report(
         .collect();
     let all = features.all();
     let mut chain_total = 0.0;
+    // per factor, its data-conditioned samples (rows of x) for the mode counts
+    let mut alone_rows: Vec<Vec<Vec<f64>>> = vec![Vec::new(); nf];
     for (scene, x) in pairs {
         let emb = sampler.embed(scene)?;
         let row: Vec<f32> = x.iter().map(|&v| v as f32).collect();
@@ -115,6 +179,9 @@ pub fn chain_report(
         let chain = sampler.sample_tensor(&emb, samples, rng)?;
         for (i, f) in spec.factors.iter().enumerate() {
             let alone = sampler.run_module(&emb, &data, i, rng)?;
+            if f.outputs.iter().any(|o| o.kind == SlotKind::Se3) {
+                alone_rows[i].extend(alone.to_dtype(DType::F64)?.to_vec2::<f64>()?);
+            }
             let d = violations(features, &f.constraints, &alone, scene)?;
             let c = violations(features, &f.constraints, &chain, scene)?;
             for (k, acc) in sums[i].iter_mut().enumerate() {
@@ -153,12 +220,44 @@ pub fn chain_report(
         .iter()
         .find(|f| f.chain_conditioned > BREAK_RATIO * f.data_conditioned + BREAK_FLOOR)
         .map(|f| f.factor.clone());
+    let mut modes = Vec::new();
+    for (f, rows) in spec.factors.iter().zip(&alone_rows) {
+        for o in f.outputs.iter().filter(|o| o.kind == SlotKind::Se3) {
+            let span = o.offset..o.offset + 7;
+            let (data, nd) = mode_counts(pairs.iter().map(|(_, x)| &x[span.clone()]));
+            let (got, ns) = mode_counts(rows.iter().map(|x| &x[span.clone()]));
+            let share = |c: usize, n: usize| c as f64 / n.max(1) as f64;
+            let held = data
+                .iter()
+                .filter(|(_, c)| share(*c, nd) >= MODE_SHARE)
+                .count();
+            let recalled = pairs
+                .iter()
+                .enumerate()
+                .filter(|(p, (_, x))| {
+                    let want = rotation_mode(&x[span.clone()]);
+                    rows.iter()
+                        .skip(p * samples)
+                        .take(samples)
+                        .any(|r| rotation_mode(&r[span.clone()]) == want)
+                })
+                .count();
+            modes.push(ModeReport {
+                factor: f.name.clone(),
+                output: o.name.clone(),
+                data_modes: held,
+                mode_recall: share(recalled, pairs.len()),
+                largest_sample_share: share(got.iter().map(|(_, c)| *c).max().unwrap_or(0), ns),
+            });
+        }
+    }
     Ok(ChainReport {
         solutions: pairs.len(),
         samples_per_solution: samples,
         factors,
         first_break,
         chain_error: chain_total / n,
+        modes,
     })
 }
 
@@ -194,5 +293,58 @@ pub fn format_report(r: &ChainReport) -> String {
         "\nwhole chain sample: mean squared violation {:.4}\n",
         r.chain_error
     ));
+    if !r.modes.is_empty() {
+        s.push_str(&format!(
+            "\nrotation modes of SE3 outputs: modes holding at least {:.0} % of the solutions; \
+             recall = share of solutions whose mode the module's samples on their conditioning \
+             reach; largest = share of all samples in one mode\n",
+            100.0 * MODE_SHARE
+        ));
+        for m in &r.modes {
+            let mark = if m.mode_recall < MODE_RECALL_FLOOR {
+                "  <- drops modes"
+            } else {
+                ""
+            };
+            s.push_str(&format!(
+                "  {:<26} modes {:>2}, recall {:>5.2}, largest {:>5.1} %{mark}\n",
+                format!("{} ({})", m.factor, m.output),
+                m.data_modes,
+                m.mode_recall,
+                100.0 * m.largest_sample_share
+            ));
+        }
+    }
     s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::{UnitQuaternion, Vector3};
+
+    fn se3(q: UnitQuaternion<f64>) -> Vec<f64> {
+        vec![0.1, 0.2, 0.3, q.w, q.i, q.j, q.k]
+    }
+
+    #[test]
+    fn rotation_modes_name_the_axis_each_local_axis_points_along() {
+        assert_eq!(rotation_mode(&se3(UnitQuaternion::identity())), [0, 2, 4]);
+        // a half turn about z flips x and y; a quarter turn about x sends y to z, z to −y
+        let half_z = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), std::f64::consts::PI);
+        assert_eq!(rotation_mode(&se3(half_z)), [1, 3, 4]);
+        let quarter_x =
+            UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f64::consts::FRAC_PI_2);
+        assert_eq!(rotation_mode(&se3(quarter_x)), [0, 4, 3]);
+        // a quaternion and its negative are the same rotation; small tilts keep the mode
+        let q = UnitQuaternion::from_euler_angles(0.2, -0.1, 0.3);
+        let mut neg = se3(q);
+        for v in &mut neg[3..] {
+            *v = -*v;
+        }
+        assert_eq!(rotation_mode(&neg), [0, 2, 4]);
+        let (counts, n) = mode_counts([se3(q), se3(half_z), neg].iter().map(|v| &v[..]));
+        assert_eq!(n, 3);
+        assert_eq!(counts, vec![([0, 2, 4], 2), ([1, 3, 4], 1)]);
+    }
 }
