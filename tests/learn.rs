@@ -218,6 +218,24 @@ fn trained_model_samples_near_the_scene_dependent_manifold() {
     assert!(dir.path().join("losses.png").exists());
     let csv = std::fs::read_to_string(dir.path().join("losses.csv")).unwrap();
     assert_eq!(csv.lines().count(), 1 + 2 * 30);
+    // the mode-covering term (on by default) is logged and falls as the samples reach the data
+    for factor in ["0", "1"] {
+        let cover: Vec<f64> = csv
+            .lines()
+            .skip(1)
+            .map(|l| l.split(',').collect::<Vec<_>>())
+            .filter(|f| f[0] == factor)
+            .map(|f| f[9].parse().unwrap())
+            .collect();
+        let (first, last) = (
+            cover[..3].iter().sum::<f64>(),
+            cover[27..].iter().sum::<f64>(),
+        );
+        assert!(
+            cover.iter().all(|&v| v > 0.0) && last < 0.7 * first,
+            "factor {factor}: cover term {cover:?}"
+        );
+    }
 
     let sampler = ModelSampler::load(dir.path(), HASH, &spec()).unwrap();
     let mut mean_a1 = Vec::new();

@@ -64,6 +64,15 @@ pub struct TrainConfig {
     /// robot's base frame, so such a module does not depend on where the robot stands or
     /// where things lie in the world (module reuse across layouts, docs/reuse.md).
     pub arm_inputs: ArmInputs,
+    /// Weight of the mode-covering term: for each data row of a generator update,
+    /// `cover_samples` samples on that row's conditioning, and the squared distance (as the
+    /// critic reads outputs) from the row to the nearest of them. A WGAN generator may give
+    /// one of a box's four grasp sides only and still fool its critic; this term has every
+    /// solution of the data near some sample. 0 turns it off.
+    pub cover: f64,
+    /// Samples per data row in the mode-covering term; sample k takes the noise category
+    /// k mod `noise_modes`, so every category is tried on every row.
+    pub cover_samples: usize,
     pub batch_size: usize,
     /// Save a checkpoint every this many generator updates.
     pub checkpoint_every: usize,
@@ -94,6 +103,8 @@ impl Default for TrainConfig {
             ik_noise: 0.0,
             ik_updates: 0,
             arm_inputs: ArmInputs::Full,
+            cover: 1.0,
+            cover_samples: 8,
             batch_size: 128,
             checkpoint_every: 250,
             log_every: 10,
@@ -154,6 +165,9 @@ impl TrainConfig {
                 return Err(format!("`{key}` must be at least 1"));
             }
         }
+        if self.cover > 0.0 && self.cover_samples < 2 {
+            return Err("`cover_samples` must be at least 2 while `cover` is on".into());
+        }
         if let Some((name, _)) = self.factor_steps.iter().find(|(_, &v)| v == 0) {
             return Err(format!("`factor_steps` of `{name}` must be at least 1"));
         }
@@ -179,6 +193,7 @@ impl TrainConfig {
             ("lambda", self.lambda),
             ("beta", self.beta),
             ("ik_noise", self.ik_noise),
+            ("cover", self.cover),
         ] {
             if !(value.is_finite() && value >= 0.0) {
                 return Err(format!("`{key}` must be a non-negative number"));

@@ -30,16 +30,20 @@ pub struct LossRow {
     pub chain: f32,
     /// The inverse-kinematics augmentation's squared distance to its targets (0 without).
     pub ik: f32,
+    /// The mode-covering term: mean over data rows of the squared distance to the nearest
+    /// of `cover_samples` generated samples on the row's conditioning (0 without).
+    pub cover: f32,
 }
 
-pub const CSV_HEADER: &str = "factor,step,critic,wasserstein,penalty,generator,analytic,chain,ik";
+pub const CSV_HEADER: &str =
+    "factor,step,critic,wasserstein,penalty,generator,analytic,chain,ik,cover";
 
 pub fn to_csv(rows: &[LossRow]) -> String {
     let mut s = String::from(CSV_HEADER);
     s.push('\n');
     for r in rows {
         s.push_str(&format!(
-            "{},{},{},{},{},{},{},{},{}\n",
+            "{},{},{},{},{},{},{},{},{},{}\n",
             r.factor,
             r.step,
             r.critic,
@@ -48,13 +52,15 @@ pub fn to_csv(rows: &[LossRow]) -> String {
             r.generator,
             r.analytic,
             r.chain,
-            r.ik
+            r.ik,
+            r.cover
         ));
     }
     s
 }
 
-/// Reads a CSV written by [`to_csv`] (for resuming).
+/// Reads a CSV written by [`to_csv`] (for resuming); files written before the `cover`
+/// column (9 fields) read it as 0.
 pub fn read_csv(path: &Path) -> Result<Vec<LossRow>> {
     let text = std::fs::read_to_string(path).map_err(io_err(path))?;
     let bad =
@@ -62,8 +68,8 @@ pub fn read_csv(path: &Path) -> Result<Vec<LossRow>> {
     let mut rows = Vec::new();
     for (i, line) in text.lines().enumerate().skip(1) {
         let f: Vec<&str> = line.split(',').collect();
-        if f.len() != 9 {
-            return Err(bad(i + 1, "expected 9 fields"));
+        if f.len() != 9 && f.len() != 10 {
+            return Err(bad(i + 1, "expected 10 fields"));
         }
         let int = |k: usize| f[k].parse::<usize>().map_err(|_| bad(i + 1, "bad integer"));
         let num = |k: usize| f[k].parse::<f32>().map_err(|_| bad(i + 1, "bad number"));
@@ -77,6 +83,7 @@ pub fn read_csv(path: &Path) -> Result<Vec<LossRow>> {
             analytic: num(6)?,
             chain: num(7)?,
             ik: num(8)?,
+            cover: if f.len() == 10 { num(9)? } else { 0.0 },
         });
     }
     Ok(rows)
@@ -126,12 +133,13 @@ fn draw(
     let root = BitMapBackend::with_buffer(buf, size).into_drawing_area();
     root.fill(&WHITE)?;
     let panels = root.split_evenly((n, 1));
-    let series: [Series; 5] = [
+    let series: [Series; 6] = [
         ("wasserstein", BLUE, |r| r.wasserstein),
         ("generator", RED, |r| r.generator),
         ("analytic", GREEN, |r| r.analytic),
         ("chain", MAGENTA, |r| r.chain),
         ("ik", CYAN, |r| r.ik),
+        ("cover", BLACK, |r| r.cover),
     ];
     for (f, panel) in panels.iter().enumerate() {
         let mine: Vec<&LossRow> = rows.iter().filter(|r| r.factor == f).collect();
@@ -199,6 +207,7 @@ mod tests {
                 analytic: 2.0 / (1.0 + i as f32),
                 chain: if i > 10 { 1.0 / i as f32 } else { 0.0 },
                 ik: 0.5 / (i + 1) as f32,
+                cover: 0.3 / (i + 2) as f32,
             })
             .collect()
     }
@@ -209,6 +218,26 @@ mod tests {
         let p = dir.path().join("losses.csv");
         write_csv(&p, &rows()).unwrap();
         assert_eq!(read_csv(&p).unwrap(), rows());
+    }
+
+    #[test]
+    fn csv_without_the_cover_column_reads_it_as_zero() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("losses.csv");
+        std::fs::write(
+            &p,
+            "factor,step,critic,wasserstein,penalty,generator,analytic,chain,ik\n\
+             1,20,-0.5,0.6,0.01,2.5,0.3,0,0\n",
+        )
+        .unwrap();
+        let r = read_csv(&p).unwrap();
+        assert_eq!(
+            (r.len(), r[0].step, r[0].analytic, r[0].cover),
+            (1, 20, 0.3, 0.0)
+        );
+        std::fs::write(&p, "header\n1,20,-0.5\n").unwrap();
+        let e = read_csv(&p).unwrap_err().to_string();
+        assert!(e.contains("losses.csv:2"), "{e}");
     }
 
     #[test]

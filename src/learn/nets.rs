@@ -377,6 +377,30 @@ pub fn latent(
     Tensor::from_vec(v, (rows, cols), device)
 }
 
+/// `blocks` × `rows` latent rows for the mode-covering term: block j (rows j·rows ..) holds
+/// fresh Gaussian parts and the category j mod `modes` (none when `modes` is 0), so every
+/// row of a batch is tried with every category.
+pub fn latent_blocks(
+    rng: &mut ChaCha8Rng,
+    rows: usize,
+    blocks: usize,
+    noise_dim: usize,
+    modes: usize,
+    device: &Device,
+) -> candle_core::Result<Tensor> {
+    let cols = noise_dim + modes;
+    let mut v = vec![0f32; blocks * rows * cols];
+    for (i, row) in v.chunks_exact_mut(cols).enumerate() {
+        for z in &mut row[..noise_dim] {
+            *z = rng.sample(StandardNormal);
+        }
+        if modes > 0 {
+            row[noise_dim + (i / rows) % modes] = 1.0;
+        }
+    }
+    Tensor::from_vec(v, (blocks * rows, cols), device)
+}
+
 /// One factor's networks on fresh CPU weights drawn from `rng`, in their own `VarMap`
 /// (tests build small ones).
 #[cfg(test)]

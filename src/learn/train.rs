@@ -744,6 +744,7 @@ impl LossRow {
             ("generator loss", self.generator),
             ("gradient penalty", self.penalty),
             ("analytic term", self.analytic),
+            ("mode-covering term", self.cover),
         ]
         .into_iter()
         .find(|(_, v)| !v.is_finite())
@@ -916,6 +917,35 @@ impl FactorTrainer<'_> {
         Ok((reached - wanted)?.sqr()?.sum(1)?.mean_all()?)
     }
 
+    /// The mode-covering term on the data rows `x` ([`wgan::cover_term`]): `cover_samples`
+    /// samples per row on the row's conditioning `given`, one block per noise category.
+    fn cover_term(
+        &self,
+        x: &Tensor,
+        given: &Tensor,
+        emb: Option<&Tensor>,
+        rng: &mut ChaCha8Rng,
+    ) -> Result<Tensor> {
+        let k = self.config.cover_samples;
+        let z = super::nets::latent_blocks(
+            rng,
+            given.dim(0)?,
+            k,
+            self.nets.noise_dim,
+            self.nets.noise_modes,
+            given.device(),
+        )?;
+        let repeat = |t: &Tensor| Tensor::cat(&vec![t; k], 0);
+        let given_k = repeat(given)?;
+        let emb_k = emb.map(repeat).transpose()?;
+        let raw = self
+            .codec
+            .decode(&self.nets.generate(&z, &given_k, emb_k.as_ref())?)?;
+        let fakes = self.codec.critic_view(&raw)?;
+        let real = self.codec.critic_input_of(x)?;
+        Ok(wgan::cover_term(&real, &fakes, k)?)
+    }
+
     /// `critic_steps` critic updates, then one generator update.
     fn step(
         &self,
@@ -1006,7 +1036,12 @@ impl FactorTrainer<'_> {
                 }))
             },
         )?;
-        let loss = wgan::generator_loss(
+        let cover = if c.cover > 0.0 {
+            Some(self.cover_term(&batch.x, &given, g_emb.as_ref(), rng)?)
+        } else {
+            None
+        };
+        let mut loss = wgan::generator_loss(
             self.nets,
             &fake,
             &given,
@@ -1014,6 +1049,9 @@ impl FactorTrainer<'_> {
             analytic_sum.as_ref(),
             c.beta,
         )?;
+        if let Some(t) = &cover {
+            loss = (loss + (t * c.cover)?)?;
+        }
         descend(opts.gen.0, &loss, opts.gen.1)?;
         let mut ik_value = ik.as_ref().map(scalar).transpose()?.unwrap_or(0.0);
         // further generator updates on the inverse-kinematics augmentation alone: a fraction
@@ -1043,6 +1081,7 @@ impl FactorTrainer<'_> {
             analytic: analytic.as_ref().map(scalar).transpose()?.unwrap_or(0.0),
             chain: chain.as_ref().map(scalar).transpose()?.unwrap_or(0.0),
             ik: ik_value,
+            cover: cover.as_ref().map(scalar).transpose()?.unwrap_or(0.0),
         })
     }
 }

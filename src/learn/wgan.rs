@@ -100,6 +100,18 @@ pub fn generator_loss(
     }
 }
 
+/// The mode-covering term: `fakes` holds `blocks` generated samples for each row of `real`
+/// ([blocks·B, d], block j at rows j·B ..), and the term is the mean over rows of the squared
+/// distance to the nearest of that row's samples. Only the nearest sample gets a gradient
+/// (winner takes all), so the other samples stay free to cover other solutions.
+pub fn cover_term(real: &Tensor, fakes: &Tensor, blocks: usize) -> candle_core::Result<Tensor> {
+    let (b, d) = real.dims2()?;
+    let fakes = fakes.reshape((blocks, b, d))?;
+    let dist = fakes.broadcast_sub(&real.unsqueeze(0)?)?.sqr()?.sum(2)?; // [blocks, B]
+    let nearest = dist.detach().argmin_keepdim(0)?; // [1, B]
+    dist.gather(&nearest, 0)?.mean_all()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -327,5 +339,91 @@ mod tests {
             opt.step(&grads).unwrap();
         }
         assert!((w - 3.0).abs() < 0.5, "critic estimate {w}");
+    }
+
+    #[test]
+    fn cover_term_is_the_mean_distance_to_each_rows_nearest_sample_and_moves_only_it() {
+        let dev = Device::Cpu;
+        let real = Tensor::new(&[[0.0f32], [10.0]], &dev).unwrap();
+        // two blocks: row 0 is nearest to block 0's 1 (block 1: 3), row 1 to block 1's 11
+        let fakes = Var::new(&[[1.0f32], [7.0], [3.0], [11.0]], &dev).unwrap();
+        let t = cover_term(&real, fakes.as_tensor(), 2).unwrap();
+        assert!((t.to_scalar::<f32>().unwrap() - 1.0).abs() < 1e-6);
+        let g = t.backward().unwrap();
+        let g: Vec<f32> = g
+            .get(fakes.as_tensor())
+            .unwrap()
+            .flatten_all()
+            .unwrap()
+            .to_vec1()
+            .unwrap();
+        // d/df (f − r)² / B = (f − r) for the two winners, 0 for the rest
+        assert_eq!(g, vec![1.0, 0.0, 0.0, 1.0]);
+    }
+
+    #[test]
+    fn cover_term_alone_teaches_a_generator_both_of_two_modes() {
+        use candle_nn::Optimizer;
+        let dev = Device::Cpu;
+        let c = TrainConfig {
+            hidden: vec![32, 32],
+            noise_dim: 2,
+            noise_modes: 4,
+            ..TrainConfig::default()
+        };
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        let mut f = small_factor();
+        f.outputs[0].dim = 1;
+        f.given.clear();
+        let (varmap, nets) = build_test_nets(&f, &c, &mut rng, DType::F32);
+        let vars: Vec<Var> = varmap
+            .data()
+            .lock()
+            .unwrap()
+            .iter()
+            .filter(|(k, _)| k.starts_with("gen."))
+            .map(|(_, v)| v.clone())
+            .collect();
+        assert!(!vars.is_empty());
+        let mut opt = candle_nn::AdamW::new(
+            vars,
+            candle_nn::ParamsAdamW {
+                lr: 3e-3,
+                weight_decay: 0.0,
+                ..Default::default()
+            },
+        )
+        .unwrap();
+        let (b, k) = (64, 4);
+        let given = Tensor::zeros((b * k, 0), DType::F32, &dev).unwrap();
+        for _ in 0..300 {
+            // the data: −2 or +2 with equal odds, a little noise
+            let real: Vec<f32> = (0..b)
+                .map(|_| {
+                    let side = if rng.random::<bool>() { 2.0 } else { -2.0 };
+                    side + 0.05 * rng.random_range(-1.0f32..1.0)
+                })
+                .collect();
+            let real = Tensor::from_vec(real, (b, 1), &dev).unwrap();
+            let z = crate::learn::nets::latent_blocks(&mut rng, b, k, 2, 4, &dev).unwrap();
+            let fakes = nets.generate(&z, &given, None).unwrap();
+            let loss = cover_term(&real, &fakes, k).unwrap();
+            opt.backward_step(&loss).unwrap();
+        }
+        let z = crate::learn::nets::latent(&mut rng, 400, 2, 4, &dev).unwrap();
+        let none = Tensor::zeros((400, 0), DType::F32, &dev).unwrap();
+        let out: Vec<f32> = nets
+            .generate(&z, &none, None)
+            .unwrap()
+            .flatten_all()
+            .unwrap()
+            .to_vec1()
+            .unwrap();
+        let near = |m: f32| out.iter().filter(|v| (*v - m).abs() < 0.5).count();
+        let (minus, plus) = (near(-2.0), near(2.0));
+        assert!(
+            minus > 80 && plus > 80 && minus + plus > 300,
+            "samples near −2: {minus}, near +2: {plus} of 400"
+        );
     }
 }
