@@ -364,17 +364,9 @@ pub fn latent(
     modes: usize,
     device: &Device,
 ) -> candle_core::Result<Tensor> {
-    let cols = noise_dim + modes;
-    let mut v = vec![0f32; rows * cols];
-    for row in v.chunks_exact_mut(cols) {
-        for z in &mut row[..noise_dim] {
-            *z = rng.sample(StandardNormal);
-        }
-        if modes > 0 {
-            row[noise_dim + rng.random_range(0..modes)] = 1.0;
-        }
-    }
-    Tensor::from_vec(v, (rows, cols), device)
+    latent_rows(rng, rows, noise_dim, modes, device, |_, rng| {
+        rng.random_range(0..modes)
+    })
 }
 
 /// `blocks` × `rows` latent rows for the mode-covering term: block j (rows j·rows ..) holds
@@ -388,17 +380,31 @@ pub fn latent_blocks(
     modes: usize,
     device: &Device,
 ) -> candle_core::Result<Tensor> {
+    latent_rows(rng, blocks * rows, noise_dim, modes, device, |i, _| {
+        (i / rows.max(1)) % modes
+    })
+}
+
+/// Latent rows whose row i takes the category `category(i, rng)` (when `modes` > 0).
+fn latent_rows(
+    rng: &mut ChaCha8Rng,
+    rows: usize,
+    noise_dim: usize,
+    modes: usize,
+    device: &Device,
+    mut category: impl FnMut(usize, &mut ChaCha8Rng) -> usize,
+) -> candle_core::Result<Tensor> {
     let cols = noise_dim + modes;
-    let mut v = vec![0f32; blocks * rows * cols];
+    let mut v = vec![0f32; rows * cols];
     for (i, row) in v.chunks_exact_mut(cols).enumerate() {
         for z in &mut row[..noise_dim] {
             *z = rng.sample(StandardNormal);
         }
         if modes > 0 {
-            row[noise_dim + (i / rows) % modes] = 1.0;
+            row[noise_dim + category(i, rng)] = 1.0;
         }
     }
-    Tensor::from_vec(v, (blocks * rows, cols), device)
+    Tensor::from_vec(v, (rows, cols), device)
 }
 
 /// One factor's networks on fresh CPU weights drawn from `rng`, in their own `VarMap`
