@@ -935,9 +935,8 @@ impl FactorTrainer<'_> {
             self.nets.noise_modes,
             given.device(),
         )?;
-        let repeat = |t: &Tensor| Tensor::cat(&vec![t; k], 0);
-        let given_k = repeat(given)?;
-        let emb_k = emb.map(repeat).transpose()?;
+        let given_k = given.repeat((k, 1))?;
+        let emb_k = emb.map(|e| e.repeat((k, 1))).transpose()?;
         let raw = self
             .codec
             .decode(&self.nets.generate(&z, &given_k, emb_k.as_ref())?)?;

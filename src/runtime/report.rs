@@ -75,12 +75,11 @@ fn rotation_mode(v: &[f64]) -> [u8; 3] {
     mode
 }
 
-/// Counts of each mode among `values` (SE3 slices).
-fn mode_counts<'a>(values: impl Iterator<Item = &'a [f64]>) -> (Vec<([u8; 3], usize)>, usize) {
+/// Counts of each mode among `modes` ([`rotation_mode`] values).
+fn mode_counts(modes: impl Iterator<Item = [u8; 3]>) -> (Vec<([u8; 3], usize)>, usize) {
     let mut counts: Vec<([u8; 3], usize)> = Vec::new();
     let mut n = 0;
-    for v in values {
-        let m = rotation_mode(v);
+    for m in modes {
         match counts.iter_mut().find(|(k, _)| *k == m) {
             Some((_, c)) => *c += 1,
             None => counts.push((m, 1)),
@@ -224,23 +223,26 @@ pub fn chain_report(
     for (f, rows) in spec.factors.iter().zip(&alone_rows) {
         for o in f.outputs.iter().filter(|o| o.kind == SlotKind::Se3) {
             let span = o.offset..o.offset + 7;
-            let (data, nd) = mode_counts(pairs.iter().map(|(_, x)| &x[span.clone()]));
-            let (got, ns) = mode_counts(rows.iter().map(|x| &x[span.clone()]));
+            let wanted: Vec<[u8; 3]> = pairs
+                .iter()
+                .map(|(_, x)| rotation_mode(&x[span.clone()]))
+                .collect();
+            let sampled: Vec<[u8; 3]> = rows
+                .iter()
+                .map(|x| rotation_mode(&x[span.clone()]))
+                .collect();
+            let (data, nd) = mode_counts(wanted.iter().copied());
+            let (got, ns) = mode_counts(sampled.iter().copied());
             let share = |c: usize, n: usize| c as f64 / n.max(1) as f64;
             let held = data
                 .iter()
                 .filter(|(_, c)| share(*c, nd) >= MODE_SHARE)
                 .count();
-            let recalled = pairs
+            // the samples of solution p are rows p·samples .. (p + 1)·samples
+            let recalled = wanted
                 .iter()
-                .enumerate()
-                .filter(|(p, (_, x))| {
-                    let want = rotation_mode(&x[span.clone()]);
-                    rows.iter()
-                        .skip(p * samples)
-                        .take(samples)
-                        .any(|r| rotation_mode(&r[span.clone()]) == want)
-                })
+                .zip(sampled.chunks(samples.max(1)))
+                .filter(|(want, got)| got.contains(want))
                 .count();
             modes.push(ModeReport {
                 factor: f.name.clone(),
@@ -343,7 +345,7 @@ mod tests {
             *v = -*v;
         }
         assert_eq!(rotation_mode(&neg), [0, 2, 4]);
-        let (counts, n) = mode_counts([se3(q), se3(half_z), neg].iter().map(|v| &v[..]));
+        let (counts, n) = mode_counts([se3(q), se3(half_z), neg].iter().map(|v| rotation_mode(v)));
         assert_eq!(n, 3);
         assert_eq!(counts, vec![([0, 2, 4], 2), ([1, 3, 4], 1)]);
     }
