@@ -36,15 +36,17 @@ fn f64_features(c: &mut Criterion) {
     let dim = f.problem().dim();
     let mut ws = f.workspace();
     let (mut phi, mut jac) = (vec![0.0; rows], vec![0.0; rows * dim]);
+    // the projection binds its scene once, then evaluates many times
+    let scene = f.bind(&scenes[0]);
     c.bench_function("pick_place: all rows", |b| {
-        b.iter(|| f.eval(&all, black_box(&x), &scenes[0], &mut ws, &mut phi, None))
+        b.iter(|| f.eval(&all, black_box(&x), &scene, &mut ws, &mut phi, None))
     });
     c.bench_function("pick_place: all rows + jacobian", |b| {
         b.iter(|| {
             f.eval(
                 &all,
                 black_box(&x),
-                &scenes[0],
+                &scene,
                 &mut ws,
                 &mut phi,
                 Some(&mut jac),
@@ -61,16 +63,7 @@ fn f64_features(c: &mut Criterion) {
         let n = f.row_count(&[i]);
         let (mut p, mut j) = (vec![0.0; n], vec![0.0; n * dim]);
         c.bench_function(&format!("pick_place: {name} + jacobian"), |b| {
-            b.iter(|| {
-                f.eval(
-                    &[i],
-                    black_box(&x),
-                    &scenes[0],
-                    &mut ws,
-                    &mut p,
-                    Some(&mut j),
-                )
-            })
+            b.iter(|| f.eval(&[i], black_box(&x), &scene, &mut ws, &mut p, Some(&mut j)))
         });
     }
     let tcp = f.robot(0).link_index("panda_hand_tcp").expect("tcp");

@@ -269,7 +269,7 @@ fn rows_of(f: &Features, name: &str, x: &[f64], scene: &Scene) -> Vec<f64> {
         .unwrap();
     let mut ws = f.workspace();
     let mut phi = vec![0.0; f.row_count(&[c])];
-    f.eval(&[c], x, scene, &mut ws, &mut phi, None);
+    f.eval(&[c], x, &f.bind(scene), &mut ws, &mut phi, None);
     phi
 }
 
@@ -371,7 +371,7 @@ fn axis_is_the_rotated_local_axis_with_a_full_rank_jacobian_where_it_points_down
         .unwrap();
     let mut ws = f.workspace();
     let (mut phi, mut jac) = (vec![0.0; 2], vec![0.0; 2 * x.len()]);
-    f.eval(&[c], &x, &scene, &mut ws, &mut phi, Some(&mut jac));
+    f.eval(&[c], &x, &f.bind(&scene), &mut ws, &mut phi, Some(&mut jac));
     assert_rows(&phi, &[0.0, 0.0]);
     let (a, b) = jac.split_at(x.len());
     let gram = a.iter().map(|v| v * v).sum::<f64>() * b.iter().map(|v| v * v).sum::<f64>()
@@ -679,7 +679,7 @@ fn batched_two_arm_collision_rows_equal_the_f64_rows_through_relu() {
     let (mut phi, mut jac) = (vec![0.0; rows], vec![0.0; rows * dim]);
     let (mut hit, mut clear) = (0, 0);
     for (((x, scene), got), grad) in xs.iter().zip(&scenes).zip(&got).zip(&grad) {
-        f.eval(&all, x, scene, &mut ws, &mut phi, Some(&mut jac));
+        f.eval(&all, x, &f.bind(scene), &mut ws, &mut phi, Some(&mut jac));
         for (k, g) in grad.iter().enumerate() {
             let want: f64 = (0..rows)
                 .map(|r| {

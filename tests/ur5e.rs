@@ -233,7 +233,7 @@ fn shipped_spheres_are_conservative_within_their_excess() {
             *v = rng.random_range(lo..=hi);
         }
         let mut phi = vec![0.0; rows.len()];
-        f.eval(&[c], &x, &scene, &mut ws, &mut phi, None);
+        f.eval(&[c], &x, &f.bind(&scene), &mut ws, &mut phi, None);
         // rows are margin - distance (margin 1 cm)
         let sphere_min = |other: &str| {
             phi.iter()

@@ -132,21 +132,23 @@ enum Value {
         robot: RobotId,
         link: String,
     },
-    /// `box.size`, `goal.center`: a group of scalar scene values.
+    /// `box.size`, `goal.center`: a group of scalar scene values, component `i` of which
+    /// is `field(i)`.
     SceneGroup {
         entity: EntityId,
         prefix: &'static str,
         comps: &'static [&'static str],
+        field: fn(usize) -> SceneField,
     },
 }
 
-fn scene_vector(entity: EntityId, prefix: &str, comps: &[&str]) -> Expr {
+/// Coordinates `range` of an object's start pose, as a vector.
+fn start_vector(entity: EntityId, range: std::ops::Range<usize>) -> Expr {
     Expr::Vector {
-        items: comps
-            .iter()
-            .map(|c| Expr::SceneValue {
+        items: range
+            .map(|i| Expr::SceneValue {
                 entity,
-                field: format!("{prefix}.{c}"),
+                field: SceneField::ObjectStart(i),
             })
             .collect(),
     }
@@ -238,9 +240,20 @@ impl Checker {
             }
             Value::SceneGroup {
                 entity,
-                prefix,
                 comps,
-            } => Some((scene_vector(entity, prefix, comps), comps.len())),
+                field,
+                ..
+            } => Some((
+                Expr::Vector {
+                    items: (0..comps.len())
+                        .map(|i| Expr::SceneValue {
+                            entity,
+                            field: field(i),
+                        })
+                        .collect(),
+                },
+                comps.len(),
+            )),
             other => {
                 self.mismatch("a number or a vector", &other, span);
                 None
@@ -394,29 +407,31 @@ impl Checker {
             }
             Value::Entity(e) => {
                 let entity = &self.problem.entities[e];
-                let group = |prefix, comps| Value::SceneGroup {
+                let group = |prefix, comps, field| Value::SceneGroup {
                     entity: e,
                     prefix,
                     comps,
+                    field,
+                };
+                let scalar = |field| Value::Num {
+                    expr: Expr::SceneValue { entity: e, field },
+                    dim: 1,
                 };
                 let found = match (entity.kind, f) {
                     (EntityKind::Object, "start") => {
                         Some(Value::Pose(PoseExpr::Start { object: e }))
                     }
-                    (EntityKind::Object, "size") => Some(group("size", XYZ)),
+                    (EntityKind::Object, "size") => {
+                        Some(group("size", XYZ, SceneField::ObjectSize))
+                    }
                     (EntityKind::Region | EntityKind::BaseArea, "center") => {
-                        Some(group("center", XY))
+                        Some(group("center", XY, SceneField::Center))
                     }
                     (EntityKind::Region | EntityKind::BaseArea | EntityKind::Table, "size") => {
-                        Some(group("size", XY))
+                        Some(group("size", XY, SceneField::Size))
                     }
-                    (EntityKind::Table, "thickness" | "height") => Some(Value::Num {
-                        expr: Expr::SceneValue {
-                            entity: e,
-                            field: f.to_string(),
-                        },
-                        dim: 1,
-                    }),
+                    (EntityKind::Table, "thickness") => Some(scalar(SceneField::TableThickness)),
+                    (EntityKind::Table, "height") => Some(scalar(SceneField::TableHeight)),
                     _ => None,
                 };
                 if found.is_some() {
@@ -435,12 +450,13 @@ impl Checker {
                 entity,
                 prefix,
                 comps,
+                field: component,
             } => {
-                if comps.contains(&f) {
+                if let Some(i) = comps.iter().position(|c| *c == f) {
                     return Some(Value::Num {
                         expr: Expr::SceneValue {
                             entity,
-                            field: format!("{prefix}.{f}"),
+                            field: component(i),
                         },
                         dim: 1,
                     });
@@ -449,24 +465,17 @@ impl Checker {
                 unknown_field(self, what, comps.iter().map(|c| c.to_string()).collect())
             }
             Value::Pose(PoseExpr::Start { object }) => {
-                let (comps, prefix): (&[&str], &str) = match f {
-                    "pos" => (XYZ, "start"),
-                    "quat" => (&["qw", "qx", "qy", "qz"], "start"),
-                    _ => (&[], ""),
-                };
-                if !comps.is_empty() {
+                if let Some(&(_, start, len)) = SE3_FIELDS.iter().find(|(n, _, _)| *n == f) {
                     return Some(Value::Num {
-                        expr: scene_vector(object, prefix, comps),
-                        dim: comps.len(),
-                    });
-                }
-                if SE3_FIELDS.iter().any(|(n, _, len)| *n == f && *len == 1) {
-                    return Some(Value::Num {
-                        expr: Expr::SceneValue {
-                            entity: object,
-                            field: format!("start.{f}"),
+                        expr: if len == 1 {
+                            Expr::SceneValue {
+                                entity: object,
+                                field: SceneField::ObjectStart(start),
+                            }
+                        } else {
+                            start_vector(object, start..start + len)
                         },
-                        dim: 1,
+                        dim: len,
                     });
                 }
                 let names = SE3_FIELDS.iter().map(|(n, _, _)| n.to_string()).collect();
@@ -774,12 +783,10 @@ impl Checker {
             Value::PoseVar(var) if self.problem.variables[var].ty == VarType::Se3 => {
                 [3, 4, 5, 6].map(|start| Expr::Slice { var, start, len: 1 })
             }
-            Value::Pose(PoseExpr::Start { object }) => {
-                ["qw", "qx", "qy", "qz"].map(|c| Expr::SceneValue {
-                    entity: object,
-                    field: format!("start.{c}"),
-                })
-            }
+            Value::Pose(PoseExpr::Start { object }) => [3, 4, 5, 6].map(|i| Expr::SceneValue {
+                entity: object,
+                field: SceneField::ObjectStart(i),
+            }),
             other => {
                 let m = m?;
                 let p = self.as_pose(other, pose.span)?;

@@ -259,6 +259,48 @@ pub enum BinOp {
     Div,
 }
 
+/// A scalar of the scene (part of τ) that an expression reads, resolved by the checker
+/// against the entity's kind: the one table of scene fields. It serializes as its name in
+/// the language (`size.x`), so plan hashes and module signatures read it as written.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum SceneField {
+    /// An object's `size.x|y|z` (axis 0-2).
+    ObjectSize(usize),
+    /// An object's start pose `start.x … start.qz`: coordinate 0-6 of x y z qw qx qy qz.
+    ObjectStart(usize),
+    /// A region's or base area's `center.x|y`.
+    Center(usize),
+    /// A region's, base area's or the table's `size.x|y`.
+    Size(usize),
+    /// The table's `thickness`.
+    TableThickness,
+    /// The table's `height`: its top is the plane z = 0.
+    TableHeight,
+}
+
+impl SceneField {
+    /// Coordinate names of an object's start pose, in stored order.
+    pub const START: [&'static str; 7] = ["x", "y", "z", "qw", "qx", "qy", "qz"];
+    const AXES: [&'static str; 3] = ["x", "y", "z"];
+
+    /// The field as the language writes it after `entity.`.
+    pub fn name(self) -> String {
+        match self {
+            SceneField::ObjectSize(i) | SceneField::Size(i) => format!("size.{}", Self::AXES[i]),
+            SceneField::ObjectStart(i) => format!("start.{}", Self::START[i]),
+            SceneField::Center(i) => format!("center.{}", Self::AXES[i]),
+            SceneField::TableThickness => "thickness".into(),
+            SceneField::TableHeight => "height".into(),
+        }
+    }
+}
+
+impl Serialize for SceneField {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        s.serialize_str(&self.name())
+    }
+}
+
 /// A scalar-or-vector algebraic expression; `dim` is checked at compile time.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 #[serde(tag = "expr", rename_all = "snake_case")]
@@ -275,7 +317,7 @@ pub enum Expr {
     /// A scalar property of the scene (`box.size.x`, `goal.center.y`, `table.height`).
     SceneValue {
         entity: EntityId,
-        field: String,
+        field: SceneField,
     },
     Vector {
         items: Vec<Expr>,

@@ -123,10 +123,11 @@ pub fn run(args: Args) -> miette::Result<()> {
         "violation",
         "feasible"
     );
+    let bound = f.bind(&scene);
     for (c, cv) in v.constraints.iter().enumerate() {
         let rows = f.rows(c);
         let mut phi = vec![0.0; rows.len()];
-        f.eval(&[c], &x, &scene, &mut ws, &mut phi, None);
+        f.eval(&[c], &x, &bound, &mut ws, &mut phi, None);
         text.push_str(&format!(
             "{:<20} {:>6} {:>12.6}  {:<8} {}\n",
             cv.name,

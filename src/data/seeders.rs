@@ -17,6 +17,7 @@ use crate::check::problem::{
     VarType,
 };
 use crate::features::expr::SceneRef;
+use crate::features::BoundScene;
 use crate::features::GRASP_FACE_MARGIN;
 use crate::geometry::collision::{exact_signed_distance, link_shape, PlacedShape};
 use crate::geometry::robot::{se2_to_isometry, Gripper, Robot};
@@ -284,7 +285,7 @@ impl Term {
                 Term::Slice(problem.variables.get(*var)?.offset + start, *len)
             }
             Expr::SceneValue { entity, field } => {
-                Term::Scene(SceneRef::parse(problem, *entity, field)?)
+                Term::Scene(SceneRef::new(problem, *entity, *field))
             }
             Expr::Vector { items } => Term::Vector(
                 items
@@ -309,7 +310,7 @@ impl Term {
         })
     }
 
-    fn eval(&self, x: &[f64], scene: &Scene) -> Vec<f64> {
+    fn eval(&self, x: &[f64], scene: &BoundScene) -> Vec<f64> {
         let zip = |a: Vec<f64>, b: Vec<f64>, f: &dyn Fn(f64, f64) -> f64| -> Vec<f64> {
             let n = a.len().max(b.len());
             (0..n)
@@ -375,6 +376,8 @@ pub struct RandSeeder {
     arms: Arc<Vec<Arm>>,
     /// Inequalities `lhs <= rhs` Rand checks (indexed by `Draw::Held::checks`).
     checks: Arc<Vec<(Term, Term)>>,
+    /// The problem, to bind scenes for the checks' scene values.
+    problem: Arc<Problem>,
     /// The 24 rotations that map the box axes onto the tool frame's axes.
     rotations: Arc<Vec<UnitQuaternion<f64>>>,
     /// Second grasps the hands allow, by (the first hand's arm, the second's, the first
@@ -717,6 +720,7 @@ impl RandSeeder {
             rank,
             arms: Arc::new(arms),
             checks: Arc::new(checks),
+            problem: Arc::new(problem.clone()),
             rotations: Arc::new(box_rotations()),
             allowed: Arc::new(Mutex::new(HashMap::new())),
         }
@@ -1076,6 +1080,7 @@ impl RandSeeder {
         });
         let mut best: Option<(usize, usize, Isometry3<f64>)> = None;
         let wanted = 3 + checks.len() + holders.len() - 1 + also.len();
+        let bound = BoundScene::new(&self.problem, scene);
         let mut passed = 0;
         for _ in 0..HELD_TRIES {
             let tool = match anchor {
@@ -1118,7 +1123,7 @@ impl RandSeeder {
             score += (density >= REACH_DENSITY) as usize;
             for &c in checks {
                 let (l, r) = &self.checks[c];
-                let (l, r) = (l.eval(x, scene), r.eval(x, scene));
+                let (l, r) = (l.eval(x, &bound), r.eval(x, &bound));
                 let n = l.len().max(r.len());
                 score += (0..n).all(|i| l[i.min(l.len() - 1)] <= r[i.min(r.len() - 1)]) as usize;
             }

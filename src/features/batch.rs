@@ -6,11 +6,12 @@
 
 use candle_core::{DType, Device, Result, Tensor};
 
-use crate::check::problem::{EntityKind, Problem, Sense};
+use crate::check::problem::{EntityId, EntityKind, Problem, Sense};
 use crate::geometry::scene::Scene;
 
 use super::collision::{BodyPlan, PairPlan, FAR};
 use super::kinds::{ASSEMBLY_FACE_MARGIN, GRASP_FACE_MARGIN};
+use super::BoundScene;
 use super::{Features, Plan, PosePlan, Slot, SupportPlan};
 
 /// A scalar of the batched evaluation: a folded constant or a tensor.
@@ -338,15 +339,15 @@ enum Primitives {
 /// The scenes of a batch as tensors (obstacle lists padded to the batch's largest count).
 #[derive(Debug, Clone)]
 pub struct SceneBatch {
-    scenes: Vec<Scene>,
+    scenes: Vec<BoundScene<'static>>,
     dtype: DType,
     device: Device,
-    /// (object name, size, start pose)
-    objects: Vec<(String, V3, PoseT)>,
-    /// (region or area name, centre, half size)
-    rects: Vec<(String, [Sc; 2], [Sc; 2])>,
-    /// (obstacles name, boxes, padding offset per slot: 0 or 2·FAR)
-    obstacles: Vec<(String, Vec<(BoxT, Tensor)>)>,
+    /// (object, size, start pose)
+    objects: Vec<(EntityId, V3, PoseT)>,
+    /// (region or area, centre, half size)
+    rects: Vec<(EntityId, [Sc; 2], [Sc; 2])>,
+    /// (obstacle set, boxes, padding offset per slot: 0 or 2·FAR)
+    obstacles: Vec<(EntityId, Vec<(BoxT, Tensor)>)>,
     table: BoxT,
     /// Root pose of each fixed-base robot (by problem robot index; None for mobile ones).
     bases: Vec<Option<PoseT>>,
@@ -369,7 +370,7 @@ impl SceneBatch {
         let mut objects = Vec::new();
         let mut rects = Vec::new();
         let mut obstacles = Vec::new();
-        for e in &problem.entities {
+        for (id, e) in problem.entities.iter().enumerate() {
             match e.kind {
                 EntityKind::Object => {
                     for s in scenes {
@@ -386,7 +387,7 @@ impl SceneBatch {
                         })
                     });
                     let q = Quat(try4(q)?);
-                    objects.push((e.name.clone(), size, PoseT { p, q }));
+                    objects.push((id, size, PoseT { p, q }));
                 }
                 EntityKind::Region | EntityKind::BaseArea => {
                     let get = |s: &Scene| match e.kind {
@@ -399,7 +400,7 @@ impl SceneBatch {
                     }
                     let c = [0, 1].map(|i| col(&|s| get(s).expect("checked").center[i]));
                     let h = [0, 1].map(|i| col(&|s| get(s).expect("checked").size[i] / 2.0));
-                    rects.push((e.name.clone(), try2(c)?, try2(h)?));
+                    rects.push((id, try2(c)?, try2(h)?));
                 }
                 EntityKind::Obstacles => {
                     let m = scenes
@@ -433,7 +434,7 @@ impl SceneBatch {
                         )?;
                         slots.push((BoxT { pose, half }, pad));
                     }
-                    obstacles.push((e.name.clone(), slots));
+                    obstacles.push((id, slots));
                 }
                 EntityKind::Table => {}
             }
@@ -468,7 +469,10 @@ impl SceneBatch {
             bases.push(Some(PoseT::planar(b(0)?, b(1)?, &b(2)?, b(3)?)?));
         }
         Ok(SceneBatch {
-            scenes: scenes.iter().map(|s| (*s).clone()).collect(),
+            scenes: scenes
+                .iter()
+                .map(|s| BoundScene::new(problem, s).into_owned())
+                .collect(),
             dtype,
             device: device.clone(),
             objects,
@@ -487,17 +491,17 @@ impl SceneBatch {
         self.scenes.is_empty()
     }
 
-    fn object(&self, name: &str) -> &(String, V3, PoseT) {
+    fn object(&self, e: EntityId) -> &(EntityId, V3, PoseT) {
         self.objects
             .iter()
-            .find(|o| o.0 == name)
+            .find(|o| o.0 == e)
             .expect("objects of the problem are in the batch")
     }
 
-    fn rect(&self, name: &str) -> &(String, [Sc; 2], [Sc; 2]) {
+    fn rect(&self, e: EntityId) -> &(EntityId, [Sc; 2], [Sc; 2]) {
         self.rects
             .iter()
-            .find(|o| o.0 == name)
+            .find(|o| o.0 == e)
             .expect("regions of the problem are in the batch")
     }
 }
@@ -747,7 +751,7 @@ impl Features {
         match p {
             PosePlan::Se3(s) => ctx.se3(s),
             PosePlan::Se2(s) => ctx.se2(s),
-            PosePlan::Start(name) => Ok(ctx.sb.object(name).2.clone()),
+            PosePlan::Start(e) => Ok(ctx.sb.object(*e).2.clone()),
             PosePlan::Frame {
                 robot,
                 link,
@@ -788,7 +792,7 @@ impl Features {
                 hand,
             } => {
                 let t = ctx.se3(rel)?;
-                let size = &ctx.sb.object(object).1;
+                let size = &ctx.sb.object(*object).1;
                 let mut axes = [t.q.axis(0)?, t.q.axis(1)?, t.q.axis(2)?];
                 let mut position = t.p.clone();
                 // the box in the hand's frame (side, fingers, approach as x, y, z), as in f64
@@ -844,10 +848,10 @@ impl Features {
                 margin,
             } => {
                 let p = ctx.se3(pose)?;
-                let size = &ctx.sb.object(object).1;
+                let size = &ctx.sb.object(*object).1;
                 let (origin, [sx, sy, sz], height, half) = match support {
-                    SupportPlan::Region(name) => {
-                        let (_, center, half) = ctx.sb.rect(name);
+                    SupportPlan::Region(e) => {
+                        let (_, center, half) = ctx.sb.rect(*e);
                         let origin = V3([center[0].clone(), center[1].clone(), C(0.0)]);
                         let axes = [
                             V3::c([1.0, 0.0, 0.0]),
@@ -856,8 +860,8 @@ impl Features {
                         ];
                         (origin, axes, C(0.0), half.clone())
                     }
-                    SupportPlan::Object(name) => {
-                        let (_, base, start) = ctx.sb.object(name);
+                    SupportPlan::Object(e) => {
+                        let (_, base, start) = ctx.sb.object(*e);
                         let axes = [start.q.axis(0)?, start.q.axis(1)?, start.q.axis(2)?];
                         let half = [base.0[0].scale(0.5)?, base.0[1].scale(0.5)?];
                         (start.p.clone(), axes, base.0[2].scale(0.5)?, half)
@@ -902,8 +906,8 @@ impl Features {
                 object_b,
             } => {
                 let (pa, pb) = (ctx.se3(a)?, ctx.se3(b)?);
-                let sa = &ctx.sb.object(object_a).1;
-                let sb = &ctx.sb.object(object_b).1;
+                let sa = &ctx.sb.object(*object_a).1;
+                let sb = &ctx.sb.object(*object_b).1;
                 let (ax, ay, az) = (pa.q.axis(0)?, pa.q.axis(1)?, pa.q.axis(2)?);
                 let (bx, bz) = (pb.q.axis(0)?, pb.q.axis(2)?);
                 let d = pb.p.sub(&pa.p)?;
@@ -922,7 +926,7 @@ impl Features {
                 ]
             }
             Plan::InArea { base, area } => {
-                let (_, center, half) = ctx.sb.rect(area);
+                let (_, center, half) = ctx.sb.rect(*area);
                 let dx = ctx.col(base.global)?.sub(&center[0])?;
                 let dy = ctx.col(base.global + 1)?.sub(&center[1])?;
                 vec![
@@ -1154,9 +1158,14 @@ impl Features {
             .collect()
     }
 
-    fn object_batch(&self, name: &str, pose: &PosePlan, ctx: &mut Ctx) -> Result<(BoxT, V3, Sc)> {
+    fn object_batch(
+        &self,
+        object: EntityId,
+        pose: &PosePlan,
+        ctx: &mut Ctx,
+    ) -> Result<(BoxT, V3, Sc)> {
         let pose = self.pose_batch(pose, ctx)?;
-        let size = &ctx.sb.object(name).1;
+        let size = &ctx.sb.object(object).1;
         let half = V3([
             size.0[0].scale(0.5)?,
             size.0[1].scale(0.5)?,
@@ -1253,8 +1262,8 @@ impl Features {
                     let (c, r) = robot_spheres[si].clone().expect("just computed");
                     (c, T(r))
                 }
-                BodyPlan::Object { name, pose } => {
-                    let (_, c, r) = self.object_batch(name, pose, ctx)?;
+                BodyPlan::Object { entity, pose } => {
+                    let (_, c, r) = self.object_batch(*entity, pose, ctx)?;
                     (c, r)
                 }
                 _ => {
@@ -1284,16 +1293,16 @@ impl Features {
                     let (c2, r2) = robot_spheres[oi].clone().expect("just computed");
                     Primitives::Spheres(c2, r2)
                 }
-                BodyPlan::Object { name, pose } => {
-                    let (bx, _, _) = self.object_batch(name, pose, ctx)?;
+                BodyPlan::Object { entity, pose } => {
+                    let (bx, _, _) = self.object_batch(*entity, pose, ctx)?;
                     Primitives::Boxes(vec![(bx, C(0.0))])
                 }
-                BodyPlan::Obstacles(name) => {
+                BodyPlan::Obstacles(entity) => {
                     let slots = ctx
                         .sb
                         .obstacles
                         .iter()
-                        .find(|o| &o.0 == name)
+                        .find(|o| o.0 == *entity)
                         .map_or(&[][..], |o| &o.1[..]);
                     Primitives::Boxes(
                         slots

@@ -54,6 +54,7 @@ pub fn jacobian_error(features: &Features, c: usize, x: &[f64], scene: &Scene) -
     let mut ws = features.workspace();
     let mut phi = vec![0.0; rows];
     let mut jac = vec![0.0; rows * dim];
+    let scene = &features.bind(scene);
     features.eval(&[c], x, scene, &mut ws, &mut phi, Some(&mut jac));
     let (mut plus, mut minus) = (vec![0.0; rows], vec![0.0; rows]);
     let mut xp = x.to_vec();
@@ -95,7 +96,14 @@ pub fn backend_error(
     let mut phi = vec![0.0; rows];
     let mut worst: f64 = 0.0;
     for ((x, scene), row) in xs.iter().zip(scenes).zip(&got) {
-        features.eval(constraints, x, scene, &mut ws, &mut phi, None);
+        features.eval(
+            constraints,
+            x,
+            &features.bind(scene),
+            &mut ws,
+            &mut phi,
+            None,
+        );
         for (a, b) in phi.iter().zip(row) {
             let err = (a - b).abs();
             worst = worst.max(if err.is_nan() { f64::INFINITY } else { err });

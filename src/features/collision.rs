@@ -12,14 +12,14 @@ use std::ops::Range;
 
 use nalgebra::{Isometry3, Matrix3, Translation3, Vector3};
 
-use crate::check::problem::RobotId;
+use crate::check::problem::{EntityId, RobotId};
 use crate::geometry::robot::Robot;
 use crate::geometry::scene::{Obstacle, Scene};
 
 use super::kin::{planar_isometry, v3, w3};
 use super::kinds::nan_iso;
 use super::spheres::RobotSpheres;
-use super::{Features, PosePlan, Slot, Workspace};
+use super::{BoundScene, Features, PosePlan, Slot, Workspace};
 
 /// How much closer (metres) the shipped sphere model of the Panda (`panda.spheres.yaml`,
 /// written by `dgcs spheres --max-spheres 128`: 1.5 cm excess on every link) can report a
@@ -111,10 +111,10 @@ pub(crate) enum BodyPlan {
         base: Option<Slot>,
     },
     Object {
-        name: String,
+        entity: EntityId,
         pose: PosePlan,
     },
-    Obstacles(String),
+    Obstacles(EntityId),
     Table,
 }
 
@@ -198,8 +198,9 @@ pub(crate) fn body_name(b: &BodyPlan, f: &Features) -> String {
                 .map_or("?", |v| v.name.as_str());
             format!("{}({var})", f.robots[*robot].name)
         }
-        BodyPlan::Object { name, .. } => name.clone(),
-        BodyPlan::Obstacles(name) => name.clone(),
+        BodyPlan::Object { entity, .. } | BodyPlan::Obstacles(entity) => {
+            f.problem.entities[*entity].name.clone()
+        }
         BodyPlan::Table => "table".into(),
     }
 }
@@ -313,7 +314,7 @@ impl Features {
         body: &BodyPlan,
         slot: usize,
         x: &[f64],
-        scene: &Scene,
+        scene: &BoundScene,
         ws: &mut Workspace,
         want: bool,
     ) -> Prepared {
@@ -323,7 +324,7 @@ impl Features {
                 let k = &self.robots[*robot];
                 let base_iso = match base {
                     Some(s) => planar_isometry(x[s.global], x[s.global + 1], x[s.global + 2], 0.0),
-                    None => k.fixed_base(scene).unwrap_or_else(nan_iso),
+                    None => scene.fixed_base(*robot).unwrap_or_else(nan_iso),
                 };
                 let fk = &mut ws.fk[slot][..k.robot.links.len()];
                 k.fk(&x[q.global..q.global + k.robot.dof()], &base_iso, fk);
@@ -338,8 +339,8 @@ impl Features {
                     *c = [w.x, w.y, w.z];
                 }
             }
-            BodyPlan::Object { name, pose } => {
-                let size = scene.object(name).map_or([f64::NAN; 3], |o| o.size);
+            BodyPlan::Object { entity, pose } => {
+                let size = scene.object(*entity).map_or([f64::NAN; 3], |o| o.size);
                 half = Vector3::from(size) / 2.0;
                 self.eval_pose(pose, x, scene, &mut ws.jets, &mut ws.fk_scratch, want);
                 std::mem::swap(&mut ws.jets[0], &mut ws.body_jets[slot]);
@@ -349,9 +350,9 @@ impl Features {
                     *c = [w.x, w.y, w.z];
                 }
             }
-            BodyPlan::Obstacles(name) => {
+            BodyPlan::Obstacles(entity) => {
                 ws.boxes.clear();
-                for o in scene.obstacles(name) {
+                for o in scene.obstacles(*entity) {
                     ws.boxes.push(PlacedBox::new(
                         &obstacle_iso(o),
                         Vector3::from(o.size) / 2.0,
@@ -359,7 +360,7 @@ impl Features {
                 }
             }
             BodyPlan::Table => {
-                let (iso, h) = table_box(scene);
+                let (iso, h) = table_box(scene.scene());
                 ws.boxes.clear();
                 ws.boxes.push(PlacedBox::new(&iso, h));
             }
@@ -390,7 +391,7 @@ impl Features {
         pairs: &[PairPlan],
         margin: f64,
         x: &[f64],
-        scene: &Scene,
+        scene: &BoundScene,
         ws: &mut Workspace,
         out: &mut [f64],
         mut jac: Option<&mut [f64]>,

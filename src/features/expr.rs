@@ -9,11 +9,12 @@
 
 use candle_core::Tensor;
 
-use crate::check::problem::{BinOp, EntityKind, Expr, Func, PoseExpr, Problem};
-use crate::geometry::scene::Scene;
+use crate::check::problem::{
+    BinOp, EntityId, EntityKind, Expr, Func, PoseExpr, Problem, SceneField,
+};
 
 use super::kin::{w3, PoseJet};
-use super::{FeatureError, Locals, PosePlan};
+use super::{BoundScene, Locals, PosePlan, LISTED};
 
 /// Coordinates a pose leaf offers: its origin, then the world directions of its local x, y
 /// and z axes, three each.
@@ -61,75 +62,48 @@ impl PoseValues {
     }
 }
 
-/// A scene quantity an expression reads (part of τ).
+/// A scene quantity an expression reads (part of τ): a field the checker resolved, of
+/// entity `entity` of kind `kind`.
 #[derive(Debug, Clone, PartialEq)]
-pub(crate) enum SceneRef {
-    ObjectSize(String, usize),
-    /// Start pose coordinate: x y z qw qx qy qz.
-    ObjectStart(String, usize),
-    RegionCenter(String, usize),
-    RegionSize(String, usize),
-    AreaCenter(String, usize),
-    AreaSize(String, usize),
-    TableSize(usize),
-    TableThickness,
-    /// The table top is the plane z = 0.
-    TableHeight,
+pub(crate) struct SceneRef {
+    entity: EntityId,
+    kind: EntityKind,
+    field: SceneField,
 }
 
 impl SceneRef {
-    pub(crate) fn parse(problem: &Problem, entity: usize, field: &str) -> Option<SceneRef> {
-        let e = problem.entities.get(entity)?;
-        let name = e.name.clone();
-        let (head, axis) = match field.split_once('.') {
-            Some((h, a)) => (h, Some(a)),
-            None => (field, None),
-        };
-        let xyz = |a: Option<&str>| match a? {
-            "x" => Some(0),
-            "y" => Some(1),
-            "z" => Some(2),
-            _ => None,
-        };
-        let pose = |a: Option<&str>| match a? {
-            "qw" => Some(3),
-            "qx" => Some(4),
-            "qy" => Some(5),
-            "qz" => Some(6),
-            other => xyz(Some(other)),
-        };
-        let planar = |a| xyz(a).filter(|&i| i < 2);
-        Some(match (e.kind, head) {
-            (EntityKind::Object, "size") => SceneRef::ObjectSize(name, xyz(axis)?),
-            (EntityKind::Object, "start") => SceneRef::ObjectStart(name, pose(axis)?),
-            (EntityKind::Region, "center") => SceneRef::RegionCenter(name, planar(axis)?),
-            (EntityKind::Region, "size") => SceneRef::RegionSize(name, planar(axis)?),
-            (EntityKind::BaseArea, "center") => SceneRef::AreaCenter(name, planar(axis)?),
-            (EntityKind::BaseArea, "size") => SceneRef::AreaSize(name, planar(axis)?),
-            (EntityKind::Table, "size") => SceneRef::TableSize(planar(axis)?),
-            (EntityKind::Table, "thickness") if axis.is_none() => SceneRef::TableThickness,
-            (EntityKind::Table, "height") if axis.is_none() => SceneRef::TableHeight,
-            _ => return None,
-        })
+    pub(crate) fn new(problem: &Problem, entity: EntityId, field: SceneField) -> SceneRef {
+        SceneRef {
+            entity,
+            kind: problem.entities[entity].kind,
+            field,
+        }
     }
 
     /// The value in `scene`; NaN when the scene lacks the entity.
-    pub fn value(&self, scene: &Scene) -> f64 {
+    pub fn value(&self, scene: &BoundScene) -> f64 {
         let nan = f64::NAN;
-        match self {
-            SceneRef::ObjectSize(n, i) => scene.object(n).map_or(nan, |o| o.size[*i]),
-            SceneRef::ObjectStart(n, i) => scene.object(n).map_or(nan, |o| {
+        let table = &scene.scene().table;
+        let object = || scene.object(self.entity);
+        let rect = || scene.rect(self.entity);
+        match (self.kind, self.field) {
+            (EntityKind::Object, SceneField::ObjectSize(i)) => object().map_or(nan, |o| o.size[i]),
+            (EntityKind::Object, SceneField::ObjectStart(i)) => object().map_or(nan, |o| {
                 let t = o.start.translation.vector;
                 let q = o.start.rotation;
-                [t.x, t.y, t.z, q.w, q.i, q.j, q.k][*i]
+                [t.x, t.y, t.z, q.w, q.i, q.j, q.k][i]
             }),
-            SceneRef::RegionCenter(n, i) => scene.region(n).map_or(nan, |r| r.center[*i]),
-            SceneRef::RegionSize(n, i) => scene.region(n).map_or(nan, |r| r.size[*i]),
-            SceneRef::AreaCenter(n, i) => scene.base_area(n).map_or(nan, |r| r.center[*i]),
-            SceneRef::AreaSize(n, i) => scene.base_area(n).map_or(nan, |r| r.size[*i]),
-            SceneRef::TableSize(i) => scene.table.size[*i],
-            SceneRef::TableThickness => scene.table.thickness,
-            SceneRef::TableHeight => 0.0,
+            (EntityKind::Region | EntityKind::BaseArea, SceneField::Center(i)) => {
+                rect().map_or(nan, |r| r.center[i])
+            }
+            (EntityKind::Region | EntityKind::BaseArea, SceneField::Size(i)) => {
+                rect().map_or(nan, |r| r.size[i])
+            }
+            (EntityKind::Table, SceneField::Size(i)) => table.size[i],
+            (EntityKind::Table, SceneField::TableThickness) => table.thickness,
+            (EntityKind::Table, SceneField::TableHeight) => 0.0,
+            // the checker gives each kind its own fields only
+            _ => nan,
         }
     }
 }
@@ -168,7 +142,7 @@ pub(crate) struct Tape {
 }
 
 /// How a pose term of the constraint is resolved to its plan (the features' one definition).
-pub(crate) type PlanOf<'a> = &'a dyn Fn(&PoseExpr) -> Result<PosePlan, String>;
+pub(crate) type PlanOf<'a> = &'a dyn Fn(&PoseExpr) -> PosePlan;
 
 struct Builder<'a> {
     problem: &'a Problem,
@@ -187,25 +161,20 @@ impl Builder<'_> {
         self.nodes.len() - 1
     }
 
-    /// Broadcasts scalar operands; vectors must have equal lengths.
+    /// Broadcasts scalar operands; vectors have equal lengths (the checker's dimensions).
     fn zip(
         &mut self,
         a: Vec<usize>,
         b: Vec<usize>,
         f: impl Fn(usize, usize) -> Node,
-    ) -> Result<Vec<usize>, String> {
-        let n = match (a.len(), b.len()) {
-            (x, y) if x == y => x,
-            (1, y) => y,
-            (x, 1) => x,
-            (x, y) => return Err(format!("operands of dimension {x} and {y}")),
-        };
-        Ok((0..n)
+    ) -> Vec<usize> {
+        let n = broadcast(a.len(), b.len());
+        (0..n)
             .map(|i| {
                 let (ai, bi) = (a[i.min(a.len() - 1)], b[i.min(b.len() - 1)]);
                 self.push(f(ai, bi))
             })
-            .collect())
+            .collect()
     }
 
     fn sum(&mut self, items: &[usize]) -> usize {
@@ -216,118 +185,70 @@ impl Builder<'_> {
         acc
     }
 
-    fn expr(&mut self, e: &Expr) -> Result<Vec<usize>, String> {
-        Ok(match e {
+    /// The tape nodes of `e`'s components. The checker proved `e` well formed (variables,
+    /// slices, dimensions, arities), so nothing is checked again here.
+    fn expr(&mut self, e: &Expr) -> Vec<usize> {
+        match e {
             Expr::Const { value } => vec![self.push(Node::Const(*value))],
             Expr::Slice { var, start, len } => {
-                let v = self
-                    .problem
-                    .variables
-                    .get(*var)
-                    .ok_or_else(|| format!("unknown variable index {var}"))?;
-                if start + len > v.dim || *len == 0 {
-                    return Err(format!(
-                        "slice {start}..{} of variable '{}' of dimension {}",
-                        start + len,
-                        v.name,
-                        v.dim
-                    ));
-                }
-                let local = self.locals.local(*var).ok_or_else(|| {
-                    format!("variable '{}' is not listed by the constraint", v.name)
-                })?;
+                let v = &self.problem.variables[*var];
+                let local = self.locals.local(*var).expect(LISTED);
                 (0..*len)
                     .map(|i| self.push(Node::Coord(local + start + i, v.offset + start + i)))
                     .collect()
             }
             Expr::SceneValue { entity, field } => {
-                let r = SceneRef::parse(self.problem, *entity, field).ok_or_else(|| {
-                    let name = self
-                        .problem
-                        .entities
-                        .get(*entity)
-                        .map_or("?", |e| e.name.as_str());
-                    format!("'{name}.{field}' is not a known scene value")
-                })?;
+                let r = SceneRef::new(self.problem, *entity, *field);
                 self.scene.push(r);
                 vec![self.push(Node::Scene(self.scene.len() - 1))]
             }
             Expr::Vector { items } => {
                 let mut out = Vec::new();
                 for it in items {
-                    out.extend(self.expr(it)?);
+                    out.extend(self.expr(it));
                 }
                 out
             }
             Expr::Neg { a } => {
-                let a = self.expr(a)?;
+                let a = self.expr(a);
                 a.into_iter().map(|i| self.push(Node::Neg(i))).collect()
             }
             Expr::Binary { op, a, b } => {
-                let (a, b) = (self.expr(a)?, self.expr(b)?);
+                let (a, b) = (self.expr(a), self.expr(b));
                 let f = match op {
                     BinOp::Add => Node::Add,
                     BinOp::Sub => Node::Sub,
                     BinOp::Mul => Node::Mul,
                     BinOp::Div => Node::Div,
                 };
-                self.zip(a, b, f)?
+                self.zip(a, b, f)
             }
-            Expr::Call { func, args } => self.call(*func, args)?,
+            Expr::Call { func, args } => self.call(*func, args),
             Expr::PoseCoordinate { pose, of, row } => {
-                if *row >= 3 {
-                    return Err(format!("pose coordinate row {row} (rows are 0, 1, 2)"));
-                }
                 let leaf = match self.pose_terms.iter().position(|p| p == pose) {
                     Some(l) => l,
                     None => {
-                        self.poses.push((self.plan_of)(pose)?);
+                        self.poses.push((self.plan_of)(pose));
                         self.pose_terms.push(pose.clone());
                         self.poses.len() - 1
                     }
                 };
                 vec![self.push(Node::Pose(leaf * POSE_COORDINATES + of.block() * 3 + row))]
             }
-        })
+        }
     }
 
-    fn call(&mut self, func: Func, args: &[Expr]) -> Result<Vec<usize>, String> {
-        let mut vals = Vec::new();
-        for a in args {
-            vals.push(self.expr(a)?);
-        }
-        let arity = |n: usize| {
-            if vals.len() == n {
-                Ok(())
-            } else {
-                Err(format!(
-                    "{func:?} takes {n} argument(s), got {}",
-                    vals.len()
-                ))
-            }
-        };
+    fn call(&mut self, func: Func, args: &[Expr]) -> Vec<usize> {
+        let vals: Vec<Vec<usize>> = args.iter().map(|a| self.expr(a)).collect();
         let unary = |b: &mut Self, f: fn(usize) -> Node, v: &[usize]| {
             v.iter().map(|&i| b.push(f(i))).collect::<Vec<_>>()
         };
-        Ok(match func {
-            Func::Sqrt => {
-                arity(1)?;
-                unary(self, Node::Sqrt, &vals[0])
-            }
-            Func::Sin => {
-                arity(1)?;
-                unary(self, Node::Sin, &vals[0])
-            }
-            Func::Cos => {
-                arity(1)?;
-                unary(self, Node::Cos, &vals[0])
-            }
-            Func::Abs => {
-                arity(1)?;
-                unary(self, Node::Abs, &vals[0])
-            }
+        match func {
+            Func::Sqrt => unary(self, Node::Sqrt, &vals[0]),
+            Func::Sin => unary(self, Node::Sin, &vals[0]),
+            Func::Cos => unary(self, Node::Cos, &vals[0]),
+            Func::Abs => unary(self, Node::Abs, &vals[0]),
             Func::Norm => {
-                arity(1)?;
                 let sq: Vec<usize> = vals[0]
                     .iter()
                     .map(|&i| self.push(Node::Mul(i, i)))
@@ -336,12 +257,8 @@ impl Builder<'_> {
                 vec![self.push(Node::Sqrt(s))]
             }
             Func::Dot => {
-                arity(2)?;
                 let (a, b) = (vals[0].clone(), vals[1].clone());
-                if a.len() != b.len() {
-                    return Err(format!("dot of dimensions {} and {}", a.len(), b.len()));
-                }
-                let p = self.zip(a, b, Node::Mul)?;
+                let p = self.zip(a, b, Node::Mul);
                 vec![self.sum(&p)]
             }
             Func::Min | Func::Max => {
@@ -351,7 +268,6 @@ impl Builder<'_> {
                     Node::Max
                 };
                 match vals.len() {
-                    0 => return Err(format!("{func:?} needs an argument")),
                     // one vector argument: reduce over its components
                     1 => {
                         let v = vals[0].clone();
@@ -365,29 +281,34 @@ impl Builder<'_> {
                     _ => {
                         let mut acc = vals[0].clone();
                         for v in vals[1..].iter().cloned() {
-                            acc = self.zip(acc, v, f)?;
+                            acc = self.zip(acc, v, f);
                         }
                         acc
                     }
                 }
             }
-        })
+        }
     }
 }
 
+/// Length of two operands broadcast against each other: equal, or one of them a scalar.
+fn broadcast(a: usize, b: usize) -> usize {
+    debug_assert!(
+        a == b || a == 1 || b == 1,
+        "operands of dimension {a} and {b}"
+    );
+    a.max(b)
+}
+
 impl Tape {
+    /// Flattens `lhs` (op) `rhs`, which the checker proved well formed.
     pub fn build(
         problem: &Problem,
         locals: &Locals,
         plan_of: PlanOf,
         lhs: &Expr,
         rhs: &Expr,
-        constraint: &str,
-    ) -> Result<Tape, FeatureError> {
-        let err = |message: String| FeatureError::Constraint {
-            constraint: constraint.to_string(),
-            message,
-        };
+    ) -> Tape {
         let mut b = Builder {
             problem,
             locals,
@@ -397,22 +318,17 @@ impl Tape {
             pose_terms: Vec::new(),
             poses: Vec::new(),
         };
-        let l = b.expr(lhs).map_err(err)?;
-        let r = b.expr(rhs).map_err(err)?;
-        let n = match (l.len(), r.len()) {
-            (x, y) if x == y => x,
-            (1, y) => y,
-            (x, 1) => x,
-            (x, y) => return Err(err(format!("sides of dimension {x} and {y}"))),
-        };
+        let l = b.expr(lhs);
+        let r = b.expr(rhs);
+        let n = broadcast(l.len(), r.len());
         let pick = |v: &Vec<usize>| (0..n).map(|i| v[i.min(v.len() - 1)]).collect();
-        Ok(Tape {
+        Tape {
             lhs: pick(&l),
             rhs: pick(&r),
             nodes: b.nodes,
             scene: b.scene,
             poses: b.poses,
-        })
+        }
     }
 
     pub fn rows(&self) -> usize {
@@ -434,7 +350,7 @@ impl Tape {
     pub fn eval(
         &self,
         x: &[f64],
-        scene: &Scene,
+        scene: &BoundScene,
         poses: &PoseValues,
         n: usize,
         bufs: (&mut Vec<f64>, &mut Vec<f64>),

@@ -300,7 +300,7 @@ pub fn assembly_problem() -> Problem {
                         op: BinOp::Add,
                         a: Box::new(Expr::SceneValue {
                             entity: box_a,
-                            field: "size.z".into(),
+                            field: SceneField::ObjectSize(2),
                         }),
                         b: Box::new(Expr::Const { value: 0.1 }),
                     },

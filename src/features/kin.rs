@@ -7,7 +7,6 @@
 use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion, Vector3};
 
 use crate::geometry::robot::{JointMotion, Robot};
-use crate::geometry::scene::Scene;
 
 /// (linear velocity of the origin, angular velocity), both in the world frame.
 pub(crate) type Twist = [f64; 6];
@@ -146,13 +145,6 @@ impl Kinematics {
             mobile,
             chains,
         }
-    }
-
-    /// Where a fixed-base robot's root stands in `scene`; `None` when the scene lacks it.
-    pub fn fixed_base(&self, scene: &Scene) -> Option<Isometry3<f64>> {
-        scene
-            .robot_base(&self.name)
-            .map(|b| planar_isometry(b.pose[0], b.pose[1], b.pose[2], b.z))
     }
 
     /// World poses of all links at joints `q` with the root at `base`. `out` must have one

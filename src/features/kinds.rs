@@ -2,7 +2,7 @@
 
 use nalgebra::{Isometry3, Matrix3, Vector3};
 
-use crate::geometry::scene::Scene;
+use super::BoundScene;
 
 use super::kin::{planar_isometry, v3, w3, PoseJet, Twist};
 use super::{Compiled, Features, Plan, PosePlan, SupportPlan, Workspace};
@@ -28,7 +28,7 @@ impl Features {
         &self,
         p: &PosePlan,
         x: &[f64],
-        scene: &Scene,
+        scene: &BoundScene,
         jets: &mut [PoseJet],
         fk: &mut [Isometry3<f64>],
         want: bool,
@@ -36,8 +36,8 @@ impl Features {
         match p {
             PosePlan::Se3(s) => jets[0].set_se3(&x[s.global..s.global + 7], s.local, want),
             PosePlan::Se2(s) => jets[0].set_se2(&x[s.global..s.global + 3], s.local, want),
-            PosePlan::Start(name) => {
-                let iso = scene.object(name).map_or_else(nan_iso, |o| o.start);
+            PosePlan::Start(e) => {
+                let iso = scene.object(*e).map_or_else(nan_iso, |o| o.start);
                 jets[0].set_const(iso, want);
             }
             PosePlan::Frame {
@@ -49,7 +49,7 @@ impl Features {
                 let k = &self.robots[*robot];
                 let base_iso = match base {
                     Some(s) => planar_isometry(x[s.global], x[s.global + 1], x[s.global + 2], 0.0),
-                    None => k.fixed_base(scene).unwrap_or_else(nan_iso),
+                    None => scene.fixed_base(*robot).unwrap_or_else(nan_iso),
                 };
                 let dof = k.robot.dof();
                 let fk = &mut fk[..k.robot.links.len()];
@@ -81,7 +81,7 @@ impl Features {
         &self,
         c: &Compiled,
         x: &[f64],
-        scene: &Scene,
+        scene: &BoundScene,
         ws: &mut Workspace,
         out: &mut [f64],
         mut jac: Option<&mut [f64]>,
@@ -126,7 +126,7 @@ impl Features {
                 opening,
                 hand,
             } => {
-                let size = scene.object(object).map_or([f64::NAN; 3], |o| o.size);
+                let size = scene.object(*object).map_or([f64::NAN; 3], |o| o.size);
                 let jet = &mut ws.jets[0];
                 jet.set_se3(&x[rel.global..rel.global + 7], rel.local, want);
                 // the box in the hand's frame (side, fingers, approach as x, y, z)
@@ -182,7 +182,7 @@ impl Features {
                 face,
                 margin,
             } => {
-                let size = scene.object(object).map_or([f64::NAN; 3], |o| o.size);
+                let size = scene.object(*object).map_or([f64::NAN; 3], |o| o.size);
                 let top = support.top(scene);
                 let jet = &mut ws.jets[0];
                 jet.set_se3(&x[pose.global..pose.global + 7], pose.local, want);
@@ -251,8 +251,8 @@ impl Features {
                 b,
                 object_b,
             } => {
-                let sa = scene.object(object_a).map_or([f64::NAN; 3], |o| o.size);
-                let sb = scene.object(object_b).map_or([f64::NAN; 3], |o| o.size);
+                let sa = scene.object(*object_a).map_or([f64::NAN; 3], |o| o.size);
+                let sb = scene.object(*object_b).map_or([f64::NAN; 3], |o| o.size);
                 ws.jets[0].set_se3(&x[a.global..a.global + 7], a.local, want);
                 ws.jets[1].set_se3(&x[b.global..b.global + 7], b.local, want);
                 let (ja, jb) = (&ws.jets[0], &ws.jets[1]);
@@ -296,7 +296,7 @@ impl Features {
             }
             Plan::InArea { base, area } => {
                 let (center, half) = scene
-                    .base_area(area)
+                    .rect(*area)
                     .map_or(([f64::NAN; 2], [f64::NAN; 2]), |r| {
                         (r.center, [r.size[0] / 2.0, r.size[1] / 2.0])
                     });
@@ -341,7 +341,7 @@ pub(crate) struct SupportTop {
 
 impl SupportPlan {
     /// Where the support's top is in `scene` (NaN when the scene lacks the entity).
-    pub(crate) fn top(&self, scene: &Scene) -> SupportTop {
+    pub(crate) fn top(&self, scene: &BoundScene) -> SupportTop {
         let nan = SupportTop {
             origin: Vector3::repeat(f64::NAN),
             axes: [Vector3::repeat(f64::NAN); 3],
@@ -349,13 +349,13 @@ impl SupportPlan {
             half: [f64::NAN; 2],
         };
         match self {
-            SupportPlan::Region(name) => scene.region(name).map_or(nan, |r| SupportTop {
+            SupportPlan::Region(e) => scene.rect(*e).map_or(nan, |r| SupportTop {
                 origin: Vector3::new(r.center[0], r.center[1], 0.0),
                 axes: [Vector3::x(), Vector3::y(), Vector3::z()],
                 height: 0.0,
                 half: [r.size[0] / 2.0, r.size[1] / 2.0],
             }),
-            SupportPlan::Object(name) => scene.object(name).map_or(nan, |o| {
+            SupportPlan::Object(e) => scene.object(*e).map_or(nan, |o| {
                 let r = o.start.rotation.to_rotation_matrix();
                 SupportTop {
                     origin: o.start.translation.vector,

@@ -8,6 +8,7 @@
 //! vanish on the manifold, inequality rows are `<= 0` there.
 
 mod batch;
+mod bound;
 pub mod check;
 mod collision;
 pub mod cover;
@@ -22,14 +23,15 @@ mod verdict;
 use nalgebra::{Isometry3, Matrix3};
 
 pub use batch::SceneBatch;
+pub use bound::BoundScene;
 pub use collision::{FAR, SPHERE_EXCESS_BOUND};
 pub use kinds::{ASSEMBLY_FACE_MARGIN, GRASP_FACE_MARGIN};
 pub use spheres::{LinkSpheres, RobotSpheres, SpheresError};
 pub use verdict::{verdict, ConstraintVerdict, Tolerances, Verdict};
 
 use crate::check::problem::{
-    Body, Cmp, ConstraintKind, EntityKind, Face, PoseExpr, Problem, RobotId, Sense, Support, VarId,
-    VarType,
+    Body, Cmp, ConstraintKind, EntityId, EntityKind, Face, PoseExpr, Problem, RobotId, Sense,
+    Support, VarId, VarType,
 };
 use crate::geometry::collision::RobotGeometry;
 use crate::geometry::robot::{Robot, RobotError};
@@ -53,6 +55,9 @@ pub enum FeatureError {
     #[error("scene {number}: {message}")]
     Scene { number: u64, message: String },
 }
+
+/// Why a variable is always in a constraint's locals.
+pub(crate) const LISTED: &str = "the checker lists every variable a constraint reads";
 
 /// One row of a constraint's features.
 #[derive(Debug, Clone, PartialEq)]
@@ -105,8 +110,8 @@ impl Locals {
 pub(crate) enum PosePlan {
     Se3(Slot),
     Se2(Slot),
-    /// Start pose of a scene object, by name.
-    Start(String),
+    /// Start pose of a scene object.
+    Start(EntityId),
     Frame {
         robot: RobotId,
         link: usize,
@@ -140,13 +145,13 @@ impl PosePlan {
     }
 }
 
-/// What a `place` rests its object on, by entity name.
+/// What a `place` rests its object on.
 #[derive(Debug, Clone)]
 pub(crate) enum SupportPlan {
     /// A region of the table top: its frame is the region centre at z = 0, world-aligned.
-    Region(String),
+    Region(EntityId),
     /// The top face of an object at its start pose.
-    Object(String),
+    Object(EntityId),
 }
 
 /// A hand's axes as columns (side, fingers, approach), with the finger axis' sign (a
@@ -181,7 +186,7 @@ pub(crate) enum Plan {
     },
     Grasp {
         rel: Slot,
-        object: String,
+        object: EntityId,
         /// The holding gripper's opening (metres), from its URDF ([`Robot::gripper`]).
         opening: f64,
         /// The gripper's axes in its tool frame as columns: side (fingers × approach),
@@ -191,7 +196,7 @@ pub(crate) enum Plan {
     },
     Place {
         pose: Slot,
-        object: String,
+        object: EntityId,
         support: SupportPlan,
         /// The box axis whose face rests on the support (either sign: the box is symmetric).
         face: usize,
@@ -209,13 +214,13 @@ pub(crate) enum Plan {
     },
     Assembly {
         a: Slot,
-        object_a: String,
+        object_a: EntityId,
         b: Slot,
-        object_b: String,
+        object_b: EntityId,
     },
     InArea {
         base: Slot,
-        area: String,
+        area: EntityId,
     },
     Algebraic {
         tape: Tape,
@@ -235,7 +240,7 @@ impl Compiled {
     /// it cannot: the footprint is at least its short side wide in every direction, so a
     /// short side (plus both margins) longer than the top's short side never fits. (A long
     /// footprint that fits only diagonally is not caught here; its scenes just fail.)
-    fn footprint_misfit(&self, scene: &Scene) -> Option<String> {
+    fn footprint_misfit(&self, problem: &Problem, scene: &BoundScene) -> Option<String> {
         let Plan::Place {
             object,
             support,
@@ -246,13 +251,14 @@ impl Compiled {
         else {
             return None;
         };
-        let size = scene.object(object)?.size;
+        let size = scene.object(*object)?.size;
         let top = support.top(scene);
+        let object = &problem.entities[*object].name;
         let foot = size[(face + 1) % 3].min(size[(face + 2) % 3]) + 2.0 * margin;
         let room = 2.0 * top.half[0].min(top.half[1]);
         let (what, name) = match support {
-            SupportPlan::Region(n) => ("region", n),
-            SupportPlan::Object(n) => ("the top of", n),
+            SupportPlan::Region(e) => ("region", &problem.entities[*e].name),
+            SupportPlan::Object(e) => ("the top of", &problem.entities[*e].name),
         };
         (foot > room).then(|| {
             format!(
@@ -513,6 +519,11 @@ impl Features {
         }
     }
 
+    /// `scene` with the problem's entities and fixed robot bases resolved, for evaluation.
+    pub fn bind<'s>(&self, scene: &'s Scene) -> BoundScene<'s> {
+        BoundScene::new(&self.problem, scene)
+    }
+
     /// Evaluates the rows of `constraints` (in that order) at `x` in `scene` into `phi`
     /// (raw: equality rows are 0 when satisfied, inequality rows `<= 0`). With `jac`, also
     /// writes their Jacobian, row-major `rows × problem.dim()`, w.r.t. the stored coordinates
@@ -522,7 +533,7 @@ impl Features {
         &self,
         constraints: &[usize],
         x: &[f64],
-        scene: &Scene,
+        scene: &BoundScene,
         ws: &mut Workspace,
         phi: &mut [f64],
         mut jac: Option<&mut [f64]>,
@@ -580,7 +591,7 @@ impl Features {
         &self,
         constraints: &[usize],
         x: &[f64],
-        scene: &Scene,
+        scene: &BoundScene,
         ws: &mut Workspace,
         phi: &mut [f64],
         jac: &mut [f64],
@@ -606,24 +617,20 @@ impl Features {
             number: scene.number,
             message: format!("the scene has no {what}"),
         };
-        for e in &self.problem.entities {
-            let ok = match e.kind {
-                EntityKind::Object => scene.object(&e.name).is_some(),
-                EntityKind::Region => scene.region(&e.name).is_some(),
-                EntityKind::BaseArea => scene.base_area(&e.name).is_some(),
-                EntityKind::Table | EntityKind::Obstacles => true,
-            };
-            if !ok {
+        let bound = self.bind(scene);
+        for (i, e) in self.problem.entities.iter().enumerate() {
+            // an obstacle set the scene does not list is empty
+            if e.kind != EntityKind::Obstacles && !bound.holds(&self.problem, i) {
                 return Err(missing(format!("{:?} '{}'", e.kind, e.name).to_lowercase()));
             }
         }
-        for r in &self.robots {
-            if !r.mobile && r.fixed_base(scene).is_none() {
+        for (i, r) in self.robots.iter().enumerate() {
+            if !r.mobile && bound.fixed_base(i).is_none() {
                 return Err(missing(format!("base for the fixed robot '{}'", r.name)));
             }
         }
         for c in &self.constraints {
-            if let Some(message) = c.footprint_misfit(scene) {
+            if let Some(message) = c.footprint_misfit(&self.problem, &bound) {
                 return Err(FeatureError::Scene {
                     number: scene.number,
                     message: format!("constraint '{}': {message}", c.name),
@@ -712,27 +719,8 @@ impl Features {
             message,
         };
         let locals = Locals::new(&self.problem, &c.variables);
-        let slot = |v: VarId, want: &str, ok: bool| -> Result<Slot, FeatureError> {
-            let name = self
-                .problem
-                .variables
-                .get(v)
-                .map_or("?", |v| v.name.as_str());
-            if !ok {
-                return Err(err(format!("variable '{name}' must be {want}")));
-            }
-            locals
-                .slot(v)
-                .ok_or_else(|| err(format!("variable '{name}' is not listed by the constraint")))
-        };
-        let ty = |v: VarId| self.problem.variables.get(v).map(|v| v.ty);
-        let entity = |e: usize, kind: EntityKind| -> Result<String, FeatureError> {
-            match self.problem.entities.get(e) {
-                Some(ent) if ent.kind == kind => Ok(ent.name.clone()),
-                Some(ent) => Err(err(format!("'{}' is not a {kind:?}", ent.name))),
-                None => Err(err(format!("unknown entity index {e}"))),
-            }
-        };
+        // the checker typed every argument and listed every variable a constraint reads
+        let slot = |v: VarId| locals.slot(v).expect(LISTED);
         let eq = |label: &str| Row {
             sense: Sense::Eq,
             label: label.to_string(),
@@ -743,8 +731,8 @@ impl Features {
         };
         let (plan, rows) = match &c.kind {
             ConstraintKind::Pose { lhs, rhs } => {
-                let lhs = self.pose_plan(lhs, &locals).map_err(&err)?;
-                let rhs = self.pose_plan(rhs, &locals).map_err(&err)?;
+                let lhs = self.pose_plan(lhs, &locals);
+                let rhs = self.pose_plan(rhs, &locals);
                 let rows = ["position x", "position y", "position z"]
                     .into_iter()
                     .map(eq)
@@ -758,8 +746,8 @@ impl Features {
             }
             ConstraintKind::Grasp { rel, object } => {
                 let (opening, hand) = self.grasp_hand(*rel).map_err(err)?;
-                let rel = slot(*rel, "an SE3 pose", ty(*rel) == Some(VarType::Se3))?;
-                let object = entity(*object, EntityKind::Object)?;
+                let rel = slot(*rel);
+                let object = *object;
                 let rows = vec![
                     eq("finger axis ⟂ gripper x"),
                     eq("finger axis ⟂ approach"),
@@ -788,20 +776,16 @@ impl Features {
                 face,
                 margin,
             } => {
-                let pose = slot(*pose, "an SE3 pose", ty(*pose) == Some(VarType::Se3))?;
+                let pose = slot(*pose);
                 let (support, on, inside) = match *support {
-                    Support::Region { region } => {
-                        let name = entity(region, EntityKind::Region)?;
-                        (
-                            SupportPlan::Region(name),
-                            "on table".into(),
-                            "in region".into(),
-                        )
-                    }
+                    Support::Region { region } => (
+                        SupportPlan::Region(region),
+                        "on table".into(),
+                        "in region".into(),
+                    ),
                     Support::Object { object: base } => {
-                        let name = entity(base, EntityKind::Object)?;
-                        let on = format!("on {name}");
-                        (SupportPlan::Object(name), on.clone(), on)
+                        let on = format!("on {}", self.problem.entities[base].name);
+                        (SupportPlan::Object(base), on.clone(), on)
                     }
                 };
                 let down = if *face == Face::BOTTOM {
@@ -819,7 +803,7 @@ impl Features {
                 }
                 let plan = Plan::Place {
                     pose,
-                    object: entity(*object, EntityKind::Object)?,
+                    object: *object,
                     support,
                     face: face.axis,
                     margin: *margin,
@@ -827,11 +811,10 @@ impl Features {
                 (plan, rows)
             }
             ConstraintKind::JointLimits { q } => {
-                let robot = match ty(*q) {
-                    Some(VarType::Joints { robot }) => robot,
-                    _ => return Err(err("joint_limits needs a joint vector".into())),
+                let VarType::Joints { robot } = self.problem.variables[*q].ty else {
+                    unreachable!("the checker gives joint_limits a joint vector")
                 };
-                let q = slot(*q, "a joint vector", true)?;
+                let q = slot(*q);
                 let k = &self.robots[robot].robot;
                 let mut rows = Vec::new();
                 for name in &k.joint_names {
@@ -845,11 +828,8 @@ impl Features {
                 (plan, rows)
             }
             ConstraintKind::CollisionFree { bodies, margin } => {
-                let bodies: Vec<BodyPlan> = bodies
-                    .iter()
-                    .map(|b| self.body_plan(b, &locals))
-                    .collect::<Result<_, String>>()
-                    .map_err(&err)?;
+                let bodies: Vec<BodyPlan> =
+                    bodies.iter().map(|b| self.body_plan(b, &locals)).collect();
                 let pairs = collision::pairs(&bodies, &self.spheres);
                 let rows = pairs
                     .iter()
@@ -868,8 +848,7 @@ impl Features {
                 pose_b,
                 object_b,
             } => {
-                let a = slot(*pose_a, "an SE3 pose", ty(*pose_a) == Some(VarType::Se3))?;
-                let b = slot(*pose_b, "an SE3 pose", ty(*pose_b) == Some(VarType::Se3))?;
+                let (a, b) = (slot(*pose_a), slot(*pose_b));
                 let rows = vec![
                     eq("b z ⟂ a x"),
                     eq("b z ⟂ a y"),
@@ -882,27 +861,24 @@ impl Features {
                 ];
                 let plan = Plan::Assembly {
                     a,
-                    object_a: entity(*object_a, EntityKind::Object)?,
+                    object_a: *object_a,
                     b,
-                    object_b: entity(*object_b, EntityKind::Object)?,
+                    object_b: *object_b,
                 };
                 (plan, rows)
             }
             ConstraintKind::InArea { base, area } => {
-                let base = slot(*base, "an SE2 pose", ty(*base) == Some(VarType::Se2))?;
+                let base = slot(*base);
                 let rows = ["in area +x", "in area -x", "in area +y", "in area -y"]
                     .into_iter()
                     .map(ineq)
                     .collect();
-                let plan = Plan::InArea {
-                    base,
-                    area: entity(*area, EntityKind::BaseArea)?,
-                };
+                let plan = Plan::InArea { base, area: *area };
                 (plan, rows)
             }
             ConstraintKind::Algebraic { lhs, cmp, rhs } => {
                 let plan_of = |p: &PoseExpr| self.pose_plan(p, &locals);
-                let tape = Tape::build(&self.problem, &locals, &plan_of, lhs, rhs, &c.name)?;
+                let tape = Tape::build(&self.problem, &locals, &plan_of, lhs, rhs);
                 let sense = match cmp {
                     Cmp::Eq => Sense::Eq,
                     Cmp::Le => Sense::Ineq,
@@ -924,37 +900,28 @@ impl Features {
         })
     }
 
-    fn pose_plan(&self, e: &PoseExpr, locals: &Locals) -> Result<PosePlan, String> {
-        let var_slot = |v: VarId| {
-            locals.slot(v).ok_or_else(|| {
-                let name = self
-                    .problem
-                    .variables
-                    .get(v)
-                    .map_or("?", |v| v.name.as_str());
-                format!("variable '{name}' is not listed by the constraint")
-            })
-        };
-        Ok(match e {
-            PoseExpr::Var { var } => match self.problem.variables.get(*var).map(|v| v.ty) {
-                Some(VarType::Se3) => PosePlan::Se3(var_slot(*var)?),
-                Some(VarType::Se2) => PosePlan::Se2(var_slot(*var)?),
-                _ => return Err(format!("variable index {var} is not a pose")),
-            },
-            PoseExpr::Start { object } => match self.problem.entities.get(*object) {
-                Some(e) if e.kind == EntityKind::Object => PosePlan::Start(e.name.clone()),
-                _ => return Err(format!("entity index {object} is not an object")),
-            },
+    /// The plan of a pose term the checker typed (its variables, robots and links exist).
+    fn pose_plan(&self, e: &PoseExpr, locals: &Locals) -> PosePlan {
+        match e {
+            PoseExpr::Var { var } => {
+                let s = locals.slot(*var).expect(LISTED);
+                match self.problem.variables[*var].ty {
+                    VarType::Se2 => PosePlan::Se2(s),
+                    _ => PosePlan::Se3(s),
+                }
+            }
+            PoseExpr::Start { object } => PosePlan::Start(*object),
             PoseExpr::Frame {
                 robot,
                 link,
                 q,
                 base,
             } => {
-                let (q, base) = self.robot_args(*robot, *q, *base, locals)?;
-                let link = self.robots[*robot].robot.link_index(link).ok_or_else(|| {
-                    format!("robot '{}' has no link '{link}'", self.robots[*robot].name)
-                })?;
+                let (q, base) = Self::robot_args(*q, *base, locals);
+                let link = self.robots[*robot]
+                    .robot
+                    .link_index(link)
+                    .expect("the checker resolved frame links in the URDF");
                 PosePlan::Frame {
                     robot: *robot,
                     link,
@@ -963,64 +930,26 @@ impl Features {
                 }
             }
             PoseExpr::Compose { a, b } => PosePlan::Compose(
-                Box::new(self.pose_plan(a, locals)?),
-                Box::new(self.pose_plan(b, locals)?),
+                Box::new(self.pose_plan(a, locals)),
+                Box::new(self.pose_plan(b, locals)),
             ),
-            PoseExpr::Inverse { a } => PosePlan::Inverse(Box::new(self.pose_plan(a, locals)?)),
+            PoseExpr::Inverse { a } => PosePlan::Inverse(Box::new(self.pose_plan(a, locals))),
             PoseExpr::Literal { .. } => {
                 PosePlan::Const(e.literal_isometry().expect("a literal has a pose"))
             }
-        })
+        }
     }
 
     /// Slots of a robot's joint vector and (for mobile robots) its SE2 base.
-    fn robot_args(
-        &self,
-        robot: RobotId,
-        q: VarId,
-        base: Option<VarId>,
-        locals: &Locals,
-    ) -> Result<(Slot, Option<Slot>), String> {
-        let k = self
-            .robots
-            .get(robot)
-            .ok_or_else(|| format!("unknown robot index {robot}"))?;
-        let qv = self.problem.variables.get(q);
-        if qv.map(|v| v.ty) != Some(VarType::Joints { robot }) {
-            return Err(format!(
-                "the joints of '{}' must be a joints({}) variable",
-                k.name, k.name
-            ));
-        }
-        let qs = locals
-            .slot(q)
-            .ok_or("joint variable not listed by the constraint")?;
-        let bs = match (k.mobile, base) {
-            (true, Some(b)) => {
-                if self.problem.variables.get(b).map(|v| v.ty) != Some(VarType::Se2) {
-                    return Err(format!("the base of '{}' must be an SE2 variable", k.name));
-                }
-                Some(
-                    locals
-                        .slot(b)
-                        .ok_or("base variable not listed by the constraint")?,
-                )
-            }
-            (true, None) => return Err(format!("mobile robot '{}' needs its SE2 base", k.name)),
-            (false, Some(_)) => return Err(format!("'{}' has a fixed base", k.name)),
-            (false, None) => None,
-        };
-        Ok((qs, bs))
+    fn robot_args(q: VarId, base: Option<VarId>, locals: &Locals) -> (Slot, Option<Slot>) {
+        let slot = |v: VarId| locals.slot(v).expect(LISTED);
+        (slot(q), base.map(slot))
     }
 
-    fn body_plan(&self, b: &Body, locals: &Locals) -> Result<BodyPlan, String> {
-        let name = |e: usize, kind: EntityKind| match self.problem.entities.get(e) {
-            Some(ent) if ent.kind == kind => Ok(ent.name.clone()),
-            _ => Err(format!("entity index {e} is not a {kind:?}")),
-        };
-        Ok(match b {
+    fn body_plan(&self, b: &Body, locals: &Locals) -> BodyPlan {
+        match b {
             Body::Robot { robot, q, base } => {
-                let (q, base) = self.robot_args(*robot, *q, *base, locals)?;
+                let (q, base) = Self::robot_args(*q, *base, locals);
                 BodyPlan::Robot {
                     robot: *robot,
                     q,
@@ -1028,17 +957,12 @@ impl Features {
                 }
             }
             Body::Object { object, pose } => BodyPlan::Object {
-                name: name(*object, EntityKind::Object)?,
-                pose: self.pose_plan(pose, locals)?,
+                entity: *object,
+                pose: self.pose_plan(pose, locals),
             },
-            Body::Obstacles { entity } => {
-                BodyPlan::Obstacles(name(*entity, EntityKind::Obstacles)?)
-            }
-            Body::Table { entity } => {
-                name(*entity, EntityKind::Table)?;
-                BodyPlan::Table
-            }
-        })
+            Body::Obstacles { entity } => BodyPlan::Obstacles(*entity),
+            Body::Table { .. } => BodyPlan::Table,
+        }
     }
 }
 

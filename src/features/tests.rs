@@ -43,7 +43,7 @@ fn index(f: &Features, name: &str) -> usize {
 fn rows(f: &Features, name: &str, x: &[f64], scene: &Scene) -> Vec<f64> {
     let c = index(f, name);
     let mut phi = vec![0.0; f.row_count(&[c])];
-    f.eval(&[c], x, scene, &mut f.workspace(), &mut phi, None);
+    f.eval(&[c], x, &f.bind(scene), &mut f.workspace(), &mut phi, None);
     phi
 }
 
@@ -79,7 +79,7 @@ fn own_forward_kinematics_matches_the_robot_model() {
     let f = pick_place();
     let k = &f.robots[0];
     let base = fixtures::scene();
-    let base = k.fixed_base(&base).unwrap();
+    let base = f.bind(&base).fixed_base(0).unwrap();
     let mut mine = vec![Isometry3::identity(); k.robot.links.len()];
     let mut theirs = Vec::new();
     k.fk(&Q_HOME, &base, &mut mine);
@@ -101,7 +101,7 @@ fn pose_is_zero_when_the_gripper_holds_the_box_and_positive_otherwise() {
     let tcp = k.robot.link_index("panda_hand_tcp").unwrap();
     let t = Isometry3::translation(0.0, 0.005, 0.01) * rot(nalgebra::Vector3::z_axis(), 0.3);
     // the box starts exactly where the gripper at Q_HOME holds it
-    scene.objects[0].start = k.fixed_base(&scene).unwrap() * fk[tcp] * t;
+    scene.objects[0].start = f.bind(&scene).fixed_base(0).unwrap() * fk[tcp] * t;
     let mut x = vec![0.0; f.problem().dim()];
     set_pose(&mut x, 7, &t);
     x[14..21].copy_from_slice(&Q_HOME);
@@ -208,7 +208,8 @@ fn collision_rows_see_obstacles_and_the_table() {
     let k = &f.robots[0];
     let mut fk = Vec::new();
     k.robot.forward_kinematics(&Q_HOME, &mut fk);
-    let tcp = k.fixed_base(&scene).unwrap() * fk[k.robot.link_index("panda_hand_tcp").unwrap()];
+    let tcp =
+        f.bind(&scene).fixed_base(0).unwrap() * fk[k.robot.link_index("panda_hand_tcp").unwrap()];
     let c = tcp.translation.vector;
     scene.obstacles[0].1[0].center = [c.x, c.y, c.z];
     assert!(violation(&f, "free1", &x, &scene) > 0.02);
@@ -348,7 +349,7 @@ fn sphere_and_exact_distances_of(f: &Features, samples: usize) -> Vec<(f64, f64)
             o.center[1] = rand::Rng::random_range(&mut rng, -0.25..0.25);
         }
         let mut phi = vec![0.0; rows.len()];
-        f.eval(&[c], &x, &scene, &mut ws, &mut phi, None);
+        f.eval(&[c], &x, &f.bind(&scene), &mut ws, &mut phi, None);
         let sphere_min = |other: &str| {
             phi.iter()
                 .zip(&rows)
@@ -356,7 +357,7 @@ fn sphere_and_exact_distances_of(f: &Features, samples: usize) -> Vec<(f64, f64)
                 .map(|(v, _)| 0.01 - v)
                 .fold(f64::INFINITY, f64::min)
         };
-        let base = f.robots[0].fixed_base(&scene).unwrap();
+        let base = f.bind(&scene).fixed_base(0).unwrap();
         let arm = geo.place(&x[14..21], &base);
         out.push((
             sphere_min("obstacles"),
@@ -487,7 +488,14 @@ fn candle_gradient_of_the_loss_matches_the_f64_jacobian() {
         let mut ws = f.workspace();
         for (b, x) in xs.iter().enumerate() {
             let (mut phi, mut jac) = (vec![0.0; n], vec![0.0; n * dim]);
-            f.eval(&all, x, &scenes[b], &mut ws, &mut phi, Some(&mut jac));
+            f.eval(
+                &all,
+                x,
+                &f.bind(&scenes[b]),
+                &mut ws,
+                &mut phi,
+                Some(&mut jac),
+            );
             for k in 0..dim {
                 let want: f64 = (0..n)
                     .map(|r| {
@@ -516,7 +524,7 @@ fn verdict_names_violated_constraints_and_checks_collisions_exactly() {
     let k = &f.robots[0];
     let mut fk = Vec::new();
     k.robot.forward_kinematics(&Q_HOME, &mut fk);
-    let base = k.fixed_base(&scene).unwrap();
+    let base = f.bind(&scene).fixed_base(0).unwrap();
     let tcp = base * fk[k.robot.link_index("panda_hand_tcp").unwrap()];
     // a full solution: the box held at t, picked at its start pose (scene made to match) and
     // put down upright in the goal (q2 = q1 here, so the placement is where the hand holds it)
@@ -589,9 +597,16 @@ fn a_row_floor_changes_only_the_collision_rows_below_it() {
     for _ in 0..20 {
         let x = random_assignment(&f, &mut rng);
         ws.set_row_floor(f64::NEG_INFINITY);
-        f.eval(&all, &x, &scene, &mut ws, &mut phi, Some(&mut jac));
+        f.eval(&all, &x, &f.bind(&scene), &mut ws, &mut phi, Some(&mut jac));
         ws.set_row_floor(floor);
-        f.eval(&all, &x, &scene, &mut ws, &mut phi_f, Some(&mut jac_f));
+        f.eval(
+            &all,
+            &x,
+            &f.bind(&scene),
+            &mut ws,
+            &mut phi_f,
+            Some(&mut jac_f),
+        );
         for r in 0..rows {
             let (exact, floored) = (&jac[r * dim..(r + 1) * dim], &jac_f[r * dim..(r + 1) * dim]);
             if phi[r] >= floor {

@@ -11,7 +11,7 @@ use crate::check::problem::Sense;
 use crate::geometry::scene::Scene;
 
 use super::collision::BodyPlan;
-use super::{Features, Plan};
+use super::{BoundScene, Features, Plan};
 use crate::geometry::collision::{
     box_at, exact_signed_distance, obstacle_shapes, table_shape, PlacedShape, RobotGeometry,
 };
@@ -62,6 +62,7 @@ pub fn verdict(features: &Features, x: &[f64], scene: &Scene, tol: Tolerances) -
     let mut ws = features.workspace();
     let mut geometry = features.geometry.clone();
     let mut constraints = Vec::new();
+    let scene = &features.bind(scene);
     for (ci, c) in features.constraints.iter().enumerate() {
         if let Plan::Collision {
             bodies,
@@ -143,7 +144,7 @@ impl Features {
         &self,
         body: &BodyPlan,
         x: &[f64],
-        scene: &Scene,
+        scene: &BoundScene,
         geometry: &mut [RobotGeometry],
         ws: &mut super::Workspace,
     ) -> Option<Vec<PlacedShape>> {
@@ -156,7 +157,7 @@ impl Features {
                 let k = &self.robots[*robot];
                 let root = match base {
                     Some(s) => se2_to_isometry(x[s.global], x[s.global + 1], x[s.global + 2]),
-                    None => k.fixed_base(scene)?,
+                    None => scene.fixed_base(*robot)?,
                 };
                 let q = &x[q.global..q.global + k.robot.dof()];
                 if !finite(&root) || q.iter().any(|v| !v.is_finite()) {
@@ -164,16 +165,16 @@ impl Features {
                 }
                 geometry[*robot].place(q, &root)
             }
-            BodyPlan::Object { name, pose } => {
+            BodyPlan::Object { entity, pose } => {
                 self.eval_pose(pose, x, scene, &mut ws.jets, &mut ws.fk_scratch, false);
-                let size = scene.object(name)?.size;
+                let size = scene.object(*entity)?.size;
                 if !finite(&ws.jets[0].iso) {
                     return None;
                 }
                 vec![box_at(size, ws.jets[0].iso)]
             }
-            BodyPlan::Obstacles(name) => obstacle_shapes(scene.obstacles(name)),
-            BodyPlan::Table => vec![table_shape(&scene.table)],
+            BodyPlan::Obstacles(entity) => obstacle_shapes(scene.obstacles(*entity)),
+            BodyPlan::Table => vec![table_shape(&scene.scene().table)],
         };
         Some(shapes)
     }

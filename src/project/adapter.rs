@@ -2,7 +2,7 @@
 //! scene, rows reordered equality-first, each row labelled with its constraint's name.
 
 use crate::check::problem::Sense;
-use crate::features::{Features, Workspace};
+use crate::features::{BoundScene, Features, Workspace};
 use crate::geometry::scene::Scene;
 
 use super::{Residuals, RowGroup, Sparsity};
@@ -11,7 +11,7 @@ use super::{Residuals, RowGroup, Sparsity};
 pub struct FeatureResiduals<'a> {
     features: &'a Features,
     constraints: Vec<usize>,
-    scene: Scene,
+    scene: BoundScene<'static>,
     ws: Workspace,
     n_eq: usize,
     /// `order[k]` is the row of `Features::eval` placed at position k (eq rows first).
@@ -65,7 +65,7 @@ impl<'a> FeatureResiduals<'a> {
         FeatureResiduals {
             features,
             constraints: constraints.to_vec(),
-            scene: scene.clone(),
+            scene: features.bind(scene).into_owned(),
             ws: features.workspace(),
             n_eq,
             raw_phi: vec![0.0; row],
@@ -77,11 +77,11 @@ impl<'a> FeatureResiduals<'a> {
 
     /// Evaluates on another scene from now on.
     pub fn set_scene(&mut self, scene: &Scene) {
-        self.scene.clone_from(scene);
+        self.scene = self.features.bind(scene).into_owned();
     }
 
     pub fn scene(&self) -> &Scene {
-        &self.scene
+        self.scene.scene()
     }
 
     pub fn constraints(&self) -> &[usize] {

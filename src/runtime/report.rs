@@ -129,6 +129,7 @@ pub fn squared_violations(
     scene: &Scene,
 ) -> Vec<Vec<f64>> {
     let mut ws = features.workspace();
+    let scene = &features.bind(scene);
     xs.iter()
         .map(|x| {
             constraints
