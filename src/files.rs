@@ -23,20 +23,27 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
     result
 }
 
-/// Encodes an image as PNG and writes it atomically; the message says why not.
+/// Why [`write_png`] wrote nothing (the caller names the file).
+#[derive(Debug, thiserror::Error, miette::Diagnostic)]
+pub enum PngError {
+    #[error(transparent)]
+    Encode(#[from] image::ImageError),
+    #[error(transparent)]
+    Write(#[from] std::io::Error),
+}
+
+/// Encodes an image as PNG and writes it atomically.
 pub fn write_png<P>(
     picture: &image::ImageBuffer<P, Vec<P::Subpixel>>,
     path: &Path,
-) -> Result<(), String>
+) -> Result<(), PngError>
 where
     P: image::PixelWithColorType,
     [P::Subpixel]: image::EncodableLayout,
 {
     let mut bytes = std::io::Cursor::new(Vec::new());
-    picture
-        .write_to(&mut bytes, image::ImageFormat::Png)
-        .map_err(|e| e.to_string())?;
-    write_atomic(path, bytes.get_ref()).map_err(|e| e.to_string())
+    picture.write_to(&mut bytes, image::ImageFormat::Png)?;
+    Ok(write_atomic(path, bytes.get_ref())?)
 }
 
 #[cfg(test)]

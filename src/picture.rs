@@ -62,7 +62,7 @@ const FINGER_SIZE: f64 = 0.02;
 const DEFAULT_BASE: [f64; 3] = [0.2, 0.2, 0.1];
 
 /// Why a picture could not be drawn.
-#[derive(Debug, thiserror::Error)]
+#[derive(Debug, thiserror::Error, miette::Diagnostic)]
 pub enum DrawError {
     #[error("{got} robot models given for a problem with {expected} robots")]
     Robots { expected: usize, got: usize },
@@ -81,8 +81,12 @@ pub enum DrawError {
     },
     #[error("the scene has no base for the fixed robot '{robot}'")]
     MissingBase { robot: String },
-    #[error("cannot write picture {}: {message}", path.display())]
-    Write { path: PathBuf, message: String },
+    #[error("cannot write picture {}", path.display())]
+    Write {
+        path: PathBuf,
+        #[source]
+        source: crate::files::PngError,
+    },
 }
 
 /// The world rectangle a picture shows and its pixel scale. Depends on the scene only, so
@@ -156,9 +160,9 @@ pub fn draw_topdown(
     path: &Path,
 ) -> Result<(), DrawError> {
     let picture = render_topdown(scene, problem, robots, assignments)?;
-    save_png_atomically(&picture, path).map_err(|message| DrawError::Write {
+    save_png_atomically(&picture, path).map_err(|source| DrawError::Write {
         path: path.to_path_buf(),
-        message,
+        source,
     })
 }
 
@@ -195,8 +199,11 @@ pub fn render_topdown(
     Ok(canvas.image)
 }
 
-/// Writes an image as PNG through `path.tmp`, renamed into place; the message says why not.
-pub(crate) fn save_png_atomically(picture: &RgbImage, path: &Path) -> Result<(), String> {
+/// Writes an image as PNG through `path.tmp`, renamed into place.
+pub(crate) fn save_png_atomically(
+    picture: &RgbImage,
+    path: &Path,
+) -> Result<(), crate::files::PngError> {
     crate::files::write_png(picture, path)
 }
 

@@ -81,7 +81,7 @@ pub fn run(args: Args) -> miette::Result<()> {
     }
     let inst = super::Instance::load(&args.file)?;
     let ctrl_c = super::CtrlC::install();
-    let train = |v: &VariantSpec, dir: &Path| -> Result<(), String> {
+    let train = |v: &VariantSpec, dir: &Path| -> Result<(), ablation::TrainFailure> {
         // training resumes from its checkpoints, so Ctrl-C may end it at once
         ctrl_c.hard.store(true, Ordering::SeqCst);
         let result = super::train::run(super::train::Args {
@@ -97,7 +97,7 @@ pub fn run(args: Args) -> miette::Result<()> {
             quiet: false,
         });
         ctrl_c.hard.store(false, Ordering::SeqCst);
-        result.map_err(|e| e.to_string())
+        result.map_err(Into::into)
     };
     let spec = Spec {
         first: args.first,
@@ -114,8 +114,7 @@ pub fn run(args: Args) -> miette::Result<()> {
         features: &inst.features,
         distribution: &inst.distribution,
     };
-    let outcome = ablation::run(&inputs, &spec, &args.out, &train, &report, &ctrl_c.stop)
-        .map_err(|e| miette!("{e}"))?;
+    let outcome = ablation::run(&inputs, &spec, &args.out, &train, &report, &ctrl_c.stop)?;
     report.bar.0.finish_and_clear();
     report.reference.0.finish_and_clear();
     eprintln!(

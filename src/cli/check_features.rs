@@ -1,5 +1,6 @@
 use std::path::PathBuf;
 
+use miette::IntoDiagnostic;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde_json::json;
@@ -91,10 +92,7 @@ pub fn run(args: Args) -> miette::Result<()> {
                 "max_jacobian_rel_err": finite(*j), "max_backend_abs_err": finite(*b),
             })).collect::<Vec<_>>(),
         });
-        println!(
-            "{}",
-            serde_json::to_string_pretty(&doc).map_err(|e| miette::miette!("{e}"))?
-        );
+        println!("{}", serde_json::to_string_pretty(&doc).into_diagnostic()?);
     } else {
         println!(
             "{}: {} scenes x {} assignments; Jacobian vs central differences (|J-F|/(1+|F|)), f64 vs candle f64 (abs)",

@@ -22,7 +22,7 @@ pub struct Args {
 pub fn run(args: Args) -> miette::Result<()> {
     let plan = crate::compile_file(&args.file).map_err(|e| crate::diagnostics::report(&e))?;
     let config = match &args.config {
-        Some(p) => crate::learn::TrainConfig::load(p).map_err(|e| miette::miette!("{e}"))?,
+        Some(p) => crate::learn::TrainConfig::load(p)?,
         None => crate::learn::TrainConfig::default(),
     };
     let modules = crate::learn::module_sizes(&plan, &config);

@@ -3,7 +3,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 
 use indicatif::{ProgressBar, ProgressStyle};
-use miette::miette;
+use miette::IntoDiagnostic;
 
 use crate::data::{generate, GenerateOptions, Progress, Record};
 
@@ -90,8 +90,7 @@ pub fn run(args: Args) -> miette::Result<()> {
         &opts,
         &Bar(bar.clone()),
         &stop,
-    )
-    .map_err(|e| miette!("{e}"))?;
+    )?;
     bar.finish_and_clear();
     eprintln!(
         "{}: {} scenes done earlier, {} generated now ({} solutions, {} scenes unsolved, {} attempts, {} back-ups) in {:.1} s{}",
@@ -116,7 +115,7 @@ pub fn run(args: Args) -> miette::Result<()> {
     if args.json {
         println!(
             "{}",
-            serde_json::to_string_pretty(&summary).map_err(|e| miette!("{e}"))?
+            serde_json::to_string_pretty(&summary).into_diagnostic()?
         );
     }
     Ok(())

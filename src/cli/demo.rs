@@ -6,7 +6,7 @@ use serde_json::json;
 
 use crate::data::{load_robots, Dataset, RandDataSeeder, RandSeeder, Seeder, EVALUATION_START};
 use crate::eval::compare::{compare_seeders, format_table, SeederResult};
-use crate::eval::plots::{success_bars, trials_histogram};
+use crate::eval::plots::{success_bars, trials_histogram, PlotError};
 use crate::project::Options;
 use crate::runtime::{ModelSampler, ModelSeeder, StageBudget, StagedSeeds};
 
@@ -158,7 +158,7 @@ pub fn run(args: Args) -> miette::Result<()> {
         }
         match figures {
             Ok(paths) => println!("figures: {}", paths.join(", ")),
-            Err(e) => eprintln!("figures not written: {e}"),
+            Err(e) => eprintln!("figures not written: {}", super::one_line(&e)),
         }
     }
     Ok(())
@@ -207,8 +207,8 @@ fn evaluate(
     let scenes = (EVALUATION_START..EVALUATION_START + args.eval_scenes)
         .map(|n| inst.scene(n))
         .collect::<miette::Result<Vec<_>>>()?;
-    let robots = load_robots(problem).map_err(|e| miette!("{e}"))?;
-    let dataset = Dataset::load(data_dir, &inst.plan).map_err(|e| miette!("{e}"))?;
+    let robots = load_robots(problem)?;
+    let dataset = Dataset::load(data_dir, &inst.plan)?;
     let training: Vec<Vec<f64>> = dataset.solutions.into_iter().map(|s| s.x).collect();
     let rand_data = RandDataSeeder::new(training)
         .ok_or_else(|| miette!("{}: the dataset holds no solutions", data_dir.display()))?;
@@ -279,22 +279,26 @@ fn evaluate(
         },
     );
     bar.finish_and_clear();
-    results.map_err(|e| miette!("{e}"))
+    results.into_diagnostic()
 }
 
 /// The trials histogram (paper Fig. 6) and the success rates, as PNG.
-fn write_figures(results: &[SeederResult], out: &Path, cap: usize) -> Result<Vec<String>, String> {
+fn write_figures(
+    results: &[SeederResult],
+    out: &Path,
+    cap: usize,
+) -> Result<Vec<String>, PlotError> {
     let hist = out.join("trials_histogram.png");
     let bars = out.join("success_rate.png");
     let series: Vec<(&str, Vec<usize>)> = results
         .iter()
         .map(|r| (r.name.as_str(), r.trials_per_scene.clone()))
         .collect();
-    trials_histogram(&series, cap, &hist).map_err(|e| e.to_string())?;
+    trials_histogram(&series, cap, &hist)?;
     let rates: Vec<(&str, f64)> = results
         .iter()
         .map(|r| (r.name.as_str(), r.success_rate))
         .collect();
-    success_bars(&rates, &bars).map_err(|e| e.to_string())?;
+    success_bars(&rates, &bars)?;
     Ok(vec![hist.display().to_string(), bars.display().to_string()])
 }

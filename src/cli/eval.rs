@@ -5,7 +5,7 @@ use miette::{miette, IntoDiagnostic};
 
 use crate::data::{load_robots, Dataset, RandSeeder, EVALUATION_START};
 use crate::eval::benchmark::{self, format_table, Inputs, Results, SeederKind, Spec};
-use crate::eval::plots::{cumulative_solved, mean_trials_histogram};
+use crate::eval::plots::{cumulative_solved, mean_trials_histogram, PlotError};
 use crate::eval::units::{model_fingerprint, solutions_fingerprint};
 use crate::runtime::ModelSampler;
 
@@ -79,7 +79,7 @@ pub fn run(args: Args) -> miette::Result<()> {
     let scenes = (args.first..end)
         .map(|n| inst.scene(n))
         .collect::<miette::Result<Vec<_>>>()?;
-    let robots = load_robots(&plan.problem).map_err(|e| miette!("{e}"))?;
+    let robots = load_robots(&plan.problem)?;
     let sampler = match (&args.model, needs_model) {
         (Some(dir), true) => {
             let sampler = ModelSampler::load_for_plan(dir, plan)
@@ -123,8 +123,7 @@ pub fn run(args: Args) -> miette::Result<()> {
     };
     let ctrl_c = super::CtrlC::install();
     let bar = Bar::new("(seeder, problem, repetition) units");
-    let outcome = benchmark::run(&inputs, &spec, &args.out, &bar, &ctrl_c.stop)
-        .map_err(|e| miette!("{e}"))?;
+    let outcome = benchmark::run(&inputs, &spec, &args.out, &bar, &ctrl_c.stop)?;
     bar.0.finish_and_clear();
     eprintln!(
         "{}: {} units done earlier, {} run now{}",
@@ -157,7 +156,7 @@ pub fn run(args: Args) -> miette::Result<()> {
     }
     match figures {
         Ok(paths) => eprintln!("figures: {}", paths.join(", ")),
-        Err(e) => eprintln!("figures not written: {e}"),
+        Err(e) => eprintln!("figures not written: {}", super::one_line(&e)),
     }
     Ok(())
 }
@@ -194,7 +193,7 @@ impl benchmark::UnitProgress for Bar {
 }
 
 /// Fig. 6 (histogram of mean trials) and Fig. 7 (problems solved within k trials).
-fn write_figures(results: &Results, out: &std::path::Path) -> Result<Vec<String>, String> {
+fn write_figures(results: &Results, out: &std::path::Path) -> Result<Vec<String>, PlotError> {
     let hist = out.join("trials_histogram.png");
     let cumulative = out.join("cumulative_solved.png");
     let series: Vec<(&str, Vec<usize>)> = results
@@ -202,13 +201,13 @@ fn write_figures(results: &Results, out: &std::path::Path) -> Result<Vec<String>
         .iter()
         .map(|(n, r)| (n.as_str(), r.histogram.clone()))
         .collect();
-    mean_trials_histogram(&series, &hist).map_err(|e| e.to_string())?;
+    mean_trials_histogram(&series, &hist)?;
     let series: Vec<(&str, Vec<f64>)> = results
         .seeders
         .iter()
         .map(|(n, r)| (n.as_str(), r.cumulative_solved.clone()))
         .collect();
-    cumulative_solved(&series, results.scenes as usize, &cumulative).map_err(|e| e.to_string())?;
+    cumulative_solved(&series, results.scenes as usize, &cumulative)?;
     Ok(vec![
         hist.display().to_string(),
         cumulative.display().to_string(),

@@ -1,5 +1,6 @@
 use std::path::{Path, PathBuf};
 
+use miette::IntoDiagnostic;
 use serde_json::{json, Map, Value};
 
 use crate::check::problem::{Problem, Sense};
@@ -162,10 +163,7 @@ pub fn run(args: Args) -> miette::Result<()> {
             "tolerances": {"eq": tol.eq, "ineq": tol.ineq},
             "constraints": out,
         });
-        println!(
-            "{}",
-            serde_json::to_string_pretty(&doc).map_err(|e| miette::miette!("{e}"))?
-        );
+        println!("{}", serde_json::to_string_pretty(&doc).into_diagnostic()?);
     } else {
         print!("{text}");
         println!("collision constraints are judged with the exact geometry; sphere rows are the features");

@@ -61,8 +61,7 @@ fn add(
     problem: Option<PathBuf>,
     replace: bool,
 ) -> miette::Result<()> {
-    let manifest = crate::learn::checkpoint::Manifest::load(model)
-        .map_err(|e| miette!("{e}"))?
+    let manifest = crate::learn::checkpoint::Manifest::load(model)?
         .ok_or_else(|| miette!("{}: no trained model here", model.display()))?;
     let file = problem.or(manifest.problem.clone()).ok_or_else(|| {
         miette!(
@@ -72,7 +71,7 @@ fn add(
         )
     })?;
     let plan = crate::compile_file(&file).map_err(|e| crate::diagnostics::report(&e))?;
-    let added = Library::add_model(library, model, &plan, replace).map_err(|e| miette!("{e}"))?;
+    let added = Library::add_model(library, model, &plan, replace)?;
     for (f, (dir, what)) in manifest.spec.factors.iter().zip(&added) {
         let what = match what {
             Added::New => "added as",
@@ -95,7 +94,7 @@ fn list(library: &Path, as_json: bool) -> miette::Result<()> {
     if !library.is_dir() {
         return Err(miette!("{}: no such library directory", library.display()));
     }
-    let lib = Library::open(library).map_err(|e| miette!("{e}"))?;
+    let lib = Library::open(library)?;
     if as_json {
         let modules: Vec<Value> = lib
             .entries
@@ -144,9 +143,9 @@ impl ReusePlan {
         if !library.is_dir() {
             return Err(miette!("{}: no such library directory", library.display()));
         }
-        let lib = Library::open(library).map_err(|e| miette!("{e}"))?;
-        let robots = RobotIdentity::of_problem(&plan.problem).map_err(|e| miette!("{e}"))?;
-        let mut matches = lib.match_plan(plan, &robots).map_err(|e| miette!("{e}"))?;
+        let lib = Library::open(library)?;
+        let robots = RobotIdentity::of_problem(&plan.problem)?;
+        let mut matches = lib.match_plan(plan, &robots)?;
         if let Some(c) = config {
             for m in &mut matches {
                 if let Some(d) = m

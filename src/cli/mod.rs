@@ -142,6 +142,19 @@ impl CtrlC {
     }
 }
 
+/// An error and its causes on one line, `outer: cause: …`, for a warning after which the
+/// command goes on (errors that end it are printed by miette, a cause a line).
+pub(crate) fn one_line(e: &dyn std::error::Error) -> String {
+    let mut text = e.to_string();
+    let mut cause = e.source();
+    while let Some(c) = cause {
+        text.push_str(": ");
+        text.push_str(&c.to_string());
+        cause = c.source();
+    }
+    text
+}
+
 /// The built-in default problem, shipped with the crate.
 pub fn default_problem() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("problems/pick_place.cg")
@@ -161,8 +174,7 @@ impl Instance {
         let plan = crate::compile_file(file).map_err(|e| crate::diagnostics::report(&e))?;
         let features =
             Features::load(&plan.problem).map_err(|e| miette!("{}: {e}", file.display()))?;
-        let distribution =
-            SceneDistribution::from_yaml_file(&plan.problem.scene).map_err(|e| miette!("{e}"))?;
+        let distribution = SceneDistribution::from_yaml_file(&plan.problem.scene)?;
         Ok(Instance {
             plan,
             features,
@@ -172,10 +184,7 @@ impl Instance {
 
     /// Scene `number` of the distribution, checked against what the features read.
     pub fn scene(&self, number: u64) -> miette::Result<Scene> {
-        let scene = self
-            .distribution
-            .generate(number)
-            .map_err(|e| miette!("{e}"))?;
+        let scene = self.distribution.generate(number)?;
         self.features
             .check_scene(&scene)
             .map_err(|e| miette!("{}: {e}", self.plan.problem.scene.display()))?;

@@ -1,6 +1,6 @@
 use std::path::PathBuf;
 
-use miette::miette;
+use miette::{miette, IntoDiagnostic};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
@@ -69,7 +69,7 @@ pub fn run(args: Args) -> miette::Result<()> {
         Options::default(),
         Tolerances::default(),
     )
-    .map_err(|e| miette!("{e}"))?;
+    .into_diagnostic()?;
     let network_ms = seeder.seeds.network_s * 1e3;
     let device = crate::learn::device_name(&crate::learn::device());
     let solutions: Vec<Vec<f64>> = report
@@ -79,9 +79,8 @@ pub fn run(args: Args) -> miette::Result<()> {
         .collect();
     if let Some(png) = &args.png {
         let problem = &inst.plan.problem;
-        let robots = crate::data::load_robots(problem).map_err(|e| miette!("{e}"))?;
-        crate::picture::draw_topdown(&scene, problem, &robots, &solutions, png)
-            .map_err(|e| miette!("{e}"))?;
+        let robots = crate::data::load_robots(problem)?;
+        crate::picture::draw_topdown(&scene, problem, &robots, &solutions, png)?;
     }
     if args.json {
         let mut v = report.to_json(&inst.plan.problem);
@@ -144,11 +143,9 @@ fn raw(
         (None, None) => return Err(miette!("--model DIR or --library LIB is needed")),
     };
     let t = std::time::Instant::now();
-    let emb = sampler.embed(scene).map_err(|e| miette!("{e}"))?;
+    let emb = sampler.embed(scene)?;
     let mut rng = ChaCha8Rng::seed_from_u64(args.seed);
-    let seeds = sampler
-        .sample(&emb, args.n, &mut rng)
-        .map_err(|e| miette!("{e}"))?;
+    let seeds = sampler.sample(&emb, args.n, &mut rng)?;
     let network_ms = t.elapsed().as_secs_f64() * 1e3;
     let problem = &plan.problem;
     let all = inst.features.all();

@@ -1,5 +1,7 @@
 use std::path::{Path, PathBuf};
 
+use miette::IntoDiagnostic;
+
 use crate::check::problem::Problem;
 use crate::geometry::distribution::SceneDistribution;
 use crate::geometry::image::write_channels_png;
@@ -28,13 +30,10 @@ pub struct Args {
 
 pub fn run(args: Args) -> miette::Result<()> {
     let (distribution_file, problem) = distribution_of(&args.file)?;
-    let distribution = SceneDistribution::from_yaml_file(&distribution_file)
-        .map_err(|e| miette::miette!("{e}"))?;
-    let scene = distribution
-        .generate(args.scene)
-        .map_err(|e| miette::miette!("{e}"))?;
+    let distribution = SceneDistribution::from_yaml_file(&distribution_file)?;
+    let scene = distribution.generate(args.scene)?;
     if let Some(png) = &args.png {
-        write_channels_png(&scene, png).map_err(|e| miette::miette!("{e}"))?;
+        write_channels_png(&scene, png)?;
         eprintln!("wrote {} (depth | start | goal | obstacles)", png.display());
     }
     if let Some(out) = &args.draw {
@@ -42,7 +41,7 @@ pub fn run(args: Args) -> miette::Result<()> {
         eprintln!("wrote {} (top-down view)", out.display());
     }
     let text = if args.json {
-        let mut text = serde_json::to_string_pretty(&scene).map_err(|e| miette::miette!("{e}"))?;
+        let mut text = serde_json::to_string_pretty(&scene).into_diagnostic()?;
         text.push('\n');
         text
     } else if args.png.is_none() && args.draw.is_none() {
@@ -90,9 +89,8 @@ fn draw(scene: &Scene, problem: Option<&Problem>, out: &Path) -> miette::Result<
         .robots
         .iter()
         .map(|r| Robot::from_urdf_file(&r.urdf))
-        .collect::<Result<Vec<_>, _>>()
-        .map_err(|e| miette::miette!("{e}"))?;
-    draw_topdown(scene, problem, &robots, &[], out).map_err(|e| miette::miette!("{e}"))
+        .collect::<Result<Vec<_>, _>>()?;
+    Ok(draw_topdown(scene, problem, &robots, &[], out)?)
 }
 
 fn summary(scene: &Scene, source: &Path) -> String {

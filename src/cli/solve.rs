@@ -1,6 +1,6 @@
 use std::path::PathBuf;
 
-use miette::miette;
+use miette::{miette, IntoDiagnostic};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
@@ -72,14 +72,14 @@ pub enum SeederArg {
 fn seeder(args: &Args, inst: &Instance) -> miette::Result<Box<dyn Seeder>> {
     match args.seeder {
         SeederArg::Rand => {
-            let robots = data::load_robots(&inst.plan.problem).map_err(|e| miette!("{e}"))?;
+            let robots = data::load_robots(&inst.plan.problem)?;
             Ok(Box::new(RandSeeder::new(&inst.plan.problem, &robots)))
         }
         SeederArg::Data => {
             let dir = args.data.as_ref().ok_or_else(|| {
                 miette!("--seeder data needs --data DIR (a dataset made by `dgcs data`)")
             })?;
-            let dataset = Dataset::load(dir, &inst.plan).map_err(|e| miette!("{e}"))?;
+            let dataset = Dataset::load(dir, &inst.plan)?;
             let solutions = dataset
                 .solutions
                 .into_iter()
@@ -121,7 +121,7 @@ pub(crate) fn load_model_seeder(
         let reuse = super::library::ReusePlan::load(&inst.plan, lib, None)?;
         let base = match fallback {
             Some(Fallback::Rand) => {
-                let robots = data::load_robots(&inst.plan.problem).map_err(|e| miette!("{e}"))?;
+                let robots = data::load_robots(&inst.plan.problem)?;
                 let missing = reuse.uncovered();
                 if !missing.is_empty() {
                     eprintln!(
@@ -190,7 +190,7 @@ pub fn run(args: Args) -> miette::Result<()> {
         options,
         Tolerances::default(),
     )
-    .map_err(|e| miette!("{e}"))?;
+    .into_diagnostic()?;
     if args.json {
         let text = serde_json::to_string_pretty(&report.to_json(&inst.plan.problem))
             .map_err(|e| miette!("cannot serialize the result: {e}"))?;

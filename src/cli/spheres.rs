@@ -43,7 +43,7 @@ pub fn run(args: Args) -> miette::Result<()> {
             args.max_spheres
         ));
     }
-    let robot = Robot::from_urdf_file(&args.urdf).map_err(|e| miette!("{e}"))?;
+    let robot = Robot::from_urdf_file(&args.urdf)?;
     let out = args
         .out
         .clone()

@@ -47,7 +47,7 @@ pub fn run(args: Args) -> miette::Result<()> {
     let variant = args.variant;
     let plan = crate::compile_file(&args.file).map_err(|e| crate::diagnostics::report(&e))?;
     let mut config = match &args.config {
-        Some(p) => TrainConfig::load(p).map_err(|e| miette::miette!("{e}"))?,
+        Some(p) => TrainConfig::load(p)?,
         None => TrainConfig::default(),
     };
     if let Some(s) = args.steps {
@@ -56,7 +56,7 @@ pub fn run(args: Args) -> miette::Result<()> {
             .validate()
             .map_err(|e| miette::miette!("--steps: {e}"))?;
     }
-    let data = crate::data::Dataset::load(&args.data, &plan).map_err(|e| miette::miette!("{e}"))?;
+    let data = crate::data::Dataset::load(&args.data, &plan)?;
     let mut spec = model_spec(&plan).with_arm_inputs(config.arm_inputs);
     let reuse = match &args.library {
         None => Vec::new(),
@@ -92,6 +92,9 @@ pub fn run(args: Args) -> miette::Result<()> {
         &crate::learn::device(),
     )
     .map_err(|e| miette::miette!("{}: {e}", args.data.display()))?;
+    // flattened on purpose: a sphere file that does not parse (`SpheresError::Yaml` in
+    // src/features) names its YAML error in the message and as its source, which miette
+    // would print twice
     let features = Features::load(&plan.problem).map_err(|e| miette::miette!("{e}"))?;
     let analytic = FeatureAnalytic {
         features: &features,
@@ -124,7 +127,7 @@ pub fn run(args: Args) -> miette::Result<()> {
         stop,
     };
     let t = std::time::Instant::now();
-    let summary = train(&job, &set).map_err(|e| miette::miette!("{e}"))?;
+    let summary = train(&job, &set)?;
     eprintln!(
         "trained {} module(s) of {} on {} ({} steps run{}, {:.1} s); model in {}",
         summary.manifest.spec.factors.len(),

@@ -24,7 +24,7 @@ pub const META_FILE: &str = "meta.json";
 pub const SCENES_FILE: &str = "scenes.jsonl";
 
 /// Why a dataset could not be read or written.
-#[derive(Debug, thiserror::Error)]
+#[derive(Debug, thiserror::Error, miette::Diagnostic)]
 pub enum DataError {
     #[error("{path}: {message}")]
     Io { path: PathBuf, message: String },

@@ -541,7 +541,7 @@ fn stage_labels(plan: &Plan) -> Vec<String> {
 }
 
 /// Why a generation stopped.
-#[derive(Debug, thiserror::Error)]
+#[derive(Debug, thiserror::Error, miette::Diagnostic)]
 pub enum GenerateError {
     #[error(transparent)]
     Data(#[from] DataError),
@@ -555,7 +555,7 @@ pub enum GenerateError {
     MixedSplit { first: u64, last: u64 },
     #[error("reference sets are made on evaluation scenes (numbers from {EVALUATION_START}); --first is {first}")]
     ReferenceOnTraining { first: u64 },
-    #[error("{0}")]
+    #[error(transparent)]
     Features(#[from] crate::features::FeatureError),
 }
 

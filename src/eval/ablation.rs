@@ -22,7 +22,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
-use crate::data::{generate, solve, Dataset, GenerateOptions, Progress};
+use crate::data::{generate, solve, Dataset, GenerateError, GenerateOptions, Progress};
 use crate::features::{Features, Tolerances};
 use crate::geometry::distribution::SceneDistribution;
 use crate::geometry::scene::Scene;
@@ -192,7 +192,7 @@ struct Header {
     models: BTreeMap<String, String>,
 }
 
-#[derive(Debug, thiserror::Error)]
+#[derive(Debug, thiserror::Error, miette::Diagnostic)]
 pub enum AblationError {
     #[error("{path}: {message}")]
     Io { path: PathBuf, message: String },
@@ -200,15 +200,24 @@ pub enum AblationError {
     Journal(#[from] JournalError),
     #[error("{path}: {message} (use another --out, or remove the directory to start over)")]
     Mismatch { path: PathBuf, message: String },
-    #[error("training {variant}: {message}")]
-    Train { variant: String, message: String },
-    #[error("reference set: {0}")]
-    Reference(String),
+    #[error("training {variant}")]
+    Train {
+        variant: String,
+        #[source]
+        cause: TrainFailure,
+    },
+    #[error("reference set")]
+    Reference(#[source] GenerateError),
+    #[error("reference set: instance {number} is missing")]
+    ReferenceMissing { number: u64 },
     #[error("{0}")]
     Input(String),
     #[error("{0}")]
     Run(String),
 }
+
+/// Why the `train` of [`run`] failed: whatever the trainer reports, with its causes.
+pub type TrainFailure = Box<dyn std::error::Error + Send + Sync>;
 
 fn io(path: &Path, e: impl std::fmt::Display) -> AblationError {
     AblationError::Io {
@@ -252,7 +261,7 @@ pub fn run(
     inputs: &Inputs,
     spec: &Spec,
     out: &Path,
-    train: &dyn Fn(&VariantSpec, &Path) -> Result<(), String>,
+    train: &dyn Fn(&VariantSpec, &Path) -> Result<(), TrainFailure>,
     hooks: &dyn Hooks,
     stop: &AtomicBool,
 ) -> Result<Outcome, AblationError> {
@@ -269,9 +278,9 @@ pub fn run(
     std::fs::create_dir_all(out).map_err(|e| io(out, e))?;
     for v in &VARIANTS {
         hooks.stage(&format!("training {} ({})", v.name, v.label));
-        train(v, &out.join(v.name)).map_err(|message| AblationError::Train {
+        train(v, &out.join(v.name)).map_err(|cause| AblationError::Train {
             variant: v.name.into(),
-            message,
+            cause,
         })?;
         if stop.load(Ordering::Relaxed) {
             return Ok(interrupted(0, 0));
@@ -289,19 +298,19 @@ pub fn run(
         hooks.reference(),
         stop,
     )
-    .map_err(|e| AblationError::Reference(e.to_string()))?;
+    .map_err(AblationError::Reference)?;
     if summary.interrupted {
         return Ok(interrupted(0, 0));
     }
     let reference =
-        Dataset::load(&reference_dir, plan).map_err(|e| AblationError::Reference(e.to_string()))?;
+        Dataset::load(&reference_dir, plan).map_err(|e| AblationError::Reference(e.into()))?;
     let instances: Vec<(Scene, Vec<Vec<f64>>)> = numbers
         .map(|n| {
             let i = reference
                 .scenes
                 .iter()
                 .position(|s| s.number == n)
-                .ok_or_else(|| AblationError::Reference(format!("instance {n} is missing")))?;
+                .ok_or(AblationError::ReferenceMissing { number: n })?;
             let solutions = reference.solutions_of(i).map(|s| s.x.clone()).collect();
             Ok((reference.scenes[i].clone(), solutions))
         })

@@ -72,10 +72,10 @@ impl SeederKind {
     }
 
     /// The list of `--seeders`, refused when a seeder is listed twice.
-    pub fn distinct(list: &[SeederKind]) -> Result<Vec<SeederKind>, String> {
+    pub fn distinct(list: &[SeederKind]) -> Result<Vec<SeederKind>, BenchError> {
         for (i, k) in list.iter().enumerate() {
             if list[..i].contains(k) {
-                return Err(format!("seeder `{}` is listed twice", k.name()));
+                return Err(BenchError::RepeatedSeeder { seeder: k.name() });
             }
         }
         Ok(list.to_vec())
@@ -219,7 +219,7 @@ pub struct Outcome {
     pub results: Option<Results>,
 }
 
-#[derive(Debug, thiserror::Error)]
+#[derive(Debug, thiserror::Error, miette::Diagnostic)]
 pub enum BenchError {
     #[error("{path}: {message}")]
     Io { path: PathBuf, message: String },
@@ -231,6 +231,8 @@ pub enum BenchError {
     Input(String),
     #[error(transparent)]
     Seed(#[from] SeedError),
+    #[error("seeder `{seeder}` is listed twice")]
+    RepeatedSeeder { seeder: &'static str },
 }
 
 fn io(path: &Path, e: impl std::fmt::Display) -> BenchError {

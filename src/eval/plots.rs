@@ -26,17 +26,30 @@ pub const SERIES_COLOURS: [(u8, u8, u8); 6] = [
     (140, 86, 75),
 ];
 
+/// Why plotters could not draw a figure into its buffer.
+pub type DrawFailure = DrawingAreaErrorKind<<BitMapBackend<'static> as DrawingBackend>::ErrorType>;
+
 /// Why a figure could not be made.
-#[derive(Debug, thiserror::Error)]
+#[derive(Debug, thiserror::Error, miette::Diagnostic)]
 pub enum PlotError {
     #[error("nothing to plot: {0}")]
     Empty(&'static str),
     #[error("series '{series}': {message}")]
     Value { series: String, message: String },
-    #[error("cannot draw {}: {message}", path.display())]
-    Draw { path: PathBuf, message: String },
-    #[error("cannot write {}: {message}", path.display())]
-    Write { path: PathBuf, message: String },
+    #[error("cannot draw {}", path.display())]
+    Draw {
+        path: PathBuf,
+        #[source]
+        source: DrawFailure,
+    },
+    #[error("cannot draw {}: figure buffer has the wrong size", path.display())]
+    BufferSize { path: PathBuf },
+    #[error("cannot write {}", path.display())]
+    Write {
+        path: PathBuf,
+        #[source]
+        source: crate::files::PngError,
+    },
 }
 
 /// Fig. 6: for each seeder, how many problems took 1, 2, …, `cap` trials to solve. Values
@@ -206,21 +219,20 @@ pub fn cumulative_solved(
 /// a PNG, atomically.
 fn render_png(
     path: &Path,
-    draw: impl FnOnce(&mut [u8]) -> Result<(), String>,
+    draw: impl FnOnce(&mut [u8]) -> Result<(), DrawFailure>,
 ) -> Result<(), PlotError> {
     let (w, h) = PLOT_SIZE;
     let mut buffer = vec![255u8; (w * h * 3) as usize];
-    draw(&mut buffer).map_err(|message| PlotError::Draw {
+    draw(&mut buffer).map_err(|source| PlotError::Draw {
         path: path.to_path_buf(),
-        message,
+        source,
     })?;
-    let picture = image::RgbImage::from_raw(w, h, buffer).ok_or_else(|| PlotError::Draw {
+    let picture = image::RgbImage::from_raw(w, h, buffer).ok_or_else(|| PlotError::BufferSize {
         path: path.to_path_buf(),
-        message: "figure buffer has the wrong size".into(),
     })?;
-    save_png_atomically(&picture, path).map_err(|message| PlotError::Write {
+    save_png_atomically(&picture, path).map_err(|source| PlotError::Write {
         path: path.to_path_buf(),
-        message,
+        source,
     })
 }
 
@@ -229,11 +241,10 @@ fn draw_lines(
     series: &[(&str, Vec<f64>)],
     y_max: f64,
     text: bool,
-) -> Result<(), String> {
-    let err = |e: &dyn std::fmt::Display| e.to_string();
+) -> Result<(), DrawFailure> {
     let cap = series[0].1.len() as f64;
     let root = BitMapBackend::with_buffer(buffer, PLOT_SIZE).into_drawing_area();
-    root.fill(&WHITE).map_err(|e| err(&e))?;
+    root.fill(&WHITE)?;
     let mut builder = ChartBuilder::on(&root);
     builder.margin(20);
     if text {
@@ -244,9 +255,7 @@ fn draw_lines(
     } else {
         builder.x_label_area_size(4).y_label_area_size(4);
     }
-    let mut chart = builder
-        .build_cartesian_2d(0.5..cap + 0.5, 0.0..y_max * 1.05)
-        .map_err(|e| err(&e))?;
+    let mut chart = builder.build_cartesian_2d(0.5..cap + 0.5, 0.0..y_max * 1.05)?;
     let mut mesh = chart.configure_mesh();
     mesh.light_line_style(RGBColor(235, 235, 235))
         .bold_line_style(RGBColor(210, 210, 210));
@@ -261,7 +270,7 @@ fn draw_lines(
     } else {
         mesh.x_labels(0).y_labels(0);
     }
-    mesh.draw().map_err(|e| err(&e))?;
+    mesh.draw()?;
     for (i, (name, solved)) in series.iter().enumerate() {
         let points: Vec<(f64, f64)> = solved
             .iter()
@@ -269,21 +278,17 @@ fn draw_lines(
             .map(|(k, &v)| ((k + 1) as f64, v))
             .collect();
         let style = colour(i).stroke_width(3);
-        let line = chart
-            .draw_series(LineSeries::new(points.clone(), style))
-            .map_err(|e| err(&e))?;
+        let line = chart.draw_series(LineSeries::new(points.clone(), style))?;
         if text {
             line.label(name.to_string()).legend(move |(x, y)| {
                 PathElement::new(vec![(x, y), (x + 20, y)], colour(i).stroke_width(3))
             });
         }
-        chart
-            .draw_series(
-                points
-                    .iter()
-                    .map(|&p| Circle::new(p, 4, colour(i).filled())),
-            )
-            .map_err(|e| err(&e))?;
+        chart.draw_series(
+            points
+                .iter()
+                .map(|&p| Circle::new(p, 4, colour(i).filled())),
+        )?;
     }
     if text {
         chart
@@ -292,10 +297,9 @@ fn draw_lines(
             .background_style(WHITE.mix(0.8))
             .border_style(RGBColor(200, 200, 200))
             .label_font((FAMILY, 15))
-            .draw()
-            .map_err(|e| err(&e))?;
+            .draw()?;
     }
-    root.present().map_err(|e| err(&e))
+    root.present()
 }
 
 /// One bar: in group `group` (an x tick), at position `slot` of `slots` side by side.
@@ -357,10 +361,9 @@ fn draw_bars(
     y_max: f64,
     texts: &Texts,
     text: bool,
-) -> Result<(), String> {
-    let err = |e: &dyn std::fmt::Display| e.to_string();
+) -> Result<(), DrawFailure> {
     let root = BitMapBackend::with_buffer(buffer, PLOT_SIZE).into_drawing_area();
-    root.fill(&WHITE).map_err(|e| err(&e))?;
+    root.fill(&WHITE)?;
     let n = groups.len() as f64;
     // headroom above the tallest bar; more when the legend sits in the upper right
     let top = y_max * if legend.is_empty() { 1.1 } else { 1.3 };
@@ -374,9 +377,7 @@ fn draw_bars(
     } else {
         builder.x_label_area_size(4).y_label_area_size(4);
     }
-    let mut chart = builder
-        .build_cartesian_2d(-0.5..n - 0.5, 0.0..top)
-        .map_err(|e| err(&e))?;
+    let mut chart = builder.build_cartesian_2d(-0.5..n - 0.5, 0.0..top)?;
     let mut mesh = chart.configure_mesh();
     mesh.disable_x_mesh()
         .x_labels(0)
@@ -404,14 +405,14 @@ fn draw_bars(
     } else {
         mesh.y_labels(0);
     }
-    mesh.draw().map_err(|e| err(&e))?;
+    mesh.draw()?;
     if !text {
         // plain grid lines at tenths of the axis (labels would need a font)
         let grid = (1..10).map(|k| {
             let y = top * k as f64 / 10.0;
             PathElement::new(vec![(-0.5, y), (n - 0.5, y)], RGBColor(225, 225, 225))
         });
-        chart.draw_series(grid).map_err(|e| err(&e))?;
+        chart.draw_series(grid)?;
     }
     const GROUP_WIDTH: f64 = 0.8;
     for b in bars {
@@ -421,9 +422,7 @@ fn draw_bars(
             [(x0, 0.0), (x0 + width, b.value)],
             colour(b.colour).filled(),
         );
-        chart
-            .draw_series(std::iter::once(rect))
-            .map_err(|e| err(&e))?;
+        chart.draw_series(std::iter::once(rect))?;
     }
     if text {
         let style = TextStyle::from((FAMILY, 14).into_font())
@@ -431,8 +430,7 @@ fn draw_bars(
             .color(&BLACK);
         for (g, label) in groups.iter().enumerate() {
             let (x, y) = chart.backend_coord(&(g as f64, 0.0));
-            root.draw(&Text::new(label.clone(), (x, y + 6), style.clone()))
-                .map_err(|e| err(&e))?;
+            root.draw(&Text::new(label.clone(), (x, y + 6), style.clone()))?;
         }
         for (i, name) in legend.iter().enumerate() {
             // swatch and name in the upper right corner, one line per series
@@ -440,14 +438,12 @@ fn draw_bars(
             root.draw(&Rectangle::new(
                 [(x, y), (x + 16, y + 14)],
                 colour(i).filled(),
-            ))
-            .map_err(|e| err(&e))?;
+            ))?;
             let style = TextStyle::from((FAMILY, 15).into_font()).color(&BLACK);
-            root.draw(&Text::new(name.to_string(), (x + 24, y - 1), style))
-                .map_err(|e| err(&e))?;
+            root.draw(&Text::new(name.to_string(), (x + 24, y - 1), style))?;
         }
     }
-    root.present().map_err(|e| err(&e))
+    root.present()
 }
 
 #[cfg(test)]

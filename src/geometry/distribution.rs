@@ -23,7 +23,7 @@ const TRIES_PER_ENTITY: usize = 200;
 const SCENE_ATTEMPTS: usize = 50;
 
 /// Why a scene distribution could not be read or a scene not be drawn from it.
-#[derive(Debug, thiserror::Error)]
+#[derive(Debug, thiserror::Error, miette::Diagnostic)]
 pub enum SceneError {
     #[error(transparent)]
     Yaml(#[from] YamlError),
@@ -40,6 +40,31 @@ pub enum SceneError {
         what: String,
     },
 }
+
+/// Why a scene does not lie within a distribution ([`SceneDistribution::admits`]); an
+/// entity is named as in the messages, e.g. "object box" or "obstacle 2 of obstacles".
+#[derive(Debug, Clone, PartialEq, thiserror::Error, miette::Diagnostic)]
+pub enum Inadmissible {
+    #[error("table differs")]
+    Table,
+    #[error("{kind} {name} missing")]
+    Missing { kind: &'static str, name: String },
+    #[error("{entity} outside its ranges")]
+    OutsideRanges { entity: String },
+    #[error("object {name} does not rest on the table")]
+    NotResting { name: String },
+    #[error("object {name} yaw {yaw} outside its range")]
+    Yaw { name: String, yaw: f64 },
+    #[error("obstacles {name}: count {count} outside its range")]
+    Count { name: String, count: u32 },
+    #[error("{entity} leaves the table")]
+    OffTable { entity: String },
+    #[error("{entity} and {other} are closer than the clearance")]
+    TooClose { entity: String, other: String },
+}
+
+/// The entity that found no free place in one attempt of [`SceneDistribution::generate`].
+struct Unplaced(String);
 
 /// A number, or a closed interval `[lo, hi]` drawn uniformly.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -319,7 +344,7 @@ impl SceneDistribution {
         for _ in 0..SCENE_ATTEMPTS {
             match self.try_generate(&mut rng, number) {
                 Ok(scene) => return Ok(scene),
-                Err(failed) => what = failed,
+                Err(Unplaced(failed)) => what = failed,
             }
         }
         Err(SceneError::Crowded {
@@ -330,14 +355,14 @@ impl SceneDistribution {
     }
 
     /// One attempt; on failure returns the name of the entity that found no free place.
-    fn try_generate(&self, rng: &mut ChaCha8Rng, number: u64) -> Result<Scene, String> {
+    fn try_generate(&self, rng: &mut ChaCha8Rng, number: u64) -> Result<Scene, Unplaced> {
         let table = self.table();
         let mut placed: Vec<Footprint> = Vec::new();
         // draws footprints until one lies on the table and clear of everything placed
         let mut place = |rng: &mut ChaCha8Rng,
                          what: &str,
                          draw: &mut dyn FnMut(&mut ChaCha8Rng) -> Footprint|
-         -> Result<Footprint, String> {
+         -> Result<Footprint, Unplaced> {
             for _ in 0..TRIES_PER_ENTITY {
                 let f = draw(rng);
                 if f.on_table(&table) && !placed.iter().any(|p| p.too_close(&f, self.clearance)) {
@@ -345,7 +370,7 @@ impl SceneDistribution {
                     return Ok(f);
                 }
             }
-            Err(what.to_string())
+            Err(Unplaced(what.to_string()))
         };
 
         let robot_bases = self
@@ -433,27 +458,34 @@ impl SceneDistribution {
 
     /// Whether `scene` lies within this distribution's ranges and keeps the clearances
     /// (what [`Self::generate`] promises; used by tests and to vet hand-written scenes).
-    pub fn admits(&self, scene: &Scene) -> Result<(), String> {
+    pub fn admits(&self, scene: &Scene) -> Result<(), Inadmissible> {
         let table = self.table();
         if scene.table != table {
-            return Err("table differs".into());
+            return Err(Inadmissible::Table);
         }
+        let missing = |kind, name: &String| Inadmissible::Missing {
+            kind,
+            name: name.clone(),
+        };
         let mut prints: Vec<(String, Footprint)> = Vec::new();
         for (name, o) in &self.objects {
-            let s = scene
-                .object(name)
-                .ok_or_else(|| format!("object {name} missing"))?;
+            let s = scene.object(name).ok_or_else(|| missing("object", name))?;
             let p = s.start.translation.vector;
             let yaw = s.start.rotation.euler_angles().2;
             let sizes_ok = s.size.iter().zip(&o.size).all(|(v, r)| r.contains(*v));
             if !sizes_ok || !o.x.contains(p.x) || !o.y.contains(p.y) {
-                return Err(format!("object {name} outside its ranges"));
+                return Err(Inadmissible::OutsideRanges {
+                    entity: format!("object {name}"),
+                });
             }
             if (p.z - s.size[2] / 2.0).abs() > 1e-9 {
-                return Err(format!("object {name} does not rest on the table"));
+                return Err(Inadmissible::NotResting { name: name.clone() });
             }
             if !yaw_in_range(yaw, o.yaw_deg) {
-                return Err(format!("object {name} yaw {yaw} outside its range"));
+                return Err(Inadmissible::Yaw {
+                    name: name.clone(),
+                    yaw,
+                });
             }
             prints.push((
                 format!("object {name}"),
@@ -465,11 +497,11 @@ impl SceneDistribution {
             ));
         }
         for (name, r) in &self.regions {
-            let s = scene
-                .region(name)
-                .ok_or_else(|| format!("region {name} missing"))?;
+            let s = scene.region(name).ok_or_else(|| missing("region", name))?;
             if !rect_in_spec(s, r) {
-                return Err(format!("region {name} outside its ranges"));
+                return Err(Inadmissible::OutsideRanges {
+                    entity: format!("region {name}"),
+                });
             }
             prints.push((
                 format!("region {name}"),
@@ -484,7 +516,10 @@ impl SceneDistribution {
             let boxes = scene.obstacles(name);
             let n = boxes.len() as u32;
             if n < o.count[0] || n > o.count[1] {
-                return Err(format!("obstacles {name}: count {n} outside its range"));
+                return Err(Inadmissible::Count {
+                    name: name.clone(),
+                    count: n,
+                });
             }
             for (k, b) in boxes.iter().enumerate() {
                 let sizes_ok = b.size.iter().zip(&o.size).all(|(v, r)| r.contains(*v));
@@ -494,7 +529,9 @@ impl SceneDistribution {
                     || !yaw_in_range(b.yaw, o.yaw_deg)
                     || (b.center[2] - b.size[2] / 2.0).abs() > 1e-9
                 {
-                    return Err(format!("obstacle {k} of {name} outside its ranges"));
+                    return Err(Inadmissible::OutsideRanges {
+                        entity: format!("obstacle {k} of {name}"),
+                    });
                 }
                 prints.push((
                     format!("obstacle {k} of {name}"),
@@ -509,19 +546,24 @@ impl SceneDistribution {
         for (name, a) in &self.base_areas {
             let s = scene
                 .base_area(name)
-                .ok_or_else(|| format!("base area {name} missing"))?;
+                .ok_or_else(|| missing("base area", name))?;
             if !rect_in_spec(s, a) {
-                return Err(format!("base area {name} outside its ranges"));
+                return Err(Inadmissible::OutsideRanges {
+                    entity: format!("base area {name}"),
+                });
             }
         }
         for (i, (a, fa)) in prints.iter().enumerate() {
             if !fa.on_table(&table) {
-                return Err(format!("{a} leaves the table"));
+                return Err(Inadmissible::OffTable { entity: a.clone() });
             }
             // a hair below the clearance: the test is on the same floating-point values
             for (b, fb) in &prints[..i] {
                 if fa.too_close(fb, self.clearance - 1e-9) {
-                    return Err(format!("{a} and {b} are closer than the clearance"));
+                    return Err(Inadmissible::TooClose {
+                        entity: a.clone(),
+                        other: b.clone(),
+                    });
                 }
             }
         }

@@ -31,11 +31,16 @@ const GOAL: usize = 2;
 const OBSTACLES: usize = 3;
 
 /// Why the image could not be written.
-#[derive(Debug, thiserror::Error)]
-#[error("cannot write image {}: {message}", path.display())]
-pub struct ImageError {
-    pub path: PathBuf,
-    pub message: String,
+#[derive(Debug, thiserror::Error, miette::Diagnostic)]
+pub enum ImageError {
+    #[error("cannot write image {}: image buffer has the wrong size", path.display())]
+    BufferSize { path: PathBuf },
+    #[error("cannot write image {}", path.display())]
+    Write {
+        path: PathBuf,
+        #[source]
+        source: crate::files::PngError,
+    },
 }
 
 /// World (x, y) of the centre of pixel (row, col).
@@ -218,10 +223,6 @@ pub fn render_image(scene: &Scene) -> Vec<f32> {
 /// Writes the four channels side by side (depth, start, goal, obstacles; each 128 × 64)
 /// as an 8-bit grey PNG, through a temporary file renamed into place.
 pub fn write_channels_png(scene: &Scene, path: &Path) -> Result<(), ImageError> {
-    let fail = |message: String| ImageError {
-        path: path.to_path_buf(),
-        message,
-    };
     let image = render_image(scene);
     let width = CHANNELS * IMAGE_W;
     let mut grey = vec![0u8; width * IMAGE_H];
@@ -233,9 +234,16 @@ pub fn write_channels_png(scene: &Scene, path: &Path) -> Result<(), ImageError> 
             }
         }
     }
-    let buffer = image::GrayImage::from_raw(width as u32, IMAGE_H as u32, grey)
-        .ok_or_else(|| fail("image buffer has the wrong size".into()))?;
-    crate::files::write_png(&buffer, path).map_err(fail)
+    let buffer =
+        image::GrayImage::from_raw(width as u32, IMAGE_H as u32, grey).ok_or_else(|| {
+            ImageError::BufferSize {
+                path: path.to_path_buf(),
+            }
+        })?;
+    crate::files::write_png(&buffer, path).map_err(|source| ImageError::Write {
+        path: path.to_path_buf(),
+        source,
+    })
 }
 
 #[cfg(test)]

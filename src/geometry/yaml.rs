@@ -6,7 +6,7 @@ use std::path::{Path, PathBuf};
 use serde::de::DeserializeOwned;
 
 /// Why a YAML file could not be read into a value.
-#[derive(Debug, thiserror::Error)]
+#[derive(Debug, thiserror::Error, miette::Diagnostic)]
 pub enum YamlError {
     #[error("cannot read {}: {message}", path.display())]
     Read { path: PathBuf, message: String },

@@ -44,7 +44,7 @@ pub struct Factor {
 }
 
 /// Why a checked problem has no plan (the checker rules these out for compiled files).
-#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[derive(Debug, Clone, PartialEq, thiserror::Error, miette::Diagnostic)]
 pub enum GraphError {
     #[error("variable `{0}` is sampled by no factor")]
     Unsampled(String),

@@ -113,6 +113,30 @@ impl Default for TrainConfig {
     }
 }
 
+/// Why a training config is not accepted: the YAML does not parse into one, or a key's
+/// value would fail deep inside training.
+#[derive(Debug, thiserror::Error, miette::Diagnostic)]
+pub enum ConfigError {
+    #[error(transparent)]
+    Yaml(#[from] serde_yaml::Error),
+    #[error("`{key}` must be at least 1")]
+    AtLeastOne { key: &'static str },
+    #[error("`cover_samples` must be at least 2 while `cover` is on")]
+    CoverSamples,
+    #[error("`factor_steps` of `{factor}` must be at least 1")]
+    FactorSteps { factor: String },
+    #[error("`patch` = {patch} must divide the image size 64 x 128")]
+    Patch { patch: usize },
+    #[error("`hidden` must list at least one non-zero width")]
+    Hidden,
+    #[error("`{key}` must be a positive number")]
+    Positive { key: &'static str },
+    #[error("`{key}` must be a non-negative number")]
+    NonNegative { key: &'static str },
+    #[error("`{key}` must lie in [0, 1)")]
+    UnitInterval { key: &'static str },
+}
+
 /// See [`TrainConfig::arm_inputs`].
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -131,25 +155,25 @@ impl TrainConfig {
     /// Reads a YAML config; missing keys take their defaults.
     pub fn load(path: &Path) -> Result<Self> {
         let text = std::fs::read_to_string(path).map_err(io_err(path))?;
-        Self::from_yaml(&text).map_err(|message| LearnError::Config {
+        Self::from_yaml(&text).map_err(|source| LearnError::Config {
             path: path.to_owned(),
-            message,
+            source,
         })
     }
 
     /// Parses and validates YAML text; the error says which key is wrong.
-    pub fn from_yaml(text: &str) -> std::result::Result<Self, String> {
+    pub fn from_yaml(text: &str) -> std::result::Result<Self, ConfigError> {
         let config: Self = if text.trim().is_empty() {
             Self::default()
         } else {
-            serde_yaml::from_str(text).map_err(|e| e.to_string())?
+            serde_yaml::from_str(text)?
         };
         config.validate()?;
         Ok(config)
     }
 
     /// Checks the values that would otherwise fail deep inside training.
-    pub fn validate(&self) -> std::result::Result<(), String> {
+    pub fn validate(&self) -> std::result::Result<(), ConfigError> {
         let positive = [
             ("critic_steps", self.critic_steps),
             ("noise_dim", self.noise_dim),
@@ -162,23 +186,22 @@ impl TrainConfig {
         ];
         for (key, value) in positive {
             if value == 0 {
-                return Err(format!("`{key}` must be at least 1"));
+                return Err(ConfigError::AtLeastOne { key });
             }
         }
         if self.cover > 0.0 && self.cover_samples < 2 {
-            return Err("`cover_samples` must be at least 2 while `cover` is on".into());
+            return Err(ConfigError::CoverSamples);
         }
         if let Some((name, _)) = self.factor_steps.iter().find(|(_, &v)| v == 0) {
-            return Err(format!("`factor_steps` of `{name}` must be at least 1"));
+            return Err(ConfigError::FactorSteps {
+                factor: name.clone(),
+            });
         }
         if 64 % self.patch != 0 || 128 % self.patch != 0 {
-            return Err(format!(
-                "`patch` = {} must divide the image size 64 x 128",
-                self.patch
-            ));
+            return Err(ConfigError::Patch { patch: self.patch });
         }
         if self.hidden.is_empty() || self.hidden.contains(&0) {
-            return Err("`hidden` must list at least one non-zero width".into());
+            return Err(ConfigError::Hidden);
         }
         let rates = [
             ("lr_generator", self.lr_generator),
@@ -186,7 +209,7 @@ impl TrainConfig {
         ];
         for (key, value) in rates {
             if !(value.is_finite() && value > 0.0) {
-                return Err(format!("`{key}` must be a positive number"));
+                return Err(ConfigError::Positive { key });
             }
         }
         for (key, value) in [
@@ -196,7 +219,7 @@ impl TrainConfig {
             ("cover", self.cover),
         ] {
             if !(value.is_finite() && value >= 0.0) {
-                return Err(format!("`{key}` must be a non-negative number"));
+                return Err(ConfigError::NonNegative { key });
             }
         }
         for (key, value) in [
@@ -204,11 +227,11 @@ impl TrainConfig {
             ("adam_beta2", self.adam_beta2),
         ] {
             if !(0.0..1.0).contains(&value) {
-                return Err(format!("`{key}` must lie in [0, 1)"));
+                return Err(ConfigError::UnitInterval { key });
             }
         }
         if !(0.0..1.0).contains(&self.leaky_slope) {
-            return Err("`leaky_slope` must lie in [0, 1)".into());
+            return Err(ConfigError::UnitInterval { key: "leaky_slope" });
         }
         Ok(())
     }
@@ -230,9 +253,12 @@ mod tests {
             ),
             (90, 70, 40)
         );
-        assert!(TrainConfig::from_yaml("factor_steps: {tl: 0}\n")
-            .unwrap_err()
-            .contains("`factor_steps` of `tl`"));
+        let e = TrainConfig::from_yaml("factor_steps: {tl: 0}\n").unwrap_err();
+        assert!(
+            matches!(&e, ConfigError::FactorSteps { factor } if factor == "tl"),
+            "{e}"
+        );
+        assert!(e.to_string().contains("`factor_steps` of `tl`"), "{e}");
     }
 
     #[test]
@@ -246,12 +272,14 @@ mod tests {
     #[test]
     fn unknown_key_is_named() {
         let e = TrainConfig::from_yaml("lamda: 3\n").unwrap_err();
-        assert!(e.contains("lamda"), "{e}");
+        assert!(matches!(e, ConfigError::Yaml(_)), "{e}");
+        assert!(e.to_string().contains("lamda"), "{e}");
     }
 
     #[test]
     fn bad_patch_is_rejected() {
         let e = TrainConfig::from_yaml("patch: 7\n").unwrap_err();
-        assert!(e.contains("patch"), "{e}");
+        assert!(matches!(e, ConfigError::Patch { patch: 7 }), "{e}");
+        assert!(e.to_string().contains("patch"), "{e}");
     }
 }

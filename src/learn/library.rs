@@ -317,8 +317,7 @@ impl Library {
         }
         let expected = super::model_spec(plan).with_arm_inputs(m.config.arm_inputs);
         m.check_matches(model_dir, &plan.hash(), &expected)?;
-        let robots = RobotIdentity::of_problem(&plan.problem)
-            .map_err(|e| LearnError::Data(e.to_string()))?;
+        let robots = RobotIdentity::of_problem(&plan.problem)?;
         let weights_path = model_dir.join(checkpoint::WEIGHTS);
         let weights = candle_core::safetensors::load(&weights_path, &Device::Cpu)
             .map_err(|e| manifest_err(&weights_path, format!("unreadable weights: {e}")))?;

@@ -28,17 +28,24 @@ pub use problem::{model_spec, module_sizes};
 pub use spec::{FactorSpec, ModelSpec, Slot, SlotKind, Variant};
 
 /// Errors of the learning phase.
-#[derive(Debug, thiserror::Error)]
+#[derive(Debug, thiserror::Error, miette::Diagnostic)]
 pub enum LearnError {
+    /// The message carries the cause, so it is not also a `source` (miette would print it
+    /// twice); sampling code turns these errors into text.
     #[error("tensor computation failed: {0}")]
-    Candle(#[from] candle_core::Error),
-    #[error("{path}: {source}")]
+    Candle(candle_core::Error),
+    /// As for [`LearnError::Candle`], the message carries the I/O error.
+    #[error("{path}: {error}")]
     Io {
         path: PathBuf,
-        source: std::io::Error,
+        error: std::io::Error,
     },
-    #[error("{path}: invalid training config: {message}")]
-    Config { path: PathBuf, message: String },
+    #[error("{path}: invalid training config")]
+    Config {
+        path: PathBuf,
+        #[source]
+        source: config::ConfigError,
+    },
     #[error("{path}: unreadable model manifest: {message}")]
     Manifest { path: PathBuf, message: String },
     #[error("{path}: the model does not match this problem: {what}")]
@@ -47,6 +54,8 @@ pub enum LearnError {
     Data(String),
     #[error("module library: {0}")]
     Library(String),
+    #[error(transparent)]
+    Signature(#[from] signature::SignatureError),
     #[error(
         "non-finite {which} ({value}) in factor `{factor}` at step {step}; \
          training stopped, the last good checkpoint is kept in {dir}"
@@ -112,8 +121,14 @@ pub fn device_name(device: &candle_core::Device) -> String {
     }
 }
 
+impl From<candle_core::Error> for LearnError {
+    fn from(e: candle_core::Error) -> Self {
+        LearnError::Candle(e)
+    }
+}
+
 /// Attaches a path to an I/O error.
 pub(crate) fn io_err(path: impl Into<PathBuf>) -> impl FnOnce(std::io::Error) -> LearnError {
     let path = path.into();
-    move |source| LearnError::Io { path, source }
+    move |error| LearnError::Io { path, error }
 }

@@ -25,8 +25,8 @@ use crate::check::problem::{
 use crate::graph::Plan;
 
 /// Why a signature could not be computed.
-#[derive(Debug, thiserror::Error)]
-#[error("{}: cannot read robot file for the factor signature: {source}", path.display())]
+#[derive(Debug, thiserror::Error, miette::Diagnostic)]
+#[error("{}: cannot read robot file for the factor signature", path.display())]
 pub struct SignatureError {
     pub path: PathBuf,
     pub source: std::io::Error,

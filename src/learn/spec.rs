@@ -177,6 +177,29 @@ pub enum Variant {
     Joint,
 }
 
+/// Why factors do not make a model ([`ModelSpec::new`]).
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error, miette::Diagnostic)]
+pub enum SpecError {
+    #[error("factor `{factor}` is conditioned on `{given}` before it is sampled")]
+    GivenBeforeSampled { factor: String, given: String },
+    #[error("{} variable `{var}` must have {expected} coordinates", match kind {
+        SlotKind::Se3 => "SE3",
+        SlotKind::Se2 => "SE2",
+        SlotKind::Vector => "vector",
+    })]
+    Dimension {
+        kind: SlotKind,
+        var: String,
+        expected: usize,
+    },
+    #[error("`{var}` is sampled twice")]
+    SampledTwice { var: String },
+    #[error("`{var}` lies outside x (dim {x_dim})")]
+    OutsideX { var: String, x_dim: usize },
+    #[error("coordinate {coordinate} of x is never sampled")]
+    NeverSampled { coordinate: usize },
+}
+
 /// The modules of a model, in sampling (topological) order.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
 pub struct ModelSpec {
@@ -188,35 +211,50 @@ pub struct ModelSpec {
 impl ModelSpec {
     /// Validates that the factors sample every coordinate of x exactly once, in an order
     /// where every conditioning variable was sampled before.
-    pub fn new(x_dim: usize, factors: Vec<FactorSpec>) -> Result<Self, String> {
+    pub fn new(x_dim: usize, factors: Vec<FactorSpec>) -> Result<Self, SpecError> {
         let mut sampled = vec![false; x_dim];
         for f in &factors {
             for g in &f.given {
                 if !(g.offset..g.offset + g.dim).all(|i| sampled.get(i) == Some(&true)) {
-                    return Err(format!(
-                        "factor `{}` is conditioned on `{}` before it is sampled",
-                        f.name, g.name
-                    ));
+                    return Err(SpecError::GivenBeforeSampled {
+                        factor: f.name.clone(),
+                        given: g.name.clone(),
+                    });
                 }
             }
             for o in &f.outputs {
-                if o.kind == SlotKind::Se3 && o.dim != 7 {
-                    return Err(format!("SE3 variable `{}` must have 7 coordinates", o.name));
-                }
-                if o.kind == SlotKind::Se2 && o.dim != 3 {
-                    return Err(format!("SE2 variable `{}` must have 3 coordinates", o.name));
+                let expected = match o.kind {
+                    SlotKind::Se3 => Some(7),
+                    SlotKind::Se2 => Some(3),
+                    _ => None,
+                };
+                if let Some(expected) = expected.filter(|&d| d != o.dim) {
+                    return Err(SpecError::Dimension {
+                        kind: o.kind,
+                        var: o.name.clone(),
+                        expected,
+                    });
                 }
                 for i in o.offset..o.offset + o.dim {
                     match sampled.get_mut(i) {
                         Some(s) if !*s => *s = true,
-                        Some(_) => return Err(format!("`{}` is sampled twice", o.name)),
-                        None => return Err(format!("`{}` lies outside x (dim {x_dim})", o.name)),
+                        Some(_) => {
+                            return Err(SpecError::SampledTwice {
+                                var: o.name.clone(),
+                            })
+                        }
+                        None => {
+                            return Err(SpecError::OutsideX {
+                                var: o.name.clone(),
+                                x_dim,
+                            })
+                        }
                     }
                 }
             }
         }
         if let Some(i) = sampled.iter().position(|s| !s) {
-            return Err(format!("coordinate {i} of x is never sampled"));
+            return Err(SpecError::NeverSampled { coordinate: i });
         }
         Ok(Self { x_dim, factors })
     }
@@ -379,6 +417,7 @@ pub(crate) mod tests {
             view: Default::default(),
         };
         let e = ModelSpec::new(4, vec![f, g]).unwrap_err();
-        assert!(e.contains("before it is sampled"), "{e}");
+        assert!(matches!(e, SpecError::GivenBeforeSampled { .. }), "{e}");
+        assert!(e.to_string().contains("before it is sampled"), "{e}");
     }
 }
