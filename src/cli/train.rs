@@ -92,10 +92,7 @@ pub fn run(args: Args) -> miette::Result<()> {
         &crate::learn::device(),
     )
     .map_err(|e| miette::miette!("{}: {e}", args.data.display()))?;
-    // flattened on purpose: a sphere file that does not parse (`SpheresError::Yaml` in
-    // src/features) names its YAML error in the message and as its source, which miette
-    // would print twice
-    let features = Features::load(&plan.problem).map_err(|e| miette::miette!("{e}"))?;
+    let features = Features::load(&plan.problem)?;
     let analytic = FeatureAnalytic {
         features: &features,
         scenes: &data.scenes,

@@ -18,7 +18,7 @@ use crate::geometry::scene::{Obstacle, Scene};
 
 use super::kin::{planar_isometry, v3, w3};
 use super::kinds::nan_iso;
-use super::spheres::RobotSpheres;
+use super::spheres::{RobotSpheres, SpheresError};
 use super::{BoundScene, Features, PosePlan, Slot, Workspace};
 
 /// How much closer (metres) the shipped sphere model of the Panda (`panda.spheres.yaml`,
@@ -43,24 +43,25 @@ pub(crate) struct SphereModel {
 }
 
 impl SphereModel {
-    pub fn new(robot: &Robot, model: &RobotSpheres) -> Result<SphereModel, String> {
+    pub fn new(robot: &Robot, model: &RobotSpheres) -> Result<SphereModel, SpheresError> {
         let mut spheres = Vec::new();
         let mut groups = Vec::new();
         for l in &model.links {
-            let link = robot.link_index(&l.link).ok_or_else(|| {
-                format!(
-                    "{} names link '{}', which {} lacks",
-                    model.source.display(),
-                    l.link,
-                    robot.source.display()
-                )
-            })?;
+            let link = robot
+                .link_index(&l.link)
+                .ok_or_else(|| SpheresError::UnknownLink {
+                    path: model.source.clone(),
+                    link: l.link.clone(),
+                    urdf: robot.source.clone(),
+                })?;
             let start = spheres.len();
             spheres.extend(l.spheres.iter().map(|s| (link, [s[0], s[1], s[2]], s[3])));
             groups.push((link, start..spheres.len()));
         }
         if spheres.is_empty() {
-            return Err(format!("{} declares no spheres", model.source.display()));
+            return Err(SpheresError::Empty {
+                path: model.source.clone(),
+            });
         }
         let bounds = groups
             .iter()

@@ -42,7 +42,7 @@ use expr::Tape;
 use kin::{Kinematics, PoseJet, Twist};
 
 /// Why the features of a problem could not be built.
-#[derive(Debug, thiserror::Error)]
+#[derive(Debug, thiserror::Error, miette::Diagnostic)]
 pub enum FeatureError {
     #[error(transparent)]
     Robot(#[from] RobotError),
@@ -50,14 +50,48 @@ pub enum FeatureError {
     Spheres(#[from] SpheresError),
     #[error("robot '{robot}': {message}")]
     RobotModel { robot: String, message: String },
-    #[error("constraint '{constraint}': {message}")]
-    Constraint { constraint: String, message: String },
+    /// The gripper a grasp constraint needs (its geometry comes from the URDF).
+    #[error("constraint '{constraint}': {hand}")]
+    Hand {
+        constraint: String,
+        hand: Box<HandError>,
+    },
     #[error("scene {number}: {message}")]
     Scene { number: u64, message: String },
 }
 
 /// Why a variable is always in a constraint's locals.
 pub(crate) const LISTED: &str = "the checker lists every variable a constraint reads";
+
+/// Why no gripper shape serves a grasp variable (the grasp feature reads the hand's
+/// opening and axes from its URDF).
+#[derive(Debug, thiserror::Error)]
+pub enum HandError {
+    #[error(
+        "no robot frame holds '{variable}' (as in `robot.gripper(q) * {variable} == …`), so \
+         no gripper says how wide the grasp may be"
+    )]
+    NoHolder { variable: String },
+    #[error(
+        "the hand at link '{link}' of robot '{robot}' has no two fingers (no prismatic \
+         finger joints below it in the URDF), so it cannot hold '{variable}'"
+    )]
+    NoFingers {
+        variable: String,
+        robot: String,
+        link: String,
+    },
+    /// `first` and `second` describe each hand (link, robot, opening, finger axis).
+    #[error(
+        "'{variable}' is held by {first} and by {second}: one grasp feature cannot serve \
+         both; use a grasp variable per hand"
+    )]
+    MixedHands {
+        variable: String,
+        first: String,
+        second: String,
+    },
+}
 
 /// One row of a constraint's features.
 #[derive(Debug, Clone, PartialEq)]
@@ -356,14 +390,7 @@ impl Features {
                     ),
                 });
             }
-            models.push(
-                collision::SphereModel::new(&robot, &sph).map_err(|message| {
-                    FeatureError::RobotModel {
-                        robot: decl.name.clone(),
-                        message,
-                    }
-                })?,
-            );
+            models.push(collision::SphereModel::new(&robot, &sph)?);
             geometry.push(RobotGeometry::new(&robot));
             kin.push(Kinematics::new(robot, decl.name.clone(), decl.mobile));
         }
@@ -644,7 +671,7 @@ impl Features {
     /// equality `robot.f(q…) * t == …` (either side), read from its URDF. Returns its opening
     /// and its axes (see [`Plan::Grasp`]). Every hand holding `t` must be the same shape (one
     /// grasp feature serves them all).
-    fn grasp_hand(&self, t: VarId) -> Result<HandShape, String> {
+    fn grasp_hand(&self, t: VarId) -> Result<HandShape, HandError> {
         let name = &self.problem.variables[t].name;
         let mut found: Vec<(usize, String, Option<HandShape>)> = Vec::new();
         for c in &self.problem.constraints {
@@ -664,9 +691,9 @@ impl Features {
                     continue;
                 }
                 let model = &self.robots[*robot].robot;
-                let tool = model.link_index(link).ok_or_else(|| {
-                    format!("robot '{}' has no link '{link}'", self.robots[*robot].name)
-                })?;
+                let tool = model
+                    .link_index(link)
+                    .expect("the checker resolved frame links in the URDF");
                 let hand = model.gripper(tool);
                 let shape = hand
                     .opening
@@ -676,17 +703,15 @@ impl Features {
             }
         }
         let Some((robot, link, shape)) = found.first().cloned() else {
-            return Err(format!(
-                "no robot frame holds '{name}' (as in `robot.gripper(q) * {name} == …`), so \
-                 no gripper says how wide the grasp may be"
-            ));
+            return Err(HandError::NoHolder {
+                variable: name.clone(),
+            });
         };
         let robot_name = &self.robots[robot].name;
-        let (opening, axes) = shape.ok_or_else(|| {
-            format!(
-                "the hand at link '{link}' of robot '{robot_name}' has no two fingers (no \
-                 prismatic finger joints below it in the URDF), so it cannot hold '{name}'"
-            )
+        let (opening, axes) = shape.ok_or_else(|| HandError::NoFingers {
+            variable: name.clone(),
+            robot: robot_name.clone(),
+            link: link.clone(),
         })?;
         let same = |s: &Option<HandShape>| {
             s.is_some_and(|(o, a)| o == opening && (a - axes).abs().max() < 1e-9)
@@ -701,22 +726,26 @@ impl Features {
                     a[(2, 1)]
                 ),
             };
-            return Err(format!(
-                "'{name}' is held by the hand at '{link}' of '{robot_name}' ({}) and by the \
-                 one at '{l}' of '{}' ({}): one grasp feature cannot serve both; use a grasp \
-                 variable per hand",
-                describe(&shape),
-                self.robots[*r].name,
-                describe(other)
-            ));
+            return Err(HandError::MixedHands {
+                variable: name.clone(),
+                first: format!(
+                    "the hand at '{link}' of '{robot_name}' ({})",
+                    describe(&shape)
+                ),
+                second: format!(
+                    "the one at '{l}' of '{}' ({})",
+                    self.robots[*r].name,
+                    describe(other)
+                ),
+            });
         }
         Ok((opening, axes))
     }
 
     fn compile(&self, c: &crate::check::problem::Constraint) -> Result<Compiled, FeatureError> {
-        let err = |message: String| FeatureError::Constraint {
+        let err = |hand: HandError| FeatureError::Hand {
             constraint: c.name.clone(),
-            message,
+            hand: Box::new(hand),
         };
         let locals = Locals::new(&self.problem, &c.variables);
         // the checker typed every argument and listed every variable a constraint reads

@@ -10,11 +10,12 @@ use crate::geometry::robot::Robot;
 use crate::geometry::yaml::{parse_yaml, read_yaml, YamlError};
 
 /// Why a sphere model could not be loaded.
-#[derive(Debug, thiserror::Error)]
+#[derive(Debug, thiserror::Error, miette::Diagnostic)]
 pub enum SpheresError {
-    /// Unreadable, or not `link name -> list of [x, y, z, r]` (file:line:column).
+    /// Unreadable, or not `link name -> list of [x, y, z, r]` (file:line:column). The YAML
+    /// error is part of the message, not a source, so it is not printed twice.
     #[error("sphere model {0} (expected: link name -> list of [x, y, z, r])")]
-    Yaml(#[from] YamlError),
+    Yaml(YamlError),
     #[error("sphere model {}: {message}", path.display())]
     Invalid { path: PathBuf, message: String },
     /// No file: `dgcs spheres URDF` writes one.
@@ -25,6 +26,20 @@ pub enum SpheresError {
         urdf.display()
     )]
     Missing { path: PathBuf, urdf: PathBuf },
+    #[error("sphere model {}: names link '{link}', which {} lacks", path.display(), urdf.display())]
+    UnknownLink {
+        path: PathBuf,
+        link: String,
+        urdf: PathBuf,
+    },
+    #[error("sphere model {}: declares no spheres", path.display())]
+    Empty { path: PathBuf },
+}
+
+impl From<YamlError> for SpheresError {
+    fn from(e: YamlError) -> Self {
+        SpheresError::Yaml(e)
+    }
 }
 
 /// One link's spheres: centre in the link frame and radius, metres.
