@@ -77,6 +77,15 @@ impl<'a> BoundScene<'a> {
         }
     }
 
+    /// Binds `scene` in place of the current one, reusing this binding's memory (the
+    /// projection's per-scene step).
+    pub(crate) fn rebind(&mut self, problem: &Problem, scene: &Scene) {
+        let fresh = BoundScene::new(problem, scene);
+        self.scene.to_mut().clone_from(scene);
+        self.places.clone_from(&fresh.places);
+        self.bases.clone_from(&fresh.bases);
+    }
+
     /// The same binding with its own copy of the scene.
     pub fn into_owned(self) -> BoundScene<'static> {
         BoundScene {

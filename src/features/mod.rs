@@ -551,6 +551,11 @@ impl Features {
         BoundScene::new(&self.problem, scene)
     }
 
+    /// Binds `scene` into `bound` in place, reusing its memory.
+    pub fn rebind(&self, bound: &mut BoundScene<'static>, scene: &Scene) {
+        bound.rebind(&self.problem, scene);
+    }
+
     /// Evaluates the rows of `constraints` (in that order) at `x` in `scene` into `phi`
     /// (raw: equality rows are 0 when satisfied, inequality rows `<= 0`). With `jac`, also
     /// writes their Jacobian, row-major `rows × problem.dim()`, w.r.t. the stored coordinates

@@ -77,7 +77,7 @@ impl<'a> FeatureResiduals<'a> {
 
     /// Evaluates on another scene from now on.
     pub fn set_scene(&mut self, scene: &Scene) {
-        self.scene = self.features.bind(scene).into_owned();
+        self.features.rebind(&mut self.scene, scene);
     }
 
     pub fn scene(&self) -> &Scene {
