@@ -22,6 +22,11 @@ enum Place {
     None,
 }
 
+/// Position of `name` among `names`.
+fn index_of<'s>(mut names: impl Iterator<Item = &'s String>, name: &str) -> Option<usize> {
+    names.position(|n| n == name)
+}
+
 /// A scene with the problem's entities and fixed robot bases resolved
 /// ([`super::Features::bind`]); it borrows the scene or owns a copy
 /// ([`BoundScene::into_owned`]).
@@ -39,22 +44,19 @@ impl<'a> BoundScene<'a> {
             .entities
             .iter()
             .map(|e| {
-                let at = |names: Vec<&str>| names.iter().position(|n| *n == e.name);
                 let found = match e.kind {
                     EntityKind::Object => {
-                        at(scene.objects.iter().map(|o| o.name.as_str()).collect())
-                            .map(Place::Object)
+                        index_of(scene.objects.iter().map(|o| &o.name), &e.name).map(Place::Object)
                     }
                     EntityKind::Region => {
-                        at(scene.regions.iter().map(|r| r.name.as_str()).collect())
-                            .map(Place::Region)
+                        index_of(scene.regions.iter().map(|r| &r.name), &e.name).map(Place::Region)
                     }
                     EntityKind::BaseArea => {
-                        at(scene.base_areas.iter().map(|r| r.name.as_str()).collect())
+                        index_of(scene.base_areas.iter().map(|r| &r.name), &e.name)
                             .map(Place::BaseArea)
                     }
                     EntityKind::Obstacles => {
-                        at(scene.obstacles.iter().map(|o| o.0.as_str()).collect())
+                        index_of(scene.obstacles.iter().map(|o| &o.0), &e.name)
                             .map(Place::Obstacles)
                     }
                     EntityKind::Table => None,
