@@ -654,3 +654,36 @@ fn a_pose_term_read_twice_is_one_tape_leaf() {
     assert_eq!(leaves(0), (1, vec![0, 3]));
     assert_eq!(leaves(1), (1, vec![1]));
 }
+
+/// A binding follows names, not list positions: the same scene with its lists reordered
+/// evaluates to the same rows, and a scene without the box reads NaN rows where the box is
+/// read (the rows of its size), which `check_scene` reports by name.
+#[test]
+fn bound_scene_resolves_entities_by_name_once() {
+    let f = pick_place();
+    let scene = fixtures::scene();
+    let mut shuffled = scene.clone();
+    shuffled.objects.reverse();
+    shuffled.regions.insert(0, shuffled.regions[0].clone());
+    shuffled.regions[0].name = "elsewhere".into();
+    shuffled.regions[0].center = [0.4, -0.2];
+    let all = f.all();
+    let n = f.row_count(&all);
+    let mut rng = ChaCha8Rng::seed_from_u64(11);
+    let mut ws = f.workspace();
+    let (a, b) = (f.bind(&scene), f.bind(&shuffled));
+    for _ in 0..5 {
+        let x = random_assignment(&f, &mut rng);
+        let (mut pa, mut pb) = (vec![0.0; n], vec![0.0; n]);
+        f.eval(&all, &x, &a, &mut ws, &mut pa, None);
+        f.eval(&all, &x, &b, &mut ws, &mut pb, None);
+        assert_eq!(pa, pb);
+    }
+    let mut lacking = scene.clone();
+    lacking.objects.retain(|o| o.name != "box");
+    let err = f.check_scene(&lacking).unwrap_err().to_string();
+    assert!(err.contains("object 'box'"), "{err}");
+    let x = random_assignment(&f, &mut rng);
+    assert!(rows(&f, "grasp", &x, &lacking).iter().any(|v| v.is_nan()));
+    assert!(rows(&f, "grasp", &x, &scene).iter().all(|v| v.is_finite()));
+}
