@@ -17,8 +17,10 @@ enum Place {
     Region(usize),
     BaseArea(usize),
     Obstacles(usize),
-    /// The table, or an entity the scene lacks (its rows read NaN;
-    /// [`super::Features::check_scene`] reports it).
+    /// The table: every scene has it.
+    Table,
+    /// An entity the scene lacks (its rows read NaN; [`super::Features::check_scene`]
+    /// reports it).
     None,
 }
 
@@ -59,7 +61,7 @@ impl<'a> BoundScene<'a> {
                         index_of(scene.obstacles.iter().map(|o| &o.0), &e.name)
                             .map(Place::Obstacles)
                     }
-                    EntityKind::Table => None,
+                    EntityKind::Table => Some(Place::Table),
                 };
                 found.unwrap_or(Place::None)
             })
@@ -97,11 +99,9 @@ impl<'a> BoundScene<'a> {
         }
     }
 
-    /// Whether the scene holds entity `e` (the table always is; an obstacle set may be
-    /// empty).
-    pub(crate) fn holds(&self, problem: &Problem, e: EntityId) -> bool {
-        let kind = problem.entities.get(e).map(|e| e.kind);
-        matches!(kind, Some(EntityKind::Table)) || self.places.get(e) != Some(&Place::None)
+    /// Whether the scene holds entity `e`.
+    pub(crate) fn holds(&self, e: EntityId) -> bool {
+        self.places.get(e).is_some_and(|p| *p != Place::None)
     }
 
     /// The scene itself.

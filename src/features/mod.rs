@@ -652,7 +652,7 @@ impl Features {
         let bound = self.bind(scene);
         for (i, e) in self.problem.entities.iter().enumerate() {
             // an obstacle set the scene does not list is empty
-            if e.kind != EntityKind::Obstacles && !bound.holds(&self.problem, i) {
+            if e.kind != EntityKind::Obstacles && !bound.holds(i) {
                 return Err(missing(format!("{:?} '{}'", e.kind, e.name).to_lowercase()));
             }
         }
