@@ -125,6 +125,15 @@ fn run_seeds(p: &Problem, method: Method, seeds: &[(usize, Vec<f64>)], passes: u
     }
 }
 
+/// Whether the command line's filter (criterion's positional argument) names `name`, so that
+/// `cargo bench --bench projection -- lm/rand` also skips the other per-seed runs.
+fn wanted(name: &str) -> bool {
+    std::env::args()
+        .skip(1)
+        .filter(|a| !a.starts_with('-'))
+        .all(|f| name.contains(&f))
+}
+
 fn report(name: &str, run: &SeedRun) {
     println!(
         "{name}: {} of {} seeds feasible ({:.1} %, exact verdict); per-seed projection median {:.3} ms, p90 {:.3} ms",
@@ -158,14 +167,17 @@ fn pick_and_place(c: &mut Criterion) {
                     proj.project(&mut r, seed).is_feasible()
                 })
             });
-            report(
-                &format!("pick_place/{name}/{kind}"),
-                &run_seeds(&p, method, set, 3),
-            );
+            let label = format!("pick_place/{name}/{kind}");
+            if wanted(&label) {
+                report(&label, &run_seeds(&p, method, set, 3));
+            }
         }
     }
     // the two-robot and two-object problems (62 coordinates), timed like pick-and-place
     for other in ["handover", "assembly"] {
+        if !wanted(&format!("{other}/lm/rand")) {
+            continue;
+        }
         let q = load(other, 10);
         let seeds = rand_seeds(&q, 50);
         report(
