@@ -99,7 +99,8 @@ pub enum CheckError {
     )]
     RestingContact {
         object: String,
-        /// The object it rests on (`on = b`); `None`: the table.
+        /// The object it rests on (`b` for `on = b`, `b at w` for `on = b at w`); `None`: the
+        /// table.
         support: Option<String>,
         place: String,
         collision: String,

@@ -1275,7 +1275,7 @@ impl Checker {
         let placed = self.placed_var(KIND, first, "`object at p` with p an SE3 variable");
         let mut ok = placed.is_some();
         let mut region: Option<(EntityId, Span)> = None;
-        let mut on: Option<(EntityId, Span)> = None;
+        let mut on: Option<(EntityId, Option<VarId>, Span)> = None;
         let mut face = None;
         let mut margin = None;
         for a in &args[1..] {
@@ -1286,12 +1286,31 @@ impl Checker {
                         None => ok = false,
                     }
                 }
-                Arg::Named { name, value } => {
+                Arg::Named { name, value, at } => {
+                    if let (Some(at), false) = (at, name.name == "on") {
+                        self.errors.push(CheckError::WrongArgumentType {
+                            kind: KIND.into(),
+                            message: format!(
+                                "`at` follows only the object of `on = `, not `{} = `",
+                                name.name
+                            ),
+                            span: at.span,
+                        });
+                        ok = false;
+                    }
                     let seen = match name.name.as_str() {
                         "on" => {
                             let id = self.entity_expr(KIND, value, EntityKind::Object);
                             ok &= id.is_some();
-                            on.replace((id.unwrap_or_default(), value.span)).is_some()
+                            let var = at.as_ref().map(|e| {
+                                self.var_arg(KIND, e, "an SE3 variable after `at`", |t| {
+                                    t == VarType::Se3
+                                })
+                            });
+                            ok &= !matches!(var, Some(None));
+                            let span = at.as_ref().map_or(value.span, |a| value.span.join(a.span));
+                            on.replace((id.unwrap_or_default(), var.flatten(), span))
+                                .is_some()
                         }
                         "face" => {
                             let f = self.face(value);
@@ -1336,7 +1355,7 @@ impl Checker {
         let (object, pose) = placed?;
         let support = match (region, on) {
             (Some((region, _)), None) => Support::Region { region },
-            (None, Some((base, base_span))) => {
+            (None, Some((base, at, base_span))) => {
                 if base == object {
                     let name = self.problem.entities[object].name.clone();
                     self.errors.push(CheckError::WrongArgumentType {
@@ -1346,9 +1365,21 @@ impl Checker {
                     });
                     return None;
                 }
-                Support::Object { object: base }
+                if at == Some(pose) {
+                    let var = self.problem.variables[pose].name.clone();
+                    self.errors.push(CheckError::WrongArgumentType {
+                        kind: KIND.into(),
+                        message: format!(
+                            "the placed object and its support cannot both be at `{var}`: \
+                             give the support its own pose variable"
+                        ),
+                        span: base_span,
+                    });
+                    return None;
+                }
+                Support::Object { object: base, at }
             }
-            (Some(_), Some((_, s))) => {
+            (Some(_), Some((_, _, s))) => {
                 self.errors.push(CheckError::WrongArgumentType {
                     kind: KIND.into(),
                     message: "a region and `on = ` both give the support; keep one".into(),
@@ -1431,7 +1462,7 @@ impl Checker {
         let mut ok = true;
         for a in args {
             match a {
-                Arg::Named { name, value } if name.name == "margin" => {
+                Arg::Named { name, value, .. } if name.name == "margin" => {
                     let m = match value.kind {
                         Ast::Number { value, .. } => value,
                         _ => {

@@ -55,9 +55,10 @@ struct Checker {
 }
 
 impl Checker {
-    /// A `place(o at v, …)` rests `o` on its support (the table, or the object `on = b`), so a
-    /// `collision_free` that keeps `o at v` a positive margin from that support contradicts
-    /// it: reported here, naming both, rather than found by a data run that solves nothing.
+    /// A `place(o at v, …)` rests `o` on its support (the table, the object `b` of `on = b`
+    /// at its start, or of `on = b at w` at `w`), so a `collision_free` that keeps `o at v` a
+    /// positive margin from that support contradicts it: reported here, naming both, rather
+    /// than found by a data run that solves nothing.
     fn resting_contacts(&mut self) {
         use problem::{Body, ConstraintKind, PoseExpr, Support};
         let constraints = &self.problem.constraints;
@@ -80,6 +81,8 @@ impl Checker {
                     matches!(b, Body::Object { object: o, pose: PoseExpr::Var { var } }
                         if *o == object && *var == pose)
                 });
+                // the support where the `place` puts it: at its start for `on = b`, at the
+                // variable for `on = b at v`
                 let touched = bodies.iter().any(|b| match (b, support) {
                     (Body::Table { .. }, Support::Region { .. }) => true,
                     (
@@ -87,8 +90,21 @@ impl Checker {
                             object: o,
                             pose: PoseExpr::Start { .. },
                         },
-                        Support::Object { object: base },
+                        Support::Object {
+                            object: base,
+                            at: None,
+                        },
                     ) => *o == base,
+                    (
+                        Body::Object {
+                            object: o,
+                            pose: PoseExpr::Var { var },
+                        },
+                        Support::Object {
+                            object: base,
+                            at: Some(at),
+                        },
+                    ) => *o == base && *var == at,
                     _ => false,
                 });
                 if rests && touched && *margin > 0.0 {
@@ -96,8 +112,14 @@ impl Checker {
                         object: self.problem.entities[object].name.clone(),
                         support: match support {
                             Support::Region { .. } => None,
-                            Support::Object { object: base } => {
-                                Some(self.problem.entities[base].name.clone())
+                            Support::Object { object: base, at } => {
+                                let base = &self.problem.entities[base].name;
+                                Some(match at {
+                                    Some(v) => {
+                                        format!("{base} at {}", self.problem.variables[v].name)
+                                    }
+                                    None => base.clone(),
+                                })
                             }
                         },
                         place: place.name.clone(),

@@ -196,9 +196,15 @@ impl PoseExpr {
 pub enum Support {
     /// A region of the table top (z = 0).
     Region { region: EntityId },
-    /// The top (+z) face of another object at its start pose (an object the problem does not
-    /// move; resting on a moved one is not expressible yet).
-    Object { object: EntityId },
+    /// The top (+z) face of another object: at its start pose (`on = b`, an object the
+    /// problem does not move) or at the pose variable `at` (`on = b at v`, where the problem
+    /// has put it). `at` is left out of the JSON when absent, so plans without it keep their
+    /// hash.
+    Object {
+        object: EntityId,
+        #[serde(skip_serializing_if = "Option::is_none")]
+        at: Option<VarId>,
+    },
 }
 
 /// The face of a box that rests on the support: its outward normal is `±` box axis `axis`
@@ -506,7 +512,12 @@ impl ConstraintKind {
                 rhs.visit_vars(&mut add);
             }
             ConstraintKind::Grasp { rel, .. } => add(*rel),
-            ConstraintKind::Place { pose, .. } => add(*pose),
+            ConstraintKind::Place { pose, support, .. } => {
+                add(*pose);
+                if let Support::Object { at: Some(v), .. } = support {
+                    add(*v);
+                }
+            }
             ConstraintKind::JointLimits { q } => add(*q),
             ConstraintKind::CollisionFree { bodies, .. } => {
                 for b in bodies {

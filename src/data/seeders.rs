@@ -233,10 +233,10 @@ enum Draw {
     /// Position in the workspace box over the table, uniform random rotation.
     FreePose,
     /// Resting on its support (the `place` reference): position in the support's top
-    /// rectangle (a table region, or another object's top face at its start) at the resting
-    /// face's half extent above it, random yaw, and of the two opposite faces that `face`
-    /// names the one for which the hands that put it there (`holders`) have the most grasps
-    /// they can reach with.
+    /// rectangle (a table region, or another object's top face at its start or, for
+    /// `on = b at v`, at v's value, drawn before) at the resting face's half extent above
+    /// it, random yaw, and of the two opposite faces that `face` names the one for which the
+    /// hands that put it there (`holders`) have the most grasps they can reach with.
     OnRegion {
         support: SupportName,
         face: Face,
@@ -550,7 +550,13 @@ impl RandSeeder {
                     draws[pose].1 = Draw::OnRegion {
                         support: match support {
                             Support::Region { region } => SupportName::Region(name(region)),
-                            Support::Object { object } => SupportName::Object(name(object)),
+                            Support::Object { object, at: None } => {
+                                SupportName::Object(name(object))
+                            }
+                            Support::Object {
+                                object,
+                                at: Some(at),
+                            } => SupportName::Moved(name(object), at),
                         },
                         face,
                         object: name(object),
@@ -655,14 +661,23 @@ impl RandSeeder {
             deps[v] = match d {
                 Draw::Grasp(g) => grasp_reads(g, None),
                 Draw::Held { near, .. } => near.iter().copied().collect(),
-                Draw::OnRegion { holders, .. } => holders
-                    .iter()
-                    .filter_map(|h| h.grasp)
-                    .flat_map(|g| match &draws[g].1 {
-                        Draw::Grasp(r) => grasp_reads(r, Some(v)),
-                        _ => Vec::new(),
-                    })
-                    .collect(),
+                Draw::OnRegion {
+                    holders, support, ..
+                } => {
+                    let mut r: Vec<VarId> = holders
+                        .iter()
+                        .filter_map(|h| h.grasp)
+                        .flat_map(|g| match &draws[g].1 {
+                            Draw::Grasp(r) => grasp_reads(r, Some(v)),
+                            _ => Vec::new(),
+                        })
+                        .collect();
+                    // on a moved object: after the pose it is moved to
+                    if let SupportName::Moved(_, at) = support {
+                        r.push(*at);
+                    }
+                    r
+                }
                 _ => Vec::new(),
             };
             deps[v].retain(|&w| w != v && w < nvar);
@@ -1238,7 +1253,6 @@ impl RandSeeder {
     }
 
     #[allow(clippy::too_many_arguments)]
-    #[allow(clippy::too_many_arguments)]
     fn draw_on_support(
         &self,
         v: VarId,
@@ -1250,41 +1264,45 @@ impl RandSeeder {
         rng: &mut ChaCha8Rng,
         x: &mut [f64],
     ) {
-        // the support's top rectangle: centre, full size, height and yaw
-        let table = ([0.0, 0.0], scene.table.size, 0.0, 0.0);
-        let (c, s, top, support_yaw) = match support {
-            SupportName::Region(r) => scene
-                .region(r)
-                .map_or(table, |r| (r.center, r.size, 0.0, 0.0)),
-            SupportName::Object(o) => scene.object(o).map_or(table, |o| {
-                let t = o.start.translation.vector;
-                let (_, _, yaw) = o.start.rotation.euler_angles();
-                (
-                    [t.x, t.y],
-                    [o.size[0], o.size[1]],
-                    t.z + o.size[2] / 2.0,
-                    yaw,
-                )
-            }),
-        };
         let half_height = scene
             .object(object)
             .map_or(0.0, |o| o.size[face.axis] / 2.0);
-        let mut p = Vector3::new(
-            uniform(rng, c[0] - s[0] / 2.0, c[0] + s[0] / 2.0),
-            uniform(rng, c[1] - s[1] / 2.0, c[1] + s[1] / 2.0),
-            top + half_height,
-        );
-        if support_yaw != 0.0 {
-            // the rectangle turns with its object about the centre
-            let centre = Vector3::new(c[0], c[1], p.z);
-            p = centre
-                + UnitQuaternion::from_axis_angle(&Vector3::z_axis(), support_yaw) * (p - centre);
-        }
+        // a moved support: its pose in x (drawn or sampled before) and its size
+        let moved = match support {
+            SupportName::Moved(base, at) => {
+                let offset = self.draws[*at].0;
+                scene
+                    .object(base)
+                    .zip(read_pose(&x[offset..offset + 7]))
+                    .map(|(o, pose)| (pose, o.size))
+            }
+            _ => None,
+        };
+        let (p, tilt) = match moved {
+            // a point of its top face in its frame, the object's rotation on top of the
+            // support's (so it sits on the top face however the support was put down)
+            Some((pose, size)) => {
+                let local = Vector3::new(
+                    uniform(rng, -size[0] / 2.0, size[0] / 2.0),
+                    uniform(rng, -size[1] / 2.0, size[1] / 2.0),
+                    size[2] / 2.0 + half_height,
+                );
+                (
+                    (pose * nalgebra::Point3::from(local)).coords,
+                    Some(pose.rotation),
+                )
+            }
+            // (a moved support not drawn yet is read at its start)
+            None => (
+                Self::on_fixed_support(support, half_height, scene, rng),
+                None,
+            ),
+        };
         let yaw = UnitQuaternion::from_axis_angle(
             &Vector3::z_axis(),
             uniform(rng, -std::f64::consts::PI, std::f64::consts::PI),
         );
+        let yaw = tilt.map_or(yaw, |t| t * yaw);
         let faces = face_down_rotations(face).map(|r| yaw * r);
         let mut scores = [0usize; 2];
         for (k, r) in faces.iter().enumerate() {
@@ -1307,13 +1325,57 @@ impl RandSeeder {
             &mut x[offset..offset + 7],
         );
     }
+
+    /// A point on a support that the problem does not move (a region, or an object at its
+    /// start): uniform in its top rectangle, `half_height` above it.
+    fn on_fixed_support(
+        support: &SupportName,
+        half_height: f64,
+        scene: &Scene,
+        rng: &mut ChaCha8Rng,
+    ) -> Vector3<f64> {
+        // the support's top rectangle: centre, full size, height and yaw
+        let table = ([0.0, 0.0], scene.table.size, 0.0, 0.0);
+        let (c, s, top, support_yaw) = match support {
+            SupportName::Region(r) => scene
+                .region(r)
+                .map_or(table, |r| (r.center, r.size, 0.0, 0.0)),
+            SupportName::Object(o) | SupportName::Moved(o, _) => {
+                scene.object(o).map_or(table, |o| {
+                    let t = o.start.translation.vector;
+                    let (_, _, yaw) = o.start.rotation.euler_angles();
+                    (
+                        [t.x, t.y],
+                        [o.size[0], o.size[1]],
+                        t.z + o.size[2] / 2.0,
+                        yaw,
+                    )
+                })
+            }
+        };
+        let mut p = Vector3::new(
+            uniform(rng, c[0] - s[0] / 2.0, c[0] + s[0] / 2.0),
+            uniform(rng, c[1] - s[1] / 2.0, c[1] + s[1] / 2.0),
+            top + half_height,
+        );
+        if support_yaw != 0.0 {
+            // the rectangle turns with its object about the centre
+            let centre = Vector3::new(c[0], c[1], p.z);
+            p = centre
+                + UnitQuaternion::from_axis_angle(&Vector3::z_axis(), support_yaw) * (p - centre);
+        }
+        p
+    }
 }
 
 /// What a `place` rests its object on, by entity name.
 #[derive(Debug, Clone)]
 enum SupportName {
     Region(String),
+    /// An object at its start pose.
     Object(String),
+    /// An object at the value that a variable has when the reference is drawn.
+    Moved(String, VarId),
 }
 
 /// The two box rotations that rest it on the faces `face` names (the face with outward

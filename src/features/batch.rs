@@ -866,6 +866,13 @@ impl Features {
                         let half = [base.0[0].scale(0.5)?, base.0[1].scale(0.5)?];
                         (start.p.clone(), axes, base.0[2].scale(0.5)?, half)
                     }
+                    SupportPlan::Moved(e, at) => {
+                        let pose = ctx.se3(at)?;
+                        let base = &ctx.sb.object(*e).1;
+                        let axes = [pose.q.axis(0)?, pose.q.axis(1)?, pose.q.axis(2)?];
+                        let half = [base.0[0].scale(0.5)?, base.0[1].scale(0.5)?];
+                        (pose.p, axes, base.0[2].scale(0.5)?, half)
+                    }
                 };
                 let (a, b, c) = (*face, (*face + 1) % 3, (*face + 2) % 3);
                 let (normal, rb, rc) = (p.q.axis(a)?, p.q.axis(b)?, p.q.axis(c)?);

@@ -183,8 +183,17 @@ impl Features {
                 margin,
             } => {
                 let size = scene.object(*object).map_or([f64::NAN; 3], |o| o.size);
-                let top = support.top(scene);
-                let jet = &mut ws.jets[0];
+                let top = support.top(scene, Some(x));
+                // a moved support's pose and its derivatives (jets[1])
+                let (jets, rest) = ws.jets.split_at_mut(1);
+                let jet = &mut jets[0];
+                let base = match support {
+                    SupportPlan::Moved(_, at) => {
+                        rest[0].set_se3(&x[at.global..at.global + 7], at.local, want);
+                        Some(&rest[0])
+                    }
+                    _ => None,
+                };
                 jet.set_se3(&x[pose.global..pose.global + 7], pose.local, want);
                 let r = jet.iso.rotation.to_rotation_matrix();
                 let axis = |m: usize| -> Vector3<f64> { r.matrix().column(m).into_owned() };
@@ -224,6 +233,24 @@ impl Features {
                         let gw = rb.cross(&e) * (hb * super::expr::sign(rb.dot(&e)))
                             + rc.cross(&e) * (hc * super::expr::sign(rc.dot(&e)));
                         add_row(rows.next().expect("row"), &jet.d, e * s, gw);
+                    }
+                    if let Some(base) = base {
+                        // the support's axes turn with its pose (d e = ω × e) and the top's
+                        // origin moves with it: each row's gradient in the base's twist
+                        let mut rows = j.chunks_mut(n);
+                        for (gv, gw) in [
+                            (zero, sx.cross(&normal)),
+                            (zero, sy.cross(&normal)),
+                            (-sz, sz.cross(&d)),
+                        ] {
+                            add_row(rows.next().expect("row"), &base.d, gv, gw);
+                        }
+                        for (e, s, _) in sides {
+                            let gw = e.cross(&d) * s
+                                + e.cross(&rb) * (hb * super::expr::sign(rb.dot(&e)))
+                                + e.cross(&rc) * (hc * super::expr::sign(rc.dot(&e)));
+                            add_row(rows.next().expect("row"), &base.d, -e * s, gw);
+                        }
                     }
                 }
             }
@@ -340,8 +367,9 @@ pub(crate) struct SupportTop {
 }
 
 impl SupportPlan {
-    /// Where the support's top is in `scene` (NaN when the scene lacks the entity).
-    pub(crate) fn top(&self, scene: &BoundScene) -> SupportTop {
+    /// Where the support's top is in `scene` (NaN when the scene lacks the entity), for a
+    /// moved support at its variable's value in `x` (without `x`, only the extents).
+    pub(crate) fn top(&self, scene: &BoundScene, x: Option<&[f64]>) -> SupportTop {
         let nan = SupportTop {
             origin: Vector3::repeat(f64::NAN),
             axes: [Vector3::repeat(f64::NAN); 3],
@@ -355,16 +383,27 @@ impl SupportPlan {
                 height: 0.0,
                 half: [r.size[0] / 2.0, r.size[1] / 2.0],
             }),
-            SupportPlan::Object(e) => scene.object(*e).map_or(nan, |o| {
-                let r = o.start.rotation.to_rotation_matrix();
-                SupportTop {
-                    origin: o.start.translation.vector,
-                    axes: [0, 1, 2].map(|m| r.matrix().column(m).into_owned()),
-                    height: o.size[2] / 2.0,
-                    half: [o.size[0] / 2.0, o.size[1] / 2.0],
+            SupportPlan::Object(e) => scene.object(*e).map_or(nan, |o| box_top(&o.start, o.size)),
+            SupportPlan::Moved(e, at) => scene.object(*e).map_or(nan, |o| {
+                let mut jet = PoseJet::new(0);
+                match x {
+                    Some(x) => jet.set_se3(&x[at.global..at.global + 7], 0, false),
+                    None => jet.iso = nan_iso(),
                 }
+                box_top(&jet.iso, o.size)
             }),
         }
+    }
+}
+
+/// The top (+z) face of a box of `size` at `pose`.
+fn box_top(pose: &Isometry3<f64>, size: [f64; 3]) -> SupportTop {
+    let r = pose.rotation.to_rotation_matrix();
+    SupportTop {
+        origin: pose.translation.vector,
+        axes: [0, 1, 2].map(|m| r.matrix().column(m).into_owned()),
+        height: size[2] / 2.0,
+        half: [size[0] / 2.0, size[1] / 2.0],
     }
 }
 

@@ -186,6 +186,8 @@ pub(crate) enum SupportPlan {
     Region(EntityId),
     /// The top face of an object at its start pose.
     Object(EntityId),
+    /// The top face of an object at an SE3 variable of the problem (`on = b at v`).
+    Moved(EntityId, Slot),
 }
 
 /// A hand's axes as columns (side, fingers, approach), with the finger axis' sign (a
@@ -286,13 +288,15 @@ impl Compiled {
             return None;
         };
         let size = scene.object(*object)?.size;
-        let top = support.top(scene);
+        let top = support.top(scene, None);
         let object = &problem.entities[*object].name;
         let foot = size[(face + 1) % 3].min(size[(face + 2) % 3]) + 2.0 * margin;
         let room = 2.0 * top.half[0].min(top.half[1]);
         let (what, name) = match support {
             SupportPlan::Region(e) => ("region", &problem.entities[*e].name),
-            SupportPlan::Object(e) => ("the top of", &problem.entities[*e].name),
+            SupportPlan::Object(e) | SupportPlan::Moved(e, _) => {
+                ("the top of", &problem.entities[*e].name)
+            }
         };
         (foot > room).then(|| {
             format!(
@@ -817,9 +821,13 @@ impl Features {
                         "on table".into(),
                         "in region".into(),
                     ),
-                    Support::Object { object: base } => {
+                    Support::Object { object: base, at } => {
                         let on = format!("on {}", self.problem.entities[base].name);
-                        (SupportPlan::Object(base), on.clone(), on)
+                        let plan = match at {
+                            Some(v) => SupportPlan::Moved(base, slot(v)),
+                            None => SupportPlan::Object(base),
+                        };
+                        (plan, on.clone(), on)
                     }
                 };
                 let down = if *face == Face::BOTTOM {

@@ -87,7 +87,9 @@ fn shown_entities(problem: &Problem, f: &Factor, s: &Sampler) -> Vec<(Channel, V
             ConstraintKind::Place { support, .. } => match *support {
                 Support::Region { region } => regions.push(region),
                 // an object resting on another at its start pose: the start mask shows it
-                Support::Object { object } => starts.push(object),
+                Support::Object { object, at: None } => starts.push(object),
+                // one at a pose of the problem is not where the start mask draws it
+                Support::Object { at: Some(_), .. } => {}
             },
             _ => {}
         }

@@ -102,7 +102,7 @@ pub struct FactorSignature {
 }
 
 /// Keys of the serialized IR that hold a variable index.
-const VAR_KEYS: [&str; 7] = ["var", "q", "base", "rel", "pose", "pose_a", "pose_b"];
+const VAR_KEYS: [&str; 8] = ["var", "q", "base", "rel", "pose", "pose_a", "pose_b", "at"];
 /// Keys that hold a scene entity index.
 const ENTITY_KEYS: [&str; 6] = ["object", "region", "entity", "object_a", "object_b", "area"];
 

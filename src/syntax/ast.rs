@@ -166,10 +166,11 @@ pub enum ExprKind {
 #[derive(Debug, Clone, PartialEq)]
 pub enum Arg {
     Positional(Expr),
-    /// `name = value`
+    /// `name = value`, or `name = value at pose` (`on = box_b at pb`)
     Named {
         name: Ident,
         value: Expr,
+        at: Option<Expr>,
     },
     /// `object at pose`
     Placed {
@@ -183,7 +184,7 @@ impl Arg {
     pub fn span(&self) -> Span {
         match self {
             Arg::Positional(e) => e.span,
-            Arg::Named { name, value } => name.span.join(value.span),
+            Arg::Named { name, value, at } => name.span.join(at.as_ref().unwrap_or(value).span),
             Arg::Placed { span, .. } => *span,
         }
     }

@@ -660,8 +660,22 @@ fn arg(pair: Pair<Rule>) -> Result<Arg, SyntaxError> {
         Rule::named_arg => {
             let mut inner = pair.into_inner();
             let name = ident(inner.next().expect("argument name"));
-            let value = expr(inner.next().expect("argument value"))?;
-            Ok(Arg::Named { name, value })
+            let value = inner.next().expect("argument value");
+            if value.as_rule() == Rule::placed {
+                let mut placed = value.into_inner();
+                let object = ident(placed.next().expect("object"));
+                let value = Expr {
+                    kind: ExprKind::Name(object.name),
+                    span: object.span,
+                };
+                let at = Some(expr(placed.nth(1).expect("pose"))?);
+                return Ok(Arg::Named { name, value, at });
+            }
+            Ok(Arg::Named {
+                name,
+                value: expr(value)?,
+                at: None,
+            })
         }
         Rule::placed => {
             let mut inner = pair.into_inner();
