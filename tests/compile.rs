@@ -915,7 +915,14 @@ fn place_lowers_its_support_face_and_margin() {
     );
     assert_eq!(
         *kinds[2],
-        place(Support::Object { object: base }, face(0, false), 0.0)
+        place(
+            Support::Object {
+                object: base,
+                at: None
+            },
+            face(0, false),
+            0.0
+        )
     );
     // the rows follow the face and the support
     let f = dgcs::features::Features::load(&plan.problem).unwrap();
@@ -998,6 +1005,144 @@ fn resting_contact_on_a_support_object_is_an_error() {
          constraint apart: collision_free(box at p, table, margin = 1 cm)",
     );
     assert!(compile(&src).is_ok());
+}
+
+/// `on = base at pb` rests on base where pb puts it: the constraint reads pb, so it is
+/// attached to whichever of p and pb is sampled last, and the backing-up and the data read
+/// it as one of its variables.
+#[test]
+fn place_on_a_moved_object_reads_its_pose_variable() {
+    for (order, last) in [("sample pb\n", "p"), ("", "pb")] {
+        let tail = if order.is_empty() {
+            "sample pb given (p)\n"
+        } else {
+            ""
+        };
+        let src = format!(
+            "{HEADER}object base\nvar pb: SE3\n{order}\
+             constraint a: place(box at p, on = base at pb, margin = 5 mm)\n{SAMPLERS}{tail}"
+        );
+        let plan = compile(&src).unwrap();
+        let (p, pb) = (
+            plan.problem.variable("p").unwrap(),
+            plan.problem.variable("pb").unwrap(),
+        );
+        let c = &plan.problem.constraints[0];
+        assert_eq!(
+            c.kind,
+            ConstraintKind::Place {
+                pose: p,
+                object: plan.problem.entity("box").unwrap(),
+                support: Support::Object {
+                    object: plan.problem.entity("base").unwrap(),
+                    at: Some(pb),
+                },
+                face: Face::BOTTOM,
+                margin: 0.005,
+            }
+        );
+        assert_eq!(c.variables, [p, pb]);
+        let f = plan.factor_of_constraint(0).unwrap();
+        let last = plan.problem.variable(last).unwrap();
+        assert_eq!(plan.factors[f].outputs, [last], "{order:?}");
+        // the plan JSON names the variable of the support
+        let json = plan.to_json();
+        assert_eq!(
+            json["constraints"][0]["variables"],
+            serde_json::json!(["p", "pb"])
+        );
+        assert_eq!(json["constraints"][0]["definition"]["support"]["at"], pb);
+        // the image's start mask does not show base's start for the moved support
+        assert!(json["factors"][f]["image_shows"].is_null(), "{json}");
+    }
+}
+
+#[test]
+fn place_on_a_moved_object_needs_an_se3_variable_of_its_own() {
+    let src = |on: &str| {
+        format!(
+            "{HEADER}object base\nvar pb: SE3\nsample pb\n\
+             constraint a: place(box at p, {on})\n{SAMPLERS}"
+        )
+    };
+    // base at `q` (joints), at an unknown name, at the placed object's own pose
+    insta::assert_snapshot!("place_on_at_not_se3", errors(&src("on = base at q")));
+    insta::assert_snapshot!("place_on_at_unknown", errors(&src("on = base at pc")));
+    insta::assert_snapshot!("place_on_at_own_pose", errors(&src("on = base at p")));
+    // `at` after an option other than `on`
+    insta::assert_snapshot!(
+        "place_at_after_face",
+        errors(&src("on = base, face = y at pb"))
+    );
+    let e = errors(&src("on = base at pb.pos"));
+    assert_contains(
+        &e,
+        "t.cg:16:44: error[dgcs::wrong_argument_type]: wrong argument for `place`: expected an \
+         SE3 variable after `at`, found an expression that is not a variable",
+    );
+    let e = errors(&src("on = goal at pb"));
+    assert_contains(
+        &e,
+        "t.cg:16:36: error[dgcs::wrong_argument_type]: wrong argument for `place`: expected an \
+         object, found `goal`, a region",
+    );
+    let e = errors(&src("on = box at pb"));
+    assert_contains(&e, "`box` cannot rest on itself");
+}
+
+/// Resting on a moved object is a contact with it at that pose: a margin between the two is
+/// a contradiction; the same object at its start (where it no longer is) may keep one.
+#[test]
+fn resting_contact_on_a_moved_object_is_an_error() {
+    let src = |free: &str| {
+        format!(
+            "{HEADER}object base\nvar pb: SE3\nsample pb\n\
+             constraint stack: place(box at p, on = base at pb)\n\
+             constraint apart: collision_free({free}, margin = 1 cm)\n{SAMPLERS}"
+        )
+    };
+    insta::assert_snapshot!(
+        "resting_contact_on_a_moved_object",
+        errors(&src("box at p, base at pb, obstacles"))
+    );
+    for ok in ["box at p, base, obstacles", "box at p, obstacles, table"] {
+        assert!(compile(&src(ok)).is_ok(), "{ok}");
+    }
+    // with `on = base` (its start), the moved base is not the support
+    let start = src("box at p, base at pb").replace("on = base at pb", "on = base");
+    assert!(compile(&start).is_ok());
+}
+
+/// A module trained for `on = base` (base at its start) is not one for `on = base at pb`:
+/// the support's variable is part of the factor's signature.
+#[test]
+fn module_signatures_tell_a_moved_support_from_a_start_one() {
+    use dgcs::learn::signature::{factor_signature, RobotIdentity};
+    let sig = |on: &str| {
+        let src = format!(
+            "{HEADER}object base\nvar pb: SE3\nsample pb\n\
+             constraint a: place(box at p, {on})\n{SAMPLERS}"
+        );
+        let plan = compile(&src).unwrap();
+        let robots = RobotIdentity::of_problem(&plan.problem).unwrap();
+        let p = plan.problem.variable("p").unwrap();
+        let f = plan.factor_of_variable(p).unwrap();
+        let given = plan.factors[f].conditioning.clone();
+        factor_signature(&plan, &robots, f, &given)
+    };
+    let (start, moved) = (sig("on = base"), sig("on = base at pb"));
+    assert_ne!(start.hash, moved.hash);
+    // pb is read from upstream (the factor of p is not conditioned on it)
+    assert!(
+        moved.value.to_string().contains("\"at\":\"upstream0\""),
+        "{}",
+        moved.value
+    );
+    assert!(
+        !start.value.to_string().contains("\"at\""),
+        "{}",
+        start.value
+    );
 }
 
 #[test]

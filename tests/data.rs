@@ -230,6 +230,11 @@ fn a_fixed_base_handover_gets_verified_solutions() {
 /// Scenes 0..10 of `problems/{name}.cg` through the sequential sampler: how many got a
 /// solution, each checked to pass the exact verdict.
 fn verified_solutions(name: &str) -> usize {
+    verified_dataset(name).1.solutions.len()
+}
+
+/// The dataset of [`verified_solutions`], with its plan.
+fn verified_dataset(name: &str) -> (Plan, Dataset) {
     let (plan, features, dist) = load(name);
     let dir = tempfile::tempdir().unwrap();
     let opts = GenerateOptions::new(1, false);
@@ -246,14 +251,52 @@ fn verified_solutions(name: &str) -> usize {
         let v = verdict(&features, &s.x, scene, Tolerances::default());
         assert!(v.feasible, "{name}: {:?}", v.violated().collect::<Vec<_>>());
     }
-    data.solutions.len()
+    (plan, data)
+}
+
+/// The tower (`problems/gallery/tower.cg`): box_b is moved into the goal at pb, and box_a
+/// rests on box_b's top at pb (`on = box_b at pb`), not where box_b started.
+#[test]
+fn the_tower_puts_box_a_on_box_b_where_it_was_moved() {
+    let (plan, data) = verified_dataset("gallery/tower");
+    assert!(data.solutions.len() >= 7, "{} of 10", data.solutions.len());
+    let offset = |name: &str| {
+        let v = plan.problem.variables.iter().find(|v| v.name == name);
+        v.unwrap().offset
+    };
+    let pose = |x: &[f64], o: usize| {
+        let q = nalgebra::Quaternion::new(x[o + 3], x[o + 4], x[o + 5], x[o + 6]);
+        nalgebra::Isometry3::from_parts(
+            nalgebra::Translation3::new(x[o], x[o + 1], x[o + 2]),
+            nalgebra::UnitQuaternion::from_quaternion(q),
+        )
+    };
+    for s in &data.solutions {
+        let scene = &data.scenes[s.scene];
+        let (a, b) = (
+            scene.object("box_a").unwrap(),
+            scene.object("box_b").unwrap(),
+        );
+        let (pa, pb) = (pose(&s.x, offset("pa")), pose(&s.x, offset("pb")));
+        let moved = (pb.translation.vector - b.start.translation.vector).norm();
+        assert!(moved > 0.05, "box_b moved only {moved} m");
+        // box_a's centre in box_b's frame at pb: on its top, inside its footprint
+        let centre = nalgebra::Point3::from(pa.translation.vector);
+        let local = pb.inverse_transform_point(&centre).coords;
+        assert!(
+            (local.z - (a.size[2] + b.size[2]) / 2.0).abs() < 2e-3,
+            "{local:?}"
+        );
+        assert!(local.x.abs() < b.size[0] / 2.0 && local.y.abs() < b.size[1] / 2.0);
+    }
 }
 
 /// More problem classes that are only `.cg` files: a fixed arm handing over to a mobile
 /// one, one arm moving two boxes in sequence (the placed box_a an obstacle for box_b's
-/// pick and place), a box put on another (`place … on = base`), and a tall box laid down on
-/// its side (`face = +x`). Each gets verified solutions on most of 10 scenes (400 scenes:
-/// 370, 363, 373 and 348 solved, docs/data.md and docs/gallery.md).
+/// pick and place), a box put on another (`place … on = base`), a tall box laid down on
+/// its side (`face = +x`) and a box put on another that was just moved (`on = base at p`).
+/// Each gets verified solutions on most of 10 scenes (400 scenes: 370, 363, 373, 348 and
+/// 345 solved, docs/data.md and docs/gallery.md).
 #[test]
 fn gallery_problems_get_verified_solutions() {
     for name in [
@@ -261,6 +304,7 @@ fn gallery_problems_get_verified_solutions() {
         "gallery/two_boxes",
         "gallery/stack",
         "gallery/lay_down",
+        "gallery/tower",
     ] {
         let solved = verified_solutions(name);
         assert!(solved >= 7, "{name}: {solved} of 10");
@@ -386,6 +430,35 @@ fn a_failed_arm_stage_of_the_handover_blames_its_base_pose_and_grasp_factors() {
     assert_eq!(
         labels(&solver, solver.culprits().stages_read("handover_free")),
         ["rl", "rr", "q2", "q3"]
+    );
+}
+
+/// In the tower, `stack_a` (box_a on box_b at pb) reads pb: a pa stage that leaves it
+/// violated backs up to pb's stage, and so does the arm placing box_a around box_b at pb.
+#[test]
+fn a_failed_stage_on_a_moved_support_blames_the_support_pose() {
+    let (plan, features, _) = load("gallery/tower");
+    let robots = load_robots(&plan.problem).unwrap();
+    let solver = SceneSolver::new(&plan, &features, &robots, Options::default());
+    let stage = |name: &str| {
+        let labels = solver.stage_labels();
+        labels.iter().position(|l| *l == name).unwrap()
+    };
+    let culprits = solver.culprits();
+    assert_eq!(
+        labels(&solver, culprits.stages_read("stack_a")),
+        ["pb", "pa"]
+    );
+    let blamed = |at: &str, violated: &[&str]| {
+        labels(
+            &solver,
+            &culprits.before(stage(at), violated.iter().copied()),
+        )
+    };
+    assert_eq!(blamed("pa", &["stack_a"]), ["pb"]);
+    assert_eq!(
+        blamed("q4", &["around_b_q4", "put_down_a"]),
+        ["ta", "pa", "pb"]
     );
 }
 

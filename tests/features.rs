@@ -42,6 +42,7 @@ fn every_shipped_problem_has_features_for_every_constraint() {
         "gallery/stack",
         "gallery/lay_down",
         "gallery/present",
+        "gallery/tower",
         "ur5e_pick_place",
     ] {
         let plan = dgcs::compile_file(Path::new(&problem(name))).unwrap();
@@ -206,16 +207,18 @@ const PLACES: &str = r#"scene "s.yaml"
 table table
 object box, base
 region goal
-var p, s: SE3
+var p, s, m: SE3
 constraint in_goal: place(box at p, goal)
 constraint in_goal_margin: place(box at p, goal, margin = 1 cm)
 constraint on_side: place(box at p, goal, face = +y)
 constraint stacked: place(box at s, on = base)
+constraint on_moved: place(box at s, on = base at m, margin = 1 cm)
 constraint y_down: [axis(p, y).x, axis(p, y).y] == [0, 0]
 constraint y_axis: axis(p, y) == [0, 0, -1]
 constraint along_base: dot(axis(base.start, x), axis(s, x)) >= 0.5
 sample p
-sample s
+sample m
+sample s given (m)
 "#;
 
 fn places() -> Features {
@@ -313,6 +316,39 @@ fn place_keeps_the_whole_footprint_inside_its_support() {
     let off = base * Isometry3::translation(0.0, 0.05, 0.1);
     let r = rows_of(&f, "stacked", &at(&f, x_iso(&x), off), &scene);
     assert_rows(&r[3..], &[-0.08, -0.08, 0.03, -0.07]);
+}
+
+#[test]
+fn on_a_moved_base_the_footprint_follows_the_base_variable_not_its_start() {
+    let f = places();
+    let scene = places_scene(0.12);
+    let put = |m: Isometry3<f64>, local: Isometry3<f64>| {
+        let mut x = at(&f, Isometry3::identity(), m * local);
+        let (t, q) = (m.translation.vector, m.rotation);
+        x[14..21].copy_from_slice(&[t.x, t.y, t.z, q.w, q.i, q.j, q.k]);
+        x
+    };
+    // the base moved off its start, turned and tilted: centred on its top, the box rests
+    // (8 and 2 cm from the edges, less the 1 cm margin)
+    let m = Isometry3::new(Vector3::new(-0.2, 0.05, 0.3), Vector3::new(0.1, -0.2, 1.0));
+    let centred = Isometry3::translation(0.0, 0.0, 0.1);
+    let r = rows_of(&f, "on_moved", &put(m, centred), &scene);
+    assert_rows(&r, &[0.0, 0.0, 0.0, -0.07, -0.07, -0.01, -0.01]);
+    // the same box pose is far from the base's start top (where `on = base` reads it)
+    let r = rows_of(&f, "stacked", &put(m, centred), &scene);
+    assert!(r[2].abs() > 0.1, "{r:?}");
+    // 5 cm along the base's short side: 3 cm over its edge, 4 with the margin
+    let off = Isometry3::translation(0.0, 0.05, 0.1);
+    let r = rows_of(&f, "on_moved", &put(m, off), &scene);
+    assert_rows(&r[3..], &[-0.07, -0.07, 0.04, -0.06]);
+    // 2 cm above the top
+    let r = rows_of(
+        &f,
+        "on_moved",
+        &put(m, Isometry3::translation(0.0, 0.0, 0.12)),
+        &scene,
+    );
+    assert_rows(&r[..3], &[0.0, 0.0, 0.02]);
 }
 
 fn x_iso(x: &[f64]) -> Isometry3<f64> {

@@ -200,6 +200,52 @@ fn stack_references_rest_on_the_supporting_box_top() {
     assert!(turned > 0, "no scene turns box_b: the test shows nothing");
 }
 
+/// `place(box_a at pa, on = box_b at pb)`: the reference of pa is drawn after pb and rests
+/// box_a inside box_b's top face at pb's current value: in a full draw, and when only pa is
+/// drawn with pb already in x (as the sequential sampler does), tilted and far from the
+/// start included.
+#[test]
+fn tower_references_rest_on_the_supporting_box_where_it_was_moved() {
+    let (plan, seeder, dist) = load("problems/gallery/tower.cg");
+    let (pa, pb) = (var(&plan, "pa"), var(&plan, "pb"));
+    assert!(seeder.rank[pb] < seeder.rank[pa]);
+    let mut rng = ChaCha8Rng::seed_from_u64(4);
+    let mut x = vec![0.0; plan.problem.dim()];
+    let tilted = Isometry3::new(Vector3::new(-0.1, 0.05, 0.2), Vector3::new(0.3, -0.2, 2.0));
+    let on_top = |x: &[f64], scene: &Scene, support: &Isometry3<f64>| {
+        let pose = read_pose(&x[seeder.draws[pa].0..]).unwrap();
+        let (a, b) = (
+            scene.object("box_a").unwrap(),
+            scene.object("box_b").unwrap(),
+        );
+        let local = support.inverse_transform_point(&pose.translation.vector.into());
+        assert!(local.x.abs() <= b.size[0] / 2.0 + 1e-9, "{local:?}");
+        assert!(local.y.abs() <= b.size[1] / 2.0 + 1e-9, "{local:?}");
+        assert!(
+            (local.z - (b.size[2] + a.size[2]) / 2.0).abs() < 1e-9,
+            "{local:?}"
+        );
+        // box_a's z axis along box_b's: standing on its top face
+        let (za, zb) = (
+            pose.rotation * Vector3::z(),
+            support.rotation * Vector3::z(),
+        );
+        assert!(za.dot(&zb).abs() > 1.0 - 1e-9, "{za:?} {zb:?}");
+    };
+    for n in 0..10 {
+        let scene = dist.generate(n).expect("scene");
+        seeder.draw(&scene, &mut rng, &mut x);
+        let at_pb = read_pose(&x[seeder.draws[pb].0..]).unwrap();
+        on_top(&x, &scene, &at_pb);
+        let start = scene.object("box_b").unwrap().start;
+        assert!((at_pb.translation.vector - start.translation.vector).norm() > 0.05);
+        // pb fixed earlier, only pa drawn
+        write_pose(&tilted, &mut x[seeder.draws[pb].0..]);
+        seeder.seed_variables(&[pa], &scene, &mut rng, &mut x);
+        on_top(&x, &scene, &tilted);
+    }
+}
+
 /// `face = +y`: the reference rests the box on a y face, at half its y size above the table.
 #[test]
 fn a_side_face_placement_is_drawn_lying_on_that_face() {
