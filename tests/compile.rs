@@ -1074,11 +1074,9 @@ fn place_on_a_moved_object_needs_an_se3_variable_of_its_own() {
         "place_at_after_face",
         errors(&src("on = base, face = y at pb"))
     );
-    let e = errors(&src("on = base at pb.pos"));
-    assert_contains(
-        &e,
-        "t.cg:16:44: error[dgcs::wrong_argument_type]: wrong argument for `place`: expected an \
-         SE3 variable after `at`, found an expression that is not a variable",
+    insta::assert_snapshot!(
+        "place_on_at_an_expression",
+        errors(&src("on = base at pb.pos"))
     );
     let e = errors(&src("on = goal at pb"));
     assert_contains(
