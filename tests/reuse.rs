@@ -455,3 +455,99 @@ fn arm_modules_can_read_only_their_targets() {
     assert_eq!(yaml.arm_inputs, ArmInputs::Targets);
     assert!(dgcs::learn::TrainConfig::from_yaml("arm_inputs: joints").is_err());
 }
+
+/// Two models of pick-and-place give a library two modules per signature; a second add of
+/// the same model keeps them, `--replace` leaves one. Where modules share a signature, the
+/// data chooses: a copy of the placement module whose recorded training range lies a metre
+/// away (and whose name sorts first, so it serves without data) covers none of the data, and
+/// the original, which covers it, serves instead.
+#[test]
+fn modules_of_one_signature_are_chosen_by_the_data_they_cover() {
+    let pp = root().join("problems/pick_place.cg");
+    let pp = pp.to_str().unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let p = |name: &str| dir.path().join(name).to_str().unwrap().to_string();
+    let (data, lib) = (p("data"), p("lib"));
+    ok(dgcs(&["data", pp, "--scenes", "8", "--out", &data]));
+    for m in ["m1", "m2"] {
+        ok(dgcs(&[
+            "train",
+            pp,
+            "--data",
+            &data,
+            "--out",
+            &p(m),
+            "--steps",
+            "2",
+            "--quiet",
+        ]));
+    }
+    let count = |out: &std::process::Output, word: &str| {
+        String::from_utf8_lossy(&out.stdout).matches(word).count()
+    };
+    let listed = || {
+        let v: serde_json::Value =
+            serde_json::from_slice(&ok(dgcs(&["library", "list", &lib, "--json"])).stdout).unwrap();
+        v["modules"].as_array().unwrap().len()
+    };
+    ok(dgcs(&["library", "add", &p("m1"), "--library", &lib]));
+    let second = ok(dgcs(&["library", "add", &p("m2"), "--library", &lib]));
+    assert_eq!(count(&second, "kept"), 0, "{second:?}");
+    assert_eq!(listed(), 8);
+    let again = ok(dgcs(&["library", "add", &p("m2"), "--library", &lib]));
+    assert_eq!(count(&again, "kept"), 4);
+    assert_eq!(listed(), 8);
+
+    // without data the first of each signature serves and the report names the other
+    let report = |extra: &[&str]| -> Vec<serde_json::Value> {
+        let mut args = vec!["compile", pp, "--library", &lib, "--json"];
+        args.extend(extra);
+        let v: serde_json::Value = serde_json::from_slice(&ok(dgcs(&args)).stdout).unwrap();
+        v["reuse"].as_array().unwrap().clone()
+    };
+    for r in report(&[]) {
+        assert!(r["coverage"].is_null(), "{r}");
+        assert_eq!(r["alternatives"].as_array().unwrap().len(), 1, "{r}");
+    }
+
+    // a far copy of the placement module, first in name order
+    let placement = Path::new(&lib).join("pick_place-p");
+    let far = Path::new(&lib).join("a_far-p");
+    std::fs::create_dir(&far).unwrap();
+    for f in std::fs::read_dir(&placement).unwrap() {
+        let f = f.unwrap().path();
+        std::fs::copy(&f, far.join(f.file_name().unwrap())).unwrap();
+    }
+    let manifest = far.join("module.json");
+    let mut e: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(&manifest).unwrap()).unwrap();
+    for key in ["mean", "min", "max"] {
+        let x = e["normalizer"][key][0].as_f64().unwrap();
+        e["normalizer"][key][0] = serde_json::json!(x + 1.0);
+    }
+    e["provenance"]["model"] = serde_json::json!("/elsewhere");
+    std::fs::write(&manifest, serde_json::to_vec(&e).unwrap()).unwrap();
+    let p_row =
+        |rows: &[serde_json::Value]| rows.iter().find(|r| r["factor"] == "p").unwrap().clone();
+    let without = p_row(&report(&[]));
+    assert_eq!(without["module"], "a_far-p");
+    let with = p_row(&report(&["--data", &data]));
+    assert_ne!(with["module"], "a_far-p", "{with}");
+    assert_eq!(with["coverage"].as_f64(), Some(1.0), "{with}");
+    let alts = with["alternatives"].as_array().unwrap();
+    assert_eq!(alts.len(), 2);
+    let far_alt = alts.iter().find(|a| a["module"] == "a_far-p").unwrap();
+    assert_eq!(far_alt["coverage"].as_f64(), Some(0.0), "{with}");
+
+    // --replace: one module per signature again
+    std::fs::remove_dir_all(&far).unwrap();
+    ok(dgcs(&[
+        "library",
+        "add",
+        &p("m1"),
+        "--library",
+        &lib,
+        "--replace",
+    ]));
+    assert_eq!(listed(), 4);
+}

@@ -17,6 +17,10 @@ pub struct Args {
     /// Report, per factor, the library module it can reuse or why it needs training.
     #[arg(long)]
     pub library: Option<PathBuf>,
+    /// A dataset of this problem (`dgcs data`): where several library modules share a
+    /// factor's signature, the one whose training range covers the most of it is chosen.
+    #[arg(long, requires = "library")]
+    pub data: Option<PathBuf>,
 }
 
 pub fn run(args: Args) -> miette::Result<()> {
@@ -26,10 +30,20 @@ pub fn run(args: Args) -> miette::Result<()> {
         None => crate::learn::TrainConfig::default(),
     };
     let modules = crate::learn::module_sizes(&plan, &config);
+    let rows: Option<Vec<Vec<f64>>> = match &args.data {
+        Some(d) => Some(
+            crate::data::Dataset::load(d, &plan)?
+                .solutions
+                .into_iter()
+                .map(|s| s.x)
+                .collect(),
+        ),
+        None => None,
+    };
     let reuse = args
         .library
         .as_deref()
-        .map(|lib| super::library::ReusePlan::load(&plan, lib, None))
+        .map(|lib| super::library::ReusePlan::load(&plan, lib, None, rows.as_deref()))
         .transpose()?;
     if args.json {
         let mut json = plan.to_json();

@@ -210,6 +210,13 @@ fn evaluate(
     let robots = load_robots(problem)?;
     let dataset = Dataset::load(data_dir, &inst.plan)?;
     let training: Vec<Vec<f64>> = dataset.solutions.into_iter().map(|s| s.x).collect();
+    // the zero-shot row chooses among modules of one signature by this data, as training
+    // with the library does
+    let reuse_plan = args
+        .library
+        .as_deref()
+        .map(|lib| super::library::ReusePlan::load(&inst.plan, lib, None, Some(&training)))
+        .transpose()?;
     let rand_data = RandDataSeeder::new(training)
         .ok_or_else(|| miette!("{}: the dataset holds no solutions", data_dir.display()))?;
     let deep = ModelSeeder::load(model_dir, &inst.plan, args.trials.max(1))
@@ -229,8 +236,7 @@ fn evaluate(
         ("rand".into(), Box::new(RandSeeder::new(problem, &robots))),
         ("rand_data".into(), Box::new(rand_data)),
     ];
-    if let Some(lib) = &args.library {
-        let reuse = super::library::ReusePlan::load(&inst.plan, lib, None)?;
+    if let (Some(lib), Some(reuse)) = (&args.library, reuse_plan) {
         if !args.json {
             reuse
                 .print(&mut std::io::stderr())

@@ -30,7 +30,7 @@ pub enum Action {
         /// The .cg file the model was trained on (default: the one its manifest records).
         #[arg(long)]
         problem: Option<PathBuf>,
-        /// Replace library modules of the same signature (default: the library's stay).
+        /// Replace library modules of the same signature (default: add beside them).
         #[arg(long)]
         replace: bool,
     },
@@ -75,8 +75,8 @@ fn add(
     for (f, (dir, what)) in manifest.spec.factors.iter().zip(&added) {
         let what = match what {
             Added::New => "added as",
-            Added::Kept => "already in the library (same signature), kept:",
-            Added::Replaced => "replaced the module of the same signature:",
+            Added::Kept => "already in the library (same signature, same model), kept:",
+            Added::Replaced => "replaced the modules of the same signature:",
         };
         println!("{:<14} {what} {}", f.name, module_name(dir));
     }
@@ -139,15 +139,34 @@ pub(crate) struct ReusePlan {
 }
 
 impl ReusePlan {
-    pub fn load(plan: &Plan, library: &Path, config: Option<&TrainConfig>) -> miette::Result<Self> {
+    /// `data`: solved instances of `plan`, by which the library chooses among modules of one
+    /// signature (their training range's coverage); without it the first one serves.
+    pub fn load(
+        plan: &Plan,
+        library: &Path,
+        config: Option<&TrainConfig>,
+        data: Option<&[Vec<f64>]>,
+    ) -> miette::Result<Self> {
         if !library.is_dir() {
             return Err(miette!("{}: no such library directory", library.display()));
         }
         let lib = Library::open(library)?;
         let robots = RobotIdentity::of_problem(&plan.problem)?;
-        let mut matches = lib.match_plan(plan, &robots)?;
+        let mut matches = lib.match_plan(plan, &robots, data)?;
         if let Some(c) = config {
             for m in &mut matches {
+                // an alternative of the training's architecture serves before none
+                let fits = |u: &Reuse| architecture_difference(&u.entry.config, c).is_none();
+                if m.reuse.as_ref().is_some_and(|u| !fits(u)) {
+                    if let Some(k) = m.alternatives.iter().position(fits) {
+                        let alt = m.alternatives.remove(k);
+                        let old = m.reuse.replace(alt).expect("checked above");
+                        m.alternatives.insert(k, old);
+                        if let Some(cov) = &mut m.coverage {
+                            cov.swap(0, k + 1);
+                        }
+                    }
+                }
                 if let Some(d) = m
                     .reuse
                     .as_ref()
@@ -190,6 +209,12 @@ impl ReusePlan {
                         "source": source(r),
                         "difference": Value::Null,
                         "extra_bodies": r.extra_bodies,
+                        "coverage": m.coverage.as_ref().map(|c| c[0]),
+                        "alternatives": m.alternatives.iter().enumerate().map(|(k, a)| json!({
+                            "module": module_name(&a.entry_dir),
+                            "source": source(a),
+                            "coverage": m.coverage.as_ref().map(|c| c[k + 1]),
+                        })).collect::<Vec<_>>(),
                     }),
                     None => json!({
                         "factor": m.name,
@@ -216,7 +241,7 @@ impl ReusePlan {
             match &m.reuse {
                 Some(r) => writeln!(
                     out,
-                    "  {:<14} reuses {} ({}){}",
+                    "  {:<14} reuses {} ({}){}{}",
                     m.name,
                     module_name(&r.entry_dir),
                     source(r),
@@ -228,7 +253,8 @@ impl ReusePlan {
                              with: shown in depth, enforced by the projection",
                             r.extra_bodies.join(", ")
                         )
-                    }
+                    },
+                    choice(m)
                 )?,
                 None => writeln!(
                     out,
@@ -243,6 +269,34 @@ impl ReusePlan {
             }
         }
         Ok(())
+    }
+}
+
+/// How the module was chosen among those of its signature, for the report.
+fn choice(m: &FactorMatch) -> String {
+    if m.alternatives.is_empty() {
+        return String::new();
+    }
+    let names = |k: usize| module_name(&m.alternatives[k].entry_dir);
+    match &m.coverage {
+        Some(c) => {
+            let others: Vec<String> = (0..m.alternatives.len())
+                .map(|k| format!("{} {:.0} %", names(k), 100.0 * c[k + 1]))
+                .collect();
+            format!(
+                "; its training range covers {:.0} % of the data, over {}",
+                100.0 * c[0],
+                others.join(", ")
+            )
+        }
+        None => {
+            let others: Vec<String> = (0..m.alternatives.len()).map(names).collect();
+            format!(
+                "; first of its signature, beside {} (with data, the one that covers it most \
+                 serves)",
+                others.join(", ")
+            )
+        }
     }
 }
 

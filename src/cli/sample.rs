@@ -128,7 +128,7 @@ fn raw(
         (Some(dir), _) => crate::runtime::ModelSampler::load_for_plan(dir, plan)
             .map_err(|e| miette!("{}: {e}", dir.display()))?,
         (None, Some(lib)) => {
-            let reuse = super::library::ReusePlan::load(plan, lib, None)?;
+            let reuse = super::library::ReusePlan::load(plan, lib, None, None)?;
             let missing = reuse.uncovered();
             if !missing.is_empty() {
                 return Err(miette!(

@@ -118,7 +118,7 @@ pub(crate) fn load_model_seeder(
     batch: usize,
 ) -> miette::Result<crate::runtime::ModelSeeder> {
     if let Some(lib) = library {
-        let reuse = super::library::ReusePlan::load(&inst.plan, lib, None)?;
+        let reuse = super::library::ReusePlan::load(&inst.plan, lib, None, None)?;
         let base = match fallback {
             Some(Fallback::Rand) => {
                 let robots = data::load_robots(&inst.plan.problem)?;

@@ -66,7 +66,8 @@ pub fn run(args: Args) -> miette::Result<()> {
                     "--library reuses per-factor modules: it needs --variant structured"
                 ));
             }
-            let r = super::library::ReusePlan::load(&plan, lib, Some(&config))?;
+            let rows: Vec<Vec<f64>> = data.solutions.iter().map(|s| s.x.clone()).collect();
+            let r = super::library::ReusePlan::load(&plan, lib, Some(&config), Some(&rows))?;
             r.print(&mut std::io::stderr())
                 .map_err(|e| miette::miette!("cannot print: {e}"))?;
             let reuse = r.reuse();

@@ -145,7 +145,8 @@ pub fn architecture_difference(a: &TrainConfig, b: &TrainConfig) -> Option<Strin
 /// An opened library.
 pub struct Library {
     pub dir: PathBuf,
-    /// Entry directories and their modules, by directory name; one per signature.
+    /// Entry directories and their modules, by directory name. Several modules may share
+    /// a signature (the same factor trained on different problems or layouts).
     pub entries: Vec<(PathBuf, ModuleEntry)>,
 }
 
@@ -172,6 +173,11 @@ pub struct FactorMatch {
     /// Without a match: the closest module (fewest differing signature entries) and the
     /// first difference to it.
     pub closest: Option<(PathBuf, String)>,
+    /// The other modules of the same signature that were not chosen.
+    pub alternatives: Vec<Reuse>,
+    /// With data: the fraction of the data each candidate's training range covers, the
+    /// chosen module first, then the alternatives in order.
+    pub coverage: Option<Vec<f64>>,
 }
 
 fn manifest_err(path: &Path, message: impl Into<String>) -> LearnError {
@@ -196,21 +202,6 @@ impl Library {
             for d in dirs {
                 entries.push((d.clone(), read_entry(&d)?));
             }
-            if let Some(twice) = entries.iter().enumerate().find_map(|(i, (d, e))| {
-                entries[..i]
-                    .iter()
-                    .find(|(_, f)| f.signature_hash == e.signature_hash)
-                    .map(|(c, _)| (c.clone(), d.clone()))
-            }) {
-                return Err(manifest_err(
-                    &twice.1.join(ENTRY_MANIFEST),
-                    format!(
-                        "the same signature as {}: a library holds one module per signature \
-                         (remove one directory)",
-                        twice.0.display()
-                    ),
-                ));
-            }
         }
         Ok(Library {
             dir: dir.to_path_buf(),
@@ -218,17 +209,45 @@ impl Library {
         })
     }
 
-    /// Matches every factor of `plan` against the library.
-    /// Matches every factor of `plan` against the library. An entry whose stored spec does
-    /// not fit the signature it claims (a hand-edited or corrupt `module.json`) is an error
-    /// naming its file.
-    pub fn match_plan(&self, plan: &Plan, robots: &[RobotIdentity]) -> Result<Vec<FactorMatch>> {
+    /// Matches every factor of `plan` against the library. Where several modules share the
+    /// factor's signature, the one whose training range covers the most of `data` (solved
+    /// instances of this problem, in its layout) serves it, ties and no data to the first
+    /// in directory order ([`Reuse::coverage`]). An entry whose stored spec does not fit the
+    /// signature it claims (a hand-edited or corrupt `module.json`) is an error naming its
+    /// file.
+    pub fn match_plan(
+        &self,
+        plan: &Plan,
+        robots: &[RobotIdentity],
+        data: Option<&[Vec<f64>]>,
+    ) -> Result<Vec<FactorMatch>> {
         let specs = super::model_spec(plan);
         (0..plan.factors.len())
             .map(|i| {
-                let m = self.match_factor(plan, robots, &specs.factors[i], i);
-                if let Some(r) = &m.reuse {
-                    r.check_fits(&specs.factors[i])?;
+                let spec = &specs.factors[i];
+                let mut m = self.match_factor(plan, robots, spec, i);
+                for r in m.reuse.iter().chain(&m.alternatives) {
+                    r.check_fits(spec)?;
+                }
+                if let (Some(rows), false) = (data, m.alternatives.is_empty()) {
+                    let chosen = m.reuse.take().expect("alternatives come with a choice");
+                    let mut all: Vec<(Reuse, f64)> = std::iter::once(chosen)
+                        .chain(std::mem::take(&mut m.alternatives))
+                        .map(|r| {
+                            let c = r.coverage(plan, spec, rows);
+                            (r, c)
+                        })
+                        .collect();
+                    // stable: the first of equal coverage stays first
+                    let best = (0..all.len())
+                        .max_by(|&a, &b| all[a].1.total_cmp(&all[b].1).then(b.cmp(&a)))
+                        .expect("a candidate");
+                    let first = all.remove(best);
+                    all.insert(0, first);
+                    m.coverage = Some(all.iter().map(|(_, c)| *c).collect());
+                    let mut it = all.into_iter().map(|(r, _)| r);
+                    m.reuse = it.next();
+                    m.alternatives = it.collect();
                 }
                 Ok(m)
             })
@@ -244,8 +263,9 @@ impl Library {
     ) -> FactorMatch {
         let f = &plan.factors[i];
         let declared = signature::factor_signature(plan, robots, i, &f.conditioning);
-        let mut reuse = None;
-        // the exact signature first, then without the image-visible extra bodies
+        let mut found: Vec<Reuse> = Vec::new();
+        // the exact signature first, then without the image-visible extra bodies; every
+        // module of the first signature that matches is a candidate
         'search: for relax in [false, true] {
             for order in signature::given_orders(&f.conditioning) {
                 let sig = if relax {
@@ -261,18 +281,22 @@ impl Library {
                         continue;
                     }
                     if let Some(targets) = target_map(spec, &sig, &e.target_keys) {
-                        reuse = Some(Reuse {
+                        found.push(Reuse {
                             entry_dir: dir.clone(),
                             entry: e.clone(),
                             given: order.clone(),
                             targets,
                             extra_bodies: sig.dropped.clone(),
                         });
-                        break 'search;
                     }
+                }
+                if !found.is_empty() {
+                    break 'search;
                 }
             }
         }
+        let mut found = found.into_iter();
+        let reuse = found.next();
         let closest = if reuse.is_some() {
             None
         } else {
@@ -289,13 +313,17 @@ impl Library {
             name: spec.name.clone(),
             reuse,
             closest,
+            alternatives: found.collect(),
+            coverage: None,
         }
     }
 
     /// Adds every module of the trained model in `model_dir` (trained for `plan`) to the
-    /// library at `lib`. The library holds one module per signature: a module whose
-    /// signature is already there is not added (the first one stays), unless `replace`.
-    /// Returns, per module, its entry directory and what happened.
+    /// library at `lib`. A module of a signature the library already holds from the same
+    /// model is not added again; one from another model is added beside it (the library
+    /// chooses between them per problem, [`Library::match_plan`]), unless `replace`, which
+    /// removes the modules of that signature first. Returns, per module, its entry
+    /// directory and what happened.
     pub fn add_model(
         lib: &Path,
         model_dir: &Path,
@@ -404,24 +432,37 @@ impl Library {
                     ..r.clone()
                 })
                 .collect();
-            let same = existing
-                .entries
-                .iter()
-                .find(|(_, e)| e.signature_hash == entry.signature_hash);
+            let same_signature = |e: &ModuleEntry| e.signature_hash == entry.signature_hash;
             let ours = |d: &PathBuf| {
                 added
                     .iter()
                     .any(|(a, k): &(PathBuf, Added)| a == d && *k != Added::Kept)
             };
-            let written = match same {
-                Some((dir, _)) if !replace || ours(dir) => (dir.clone(), Added::Kept),
-                Some((dir, _)) => {
-                    let dir = dir.clone();
-                    std::fs::remove_dir_all(&dir).map_err(io_err(&dir))?;
-                    existing.entries.retain(|(d, _)| *d != dir);
-                    (write_entry(lib, &entry, &tensors, &rows)?, Added::Replaced)
+            // the same signature from the same model (again, or a second factor of it)
+            let kept = existing.entries.iter().find(|(d, e)| {
+                same_signature(e)
+                    && (ours(d) || (!replace && e.provenance.model == entry.provenance.model))
+            });
+            let written = match kept {
+                Some((dir, _)) => (dir.clone(), Added::Kept),
+                None => {
+                    let old: Vec<PathBuf> = existing
+                        .entries
+                        .iter()
+                        .filter(|(_, e)| replace && same_signature(e))
+                        .map(|(d, _)| d.clone())
+                        .collect();
+                    for dir in &old {
+                        std::fs::remove_dir_all(dir).map_err(io_err(dir))?;
+                    }
+                    existing.entries.retain(|(d, _)| !old.contains(d));
+                    let kind = if old.is_empty() {
+                        Added::New
+                    } else {
+                        Added::Replaced
+                    };
+                    (write_entry(lib, &entry, &tensors, &rows)?, kind)
                 }
-                None => (write_entry(lib, &entry, &tensors, &rows)?, Added::New),
             };
             if written.1 != Added::Kept {
                 existing.entries.push((written.0.clone(), entry));
@@ -436,9 +477,9 @@ impl Library {
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Added {
     New,
-    /// A module of the same signature was already there and stays.
+    /// A module of the same signature from the same model was already there and stays.
     Kept,
-    /// A module of the same signature was replaced.
+    /// The modules of the same signature were replaced.
     Replaced,
 }
 
@@ -691,6 +732,48 @@ impl Reuse {
             n.targets.insert(spec.name.clone(), t.clone());
         }
         n
+    }
+
+    /// The fraction of `rows` (solved instances in the problem's layout) whose coordinates
+    /// of this module's outputs and inputs all lie within the range the module was trained
+    /// on, widened as its output bounds are (a tenth of the range and of a standard
+    /// deviation on each side). A module trained where this problem's values lie covers
+    /// most of them; one from another layout or distribution few (docs/reuse.md).
+    pub fn coverage(&self, plan: &Plan, problem_spec: &FactorSpec, rows: &[Vec<f64>]) -> f64 {
+        let spec = self.spec_for(plan, problem_spec);
+        let local = &self.entry.normalizer;
+        let mut bounds = Vec::new();
+        let mut at = 0;
+        for s in spec.outputs.iter().chain(&spec.given) {
+            for k in 0..s.dim {
+                let (lo, hi, sd) = (
+                    local.min[at + k] as f64,
+                    local.max[at + k] as f64,
+                    local.std[at + k] as f64,
+                );
+                let widen = 0.1 * (hi - lo) + 0.1 * sd;
+                bounds.push((s.offset + k, lo - widen, hi + widen));
+            }
+            at += s.dim;
+        }
+        let quaternions: Vec<usize> = spec
+            .outputs
+            .iter()
+            .chain(&spec.given)
+            .filter(|s| s.kind == super::spec::SlotKind::Se3)
+            .map(|s| s.offset + 3)
+            .collect();
+        let inside = rows
+            .iter()
+            .filter(|x| {
+                let mut x = x.to_vec();
+                super::dataset::canonicalize(&mut x, &quaternions);
+                bounds
+                    .iter()
+                    .all(|&(i, lo, hi)| x.get(i).is_some_and(|v| (lo..=hi).contains(v)))
+            })
+            .count();
+        inside as f64 / rows.len().max(1) as f64
     }
 
     /// Errors when the entry's stored layout has other widths than the factor it matched.
