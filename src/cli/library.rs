@@ -158,13 +158,10 @@ impl ReusePlan {
                 // an alternative of the training's architecture serves before none
                 let fits = |u: &Reuse| architecture_difference(&u.entry.config, c).is_none();
                 if m.reuse.as_ref().is_some_and(|u| !fits(u)) {
-                    if let Some(k) = m.alternatives.iter().position(fits) {
-                        let alt = m.alternatives.remove(k);
-                        let old = m.reuse.replace(alt).expect("checked above");
-                        m.alternatives.insert(k, old);
-                        if let Some(cov) = &mut m.coverage {
-                            cov.swap(0, k + 1);
-                        }
+                    if let (Some(k), Some(chosen)) =
+                        (m.alternatives.iter().position(fits), m.reuse.as_mut())
+                    {
+                        std::mem::swap(chosen, &mut m.alternatives[k]);
                     }
                 }
                 if let Some(d) = m
@@ -209,11 +206,11 @@ impl ReusePlan {
                         "source": source(r),
                         "difference": Value::Null,
                         "extra_bodies": r.extra_bodies,
-                        "coverage": m.coverage.as_ref().map(|c| c[0]),
-                        "alternatives": m.alternatives.iter().enumerate().map(|(k, a)| json!({
+                        "coverage": r.coverage,
+                        "alternatives": m.alternatives.iter().map(|a| json!({
                             "module": module_name(&a.entry_dir),
                             "source": source(a),
-                            "coverage": m.coverage.as_ref().map(|c| c[k + 1]),
+                            "coverage": a.coverage,
                         })).collect::<Vec<_>>(),
                     }),
                     None => json!({
@@ -254,7 +251,7 @@ impl ReusePlan {
                             r.extra_bodies.join(", ")
                         )
                     },
-                    choice(m)
+                    choice(r, &m.alternatives)
                 )?,
                 None => writeln!(
                     out,
@@ -272,25 +269,26 @@ impl ReusePlan {
     }
 }
 
-/// How the module was chosen among those of its signature, for the report.
-fn choice(m: &FactorMatch) -> String {
-    if m.alternatives.is_empty() {
+/// How the module `r` was chosen among those of its signature, for the report.
+fn choice(r: &Reuse, alternatives: &[Reuse]) -> String {
+    if alternatives.is_empty() {
         return String::new();
     }
-    let names = |k: usize| module_name(&m.alternatives[k].entry_dir);
-    match &m.coverage {
+    let name = |a: &Reuse| module_name(&a.entry_dir);
+    match r.coverage {
         Some(c) => {
-            let others: Vec<String> = (0..m.alternatives.len())
-                .map(|k| format!("{} {:.0} %", names(k), 100.0 * c[k + 1]))
+            let others: Vec<String> = alternatives
+                .iter()
+                .map(|a| format!("{} {:.0} %", name(a), 100.0 * a.coverage.unwrap_or(0.0)))
                 .collect();
             format!(
                 "; its training range covers {:.0} % of the data, over {}",
-                100.0 * c[0],
+                100.0 * c,
                 others.join(", ")
             )
         }
         None => {
-            let others: Vec<String> = (0..m.alternatives.len()).map(names).collect();
+            let others: Vec<String> = alternatives.iter().map(name).collect();
             format!(
                 "; first of its signature, beside {} (with data, the one that covers it most \
                  serves)",

@@ -162,6 +162,9 @@ pub struct Reuse {
     /// Collision bodies of the factor that the module was not trained to avoid (objects at
     /// their start, shown by the depth channel; the projection enforces them).
     pub extra_bodies: Vec<String>,
+    /// Where the library chose among modules of one signature by data: the fraction of it
+    /// this module's training range covers ([`Reuse::coverage`]).
+    pub coverage: Option<f64>,
 }
 
 /// What the library offers one factor of a problem.
@@ -175,9 +178,6 @@ pub struct FactorMatch {
     pub closest: Option<(PathBuf, String)>,
     /// The other modules of the same signature that were not chosen.
     pub alternatives: Vec<Reuse>,
-    /// With data: the fraction of the data each candidate's training range covers, the
-    /// chosen module first, then the alternatives in order.
-    pub coverage: Option<Vec<f64>>,
 }
 
 fn manifest_err(path: &Path, message: impl Into<String>) -> LearnError {
@@ -230,24 +230,16 @@ impl Library {
                     r.check_fits(spec)?;
                 }
                 if let (Some(rows), false) = (data, m.alternatives.is_empty()) {
-                    let chosen = m.reuse.take().expect("alternatives come with a choice");
-                    let mut all: Vec<(Reuse, f64)> = std::iter::once(chosen)
-                        .chain(std::mem::take(&mut m.alternatives))
-                        .map(|r| {
-                            let c = r.coverage(plan, spec, rows);
-                            (r, c)
-                        })
-                        .collect();
-                    // stable: the first of equal coverage stays first
-                    let best = (0..all.len())
-                        .max_by(|&a, &b| all[a].1.total_cmp(&all[b].1).then(b.cmp(&a)))
-                        .expect("a candidate");
-                    let first = all.remove(best);
-                    all.insert(0, first);
-                    m.coverage = Some(all.iter().map(|(_, c)| *c).collect());
-                    let mut it = all.into_iter().map(|(r, _)| r);
-                    m.reuse = it.next();
-                    m.alternatives = it.collect();
+                    let mut all: Vec<Reuse> = m.reuse.take().into_iter().collect();
+                    all.append(&mut m.alternatives);
+                    for r in &mut all {
+                        r.coverage = Some(r.coverage(plan, spec, rows));
+                    }
+                    // the most covering first; the sort is stable, so ties keep their order
+                    all.sort_by(|a, b| b.coverage.unwrap().total_cmp(&a.coverage.unwrap()));
+                    let mut all = all.into_iter();
+                    m.reuse = all.next();
+                    m.alternatives = all.collect();
                 }
                 Ok(m)
             })
@@ -287,6 +279,7 @@ impl Library {
                             given: order.clone(),
                             targets,
                             extra_bodies: sig.dropped.clone(),
+                            coverage: None,
                         });
                     }
                 }
@@ -314,7 +307,6 @@ impl Library {
             reuse,
             closest,
             alternatives: found.collect(),
-            coverage: None,
         }
     }
 
