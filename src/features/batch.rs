@@ -1,5 +1,5 @@
-//! Batched, differentiable evaluation of the features in candle: the same rows as the f64
-//! evaluation (same formulas, same discrete choices), on `[B, n_x]` assignments and a batch of
+//! Batched, differentiable evaluation of the features in candle: the built-in kinds' one
+//! definition (kinds.rs) run on a candle scalar, on `[B, n_x]` assignments and a batch of
 //! scenes. Scalars are `[B, 1]` tensors, per-sphere quantities `[B, S, 1]` and per-primitive
 //! ones `[B, 1, P]`; constants are folded before they reach candle, so forward kinematics
 //! costs a few hundred small tensor operations.
@@ -9,10 +9,11 @@ use candle_core::{DType, Device, Result, Tensor};
 use crate::check::problem::{EntityId, EntityKind, Problem, Sense};
 use crate::geometry::scene::Scene;
 
-use super::collision::{BodyPlan, PairPlan, FAR};
-use super::kinds::{ASSEMBLY_FACE_MARGIN, GRASP_FACE_MARGIN};
+use super::collision::{box_distance, sphere_distance, BodyPlan, PairPlan, FAR};
+use super::kinds::{Reads, Rows};
+use super::real::{Pose, Quat, Real, V3};
 use super::BoundScene;
-use super::{Features, Plan, PosePlan, Slot, SupportPlan};
+use super::{Features, Plan, PosePlan, Slot};
 
 /// A scalar of the batched evaluation: a folded constant or a tensor.
 #[derive(Debug, Clone)]
@@ -23,7 +24,13 @@ enum Sc {
 
 use Sc::{C, T};
 
-impl Sc {
+impl Real for Sc {
+    type Error = candle_core::Error;
+
+    fn c(v: f64) -> Sc {
+        C(v)
+    }
+
     fn add(&self, o: &Sc) -> Result<Sc> {
         Ok(match (self, o) {
             (C(a), C(b)) => C(a + b),
@@ -31,10 +38,6 @@ impl Sc {
             (C(a), T(t)) | (T(t), C(a)) => T(t.affine(1.0, *a)?),
             (T(a), T(b)) => T(a.broadcast_add(b)?),
         })
-    }
-
-    fn sub(&self, o: &Sc) -> Result<Sc> {
-        self.add(&o.neg()?)
     }
 
     fn mul(&self, o: &Sc) -> Result<Sc> {
@@ -52,17 +55,7 @@ impl Sc {
     }
 
     fn neg(&self) -> Result<Sc> {
-        Ok(match self {
-            C(a) => C(-a),
-            T(t) => T(t.neg()?),
-        })
-    }
-
-    fn map(&self, f: fn(f64) -> f64, g: fn(&Tensor) -> Result<Tensor>) -> Result<Sc> {
-        Ok(match self {
-            C(a) => C(f(*a)),
-            T(t) => T(g(t)?),
-        })
+        self.map(|a| -a, Tensor::neg)
     }
 
     fn abs(&self) -> Result<Sc> {
@@ -73,14 +66,42 @@ impl Sc {
         self.map(|v| v.max(0.0), Tensor::relu)
     }
 
-    /// min(self, 0) = −relu(−self)
-    fn min0(&self) -> Result<Sc> {
-        self.neg()?.relu()?.neg()
+    /// sqrt with a zero gradient (not NaN) where its argument is 0.
+    fn sqrt(&self) -> Result<Sc> {
+        match self {
+            C(a) => Ok(C(f64::sqrt(*a))),
+            T(t) => {
+                let pos = t.gt(0.0)?;
+                let safe = pos.where_cond(t, &t.ones_like()?)?;
+                Ok(T(pos.where_cond(&safe.sqrt()?, &t.zeros_like()?)?))
+            }
+        }
     }
 
-    fn max(&self, o: &Sc) -> Result<Sc> {
-        // max(a, b) = b + relu(a − b)
-        o.add(&self.sub(o)?.relu()?)
+    fn sin(&self) -> Result<Sc> {
+        self.map(f64::sin, Tensor::sin)
+    }
+
+    fn cos(&self) -> Result<Sc> {
+        self.map(f64::cos, Tensor::cos)
+    }
+
+    fn ge(&self, o: &Sc) -> Result<Sc> {
+        Ok(match (self, o) {
+            (C(a), C(b)) => C(if a >= b { 1.0 } else { 0.0 }),
+            (T(a), C(b)) => T(a.ge(*b)?.to_dtype(a.dtype())?),
+            (C(a), T(b)) => T(b.le(*a)?.to_dtype(b.dtype())?),
+            (T(a), T(b)) => T(a.broadcast_ge(b)?.to_dtype(a.dtype())?),
+        })
+    }
+}
+
+impl Sc {
+    fn map(&self, f: fn(f64) -> f64, g: fn(&Tensor) -> Result<Tensor>) -> Result<Sc> {
+        Ok(match self {
+            C(a) => C(f(*a)),
+            T(t) => T(g(t)?),
+        })
     }
 
     /// A `[B, 1]` (or broadcast) tensor of this value.
@@ -107,80 +128,13 @@ impl Sc {
     }
 }
 
-/// sqrt with a zero gradient (not NaN) where its argument is 0.
-fn safe_sqrt(s: &Sc) -> Result<Sc> {
-    match s {
-        C(a) => Ok(C(a.sqrt())),
-        T(t) => {
-            let pos = t.gt(0.0)?;
-            let safe = pos.where_cond(t, &t.ones_like()?)?;
-            Ok(T(pos.where_cond(&safe.sqrt()?, &t.zeros_like()?)?))
-        }
-    }
-}
+type PoseT = Pose<Sc>;
 
-#[derive(Debug, Clone)]
-struct V3([Sc; 3]);
-#[derive(Debug, Clone)]
-struct Quat([Sc; 4]);
-#[derive(Debug, Clone)]
-struct PoseT {
-    p: V3,
-    q: Quat,
-}
+/// Sphere centres `[B, S]` and radii `[1, S]` of a robot body.
+type SphereSet = (V3<Sc>, Tensor);
 
-impl V3 {
-    fn c(v: [f64; 3]) -> V3 {
-        V3(v.map(C))
-    }
-    fn add(&self, o: &V3) -> Result<V3> {
-        Ok(V3([
-            self.0[0].add(&o.0[0])?,
-            self.0[1].add(&o.0[1])?,
-            self.0[2].add(&o.0[2])?,
-        ]))
-    }
-    fn sub(&self, o: &V3) -> Result<V3> {
-        Ok(V3([
-            self.0[0].sub(&o.0[0])?,
-            self.0[1].sub(&o.0[1])?,
-            self.0[2].sub(&o.0[2])?,
-        ]))
-    }
-    fn scale(&self, s: &Sc) -> Result<V3> {
-        Ok(V3([
-            self.0[0].mul(s)?,
-            self.0[1].mul(s)?,
-            self.0[2].mul(s)?,
-        ]))
-    }
-    fn dot(&self, o: &V3) -> Result<Sc> {
-        self.0[0]
-            .mul(&o.0[0])?
-            .add(&self.0[1].mul(&o.0[1])?)?
-            .add(&self.0[2].mul(&o.0[2])?)
-    }
-    fn cross(&self, o: &V3) -> Result<V3> {
-        let [a, b, c] = &self.0;
-        let [d, e, f] = &o.0;
-        Ok(V3([
-            b.mul(f)?.sub(&c.mul(e)?)?,
-            c.mul(d)?.sub(&a.mul(f)?)?,
-            a.mul(e)?.sub(&b.mul(d)?)?,
-        ]))
-    }
-    /// The vector's coordinates in the frame whose axes are `axes`' columns.
-    fn in_frame(&self, axes: &nalgebra::Matrix3<f64>) -> Result<V3> {
-        let coordinate = |i: usize| -> Result<Sc> {
-            let mut acc = C(0.0);
-            for (j, v) in self.0.iter().enumerate() {
-                acc = acc.add(&v.scale(axes[(j, i)])?)?;
-            }
-            Ok(acc)
-        };
-        Ok(V3([coordinate(0)?, coordinate(1)?, coordinate(2)?]))
-    }
-    fn unsqueeze(&self, dim: usize) -> Result<V3> {
+impl V3<Sc> {
+    fn unsqueeze(&self, dim: usize) -> Result<V3<Sc>> {
         Ok(V3([
             self.0[0].unsqueeze(dim)?,
             self.0[1].unsqueeze(dim)?,
@@ -189,62 +143,8 @@ impl V3 {
     }
 }
 
-impl Quat {
-    fn c(q: nalgebra::UnitQuaternion<f64>) -> Quat {
-        Quat([C(q.w), C(q.i), C(q.j), C(q.k)])
-    }
-    fn imag(&self) -> V3 {
-        V3([self.0[1].clone(), self.0[2].clone(), self.0[3].clone()])
-    }
-    fn conj(&self) -> Result<Quat> {
-        let [w, x, y, z] = &self.0;
-        Ok(Quat([w.clone(), x.neg()?, y.neg()?, z.neg()?]))
-    }
-    /// Hamilton product self ⊗ o.
-    fn mul(&self, o: &Quat) -> Result<Quat> {
-        let [aw, ax, ay, az] = &self.0;
-        let [bw, bx, by, bz] = &o.0;
-        let sum = |t: [(&Sc, &Sc, f64); 4]| -> Result<Sc> {
-            let mut acc = C(0.0);
-            for (a, b, s) in t {
-                acc = acc.add(&a.mul(b)?.scale(s)?)?;
-            }
-            Ok(acc)
-        };
-        Ok(Quat([
-            sum([
-                (aw, bw, 1.0),
-                (ax, bx, -1.0),
-                (ay, by, -1.0),
-                (az, bz, -1.0),
-            ])?,
-            sum([(aw, bx, 1.0), (ax, bw, 1.0), (ay, bz, 1.0), (az, by, -1.0)])?,
-            sum([(aw, by, 1.0), (ax, bz, -1.0), (ay, bw, 1.0), (az, bx, 1.0)])?,
-            sum([(aw, bz, 1.0), (ax, by, 1.0), (ay, bx, -1.0), (az, bw, 1.0)])?,
-        ]))
-    }
-    /// Rotates v: v + w t + u × t with t = 2 u × v.
-    fn rotate(&self, v: &V3) -> Result<V3> {
-        let u = self.imag();
-        let t = u.cross(v)?.scale(&C(2.0))?;
-        v.add(&t.scale(&self.0[0])?)?.add(&u.cross(&t)?)
-    }
-    /// Column m of the rotation matrix.
-    fn axis(&self, m: usize) -> Result<V3> {
-        let mut e = [0.0; 3];
-        e[m] = 1.0;
-        self.rotate(&V3::c(e))
-    }
-    fn about_z(angle: &Sc) -> Result<Quat> {
-        let half = angle.scale(0.5)?;
-        Ok(Quat([
-            half.map(f64::cos, Tensor::cos)?,
-            C(0.0),
-            C(0.0),
-            half.map(f64::sin, Tensor::sin)?,
-        ]))
-    }
-    fn unsqueeze(&self, dim: usize) -> Result<Quat> {
+impl Quat<Sc> {
+    fn unsqueeze(&self, dim: usize) -> Result<Quat<Sc>> {
         let [w, x, y, z] = &self.0;
         Ok(Quat([
             w.unsqueeze(dim)?,
@@ -256,26 +156,6 @@ impl Quat {
 }
 
 impl PoseT {
-    fn compose(&self, o: &PoseT) -> Result<PoseT> {
-        Ok(PoseT {
-            p: self.p.add(&self.q.rotate(&o.p)?)?,
-            q: self.q.mul(&o.q)?,
-        })
-    }
-    fn inverse(&self) -> Result<PoseT> {
-        let qi = self.q.conj()?;
-        let p = qi.rotate(&self.p)?;
-        Ok(PoseT {
-            p: V3([p.0[0].neg()?, p.0[1].neg()?, p.0[2].neg()?]),
-            q: qi,
-        })
-    }
-    fn planar(x: Sc, y: Sc, theta: &Sc, z: Sc) -> Result<PoseT> {
-        Ok(PoseT {
-            p: V3([x, y, z]),
-            q: Quat::about_z(theta)?,
-        })
-    }
     fn unsqueeze(&self, dim: usize) -> Result<PoseT> {
         Ok(PoseT {
             p: self.p.unsqueeze(dim)?,
@@ -294,7 +174,7 @@ fn column(values: impl Iterator<Item = f64>, dtype: DType, device: &Device) -> R
 #[derive(Debug, Clone)]
 struct BoxT {
     pose: PoseT,
-    half: V3,
+    half: V3<Sc>,
 }
 
 impl BoxT {
@@ -332,7 +212,7 @@ impl BoxT {
 /// What the sphere side of a collision row is measured against: spheres `[B, P]` with radii
 /// `[1, P]`, or boxes `[B, 1]` each with a distance offset (0, or 2·FAR for a padded slot).
 enum Primitives {
-    Spheres(V3, Tensor),
+    Spheres(V3<Sc>, Tensor),
     Boxes(Vec<(BoxT, Sc)>),
 }
 
@@ -343,7 +223,7 @@ pub struct SceneBatch {
     dtype: DType,
     device: Device,
     /// (object, size, start pose)
-    objects: Vec<(EntityId, V3, PoseT)>,
+    objects: Vec<(EntityId, V3<Sc>, PoseT)>,
     /// (region or area, centre, half size)
     rects: Vec<(EntityId, [Sc; 2], [Sc; 2])>,
     /// (obstacle set, boxes, padding offset per slot: 0 or 2·FAR)
@@ -491,7 +371,7 @@ impl SceneBatch {
         self.scenes.is_empty()
     }
 
-    fn object(&self, e: EntityId) -> &(EntityId, V3, PoseT) {
+    fn object(&self, e: EntityId) -> &(EntityId, V3<Sc>, PoseT) {
         self.objects
             .iter()
             .find(|o| o.0 == e)
@@ -522,24 +402,9 @@ fn try4(a: [Result<Sc>; 4]) -> Result<[Sc; 4]> {
     Ok([a?, b?, c?, d?])
 }
 
-fn v3r(a: [Result<Sc>; 3]) -> Result<V3> {
+fn v3r(a: [Result<Sc>; 3]) -> Result<V3<Sc>> {
     let [a, b, c] = a;
     Ok(V3([a?, b?, c?]))
-}
-
-/// 0/1 tensor of `a >= b`, in the batch's dtype.
-fn ge(a: &Sc, b: &Sc, like: &Tensor) -> Result<Sc> {
-    let (a, b) = (a.tensor(like)?, b.tensor(like)?);
-    Ok(T(a.broadcast_ge(&b)?.to_dtype(like.dtype())?))
-}
-
-/// Σ_m mask_m · v_m
-fn select(mask: &[Sc; 3], v: [&Sc; 3]) -> Result<Sc> {
-    let mut acc = C(0.0);
-    for (m, v) in mask.iter().zip(v) {
-        acc = acc.add(&m.mul(v)?)?;
-    }
-    Ok(acc)
 }
 
 /// Materializes a broadcastable scalar at `shape`.
@@ -551,15 +416,9 @@ fn full(s: &Sc, shape: &[usize], like: &Tensor) -> Result<Tensor> {
 }
 
 /// Signed distance from points `c` to a box (broadcasting).
-fn point_box(c: &V3, b: &BoxT) -> Result<Sc> {
+fn point_box(c: &V3<Sc>, b: &BoxT) -> Result<Sc> {
     let l = b.pose.q.conj()?.rotate(&c.sub(&b.pose.p)?)?;
-    let a: Vec<Sc> = (0..3)
-        .map(|i| l.0[i].abs()?.sub(&b.half.0[i]))
-        .collect::<Result<_>>()?;
-    let o = V3([a[0].relu()?, a[1].relu()?, a[2].relu()?]);
-    let outside = safe_sqrt(&o.dot(&o)?)?;
-    let inside = a[0].max(&a[1].max(&a[2])?)?.min0()?;
-    outside.add(&inside)
+    box_distance(&l, &b.half)
 }
 
 /// Metres added to the bounding-ball tests of the batched collision search: its centres come
@@ -594,7 +453,7 @@ impl Ctx<'_> {
             .collect::<Result<_>>()?;
         let q = Quat([c[3].clone(), c[4].clone(), c[5].clone(), c[6].clone()]);
         let n2 = q.0.iter().try_fold(C(0.0), |acc, v| acc.add(&v.mul(v)?))?;
-        let inv = match safe_sqrt(&n2)? {
+        let inv = match n2.sqrt()? {
             T(t) => T(t.recip()?),
             C(a) => C(1.0 / a),
         };
@@ -611,6 +470,34 @@ impl Ctx<'_> {
             &self.col(s.global + 2)?,
             C(0.0),
         )
+    }
+}
+
+/// Reads of the batched evaluation: columns of the batch and the scenes' tensors.
+struct BatchReads<'a, 'b> {
+    f: &'a Features,
+    ctx: &'a mut Ctx<'b>,
+}
+
+impl Reads<Sc> for BatchReads<'_, '_> {
+    fn se3(&mut self, s: &Slot) -> Result<PoseT> {
+        self.ctx.se3(s)
+    }
+    fn pose(&mut self, p: &PosePlan) -> Result<PoseT> {
+        self.f.pose_batch(p, self.ctx)
+    }
+    fn coord(&mut self, s: &Slot, i: usize) -> Result<Sc> {
+        self.ctx.col(s.global + i)
+    }
+    fn size(&self, e: EntityId) -> V3<Sc> {
+        self.ctx.sb.object(e).1.clone()
+    }
+    fn start(&self, e: EntityId) -> PoseT {
+        self.ctx.sb.object(e).2.clone()
+    }
+    fn rect(&self, e: EntityId) -> ([Sc; 2], [Sc; 2]) {
+        let (_, center, half) = self.ctx.sb.rect(e);
+        (center.clone(), half.clone())
     }
 }
 
@@ -728,10 +615,7 @@ impl Features {
                     crate::geometry::robot::JointMotion::Fixed => {}
                     crate::geometry::robot::JointMotion::Revolute { axis } => {
                         let half = v.scale(0.5)?;
-                        let (c, s) = (
-                            half.map(f64::cos, Tensor::cos)?,
-                            half.map(f64::sin, Tensor::sin)?,
-                        );
+                        let (c, s) = (half.cos()?, half.sin()?);
                         let jq = Quat([c, s.scale(axis.x)?, s.scale(axis.y)?, s.scale(axis.z)?]);
                         pose.q = pose.q.mul(&jq)?;
                     }
@@ -774,175 +658,11 @@ impl Features {
         let c = &self.constraints[c];
         let x = ctx.x;
         Ok(match &c.plan {
-            Plan::Pose { lhs, rhs } => {
-                let a = self.pose_batch(lhs, ctx)?;
-                let b = self.pose_batch(rhs, ctx)?;
-                let dp = a.p.sub(&b.p)?;
-                let rel = a.q.conj()?.mul(&b.q)?;
-                let mut rows = dp.0.to_vec();
-                for i in 1..4 {
-                    rows.push(rel.0[i].scale(2.0)?);
-                }
-                rows
-            }
-            Plan::Grasp {
-                rel,
-                object,
-                opening,
-                hand,
-            } => {
-                let t = ctx.se3(rel)?;
-                let size = &ctx.sb.object(*object).1;
-                let mut axes = [t.q.axis(0)?, t.q.axis(1)?, t.q.axis(2)?];
-                let mut position = t.p.clone();
-                // the box in the hand's frame (side, fingers, approach as x, y, z), as in f64
-                if *hand != nalgebra::Matrix3::identity() {
-                    for a in &mut axes {
-                        *a = a.in_frame(hand)?;
-                    }
-                    position = position.in_frame(hand)?;
-                }
-                let ay: Vec<Sc> = axes.iter().map(|a| a.0[1].abs()).collect::<Result<_>>()?;
-                let az: Vec<Sc> = axes.iter().map(|a| a.0[2].abs()).collect::<Result<_>>()?;
-                // k: the axis between the fingers, the last of the most aligned with y (as in f64)
-                let m2 = ge(&ay[2], &ay[1], x)?.mul(&ge(&ay[2], &ay[0], x)?)?;
-                let m1 = C(1.0).sub(&m2)?.mul(&ge(&ay[1], &ay[0], x)?)?;
-                let m0 = C(1.0).sub(&m2)?.sub(&m1)?;
-                let mk = [m0, m1, m2];
-                let (mut mi, mut mj) = ([C(0.0), C(0.0), C(0.0)], [C(0.0), C(0.0), C(0.0)]);
-                for (k, m) in mk.iter().enumerate() {
-                    let (r1, r2) = ((k + 1) % 3, (k + 2) % 3);
-                    let first = m.mul(&ge(&az[r1], &az[r2], x)?)?;
-                    let second = m.sub(&first)?;
-                    mi[r1] = mi[r1].add(&first)?;
-                    mj[r2] = mj[r2].add(&first)?;
-                    mi[r2] = mi[r2].add(&second)?;
-                    mj[r1] = mj[r1].add(&second)?;
-                }
-                let comp = |i: usize| [&axes[0].0[i], &axes[1].0[i], &axes[2].0[i]];
-                let s = [&size.0[0], &size.0[1], &size.0[2]];
-                let mut width = C(-*opening);
-                for m in 0..3 {
-                    width = width.add(&s[m].mul(&ay[m])?)?;
-                }
-                let hj = select(&mj, s)?.scale(0.5)?.add(&C(-GRASP_FACE_MARGIN))?;
-                let hi = select(&mi, s)?.scale(0.5)?.add(&C(-GRASP_FACE_MARGIN))?;
-                let [px, py, pz] = position.0;
-                vec![
-                    select(&mk, comp(0))?,
-                    select(&mk, comp(2))?,
-                    select(&mj, comp(2))?,
-                    py,
-                    width,
-                    px.sub(&hj)?,
-                    px.neg()?.sub(&hj)?,
-                    pz.sub(&hi)?,
-                    pz.neg()?.sub(&hi)?,
-                ]
-            }
-            Plan::Place {
-                pose,
-                object,
-                support,
-                face,
-                margin,
-            } => {
-                let p = ctx.se3(pose)?;
-                let size = &ctx.sb.object(*object).1;
-                let (origin, [sx, sy, sz], height, half) = match support {
-                    SupportPlan::Region(e) => {
-                        let (_, center, half) = ctx.sb.rect(*e);
-                        let origin = V3([center[0].clone(), center[1].clone(), C(0.0)]);
-                        let axes = [
-                            V3::c([1.0, 0.0, 0.0]),
-                            V3::c([0.0, 1.0, 0.0]),
-                            V3::c([0.0, 0.0, 1.0]),
-                        ];
-                        (origin, axes, C(0.0), half.clone())
-                    }
-                    SupportPlan::Object(e) => {
-                        let (_, base, start) = ctx.sb.object(*e);
-                        let axes = [start.q.axis(0)?, start.q.axis(1)?, start.q.axis(2)?];
-                        let half = [base.0[0].scale(0.5)?, base.0[1].scale(0.5)?];
-                        (start.p.clone(), axes, base.0[2].scale(0.5)?, half)
-                    }
-                    SupportPlan::Moved(e, at) => {
-                        let pose = ctx.se3(at)?;
-                        let base = &ctx.sb.object(*e).1;
-                        let axes = [pose.q.axis(0)?, pose.q.axis(1)?, pose.q.axis(2)?];
-                        let half = [base.0[0].scale(0.5)?, base.0[1].scale(0.5)?];
-                        (pose.p, axes, base.0[2].scale(0.5)?, half)
-                    }
-                };
-                let (a, b, c) = (*face, (*face + 1) % 3, (*face + 2) % 3);
-                let (normal, rb, rc) = (p.q.axis(a)?, p.q.axis(b)?, p.q.axis(c)?);
-                let (hb, hc) = (size.0[b].scale(0.5)?, size.0[c].scale(0.5)?);
-                let d = p.p.sub(&origin)?;
-                let mut rows = vec![
-                    normal.dot(&sx)?,
-                    normal.dot(&sy)?,
-                    d.dot(&sz)?.sub(&height)?.sub(&size.0[a].scale(0.5)?)?,
-                ];
-                for (e, s, k) in [(&sx, 1.0, 0), (&sx, -1.0, 0), (&sy, 1.0, 1), (&sy, -1.0, 1)] {
-                    let reach = hb
-                        .mul(&rb.dot(e)?.abs()?)?
-                        .add(&hc.mul(&rc.dot(e)?.abs()?)?)?;
-                    let inside = half[k].add(&C(-*margin))?;
-                    rows.push(d.dot(e)?.scale(s)?.add(&reach)?.sub(&inside)?);
-                }
-                rows
-            }
-            Plan::JointLimits { q, limits } => {
-                let mut rows = Vec::new();
-                for (i, &(lo, hi)) in limits.iter().enumerate() {
-                    let v = ctx.col(q.global + i)?;
-                    rows.push(C(lo).sub(&v)?);
-                    rows.push(v.add(&C(-hi))?);
-                }
-                rows
-            }
             Plan::Collision {
                 bodies,
                 pairs,
                 margin,
             } => self.collision_batch(bodies, pairs, *margin, ctx)?,
-            Plan::Assembly {
-                a,
-                object_a,
-                b,
-                object_b,
-            } => {
-                let (pa, pb) = (ctx.se3(a)?, ctx.se3(b)?);
-                let sa = &ctx.sb.object(*object_a).1;
-                let sb = &ctx.sb.object(*object_b).1;
-                let (ax, ay, az) = (pa.q.axis(0)?, pa.q.axis(1)?, pa.q.axis(2)?);
-                let (bx, bz) = (pb.q.axis(0)?, pb.q.axis(2)?);
-                let d = pb.p.sub(&pa.p)?;
-                let hx = sa.0[0].scale(0.5)?.add(&C(-ASSEMBLY_FACE_MARGIN))?;
-                let hy = sa.0[1].scale(0.5)?.add(&C(-ASSEMBLY_FACE_MARGIN))?;
-                let (dx, dy) = (ax.dot(&d)?, ay.dot(&d)?);
-                vec![
-                    ax.dot(&bz)?,
-                    ay.dot(&bz)?,
-                    ax.dot(&bx)?,
-                    az.dot(&d)?.sub(&sa.0[2].add(&sb.0[2])?.scale(0.5)?)?,
-                    dx.sub(&hx)?,
-                    dx.neg()?.sub(&hx)?,
-                    dy.sub(&hy)?,
-                    dy.neg()?.sub(&hy)?,
-                ]
-            }
-            Plan::InArea { base, area } => {
-                let (_, center, half) = ctx.sb.rect(*area);
-                let dx = ctx.col(base.global)?.sub(&center[0])?;
-                let dy = ctx.col(base.global + 1)?.sub(&center[1])?;
-                vec![
-                    dx.sub(&half[0])?,
-                    dx.neg()?.sub(&half[0])?,
-                    dy.sub(&half[1])?,
-                    dy.neg()?.sub(&half[1])?,
-                ]
-            }
             Plan::Algebraic { tape, .. } => {
                 let values: Vec<Tensor> = tape
                     .scene
@@ -978,6 +698,15 @@ impl Features {
                     .map(|i| t.narrow(1, i, 1).map(T))
                     .collect::<Result<_>>()?
             }
+            plan => {
+                let mut rows = Vec::new();
+                let mut out = Rows {
+                    values: &mut rows,
+                    labels: None,
+                };
+                plan.define(&mut BatchReads { f: self, ctx }, &mut out)?;
+                rows
+            }
         })
     }
 
@@ -988,7 +717,7 @@ impl Features {
         q: &Slot,
         base: Option<&Slot>,
         ctx: &mut Ctx,
-    ) -> Result<(V3, Tensor)> {
+    ) -> Result<SphereSet> {
         let poses = self.link_poses(robot, q, base, ctx)?;
         let model = &self.spheres[robot];
         let b = ctx.x.dim(0)?;
@@ -1065,11 +794,11 @@ impl Features {
         groups: &[Option<usize>],
         margin: f64,
         clipped: bool,
-        (a, b): (&(V3, Tensor), &(V3, Tensor)),
+        (a, b): (&SphereSet, &SphereSet),
         (balls_a, balls_b): (&[GroupBall], &[GroupBall]),
         like: &Tensor,
     ) -> Result<Vec<Sc>> {
-        let points = |v: &V3| -> Result<Vec<Vec<[f64; 3]>>> {
+        let points = |v: &V3<Sc>| -> Result<Vec<Vec<[f64; 3]>>> {
             let c: Vec<Vec<Vec<f64>>> =
                 v.0.iter()
                     .map(|s| match s {
@@ -1146,7 +875,7 @@ impl Features {
         let device = like.device();
         let ia = Tensor::from_vec(ia, (bsz, rows), device)?;
         let ib = Tensor::from_vec(ib, (bsz, rows), device)?;
-        let pick = |v: &V3, idx: &Tensor| -> Result<V3> {
+        let pick = |v: &V3<Sc>, idx: &Tensor| -> Result<V3<Sc>> {
             let g = |s: &Sc| match s {
                 T(t) => t.gather(idx, 1).map(T),
                 C(v) => Ok(C(*v)),
@@ -1155,7 +884,7 @@ impl Features {
         };
         let delta = pick(&a.0, &ia)?.sub(&pick(&b.0, &ib)?)?;
         let rsum = Tensor::from_vec(rsum, (bsz, rows), device)?.to_dtype(like.dtype())?;
-        let dist = safe_sqrt(&delta.dot(&delta)?)?.sub(&T(rsum))?;
+        let dist = sphere_distance(&delta, &T(rsum))?;
         let dist = full(&dist, &[bsz, rows], like)?;
         let found = Tensor::from_vec(found, (bsz, rows), device)?;
         let far = Tensor::full(FAR, (bsz, rows), device)?.to_dtype(like.dtype())?;
@@ -1170,7 +899,7 @@ impl Features {
         object: EntityId,
         pose: &PosePlan,
         ctx: &mut Ctx,
-    ) -> Result<(BoxT, V3, Sc)> {
+    ) -> Result<(BoxT, V3<Sc>, Sc)> {
         let pose = self.pose_batch(pose, ctx)?;
         let size = &ctx.sb.object(object).1;
         let half = V3([
@@ -1192,7 +921,7 @@ impl Features {
             half.0[2].mul(&signs(4)?)?,
         ]);
         let centres = pose.p.add(&pose.q.rotate(&local)?)?;
-        let radius = safe_sqrt(&half.dot(&half)?)?.scale(0.5)?;
+        let radius = half.dot(&half)?.sqrt()?.scale(0.5)?;
         Ok((BoxT { pose, half }, centres, radius))
     }
 
@@ -1207,7 +936,7 @@ impl Features {
         let b = x.dim(0)?;
         let mut rows = Vec::with_capacity(pairs.len());
         // sphere centres [B, S] and radii per robot body, computed once per constraint
-        let mut robot_spheres: Vec<Option<(V3, Tensor)>> = vec![None; bodies.len()];
+        let mut robot_spheres: Vec<Option<SphereSet>> = vec![None; bodies.len()];
         let mut k = 0;
         while k < pairs.len() {
             // a run of rows that share both bodies: their closest pairs are found together
@@ -1346,7 +1075,7 @@ impl Features {
 /// closest pair, as in f64 (a plain min would pass it to every tied pair, and sphere grids
 /// make exact ties), and the backward pass costs B pairs per row, not B·S·P.
 fn closest_pairs(
-    centres: &V3,
+    centres: &V3<Sc>,
     radius: &Sc,
     others: &Primitives,
     groups: &[Option<std::ops::Range<usize>>],
@@ -1371,9 +1100,7 @@ fn closest_pairs(
         Primitives::Spheres(c2, r2) => {
             let c2 = V3(c2.0.clone().map(|c| c.detach())).unsqueeze(1)?;
             let delta = cd.sub(&c2)?;
-            let d = safe_sqrt(&delta.dot(&delta)?)?
-                .sub(&T(r2.detach().unsqueeze(1)?))?
-                .sub(&rd)?;
+            let d = sphere_distance(&delta, &T(r2.detach().unsqueeze(1)?))?.sub(&rd)?;
             full(&d, &[b, s, p], like)?
         }
         Primitives::Boxes(boxes) => {
@@ -1426,7 +1153,7 @@ fn closest_pairs(
                 pick(&c2.0[2], p, &jb)?,
             ]);
             let delta = c.sub(&c2)?;
-            safe_sqrt(&delta.dot(&delta)?)?.sub(&pick(&T(r2.clone()), p, &jb)?)?
+            sphere_distance(&delta, &pick(&T(r2.clone()), p, &jb)?)?
         }
         Primitives::Boxes(boxes) => {
             // every part of every box side by side [B, P], then the chosen box's

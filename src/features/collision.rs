@@ -7,6 +7,10 @@
 //! group's spheres and all primitives of the other body (a hard min: its Jacobian is that of
 //! the closest sphere–primitive pair). A body with no primitives (no obstacles) is at
 //! [`FAR`] metres.
+//!
+//! The two distances ([`box_distance`], [`sphere_distance`]) are defined once over [`Real`]:
+//! the f64 search measures with them on `f64`, takes the closest pair's gradient from them
+//! on dual numbers, and the batched rows (batch.rs) measure with them on tensors.
 
 use std::ops::Range;
 
@@ -17,7 +21,8 @@ use crate::geometry::robot::Robot;
 use crate::geometry::scene::{Obstacle, Scene};
 
 use super::kin::{planar_isometry, v3, w3};
-use super::kinds::nan_iso;
+use super::kinds::{nan_iso, INFALLIBLE};
+use super::real::{Dual, Real, Res, V3};
 use super::spheres::{RobotSpheres, SpheresError};
 use super::{BoundScene, Features, PosePlan, Slot, Workspace};
 
@@ -240,22 +245,33 @@ pub(crate) fn object_spheres(h: &Vector3<f64>) -> impl Iterator<Item = (Vector3<
     })
 }
 
-/// Signed distance from a point to a box, and its gradient w.r.t. the point (world frame).
-pub(crate) fn point_box(
-    p: &Vector3<f64>,
-    iso: &Isometry3<f64>,
-    h: &Vector3<f64>,
-) -> (f64, Vector3<f64>) {
-    let l = iso.inverse_transform_point(&(*p).into()).coords;
-    let (d, g) = local_box_distance(&l, h);
-    (d, iso.rotation * g)
+/// Signed distance from a point to a box, given the point's coordinates `l` in the box frame
+/// and the box's half extents `h`: the one definition both evaluations measure with.
+pub(crate) fn box_distance<R: Real>(l: &V3<R>, h: &V3<R>) -> Res<R, R> {
+    let [a0, a1, a2] = [0, 1, 2].map(|i| l.0[i].abs().and_then(|v| v.sub(&h.0[i])));
+    let a = [a0?, a1?, a2?];
+    let o = V3([a[0].relu()?, a[1].relu()?, a[2].relu()?]);
+    let outside = o.dot(&o)?.sqrt()?;
+    let inside = a[0].max(&a[1].max(&a[2])?)?.min0()?;
+    outside.add(&inside)
 }
 
-/// A box ready for many point queries: centre, rotation and its transpose, half extents.
+/// Distance between the surfaces of two spheres whose centres are `delta` apart and whose
+/// radii sum to `radii` (both evaluations).
+pub(crate) fn sphere_distance<R: Real>(delta: &V3<R>, radii: &R) -> Res<R, R> {
+    delta.dot(delta)?.sqrt()?.sub(radii)
+}
+
+/// The gradient of [`sphere_distance`] w.r.t. the first centre.
+fn sphere_gradient(delta: &Vector3<f64>) -> Vector3<f64> {
+    let d = V3([0, 1, 2].map(|i| Dual::<3>::seed(delta[i], i)));
+    Vector3::from(sphere_distance(&d, &Dual::c(0.0)).expect(INFALLIBLE).g)
+}
+
+/// A box ready for many point queries: centre, transposed rotation, half extents.
 #[derive(Debug, Clone)]
 pub(crate) struct PlacedBox {
     c: Vector3<f64>,
-    r: Matrix3<f64>,
     rt: Matrix3<f64>,
     h: Vector3<f64>,
     /// Radius of the bounding ball, |h|.
@@ -267,15 +283,15 @@ impl PlacedBox {
         let r = *iso.rotation.to_rotation_matrix().matrix();
         PlacedBox {
             c: iso.translation.vector,
-            r,
             rt: r.transpose(),
             reach: h.norm(),
             h,
         }
     }
 
-    /// As [`point_box`]; `None` when the box's bounding ball is already `limit` away.
-    fn distance(&self, p: &Vector3<f64>, limit: f64) -> Option<(f64, Vector3<f64>)> {
+    /// [`box_distance`] of `p` (world frame); `None` when the box's bounding ball is already
+    /// `limit` away.
+    fn distance(&self, p: &Vector3<f64>, limit: f64) -> Option<f64> {
         let rel = p - self.c;
         // |rel| − |h| ≥ limit, without the square root
         let far = limit + self.reach;
@@ -283,23 +299,21 @@ impl PlacedBox {
             return None;
         }
         let l = self.rt * rel;
-        let (d, g) = local_box_distance(&l, &self.h);
-        Some((d, self.r * g))
+        Some(box_distance(&V3(l.into()), &V3(self.h.into())).expect(INFALLIBLE))
     }
-}
 
-/// Signed distance from a point to a box in the box frame, and its gradient (box frame).
-fn local_box_distance(l: &Vector3<f64>, h: &Vector3<f64>) -> (f64, Vector3<f64>) {
-    let q = l.abs() - h;
-    let sgn = |v: f64| if v < 0.0 { -1.0 } else { 1.0 };
-    let out = q.map(|v| v.max(0.0));
-    let n_out = out.norm();
-    if n_out > 0.0 {
-        let g = Vector3::new(sgn(l.x) * out.x, sgn(l.y) * out.y, sgn(l.z) * out.z) / n_out;
-        (n_out, g)
-    } else {
-        let k = q.imax();
-        (q[k], Vector3::ith(k, sgn(l[k])))
+    /// The gradient of [`PlacedBox::distance`] w.r.t. `p` (world frame), by dual numbers
+    /// seeded along the world axes.
+    fn gradient(&self, p: &Vector3<f64>) -> Vector3<f64> {
+        let l = self.rt * (p - self.c);
+        let row =
+            |i: usize| Dual::<3>::new(l[i], [self.rt[(i, 0)], self.rt[(i, 1)], self.rt[(i, 2)]]);
+        let h = V3(<[f64; 3]>::from(self.h).map(Dual::c));
+        Vector3::from(
+            box_distance(&V3([row(0), row(1), row(2)]), &h)
+                .expect(INFALLIBLE)
+                .g,
+        )
     }
 }
 
@@ -447,9 +461,9 @@ impl Features {
                 ),
                 _ => (ws.body_jets[0].iso.translation.vector, ps.half.norm()),
             };
-            // closest pair: (distance, sphere index, other primitive index, gradient wrt centre);
-            // pairs at least `cutoff` apart are not measured
-            let mut best = (cutoff, usize::MAX, usize::MAX, Vector3::zeros());
+            // closest pair: (distance, sphere index, other primitive index); pairs at least
+            // `cutoff` apart are not measured
+            let mut best = (cutoff, usize::MAX, usize::MAX);
             let own = match (side, p.group) {
                 (BodyPlan::Robot { robot, .. }, Some(g)) => Some((*robot, g)),
                 _ => None,
@@ -488,9 +502,10 @@ impl Features {
                                 if near <= 0.0 || delta.norm_squared() >= near * near {
                                     continue;
                                 }
-                                let dist = delta.norm();
-                                if dist - r - r2 < best.0 {
-                                    best = (dist - r - r2, i, j, delta / dist);
+                                let d = sphere_distance(&V3(delta.into()), &(r + r2))
+                                    .expect(INFALLIBLE);
+                                if d < best.0 {
+                                    best = (d, i, j);
                                 }
                             }
                         }
@@ -499,19 +514,16 @@ impl Features {
                 BodyPlan::Object { .. } => {
                     // a point is at least its distance to the box centre less |h| from the
                     // box: groups and spheres that far need no measuring
-                    let (centre, reach) = (ws.body_jets[1].iso.translation.vector, po.half.norm());
-                    let near = best.0 + br + reach;
-                    if near > 0.0 && (bc - centre).norm_squared() < near * near {
+                    let b = PlacedBox::new(&ws.body_jets[1].iso, po.half);
+                    let near = best.0 + br + b.reach;
+                    if near > 0.0 && (bc - b.c).norm_squared() < near * near {
                         place_own(ws);
                         for i in range {
                             let c = Vector3::from(ws.centers[0][i]);
-                            let near = best.0 + radius(i) + reach;
-                            if near <= 0.0 || (c - centre).norm_squared() >= near * near {
-                                continue;
-                            }
-                            let (d, g) = point_box(&c, &ws.body_jets[1].iso, &po.half);
-                            if d - radius(i) < best.0 {
-                                best = (d - radius(i), i, 0, g);
+                            if let Some(d) = b.distance(&c, best.0 + radius(i)) {
+                                if d - radius(i) < best.0 {
+                                    best = (d - radius(i), i, 0);
+                                }
                             }
                         }
                     }
@@ -521,7 +533,7 @@ impl Features {
                         // a signed distance changes by at most the distance moved, so the
                         // distance of the ball's centre bounds every sphere of the group
                         match ws.boxes[j].distance(&bc, best.0 + br) {
-                            Some((d, _)) if d - br < best.0 => {}
+                            Some(d) if d - br < best.0 => {}
                             _ => continue,
                         }
                         place_own(ws);
@@ -529,9 +541,9 @@ impl Features {
                         for i in range.clone() {
                             let c = Vector3::from(ws.centers[0][i]);
                             let r = radius(i);
-                            if let Some((d, g)) = b.distance(&c, best.0 + r) {
+                            if let Some(d) = b.distance(&c, best.0 + r) {
                                 if d - r < best.0 {
-                                    best = (d - r, i, j, g);
+                                    best = (d - r, i, j);
                                 }
                             }
                         }
@@ -542,12 +554,20 @@ impl Features {
             let Some(j) = jac.as_deref_mut() else {
                 continue;
             };
-            let (_, i, k, g) = best;
+            let (_, i, k) = best;
             if i == usize::MAX || out[row] < ws.row_floor {
                 continue;
             }
             let jrow = &mut j[row * n..(row + 1) * n];
             let c = Vector3::from(ws.centers[0][i]);
+            // the distance's gradient w.r.t. the sphere centre
+            let g = match &bodies[p.other] {
+                BodyPlan::Robot { .. } => sphere_gradient(&(c - Vector3::from(ws.centers[1][k]))),
+                BodyPlan::Object { .. } => {
+                    PlacedBox::new(&ws.body_jets[1].iso, po.half).gradient(&c)
+                }
+                _ => ws.boxes[k].gradient(&c),
+            };
             // d(margin − d) = −g · (motion of the sphere centre − motion of the other point)
             self.add_point_motion(side, 0, i, &c, -g, ws, jrow);
             match &bodies[p.other] {

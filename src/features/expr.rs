@@ -14,6 +14,7 @@ use crate::check::problem::{
 };
 
 use super::kin::{w3, PoseJet};
+use super::real::sign;
 use super::{BoundScene, Locals, PosePlan, LISTED};
 
 /// Coordinates a pose leaf offers: its origin, then the world directions of its local x, y
@@ -465,15 +466,5 @@ impl Tape {
             .map(|(&l, &r)| &t[l] - &t[r])
             .collect::<candle_core::Result<_>>()?;
         Tensor::cat(&rows, 1)
-    }
-}
-
-pub(crate) fn sign(v: f64) -> f64 {
-    if v > 0.0 {
-        1.0
-    } else if v < 0.0 {
-        -1.0
-    } else {
-        0.0
     }
 }

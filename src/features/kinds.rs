@@ -1,24 +1,566 @@
-//! f64 evaluation of each constraint kind with its exact Jacobian over local coordinates.
+//! Each built-in constraint kind defined once: its rows (sense, label and formula) over any
+//! [`Real`] scalar, reading its variables and the scene through [`Reads`]. The f64 values run
+//! the definition on `f64`; the exact Jacobian runs it on [`Dual`] numbers seeded along the
+//! twists of the poses it reads, then chains those with the poses' kinematic twists; the
+//! training loss runs it on candle tensors (batch.rs); the row labels come from one run at
+//! compile time. Collision rows (collision.rs) and algebraic rows (expr.rs) have their own
+//! single definitions.
 
-use nalgebra::{Isometry3, Matrix3, Vector3};
+use std::fmt;
 
+use nalgebra::{Isometry3, Matrix3};
+
+use crate::check::problem::{EntityId, Face, Sense};
+
+use super::kin::{planar_isometry, PoseJet};
+use super::real::{Dual, Pose, Quat, Real, Res, V3};
 use super::BoundScene;
+use super::{Compiled, Features, Plan, PosePlan, Row, Slot, SupportPlan, Workspace};
 
-use super::kin::{planar_isometry, v3, w3, PoseJet, Twist};
-use super::{Compiled, Features, Plan, PosePlan, SupportPlan, Workspace};
 /// The fingertip centre stays this far inside the grasped face's edges, metres.
 pub const GRASP_FACE_MARGIN: f64 = 0.01;
 /// Box b's centre stays this far inside the contact face of box a, metres.
 pub const ASSEMBLY_FACE_MARGIN: f64 = 0.005;
 
+/// Input slots one dual pass carries: one pose (six twist coordinates), or two. A definition
+/// that reads more is differentiated in several passes.
+pub(crate) const NARROW: usize = 6;
+pub(crate) const WIDE: usize = 12;
+
+/// Why an f64 or dual evaluation cannot fail (only candle operations do).
+pub(crate) const INFALLIBLE: &str = "f64 and dual arithmetic never fails";
+
 pub(crate) fn nan_iso() -> Isometry3<f64> {
     Isometry3::translation(f64::NAN, f64::NAN, f64::NAN)
 }
 
-/// Adds `gv·v + gw·ω` of every column's twist to a Jacobian row.
-pub(crate) fn add_row(row: &mut [f64], d: &[Twist], gv: Vector3<f64>, gw: Vector3<f64>) {
-    for (r, t) in row.iter_mut().zip(d) {
-        *r += gv.dot(&v3(t)) + gw.dot(&w3(t));
+/// What a constraint's definition reads: its variables (as poses or coordinates) and the
+/// scene's quantities, as scalars of the evaluation at hand.
+pub(crate) trait Reads<R: Real> {
+    /// The pose of an SE3 variable (its stored quaternion normalized).
+    fn se3(&mut self, s: &Slot) -> Res<Pose<R>, R>;
+    /// The pose a pose expression evaluates to.
+    fn pose(&mut self, p: &PosePlan) -> Res<Pose<R>, R>;
+    /// Coordinate `i` of a variable.
+    fn coord(&mut self, s: &Slot, i: usize) -> Res<R, R>;
+    /// An object's size (NaN where the scene lacks the object).
+    fn size(&self, e: EntityId) -> V3<R>;
+    /// An object's start pose.
+    fn start(&self, e: EntityId) -> Pose<R>;
+    /// A region's or base area's centre and half size.
+    fn rect(&self, e: EntityId) -> ([R; 2], [R; 2]);
+}
+
+/// Where a definition writes its rows: their values, and when asked their senses and labels.
+pub(crate) struct Rows<'a, R> {
+    pub values: &'a mut Vec<R>,
+    pub labels: Option<&'a mut Vec<Row>>,
+}
+
+impl<R> Rows<'_, R> {
+    fn push(&mut self, sense: Sense, label: fmt::Arguments, v: R) {
+        if let Some(l) = self.labels.as_deref_mut() {
+            l.push(Row {
+                sense,
+                label: label.to_string(),
+            });
+        }
+        self.values.push(v);
+    }
+
+    fn eq(&mut self, label: fmt::Arguments, v: R) {
+        self.push(Sense::Eq, label, v);
+    }
+
+    fn ineq(&mut self, label: fmt::Arguments, v: R) {
+        self.push(Sense::Ineq, label, v);
+    }
+}
+
+const AXES: [&str; 3] = ["x", "y", "z"];
+
+/// The face a placed box rests on, as its rows name it ("upright", "+x face down").
+struct FaceDown(Face);
+
+impl fmt::Display for FaceDown {
+    fn fmt(&self, f: &mut fmt::Formatter) -> fmt::Result {
+        if self.0 == Face::BOTTOM {
+            return f.write_str("upright");
+        }
+        let sign = if self.0.positive { "+" } else { "-" };
+        write!(f, "{sign}{} face down", AXES[self.0.axis])
+    }
+}
+
+/// Σ_m mask_m · v_m: the value a 0/1 mask selects.
+fn select<R: Real>(mask: &[R; 3], v: [&R; 3]) -> Res<R, R> {
+    let mut acc = R::c(0.0);
+    for (m, v) in mask.iter().zip(v) {
+        acc = acc.add(&m.mul(v)?)?;
+    }
+    Ok(acc)
+}
+
+/// The top of a `place`'s support: a point on its axis, its axes (`axes[2]` the top's
+/// normal), the top's height above the point and its half extents.
+struct Top<R> {
+    origin: V3<R>,
+    axes: [V3<R>; 3],
+    height: R,
+    half: [R; 2],
+}
+
+/// Half extents of a support's top (they read no variable).
+fn top_half<R: Real>(support: &SupportPlan, r: &impl Reads<R>) -> Res<[R; 2], R> {
+    match support {
+        SupportPlan::Region(e) => Ok(r.rect(*e).1),
+        SupportPlan::Object(e) | SupportPlan::Moved(e, _) => {
+            let base = r.size(*e);
+            Ok([base.0[0].scale(0.5)?, base.0[1].scale(0.5)?])
+        }
+    }
+}
+
+fn support_top<R: Real>(support: &SupportPlan, r: &mut impl Reads<R>) -> Res<Top<R>, R> {
+    let half = top_half(support, r)?;
+    let box_top = |pose: Pose<R>, base: V3<R>| -> Res<Top<R>, R> {
+        Ok(Top {
+            axes: [pose.q.axis(0)?, pose.q.axis(1)?, pose.q.axis(2)?],
+            origin: pose.p,
+            height: base.0[2].scale(0.5)?,
+            half: half.clone(),
+        })
+    };
+    match support {
+        SupportPlan::Region(e) => {
+            let (center, _) = r.rect(*e);
+            let [cx, cy] = center;
+            Ok(Top {
+                origin: V3([cx, cy, R::c(0.0)]),
+                axes: [
+                    V3::c([1.0, 0.0, 0.0]),
+                    V3::c([0.0, 1.0, 0.0]),
+                    V3::c([0.0, 0.0, 1.0]),
+                ],
+                height: R::c(0.0),
+                half,
+            })
+        }
+        SupportPlan::Object(e) => box_top(r.start(*e), r.size(*e)),
+        SupportPlan::Moved(e, at) => {
+            let pose = r.se3(at)?;
+            box_top(pose, r.size(*e))
+        }
+    }
+}
+
+impl Plan {
+    /// The rows of a built-in kind, the one definition every evaluation runs. Collision and
+    /// algebraic constraints write no rows here (collision.rs and expr.rs define them).
+    pub(crate) fn define<R: Real>(&self, r: &mut impl Reads<R>, out: &mut Rows<R>) -> Res<(), R> {
+        match self {
+            Plan::Pose { lhs, rhs } => {
+                let a = r.pose(lhs)?;
+                let b = r.pose(rhs)?;
+                let dp = a.p.sub(&b.p)?;
+                // rotation rows: 2 vec(q_a⁻¹ q_b) ≈ angle · axis for small errors
+                let rel = a.q.conj()?.mul(&b.q)?;
+                for (i, v) in dp.0.into_iter().enumerate() {
+                    out.eq(format_args!("position {}", AXES[i]), v);
+                }
+                for i in 1..4 {
+                    out.eq(
+                        format_args!("rotation {}", AXES[i - 1]),
+                        rel.0[i].scale(2.0)?,
+                    );
+                }
+            }
+            Plan::Grasp {
+                rel,
+                object,
+                opening,
+                hand,
+            } => {
+                let t = r.se3(rel)?;
+                let size = r.size(*object);
+                let mut axes = [t.q.axis(0)?, t.q.axis(1)?, t.q.axis(2)?];
+                let mut position = t.p.clone();
+                // the box in the hand's frame (side, fingers, approach as x, y, z)
+                if *hand != Matrix3::identity() {
+                    for a in &mut axes {
+                        *a = a.in_frame(hand)?;
+                    }
+                    position = position.in_frame(hand)?;
+                }
+                let ay = [0, 1, 2].map(|m| axes[m].0[1].abs());
+                let [ay0, ay1, ay2] = ay;
+                let ay = [ay0?, ay1?, ay2?];
+                let az = [0, 1, 2].map(|m| axes[m].0[2].abs());
+                let [az0, az1, az2] = az;
+                let az = [az0?, az1?, az2?];
+                // k: the axis between the fingers, the last of the most aligned with y; of the
+                // other two, i along the approach (the more aligned with z) and j along x
+                let m2 = ay[2].ge(&ay[1])?.mul(&ay[2].ge(&ay[0])?)?;
+                let m1 = R::c(1.0).sub(&m2)?.mul(&ay[1].ge(&ay[0])?)?;
+                let m0 = R::c(1.0).sub(&m2)?.sub(&m1)?;
+                let mk = [m0, m1, m2];
+                let zero = || [R::c(0.0), R::c(0.0), R::c(0.0)];
+                let (mut mi, mut mj) = (zero(), zero());
+                for (k, m) in mk.iter().enumerate() {
+                    let (r1, r2) = ((k + 1) % 3, (k + 2) % 3);
+                    let first = m.mul(&az[r1].ge(&az[r2])?)?;
+                    let second = m.sub(&first)?;
+                    mi[r1] = mi[r1].add(&first)?;
+                    mj[r2] = mj[r2].add(&first)?;
+                    mi[r2] = mi[r2].add(&second)?;
+                    mj[r1] = mj[r1].add(&second)?;
+                }
+                let comp = |i: usize| [&axes[0].0[i], &axes[1].0[i], &axes[2].0[i]];
+                let s = [&size.0[0], &size.0[1], &size.0[2]];
+                let mut width = R::c(-*opening);
+                for m in 0..3 {
+                    width = width.add(&s[m].mul(&ay[m])?)?;
+                }
+                let hj = select(&mj, s)?.scale(0.5)?.plus(-GRASP_FACE_MARGIN)?;
+                let hi = select(&mi, s)?.scale(0.5)?.plus(-GRASP_FACE_MARGIN)?;
+                let [px, py, pz] = position.0;
+                out.eq(
+                    format_args!("finger axis ⟂ gripper x"),
+                    select(&mk, comp(0))?,
+                );
+                out.eq(
+                    format_args!("finger axis ⟂ approach"),
+                    select(&mk, comp(2))?,
+                );
+                out.eq(format_args!("side face ⟂ approach"), select(&mj, comp(2))?);
+                out.eq(format_args!("centred between fingers"), py);
+                out.ineq(format_args!("width <= opening"), width);
+                out.ineq(format_args!("in face +x"), px.sub(&hj)?);
+                out.ineq(format_args!("in face -x"), px.neg()?.sub(&hj)?);
+                out.ineq(format_args!("in face +z"), pz.sub(&hi)?);
+                out.ineq(format_args!("in face -z"), pz.neg()?.sub(&hi)?);
+            }
+            Plan::Place {
+                pose,
+                object,
+                support,
+                face,
+                margin,
+                support_name,
+            } => {
+                let p = r.se3(pose)?;
+                let size = r.size(*object);
+                let top = support_top(support, r)?;
+                let [sx, sy, sz] = &top.axes;
+                let (a, b, c) = (face.axis, (face.axis + 1) % 3, (face.axis + 2) % 3);
+                let (normal, rb, rc) = (p.q.axis(a)?, p.q.axis(b)?, p.q.axis(c)?);
+                let (hb, hc) = (size.0[b].scale(0.5)?, size.0[c].scale(0.5)?);
+                let d = p.p.sub(&top.origin)?;
+                let (on, inside) = match support {
+                    SupportPlan::Region(_) => ("on table", "in region"),
+                    _ => ("on", "on"),
+                };
+                let name = match support {
+                    SupportPlan::Region(_) => "",
+                    _ => support_name.as_str(),
+                };
+                let gap = if name.is_empty() { "" } else { " " };
+                let down = FaceDown(*face);
+                out.eq(format_args!("{down} x"), normal.dot(sx)?);
+                out.eq(format_args!("{down} y"), normal.dot(sy)?);
+                let rest = d.dot(sz)?.sub(&top.height)?;
+                out.eq(
+                    format_args!("{on}{gap}{name}"),
+                    rest.sub(&size.0[a].scale(0.5)?)?,
+                );
+                // footprint corners p ± hb r_b ± hc r_c: the farthest along ±e is
+                // ±d·e + hb |r_b·e| + hc |r_c·e|
+                for (e, s, k, side) in [(sx, 1.0, 0, "+x"), (sx, -1.0, 0, "-x")]
+                    .into_iter()
+                    .chain([(sy, 1.0, 1, "+y"), (sy, -1.0, 1, "-y")])
+                {
+                    let reach = hb
+                        .mul(&rb.dot(e)?.abs()?)?
+                        .add(&hc.mul(&rc.dot(e)?.abs()?)?)?;
+                    let room = top.half[k].plus(-*margin)?;
+                    out.ineq(
+                        format_args!("{inside}{gap}{name} {side}"),
+                        d.dot(e)?.scale(s)?.add(&reach)?.sub(&room)?,
+                    );
+                }
+            }
+            Plan::JointLimits { q, joints } => {
+                for (i, (name, lo, hi)) in joints.iter().enumerate() {
+                    let v = r.coord(q, i)?;
+                    out.ineq(format_args!("{name} >= lower"), R::c(*lo).sub(&v)?);
+                    out.ineq(format_args!("{name} <= upper"), v.plus(-*hi)?);
+                }
+            }
+            Plan::Assembly {
+                a,
+                object_a,
+                b,
+                object_b,
+            } => {
+                let (pa, pb) = (r.se3(a)?, r.se3(b)?);
+                let (sa, sb) = (r.size(*object_a), r.size(*object_b));
+                let (ax, ay, az) = (pa.q.axis(0)?, pa.q.axis(1)?, pa.q.axis(2)?);
+                let (bx, bz) = (pb.q.axis(0)?, pb.q.axis(2)?);
+                let d = pb.p.sub(&pa.p)?;
+                let hx = sa.0[0].scale(0.5)?.plus(-ASSEMBLY_FACE_MARGIN)?;
+                let hy = sa.0[1].scale(0.5)?.plus(-ASSEMBLY_FACE_MARGIN)?;
+                let (dx, dy) = (ax.dot(&d)?, ay.dot(&d)?);
+                let contact = az.dot(&d)?.sub(&sa.0[2].add(&sb.0[2])?.scale(0.5)?)?;
+                out.eq(format_args!("b z ⟂ a x"), ax.dot(&bz)?);
+                out.eq(format_args!("b z ⟂ a y"), ay.dot(&bz)?);
+                out.eq(format_args!("b x ⟂ a x"), ax.dot(&bx)?);
+                out.eq(format_args!("face contact"), contact);
+                out.ineq(format_args!("on face +x"), dx.sub(&hx)?);
+                out.ineq(format_args!("on face -x"), dx.neg()?.sub(&hx)?);
+                out.ineq(format_args!("on face +y"), dy.sub(&hy)?);
+                out.ineq(format_args!("on face -y"), dy.neg()?.sub(&hy)?);
+            }
+            Plan::InArea { base, area } => {
+                let (center, half) = r.rect(*area);
+                let dx = r.coord(base, 0)?.sub(&center[0])?;
+                let dy = r.coord(base, 1)?.sub(&center[1])?;
+                out.ineq(format_args!("in area +x"), dx.sub(&half[0])?);
+                out.ineq(format_args!("in area -x"), dx.neg()?.sub(&half[0])?);
+                out.ineq(format_args!("in area +y"), dy.sub(&half[1])?);
+                out.ineq(format_args!("in area -y"), dy.neg()?.sub(&half[1])?);
+            }
+            Plan::Collision { .. } | Plan::Algebraic { .. } => {}
+        }
+        Ok(())
+    }
+
+    /// The senses and labels of a built-in kind's rows, and the input slots its Jacobian
+    /// needs (its definition run once on NaN).
+    pub(crate) fn labels(&self) -> (Vec<Row>, usize) {
+        let mut labels = Vec::new();
+        let mut rows = Rows {
+            values: &mut Vec::new(),
+            labels: Some(&mut labels),
+        };
+        let mut reads = NanReads::default();
+        self.define(&mut reads, &mut rows).expect(INFALLIBLE);
+        (labels, reads.slots)
+    }
+
+    /// The half extents of a `place`'s support top in `scene`.
+    pub(crate) fn support_half(support: &SupportPlan, scene: &BoundScene) -> [f64; 2] {
+        let r = F64Reads {
+            f: None,
+            x: &[],
+            scene,
+            jets: &mut [],
+            fk: &mut [],
+            inputs: None,
+        };
+        top_half(support, &r).expect(INFALLIBLE)
+    }
+}
+
+/// Reads that know nothing (every quantity NaN) and count the input slots a definition
+/// reads (the label pass).
+#[derive(Default)]
+struct NanReads {
+    slots: usize,
+}
+
+impl Reads<f64> for NanReads {
+    fn se3(&mut self, _: &Slot) -> Res<Pose<f64>, f64> {
+        self.slots += 6;
+        Ok(Pose::c(&nan_iso()))
+    }
+    fn pose(&mut self, p: &PosePlan) -> Res<Pose<f64>, f64> {
+        if !p.is_static() {
+            self.slots += 6;
+        }
+        Ok(Pose::c(&nan_iso()))
+    }
+    fn coord(&mut self, _: &Slot, _: usize) -> Res<f64, f64> {
+        self.slots += 1;
+        Ok(f64::NAN)
+    }
+    fn size(&self, _: EntityId) -> V3<f64> {
+        V3([f64::NAN; 3])
+    }
+    fn start(&self, _: EntityId) -> Pose<f64> {
+        Pose::c(&nan_iso())
+    }
+    fn rect(&self, _: EntityId) -> ([f64; 2], [f64; 2]) {
+        ([f64::NAN; 2], [f64::NAN; 2])
+    }
+}
+
+/// An input a dual pass read: a pose (six slots, moved by the twists of `jet`) or one
+/// stored coordinate (one slot, local column `local`).
+#[derive(Debug, Clone, Copy)]
+pub(crate) enum Input {
+    Pose { slot: usize, jet: usize },
+    Coord { slot: usize, local: usize },
+}
+
+/// The inputs of a dual pass: what was read, the jets of the poses read, and the window of
+/// slots this pass seeds.
+pub(crate) struct Inputs<'a> {
+    read: &'a mut Vec<Input>,
+    jets: &'a mut Vec<PoseJet>,
+    slots: usize,
+    window: usize,
+    n: usize,
+}
+
+impl Inputs<'_> {
+    /// `v` with derivative 1 along `slot` when this pass seeds it.
+    fn seeded<const N: usize>(&self, v: f64, slot: usize) -> Dual<N> {
+        if (self.window..self.window + N).contains(&slot) {
+            Dual::seed(v, slot - self.window)
+        } else {
+            Dual::c(v)
+        }
+    }
+
+    /// The dual pose of jet `k`: the origin moves with the twist's linear part, the
+    /// quaternion with its angular part ω as q̇ = ½ (0, ω) ⊗ q.
+    fn pose<const N: usize>(&mut self, k: usize) -> Pose<Dual<N>> {
+        let slot = self.slots;
+        self.slots += 6;
+        self.read.push(Input::Pose { slot, jet: k });
+        let iso = self.jets[k].iso;
+        let t = iso.translation.vector;
+        let p = V3([0, 1, 2].map(|i| self.seeded(t[i], slot + i)));
+        let q = iso.rotation;
+        let (w, u) = (q.w, q.imag());
+        let mut c = [q.w, q.i, q.j, q.k].map(Dual::c);
+        for j in 0..3 {
+            let s = slot + 3 + j;
+            if !(self.window..self.window + N).contains(&s) {
+                continue;
+            }
+            let e = nalgebra::Vector3::ith(j, 1.0);
+            let dv = (e * w + e.cross(&u)) * 0.5;
+            let d = [-0.5 * u[j], dv.x, dv.y, dv.z];
+            for (ci, di) in c.iter_mut().zip(d) {
+                let mut g = ci.g;
+                g[s - self.window] = di;
+                *ci = Dual::new(ci.v, g);
+            }
+        }
+        Pose { p, q: Quat(c) }
+    }
+
+    /// A fresh jet for the next pose read.
+    fn next_jet(&mut self) -> usize {
+        let k = self
+            .read
+            .iter()
+            .filter(|i| matches!(i, Input::Pose { .. }))
+            .count();
+        if self.jets.len() <= k {
+            self.jets.push(PoseJet::new(self.n));
+        }
+        k
+    }
+}
+
+/// Reads of the f64 evaluations: plain values, or with `inputs` dual numbers.
+struct F64Reads<'a, 's> {
+    /// None only where no pose expression is read (support extents).
+    f: Option<&'a Features>,
+    x: &'a [f64],
+    scene: &'a BoundScene<'s>,
+    jets: &'a mut [PoseJet],
+    fk: &'a mut [Isometry3<f64>],
+    inputs: Option<Inputs<'a>>,
+}
+
+impl F64Reads<'_, '_> {
+    fn size_f64(&self, e: EntityId) -> [f64; 3] {
+        self.scene.object(e).map_or([f64::NAN; 3], |o| o.size)
+    }
+
+    fn start_iso(&self, e: EntityId) -> Isometry3<f64> {
+        self.scene.object(e).map_or_else(nan_iso, |o| o.start)
+    }
+
+    fn rect_f64(&self, e: EntityId) -> ([f64; 2], [f64; 2]) {
+        self.scene
+            .rect(e)
+            .map_or(([f64::NAN; 2], [f64::NAN; 2]), |r| {
+                (r.center, [r.size[0] / 2.0, r.size[1] / 2.0])
+            })
+    }
+
+    /// Evaluates `p` into `jets[0]` (with twists when `want`).
+    fn eval_pose(&mut self, p: &PosePlan, want: bool) {
+        let f = self.f.expect("pose reads have the features");
+        f.eval_pose(p, self.x, self.scene, self.jets, self.fk, want);
+    }
+}
+
+impl Reads<f64> for F64Reads<'_, '_> {
+    fn se3(&mut self, s: &Slot) -> Res<Pose<f64>, f64> {
+        self.jets[0].set_se3(&self.x[s.global..s.global + 7], s.local, false);
+        Ok(Pose::c(&self.jets[0].iso))
+    }
+    fn pose(&mut self, p: &PosePlan) -> Res<Pose<f64>, f64> {
+        self.eval_pose(p, false);
+        Ok(Pose::c(&self.jets[0].iso))
+    }
+    fn coord(&mut self, s: &Slot, i: usize) -> Res<f64, f64> {
+        Ok(self.x[s.global + i])
+    }
+    fn size(&self, e: EntityId) -> V3<f64> {
+        V3(self.size_f64(e))
+    }
+    fn start(&self, e: EntityId) -> Pose<f64> {
+        Pose::c(&self.start_iso(e))
+    }
+    fn rect(&self, e: EntityId) -> ([f64; 2], [f64; 2]) {
+        self.rect_f64(e)
+    }
+}
+
+impl<const N: usize> Reads<Dual<N>> for F64Reads<'_, '_> {
+    fn se3(&mut self, s: &Slot) -> Res<Pose<Dual<N>>, Dual<N>> {
+        let inputs = self.inputs.as_mut().expect("a dual pass has inputs");
+        let k = inputs.next_jet();
+        inputs.jets[k].set_se3(&self.x[s.global..s.global + 7], s.local, true);
+        Ok(inputs.pose(k))
+    }
+    fn pose(&mut self, p: &PosePlan) -> Res<Pose<Dual<N>>, Dual<N>> {
+        // a pose no variable moves is a constant, and takes no slots
+        if p.is_static() {
+            self.eval_pose(p, false);
+            return Ok(Pose::c(&self.jets[0].iso));
+        }
+        self.eval_pose(p, true);
+        let inputs = self.inputs.as_mut().expect("a dual pass has inputs");
+        let k = inputs.next_jet();
+        std::mem::swap(&mut inputs.jets[k], &mut self.jets[0]);
+        Ok(inputs.pose(k))
+    }
+    fn coord(&mut self, s: &Slot, i: usize) -> Res<Dual<N>, Dual<N>> {
+        let inputs = self.inputs.as_mut().expect("a dual pass has inputs");
+        let slot = inputs.slots;
+        inputs.slots += 1;
+        inputs.read.push(Input::Coord {
+            slot,
+            local: s.local + i,
+        });
+        Ok(inputs.seeded(self.x[s.global + i], slot))
+    }
+    fn size(&self, e: EntityId) -> V3<Dual<N>> {
+        V3(self.size_f64(e).map(Dual::c))
+    }
+    fn start(&self, e: EntityId) -> Pose<Dual<N>> {
+        Pose::c(&self.start_iso(e))
+    }
+    fn rect(&self, e: EntityId) -> ([Dual<N>; 2], [Dual<N>; 2]) {
+        let (c, h) = self.rect_f64(e);
+        (c.map(Dual::c), h.map(Dual::c))
     }
 }
 
@@ -84,260 +626,16 @@ impl Features {
         scene: &BoundScene,
         ws: &mut Workspace,
         out: &mut [f64],
-        mut jac: Option<&mut [f64]>,
+        jac: Option<&mut [f64]>,
     ) {
         let n = c.locals.dim;
         let want = jac.is_some();
         match &c.plan {
-            Plan::Pose { lhs, rhs } => {
-                self.eval_pose(lhs, x, scene, &mut ws.jets, &mut ws.fk_scratch, want);
-                self.eval_pose(rhs, x, scene, &mut ws.jets[1..], &mut ws.fk_scratch, want);
-                let (a, b) = (&ws.jets[0], &ws.jets[1]);
-                let dp = a.iso.translation.vector - b.iso.translation.vector;
-                // rotation rows: 2 vec(q_a⁻¹ q_b) ≈ angle · axis for small errors
-                let rel = a.iso.rotation.inverse() * b.iso.rotation;
-                let u = rel.imag();
-                out[..3].copy_from_slice(dp.as_slice());
-                for i in 0..3 {
-                    out[3 + i] = 2.0 * u[i];
-                }
-                if let Some(j) = jac.as_deref_mut() {
-                    let mut rows = j.chunks_mut(n);
-                    for i in 0..3 {
-                        let row = rows.next().expect("row");
-                        for (r, (ta, tb)) in row.iter_mut().zip(a.d.iter().zip(&b.d)) {
-                            *r = ta[i] - tb[i];
-                        }
-                    }
-                    let m = (Matrix3::identity() * rel.w - u.cross_matrix())
-                        * a.iso.rotation.inverse().to_rotation_matrix().matrix();
-                    for i in 0..3 {
-                        let row = rows.next().expect("row");
-                        let g = m.row(i).transpose();
-                        for (r, (ta, tb)) in row.iter_mut().zip(a.d.iter().zip(&b.d)) {
-                            *r = g.dot(&(w3(tb) - w3(ta)));
-                        }
-                    }
-                }
-            }
-            Plan::Grasp {
-                rel,
-                object,
-                opening,
-                hand,
-            } => {
-                let size = scene.object(*object).map_or([f64::NAN; 3], |o| o.size);
-                let jet = &mut ws.jets[0];
-                jet.set_se3(&x[rel.global..rel.global + 7], rel.local, want);
-                // the box in the hand's frame (side, fingers, approach as x, y, z)
-                let r = hand.transpose() * jet.iso.rotation.to_rotation_matrix().matrix();
-                let axes: [Vector3<f64>; 3] = [0, 1, 2].map(|m| r.column(m).into_owned());
-                let p = hand.transpose() * jet.iso.translation.vector;
-                let (k, i, j) = grasp_axes(&axes);
-                let (ex, ey, ez) = (Vector3::x(), Vector3::y(), Vector3::z());
-                let zero = Vector3::zeros();
-                let width: f64 = (0..3).map(|m| size[m] * axes[m].y.abs()).sum();
-                let (hj, hi) = (
-                    size[j] / 2.0 - GRASP_FACE_MARGIN,
-                    size[i] / 2.0 - GRASP_FACE_MARGIN,
-                );
-                let vals = [
-                    axes[k].x,
-                    axes[k].z,
-                    axes[j].z,
-                    p.y,
-                    width - opening,
-                    p.x - hj,
-                    -p.x - hj,
-                    p.z - hi,
-                    -p.z - hi,
-                ];
-                out.copy_from_slice(&vals);
-                if let Some(jm) = jac.as_deref_mut() {
-                    let mut rows = jm.chunks_mut(n);
-                    let dw: Vector3<f64> = (0..3)
-                        .map(|m| axes[m].cross(&ey) * size[m] * super::expr::sign(axes[m].y))
-                        .sum();
-                    let grads = [
-                        (zero, axes[k].cross(&ex)),
-                        (zero, axes[k].cross(&ez)),
-                        (zero, axes[j].cross(&ez)),
-                        (ey, zero),
-                        (zero, dw),
-                        (ex, zero),
-                        (-ex, zero),
-                        (ez, zero),
-                        (-ez, zero),
-                    ];
-                    // gradients in the hand's frame, turned back into the tool frame
-                    for (gv, gw) in grads {
-                        add_row(rows.next().expect("row"), &jet.d, hand * gv, hand * gw);
-                    }
-                }
-            }
-            Plan::Place {
-                pose,
-                object,
-                support,
-                face,
-                margin,
-            } => {
-                let size = scene.object(*object).map_or([f64::NAN; 3], |o| o.size);
-                let top = support.top(scene, Some(x));
-                // a moved support's pose and its derivatives (jets[1])
-                let (jets, rest) = ws.jets.split_at_mut(1);
-                let jet = &mut jets[0];
-                let base = match support {
-                    SupportPlan::Moved(_, at) => {
-                        rest[0].set_se3(&x[at.global..at.global + 7], at.local, want);
-                        Some(&rest[0])
-                    }
-                    _ => None,
-                };
-                jet.set_se3(&x[pose.global..pose.global + 7], pose.local, want);
-                let r = jet.iso.rotation.to_rotation_matrix();
-                let axis = |m: usize| -> Vector3<f64> { r.matrix().column(m).into_owned() };
-                let (a, b, c) = (*face, (*face + 1) % 3, (*face + 2) % 3);
-                let (normal, rb, rc) = (axis(a), axis(b), axis(c));
-                let (hb, hc) = (size[b] / 2.0, size[c] / 2.0);
-                let d = jet.iso.translation.vector - top.origin;
-                let [sx, sy, sz] = top.axes;
-                let mut vals = [
-                    normal.dot(&sx),
-                    normal.dot(&sy),
-                    d.dot(&sz) - top.height - size[a] / 2.0,
-                    0.0,
-                    0.0,
-                    0.0,
-                    0.0,
-                ];
-                // footprint corners p ± hb r_b ± hc r_c: the farthest along ±e is
-                // ±d·e + hb |r_b·e| + hc |r_c·e|
-                let sides = [(sx, 1.0, 0), (sx, -1.0, 0), (sy, 1.0, 1), (sy, -1.0, 1)];
-                for (row, (e, s, k)) in sides.iter().enumerate() {
-                    vals[3 + row] = s * d.dot(e) + hb * rb.dot(e).abs() + hc * rc.dot(e).abs()
-                        - (top.half[*k] - margin);
-                }
-                out.copy_from_slice(&vals);
-                if let Some(j) = jac.as_deref_mut() {
-                    let mut rows = j.chunks_mut(n);
-                    let zero = Vector3::zeros();
-                    for (gv, gw) in [
-                        (zero, normal.cross(&sx)),
-                        (zero, normal.cross(&sy)),
-                        (sz, zero),
-                    ] {
-                        add_row(rows.next().expect("row"), &jet.d, gv, gw);
-                    }
-                    for (e, s, _) in sides {
-                        let gw = rb.cross(&e) * (hb * super::expr::sign(rb.dot(&e)))
-                            + rc.cross(&e) * (hc * super::expr::sign(rc.dot(&e)));
-                        add_row(rows.next().expect("row"), &jet.d, e * s, gw);
-                    }
-                    if let Some(base) = base {
-                        // the support's axes turn with its pose (d e = ω × e) and the top's
-                        // origin moves with it: each row's gradient in the base's twist
-                        let mut rows = j.chunks_mut(n);
-                        for (gv, gw) in [
-                            (zero, sx.cross(&normal)),
-                            (zero, sy.cross(&normal)),
-                            (-sz, sz.cross(&d)),
-                        ] {
-                            add_row(rows.next().expect("row"), &base.d, gv, gw);
-                        }
-                        for (e, s, _) in sides {
-                            let gw = e.cross(&d) * s
-                                + e.cross(&rb) * (hb * super::expr::sign(rb.dot(&e)))
-                                + e.cross(&rc) * (hc * super::expr::sign(rc.dot(&e)));
-                            add_row(rows.next().expect("row"), &base.d, -e * s, gw);
-                        }
-                    }
-                }
-            }
-            Plan::JointLimits { q, limits } => {
-                for (i, &(lo, hi)) in limits.iter().enumerate() {
-                    let v = x[q.global + i];
-                    out[2 * i] = lo - v;
-                    out[2 * i + 1] = v - hi;
-                    if let Some(j) = jac.as_deref_mut() {
-                        j[2 * i * n + q.local + i] = -1.0;
-                        j[(2 * i + 1) * n + q.local + i] = 1.0;
-                    }
-                }
-            }
             Plan::Collision {
                 bodies,
                 pairs,
                 margin,
-            } => {
-                self.eval_collision(bodies, pairs, *margin, x, scene, ws, out, jac);
-            }
-            Plan::Assembly {
-                a,
-                object_a,
-                b,
-                object_b,
-            } => {
-                let sa = scene.object(*object_a).map_or([f64::NAN; 3], |o| o.size);
-                let sb = scene.object(*object_b).map_or([f64::NAN; 3], |o| o.size);
-                ws.jets[0].set_se3(&x[a.global..a.global + 7], a.local, want);
-                ws.jets[1].set_se3(&x[b.global..b.global + 7], b.local, want);
-                let (ja, jb) = (&ws.jets[0], &ws.jets[1]);
-                let ra = ja.iso.rotation.to_rotation_matrix();
-                let rb = jb.iso.rotation.to_rotation_matrix();
-                let col =
-                    |r: &nalgebra::Rotation3<f64>, m: usize| r.matrix().column(m).into_owned();
-                let (ax, ay, az) = (col(&ra, 0), col(&ra, 1), col(&ra, 2));
-                let (bx, bz) = (col(&rb, 0), col(&rb, 2));
-                let d = jb.iso.translation.vector - ja.iso.translation.vector;
-                let (hx, hy) = (
-                    sa[0] / 2.0 - ASSEMBLY_FACE_MARGIN,
-                    sa[1] / 2.0 - ASSEMBLY_FACE_MARGIN,
-                );
-                let vals = [
-                    ax.dot(&bz),
-                    ay.dot(&bz),
-                    ax.dot(&bx),
-                    az.dot(&d) - (sa[2] + sb[2]) / 2.0,
-                    ax.dot(&d) - hx,
-                    -ax.dot(&d) - hx,
-                    ay.dot(&d) - hy,
-                    -ay.dot(&d) - hy,
-                ];
-                out.copy_from_slice(&vals);
-                if let Some(j) = jac.as_deref_mut() {
-                    let mut rows = j.chunks_mut(n);
-                    // rows 0-2: (ω_a − ω_b)·(a_i × b_m); rows 3-7: ω_a·(a_i × d) + a_i·(v_b − v_a)
-                    let angular = [ax.cross(&bz), ay.cross(&bz), ax.cross(&bx)];
-                    for g in angular {
-                        let row = rows.next().expect("row");
-                        add_row(row, &ja.d, Vector3::zeros(), g);
-                        add_row(row, &jb.d, Vector3::zeros(), -g);
-                    }
-                    for (s, ai) in [(1.0, az), (1.0, ax), (-1.0, ax), (1.0, ay), (-1.0, ay)] {
-                        let row = rows.next().expect("row");
-                        add_row(row, &ja.d, -ai * s, ai.cross(&d) * s);
-                        add_row(row, &jb.d, ai * s, Vector3::zeros());
-                    }
-                }
-            }
-            Plan::InArea { base, area } => {
-                let (center, half) = scene
-                    .rect(*area)
-                    .map_or(([f64::NAN; 2], [f64::NAN; 2]), |r| {
-                        (r.center, [r.size[0] / 2.0, r.size[1] / 2.0])
-                    });
-                let (dx, dy) = (x[base.global] - center[0], x[base.global + 1] - center[1]);
-                out.copy_from_slice(&[dx - half[0], -dx - half[0], dy - half[1], -dy - half[1]]);
-                if let Some(j) = jac.as_deref_mut() {
-                    for (r, (axis, s)) in [(0, 1.0), (0, -1.0), (1, 1.0), (1, -1.0)]
-                        .into_iter()
-                        .enumerate()
-                    {
-                        j[r * n + base.local + axis] = s;
-                    }
-                }
-            }
+            } => self.eval_collision(bodies, pairs, *margin, x, scene, ws, out, jac),
             Plan::Algebraic { tape, .. } => {
                 let mut poses = std::mem::take(&mut ws.tape_poses);
                 poses.clear(n);
@@ -349,81 +647,112 @@ impl Features {
                 tape.eval(x, scene, &poses, n, bufs, out, jac);
                 ws.tape_poses = poses;
             }
-        }
-    }
-}
-
-/// The top of a `place`'s support in world coordinates: the frame its footprint rows use.
-pub(crate) struct SupportTop {
-    /// A point of the support's axis through its top's centre (the region centre at z = 0,
-    /// the supporting box's centre).
-    pub origin: Vector3<f64>,
-    /// The support frame's axes in the world; `axes[2]` is the top's normal.
-    pub axes: [Vector3<f64>; 3],
-    /// Height of the top above `origin` along `axes[2]`.
-    pub height: f64,
-    /// Half extents of the top along `axes[0]`, `axes[1]`.
-    pub half: [f64; 2],
-}
-
-impl SupportPlan {
-    /// Where the support's top is in `scene` (NaN when the scene lacks the entity), for a
-    /// moved support at its variable's value in `x` (without `x`, only the extents).
-    pub(crate) fn top(&self, scene: &BoundScene, x: Option<&[f64]>) -> SupportTop {
-        let nan = SupportTop {
-            origin: Vector3::repeat(f64::NAN),
-            axes: [Vector3::repeat(f64::NAN); 3],
-            height: f64::NAN,
-            half: [f64::NAN; 2],
-        };
-        match self {
-            SupportPlan::Region(e) => scene.rect(*e).map_or(nan, |r| SupportTop {
-                origin: Vector3::new(r.center[0], r.center[1], 0.0),
-                axes: [Vector3::x(), Vector3::y(), Vector3::z()],
-                height: 0.0,
-                half: [r.size[0] / 2.0, r.size[1] / 2.0],
-            }),
-            SupportPlan::Object(e) => scene.object(*e).map_or(nan, |o| box_top(&o.start, o.size)),
-            SupportPlan::Moved(e, at) => scene.object(*e).map_or(nan, |o| {
-                let mut jet = PoseJet::new(0);
-                match x {
-                    Some(x) => jet.set_se3(&x[at.global..at.global + 7], 0, false),
-                    None => jet.iso = nan_iso(),
+            plan => match jac {
+                None => {
+                    let mut reads = F64Reads {
+                        f: Some(self),
+                        x,
+                        scene,
+                        jets: &mut ws.jets,
+                        fk: &mut ws.fk_scratch,
+                        inputs: None,
+                    };
+                    ws.values.clear();
+                    let mut rows = Rows {
+                        values: &mut ws.values,
+                        labels: None,
+                    };
+                    plan.define(&mut reads, &mut rows).expect(INFALLIBLE);
+                    out.copy_from_slice(&ws.values);
                 }
-                box_top(&jet.iso, o.size)
-            }),
+                Some(jac) if c.slots <= NARROW => {
+                    let mut duals = std::mem::take(&mut ws.narrow);
+                    self.differentiate(plan, n, x, scene, ws, &mut duals, out, jac);
+                    ws.narrow = duals;
+                }
+                Some(jac) => {
+                    let mut duals = std::mem::take(&mut ws.wide);
+                    self.differentiate(plan, n, x, scene, ws, &mut duals, out, jac);
+                    ws.wide = duals;
+                }
+            },
         }
     }
-}
 
-/// The top (+z) face of a box of `size` at `pose`.
-fn box_top(pose: &Isometry3<f64>, size: [f64; 3]) -> SupportTop {
-    let r = pose.rotation.to_rotation_matrix();
-    SupportTop {
-        origin: pose.translation.vector,
-        axes: [0, 1, 2].map(|m| r.matrix().column(m).into_owned()),
-        height: size[2] / 2.0,
-        half: [size[0] / 2.0, size[1] / 2.0],
-    }
-}
-
-/// Which box axes a grasp uses, given the box axes in the gripper frame: `k` lies between the
-/// fingers (most aligned with y), `i` along the approach (of the rest, most aligned with z),
-/// `j` the remaining one (along the gripper's x). Any face pair of the box can be grasped.
-pub(crate) fn grasp_axes(axes: &[Vector3<f64>; 3]) -> (usize, usize, usize) {
-    let y = axes.map(|a| a.y.abs());
-    // the last of the most aligned (the batched evaluation makes the same choice)
-    let k = if y[2] >= y[1] && y[2] >= y[0] {
-        2
-    } else if y[1] >= y[0] {
-        1
-    } else {
-        0
-    };
-    let (r1, r2) = ((k + 1) % 3, (k + 2) % 3);
-    if axes[r1].z.abs() >= axes[r2].z.abs() {
-        (k, r1, r2)
-    } else {
-        (k, r2, r1)
+    /// Values and Jacobian of a built-in kind: dual passes of `N` input slots each (one
+    /// suffices for every shipped kind), each row's slot derivatives chained with the twists
+    /// of the pose it read, or put straight in a coordinate's column.
+    #[allow(clippy::too_many_arguments)]
+    pub(super) fn differentiate<const N: usize>(
+        &self,
+        plan: &Plan,
+        n: usize,
+        x: &[f64],
+        scene: &BoundScene,
+        ws: &mut Workspace,
+        duals: &mut Vec<Dual<N>>,
+        out: &mut [f64],
+        jac: &mut [f64],
+    ) {
+        let mut window = 0;
+        loop {
+            ws.inputs.clear();
+            duals.clear();
+            let mut reads = F64Reads {
+                f: Some(self),
+                x,
+                scene,
+                jets: &mut ws.jets,
+                fk: &mut ws.fk_scratch,
+                inputs: Some(Inputs {
+                    read: &mut ws.inputs,
+                    jets: &mut ws.input_jets,
+                    slots: 0,
+                    window,
+                    n: ws.jet_columns,
+                }),
+            };
+            let mut rows = Rows {
+                values: duals,
+                labels: None,
+            };
+            plan.define(&mut reads, &mut rows).expect(INFALLIBLE);
+            let slots = reads.inputs.as_ref().map_or(0, |i| i.slots);
+            if window == 0 {
+                for (o, d) in out.iter_mut().zip(duals.iter()) {
+                    *o = d.v;
+                }
+            }
+            let seeded = window..window + N;
+            for (d, row) in duals.iter().zip(jac.chunks_mut(n)) {
+                for input in &ws.inputs {
+                    match *input {
+                        Input::Coord { slot, local } if seeded.contains(&slot) => {
+                            row[local] += d.g[slot - window];
+                        }
+                        Input::Coord { .. } => {}
+                        Input::Pose { slot, jet } => {
+                            let twists = &ws.input_jets[jet].d[..n];
+                            for m in 0..6 {
+                                if !seeded.contains(&(slot + m)) {
+                                    continue;
+                                }
+                                let g = d.g[slot + m - window];
+                                if g == 0.0 {
+                                    continue;
+                                }
+                                for (r, t) in row.iter_mut().zip(twists) {
+                                    *r += g * t[m];
+                                }
+                            }
+                        }
+                    }
+                }
+            }
+            window += N;
+            if window >= slots {
+                break;
+            }
+        }
     }
 }

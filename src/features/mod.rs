@@ -17,6 +17,7 @@ pub(crate) mod expr;
 mod fixtures;
 mod kin;
 mod kinds;
+mod real;
 pub mod spheres;
 mod verdict;
 
@@ -169,7 +170,7 @@ impl PosePlan {
     }
 
     /// Whether no variable moves it (a scene pose, a literal).
-    fn is_static(&self) -> bool {
+    pub(crate) fn is_static(&self) -> bool {
         match self {
             PosePlan::Start(_) | PosePlan::Const(_) => true,
             PosePlan::Compose(a, b) => a.is_static() && b.is_static(),
@@ -234,14 +235,18 @@ pub(crate) enum Plan {
         pose: Slot,
         object: EntityId,
         support: SupportPlan,
-        /// The box axis whose face rests on the support (either sign: the box is symmetric).
-        face: usize,
+        /// The box face that rests on the support (its sign only names the rows: the box
+        /// is symmetric).
+        face: Face,
         /// How far the footprint stays inside the support's top, metres.
         margin: f64,
+        /// The supporting object's name, for the row labels.
+        support_name: String,
     },
     JointLimits {
         q: Slot,
-        limits: Vec<(f64, f64)>,
+        /// (joint name, lower, upper) per joint.
+        joints: Vec<(String, f64, f64)>,
     },
     Collision {
         bodies: Vec<BodyPlan>,
@@ -269,6 +274,8 @@ pub(crate) struct Compiled {
     pub locals: Locals,
     pub rows: Vec<Row>,
     pub plan: Plan,
+    /// Input slots of a built-in kind's dual evaluation (poses six, coordinates one).
+    pub slots: usize,
 }
 
 impl Compiled {
@@ -288,10 +295,11 @@ impl Compiled {
             return None;
         };
         let size = scene.object(*object)?.size;
-        let top = support.top(scene, None);
+        let half = Plan::support_half(support, scene);
         let object = &problem.entities[*object].name;
-        let foot = size[(face + 1) % 3].min(size[(face + 2) % 3]) + 2.0 * margin;
-        let room = 2.0 * top.half[0].min(top.half[1]);
+        let (b, c) = ((face.axis + 1) % 3, (face.axis + 2) % 3);
+        let foot = size[b].min(size[c]) + 2.0 * margin;
+        let room = 2.0 * half[0].min(half[1]);
         let (what, name) = match support {
             SupportPlan::Region(e) => ("region", &problem.entities[*e].name),
             SupportPlan::Object(e) | SupportPlan::Moved(e, _) => {
@@ -302,10 +310,10 @@ impl Compiled {
             format!(
                 "the footprint of '{object}' ({:.3} x {:.3} m, margin {margin} m) cannot fit \
                  inside {what} '{name}' ({:.3} x {:.3} m)",
-                size[(face + 1) % 3],
-                size[(face + 2) % 3],
-                2.0 * top.half[0],
-                2.0 * top.half[1]
+                size[b],
+                size[c],
+                2.0 * half[0],
+                2.0 * half[1]
             )
         })
     }
@@ -344,6 +352,15 @@ pub struct Workspace {
     tape_grad: Vec<f64>,
     /// World coordinates of a tape's pose terms and their gradients ([`expr::PoseValues`]).
     tape_poses: expr::PoseValues,
+    /// Rows of a built-in kind: values, or dual numbers with the inputs they were read from
+    /// and the jets of the poses read.
+    values: Vec<f64>,
+    narrow: Vec<real::Dual<{ kinds::NARROW }>>,
+    wide: Vec<real::Dual<{ kinds::WIDE }>>,
+    inputs: Vec<kinds::Input>,
+    input_jets: Vec<PoseJet>,
+    /// Columns of every pose jet (the widest constraint's local coordinates).
+    jet_columns: usize,
     /// Collision rows whose value lies below this get a zero Jacobian row and may report
     /// any value below it.
     row_floor: f64,
@@ -546,6 +563,12 @@ impl Features {
             tape_val: Vec::new(),
             tape_grad: Vec::new(),
             tape_poses: expr::PoseValues::default(),
+            values: Vec::with_capacity(rows),
+            narrow: Vec::with_capacity(rows),
+            wide: Vec::with_capacity(rows),
+            inputs: Vec::with_capacity(4),
+            input_jets: (0..2).map(|_| PoseJet::new(n)).collect(),
+            jet_columns: n,
             row_floor: f64::NEG_INFINITY,
         }
     }
@@ -759,53 +782,23 @@ impl Features {
         let locals = Locals::new(&self.problem, &c.variables);
         // the checker typed every argument and listed every variable a constraint reads
         let slot = |v: VarId| locals.slot(v).expect(LISTED);
-        let eq = |label: &str| Row {
-            sense: Sense::Eq,
-            label: label.to_string(),
-        };
         let ineq = |label: &str| Row {
             sense: Sense::Ineq,
             label: label.to_string(),
         };
-        let (plan, rows) = match &c.kind {
-            ConstraintKind::Pose { lhs, rhs } => {
-                let lhs = self.pose_plan(lhs, &locals);
-                let rhs = self.pose_plan(rhs, &locals);
-                let rows = ["position x", "position y", "position z"]
-                    .into_iter()
-                    .map(eq)
-                    .chain(
-                        ["rotation x", "rotation y", "rotation z"]
-                            .into_iter()
-                            .map(eq),
-                    )
-                    .collect();
-                (Plan::Pose { lhs, rhs }, rows)
-            }
+        let plan = match &c.kind {
+            ConstraintKind::Pose { lhs, rhs } => Plan::Pose {
+                lhs: self.pose_plan(lhs, &locals),
+                rhs: self.pose_plan(rhs, &locals),
+            },
             ConstraintKind::Grasp { rel, object } => {
                 let (opening, hand) = self.grasp_hand(*rel).map_err(err)?;
-                let rel = slot(*rel);
-                let object = *object;
-                let rows = vec![
-                    eq("finger axis ⟂ gripper x"),
-                    eq("finger axis ⟂ approach"),
-                    eq("side face ⟂ approach"),
-                    eq("centred between fingers"),
-                    ineq("width <= opening"),
-                    ineq("in face +x"),
-                    ineq("in face -x"),
-                    ineq("in face +z"),
-                    ineq("in face -z"),
-                ];
-                (
-                    Plan::Grasp {
-                        rel,
-                        object,
-                        opening,
-                        hand,
-                    },
-                    rows,
-                )
+                Plan::Grasp {
+                    rel: slot(*rel),
+                    object: *object,
+                    opening,
+                    hand,
+                }
             }
             ConstraintKind::Place {
                 pose,
@@ -814,113 +807,79 @@ impl Features {
                 face,
                 margin,
             } => {
-                let pose = slot(*pose);
-                let (support, on, inside) = match *support {
-                    Support::Region { region } => (
-                        SupportPlan::Region(region),
-                        "on table".into(),
-                        "in region".into(),
-                    ),
-                    Support::Object { object: base, at } => {
-                        let on = format!("on {}", self.problem.entities[base].name);
-                        let plan = match at {
-                            Some(v) => SupportPlan::Moved(base, slot(v)),
-                            None => SupportPlan::Object(base),
-                        };
-                        (plan, on.clone(), on)
-                    }
+                let (support, base) = match *support {
+                    Support::Region { region } => (SupportPlan::Region(region), region),
+                    Support::Object { object: base, at } => match at {
+                        Some(v) => (SupportPlan::Moved(base, slot(v)), base),
+                        None => (SupportPlan::Object(base), base),
+                    },
                 };
-                let down = if *face == Face::BOTTOM {
-                    "upright".to_string()
-                } else {
-                    format!(
-                        "{}{} face down",
-                        if face.positive { "+" } else { "-" },
-                        ["x", "y", "z"][face.axis]
-                    )
-                };
-                let mut rows = vec![eq(&format!("{down} x")), eq(&format!("{down} y")), eq(&on)];
-                for side in ["+x", "-x", "+y", "-y"] {
-                    rows.push(ineq(&format!("{inside} {side}")));
-                }
-                let plan = Plan::Place {
-                    pose,
+                Plan::Place {
+                    pose: slot(*pose),
                     object: *object,
                     support,
-                    face: face.axis,
+                    face: *face,
                     margin: *margin,
-                };
-                (plan, rows)
+                    support_name: self.problem.entities[base].name.clone(),
+                }
             }
             ConstraintKind::JointLimits { q } => {
                 let VarType::Joints { robot } = self.problem.variables[*q].ty else {
                     unreachable!("the checker gives joint_limits a joint vector")
                 };
-                let q = slot(*q);
                 let k = &self.robots[robot].robot;
-                let mut rows = Vec::new();
-                for name in &k.joint_names {
-                    rows.push(ineq(&format!("{name} >= lower")));
-                    rows.push(ineq(&format!("{name} <= upper")));
+                let joints = k
+                    .joint_names
+                    .iter()
+                    .zip(&k.limits)
+                    .map(|(name, &(lo, hi))| (name.clone(), lo, hi))
+                    .collect();
+                Plan::JointLimits {
+                    q: slot(*q),
+                    joints,
                 }
-                let plan = Plan::JointLimits {
-                    q,
-                    limits: k.limits.clone(),
-                };
-                (plan, rows)
             }
             ConstraintKind::CollisionFree { bodies, margin } => {
                 let bodies: Vec<BodyPlan> =
                     bodies.iter().map(|b| self.body_plan(b, &locals)).collect();
                 let pairs = collision::pairs(&bodies, &self.spheres);
-                let rows = pairs
-                    .iter()
-                    .map(|p| ineq(&collision::pair_label(p, &bodies, self)))
-                    .collect();
-                let plan = Plan::Collision {
+                Plan::Collision {
                     bodies,
                     pairs,
                     margin: *margin,
-                };
-                (plan, rows)
+                }
             }
             ConstraintKind::Assembly {
                 pose_a,
                 object_a,
                 pose_b,
                 object_b,
-            } => {
-                let (a, b) = (slot(*pose_a), slot(*pose_b));
-                let rows = vec![
-                    eq("b z ⟂ a x"),
-                    eq("b z ⟂ a y"),
-                    eq("b x ⟂ a x"),
-                    eq("face contact"),
-                    ineq("on face +x"),
-                    ineq("on face -x"),
-                    ineq("on face +y"),
-                    ineq("on face -y"),
-                ];
-                let plan = Plan::Assembly {
-                    a,
-                    object_a: *object_a,
-                    b,
-                    object_b: *object_b,
-                };
-                (plan, rows)
-            }
-            ConstraintKind::InArea { base, area } => {
-                let base = slot(*base);
-                let rows = ["in area +x", "in area -x", "in area +y", "in area -y"]
-                    .into_iter()
-                    .map(ineq)
-                    .collect();
-                let plan = Plan::InArea { base, area: *area };
-                (plan, rows)
-            }
-            ConstraintKind::Algebraic { lhs, cmp, rhs } => {
+            } => Plan::Assembly {
+                a: slot(*pose_a),
+                object_a: *object_a,
+                b: slot(*pose_b),
+                object_b: *object_b,
+            },
+            ConstraintKind::InArea { base, area } => Plan::InArea {
+                base: slot(*base),
+                area: *area,
+            },
+            ConstraintKind::Algebraic { lhs, rhs, .. } => {
                 let plan_of = |p: &PoseExpr| self.pose_plan(p, &locals);
-                let tape = Tape::build(&self.problem, &locals, &plan_of, lhs, rhs);
+                Plan::Algebraic {
+                    tape: Tape::build(&self.problem, &locals, &plan_of, lhs, rhs),
+                }
+            }
+        };
+        let (rows, slots) = match (&plan, &c.kind) {
+            (Plan::Collision { bodies, pairs, .. }, _) => {
+                let rows = pairs
+                    .iter()
+                    .map(|p| ineq(&collision::pair_label(p, bodies, self)))
+                    .collect();
+                (rows, 0)
+            }
+            (Plan::Algebraic { tape }, ConstraintKind::Algebraic { cmp, .. }) => {
                 let sense = match cmp {
                     Cmp::Eq => Sense::Eq,
                     Cmp::Le => Sense::Ineq,
@@ -931,14 +890,16 @@ impl Features {
                         label: format!("row {i}"),
                     })
                     .collect();
-                (Plan::Algebraic { tape }, rows)
+                (rows, 0)
             }
+            _ => plan.labels(),
         };
         Ok(Compiled {
             name: c.name.clone(),
             locals,
             rows,
             plan,
+            slots,
         })
     }
 

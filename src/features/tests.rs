@@ -687,3 +687,78 @@ fn bound_scene_resolves_entities_by_name_once() {
     assert!(rows(&f, "grasp", &x, &lacking).iter().any(|v| v.is_nan()));
     assert!(rows(&f, "grasp", &x, &scene).iter().all(|v| v.is_finite()));
 }
+
+/// A definition that reads more input slots than one dual pass carries is differentiated in
+/// several passes: forced through the six-slot pass, every built-in kind of pick-and-place
+/// and assembly (joint limits read seven coordinates, pose equalities twelve slots) gives
+/// exactly the Jacobian of the single twelve-slot pass.
+#[test]
+fn jacobians_in_several_dual_passes_equal_one_wide_pass() {
+    let scene = fixtures::scene();
+    for f in [
+        pick_place(),
+        Features::load(&fixtures::assembly_problem()).unwrap(),
+    ] {
+        let bound = f.bind(&scene);
+        let mut ws = f.workspace();
+        let mut rng = ChaCha8Rng::seed_from_u64(11);
+        let x = random_assignment(&f, &mut rng);
+        let mut several = 0;
+        for c in &f.constraints {
+            if matches!(c.plan, Plan::Collision { .. } | Plan::Algebraic { .. }) {
+                continue;
+            }
+            several += usize::from(c.slots > kinds::NARROW);
+            let (rows, n) = (c.rows.len(), c.locals.dim);
+            let run = |narrow: bool, ws: &mut Workspace| {
+                let (mut out, mut jac) = (vec![0.0; rows], vec![0.0; rows * n]);
+                if narrow {
+                    let mut d = Vec::new();
+                    f.differentiate::<{ kinds::NARROW }>(
+                        &c.plan, n, &x, &bound, ws, &mut d, &mut out, &mut jac,
+                    );
+                } else {
+                    let mut d = Vec::new();
+                    f.differentiate::<{ kinds::WIDE }>(
+                        &c.plan, n, &x, &bound, ws, &mut d, &mut out, &mut jac,
+                    );
+                }
+                (out, jac)
+            };
+            let (wide, narrow) = (run(false, &mut ws), run(true, &mut ws));
+            assert_eq!(wide.0, narrow.0, "{}: values", c.name);
+            for (a, b) in wide.1.iter().zip(&narrow.1) {
+                assert!(
+                    (a - b).abs() <= 1e-12 * (1.0 + a.abs()),
+                    "{}: {a} vs {b}",
+                    c.name
+                );
+            }
+        }
+        assert!(several >= 2, "some kinds need several narrow passes");
+    }
+}
+
+/// The labels come from the definitions themselves (one run at compile time).
+#[test]
+fn row_labels_come_from_the_definitions() {
+    let f = pick_place();
+    let labels = |name: &str| -> Vec<String> {
+        f.rows(index(&f, name))
+            .iter()
+            .map(|r| r.label.clone())
+            .collect()
+    };
+    assert_eq!(
+        labels("pick")[..3],
+        ["position x", "position y", "position z"]
+    );
+    assert_eq!(labels("pick")[5], "rotation z");
+    let place = labels("place");
+    assert_eq!(place[0], "upright x");
+    assert_eq!(place[2], "on table");
+    assert_eq!(place[6], "in region -y");
+    assert!(f.rows(index(&f, "place"))[3..]
+        .iter()
+        .all(|r| r.sense == Sense::Ineq));
+}
