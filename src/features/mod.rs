@@ -1,11 +1,13 @@
 //! Analytic constraint features φ(x; τ) of a compiled problem.
 //!
-//! Every [`ConstraintKind`] has one definition (rows, senses, formulas: docs/features.md),
-//! evaluated two ways: in f64 with its exact Jacobian w.r.t. the stored coordinates of x
-//! ([`Features::eval`], the projection's hot path: no allocation once a [`Workspace`] is
-//! warm), and batched and differentiable in candle ([`Features::violation_batch`], the
-//! analytic term of the training loss). Rows follow the paper's convention: equality rows
-//! vanish on the manifold, inequality rows are `<= 0` there.
+//! Every built-in [`ConstraintKind`] has one definition: an arm of `Plan::define` (kinds.rs)
+//! written over a [`real::Real`] scalar, which gives its row labels, its f64 values, its
+//! exact Jacobian w.r.t. the stored coordinates of x (dual numbers; [`Features::eval`], the
+//! projection's hot path: no allocation once a [`Workspace`] is warm) and its batched,
+//! differentiable rows in candle ([`Features::violation_batch`], the analytic term of the
+//! training loss). Collision rows share their distances the same way (collision.rs), and
+//! algebraic rows are a tape with two evaluations (expr.rs). Rows follow the paper's
+//! convention: equality rows vanish on the manifold, inequality rows are `<= 0` there.
 
 mod batch;
 mod bound;
