@@ -371,6 +371,7 @@ mod image {
         let scene = d.generate(3).unwrap();
         let all = render_image(&scene);
         let view = ImageView {
+            placed: Vec::new(),
             start: vec!["box_b".into()],
             goal: vec!["region_b".into()],
         };

@@ -180,7 +180,7 @@ fn data(n_scenes: usize) -> TrainSet {
     TrainSet::new(
         &spec(),
         n_scenes,
-        |s, _| image(s),
+        |s, _, _| image(s),
         &sols,
         16,
         &candle_core::Device::Cpu,
@@ -396,7 +396,7 @@ fn pick_place_plan_trains_with_its_features() {
     let set = TrainSet::new(
         &spec,
         scenes.len(),
-        |s, view| dgcs::geometry::image::render_view(&scenes[s], view),
+        |s, view, x| dgcs::geometry::image::render_sample(&scenes[s], view, x.unwrap_or_default()),
         &sols,
         c.patch,
         &candle_core::Device::Cpu,
@@ -747,10 +747,7 @@ fn a_gallery_problem_trains_and_samples_end_to_end() {
         .filter(|f| !f["targets"].as_array().unwrap().is_empty())
         .map(|f| f["name"].as_str().unwrap())
         .collect();
-    assert_eq!(
-        with_targets,
-        ["q1|ta", "q2|ta,pa", "q3|tb,pa", "q4|tb,pb,pa"]
-    );
+    assert_eq!(with_targets, ["q1|ta", "q2|ta,pa", "q3|tb", "q4|tb,pb"]);
     let out = ok(dgcs(&[
         "sample", cg, "--model", model, "--scene", "1000002", "-n", "16", "--raw", "--json",
     ]));

@@ -176,7 +176,7 @@ fn constant(e: &ast::Expr) -> Option<(f64, Vec<ast::Unit>)> {
 }
 
 impl Checker {
-    fn type_name(&self, ty: VarType) -> String {
+    pub(super) fn type_name(&self, ty: VarType) -> String {
         match ty {
             VarType::Se3 => "SE3".into(),
             VarType::Se2 => "SE2".into(),

@@ -520,6 +520,7 @@ impl Checker {
             }
             let mut chans = Vec::new();
             let mut shows: Vec<(Channel, Vec<EntityId>)> = Vec::new();
+            let mut placed: Vec<(EntityId, VarId)> = Vec::new();
             for c in channels {
                 let id = &c.name;
                 let ch = match id.name.as_str() {
@@ -537,6 +538,7 @@ impl Checker {
                     }
                 };
                 chans.push(ch);
+                self.placed_in_image(id, ch, &c.placed, index, &sampled, &mut placed);
                 if c.entities.is_empty() {
                     continue;
                 }
@@ -574,11 +576,14 @@ impl Checker {
             chans.sort();
             chans.dedup();
             shows.sort();
+            placed.sort_unstable();
+            placed.dedup();
             self.problem.samplers.push(Sampler {
                 outputs: out_ids,
                 given: given_ids,
                 channels: chans,
                 shows,
+                placed,
                 span: *span,
             });
         }
@@ -588,6 +593,60 @@ impl Checker {
                     name: var.name.clone(),
                     span: var.span,
                 });
+            }
+        }
+    }
+
+    /// Checks the `box_a at pa` arguments of channel `ch` on the `index`-th sample line and
+    /// adds them to `placed`. Only `obstacles` draws placed objects, and the pose must be an
+    /// SE3 variable that an earlier line samples: the image is rendered from its value
+    /// before this factor runs, and the module need not read it as conditioning.
+    fn placed_in_image(
+        &mut self,
+        channel: &Ident,
+        ch: Channel,
+        args: &[(Ident, Ident)],
+        index: usize,
+        sampled: &HashMap<VarId, (usize, Span)>,
+        placed: &mut Vec<(EntityId, VarId)>,
+    ) {
+        for (object, var) in args {
+            if ch != Channel::Obstacles {
+                self.errors.push(CheckError::WrongArgumentType {
+                    kind: channel.name.clone(),
+                    message: "only `obstacles` draws an object at a pose (`obstacles(box at p)`)"
+                        .into(),
+                    span: object.span,
+                });
+                continue;
+            }
+            let e = self.entity_arg("obstacles", object, EntityKind::Object);
+            let Some(v) = self.variable_ref(var) else {
+                continue;
+            };
+            let ty = self.problem.variables[v].ty;
+            if ty != VarType::Se3 {
+                let message = format!(
+                    "expected an SE3 variable after `at`, found `{}` of type {}",
+                    var.name,
+                    self.type_name(ty)
+                );
+                self.errors.push(CheckError::WrongArgumentType {
+                    kind: "obstacles".into(),
+                    message,
+                    span: var.span,
+                });
+                continue;
+            }
+            if !matches!(sampled.get(&v), Some((i, _)) if *i < index) {
+                self.errors.push(CheckError::NotSampledBefore {
+                    name: var.name.clone(),
+                    span: var.span,
+                });
+                continue;
+            }
+            if let Some(e) = e {
+                placed.push((e, v));
             }
         }
     }

@@ -424,6 +424,10 @@ pub struct Sampler {
     /// The entities `start(..)` and `goal(..)` name, where the line names them (sorted);
     /// the plan fills in the defaults.
     pub shows: Vec<(Channel, Vec<EntityId>)>,
+    /// Objects the `obstacles` channel draws at a pose an earlier line samples
+    /// (`obstacles(box_a at pa)`), sorted.
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub placed: Vec<(EntityId, VarId)>,
     pub span: Span,
 }
 

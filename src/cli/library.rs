@@ -206,6 +206,7 @@ impl ReusePlan {
                         "source": source(r),
                         "difference": Value::Null,
                         "extra_bodies": r.extra_bodies,
+                        "placed": r.placed,
                         "coverage": r.coverage,
                         "alternatives": m.alternatives.iter().map(|a| json!({
                             "module": module_name(&a.entry_dir),
@@ -238,7 +239,7 @@ impl ReusePlan {
             match &m.reuse {
                 Some(r) => writeln!(
                     out,
-                    "  {:<14} reuses {} ({}){}{}",
+                    "  {:<14} reuses {} ({}){}{}{}",
                     m.name,
                     module_name(&r.entry_dir),
                     source(r),
@@ -251,6 +252,7 @@ impl ReusePlan {
                             r.extra_bodies.join(", ")
                         )
                     },
+                    placed_note(r),
                     choice(r, &m.alternatives)
                 )?,
                 None => writeln!(
@@ -267,6 +269,20 @@ impl ReusePlan {
         }
         Ok(())
     }
+}
+
+/// What the factor's image draws beyond what the module was trained with: objects placed
+/// at sampled poses, e.g. `; image: + box_a at pa (placed), ...`.
+fn placed_note(r: &Reuse) -> String {
+    if r.placed.is_empty() {
+        return String::new();
+    }
+    let each: Vec<String> = r.placed.iter().map(|p| format!("+ {p} (placed)")).collect();
+    format!(
+        "; image: {}, which the module was trained without: drawn in obstacles, avoided by \
+         the projection",
+        each.join(", ")
+    )
 }
 
 /// How the module `r` was chosen among those of its signature, for the report.

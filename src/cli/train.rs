@@ -87,7 +87,9 @@ pub fn run(args: Args) -> miette::Result<()> {
     let set = TrainSet::new(
         &spec,
         data.scenes.len(),
-        |s, view| crate::geometry::image::render_view(&data.scenes[s], view),
+        |s, view, x| {
+            crate::geometry::image::render_sample(&data.scenes[s], view, x.unwrap_or_default())
+        },
         &solutions,
         config.patch,
         &crate::learn::device(),

@@ -137,7 +137,8 @@ fn paint(out: &mut [f32], table: &Table, f: &Footprint, mask: usize) {
 }
 
 /// Which entities the start and goal masks show: empty lists show every object and every
-/// region (a `sample` line's `start(box_b)`, `goal(region_b)`).
+/// region (a `sample` line's `start(box_b)`, `goal(region_b)`); and which objects the
+/// obstacle mask draws where earlier factors placed them (`obstacles(box_a at pa)`).
 #[derive(
     Debug, Clone, Default, PartialEq, Eq, PartialOrd, Ord, serde::Serialize, serde::Deserialize,
 )]
@@ -146,6 +147,19 @@ pub struct ImageView {
     pub start: Vec<String>,
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub goal: Vec<String>,
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub placed: Vec<PlacedObject>,
+}
+
+/// A scene object drawn as an obstacle at the value of a pose variable of the assignment.
+#[derive(Debug, Clone, PartialEq, Eq, PartialOrd, Ord, serde::Serialize, serde::Deserialize)]
+pub struct PlacedObject {
+    /// The object's scene name (its box size comes from the scene).
+    pub object: String,
+    /// The pose variable's name, for reports.
+    pub var: String,
+    /// Offset of the SE3 pose in x: x y z qw qx qy qz.
+    pub offset: usize,
 }
 
 impl ImageView {
@@ -153,6 +167,54 @@ impl ImageView {
     pub fn shows_all(&self) -> bool {
         self.start.is_empty() && self.goal.is_empty()
     }
+
+    /// Every object and region, and nothing drawn from sampled values: the view of models
+    /// written before views existed (kept out of their JSON).
+    pub fn is_default(&self) -> bool {
+        self.shows_all() && self.placed.is_empty()
+    }
+
+    /// Whether the image depends on the assignment, not only on the scene.
+    pub fn per_sample(&self) -> bool {
+        !self.placed.is_empty()
+    }
+}
+
+/// The footprint of a box of full `size` at `pose`: its most vertical axis stands up, the
+/// other two span the rectangle, and its height is the top of the box. Exact for boxes
+/// resting on a face; a tilted box is drawn by the face most nearly under it.
+fn box_footprint(size: &[f64; 3], pose: &nalgebra::Isometry3<f64>) -> Footprint {
+    let r = pose.rotation.to_rotation_matrix();
+    let m = r.matrix();
+    let up = (0..3)
+        .max_by(|&a, &b| m[(2, a)].abs().total_cmp(&m[(2, b)].abs()))
+        .unwrap_or(2);
+    let [i, j] = match up {
+        0 => [1, 2],
+        1 => [0, 2],
+        _ => [0, 1],
+    };
+    let p = pose.translation.vector;
+    let top: f64 = (0..3).map(|k| m[(2, k)].abs() * size[k] / 2.0).sum();
+    Footprint {
+        center: [p.x, p.y],
+        half: [size[i] / 2.0, size[j] / 2.0],
+        yaw: m[(1, i)].atan2(m[(0, i)]),
+        height: p.z + top,
+    }
+}
+
+/// The pose x[offset..offset + 7] (x y z qw qx qy qz, the quaternion normalized).
+fn pose_in(x: &[f64], offset: usize) -> Option<nalgebra::Isometry3<f64>> {
+    let v = x.get(offset..offset + 7)?;
+    let q = nalgebra::Quaternion::new(v[3], v[4], v[5], v[6]);
+    if !(q.norm() > 1e-12) || v.iter().any(|c| !c.is_finite()) {
+        return None;
+    }
+    Some(nalgebra::Isometry3::from_parts(
+        nalgebra::Translation3::new(v[0], v[1], v[2]),
+        nalgebra::UnitQuaternion::from_quaternion(q),
+    ))
 }
 
 /// Renders the image of `scene` into `out` (length [`IMAGE_LEN`]); no allocation.
@@ -169,8 +231,33 @@ pub fn render_view(scene: &Scene, view: &ImageView) -> Vec<f32> {
     out
 }
 
-/// [`render_view`] into `out` (length [`IMAGE_LEN`]).
+/// [`render_view`] into `out` (length [`IMAGE_LEN`]). Objects the view places are drawn at
+/// their start: without an assignment there is no placement to draw.
 pub fn render_view_into(scene: &Scene, view: &ImageView, out: &mut [f32]) {
+    render_placed_into(scene, view, &[], out);
+}
+
+/// The image of `view` for the assignment `x`: each object of `view.placed` is drawn in the
+/// obstacle mask and the depth channel at its pose in `x`, and no longer at its start (it
+/// has moved). An object whose pose in `x` is not a pose (too short, zero quaternion) is
+/// left out.
+pub fn render_sample(scene: &Scene, view: &ImageView, x: &[f64]) -> Vec<f32> {
+    let mut out = vec![0.0; IMAGE_LEN];
+    let placed: Vec<(&str, nalgebra::Isometry3<f64>)> = view
+        .placed
+        .iter()
+        .filter_map(|p| Some((p.object.as_str(), pose_in(x, p.offset)?)))
+        .collect();
+    render_placed_into(scene, view, &placed, &mut out);
+    out
+}
+
+fn render_placed_into(
+    scene: &Scene,
+    view: &ImageView,
+    placed: &[(&str, nalgebra::Isometry3<f64>)],
+    out: &mut [f32],
+) {
     assert_eq!(out.len(), IMAGE_LEN, "image buffer has the wrong length");
     let shown = |list: &[String], name: &str| list.is_empty() || list.iter().any(|n| n == name);
     out.fill(0.0);
@@ -198,6 +285,13 @@ pub fn render_view_into(scene: &Scene, view: &ImageView, out: &mut [f32]) {
         }
     }
     for object in &scene.objects {
+        let mut at = placed.iter().filter(|(n, _)| *n == object.name).peekable();
+        if at.peek().is_some() {
+            for (_, pose) in at {
+                paint(out, table, &box_footprint(&object.size, pose), OBSTACLES);
+            }
+            continue;
+        }
         let p = object.start.translation.vector;
         let f = Footprint {
             center: [p.x, p.y],

@@ -41,6 +41,11 @@ pub struct Factor {
     /// their kind (sorted; see [`Plan::new`] for the defaults).
     #[serde(skip_serializing_if = "Vec::is_empty")]
     pub shows: Vec<(Channel, Vec<EntityId>)>,
+    /// Objects its `obstacles` channel draws at poses earlier factors sample (object, pose
+    /// variable), sorted: its image is rendered per sample from those values. Not an edge
+    /// of the DAG (the module does not read the variable), but always sampled before.
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub placed: Vec<(EntityId, VarId)>,
 }
 
 /// Why a checked problem has no plan (the checker rules these out for compiled files).
@@ -163,6 +168,7 @@ impl Plan {
                 equalities: Vec::new(),
                 inequalities: Vec::new(),
                 shows: Vec::new(),
+                placed: s.placed.clone(),
             });
         }
         for (v, p) in producer.iter().enumerate() {

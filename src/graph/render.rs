@@ -26,18 +26,28 @@ fn channel_name(c: Channel) -> &'static str {
     }
 }
 
-/// A channel as a `sample` line writes it: `start(box_a)` where it shows only some entities.
+/// `box_a at pa` for each object the factor draws at a sampled pose.
+fn placed_labels(p: &Problem, f: &super::Factor) -> Vec<String> {
+    f.placed
+        .iter()
+        .map(|&(e, v)| format!("{} at {}", p.entities[e].name, p.variables[v].name))
+        .collect()
+}
+
+/// A channel as a `sample` line writes it: `start(box_a)` where it shows only some entities,
+/// `obstacles(box_a at pa)` where it draws placed objects.
 fn channel_label(p: &Problem, f: &super::Factor, c: Channel) -> String {
-    match f.shows.iter().find(|(k, _)| *k == c) {
-        Some((_, e)) => format!(
-            "{}({})",
-            channel_name(c),
-            e.iter()
-                .map(|&e| p.entities[e].name.as_str())
-                .collect::<Vec<_>>()
-                .join(", ")
-        ),
-        None => channel_name(c).to_string(),
+    let mut args: Vec<String> = match f.shows.iter().find(|(k, _)| *k == c) {
+        Some((_, e)) => e.iter().map(|&e| p.entities[e].name.clone()).collect(),
+        None => Vec::new(),
+    };
+    if c == Channel::Obstacles {
+        args.extend(placed_labels(p, f));
+    }
+    if args.is_empty() {
+        channel_name(c).to_string()
+    } else {
+        format!("{}({})", channel_name(c), args.join(", "))
     }
 }
 
@@ -141,6 +151,9 @@ pub(super) fn json(plan: &Plan) -> Value {
                     })
                     .collect();
                 v["image_shows"] = Value::Object(shows);
+            }
+            if !f.placed.is_empty() {
+                v["image_placed"] = json!(placed_labels(p, f));
             }
             v
         })

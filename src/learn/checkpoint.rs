@@ -254,6 +254,15 @@ fn signature(f: &super::spec::FactorSpec) -> String {
             shown(&f.view.goal)
         ));
     }
+    if f.view.per_sample() {
+        let placed: Vec<String> = f
+            .view
+            .placed
+            .iter()
+            .map(|p| format!("{} at {}", p.object, p.var))
+            .collect();
+        s.push_str(&format!(", obstacles draw {}", placed.join(", ")));
+    }
     if !f.targets.is_empty() {
         let t: Vec<&str> = f.targets.iter().map(|t| t.name.as_str()).collect();
         s.push_str(&format!(", frame targets [{}]", t.join(",")));

@@ -471,8 +471,11 @@ pub struct TrainSet {
     x: Tensor,
     row_scene: Vec<usize>,
     row_scene_t: Tensor,
-    /// Pooled images [scenes, 4, n_patches], one per distinct view of the factors.
+    /// Pooled images, one per distinct view of the factors: [scenes, 4, n_patches], or
+    /// [rows, 4, n_patches] for a view that draws objects at sampled poses.
     views: Vec<Tensor>,
+    /// Per view, whether it holds one image per row rather than per scene.
+    per_row: Vec<bool>,
     /// Per factor, the index into `views` (None without image channels).
     view_of: Vec<Option<usize>>,
     pub normalizer: Normalizer,
@@ -480,13 +483,15 @@ pub struct TrainSet {
 }
 
 impl TrainSet {
-    /// `image_of(s, view)` renders scene `s` (CHW, 4×64×128) as `view` shows it and is called
-    /// once per scene and distinct view of the factors with image channels; `solutions` are
-    /// (scene index, x) pairs.
+    /// `image_of(s, view, x)` renders scene `s` (CHW, 4×64×128) as `view` shows it and is
+    /// called once per scene and distinct view of the factors with image channels, with
+    /// `x = None`; for a view that draws objects at sampled poses
+    /// ([`ImageView::per_sample`]) it is called once per solution instead, with its x.
+    /// `solutions` are (scene index, x) pairs.
     pub fn new(
         spec: &ModelSpec,
         n_scenes: usize,
-        mut image_of: impl FnMut(usize, &ImageView) -> Vec<f32>,
+        mut image_of: impl FnMut(usize, &ImageView, Option<&[f64]>) -> Vec<f32>,
         solutions: &[(usize, Vec<f64>)],
         patch: usize,
         device: &Device,
@@ -546,10 +551,17 @@ impl TrainSet {
         let per = IMAGE_C * IMAGE_H * IMAGE_W;
         let np = n_patches(patch);
         let mut views = Vec::with_capacity(distinct.len());
-        for view in &distinct {
-            let mut all = Vec::with_capacity(n_scenes * IMAGE_C * np);
-            for s in 0..n_scenes {
-                let img = image_of(s, view);
+        let per_row: Vec<bool> = distinct.iter().map(ImageView::per_sample).collect();
+        for (view, &by_row) in distinct.iter().zip(&per_row) {
+            let n = if by_row { solutions.len() } else { n_scenes };
+            let mut all = Vec::with_capacity(n * IMAGE_C * np);
+            for k in 0..n {
+                let (s, img) = if by_row {
+                    let (s, x) = &solutions[k];
+                    (*s, image_of(*s, view, Some(x)))
+                } else {
+                    (k, image_of(k, view, None))
+                };
                 if img.len() != per {
                     return Err(LearnError::Data(format!(
                         "image of scene {s} has {} values, expected 4x64x128",
@@ -558,13 +570,14 @@ impl TrainSet {
                 }
                 all.extend(pool(&img, patch));
             }
-            views.push(Tensor::from_vec(all, (n_scenes, IMAGE_C, np), device)?);
+            views.push(Tensor::from_vec(all, (n, IMAGE_C, np), device)?);
         }
         Ok(Self {
             x,
             row_scene,
             row_scene_t,
             views,
+            per_row,
             view_of,
             normalizer,
             patch,
@@ -594,7 +607,8 @@ impl TrainSet {
             let s = self.row_scene_t.index_select(&idx, 0)?;
             self.views
                 .iter()
-                .map(|v| v.index_select(&s, 0))
+                .zip(&self.per_row)
+                .map(|(v, &by_row)| v.index_select(if by_row { &idx } else { &s }, 0))
                 .collect::<candle_core::Result<Vec<_>>>()?
         };
         let patches = self

@@ -162,6 +162,9 @@ pub struct Reuse {
     /// Collision bodies of the factor that the module was not trained to avoid (objects at
     /// their start, shown by the depth channel; the projection enforces them).
     pub extra_bodies: Vec<String>,
+    /// Objects the factor's obstacle channel draws at sampled poses (`box_a at pa`) that
+    /// the module was trained without, in its image and as collision bodies.
+    pub placed: Vec<String>,
     /// Where the library chose among modules of one signature by data: the fraction of it
     /// this module's training range covers ([`Reuse::coverage`]).
     pub coverage: Option<f64>,
@@ -265,7 +268,7 @@ impl Library {
                 } else {
                     signature::factor_signature(plan, robots, i, &order)
                 };
-                if relax && sig.dropped.is_empty() {
+                if relax && sig.dropped.is_empty() && sig.placed_dropped.is_empty() {
                     break 'search;
                 }
                 for (dir, e) in &self.entries {
@@ -279,6 +282,7 @@ impl Library {
                             given: order.clone(),
                             targets,
                             extra_bodies: sig.dropped.clone(),
+                            placed: sig.placed_dropped.clone(),
                             coverage: None,
                         });
                     }

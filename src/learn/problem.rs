@@ -10,7 +10,7 @@ use super::train::{Analytic, FrameTargets};
 use crate::check::problem::{Channel, ConstraintKind, PoseExpr, Problem, VarId};
 use crate::check::VarType;
 use crate::features::{Features, SceneBatch};
-use crate::geometry::image::ImageView;
+use crate::geometry::image::{ImageView, PlacedObject};
 use crate::geometry::scene::Scene;
 use crate::graph::Plan;
 
@@ -51,7 +51,8 @@ pub fn model_spec(plan: &Plan) -> ModelSpec {
     ModelSpec::new(p.dim(), factors).expect("a compiled plan samples every variable once")
 }
 
-/// The names of the entities a factor's start and goal channels show.
+/// The names of the entities a factor's start and goal channels show, and the objects its
+/// obstacle channel draws at sampled poses.
 fn image_view(p: &Problem, f: &crate::graph::Factor) -> ImageView {
     let names = |c: Channel| -> Vec<String> {
         f.shows
@@ -63,6 +64,15 @@ fn image_view(p: &Problem, f: &crate::graph::Factor) -> ImageView {
     ImageView {
         start: names(Channel::Start),
         goal: names(Channel::Goal),
+        placed: f
+            .placed
+            .iter()
+            .map(|&(e, v)| PlacedObject {
+                object: p.entities[e].name.clone(),
+                var: p.variables[v].name.clone(),
+                offset: p.variables[v].offset,
+            })
+            .collect(),
     }
 }
 

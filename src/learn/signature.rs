@@ -20,7 +20,7 @@ use serde_json::{json, Map, Value};
 use sha2::{Digest, Sha256};
 
 use crate::check::problem::{
-    Body, Channel, ConstraintKind, EntityKind, PoseExpr, Problem, VarId, VarType,
+    Body, Channel, ConstraintKind, EntityId, EntityKind, PoseExpr, Problem, VarId, VarType,
 };
 use crate::graph::Plan;
 
@@ -99,6 +99,9 @@ pub struct FactorSignature {
     pub constraint_keys: Vec<(usize, String)>,
     /// The collision bodies a relaxed signature leaves out (objects at their start).
     pub dropped: Vec<String>,
+    /// The placed objects a relaxed signature leaves out of the image and of the collision
+    /// constraints, as `box_a at pa`.
+    pub placed_dropped: Vec<String>,
 }
 
 /// Keys of the serialized IR that hold a variable index.
@@ -222,10 +225,12 @@ pub fn factor_signature(
 
 /// The signature without the collision bodies that the factor's image shows and that the
 /// networks need not know by name: scene objects at their start pose, when the factor sees
-/// the depth channel (which draws every object standing on the table). A module trained
-/// without such a body can serve a factor that adds it: its seeds do not avoid the body by
-/// design, and the projection enforces the factor's full constraints (docs/reuse.md).
-/// `dropped` names the bodies left out.
+/// the depth channel (which draws every object standing on the table), and objects its
+/// obstacle channel draws at a pose an earlier factor sampled (`obstacles(box_a at pa)`),
+/// which also leave the channel. A `collision_free` left with one body checks nothing and
+/// goes. A module trained without such a body can serve a factor that adds it: its seeds
+/// do not avoid the body by design, and the projection enforces the factor's full
+/// constraints (docs/reuse.md). `dropped` and `placed_dropped` name what is left out.
 pub fn relaxed_signature(
     plan: &Plan,
     robots: &[RobotIdentity],
@@ -244,7 +249,9 @@ fn signature_of(
 ) -> FactorSignature {
     let p = &plan.problem;
     let f = &plan.factors[factor];
-    let relax = relax && f.channels.contains(&Channel::Depth);
+    let relax_start = relax && f.channels.contains(&Channel::Depth);
+    let relax_placed = relax && f.channels.contains(&Channel::Obstacles);
+    let drawn = |object: EntityId, pose: &PoseExpr| matches!(pose, PoseExpr::Var { var } if f.placed.contains(&(object, *var)));
     let mut dropped = Vec::new();
     let mut canon = Canon {
         problem: p,
@@ -253,24 +260,32 @@ fn signature_of(
         given,
         upstream: Vec::new(),
     };
+    // the problem indices of the constraints the signature keeps
+    let mut kept: Vec<usize> = Vec::new();
     let kinds: Vec<Value> = f
         .constraints
         .iter()
-        .map(|&c| {
+        .filter_map(|&c| {
             let mut kind = p.constraints[c].kind.clone();
-            if let (true, ConstraintKind::CollisionFree { bodies, .. }) = (relax, &mut kind) {
+            if let ConstraintKind::CollisionFree { bodies, .. } = &mut kind {
+                let before = bodies.len();
                 bodies.retain(|b| match b {
                     Body::Object {
                         object,
                         pose: PoseExpr::Start { .. },
-                    } => {
+                    } if relax_start => {
                         push_unique(&mut dropped, *object);
                         false
                     }
+                    Body::Object { object, pose } if relax_placed && drawn(*object, pose) => false,
                     _ => true,
                 });
+                if bodies.len() < 2 && bodies.len() < before {
+                    return None;
+                }
             }
-            serde_json::to_value(&kind).unwrap_or(Value::Null)
+            kept.push(c);
+            Some(serde_json::to_value(&kind).unwrap_or(Value::Null))
         })
         .collect();
     // Pass 1: entities and robots by what they are, to sort the constraints.
@@ -311,10 +326,16 @@ fn signature_of(
         .iter()
         .map(|(_, i)| {
             let v = canon.rewrite(&kinds[*i], &naming, &mut scratch);
-            constraint_keys.push((f.constraints[*i], v.to_string()));
+            constraint_keys.push((kept[*i], v.to_string()));
             v
         })
         .collect();
+    // the roles of the placed objects' poses, before the upstream table is written
+    let placed_roles: Vec<(usize, String)> = if relax_placed {
+        Vec::new()
+    } else {
+        f.placed.iter().map(|&(e, v)| (e, canon.role(v))).collect()
+    };
     let local_robot = |v: Value| -> Value {
         match v.get("joints").and_then(Value::as_u64) {
             Some(r) => json!(format!(
@@ -359,14 +380,20 @@ fn signature_of(
                 .filter(|&e| p.entities[e].kind == EntityKind::Obstacles)
                 .collect(),
         };
-        let names: Vec<Value> = shown
-            .iter()
-            .map(|&e| {
-                push_unique(&mut entity_order, e);
-                let k = entity_order.iter().position(|&x| x == e).unwrap_or(0);
-                Value::from(format!("e{k}"))
-            })
-            .collect();
+        let mut local = |e: usize| {
+            push_unique(&mut entity_order, e);
+            let k = entity_order.iter().position(|&x| x == e).unwrap_or(0);
+            format!("e{k}")
+        };
+        let mut names: Vec<Value> = shown.iter().map(|&e| Value::from(local(e))).collect();
+        if c == Channel::Obstacles {
+            // `obstacles(box_a at pa)`: the object, and the role of the pose it is drawn at
+            names.extend(
+                placed_roles
+                    .iter()
+                    .map(|(e, role)| json!({"placed": local(*e), "at": role})),
+            );
+        }
         channels.insert(
             json!(c).as_str().unwrap_or("?").to_string(),
             Value::Array(names),
@@ -392,6 +419,12 @@ fn signature_of(
         dropped: dropped
             .iter()
             .map(|&e| p.entities[e].name.clone())
+            .collect(),
+        placed_dropped: f
+            .placed
+            .iter()
+            .filter(|_| relax_placed)
+            .map(|&(e, v)| format!("{} at {}", p.entities[e].name, p.variables[v].name))
             .collect(),
     }
 }

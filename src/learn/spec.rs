@@ -66,7 +66,7 @@ pub struct FactorSpec {
     #[serde(default)]
     pub targets: Vec<FrameTarget>,
     /// Which objects and regions its start and goal channels show.
-    #[serde(default, skip_serializing_if = "ImageView::shows_all")]
+    #[serde(default, skip_serializing_if = "ImageView::is_default")]
     pub view: ImageView,
 }
 

@@ -223,13 +223,42 @@ impl ModelSampler {
                 .frame_targets(&nets.spec, x, &scenes)?;
             given = codec.with_targets(given, &t)?;
         }
-        let emb = scene.0[i]
-            .as_ref()
-            .map(|e| e.broadcast_as((n, e.dim(1)?)))
-            .transpose()?;
+        let emb = if nets.spec.view.per_sample() && nets.generator.encoder.is_some() {
+            Some(self.embed_rows(scene, x, i)?)
+        } else {
+            scene.0[i]
+                .as_ref()
+                .map(|e| e.broadcast_as((n, e.dim(1)?)))
+                .transpose()?
+        };
         let z = latent(rng, n, nets.noise_dim, nets.noise_modes, &self.device)?;
         let raw = codec.decode(&nets.generate(&z, &given, emb.as_ref())?)?;
         Ok(codec.insert(x, &raw)?)
+    }
+
+    /// The image embedding of module `i` for each row of `x` [n, x_dim]: its view draws
+    /// objects at poses that earlier modules sampled, so each row has its own image.
+    fn embed_rows(&self, scene: &SceneEmbedding, x: &Tensor, i: usize) -> Result<Tensor> {
+        let nets = &self.model.nets[i];
+        let Some(s) = &scene.1 else {
+            return Err(LearnError::Data(format!(
+                "module `{}` draws objects at sampled poses in its image: embed scenes with \
+                 `embed`, not `embed_scene`",
+                nets.spec.name
+            )));
+        };
+        let patch = self.manifest.config.patch;
+        let np = crate::learn::nets::n_patches(patch);
+        let rows = x.to_dtype(DType::F64)?.to_vec2::<f64>()?;
+        let mut cells = Vec::with_capacity(rows.len() * 4 * np);
+        for row in &rows {
+            let image = crate::geometry::image::render_sample(s, &nets.spec.view, row);
+            cells.extend(pool(&image, patch));
+        }
+        let cells = Tensor::from_vec(cells, (rows.len(), 4, np), &self.device)?;
+        nets.generator.embed(&cells)?.ok_or_else(|| {
+            LearnError::Data(format!("module `{}` has no image encoder", nets.spec.name))
+        })
     }
 
     /// Embeds a scene's CHW image (4×64×128) for every module that sees the image, the
@@ -253,7 +282,8 @@ impl ModelSampler {
         let mut pooled: Vec<(ImageView, Tensor)> = Vec::new();
         let mut embs = Vec::with_capacity(self.model.nets.len());
         for n in &self.model.nets {
-            if n.generator.encoder.is_none() {
+            // a view drawn from sampled values is embedded per row ([`Self::embed_rows`])
+            if n.generator.encoder.is_none() || n.spec.view.per_sample() {
                 embs.push(None);
                 continue;
             }

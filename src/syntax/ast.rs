@@ -59,6 +59,8 @@ pub struct ChannelRef {
     pub name: Ident,
     /// The entities it shows (empty: the channel's default).
     pub entities: Vec<Ident>,
+    /// `box_a at pa`: objects drawn at a pose variable sampled earlier (object, variable).
+    pub placed: Vec<(Ident, Ident)>,
 }
 
 /// `[mobile] robot NAME "URDF" { frame ALIAS = "LINK" ... }`

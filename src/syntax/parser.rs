@@ -295,6 +295,7 @@ fn rule_name(rule: Rule) -> &'static str {
         Rule::channels => "an image channel or a parenthesized list of channels",
         Rule::channel => "an image channel (depth, start, goal, obstacles)",
         Rule::ident_list => "a list of names",
+        Rule::channel_placed | Rule::channel_arg => "a name, or an object `at` a pose variable",
         Rule::expr | Rule::term | Rule::unary | Rule::postfix | Rule::named_arg | Rule::placed => {
             "an expression"
         }
@@ -489,8 +490,23 @@ fn item(pair: Pair<Rule>) -> Result<Item, SyntaxError> {
 fn channel_ref(pair: Pair<Rule>) -> ChannelRef {
     let mut inner = pair.into_inner();
     let name = ident(inner.next().expect("channel name"));
-    let entities = inner.next().map(ident_list).unwrap_or_default();
-    ChannelRef { name, entities }
+    let mut entities = Vec::new();
+    let mut placed = Vec::new();
+    for arg in inner {
+        if arg.as_rule() == Rule::channel_placed {
+            let mut parts = arg.into_inner();
+            let object = ident(parts.next().expect("placed object"));
+            let var = ident(parts.nth(1).expect("pose variable after `at`"));
+            placed.push((object, var));
+        } else {
+            entities.push(ident(arg));
+        }
+    }
+    ChannelRef {
+        name,
+        entities,
+        placed,
+    }
 }
 
 fn names(pair: Pair<Rule>) -> Vec<Ident> {
