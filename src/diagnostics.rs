@@ -55,7 +55,7 @@ fn check_code(e: &CheckError) -> &'static str {
         MobileBase { .. } => "dgcs::mobile_base",
         SampledTwice { .. } => "dgcs::sampled_twice",
         NeverSampled { .. } => "dgcs::never_sampled",
-        NotSampledBefore { .. } => "dgcs::not_sampled_before",
+        NotSampledBefore { .. } | PlacedNotSampledBefore { .. } => "dgcs::not_sampled_before",
         UnreadableUrdf { .. } => "dgcs::unreadable_urdf",
         UnknownFrame { .. } => "dgcs::unknown_frame",
         NoVariables { .. } => "dgcs::no_variables",

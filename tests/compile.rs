@@ -409,6 +409,66 @@ fn unknown_image_channel_suggests_a_close_one() {
     );
 }
 
+/// `with("")` with q's image channels replaced by `channels`.
+fn q_sees(channels: &str) -> String {
+    with("").replace(
+        "sample q given (t)\n",
+        &format!("sample q given (t) image ({channels})\n"),
+    )
+}
+
+/// `obstacles(box at p)`: the box drawn where p (sampled by an earlier line) puts it.
+#[test]
+fn obstacles_draw_an_object_at_an_earlier_pose() {
+    let plan = compile(&q_sees("depth, obstacles(box at p)")).unwrap();
+    let q = plan.factor_of_variable(2).unwrap();
+    assert_eq!(plan.factors[q].placed, [(1, 0)]);
+    // q does not read p: no edge, no conditioning
+    assert_eq!(plan.factors[q].conditioning, [1]);
+    let json = plan.to_json();
+    assert_eq!(
+        json["factors"][q]["image_placed"],
+        serde_json::json!(["box at p"])
+    );
+    assert!(plan
+        .summary()
+        .contains("image (depth, obstacles(box at p))"));
+    // not a signature of the plan without it
+    let without = compile(&q_sees("depth, obstacles")).unwrap();
+    assert_ne!(plan.hash(), without.hash());
+    assert!(without.to_json()["factors"][q]
+        .get("image_placed")
+        .is_none());
+}
+
+#[test]
+fn obstacles_at_errors() {
+    insta::assert_snapshot!(
+        "obstacles_at_unknown_object",
+        errors(&q_sees("obstacles(bx at p)"))
+    );
+    insta::assert_snapshot!(
+        "obstacles_at_unknown_variable",
+        errors(&q_sees("obstacles(box at pp)"))
+    );
+    insta::assert_snapshot!(
+        "obstacles_at_not_se3",
+        errors(&q_sees("obstacles(box at r)"))
+    );
+    // t is sampled on the line before q's; q itself and r (sampled after) are not yet
+    insta::assert_snapshot!(
+        "obstacles_at_not_yet_sampled",
+        errors(&with("").replace(
+            "sample t given (p)\n",
+            "sample t given (p) image (obstacles(box at t))\n",
+        ))
+    );
+    insta::assert_snapshot!(
+        "obstacles_at_in_another_channel",
+        errors(&q_sees("start(box at p)"))
+    );
+}
+
 #[test]
 fn unknown_frame_alias_suggests_a_close_one() {
     let e = errors(&with("constraint k: panda.griper(q) * t == box.start"));

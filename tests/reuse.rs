@@ -57,6 +57,71 @@ fn a_renamed_and_reordered_copy_has_the_signatures_of_pick_and_place() {
     assert_eq!(unique.len(), 4);
 }
 
+/// The placed-object rule (docs/reuse.md): two_boxes' second pick and place draw box_a at
+/// pa in their obstacle channel and avoid it. Their exact signatures name the placed object
+/// and its pose's role, so they differ from pick-and-place's; without the placed object (out
+/// of the image and of the collision constraints) they are pick-and-place's pick and place.
+/// A placed body that the image does not draw is not relaxed.
+#[test]
+fn placed_obstacles_relax_to_the_module_trained_without_them() {
+    use dgcs::learn::signature::relaxed_signature;
+    let pp = compile(&root().join("problems/pick_place.cg"));
+    let pp_sig = declared(&pp);
+    let tb_path = root().join("problems/gallery/two_boxes.cg");
+    let tb = compile(&tb_path);
+    let robots = RobotIdentity::of_problem(&tb.problem).unwrap();
+    let (q3, q4) = (6, 7);
+    for (i, module) in [(q3, 2), (q4, 3)] {
+        let f = &tb.factors[i];
+        let exact = factor_signature(&tb, &robots, i, &f.conditioning);
+        assert_ne!(exact.hash, pp_sig[module]);
+        let placed: Vec<&serde_json::Value> = exact.value["channels"]["obstacles"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .filter(|v| v.get("placed").is_some())
+            .collect();
+        assert_eq!(placed.len(), 1, "{}", exact.value);
+        // pa is sampled before but not read by the module: an upstream role
+        assert_eq!(placed[0]["at"], "upstream0", "{}", exact.value);
+        let matched: Vec<_> = given_orders(&f.conditioning)
+            .into_iter()
+            .map(|o| relaxed_signature(&tb, &robots, i, &o))
+            .filter(|s| s.hash == pp_sig[module])
+            .collect();
+        assert_eq!(matched.len(), 1, "factor {i}");
+        assert_eq!(matched[0].placed_dropped, ["box_a at pa"]);
+        assert!(matched[0].dropped.is_empty());
+    }
+    // the same problem without `obstacles(box_a at pa)` on q3's line: box_a at pa is still
+    // a collision body of q3, but no longer drawn, so it stays in the relaxed signature
+    let dir = tempfile::tempdir().unwrap();
+    let text = std::fs::read_to_string(&tb_path).unwrap();
+    let edited = text.replace(
+        "image (depth, start, obstacles(box_a at pa))",
+        "image (depth, start, obstacles)",
+    );
+    assert_ne!(edited, text);
+    let gallery = dir.path().join("gallery");
+    std::fs::create_dir(&gallery).unwrap();
+    std::fs::write(
+        gallery.join("two_boxes.scene.yaml"),
+        std::fs::read(root().join("problems/gallery/two_boxes.scene.yaml")).unwrap(),
+    )
+    .unwrap();
+    let edited = edited.replace(
+        "\"../panda/panda.urdf\"",
+        &format!("\"{}\"", root().join("problems/panda/panda.urdf").display()),
+    );
+    std::fs::write(gallery.join("two_boxes.cg"), edited).unwrap();
+    let undrawn = compile(&gallery.join("two_boxes.cg"));
+    assert!(undrawn.factors[q3].placed.is_empty());
+    let f = &undrawn.factors[q3];
+    let relaxed = relaxed_signature(&undrawn, &robots, q3, &f.conditioning);
+    assert_ne!(relaxed.hash, pp_sig[2]);
+    assert!(relaxed.placed_dropped.is_empty());
+}
+
 /// pick_place.cg with `edit` applied, written to `dir` with absolute paths to its scene and
 /// robot (the robot file given by `urdf`).
 fn variant(dir: &Path, name: &str, urdf: &Path, edit: impl Fn(String) -> String) -> PathBuf {
@@ -274,8 +339,9 @@ fn library_round_trip_and_zero_shot_sampling() {
         ]
     );
 
-    // two boxes: the pick-and-place modules serve the first box's chain and the second
-    // box's grasp; the first box's arm modules also avoid box_b at its start (shown in depth)
+    // two boxes: the pick-and-place modules serve the first box's chain, the second box's
+    // grasp and its arm modules; the first box's arm modules also avoid box_b at its start
+    // (shown in depth), the second box's see box_a where pa put it (`obstacles(box_a at pa)`)
     let two = root().join("problems/gallery/two_boxes.cg");
     let c = ok(dgcs(&[
         "compile",
@@ -285,7 +351,7 @@ fn library_round_trip_and_zero_shot_sampling() {
         "--json",
     ]));
     let v: serde_json::Value = serde_json::from_slice(&c.stdout).unwrap();
-    let covered: Vec<(String, serde_json::Value)> = v["reuse"]
+    let covered: Vec<(String, serde_json::Value, serde_json::Value)> = v["reuse"]
         .as_array()
         .unwrap()
         .iter()
@@ -294,21 +360,35 @@ fn library_round_trip_and_zero_shot_sampling() {
             (
                 r["factor"].as_str().unwrap().to_string(),
                 r["extra_bodies"].clone(),
+                r["placed"].clone(),
             )
         })
         .collect();
     let none = serde_json::json!([]);
     let box_b = serde_json::json!(["box_b"]);
+    let box_a = serde_json::json!(["box_a at pa"]);
+    let row = |f: &str, extra: &serde_json::Value, placed: &serde_json::Value| {
+        (f.to_string(), extra.clone(), placed.clone())
+    };
     assert_eq!(
         covered,
         [
-            ("pa".to_string(), none.clone()),
-            ("ta|pa".to_string(), none.clone()),
-            ("tb|pb".to_string(), none),
-            ("q1|ta".to_string(), box_b.clone()),
-            ("q2|ta,pa".to_string(), box_b),
+            row("pa", &none, &none),
+            row("ta|pa", &none, &none),
+            row("tb|pb", &none, &none),
+            row("q1|ta", &box_b, &none),
+            row("q2|ta,pa", &box_b, &none),
+            row("q3|tb", &none, &box_a),
+            row("q4|tb,pb", &none, &box_a),
         ]
     );
+    let text = ok(dgcs(&["compile", two.to_str().unwrap(), "--library", &lib]));
+    let text = String::from_utf8_lossy(&text.stdout);
+    let q3 = text
+        .lines()
+        .find(|l| l.trim_start().starts_with("q3|tb") && l.contains("reuses"))
+        .unwrap_or_else(|| panic!("{text}"));
+    assert!(q3.contains("image: + box_a at pa (placed)"), "{q3}");
 
     // zero-shot on the renamed copy = the original model, variable by variable
     let args = [

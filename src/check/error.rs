@@ -75,6 +75,9 @@ pub enum CheckError {
     NeverSampled { name: String, span: Span },
     #[error("sampler is conditioned on `{name}`, which is not sampled before it")]
     NotSampledBefore { name: String, span: Span },
+    /// `obstacles(box at v)` where no earlier line samples `v`.
+    #[error("the image draws an object at `{name}`, which is not sampled before this sampler")]
+    PlacedNotSampledBefore { name: String, span: Span },
     #[error("cannot read URDF {}: {message}", path.display())]
     UnreadableUrdf {
         path: PathBuf,
@@ -135,6 +138,7 @@ impl CheckError {
             | SampledTwice { span, .. }
             | NeverSampled { span, .. }
             | NotSampledBefore { span, .. }
+            | PlacedNotSampledBefore { span, .. }
             | UnreadableUrdf { span, .. }
             | UnknownFrame { span, .. }
             | NoVariables { span, .. }
@@ -162,7 +166,7 @@ impl CheckError {
             MobileBase { .. } => "this robot term".into(),
             SampledTwice { .. } => "sampled again here".into(),
             NeverSampled { .. } => "declared here".into(),
-            NotSampledBefore { .. } => "not sampled yet".into(),
+            NotSampledBefore { .. } | PlacedNotSampledBefore { .. } => "not sampled yet".into(),
             UnreadableUrdf { .. } => "this file".into(),
             UnknownFrame { .. } => "no such link".into(),
             NoVariables { .. } => "only scene values here".into(),
@@ -213,6 +217,10 @@ impl CheckError {
             )),
             NotSampledBefore { name, .. } => Some(format!(
                 "move the sampler of `{name}` above this one, or drop `{name}` from `given`"
+            )),
+            PlacedNotSampledBefore { name, .. } => Some(format!(
+                "the image is drawn from values sampled before the factor runs: move the \
+                 sampler of `{name}` above this one"
             )),
             NoVariables { .. } => Some("a constraint must involve at least one variable".into()),
             NotAConstraint { .. } => Some(

@@ -639,7 +639,7 @@ impl Checker {
                 continue;
             }
             if !matches!(sampled.get(&v), Some((i, _)) if *i < index) {
-                self.errors.push(CheckError::NotSampledBefore {
+                self.errors.push(CheckError::PlacedNotSampledBefore {
                     name: var.name.clone(),
                     span: var.span,
                 });

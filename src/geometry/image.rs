@@ -387,6 +387,95 @@ mod tests {
         );
     }
 
+    fn object(
+        name: &str,
+        size: [f64; 3],
+        x: f64,
+        y: f64,
+        yaw: f64,
+    ) -> super::super::scene::SceneObject {
+        super::super::scene::SceneObject {
+            name: name.into(),
+            size,
+            start: nalgebra::Isometry3::new(
+                nalgebra::Vector3::new(x, y, size[2] / 2.0),
+                nalgebra::Vector3::z() * yaw,
+            ),
+        }
+    }
+
+    fn channel(image: &[f32], c: usize) -> &[f32] {
+        &image[c * IMAGE_H * IMAGE_W..(c + 1) * IMAGE_H * IMAGE_W]
+    }
+
+    /// A placed box is drawn where its pose in x puts it, in the obstacle mask and in depth,
+    /// and no longer at its start: the same pixels as a scene whose box starts at that pose.
+    #[test]
+    fn placed_object_is_drawn_at_its_sampled_pose() {
+        let mut scene = Scene::empty();
+        let size = [0.05, 0.06, 0.08];
+        scene.objects = vec![
+            object("box_a", size, -0.3, -0.1, 0.0),
+            object("box_b", [0.04; 3], 0.2, -0.1, 0.0),
+        ];
+        let view = ImageView {
+            start: vec!["box_b".into()],
+            placed: vec![PlacedObject {
+                object: "box_a".into(),
+                var: "pa".into(),
+                offset: 2,
+            }],
+            ..ImageView::default()
+        };
+        // x holds 2 other coordinates, then pa: (0.25, 0.1) on the table, turned 0.4 rad
+        let placed_at = object("box_a", size, 0.25, 0.1, 0.4).start;
+        let q = placed_at.rotation.quaternion();
+        let t = placed_at.translation.vector;
+        let x = [9.0, 9.0, t.x, t.y, t.z, q.w, q.i, q.j, q.k];
+        let image = render_sample(&scene, &view, &x);
+        let unplaced = render_view(&scene, &view);
+        assert_ne!(image, unplaced);
+
+        // the same box standing at that pose in a static scene
+        let mut moved = scene.clone();
+        moved.objects[0].start = placed_at;
+        let only_a = ImageView {
+            start: vec!["box_a".into()],
+            ..ImageView::default()
+        };
+        let static_a = render_view(&moved, &only_a);
+        let static_b = render_view(&moved, &view);
+        assert_eq!(channel(&image, DEPTH), channel(&static_a, DEPTH));
+        assert_eq!(channel(&image, OBSTACLES), channel(&static_a, START));
+        assert_eq!(channel(&image, START), channel(&static_b, START));
+        let marked = channel(&image, OBSTACLES)
+            .iter()
+            .filter(|&&v| v == 1.0)
+            .count();
+        // 5 × 6 cm over (1/128 m)² pixels: about 49
+        assert!((35..=65).contains(&marked), "{marked}");
+        // nothing left at the start: its pixel is bare table
+        let (row, col) = pixel_at(&scene.table, -0.3, -0.1).unwrap();
+        assert_eq!(image[index(DEPTH, row, col)], 0.0);
+        assert!(unplaced[index(DEPTH, row, col)] > 0.0);
+        // without a pose in x (too short), the box stays at its start
+        assert_eq!(render_sample(&scene, &view, &x[..5]), unplaced);
+    }
+
+    /// A box lying on its side shows the face it lies on and stands as high as its side.
+    #[test]
+    fn placed_box_on_its_side_shows_that_face() {
+        let size = [0.04, 0.06, 0.16];
+        // a quarter turn about x: the long z axis lies along y, the y axis stands up
+        let pose = nalgebra::Isometry3::new(
+            nalgebra::Vector3::new(0.0, 0.0, 0.03),
+            nalgebra::Vector3::x() * std::f64::consts::FRAC_PI_2,
+        );
+        let f = box_footprint(&size, &pose);
+        assert!((f.half[0] - 0.02).abs() < 1e-12 && (f.half[1] - 0.08).abs() < 1e-12);
+        assert!((f.height - 0.06).abs() < 1e-9, "{}", f.height);
+    }
+
     #[test]
     fn footprint_off_the_table_is_clipped() {
         let t = table();
