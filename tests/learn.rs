@@ -782,3 +782,68 @@ fn a_gallery_problem_trains_and_samples_end_to_end() {
         }
     }
 }
+
+/// Two solutions of one scene that put box_a in different places: the factors whose obstacle
+/// channel draws box_a at pa (two_boxes' q3, q4) get one image per solution, from its pa;
+/// the others one per scene. Fixed seeds.
+#[test]
+fn placed_objects_make_training_images_per_solution() {
+    use dgcs::geometry::distribution::SceneDistribution;
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+    let plan = dgcs::compile::compile_file(&root.join("problems/gallery/two_boxes.cg")).unwrap();
+    let spec = dgcs::learn::model_spec(&plan);
+    let dist = SceneDistribution::from_yaml_file(&plan.problem.scene).unwrap();
+    let scene = dist.generate(0).unwrap();
+    let pa = plan.problem.variables[0].offset;
+    let mut rng = ChaCha8Rng::seed_from_u64(11);
+    let mut x: Vec<f64> = (0..spec.x_dim)
+        .map(|_| rng.random_range(-0.5..0.5))
+        .collect();
+    for (k, v) in [0.2, 0.1, 0.03, 1.0, 0.0, 0.0, 0.0].iter().enumerate() {
+        x[pa + k] = *v;
+    }
+    let mut y = x.clone();
+    y[pa] = -0.2;
+    let per_row_calls = AtomicUsize::new(0);
+    let set = TrainSet::new(
+        &spec,
+        1,
+        |_, view, x| {
+            if x.is_some() {
+                per_row_calls.fetch_add(1, Ordering::SeqCst);
+            }
+            dgcs::geometry::image::render_sample(&scene, view, x.unwrap_or_default())
+        },
+        &[(0, x), (0, y)],
+        8,
+        &candle_core::Device::Cpu,
+    )
+    .unwrap();
+    // two per-solution views (q3's start(box_b), q4's goal(region_b)), two solutions each
+    assert_eq!(per_row_calls.load(Ordering::SeqCst), 4);
+    let batch = set.batch(&[0, 1]).unwrap();
+    let names: Vec<&str> = spec.factors.iter().map(|f| f.name.as_str()).collect();
+    for (i, name) in names.iter().enumerate() {
+        let Some(p) = batch.patches_of(i) else {
+            continue;
+        };
+        let rows = p.to_dtype(candle_core::DType::F32).unwrap();
+        let a = rows
+            .get(0)
+            .unwrap()
+            .flatten_all()
+            .unwrap()
+            .to_vec1::<f32>()
+            .unwrap();
+        let b = rows
+            .get(1)
+            .unwrap()
+            .flatten_all()
+            .unwrap()
+            .to_vec1::<f32>()
+            .unwrap();
+        let placed = spec.factors[i].view.per_sample();
+        assert_eq!(placed, *name == "q3|tb" || *name == "q4|tb,pb", "{name}");
+        assert_eq!(a != b, placed, "{name}: rows of one scene");
+    }
+}
