@@ -66,7 +66,7 @@ fn dataset(spec: &ModelSpec, scenes: usize, c: &TrainConfig) -> TrainSet {
     TrainSet::new(
         spec,
         scenes,
-        |_, _| random_image(&mut img_rng),
+        |_, _, _| random_image(&mut img_rng),
         &sols,
         c.patch,
         &Device::Cpu,

@@ -208,7 +208,7 @@ fn box_footprint(size: &[f64; 3], pose: &nalgebra::Isometry3<f64>) -> Footprint 
 fn pose_in(x: &[f64], offset: usize) -> Option<nalgebra::Isometry3<f64>> {
     let v = x.get(offset..offset + 7)?;
     let q = nalgebra::Quaternion::new(v[3], v[4], v[5], v[6]);
-    if !(q.norm() > 1e-12) || v.iter().any(|c| !c.is_finite()) {
+    if q.norm() <= 1e-12 || v.iter().any(|c| !c.is_finite()) {
         return None;
     }
     Some(nalgebra::Isometry3::from_parts(

@@ -555,13 +555,13 @@ impl TrainSet {
         for (view, &by_row) in distinct.iter().zip(&per_row) {
             let n = if by_row { solutions.len() } else { n_scenes };
             let mut all = Vec::with_capacity(n * IMAGE_C * np);
-            for k in 0..n {
-                let (s, img) = if by_row {
-                    let (s, x) = &solutions[k];
-                    (*s, image_of(*s, view, Some(x)))
-                } else {
-                    (k, image_of(k, view, None))
-                };
+            let images: Box<dyn Iterator<Item = (usize, Option<&[f64]>)>> = if by_row {
+                Box::new(solutions.iter().map(|(s, x)| (*s, Some(x.as_slice()))))
+            } else {
+                Box::new((0..n_scenes).map(|s| (s, None)))
+            };
+            for (s, x) in images {
+                let img = image_of(s, view, x);
                 if img.len() != per {
                     return Err(LearnError::Data(format!(
                         "image of scene {s} has {} values, expected 4x64x128",
