@@ -748,6 +748,39 @@ fn a_gallery_problem_trains_and_samples_end_to_end() {
         .map(|f| f["name"].as_str().unwrap())
         .collect();
     assert_eq!(with_targets, ["q1|ta", "q2|ta,pa", "q3|tb", "q4|tb,pb"]);
+    // q3 draws box_a where pa put it: at run time, from the row's pa. Two rows that differ
+    // only in pa, run through q3 with the same noise, give different joints; the same pa
+    // gives the same joints.
+    let plan = dgcs::compile::compile_file(std::path::Path::new(cg)).unwrap();
+    let sampler = ModelSampler::load_for_plan(std::path::Path::new(model), &plan).unwrap();
+    let dist = dgcs::geometry::distribution::SceneDistribution::from_yaml_file(&plan.problem.scene)
+        .unwrap();
+    let emb = sampler.embed(&dist.generate(1000002).unwrap()).unwrap();
+    let q3_factor = plan.factor_of_variable(6).unwrap();
+    let base = sampler
+        .sample_tensor(&emb, 1, &mut ChaCha8Rng::seed_from_u64(2))
+        .unwrap();
+    let pa = plan.problem.variables[0].offset;
+    let q3 = plan.problem.variables[6].offset;
+    let run_q3 = |pa_x: Option<f32>| {
+        let mut row = base.to_vec2::<f32>().unwrap().remove(0);
+        if let Some(v) = pa_x {
+            row[pa] = v;
+        }
+        let n = row.len();
+        let x = Tensor::from_vec(row, (1, n), sampler.device()).unwrap();
+        let out = sampler
+            .run_module(&emb, &x, q3_factor, &mut ChaCha8Rng::seed_from_u64(9))
+            .unwrap();
+        out.to_vec2::<f32>().unwrap().remove(0)[q3..q3 + 7].to_vec()
+    };
+    let (here, again) = (run_q3(Some(0.25)), run_q3(Some(0.25)));
+    assert_eq!(here, again);
+    assert_ne!(
+        here,
+        run_q3(Some(-0.25)),
+        "q3 ignores where box_a was placed"
+    );
     let out = ok(dgcs(&[
         "sample", cg, "--model", model, "--scene", "1000002", "-n", "16", "--raw", "--json",
     ]));

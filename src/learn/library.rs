@@ -641,6 +641,8 @@ fn local_spec(f: &FactorSpec) -> FactorSpec {
         channels: f.channels.clone(),
         constraints: (0..f.constraints.len()).collect(),
         targets,
+        // placed objects keep the source problem's offsets: a record of what the module saw;
+        // the serving problem's own view is the one rendered (`Reuse::spec_for`)
         view: f.view.clone(),
     }
 }
