@@ -251,7 +251,11 @@ fn signature_of(
     let f = &plan.factors[factor];
     let relax_start = relax && f.channels.contains(&Channel::Depth);
     let relax_placed = relax && f.channels.contains(&Channel::Obstacles);
-    let drawn = |object: EntityId, pose: &PoseExpr| matches!(pose, PoseExpr::Var { var } if f.placed.contains(&(object, *var)));
+    // `box_a at pa` where the factor's obstacle channel draws box_a at pa
+    let drawn = |object: EntityId, pose: &PoseExpr| match pose {
+        PoseExpr::Var { var } => f.placed.contains(&(object, *var)),
+        _ => false,
+    };
     let mut dropped = Vec::new();
     let mut canon = Canon {
         problem: p,
