@@ -180,7 +180,7 @@ fn data(n_scenes: usize) -> TrainSet {
     TrainSet::new(
         &spec(),
         n_scenes,
-        |s, _| image(s),
+        |s, _, _| image(s),
         &sols,
         16,
         &candle_core::Device::Cpu,
@@ -396,7 +396,7 @@ fn pick_place_plan_trains_with_its_features() {
     let set = TrainSet::new(
         &spec,
         scenes.len(),
-        |s, view| dgcs::geometry::image::render_view(&scenes[s], view),
+        |s, view, x| dgcs::geometry::image::render_sample(&scenes[s], view, x.unwrap_or_default()),
         &sols,
         c.patch,
         &candle_core::Device::Cpu,
@@ -747,9 +747,39 @@ fn a_gallery_problem_trains_and_samples_end_to_end() {
         .filter(|f| !f["targets"].as_array().unwrap().is_empty())
         .map(|f| f["name"].as_str().unwrap())
         .collect();
-    assert_eq!(
-        with_targets,
-        ["q1|ta", "q2|ta,pa", "q3|tb,pa", "q4|tb,pb,pa"]
+    assert_eq!(with_targets, ["q1|ta", "q2|ta,pa", "q3|tb", "q4|tb,pb"]);
+    // q3 draws box_a where pa put it: at run time, from the row's pa. Two rows that differ
+    // only in pa, run through q3 with the same noise, give different joints; the same pa
+    // gives the same joints.
+    let plan = dgcs::compile::compile_file(std::path::Path::new(cg)).unwrap();
+    let sampler = ModelSampler::load_for_plan(std::path::Path::new(model), &plan).unwrap();
+    let dist = dgcs::geometry::distribution::SceneDistribution::from_yaml_file(&plan.problem.scene)
+        .unwrap();
+    let emb = sampler.embed(&dist.generate(1000002).unwrap()).unwrap();
+    let q3_factor = plan.factor_of_variable(6).unwrap();
+    let base = sampler
+        .sample_tensor(&emb, 1, &mut ChaCha8Rng::seed_from_u64(2))
+        .unwrap();
+    let pa = plan.problem.variables[0].offset;
+    let q3 = plan.problem.variables[6].offset;
+    let run_q3 = |pa_x: Option<f32>| {
+        let mut row = base.to_vec2::<f32>().unwrap().remove(0);
+        if let Some(v) = pa_x {
+            row[pa] = v;
+        }
+        let n = row.len();
+        let x = Tensor::from_vec(row, (1, n), sampler.device()).unwrap();
+        let out = sampler
+            .run_module(&emb, &x, q3_factor, &mut ChaCha8Rng::seed_from_u64(9))
+            .unwrap();
+        out.to_vec2::<f32>().unwrap().remove(0)[q3..q3 + 7].to_vec()
+    };
+    let (here, again) = (run_q3(Some(0.25)), run_q3(Some(0.25)));
+    assert_eq!(here, again);
+    assert_ne!(
+        here,
+        run_q3(Some(-0.25)),
+        "q3 ignores where box_a was placed"
     );
     let out = ok(dgcs(&[
         "sample", cg, "--model", model, "--scene", "1000002", "-n", "16", "--raw", "--json",
@@ -783,5 +813,70 @@ fn a_gallery_problem_trains_and_samples_end_to_end() {
                 }
             }
         }
+    }
+}
+
+/// Two solutions of one scene that put box_a in different places: the factors whose obstacle
+/// channel draws box_a at pa (two_boxes' q3, q4) get one image per solution, from its pa;
+/// the others one per scene. Fixed seeds.
+#[test]
+fn placed_objects_make_training_images_per_solution() {
+    use dgcs::geometry::distribution::SceneDistribution;
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+    let plan = dgcs::compile::compile_file(&root.join("problems/gallery/two_boxes.cg")).unwrap();
+    let spec = dgcs::learn::model_spec(&plan);
+    let dist = SceneDistribution::from_yaml_file(&plan.problem.scene).unwrap();
+    let scene = dist.generate(0).unwrap();
+    let pa = plan.problem.variables[0].offset;
+    let mut rng = ChaCha8Rng::seed_from_u64(11);
+    let mut x: Vec<f64> = (0..spec.x_dim)
+        .map(|_| rng.random_range(-0.5..0.5))
+        .collect();
+    for (k, v) in [0.2, 0.1, 0.03, 1.0, 0.0, 0.0, 0.0].iter().enumerate() {
+        x[pa + k] = *v;
+    }
+    let mut y = x.clone();
+    y[pa] = -0.2;
+    let per_row_calls = AtomicUsize::new(0);
+    let set = TrainSet::new(
+        &spec,
+        1,
+        |_, view, x| {
+            if x.is_some() {
+                per_row_calls.fetch_add(1, Ordering::SeqCst);
+            }
+            dgcs::geometry::image::render_sample(&scene, view, x.unwrap_or_default())
+        },
+        &[(0, x), (0, y)],
+        8,
+        &candle_core::Device::Cpu,
+    )
+    .unwrap();
+    // two per-solution views (q3's start(box_b), q4's goal(region_b)), two solutions each
+    assert_eq!(per_row_calls.load(Ordering::SeqCst), 4);
+    let batch = set.batch(&[0, 1]).unwrap();
+    let names: Vec<&str> = spec.factors.iter().map(|f| f.name.as_str()).collect();
+    for (i, name) in names.iter().enumerate() {
+        let Some(p) = batch.patches_of(i) else {
+            continue;
+        };
+        let rows = p.to_dtype(candle_core::DType::F32).unwrap();
+        let a = rows
+            .get(0)
+            .unwrap()
+            .flatten_all()
+            .unwrap()
+            .to_vec1::<f32>()
+            .unwrap();
+        let b = rows
+            .get(1)
+            .unwrap()
+            .flatten_all()
+            .unwrap()
+            .to_vec1::<f32>()
+            .unwrap();
+        let placed = spec.factors[i].view.per_sample();
+        assert_eq!(placed, *name == "q3|tb" || *name == "q4|tb,pb", "{name}");
+        assert_eq!(a != b, placed, "{name}: rows of one scene");
     }
 }
