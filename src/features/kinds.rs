@@ -192,12 +192,16 @@ impl Plan {
                     }
                     position = position.in_frame(hand)?;
                 }
-                let ay = [0, 1, 2].map(|m| axes[m].0[1].abs());
-                let [ay0, ay1, ay2] = ay;
-                let ay = [ay0?, ay1?, ay2?];
-                let az = [0, 1, 2].map(|m| axes[m].0[2].abs());
-                let [az0, az1, az2] = az;
-                let az = [az0?, az1?, az2?];
+                let ay = [
+                    axes[0].0[1].abs()?,
+                    axes[1].0[1].abs()?,
+                    axes[2].0[1].abs()?,
+                ];
+                let az = [
+                    axes[0].0[2].abs()?,
+                    axes[1].0[2].abs()?,
+                    axes[2].0[2].abs()?,
+                ];
                 // k: the axis between the fingers, the last of the most aligned with y; of the
                 // other two, i along the approach (the more aligned with z) and j along x
                 let m2 = ay[2].ge(&ay[1])?.mul(&ay[2].ge(&ay[0])?)?;
@@ -256,13 +260,9 @@ impl Plan {
                 let (normal, rb, rc) = (p.q.axis(a)?, p.q.axis(b)?, p.q.axis(c)?);
                 let (hb, hc) = (size.0[b].scale(0.5)?, size.0[c].scale(0.5)?);
                 let d = p.p.sub(&top.origin)?;
-                let (on, inside) = match support {
-                    SupportPlan::Region(_) => ("on table", "in region"),
-                    _ => ("on", "on"),
-                };
-                let name = match support {
-                    SupportPlan::Region(_) => "",
-                    _ => support_name.as_str(),
+                let (on, inside, name) = match support {
+                    SupportPlan::Region(_) => ("on table", "in region", ""),
+                    _ => ("on", "on", support_name.as_str()),
                 };
                 let gap = if name.is_empty() { "" } else { " " };
                 let down = FaceDown(*face);
@@ -275,10 +275,13 @@ impl Plan {
                 );
                 // footprint corners p ± hb r_b ± hc r_c: the farthest along ±e is
                 // ±d·e + hb |r_b·e| + hc |r_c·e|
-                for (e, s, k, side) in [(sx, 1.0, 0, "+x"), (sx, -1.0, 0, "-x")]
-                    .into_iter()
-                    .chain([(sy, 1.0, 1, "+y"), (sy, -1.0, 1, "-y")])
-                {
+                let sides = [
+                    (sx, 1.0, 0, "+x"),
+                    (sx, -1.0, 0, "-x"),
+                    (sy, 1.0, 1, "+y"),
+                    (sy, -1.0, 1, "-y"),
+                ];
+                for (e, s, k, side) in sides {
                     let reach = hb
                         .mul(&rb.dot(e)?.abs()?)?
                         .add(&hc.mul(&rc.dot(e)?.abs()?)?)?;
