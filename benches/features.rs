@@ -66,6 +66,9 @@ fn f64_features(c: &mut Criterion) {
             b.iter(|| f.eval(&[i], black_box(&x), &scene, &mut ws, &mut p, Some(&mut j)))
         });
     }
+    for problem in ["handover", "assembly"] {
+        per_constraint(c, problem);
+    }
     let tcp = f.robot(0).link_index("panda_hand_tcp").expect("tcp");
     let q = &x[14..21];
     let base = nalgebra::Isometry3::identity();
@@ -73,6 +76,24 @@ fn f64_features(c: &mut Criterion) {
     c.bench_function("panda: FK + geometric jacobian of the TCP", |b| {
         b.iter(|| f.link_pose(0, tcp, black_box(q), &base, &mut ws, Some(&mut twists)))
     });
+}
+
+/// Each constraint of a two-arm problem with its Jacobian, one at a time: where the
+/// projection's time per evaluation goes.
+fn per_constraint(c: &mut Criterion, problem: &str) {
+    let (f, scenes) = setup_problem(&format!("problems/{problem}.cg"));
+    let mut rng = ChaCha8Rng::seed_from_u64(1);
+    let x = random_assignment(&f, &mut rng);
+    let dim = f.problem().dim();
+    let mut ws = f.workspace();
+    let scene = f.bind(&scenes[0]);
+    for (i, k) in f.problem().constraints.iter().enumerate() {
+        let n = f.row_count(&[i]);
+        let (mut p, mut j) = (vec![0.0; n], vec![0.0; n * dim]);
+        c.bench_function(&format!("{problem}: {} + jacobian", k.name), |b| {
+            b.iter(|| f.eval(&[i], black_box(&x), &scene, &mut ws, &mut p, Some(&mut j)))
+        });
+    }
 }
 
 fn candle_features(c: &mut Criterion) {

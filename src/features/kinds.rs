@@ -1,9 +1,9 @@
 //! Each built-in constraint kind defined once: its rows (sense, label and formula) over any
 //! [`Real`] scalar, reading its variables and the scene through [`Reads`]. The f64 values run
-//! the definition on `f64`; the exact Jacobian runs it on [`Dual`] numbers seeded along the
-//! twists of the poses it reads, then chains those with the poses' kinematic twists; the
-//! training loss runs it on candle tensors (batch.rs); the row labels come from one run at
-//! compile time. Collision rows (collision.rs) and algebraic rows (expr.rs) have their own
+//! the definition on `f64`; the exact Jacobian replays the definition recorded once at compile
+//! time (record.rs), with derivatives seeded along the twists of the poses it reads and then
+//! chained with the poses' kinematic twists; the training loss runs it on candle tensors
+//! (batch.rs); the row labels come from the recording. Collision rows (collision.rs) and algebraic rows (expr.rs) have their own
 //! single definitions.
 
 use std::fmt;
@@ -13,7 +13,7 @@ use nalgebra::{Isometry3, Matrix3};
 use crate::check::problem::{EntityId, Face, Sense};
 
 use super::kin::{planar_isometry, PoseJet};
-use super::real::{Dual, Pose, Quat, Real, Res, V3};
+use super::real::{Pose, Real, Res, V3};
 use super::BoundScene;
 use super::{Compiled, Features, Plan, PosePlan, Row, Slot, SupportPlan, Workspace};
 
@@ -21,11 +21,6 @@ use super::{Compiled, Features, Plan, PosePlan, Row, Slot, SupportPlan, Workspac
 pub const GRASP_FACE_MARGIN: f64 = 0.01;
 /// Box b's centre stays this far inside the contact face of box a, metres.
 pub const ASSEMBLY_FACE_MARGIN: f64 = 0.005;
-
-/// Input slots one dual pass carries: one pose (six twist coordinates), or two. A definition
-/// that reads more is differentiated in several passes.
-pub(crate) const NARROW: usize = 6;
-pub(crate) const WIDE: usize = 12;
 
 /// Why an f64 or dual evaluation cannot fail (only candle operations do).
 pub(crate) const INFALLIBLE: &str = "f64 and dual arithmetic never fails";
@@ -337,19 +332,6 @@ impl Plan {
         Ok(())
     }
 
-    /// The senses and labels of a built-in kind's rows, and the input slots its Jacobian
-    /// needs (its definition run once on NaN).
-    pub(crate) fn labels(&self) -> (Vec<Row>, usize) {
-        let mut labels = Vec::new();
-        let mut rows = Rows {
-            values: &mut Vec::new(),
-            labels: Some(&mut labels),
-        };
-        let mut reads = NanReads::default();
-        self.define(&mut reads, &mut rows).expect(INFALLIBLE);
-        (labels, reads.slots)
-    }
-
     /// The half extents of a `place`'s support top in `scene`.
     pub(crate) fn support_half(support: &SupportPlan, scene: &BoundScene) -> [f64; 2] {
         let r = F64Reads {
@@ -358,117 +340,12 @@ impl Plan {
             scene,
             jets: &mut [],
             fk: &mut [],
-            inputs: None,
         };
         top_half(support, &r).expect(INFALLIBLE)
     }
 }
 
-/// Reads that know nothing (every quantity NaN) and count the input slots a definition
-/// reads (the label pass).
-#[derive(Default)]
-struct NanReads {
-    slots: usize,
-}
-
-impl Reads<f64> for NanReads {
-    fn se3(&mut self, _: &Slot) -> Res<Pose<f64>, f64> {
-        self.slots += 6;
-        Ok(Pose::c(&nan_iso()))
-    }
-    fn pose(&mut self, p: &PosePlan) -> Res<Pose<f64>, f64> {
-        if !p.is_static() {
-            self.slots += 6;
-        }
-        Ok(Pose::c(&nan_iso()))
-    }
-    fn coord(&mut self, _: &Slot, _: usize) -> Res<f64, f64> {
-        self.slots += 1;
-        Ok(f64::NAN)
-    }
-    fn size(&self, _: EntityId) -> V3<f64> {
-        V3([f64::NAN; 3])
-    }
-    fn start(&self, _: EntityId) -> Pose<f64> {
-        Pose::c(&nan_iso())
-    }
-    fn rect(&self, _: EntityId) -> ([f64; 2], [f64; 2]) {
-        ([f64::NAN; 2], [f64::NAN; 2])
-    }
-}
-
-/// An input a dual pass read: a pose (six slots, moved by the twists of `jet`) or one
-/// stored coordinate (one slot, local column `local`).
-#[derive(Debug, Clone, Copy)]
-pub(crate) enum Input {
-    Pose { slot: usize, jet: usize },
-    Coord { slot: usize, local: usize },
-}
-
-/// The inputs of a dual pass: what was read, the jets of the poses read, and the window of
-/// slots this pass seeds.
-pub(crate) struct Inputs<'a> {
-    read: &'a mut Vec<Input>,
-    jets: &'a mut Vec<PoseJet>,
-    slots: usize,
-    window: usize,
-    n: usize,
-}
-
-impl Inputs<'_> {
-    /// `v` with derivative 1 along `slot` when this pass seeds it.
-    fn seeded<const N: usize>(&self, v: f64, slot: usize) -> Dual<N> {
-        if (self.window..self.window + N).contains(&slot) {
-            Dual::seed(v, slot - self.window)
-        } else {
-            Dual::c(v)
-        }
-    }
-
-    /// The dual pose of jet `k`: the origin moves with the twist's linear part, the
-    /// quaternion with its angular part ω as q̇ = ½ (0, ω) ⊗ q.
-    fn pose<const N: usize>(&mut self, k: usize) -> Pose<Dual<N>> {
-        let slot = self.slots;
-        self.slots += 6;
-        self.read.push(Input::Pose { slot, jet: k });
-        let iso = self.jets[k].iso;
-        let t = iso.translation.vector;
-        let p = V3([0, 1, 2].map(|i| self.seeded(t[i], slot + i)));
-        let q = iso.rotation;
-        let (w, u) = (q.w, q.imag());
-        let mut c = [q.w, q.i, q.j, q.k].map(Dual::c);
-        for j in 0..3 {
-            let s = slot + 3 + j;
-            if !(self.window..self.window + N).contains(&s) {
-                continue;
-            }
-            let e = nalgebra::Vector3::ith(j, 1.0);
-            let dv = (e * w + e.cross(&u)) * 0.5;
-            let d = [-0.5 * u[j], dv.x, dv.y, dv.z];
-            for (ci, di) in c.iter_mut().zip(d) {
-                let mut g = ci.g;
-                g[s - self.window] = di;
-                *ci = Dual::new(ci.v, g);
-            }
-        }
-        Pose { p, q: Quat(c) }
-    }
-
-    /// A fresh jet for the next pose read.
-    fn next_jet(&mut self) -> usize {
-        let k = self
-            .read
-            .iter()
-            .filter(|i| matches!(i, Input::Pose { .. }))
-            .count();
-        if self.jets.len() <= k {
-            self.jets.push(PoseJet::new(self.n));
-        }
-        k
-    }
-}
-
-/// Reads of the f64 evaluations: plain values, or with `inputs` dual numbers.
+/// Reads of the f64 values.
 struct F64Reads<'a, 's> {
     /// None only where no pose expression is read (support extents).
     f: Option<&'a Features>,
@@ -476,7 +353,6 @@ struct F64Reads<'a, 's> {
     scene: &'a BoundScene<'s>,
     jets: &'a mut [PoseJet],
     fk: &'a mut [Isometry3<f64>],
-    inputs: Option<Inputs<'a>>,
 }
 
 impl F64Reads<'_, '_> {
@@ -523,47 +399,6 @@ impl Reads<f64> for F64Reads<'_, '_> {
     }
     fn rect(&self, e: EntityId) -> ([f64; 2], [f64; 2]) {
         self.rect_f64(e)
-    }
-}
-
-impl<const N: usize> Reads<Dual<N>> for F64Reads<'_, '_> {
-    fn se3(&mut self, s: &Slot) -> Res<Pose<Dual<N>>, Dual<N>> {
-        let inputs = self.inputs.as_mut().expect("a dual pass has inputs");
-        let k = inputs.next_jet();
-        inputs.jets[k].set_se3(&self.x[s.global..s.global + 7], s.local, true);
-        Ok(inputs.pose(k))
-    }
-    fn pose(&mut self, p: &PosePlan) -> Res<Pose<Dual<N>>, Dual<N>> {
-        // a pose no variable moves is a constant, and takes no slots
-        if p.is_static() {
-            self.eval_pose(p, false);
-            return Ok(Pose::c(&self.jets[0].iso));
-        }
-        self.eval_pose(p, true);
-        let inputs = self.inputs.as_mut().expect("a dual pass has inputs");
-        let k = inputs.next_jet();
-        std::mem::swap(&mut inputs.jets[k], &mut self.jets[0]);
-        Ok(inputs.pose(k))
-    }
-    fn coord(&mut self, s: &Slot, i: usize) -> Res<Dual<N>, Dual<N>> {
-        let inputs = self.inputs.as_mut().expect("a dual pass has inputs");
-        let slot = inputs.slots;
-        inputs.slots += 1;
-        inputs.read.push(Input::Coord {
-            slot,
-            local: s.local + i,
-        });
-        Ok(inputs.seeded(self.x[s.global + i], slot))
-    }
-    fn size(&self, e: EntityId) -> V3<Dual<N>> {
-        V3(self.size_f64(e).map(Dual::c))
-    }
-    fn start(&self, e: EntityId) -> Pose<Dual<N>> {
-        Pose::c(&self.start_iso(e))
-    }
-    fn rect(&self, e: EntityId) -> ([Dual<N>; 2], [Dual<N>; 2]) {
-        let (c, h) = self.rect_f64(e);
-        (c.map(Dual::c), h.map(Dual::c))
     }
 }
 
@@ -658,7 +493,6 @@ impl Features {
                         scene,
                         jets: &mut ws.jets,
                         fk: &mut ws.fk_scratch,
-                        inputs: None,
                     };
                     ws.values.clear();
                     let mut rows = Rows {
@@ -668,94 +502,11 @@ impl Features {
                     plan.define(&mut reads, &mut rows).expect(INFALLIBLE);
                     out.copy_from_slice(&ws.values);
                 }
-                Some(jac) if c.slots <= NARROW => {
-                    let mut duals = std::mem::take(&mut ws.narrow);
-                    self.differentiate(plan, n, x, scene, ws, &mut duals, out, jac);
-                    ws.narrow = duals;
-                }
                 Some(jac) => {
-                    let mut duals = std::mem::take(&mut ws.wide);
-                    self.differentiate(plan, n, x, scene, ws, &mut duals, out, jac);
-                    ws.wide = duals;
+                    let recorded = c.recorded.as_ref().expect("built-in kinds are recorded");
+                    recorded.replay(self, x, scene, n, ws, out, jac);
                 }
             },
-        }
-    }
-
-    /// Values and Jacobian of a built-in kind: dual passes of `N` input slots each (one
-    /// suffices for every shipped kind), each row's slot derivatives chained with the twists
-    /// of the pose it read, or put straight in a coordinate's column.
-    #[allow(clippy::too_many_arguments)]
-    pub(super) fn differentiate<const N: usize>(
-        &self,
-        plan: &Plan,
-        n: usize,
-        x: &[f64],
-        scene: &BoundScene,
-        ws: &mut Workspace,
-        duals: &mut Vec<Dual<N>>,
-        out: &mut [f64],
-        jac: &mut [f64],
-    ) {
-        let mut window = 0;
-        loop {
-            ws.inputs.clear();
-            duals.clear();
-            let mut reads = F64Reads {
-                f: Some(self),
-                x,
-                scene,
-                jets: &mut ws.jets,
-                fk: &mut ws.fk_scratch,
-                inputs: Some(Inputs {
-                    read: &mut ws.inputs,
-                    jets: &mut ws.input_jets,
-                    slots: 0,
-                    window,
-                    n: ws.jet_columns,
-                }),
-            };
-            let mut rows = Rows {
-                values: duals,
-                labels: None,
-            };
-            plan.define(&mut reads, &mut rows).expect(INFALLIBLE);
-            let slots = reads.inputs.as_ref().map_or(0, |i| i.slots);
-            if window == 0 {
-                for (o, d) in out.iter_mut().zip(duals.iter()) {
-                    *o = d.v;
-                }
-            }
-            let seeded = window..window + N;
-            for (d, row) in duals.iter().zip(jac.chunks_mut(n)) {
-                for input in &ws.inputs {
-                    match *input {
-                        Input::Coord { slot, local } if seeded.contains(&slot) => {
-                            row[local] += d.g[slot - window];
-                        }
-                        Input::Coord { .. } => {}
-                        Input::Pose { slot, jet } => {
-                            let twists = &ws.input_jets[jet].d[..n];
-                            for m in 0..6 {
-                                if !seeded.contains(&(slot + m)) {
-                                    continue;
-                                }
-                                let g = d.g[slot + m - window];
-                                if g == 0.0 {
-                                    continue;
-                                }
-                                for (r, t) in row.iter_mut().zip(twists) {
-                                    *r += g * t[m];
-                                }
-                            }
-                        }
-                    }
-                }
-            }
-            window += N;
-            if window >= slots {
-                break;
-            }
         }
     }
 }

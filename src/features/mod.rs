@@ -20,6 +20,7 @@ mod fixtures;
 mod kin;
 mod kinds;
 mod real;
+mod record;
 pub mod spheres;
 mod verdict;
 
@@ -61,6 +62,16 @@ pub enum FeatureError {
     },
     #[error("scene {number}: {message}")]
     Scene { number: u64, message: String },
+    /// A built-in kind whose derivatives would run over more slots than the replay carries.
+    #[error(
+        "constraint '{constraint}' reads {slots} input coordinates (poses count six); at most \
+         {max} are supported"
+    )]
+    TooManyInputs {
+        constraint: String,
+        slots: usize,
+        max: usize,
+    },
 }
 
 /// Why a variable is always in a constraint's locals.
@@ -276,8 +287,8 @@ pub(crate) struct Compiled {
     pub locals: Locals,
     pub rows: Vec<Row>,
     pub plan: Plan,
-    /// Input slots of a built-in kind's dual evaluation (poses six, coordinates one).
-    pub slots: usize,
+    /// A built-in kind's definition recorded as a tape (its Jacobian's evaluation).
+    pub recorded: Option<record::Recorded>,
 }
 
 impl Compiled {
@@ -354,13 +365,9 @@ pub struct Workspace {
     tape_grad: Vec<f64>,
     /// World coordinates of a tape's pose terms and their gradients ([`expr::PoseValues`]).
     tape_poses: expr::PoseValues,
-    /// Rows of a built-in kind: values, or dual numbers with the inputs they were read from
-    /// and the jets of the poses read.
+    /// Rows of a built-in kind's values, and the replay of its recorded definition.
     values: Vec<f64>,
-    narrow: Vec<real::Dual<{ kinds::NARROW }>>,
-    wide: Vec<real::Dual<{ kinds::WIDE }>>,
-    inputs: Vec<kinds::Input>,
-    input_jets: Vec<PoseJet>,
+    replay: record::Replay,
     /// Columns of every pose jet (the widest constraint's local coordinates).
     jet_columns: usize,
     /// Collision rows whose value lies below this get a zero Jacobian row and may report
@@ -566,10 +573,7 @@ impl Features {
             tape_grad: Vec::new(),
             tape_poses: expr::PoseValues::default(),
             values: Vec::with_capacity(rows),
-            narrow: Vec::with_capacity(rows),
-            wide: Vec::with_capacity(rows),
-            inputs: Vec::with_capacity(4),
-            input_jets: (0..2).map(|_| PoseJet::new(n)).collect(),
+            replay: record::Replay::default(),
             jet_columns: n,
             row_floor: f64::NEG_INFINITY,
         }
@@ -873,13 +877,13 @@ impl Features {
                 }
             }
         };
-        let (rows, slots) = match (&plan, &c.kind) {
+        let (rows, recorded) = match (&plan, &c.kind) {
             (Plan::Collision { bodies, pairs, .. }, _) => {
                 let rows = pairs
                     .iter()
                     .map(|p| ineq(&collision::pair_label(p, bodies, self)))
                     .collect();
-                (rows, 0)
+                (rows, None)
             }
             (Plan::Algebraic { tape }, ConstraintKind::Algebraic { cmp, .. }) => {
                 let sense = match cmp {
@@ -892,16 +896,26 @@ impl Features {
                         label: format!("row {i}"),
                     })
                     .collect();
-                (rows, 0)
+                (rows, None)
             }
-            _ => plan.labels(),
+            _ => {
+                let (recorded, rows) = record::Recorded::of(&plan);
+                if recorded.slots() > record::MAX_SLOTS {
+                    return Err(FeatureError::TooManyInputs {
+                        constraint: c.name.clone(),
+                        slots: recorded.slots(),
+                        max: record::MAX_SLOTS,
+                    });
+                }
+                (rows, Some(recorded))
+            }
         };
         Ok(Compiled {
             name: c.name.clone(),
             locals,
             rows,
             plan,
-            slots,
+            recorded,
         })
     }
 

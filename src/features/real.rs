@@ -1,8 +1,9 @@
 //! The scalar algebra every constraint kind is written in once ([`Real`]), with vectors,
-//! quaternions and poses over it, and the scalars it runs on: `f64` (values), [`Dual`] (values
-//! with exact first derivatives, forward mode) and the batched candle scalar of
-//! `batch.rs` (values differentiable by autograd). A formula written over `R: Real` is
-//! therefore the f64 value, the exact Jacobian and the training loss at once.
+//! quaternions and poses over it, and the scalars it runs on: `f64` (values), the recording
+//! scalar of `record.rs` (the tape the exact Jacobian replays), [`Dual`] (values with exact
+//! first derivatives, forward mode: the collision distances' gradients) and the batched candle
+//! scalar of `batch.rs` (values differentiable by autograd). A formula written over `R: Real`
+//! is therefore the f64 value, the exact Jacobian and the training loss at once.
 //!
 //! Operations return a `Result` so the batched scalar can fail; the f64 and dual scalars
 //! never do, and their error type is `Infallible` (no cost at all).

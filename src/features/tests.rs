@@ -688,12 +688,12 @@ fn bound_scene_resolves_entities_by_name_once() {
     assert!(rows(&f, "grasp", &x, &scene).iter().all(|v| v.is_finite()));
 }
 
-/// A definition that reads more input slots than one dual pass carries is differentiated in
-/// several passes: forced through the six-slot pass, every built-in kind of pick-and-place
-/// and assembly (joint limits read seven coordinates, pose equalities twelve slots) gives
-/// exactly the Jacobian of the single twelve-slot pass.
+/// The recorded tape of a built-in kind replays its definition: the same row values as the
+/// f64 run of the definition, on every built-in kind of pick-and-place and
+/// assembly, and the input slots its reads take (joint limits one per joint, each moving
+/// pose six).
 #[test]
-fn jacobians_in_several_dual_passes_equal_one_wide_pass() {
+fn recorded_definitions_replay_the_f64_values_exactly() {
     let scene = fixtures::scene();
     for f in [
         pick_place(),
@@ -702,40 +702,33 @@ fn jacobians_in_several_dual_passes_equal_one_wide_pass() {
         let bound = f.bind(&scene);
         let mut ws = f.workspace();
         let mut rng = ChaCha8Rng::seed_from_u64(11);
-        let x = random_assignment(&f, &mut rng);
-        let mut several = 0;
-        for c in &f.constraints {
-            if matches!(c.plan, Plan::Collision { .. } | Plan::Algebraic { .. }) {
-                continue;
-            }
-            several += usize::from(c.slots > kinds::NARROW);
-            let (rows, n) = (c.rows.len(), c.locals.dim);
-            let run = |narrow: bool, ws: &mut Workspace| {
+        for _ in 0..5 {
+            let x = random_assignment(&f, &mut rng);
+            for c in &f.constraints {
+                let Some(recorded) = &c.recorded else {
+                    continue;
+                };
+                let expected_slots = match &c.plan {
+                    Plan::JointLimits { joints, .. } => joints.len(),
+                    Plan::Pose { lhs, rhs } => {
+                        6 * (usize::from(!lhs.is_static()) + usize::from(!rhs.is_static()))
+                    }
+                    Plan::Grasp { .. } | Plan::Place { .. } => 6,
+                    Plan::Assembly { .. } => 12,
+                    Plan::InArea { .. } => 2,
+                    Plan::Collision { .. } | Plan::Algebraic { .. } => unreachable!(),
+                };
+                assert_eq!(recorded.slots(), expected_slots, "{}", c.name);
+                let (rows, n) = (c.rows.len(), c.locals.dim);
+                let mut plain = vec![0.0; rows];
+                f.eval_constraint(c, &x, &bound, &mut ws, &mut plain, None);
                 let (mut out, mut jac) = (vec![0.0; rows], vec![0.0; rows * n]);
-                if narrow {
-                    let mut d = Vec::new();
-                    f.differentiate::<{ kinds::NARROW }>(
-                        &c.plan, n, &x, &bound, ws, &mut d, &mut out, &mut jac,
-                    );
-                } else {
-                    let mut d = Vec::new();
-                    f.differentiate::<{ kinds::WIDE }>(
-                        &c.plan, n, &x, &bound, ws, &mut d, &mut out, &mut jac,
-                    );
-                }
-                (out, jac)
-            };
-            let (wide, narrow) = (run(false, &mut ws), run(true, &mut ws));
-            assert_eq!(wide.0, narrow.0, "{}: values", c.name);
-            for (a, b) in wide.1.iter().zip(&narrow.1) {
-                assert!(
-                    (a - b).abs() <= 1e-12 * (1.0 + a.abs()),
-                    "{}: {a} vs {b}",
-                    c.name
-                );
+                f.eval_constraint(c, &x, &bound, &mut ws, &mut out, Some(&mut jac));
+                // equal, a zero's sign aside (the tape drops `+ 0`)
+                assert_eq!(plain, out, "{}", c.name);
+                assert!(jac.iter().any(|v| *v != 0.0), "{}: a Jacobian", c.name);
             }
         }
-        assert!(several >= 2, "some kinds need several narrow passes");
     }
 }
 
