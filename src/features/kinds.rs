@@ -3,8 +3,8 @@
 //! the definition on `f64`; the exact Jacobian replays the definition recorded once at compile
 //! time (record.rs), with derivatives seeded along the twists of the poses it reads and then
 //! chained with the poses' kinematic twists; the training loss runs it on candle tensors
-//! (batch.rs); the row labels come from the recording. Collision rows (collision.rs) and algebraic rows (expr.rs) have their own
-//! single definitions.
+//! (batch.rs); the row labels come from the recording. Collision rows (collision.rs) and
+//! algebraic rows (expr.rs) have their own single definitions.
 
 use std::fmt;
 
