@@ -345,6 +345,23 @@ impl Plan {
     }
 }
 
+/// An object's size in `scene` (NaN where the scene lacks it).
+pub(crate) fn object_size(scene: &BoundScene, e: EntityId) -> [f64; 3] {
+    scene.object(e).map_or([f64::NAN; 3], |o| o.size)
+}
+
+/// An object's start pose in `scene` (NaN where the scene lacks it).
+pub(crate) fn object_start(scene: &BoundScene, e: EntityId) -> Isometry3<f64> {
+    scene.object(e).map_or_else(nan_iso, |o| o.start)
+}
+
+/// A region's or base area's centre and half size in `scene` (NaN where it lacks it).
+pub(crate) fn rect_center_half(scene: &BoundScene, e: EntityId) -> ([f64; 2], [f64; 2]) {
+    scene.rect(e).map_or(([f64::NAN; 2], [f64::NAN; 2]), |r| {
+        (r.center, [r.size[0] / 2.0, r.size[1] / 2.0])
+    })
+}
+
 /// Reads of the f64 values.
 struct F64Reads<'a, 's> {
     /// None only where no pose expression is read (support extents).
@@ -356,22 +373,6 @@ struct F64Reads<'a, 's> {
 }
 
 impl F64Reads<'_, '_> {
-    fn size_f64(&self, e: EntityId) -> [f64; 3] {
-        self.scene.object(e).map_or([f64::NAN; 3], |o| o.size)
-    }
-
-    fn start_iso(&self, e: EntityId) -> Isometry3<f64> {
-        self.scene.object(e).map_or_else(nan_iso, |o| o.start)
-    }
-
-    fn rect_f64(&self, e: EntityId) -> ([f64; 2], [f64; 2]) {
-        self.scene
-            .rect(e)
-            .map_or(([f64::NAN; 2], [f64::NAN; 2]), |r| {
-                (r.center, [r.size[0] / 2.0, r.size[1] / 2.0])
-            })
-    }
-
     /// Evaluates `p` into `jets[0]` (with twists when `want`).
     fn eval_pose(&mut self, p: &PosePlan, want: bool) {
         let f = self.f.expect("pose reads have the features");
@@ -392,13 +393,13 @@ impl Reads<f64> for F64Reads<'_, '_> {
         Ok(self.x[s.global + i])
     }
     fn size(&self, e: EntityId) -> V3<f64> {
-        V3(self.size_f64(e))
+        V3(object_size(self.scene, e))
     }
     fn start(&self, e: EntityId) -> Pose<f64> {
-        Pose::c(&self.start_iso(e))
+        Pose::c(&object_start(self.scene, e))
     }
     fn rect(&self, e: EntityId) -> ([f64; 2], [f64; 2]) {
-        self.rect_f64(e)
+        rect_center_half(self.scene, e)
     }
 }
 
@@ -417,7 +418,7 @@ impl Features {
             PosePlan::Se3(s) => jets[0].set_se3(&x[s.global..s.global + 7], s.local, want),
             PosePlan::Se2(s) => jets[0].set_se2(&x[s.global..s.global + 3], s.local, want),
             PosePlan::Start(e) => {
-                let iso = scene.object(*e).map_or_else(nan_iso, |o| o.start);
+                let iso = object_start(scene, *e);
                 jets[0].set_const(iso, want);
             }
             PosePlan::Frame {

@@ -19,7 +19,7 @@ use nalgebra::Isometry3;
 use crate::check::problem::EntityId;
 
 use super::kin::PoseJet;
-use super::kinds::{nan_iso, Reads, Rows, INFALLIBLE};
+use super::kinds::{object_size, object_start, rect_center_half, Reads, Rows, INFALLIBLE};
 use super::real::{sign, Pose, Quat, Real, Res, V3};
 use super::{BoundScene, Features, Plan, PosePlan, Row, Slot};
 
@@ -721,10 +721,6 @@ impl Recorded {
         let put = |val: &mut [f64], first: u32, v: &[f64]| {
             val[first as usize..first as usize + v.len()].copy_from_slice(v);
         };
-        let pose_values = |iso: &Isometry3<f64>| {
-            let (t, q) = (iso.translation.vector, iso.rotation);
-            [t.x, t.y, t.z, q.w, q.i, q.j, q.k]
-        };
         for read in &self.reads {
             match read {
                 Read::Se3 {
@@ -748,7 +744,7 @@ impl Recorded {
                 }
                 Read::StaticPose { plan, leaves } => {
                     f.eval_pose(plan, x, scene, &mut ws.jets, &mut ws.fk_scratch, false);
-                    put(val, *leaves, &pose_values(&ws.jets[0].iso));
+                    put(val, *leaves, &pose_coordinates(&ws.jets[0].iso));
                 }
                 Read::Coord { at, i, leaf, slot } => {
                     val[*leaf as usize] = x[at.global + i];
@@ -756,23 +752,27 @@ impl Recorded {
                     *g = [0.0; W];
                     g[*slot] = 1.0;
                 }
-                Read::Size { entity, leaves } => {
-                    let size = scene.object(*entity).map_or([f64::NAN; 3], |o| o.size);
-                    put(val, *leaves, &size);
-                }
+                Read::Size { entity, leaves } => put(val, *leaves, &object_size(scene, *entity)),
                 Read::Start { entity, leaves } => {
-                    let start = scene.object(*entity).map_or_else(nan_iso, |o| o.start);
-                    put(val, *leaves, &pose_values(&start));
+                    put(
+                        val,
+                        *leaves,
+                        &pose_coordinates(&object_start(scene, *entity)),
+                    );
                 }
                 Read::Rect { entity, leaves } => {
-                    let rect = scene.rect(*entity).map_or([f64::NAN; 4], |r| {
-                        [r.center[0], r.center[1], r.size[0] / 2.0, r.size[1] / 2.0]
-                    });
-                    put(val, *leaves, &rect);
+                    let (center, half) = rect_center_half(scene, *entity);
+                    put(val, *leaves, &[center[0], center[1], half[0], half[1]]);
                 }
             }
         }
     }
+}
+
+/// A pose's leaf values: origin, then quaternion w x y z (the order of [`Pose::c`]).
+fn pose_coordinates(iso: &Isometry3<f64>) -> [f64; 7] {
+    let (t, q) = (iso.translation.vector, iso.rotation);
+    [t.x, t.y, t.z, q.w, q.i, q.j, q.k]
 }
 
 /// The seven leaves of a moving pose from `first`: the origin moves with the twist's linear
@@ -786,10 +786,8 @@ fn seed_pose<const W: usize>(
     grad: &mut [[f64; W]],
 ) {
     let first = first as usize;
-    let (t, q) = (iso.translation.vector, iso.rotation);
-    let (w, u) = (q.w, q.imag());
-    let values = [t.x, t.y, t.z, q.w, q.i, q.j, q.k];
-    val[first..first + 7].copy_from_slice(&values);
+    val[first..first + 7].copy_from_slice(&pose_coordinates(iso));
+    let (w, u) = (iso.rotation.w, iso.rotation.imag());
     let rows = &mut grad[first..first + 7];
     for (i, row) in rows.iter_mut().enumerate() {
         *row = [0.0; W];
