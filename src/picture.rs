@@ -237,7 +237,8 @@ impl Roles {
         };
         for c in &problem.constraints {
             match &c.kind {
-                ConstraintKind::Place { pose, object, .. } => add_object(*pose, *object),
+                ConstraintKind::Place { pose, object, .. }
+                | ConstraintKind::Above { pose, object, .. } => add_object(*pose, *object),
                 ConstraintKind::Assembly {
                     pose_a,
                     object_a,

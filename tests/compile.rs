@@ -1049,6 +1049,50 @@ fn place_needs_exactly_one_support_and_known_options() {
     assert_contains(&e, "`face` is given twice");
 }
 
+#[test]
+fn above_lowers_its_region_clearance_and_margin() {
+    let src = with(
+        "constraint a: above(box at p, goal)\n\
+         constraint b: above(box at p, goal, margin = 5 mm, clearance = 10 cm)",
+    );
+    let plan = compile(&src).unwrap();
+    let above = |clearance, margin| ConstraintKind::Above {
+        pose: 0,
+        object: plan.problem.entity("box").unwrap(),
+        region: plan.problem.entity("goal").unwrap(),
+        clearance,
+        margin,
+    };
+    assert_eq!(plan.problem.constraints[0].kind, above(0.0, 0.0));
+    assert_eq!(plan.problem.constraints[1].kind, above(0.1, 0.005));
+    assert_eq!(plan.problem.constraints[1].kind.senses(), [Sense::Ineq]);
+    let json = plan.to_json();
+    assert_eq!(json["constraints"][1]["kind"], "above");
+    assert_eq!(json["constraints"][1]["definition"]["clearance"], 0.1);
+}
+
+#[test]
+fn above_needs_an_object_at_a_pose_a_region_and_known_options() {
+    let e = errors(&with(
+        "constraint a: above(box at p, goal, clearence = 1 cm)",
+    ));
+    insta::assert_snapshot!("above_unknown_option", e);
+    let e = errors(&with("constraint a: above(box at p)"));
+    insta::assert_snapshot!("above_no_region", e);
+    let e = errors(&with("constraint a: above(box at p, box)"));
+    assert_contains(&e, "wrong argument for `above`: expected a region");
+    let e = errors(&with("constraint a: above(box, goal)"));
+    assert_contains(&e, "expected `object at p` with p an SE3 variable");
+    let e = errors(&with(
+        "constraint a: above(box at p, goal, clearance = -1 cm)",
+    ));
+    assert_contains(&e, "the clearance must be a non-negative number");
+    let e = errors(&with(
+        "constraint a: above(box at p, goal, margin = 1 cm, margin = 2 cm)",
+    ));
+    assert_contains(&e, "`margin` is given twice");
+}
+
 /// Resting on another object is a contact too: a margin between them is a contradiction.
 #[test]
 fn resting_contact_on_a_support_object_is_an_error() {

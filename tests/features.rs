@@ -3,7 +3,7 @@
 use std::path::Path;
 use std::process::Command;
 
-use std::f64::consts::FRAC_PI_2;
+use std::f64::consts::{FRAC_PI_2, FRAC_PI_4};
 
 use dgcs::features::{verdict, Features, Tolerances};
 use dgcs::geometry::distribution::SceneDistribution;
@@ -43,6 +43,7 @@ fn every_shipped_problem_has_features_for_every_constraint() {
         "gallery/lay_down",
         "gallery/present",
         "gallery/tower",
+        "gallery/drop",
         "ur5e_pick_place",
     ] {
         let plan = dgcs::compile_file(Path::new(&problem(name))).unwrap();
@@ -202,7 +203,8 @@ fn a_grasp_without_a_holding_hand_is_an_error_naming_it() {
     );
 }
 
-/// A problem without robots that exercises every form of `place` and the `axis` helper.
+/// A problem without robots that exercises every form of `place`, `above` and the `axis`
+/// helper.
 const PLACES: &str = r#"scene "s.yaml"
 table table
 object box, base
@@ -216,6 +218,8 @@ constraint on_moved: place(box at s, on = base at m, margin = 1 cm)
 constraint y_down: [axis(p, y).x, axis(p, y).y] == [0, 0]
 constraint y_axis: axis(p, y) == [0, 0, -1]
 constraint along_base: dot(axis(base.start, x), axis(s, x)) >= 0.5
+constraint over_goal: above(box at p, goal)
+constraint over_high: above(box at p, goal, clearance = 10 cm, margin = 1 cm)
 sample p
 sample m
 sample s given (m)
@@ -351,6 +355,66 @@ fn on_a_moved_base_the_footprint_follows_the_base_variable_not_its_start() {
     assert_rows(&r[..3], &[0.0, 0.0, 0.02]);
 }
 
+#[test]
+fn above_keeps_every_corner_over_the_region_and_clear_of_the_table() {
+    let f = places();
+    let scene = places_scene(0.12);
+    let stack = Isometry3::translation(0.1, 0.1, 0.15);
+    let labels: Vec<&str> = {
+        let c = f
+            .problem()
+            .constraints
+            .iter()
+            .position(|c| c.name == "over_high");
+        f.rows(c.unwrap())
+            .iter()
+            .map(|r| r.label.as_str())
+            .collect()
+    };
+    assert_eq!(
+        labels,
+        [
+            "over goal +x",
+            "over goal -x",
+            "over goal +y",
+            "over goal -y",
+            "clearance above table"
+        ]
+    );
+    // upright, 2 cm to +x, 20 cm up: the 4 × 6 × 10 cm box reaches 2 + 2 cm along x and
+    // 3 cm along y of the goal's 6 cm half sides; its lowest corner is 15 cm up
+    let x = at(&f, Isometry3::translation(0.02, 0.0, 0.2), stack);
+    assert_rows(
+        &rows_of(&f, "over_goal", &x, &scene),
+        &[-0.02, -0.06, -0.03, -0.03, -0.15],
+    );
+    assert_rows(
+        &rows_of(&f, "over_high", &x, &scene),
+        &[-0.01, -0.05, -0.02, -0.02, -0.05],
+    );
+    // lying on its side (a quarter turn about x): the 10 cm side is horizontal along y, so
+    // it reaches 5 cm each way; 6 cm up, its lowest corner is 3 cm up, 7 cm short of 10 cm
+    let side = Isometry3::new(Vector3::new(0.0, 0.03, 0.06), Vector3::x() * FRAC_PI_2);
+    assert_rows(
+        &rows_of(&f, "over_high", &at(&f, side, stack), &scene),
+        &[-0.03, -0.03, 0.03, -0.03, 0.07],
+    );
+    // a corner of a box turned 45° about z reaches h_x cos + h_y sin = 5/√2 cm along x
+    let turned = Isometry3::new(Vector3::new(0.0, 0.0, 0.3), Vector3::z() * FRAC_PI_4);
+    let reach = 0.05 / 2f64.sqrt();
+    let r = rows_of(&f, "over_goal", &at(&f, turned, stack), &scene);
+    assert_rows(
+        &r,
+        &[
+            reach - 0.06,
+            reach - 0.06,
+            reach - 0.06,
+            reach - 0.06,
+            -0.25,
+        ],
+    );
+}
+
 fn x_iso(x: &[f64]) -> Isometry3<f64> {
     let q = nalgebra::UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(
         x[3], x[4], x[5], x[6],
@@ -424,6 +488,21 @@ fn a_footprint_wider_than_its_region_is_a_scene_error() {
     assert!(
         err.contains("constraint 'in_goal_margin'")
             && err.contains("cannot fit inside region 'goal'"),
+        "{err}"
+    );
+}
+
+#[test]
+fn a_box_wider_than_the_region_it_is_held_over_is_a_scene_error() {
+    let src = "scene \"s.yaml\"\ntable table\nobject box, base\nregion goal\nvar p: SE3\n\
+               constraint over: above(box at p, goal, margin = 2 cm)\nsample p\n";
+    let plan = dgcs::compile_str(src, Path::new("problems/t.cg")).unwrap();
+    let f = Features::load(&plan.problem).unwrap();
+    // the box's smallest side is 4 cm: with 2 cm margins on both sides 8 cm are needed
+    f.check_scene(&places_scene(0.08)).unwrap();
+    let err = f.check_scene(&places_scene(0.07)).unwrap_err().to_string();
+    assert!(
+        err.contains("constraint 'over'") && err.contains("cannot be held over region 'goal'"),
         "{err}"
     );
 }

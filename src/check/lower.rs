@@ -7,13 +7,14 @@ use crate::syntax::ast::{self, Arg, CmpOp, ExprKind as Ast};
 use crate::syntax::Span;
 
 /// Names of the built-in constraint kinds written as calls.
-const KINDS: [&str; 6] = [
+const KINDS: [&str; 7] = [
     "grasp",
     "place",
     "joint_limits",
     "collision_free",
     "assembly",
     "in_area",
+    "above",
 ];
 
 /// Names of the functions of the algebraic language (`inv` is the pose inverse, `pose` the
@@ -1192,6 +1193,7 @@ impl Checker {
                 })
             }
             "collision_free" => self.collision_free(args, kspan),
+            "above" => self.above(args, kspan),
             _ => {
                 let id = ast::Ident {
                     name: kind.clone(),
@@ -1403,6 +1405,80 @@ impl Checker {
             support,
             face: face.unwrap_or(Face::BOTTOM),
             margin: margin.unwrap_or(0.0),
+        })
+    }
+
+    /// `above(o at p, region [, clearance = d] [, margin = d])`.
+    fn above(&mut self, args: &[Arg], span: Span) -> Option<ConstraintKind> {
+        const KIND: &str = "above";
+        const OPTIONS: [&str; 2] = ["clearance", "margin"];
+        let positional = args
+            .iter()
+            .filter(|a| !matches!(a, Arg::Named { .. }))
+            .count();
+        if !self.arity(
+            KIND,
+            "2 arguments (`object at p`, region) and options `clearance = `, `margin = `",
+            2,
+            positional,
+            span,
+        ) {
+            return None;
+        }
+        let mut ok = true;
+        let mut placed = None;
+        let mut region = None;
+        let mut options = [None; 2];
+        for a in args {
+            match a {
+                Arg::Named { name, value, at } => {
+                    let Some(k) = OPTIONS.iter().position(|o| *o == name.name) else {
+                        self.unknown_in("option", " of `above`", name, OPTIONS.to_vec());
+                        ok = false;
+                        continue;
+                    };
+                    if let Some(at) = at {
+                        self.errors.push(CheckError::WrongArgumentType {
+                            kind: KIND.into(),
+                            message: format!("`at` has no meaning after `{} = `", name.name),
+                            span: at.span,
+                        });
+                        ok = false;
+                    }
+                    let v = self.length_option(KIND, OPTIONS[k], value);
+                    ok &= v.is_some();
+                    if options[k].replace(v.unwrap_or_default()).is_some() {
+                        self.errors.push(CheckError::WrongArgumentType {
+                            kind: KIND.into(),
+                            message: format!("`{}` is given twice", name.name),
+                            span: name.span,
+                        });
+                        ok = false;
+                    }
+                }
+                _ if placed.is_none() => {
+                    let want = "`object at p` with p an SE3 variable";
+                    placed = Some(self.placed_var(KIND, a, want));
+                }
+                Arg::Positional(e) => region = Some(self.entity_expr(KIND, e, EntityKind::Region)),
+                other => {
+                    self.errors.push(CheckError::WrongArgumentType {
+                        kind: KIND.into(),
+                        message: "expected a region after `object at p`".into(),
+                        span: other.span(),
+                    });
+                    ok = false;
+                }
+            }
+        }
+        let (object, pose) = placed.flatten()?;
+        let region = region.flatten()?;
+        ok.then_some(ConstraintKind::Above {
+            pose,
+            object,
+            region,
+            clearance: options[0].unwrap_or(0.0),
+            margin: options[1].unwrap_or(0.0),
         })
     }
 

@@ -400,6 +400,15 @@ pub enum ConstraintKind {
     },
     /// A mobile base stands inside a base area.
     InArea { base: VarId, area: EntityId },
+    /// The object at `pose` is held over a region: every corner of the box lies over the
+    /// region, at least `margin` inside its edges, and at least `clearance` above the table.
+    Above {
+        pose: VarId,
+        object: EntityId,
+        region: EntityId,
+        clearance: f64,
+        margin: f64,
+    },
     /// An algebraic equality or inequality, row-wise over the sides' common dimension.
     Algebraic { lhs: Expr, cmp: Cmp, rhs: Expr },
 }
@@ -472,6 +481,7 @@ impl ConstraintKind {
             ConstraintKind::CollisionFree { .. } => "collision_free",
             ConstraintKind::Assembly { .. } => "assembly",
             ConstraintKind::InArea { .. } => "in_area",
+            ConstraintKind::Above { .. } => "above",
             ConstraintKind::Algebraic { .. } => "algebraic",
         }
     }
@@ -488,7 +498,8 @@ impl ConstraintKind {
             | ConstraintKind::Assembly { .. } => BOTH,
             ConstraintKind::JointLimits { .. }
             | ConstraintKind::CollisionFree { .. }
-            | ConstraintKind::InArea { .. } => INEQ,
+            | ConstraintKind::InArea { .. }
+            | ConstraintKind::Above { .. } => INEQ,
             ConstraintKind::Algebraic { cmp: Cmp::Eq, .. } => EQ,
             ConstraintKind::Algebraic { cmp: Cmp::Le, .. } => INEQ,
         }
@@ -542,6 +553,7 @@ impl ConstraintKind {
                 add(*pose_b);
             }
             ConstraintKind::InArea { base, .. } => add(*base),
+            ConstraintKind::Above { pose, .. } => add(*pose),
             ConstraintKind::Algebraic { lhs, rhs, .. } => {
                 lhs.visit_vars(&mut add);
                 rhs.visit_vars(&mut add);

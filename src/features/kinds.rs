@@ -327,6 +327,47 @@ impl Plan {
                 out.ineq(format_args!("in area +y"), dy.sub(&half[1])?);
                 out.ineq(format_args!("in area -y"), dy.neg()?.sub(&half[1])?);
             }
+            Plan::Above {
+                pose,
+                object,
+                region,
+                clearance,
+                margin,
+                region_name,
+            } => {
+                let p = r.se3(pose)?;
+                let size = r.size(*object);
+                let (center, half) = r.rect(*region);
+                let axes = [p.q.axis(0)?, p.q.axis(1)?, p.q.axis(2)?];
+                // the box's corners p ± Σ h_i r_i reach farthest along world axis e by
+                // Σ h_i |r_i·e|
+                let reach = |e: usize| -> Res<R, R> {
+                    let mut acc = R::c(0.0);
+                    for (axis, s) in axes.iter().zip(&size.0) {
+                        acc = acc.add(&s.scale(0.5)?.mul(&axis.0[e].abs()?)?)?;
+                    }
+                    Ok(acc)
+                };
+                let sides = [
+                    (0, 1.0, "+x"),
+                    (0, -1.0, "-x"),
+                    (1, 1.0, "+y"),
+                    (1, -1.0, "-y"),
+                ];
+                for (e, s, side) in sides {
+                    let d = p.p.0[e].sub(&center[e])?.scale(s)?;
+                    let room = half[e].plus(-*margin)?;
+                    out.ineq(
+                        format_args!("over {region_name} {side}"),
+                        d.add(&reach(e)?)?.sub(&room)?,
+                    );
+                }
+                // the lowest corner at least `clearance` above the table top (z = 0)
+                out.ineq(
+                    format_args!("clearance above table"),
+                    reach(2)?.sub(&p.p.0[2])?.plus(*clearance)?,
+                );
+            }
             Plan::Collision { .. } | Plan::Algebraic { .. } => {}
         }
         Ok(())

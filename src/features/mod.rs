@@ -276,6 +276,17 @@ pub(crate) enum Plan {
         base: Slot,
         area: EntityId,
     },
+    Above {
+        pose: Slot,
+        object: EntityId,
+        region: EntityId,
+        /// How high the box's lowest corner stays above the table, metres.
+        clearance: f64,
+        /// How far every corner stays inside the region's edges, seen from above, metres.
+        margin: f64,
+        /// The region's name, for the row labels.
+        region_name: String,
+    },
     Algebraic {
         tape: Tape,
     },
@@ -297,6 +308,32 @@ impl Compiled {
     /// short side (plus both margins) longer than the top's short side never fits. (A long
     /// footprint that fits only diagonally is not caught here; its scenes just fail.)
     fn footprint_misfit(&self, problem: &Problem, scene: &BoundScene) -> Option<String> {
+        if let Plan::Above {
+            object,
+            region,
+            margin,
+            ..
+        } = &self.plan
+        {
+            // seen from above, a box is at least its smallest side wide in every direction
+            let size = scene.object(*object)?.size;
+            let (_, half) = kinds::rect_center_half(scene, *region);
+            let least = size.iter().fold(f64::INFINITY, |a, &b| a.min(b));
+            let room = 2.0 * half[0].min(half[1]);
+            return (least + 2.0 * margin > room).then(|| {
+                format!(
+                    "'{}' ({:.3} x {:.3} x {:.3} m, margin {margin} m) cannot be held over \
+                     region '{}' ({:.3} x {:.3} m)",
+                    problem.entities[*object].name,
+                    size[0],
+                    size[1],
+                    size[2],
+                    problem.entities[*region].name,
+                    2.0 * half[0],
+                    2.0 * half[1]
+                )
+            });
+        }
         let Plan::Place {
             object,
             support,
@@ -869,6 +906,20 @@ impl Features {
             ConstraintKind::InArea { base, area } => Plan::InArea {
                 base: slot(*base),
                 area: *area,
+            },
+            ConstraintKind::Above {
+                pose,
+                object,
+                region,
+                clearance,
+                margin,
+            } => Plan::Above {
+                pose: slot(*pose),
+                object: *object,
+                region: *region,
+                clearance: *clearance,
+                margin: *margin,
+                region_name: self.problem.entities[*region].name.clone(),
             },
             ConstraintKind::Algebraic { lhs, rhs, .. } => {
                 let plan_of = |p: &PoseExpr| self.pose_plan(p, &locals);

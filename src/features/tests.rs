@@ -713,7 +713,7 @@ fn recorded_definitions_replay_the_f64_values_exactly() {
                     Plan::Pose { lhs, rhs } => {
                         6 * (usize::from(!lhs.is_static()) + usize::from(!rhs.is_static()))
                     }
-                    Plan::Grasp { .. } | Plan::Place { .. } => 6,
+                    Plan::Grasp { .. } | Plan::Place { .. } | Plan::Above { .. } => 6,
                     Plan::Assembly { .. } => 12,
                     Plan::InArea { .. } => 2,
                     Plan::Collision { .. } | Plan::Algebraic { .. } => unreachable!(),

@@ -96,6 +96,7 @@ fn shown_entities(problem: &Problem, f: &Factor, s: &Sampler) -> Vec<(Channel, V
                 // one at a pose of the problem is not where the start mask draws it
                 Support::Object { at: Some(_), .. } => {}
             },
+            ConstraintKind::Above { region, .. } => regions.push(*region),
             _ => {}
         }
     }
