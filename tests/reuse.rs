@@ -339,6 +339,44 @@ fn library_round_trip_and_zero_shot_sampling() {
         ]
     );
 
+    // drop (a new kind, `above`, on p): the pick-and-place modules serve t, q1 and q2; p
+    // needs training, and the report names the kind as the difference
+    let drop = root().join("problems/gallery/drop.cg");
+    let c = ok(dgcs(&[
+        "compile",
+        drop.to_str().unwrap(),
+        "--library",
+        &lib,
+        "--json",
+    ]));
+    let v: serde_json::Value = serde_json::from_slice(&c.stdout).unwrap();
+    let report: Vec<(&str, bool, &str)> = v["reuse"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|r| {
+            let f = r["factor"].as_str().unwrap();
+            (
+                f,
+                r["module"].is_string(),
+                r["difference"].as_str().unwrap_or(""),
+            )
+        })
+        .collect();
+    assert_eq!(
+        report,
+        [
+            (
+                "p",
+                false,
+                "constraints[1].kind: \"place\" in the module, \"above\" here"
+            ),
+            ("t|p", true, ""),
+            ("q1|t", true, ""),
+            ("q2|t,p", true, ""),
+        ]
+    );
+
     // two boxes: the pick-and-place modules serve the first box's chain, the second box's
     // grasp and its arm modules; the first box's arm modules also avoid box_b at its start
     // (shown in depth), the second box's see box_a where pa put it (`obstacles(box_a at pa)`)

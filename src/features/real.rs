@@ -47,6 +47,11 @@ pub(crate) trait Real: Clone + Sized {
     fn min0(&self) -> Res<Self, Self> {
         self.neg()?.relu()?.neg()
     }
+    /// Axis `m` of `q`'s rotation where the scalar already holds it (a recorded pose read
+    /// keeps its axes as leaves); `None`: compute it from the quaternion.
+    fn known_axis(_q: &Quat<Self>, _m: usize) -> Option<V3<Self>> {
+        None
+    }
 }
 
 impl Real for f64 {
@@ -398,6 +403,9 @@ impl<R: Real> Quat<R> {
     /// Column m of the rotation matrix.
     #[inline]
     pub fn axis(&self, m: usize) -> Res<V3<R>, R> {
+        if let Some(a) = R::known_axis(self, m) {
+            return Ok(a);
+        }
         let mut e = [0.0; 3];
         e[m] = 1.0;
         self.rotate(&V3::c(e))

@@ -153,6 +153,15 @@ enum Read {
         entity: EntityId,
         leaves: u32,
     },
+    /// The three axes of a pose read's rotation (nine leaves, axis by axis), computed from
+    /// its quaternion leaves `quat` as the f64 definition computes them, and moving with
+    /// its rotation slots from `slot` (none: a pose no slot moves). A definition's
+    /// `q.axis(m)` reads them instead of recording the rotation formula.
+    Axes {
+        quat: u32,
+        leaves: u32,
+        slot: Option<usize>,
+    },
 }
 
 impl Read {
@@ -165,6 +174,10 @@ impl Read {
             | Read::Start { leaves, .. }
             | Read::Rect { leaves, .. }
             | Read::Coord { leaf: leaves, .. } => *leaves = new[*leaves as usize],
+            Read::Axes { quat, leaves, .. } => {
+                *quat = new[*quat as usize];
+                *leaves = new[*leaves as usize];
+            }
         }
     }
 }
@@ -185,11 +198,15 @@ pub(crate) struct Recorded {
     /// The slots each node depends on, one bit each (none: no derivative row is kept).
     deps: Vec<u64>,
     reads: Vec<Read>,
-    inputs: Vec<Input>,
+    /// The slots that are stored coordinates (one bit each), and each slot's local column.
+    coords: u64,
+    coord_local: Vec<usize>,
+    /// The pose inputs: first slot and jet.
+    poses: Vec<(usize, usize)>,
     rows: Vec<u32>,
-    /// The derivative steps: (node, operand a, operand b) for each operation some slot
-    /// moves, an operand no slot moves (or absent) being the zero row `ops.len()`.
-    chain: Vec<[u32; 3]>,
+    /// Each operation's derivative step: the rows of its operands (an operand no slot
+    /// moves, or absent, being the zero row `ops.len()`), or `None` where no slot moves it.
+    links: Vec<Option<[u32; 2]>>,
     slots: usize,
     /// Pose inputs (jets) a replay needs.
     jets: usize,
@@ -206,6 +223,9 @@ struct Recording {
     jets: usize,
     /// Operations already on the tape (each computed once).
     seen: HashMap<(std::mem::Discriminant<Op>, [u32; 2], u64), u32>,
+    /// Each pose read's quaternion (its first leaf, w): the rotation slots that move it
+    /// (none: static), and its axis leaves once a definition asked for an axis.
+    quats: HashMap<u32, (Option<usize>, Option<u32>)>,
 }
 
 impl Recording {
@@ -279,10 +299,34 @@ impl<'t> Rec<'t> {
     }
 }
 
-impl Real for Rec<'_> {
+impl<'t> Real for Rec<'t> {
     type Error = Infallible;
     fn c(v: f64) -> Self {
         Rec::C(v)
+    }
+    fn known_axis(q: &Quat<Self>, m: usize) -> Option<V3<Self>> {
+        let Rec::N(t, w) = q.0[0] else {
+            return None;
+        };
+        let leaves = (1..4).all(|k| matches!(q.0[k], Rec::N(_, n) if n == w + k as u32));
+        let mut r = t.borrow_mut();
+        let (slot, axes) = *r.quats.get(&w).filter(|_| leaves)?;
+        let first = match axes {
+            Some(first) => first,
+            None => {
+                let moves = slot.map_or(0, |s| bit(s + 3) | bit(s + 4) | bit(s + 5));
+                let first = r.leaves(&[moves; 9]);
+                r.reads.push(Read::Axes {
+                    quat: w,
+                    leaves: first,
+                    slot,
+                });
+                r.quats.insert(w, (slot, Some(first)));
+                first
+            }
+        };
+        let first = first + 3 * m as u32;
+        Some(V3([0, 1, 2].map(|c| Rec::N(t, first + c))))
     }
     fn add(&self, o: &Self) -> Res<Self, Self> {
         Ok(match (self, o) {
@@ -397,6 +441,7 @@ impl<'t> RecReads<'t> {
             ]);
             r.slots += 6;
             r.jets += 1;
+            r.quats.insert(first + 3, (Some(slot), None));
             r.inputs.push(Input::Pose { slot, jet });
             r.reads.push(read(first, slot, jet));
             first
@@ -410,6 +455,13 @@ impl<'t> RecReads<'t> {
         let first = r.leaves(&vec![0; count]);
         r.reads.push(read(first));
         first
+    }
+
+    /// Seven leaves of a pose no slot moves (origin, quaternion), filled by `read`.
+    fn fixed_pose(&self, read: impl FnOnce(u32) -> Read) -> Pose<Rec<'t>> {
+        let first = self.fixed(7, read);
+        self.tape.borrow_mut().quats.insert(first + 3, (None, None));
+        self.pose_leaves(first)
     }
 }
 
@@ -426,8 +478,7 @@ impl<'t> Reads<Rec<'t>> for RecReads<'t> {
     fn pose(&mut self, p: &PosePlan) -> Res<Pose<Rec<'t>>, Rec<'t>> {
         if p.is_static() {
             let plan = p.clone();
-            let first = self.fixed(7, |leaves| Read::StaticPose { plan, leaves });
-            return Ok(self.pose_leaves(first));
+            return Ok(self.fixed_pose(|leaves| Read::StaticPose { plan, leaves }));
         }
         let plan = p.clone();
         Ok(self.moving_pose(|leaves, slot, jet| Read::Pose {
@@ -459,8 +510,7 @@ impl<'t> Reads<Rec<'t>> for RecReads<'t> {
         self.leaves3(first)
     }
     fn start(&self, entity: EntityId) -> Pose<Rec<'t>> {
-        let first = self.fixed(7, |leaves| Read::Start { entity, leaves });
-        self.pose_leaves(first)
+        self.fixed_pose(|leaves| Read::Start { entity, leaves })
     }
     fn rect(&self, entity: EntityId) -> ([Rec<'t>; 2], [Rec<'t>; 2]) {
         let first = self.fixed(4, |leaves| Read::Rect { entity, leaves });
@@ -494,8 +544,6 @@ struct At<'a, 's> {
 pub(crate) struct Replay {
     val: Vec<f64>,
     grad: Vec<f64>,
-    /// Chain-rule factors of each operation on its two operands.
-    factors: Vec<[f64; 2]>,
     jets: Vec<PoseJet>,
 }
 
@@ -539,23 +587,34 @@ impl Recorded {
             read.renumber(&new);
         }
         let zero = ops.len() as u32;
-        let chain = ops
+        let links = ops
             .iter()
             .enumerate()
-            .filter(|(i, op)| deps[*i] != 0 && !matches!(op, Op::Leaf))
             .map(|(i, op)| {
-                let [a, b] = op
-                    .operands()
-                    .map(|o| o.filter(|&o| deps[o as usize] != 0).unwrap_or(zero));
-                [i as u32, a, b]
+                (deps[i] != 0 && !matches!(op, Op::Leaf)).then(|| {
+                    op.operands()
+                        .map(|o| o.filter(|&o| deps[o as usize] != 0).unwrap_or(zero))
+                })
             })
             .collect();
+        let (mut coords, mut coord_local, mut poses) = (0, vec![0; r.slots], Vec::new());
+        for input in &r.inputs {
+            match *input {
+                Input::Coord { slot, local } => {
+                    coords |= bit(slot);
+                    coord_local[slot] = local;
+                }
+                Input::Pose { slot, jet } => poses.push((slot, jet)),
+            }
+        }
         let recorded = Recorded {
-            chain,
+            links,
             ops,
             deps,
             reads: r.reads,
-            inputs: r.inputs,
+            coords,
+            coord_local,
+            poses,
             rows: rows.iter().map(|&n| new[n as usize]).collect(),
             slots: r.slots,
             jets: r.jets,
@@ -614,14 +673,13 @@ impl Recorded {
         }
         self.fill_leaves::<W>(f, x, scene, ws, rp);
         let Replay {
-            val,
-            grad,
-            factors,
-            jets,
+            val, grad, jets, ..
         } = rp;
-        factors.resize(len, [0.0; 2]);
-        // values, and each operation's chain-rule factors on its two operands
-        for (i, op) in self.ops.iter().enumerate() {
+        let grad = grad.as_chunks_mut::<W>().0;
+        grad[len] = [0.0; W];
+        // values, and for each operation a slot moves its derivative row by the chain rule
+        // from its two operands' (`g = f_a g_a + f_b g_b`, one uniform step)
+        for (i, (op, link)) in self.ops.iter().zip(&self.links).enumerate() {
             let at = |a: u32| val[a as usize];
             let (v, fa, fb) = match *op {
                 Op::Leaf => continue,
@@ -650,19 +708,12 @@ impl Recorded {
                 Op::Min0(_) => (0.0, 0.0, 0.0),
             };
             val[i] = v;
-            factors[i] = [fa, fb];
-        }
-        // derivatives: one uniform step per moving operation (an operand no slot moves reads
-        // the zero row at the end)
-        let grad = grad.as_chunks_mut::<W>().0;
-        grad[len] = [0.0; W];
-        for &[i, a, b] in &self.chain {
-            let (i, a, b) = (i as usize, a as usize, b as usize);
-            let [fa, fb] = factors[i];
-            let (ga, gb) = (grad[a], grad[b]);
-            let g = &mut grad[i];
-            for k in 0..W {
-                g[k] = fa * ga[k] + fb * gb[k];
+            if let Some([a, b]) = *link {
+                let (ga, gb) = (grad[a as usize], grad[b as usize]);
+                let g = &mut grad[i];
+                for k in 0..W {
+                    g[k] = fa * ga[k] + fb * gb[k];
+                }
             }
         }
         for (o, &r) in out.iter_mut().zip(&self.rows) {
@@ -673,33 +724,33 @@ impl Recorded {
             if deps == 0 {
                 continue;
             }
-            for input in &self.inputs {
-                match *input {
-                    Input::Coord { slot, local } if deps & bit(slot) != 0 => {
-                        row[local] += d[slot];
+            // a coordinate's slot is its column: only the slots the row depends on
+            let mut bits = deps & self.coords;
+            while bits != 0 {
+                let slot = bits.trailing_zeros() as usize;
+                bits &= bits - 1;
+                row[self.coord_local[slot]] += d[slot];
+            }
+            for &(slot, jet) in &self.poses {
+                // the row's derivative along this pose's twist, then one dot product per
+                // local coordinate with that coordinate's twist
+                let moved = (deps >> slot) & 0x3f;
+                if moved == 0 {
+                    continue;
+                }
+                let mut g = [0.0; 6];
+                for (m, gm) in g.iter_mut().enumerate() {
+                    if moved & (1 << m) != 0 {
+                        *gm = d[slot + m];
                     }
-                    Input::Coord { .. } => {}
-                    Input::Pose { slot, jet } => {
-                        // the row's derivative along this pose's twist, then one dot product
-                        // per local coordinate with that coordinate's twist
-                        let mut g = [0.0; 6];
-                        for (m, gm) in g.iter_mut().enumerate() {
-                            if deps & bit(slot + m) != 0 {
-                                *gm = d[slot + m];
-                            }
-                        }
-                        if g == [0.0; 6] {
-                            continue;
-                        }
-                        for (r, t) in row.iter_mut().zip(&jets[jet].d[..n]) {
-                            *r += g[0] * t[0]
-                                + g[1] * t[1]
-                                + g[2] * t[2]
-                                + g[3] * t[3]
-                                + g[4] * t[4]
-                                + g[5] * t[5];
-                        }
-                    }
+                }
+                for (r, t) in row.iter_mut().zip(&jets[jet].d[..n]) {
+                    *r += g[0] * t[0]
+                        + g[1] * t[1]
+                        + g[2] * t[2]
+                        + g[3] * t[3]
+                        + g[4] * t[4]
+                        + g[5] * t[5];
                 }
             }
         }
@@ -763,6 +814,28 @@ impl Recorded {
                 Read::Rect { entity, leaves } => {
                     let (center, half) = rect_center_half(scene, *entity);
                     put(val, *leaves, &[center[0], center[1], half[0], half[1]]);
+                }
+                Read::Axes { quat, leaves, slot } => {
+                    let (quat, first) = (*quat as usize, *leaves as usize);
+                    let q = Quat([val[quat], val[quat + 1], val[quat + 2], val[quat + 3]]);
+                    for m in 0..3 {
+                        let a = q.axis(m).expect(INFALLIBLE).0;
+                        let at = first + 3 * m;
+                        val[at..at + 3].copy_from_slice(&a);
+                        let Some(slot) = slot else { continue };
+                        // d a / d ω_j = e_j × a
+                        let rows = &mut grad[at..at + 3];
+                        for row in rows.iter_mut() {
+                            *row = [0.0; W];
+                        }
+                        let r = slot + 3;
+                        rows[0][r + 1] = a[2];
+                        rows[0][r + 2] = -a[1];
+                        rows[1][r] = -a[2];
+                        rows[1][r + 2] = a[0];
+                        rows[2][r] = a[1];
+                        rows[2][r + 1] = -a[0];
+                    }
                 }
             }
         }

@@ -497,7 +497,11 @@ fn diff(a: &Value, b: &Value, path: &str) -> Option<String> {
     };
     match (a, b) {
         (Value::Object(x), Value::Object(y)) => {
-            let keys: std::collections::BTreeSet<&String> = x.keys().chain(y.keys()).collect();
+            let mut keys: Vec<&String> = x.keys().chain(y.keys()).collect();
+            keys.sort();
+            keys.dedup();
+            // a different kind says more than the first of its differing fields
+            keys.sort_by_key(|k| k.as_str() != "kind");
             for k in keys {
                 let sub = format!("{path}.{k}");
                 match (x.get(k), y.get(k)) {
