@@ -369,7 +369,7 @@ fn library_round_trip_and_zero_shot_sampling() {
             (
                 "p",
                 false,
-                "constraints[1].kind: \"place\" in the module, \"above\" here"
+                "closest pick_place-p: constraints[1].kind: \"place\" in the module, \"above\" here"
             ),
             ("t|p", true, ""),
             ("q1|t", true, ""),
