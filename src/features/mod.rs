@@ -182,6 +182,25 @@ impl PosePlan {
         }
     }
 
+    /// Calls `f` on the slot of every variable it reads.
+    pub(crate) fn visit_slots(&self, f: &mut impl FnMut(&Slot)) {
+        match self {
+            PosePlan::Se3(s) | PosePlan::Se2(s) => f(s),
+            PosePlan::Frame { q, base, .. } => {
+                f(q);
+                if let Some(b) = base {
+                    f(b);
+                }
+            }
+            PosePlan::Compose(a, b) => {
+                a.visit_slots(f);
+                b.visit_slots(f);
+            }
+            PosePlan::Inverse(a) => a.visit_slots(f),
+            PosePlan::Start(_) | PosePlan::Const(_) => {}
+        }
+    }
+
     /// Whether no variable moves it (a scene pose, a literal).
     pub(crate) fn is_static(&self) -> bool {
         match self {
@@ -950,7 +969,7 @@ impl Features {
                 (rows, None)
             }
             _ => {
-                let (recorded, rows) = record::Recorded::of(&plan);
+                let (recorded, rows) = record::Recorded::of(&plan, &locals);
                 if recorded.slots() > record::MAX_SLOTS {
                     return Err(FeatureError::TooManyInputs {
                         constraint: c.name.clone(),

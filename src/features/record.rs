@@ -201,8 +201,9 @@ pub(crate) struct Recorded {
     /// The slots that are stored coordinates (one bit each), and each slot's local column.
     coords: u64,
     coord_local: Vec<usize>,
-    /// The pose inputs: first slot and jet.
-    poses: Vec<(usize, usize)>,
+    /// The pose inputs: first slot, jet, and the local columns its twists can move (the
+    /// other columns' twists are zero).
+    poses: Vec<(usize, usize, Vec<std::ops::Range<usize>>)>,
     rows: Vec<u32>,
     /// Each operation's derivative step: the rows of its operands (an operand no slot
     /// moves, or absent, being the zero row `ops.len()`), or `None` where no slot moves it.
@@ -549,7 +550,7 @@ pub(crate) struct Replay {
 
 impl Recorded {
     /// Records `plan`'s definition; also returns its rows' senses and labels.
-    pub(crate) fn of(plan: &Plan) -> (Recorded, Vec<Row>) {
+    pub(crate) fn of(plan: &Plan, locals: &super::Locals) -> (Recorded, Vec<Row>) {
         let tape = RefCell::new(Recording::default());
         let mut values = Vec::new();
         let mut labels = Vec::new();
@@ -604,7 +605,31 @@ impl Recorded {
                     coords |= bit(slot);
                     coord_local[slot] = local;
                 }
-                Input::Pose { slot, jet } => poses.push((slot, jet)),
+                Input::Pose { slot, jet } => poses.push((slot, jet, Vec::new())),
+            }
+        }
+        // the columns of the variables each pose read reads
+        for read in &r.reads {
+            let (jet, slots) = match read {
+                Read::Se3 { at, jet, .. } => (*jet, vec![*at]),
+                Read::Pose { plan, jet, .. } => {
+                    let mut slots = Vec::new();
+                    plan.visit_slots(&mut |s| slots.push(*s));
+                    (*jet, slots)
+                }
+                _ => continue,
+            };
+            let mut cols: Vec<std::ops::Range<usize>> = slots
+                .iter()
+                .filter_map(|s| {
+                    let v = locals.vars.iter().find(|v| v.1 == s.local)?;
+                    Some(v.1..v.1 + v.3)
+                })
+                .collect();
+            cols.sort_by_key(|c| c.start);
+            cols.dedup();
+            if let Some(p) = poses.iter_mut().find(|p| p.1 == jet) {
+                p.2 = cols;
             }
         }
         let recorded = Recorded {
@@ -731,7 +756,8 @@ impl Recorded {
                 bits &= bits - 1;
                 row[self.coord_local[slot]] += d[slot];
             }
-            for &(slot, jet) in &self.poses {
+            for (slot, jet, cols) in &self.poses {
+                let (slot, d_jet) = (*slot, &jets[*jet].d);
                 // the row's derivative along this pose's twist, then one dot product per
                 // local coordinate with that coordinate's twist
                 let moved = (deps >> slot) & 0x3f;
@@ -744,13 +770,15 @@ impl Recorded {
                         *gm = d[slot + m];
                     }
                 }
-                for (r, t) in row.iter_mut().zip(&jets[jet].d[..n]) {
-                    *r += g[0] * t[0]
-                        + g[1] * t[1]
-                        + g[2] * t[2]
-                        + g[3] * t[3]
-                        + g[4] * t[4]
-                        + g[5] * t[5];
+                for c in cols {
+                    for (r, t) in row[c.clone()].iter_mut().zip(&d_jet[c.clone()]) {
+                        *r += g[0] * t[0]
+                            + g[1] * t[1]
+                            + g[2] * t[2]
+                            + g[3] * t[3]
+                            + g[4] * t[4]
+                            + g[5] * t[5];
+                    }
                 }
             }
         }
