@@ -325,7 +325,8 @@ impl Compiled {
     /// Why a `place`'s footprint cannot lie inside its support's top in any orientation, if
     /// it cannot: the footprint is at least its short side wide in every direction, so a
     /// short side (plus both margins) longer than the top's short side never fits. (A long
-    /// footprint that fits only diagonally is not caught here; its scenes just fail.)
+    /// footprint that fits only diagonally is not caught here; its scenes just fail.) An
+    /// `above`'s box is likewise at least its smallest side wide seen from above.
     fn footprint_misfit(&self, problem: &Problem, scene: &BoundScene) -> Option<String> {
         if let Plan::Above {
             object,
