@@ -182,14 +182,6 @@ impl Read {
     }
 }
 
-/// An input whose slots the rows' derivatives are taken along: a pose (six slots, moved by
-/// the twists of input jet `jet`) or one stored coordinate (local column `local`).
-#[derive(Debug, Clone, Copy)]
-enum Input {
-    Pose { slot: usize, jet: usize },
-    Coord { slot: usize, local: usize },
-}
-
 /// A built-in kind's definition as a tape: operations, the reads that fill its leaves, the
 /// node of each row, and the input slots its derivatives run over.
 #[derive(Debug, Clone)]
@@ -219,7 +211,6 @@ struct Recording {
     ops: Vec<Op>,
     deps: Vec<u64>,
     reads: Vec<Read>,
-    inputs: Vec<Input>,
     slots: usize,
     jets: usize,
     /// Operations already on the tape (each computed once).
@@ -404,7 +395,7 @@ impl<'t> Real for Rec<'t> {
     }
 }
 
-/// The reads of a recording: each read becomes leaves, and the inputs it moves with.
+/// The reads of a recording: each read becomes leaves, moving with the slots it is given.
 struct RecReads<'t> {
     tape: &'t RefCell<Recording>,
 }
@@ -443,7 +434,6 @@ impl<'t> RecReads<'t> {
             r.slots += 6;
             r.jets += 1;
             r.quats.insert(first + 3, (Some(slot), None));
-            r.inputs.push(Input::Pose { slot, jet });
             r.reads.push(read(first, slot, jet));
             first
         };
@@ -494,10 +484,6 @@ impl<'t> Reads<Rec<'t>> for RecReads<'t> {
         let slot = r.slots;
         let leaf = r.leaves(&[bit(slot)]);
         r.slots += 1;
-        r.inputs.push(Input::Coord {
-            slot,
-            local: s.local + i,
-        });
         r.reads.push(Read::Coord {
             at: *s,
             i,
@@ -598,28 +584,11 @@ impl Recorded {
                 })
             })
             .collect();
+        // the inputs the derivatives run over, from the reads: each coordinate's column, and
+        // each moving pose's slots, jet and the columns of the variables it reads
         let (mut coords, mut coord_local, mut poses) = (0, vec![0; r.slots], Vec::new());
-        for input in &r.inputs {
-            match *input {
-                Input::Coord { slot, local } => {
-                    coords |= bit(slot);
-                    coord_local[slot] = local;
-                }
-                Input::Pose { slot, jet } => poses.push((slot, jet, Vec::new())),
-            }
-        }
-        // the columns of the variables each pose read reads
-        for read in &r.reads {
-            let (jet, slots) = match read {
-                Read::Se3 { at, jet, .. } => (*jet, vec![*at]),
-                Read::Pose { plan, jet, .. } => {
-                    let mut slots = Vec::new();
-                    plan.visit_slots(&mut |s| slots.push(*s));
-                    (*jet, slots)
-                }
-                _ => continue,
-            };
-            let mut cols: Vec<std::ops::Range<usize>> = slots
+        let columns = |slots: &[Slot]| -> Vec<std::ops::Range<usize>> {
+            let mut cols: Vec<_> = slots
                 .iter()
                 .filter_map(|s| {
                     let v = locals.vars.iter().find(|v| v.1 == s.local)?;
@@ -628,8 +597,23 @@ impl Recorded {
                 .collect();
             cols.sort_by_key(|c| c.start);
             cols.dedup();
-            if let Some(p) = poses.iter_mut().find(|p| p.1 == jet) {
-                p.2 = cols;
+            cols
+        };
+        for read in &r.reads {
+            match read {
+                Read::Coord { at, i, slot, .. } => {
+                    coords |= bit(*slot);
+                    coord_local[*slot] = at.local + i;
+                }
+                Read::Se3 { at, slot, jet, .. } => poses.push((*slot, *jet, columns(&[*at]))),
+                Read::Pose {
+                    plan, slot, jet, ..
+                } => {
+                    let mut slots = Vec::new();
+                    plan.visit_slots(&mut |s| slots.push(*s));
+                    poses.push((*slot, *jet, columns(&slots)));
+                }
+                _ => {}
             }
         }
         let recorded = Recorded {
