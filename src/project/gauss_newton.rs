@@ -1,7 +1,9 @@
 //! Gauss–Newton projections: Levenberg–Marquardt on the violation (the default) and the
 //! augmented Lagrangian around it.
 
-use super::linalg::{active_norm2, cholesky, cholesky_solve, normal_equations, Elimination};
+use super::linalg::{
+    active_norm2, cholesky, cholesky_solve, normal_equations, Elimination, FactorPattern,
+};
 use super::{Manifold, Options, Residuals, RowGroup, Sparsity};
 
 /// Buffers shared by the solvers, sized once for the rows' Jacobian layout.
@@ -36,13 +38,14 @@ pub struct Workspace {
     /// Lower triangle of the normal matrix and the gradient, in positions.
     h: Vec<f64>,
     g: Vec<f64>,
-    /// Cholesky factor of the damped normal matrix and its inverse diagonal.
+    /// Cholesky factor of the damped normal matrix, where it can be nonzero, and its
+    /// inverse diagonal.
     l: Vec<f64>,
+    pattern: FactorPattern,
     inv: Vec<f64>,
-    /// Scratch: the group blocks of the normal equations; the factorization's column.
+    /// Scratch: the group blocks of the normal equations; the solve's right-hand side.
     scratch: Vec<f64>,
     col: Vec<f64>,
-    idx: Vec<usize>,
     pub(super) dx: Vec<f64>,
 }
 
@@ -62,6 +65,7 @@ impl Workspace {
             })
             .collect();
         let normal = Sparsity::new(n_x, n_rows, groups);
+        let pattern = FactorPattern::of(&normal);
         Workspace {
             n_x,
             n_rows,
@@ -83,10 +87,10 @@ impl Workspace {
             h: vec![0.0; n_x * n_x],
             g: vec![0.0; n_x],
             l: vec![0.0; n_x * n_x],
+            pattern,
             inv: vec![0.0; n_x],
             scratch: vec![0.0; w * w + w],
             col: vec![0.0; n_x],
-            idx: vec![0; n_x],
             dx: vec![0.0; n_x],
             sparsity,
         }
@@ -154,13 +158,13 @@ impl Workspace {
             self.l[row.clone()].copy_from_slice(&self.h[row]);
             self.l[a * n + a] += lambda;
         }
-        if !cholesky(&mut self.l, n, &mut self.inv, &mut self.col, &mut self.idx) {
+        if !cholesky(&mut self.l, n, &mut self.inv, &self.pattern) {
             return false;
         }
         for (c, &g) in self.col.iter_mut().zip(&self.g) {
             *c = -g;
         }
-        cholesky_solve(&self.l, n, &self.inv, &mut self.col);
+        cholesky_solve(&self.l, n, &self.inv, &self.pattern, &mut self.col);
         for (&c, &a) in self.col.iter().zip(&self.order) {
             self.dx[a] = c;
         }

@@ -177,76 +177,122 @@ impl Elimination {
     }
 }
 
+/// Where the Cholesky factor of a normal matrix can be nonzero: for each column, the runs of
+/// consecutive rows below the diagonal, and each row's first column. Worked out once from
+/// the row groups (symbolic elimination, fill included), so the numeric factorization
+/// computes only entries that can be nonzero, each as one dot product over contiguous
+/// memory: a constraint's coordinates sit side by side, so the runs are few and long.
+#[derive(Debug, Clone, PartialEq)]
+pub struct FactorPattern {
+    /// `below[j]`: the rows i > j where L[i][j] may be nonzero.
+    below: Vec<Vec<Range<usize>>>,
+    /// `first[i]`: the first column where row i of L may be nonzero (i when none is).
+    first: Vec<usize>,
+}
+
+impl FactorPattern {
+    /// The pattern of the factor of `Σ jᵀ j` over `s`'s groups (columns as they are stored,
+    /// so a layout in elimination positions gives the factor in that order).
+    pub fn of(s: &Sparsity) -> FactorPattern {
+        let n = s.n_x();
+        let mut nz = vec![false; n * n];
+        for g in s.groups() {
+            for &a in &g.columns {
+                for &b in &g.columns {
+                    nz[a.max(b) * n + a.min(b)] = true;
+                }
+            }
+        }
+        let mut below = Vec::with_capacity(n);
+        let mut rows = Vec::with_capacity(n);
+        for k in 0..n {
+            rows.clear();
+            rows.extend((k + 1..n).filter(|&i| nz[i * n + k]));
+            // eliminating k couples every pair of rows below it (the fill)
+            for (p, &i) in rows.iter().enumerate() {
+                for &j in &rows[..p] {
+                    nz[i * n + j] = true;
+                }
+            }
+            let mut runs: Vec<Range<usize>> = Vec::new();
+            for &i in &rows {
+                match runs.last_mut() {
+                    Some(r) if r.end == i => r.end = i + 1,
+                    _ => runs.push(i..i + 1),
+                }
+            }
+            below.push(runs);
+        }
+        let first = (0..n)
+            .map(|i| (0..i).find(|&j| nz[i * n + j]).unwrap_or(i))
+            .collect();
+        FactorPattern { below, first }
+    }
+
+    /// Every entry below the diagonal: the pattern of a dense n × n matrix.
+    #[cfg(test)]
+    pub fn dense(n: usize) -> FactorPattern {
+        FactorPattern {
+            below: (0..n).map(|j| vec![j + 1..n]).collect(),
+            first: vec![0; n],
+        }
+    }
+
+    /// Entries of the factor below the diagonal that may be nonzero.
+    pub fn len(&self) -> usize {
+        self.below.iter().flatten().map(|r| r.len()).sum()
+    }
+
+    fn n(&self) -> usize {
+        self.below.len()
+    }
+}
+
 /// In-place Cholesky factorization of the symmetric positive definite n × n `a` (the lower
-/// triangle is read, and holds L afterwards); `inv` receives the reciprocals of L's
-/// diagonal. False when `a` is not positive definite.
+/// triangle is read, and holds L afterwards), whose factor's nonzeros lie in `pattern`;
+/// `inv` receives the reciprocals of L's diagonal. False when `a` is not positive definite.
 ///
-/// Right-looking and sparse: after each pivot only the pairs of rows where the pivot's column
-/// is nonzero are updated (`col`, `idx`: scratch of n values and indices), so in an order
-/// that keeps the factor sparse ([`Elimination`]) most entries are never touched. The
-/// updates of one pivot are independent, which keeps the square roots and divisions off
-/// the critical path.
-pub fn cholesky(
-    a: &mut [f64],
-    n: usize,
-    inv: &mut [f64],
-    col: &mut [f64],
-    idx: &mut [usize],
-) -> bool {
-    for k in 0..n {
-        let d = a[k * n + k];
+/// Column by column (left-looking): each entry of the pattern is its matrix entry less one
+/// dot product of two finished row prefixes of L. The entries of one column do not depend
+/// on each other, so their dot products overlap in the pipeline. Entries outside the
+/// pattern are left as they are (zero in a matrix of that pattern).
+pub fn cholesky(a: &mut [f64], n: usize, inv: &mut [f64], pattern: &FactorPattern) -> bool {
+    assert_eq!(pattern.n(), n, "the pattern is for another size");
+    for j in 0..n {
+        let fj = pattern.first[j];
+        let (head, tail) = a.split_at_mut((j + 1) * n);
+        let row_j = &mut head[j * n..];
+        let d = row_j[j] - dot(&row_j[fj..j], &row_j[fj..j]);
         if d <= 0.0 || !d.is_finite() {
             return false;
         }
         let d = d.sqrt();
-        a[k * n + k] = d;
-        inv[k] = 1.0 / d;
-        let mut m = 0;
-        for i in k + 1..n {
-            let v = a[i * n + k];
-            col[i] = 0.0;
-            if v != 0.0 {
-                let v = v * inv[k];
-                a[i * n + k] = v;
-                col[i] = v;
-                idx[m] = i;
-                m += 1;
-            }
-        }
-        if 2 * m > n - k {
-            // a dense enough column (the trailing part of the matrix): whole row spans
-            // vectorize better than scattered entries; zeros subtract nothing
-            for &i in &idx[..m] {
-                let lik = col[i];
-                let row = &mut a[i * n + k + 1..i * n + i + 1];
-                for (v, &c) in row.iter_mut().zip(&col[k + 1..=i]) {
-                    *v -= lik * c;
-                }
-            }
-        } else {
-            for p in 0..m {
-                let i = idx[p];
-                let lik = col[i];
-                let row = &mut a[i * n..(i + 1) * n];
-                for &j in &idx[..=p] {
-                    row[j] -= lik * col[j];
-                }
+        row_j[j] = d;
+        inv[j] = 1.0 / d;
+        let (row_j, ij) = (&row_j[..j], inv[j]);
+        for r in &pattern.below[j] {
+            for i in r.clone() {
+                let lo = fj.max(pattern.first[i]);
+                let row_i = &mut tail[(i - j - 1) * n..(i - j) * n];
+                row_i[j] = (row_i[j] - dot(&row_i[lo..j], &row_j[lo..])) * ij;
             }
         }
     }
     true
 }
 
-/// Solves L Lᵀ x = b with the factor and `inv` from [`cholesky`]; `b` is overwritten by x.
-pub fn cholesky_solve(l: &[f64], n: usize, inv: &[f64], b: &mut [f64]) {
+/// Solves L Lᵀ x = b with the factor and `inv` from [`cholesky`] (of `pattern`); `b` is
+/// overwritten by x.
+pub fn cholesky_solve(l: &[f64], n: usize, inv: &[f64], pattern: &FactorPattern, b: &mut [f64]) {
     for i in 0..n {
-        let row = &l[i * n..i * n + i];
-        b[i] = (b[i] - dot(row, &b[..i])) * inv[i];
+        let lo = pattern.first[i];
+        let row = &l[i * n + lo..i * n + i];
+        b[i] = (b[i] - dot(row, &b[lo..i])) * inv[i];
     }
     for i in (0..n).rev() {
         b[i] *= inv[i];
-        let xi = b[i];
-        for (bk, &lik) in b[..i].iter_mut().zip(&l[i * n..i * n + i]) {
+        let (xi, lo) = (b[i], pattern.first[i]);
+        for (bk, &lik) in b[lo..i].iter_mut().zip(&l[i * n + lo..i * n + i]) {
             *bk -= lik * xi;
         }
     }
@@ -267,11 +313,12 @@ mod tests {
     }
 
     fn factor_and_solve(a: &mut [f64], n: usize, b: &mut [f64]) -> bool {
-        let (mut inv, mut col, mut idx) = (vec![0.0; n], vec![0.0; n], vec![0; n]);
-        if !cholesky(a, n, &mut inv, &mut col, &mut idx) {
+        let pattern = FactorPattern::dense(n);
+        let mut inv = vec![0.0; n];
+        if !cholesky(a, n, &mut inv, &pattern) {
             return false;
         }
-        cholesky_solve(a, n, &inv, b);
+        cholesky_solve(a, n, &inv, &pattern, b);
         true
     }
 
@@ -422,6 +469,37 @@ mod tests {
                     .sum();
                 let want = if b <= a { hab } else { 0.0 };
                 assert!((h[a * n + b] - want).abs() < 1e-12, "h[{a}][{b}]");
+            }
+        }
+    }
+
+    #[test]
+    fn the_factor_pattern_holds_every_nonzero_and_factors_like_the_dense_one() {
+        let (s, values, n) = grouped();
+        let r: Vec<f64> = (0..s.n_rows()).map(|k| (k % 3) as f64 - 1.0).collect();
+        let (mut h, mut g) = (vec![0.0; n * n], vec![0.0; n]);
+        let mut scratch = vec![0.0; 12];
+        normal_equations(&s, &values, &r, &[true; 7], &mut h, &mut g, &mut scratch);
+        for a in 0..n {
+            h[a * n + a] += 0.5;
+        }
+        let pattern = FactorPattern::of(&s);
+        // columns {0, 1, 5}, {2, 3}, {5, 4, 2}: 1-0, 5-0, 5-1, 3-2, 5-2, 4-2, 5-4, and the
+        // fill 4-3 and 5-3 from eliminating 2
+        assert_eq!(pattern.len(), 9);
+        let (mut sparse, mut dense) = (h.clone(), h.clone());
+        let mut inv = vec![0.0; n];
+        assert!(cholesky(&mut sparse, n, &mut inv, &pattern));
+        assert!(cholesky(&mut dense, n, &mut inv, &FactorPattern::dense(n)));
+        for i in 0..n {
+            for j in 0..=i {
+                let (a, b) = (sparse[i * n + j], dense[i * n + j]);
+                assert!((a - b).abs() < 1e-12, "L[{i}][{j}]: {a} vs {b}");
+                let listed = i == j || pattern.below[j].iter().any(|r| r.contains(&i));
+                assert!(
+                    listed || b == 0.0,
+                    "L[{i}][{j}] = {b} lies outside the pattern"
+                );
             }
         }
     }
