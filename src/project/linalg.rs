@@ -233,12 +233,13 @@ impl FactorPattern {
     #[cfg(test)]
     pub fn dense(n: usize) -> FactorPattern {
         FactorPattern {
-            below: (0..n).map(|j| vec![j + 1..n]).collect(),
+            below: (0..n).map(|j| std::iter::once(j + 1..n).collect()).collect(),
             first: vec![0; n],
         }
     }
 
     /// Entries of the factor below the diagonal that may be nonzero.
+    #[cfg(test)]
     pub fn len(&self) -> usize {
         self.below.iter().flatten().map(|r| r.len()).sum()
     }
