@@ -342,7 +342,11 @@ impl Features {
                     None => scene.fixed_base(*robot).unwrap_or_else(nan_iso),
                 };
                 let fk = &mut ws.fk[slot][..k.robot.links.len()];
-                k.fk(&x[q.global..q.global + k.robot.dof()], &base_iso, fk);
+                fk.copy_from_slice(ws.fk_cache.poses(
+                    k,
+                    &x[q.global..q.global + k.robot.dof()],
+                    &base_iso,
+                ));
                 let model = &self.spheres[*robot];
                 // sphere centres are placed per group when a row first needs them
                 ws.placed[slot].fill(false);
@@ -357,7 +361,7 @@ impl Features {
             BodyPlan::Object { entity, pose } => {
                 let size = scene.object(*entity).map_or([f64::NAN; 3], |o| o.size);
                 half = Vector3::from(size) / 2.0;
-                self.eval_pose(pose, x, scene, &mut ws.jets, &mut ws.fk_scratch, want);
+                self.eval_pose(pose, x, scene, &mut ws.jets, &mut ws.fk_cache, want);
                 std::mem::swap(&mut ws.jets[0], &mut ws.body_jets[slot]);
                 let iso = ws.body_jets[slot].iso;
                 for (c, (l, _)) in ws.centers[slot].iter_mut().zip(object_spheres(&half)) {

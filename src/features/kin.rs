@@ -127,6 +127,86 @@ pub(crate) struct Kinematics {
     pub name: String,
     pub mobile: bool,
     chains: Vec<Vec<usize>>,
+    /// Unique to this model (its clones share it): the key of its [`FkCache`] entries.
+    id: u64,
+}
+
+/// Link poses of the last few forward kinematics computed. Within one evaluation the pose
+/// equalities and the collision rows of one configuration need the same link poses (on
+/// Handover each arm's twice per evaluation). An entry is reused only for the same robot
+/// model, bit-identical joints and base, so a hit returns exactly what
+/// [`Kinematics::fk`] would compute.
+#[derive(Debug, Clone, Default)]
+pub(crate) struct FkCache {
+    entries: Vec<FkEntry>,
+    /// The entry a miss overwrites once all are in use.
+    next: usize,
+}
+
+#[derive(Debug, Clone)]
+struct FkEntry {
+    /// The robot model's [`Kinematics::id`].
+    robot: u64,
+    q: Vec<f64>,
+    base: [f64; 7],
+    poses: Vec<Isometry3<f64>>,
+}
+
+/// More entries than a problem has configurations read in one evaluation.
+const FK_CACHE_ENTRIES: usize = 8;
+
+fn base_key(base: &Isometry3<f64>) -> [f64; 7] {
+    let (t, r) = (base.translation.vector, base.rotation.coords);
+    [t.x, t.y, t.z, r.w, r.x, r.y, r.z]
+}
+
+/// Bitwise equality, so that −0.0 and 0.0 differ and a NaN input never matches.
+fn same_bits(a: &[f64], b: &[f64]) -> bool {
+    a.len() == b.len()
+        && a.iter()
+            .zip(b)
+            .all(|(x, y)| x.to_bits() == y.to_bits() && !x.is_nan())
+}
+
+impl FkCache {
+    /// The world poses of all links of `kin` at joints `q` with the root at `base`.
+    pub fn poses(
+        &mut self,
+        kin: &Kinematics,
+        q: &[f64],
+        base: &Isometry3<f64>,
+    ) -> &[Isometry3<f64>] {
+        let (robot, key) = (kin.id, base_key(base));
+        let hit = self
+            .entries
+            .iter()
+            .position(|e| e.robot == robot && same_bits(&e.q, q) && same_bits(&e.base, &key));
+        let i = match hit {
+            Some(i) => return &self.entries[i].poses,
+            None if self.entries.len() < FK_CACHE_ENTRIES => {
+                self.entries.push(FkEntry {
+                    robot,
+                    q: Vec::new(),
+                    base: key,
+                    poses: Vec::new(),
+                });
+                self.entries.len() - 1
+            }
+            None => {
+                let i = self.next;
+                self.next = (i + 1) % FK_CACHE_ENTRIES;
+                i
+            }
+        };
+        let e = &mut self.entries[i];
+        e.robot = robot;
+        e.base = key;
+        e.q.clear();
+        e.q.extend_from_slice(q);
+        e.poses.resize(kin.robot.links.len(), Isometry3::identity());
+        kin.fk(q, base, &mut e.poses);
+        &e.poses
+    }
 }
 
 impl Kinematics {
@@ -139,11 +219,13 @@ impl Kinematics {
             }
             chains.push(chain);
         }
+        static MODELS: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
         Kinematics {
             robot,
             name,
             mobile,
             chains,
+            id: MODELS.fetch_add(1, std::sync::atomic::Ordering::Relaxed),
         }
     }
 

@@ -12,7 +12,7 @@ use nalgebra::{Isometry3, Matrix3};
 
 use crate::check::problem::{EntityId, Face, Sense};
 
-use super::kin::{planar_isometry, PoseJet};
+use super::kin::{planar_isometry, FkCache, PoseJet};
 use super::real::{Pose, Real, Res, V3};
 use super::BoundScene;
 use super::{Compiled, Features, Plan, PosePlan, Row, Slot, SupportPlan, Workspace};
@@ -380,7 +380,7 @@ impl Plan {
             x: &[],
             scene,
             jets: &mut [],
-            fk: &mut [],
+            fk: None,
         };
         top_half(support, &r).expect(INFALLIBLE)
     }
@@ -410,14 +410,18 @@ struct F64Reads<'a, 's> {
     x: &'a [f64],
     scene: &'a BoundScene<'s>,
     jets: &'a mut [PoseJet],
-    fk: &'a mut [Isometry3<f64>],
+    fk: Option<&'a mut FkCache>,
 }
 
 impl F64Reads<'_, '_> {
     /// Evaluates `p` into `jets[0]` (with twists when `want`).
     fn eval_pose(&mut self, p: &PosePlan, want: bool) {
         let f = self.f.expect("pose reads have the features");
-        f.eval_pose(p, self.x, self.scene, self.jets, self.fk, want);
+        let fk = self
+            .fk
+            .as_deref_mut()
+            .expect("pose reads have the features");
+        f.eval_pose(p, self.x, self.scene, self.jets, fk, want);
     }
 }
 
@@ -452,7 +456,7 @@ impl Features {
         x: &[f64],
         scene: &BoundScene,
         jets: &mut [PoseJet],
-        fk: &mut [Isometry3<f64>],
+        fk: &mut FkCache,
         want: bool,
     ) {
         match p {
@@ -474,8 +478,7 @@ impl Features {
                     None => scene.fixed_base(*robot).unwrap_or_else(nan_iso),
                 };
                 let dof = k.robot.dof();
-                let fk = &mut fk[..k.robot.links.len()];
-                k.fk(&x[q.global..q.global + dof], &base_iso, fk);
+                let fk = fk.poses(k, &x[q.global..q.global + dof], &base_iso);
                 let jet = &mut jets[0];
                 jet.iso = fk[*link];
                 if want {
@@ -520,7 +523,7 @@ impl Features {
                 let mut poses = std::mem::take(&mut ws.tape_poses);
                 poses.clear(n);
                 for p in &tape.poses {
-                    self.eval_pose(p, x, scene, &mut ws.jets, &mut ws.fk_scratch, want);
+                    self.eval_pose(p, x, scene, &mut ws.jets, &mut ws.fk_cache, want);
                     poses.push(&ws.jets[0], want);
                 }
                 let bufs = (&mut ws.tape_val, &mut ws.tape_grad);
@@ -534,7 +537,7 @@ impl Features {
                         x,
                         scene,
                         jets: &mut ws.jets,
-                        fk: &mut ws.fk_scratch,
+                        fk: Some(&mut ws.fk_cache),
                     };
                     ws.values.clear();
                     let mut rows = Rows {

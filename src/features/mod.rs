@@ -407,6 +407,8 @@ pub struct Workspace {
     jets: Vec<PoseJet>,
     body_jets: [PoseJet; 2],
     fk: [Vec<Isometry3<f64>>; 2],
+    /// Link poses of the configurations read so far ([`kin::FkCache`]).
+    fk_cache: kin::FkCache,
     fk_scratch: Vec<Isometry3<f64>>,
     centers: [Vec<[f64; 3]>; 2],
     /// World centres of the bounding balls of a robot's sphere groups, per slot, and
@@ -618,6 +620,7 @@ impl Features {
             jets: (0..depth).map(|_| PoseJet::new(n)).collect(),
             body_jets: [PoseJet::new(n), PoseJet::new(n)],
             fk: [fk(), fk()],
+            fk_cache: kin::FkCache::default(),
             fk_scratch: fk(),
             centers: [vec![[0.0; 3]; spheres], vec![[0.0; 3]; spheres]],
             group_centers: [vec![[0.0; 3]; groups], vec![[0.0; 3]; groups]],

@@ -801,12 +801,12 @@ impl Recorded {
                     slot,
                     jet,
                 } => {
-                    f.eval_pose(plan, x, scene, &mut ws.jets, &mut ws.fk_scratch, true);
+                    f.eval_pose(plan, x, scene, &mut ws.jets, &mut ws.fk_cache, true);
                     std::mem::swap(&mut jets[*jet], &mut ws.jets[0]);
                     seed_pose(&jets[*jet].iso, *leaves, *slot, val, grad);
                 }
                 Read::StaticPose { plan, leaves } => {
-                    f.eval_pose(plan, x, scene, &mut ws.jets, &mut ws.fk_scratch, false);
+                    f.eval_pose(plan, x, scene, &mut ws.jets, &mut ws.fk_cache, false);
                     put(val, *leaves, &pose_coordinates(&ws.jets[0].iso));
                 }
                 Read::Coord { at, i, leaf, slot } => {

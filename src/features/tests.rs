@@ -92,6 +92,38 @@ fn own_forward_kinematics_matches_the_robot_model() {
 }
 
 #[test]
+fn cached_link_poses_are_those_of_their_own_inputs() {
+    let f = pick_place();
+    let k = &f.robots[0];
+    let base = f.bind(&fixtures::scene()).fixed_base(0).unwrap();
+    let fk = |q: &[f64], base: &Isometry3<f64>| {
+        let mut out = vec![Isometry3::identity(); k.robot.links.len()];
+        k.fk(q, base, &mut out);
+        out
+    };
+    let mut moved = Q_HOME;
+    moved[3] += 0.25;
+    let shifted = nalgebra::Translation3::new(0.0, 0.1, 0.0) * base;
+    let mut cache = kin::FkCache::default();
+    // the second read of each input is a hit; every read equals a fresh computation
+    for (q, b) in [
+        (&Q_HOME, &base),
+        (&moved, &base),
+        (&Q_HOME, &base),
+        (&Q_HOME, &shifted),
+        (&moved, &base),
+    ] {
+        assert_eq!(cache.poses(k, q, b), &fk(q, b)[..]);
+    }
+    // more inputs than entries: the oldest are overwritten, none is served stale
+    for step in 0..20 {
+        let mut q = Q_HOME;
+        q[0] = 0.05 * step as f64;
+        assert_eq!(cache.poses(k, &q, &base), &fk(&q, &base)[..]);
+    }
+}
+
+#[test]
 fn pose_is_zero_when_the_gripper_holds_the_box_and_positive_otherwise() {
     let f = pick_place();
     let mut scene = fixtures::scene();

@@ -166,7 +166,7 @@ impl Features {
                 geometry[*robot].place(q, &root)
             }
             BodyPlan::Object { entity, pose } => {
-                self.eval_pose(pose, x, scene, &mut ws.jets, &mut ws.fk_scratch, false);
+                self.eval_pose(pose, x, scene, &mut ws.jets, &mut ws.fk_cache, false);
                 let size = scene.object(*entity)?.size;
                 if !finite(&ws.jets[0].iso) {
                     return None;

@@ -233,7 +233,9 @@ impl FactorPattern {
     #[cfg(test)]
     pub fn dense(n: usize) -> FactorPattern {
         FactorPattern {
-            below: (0..n).map(|j| std::iter::once(j + 1..n).collect()).collect(),
+            below: (0..n)
+                .map(|j| std::iter::once(j + 1..n).collect())
+                .collect(),
             first: vec![0; n],
         }
     }
