@@ -27,10 +27,29 @@ fn setup_problem(path: &str) -> (Features, Vec<Scene>) {
     (features, scenes)
 }
 
+/// Random assignments to cycle through, more than a workspace's forward-kinematics cache
+/// holds: the projection evaluates a new x every time, so no evaluation may reuse the link
+/// poses of an earlier one.
+const ASSIGNMENTS: usize = 16;
+
+fn assignments(f: &Features, seed: u64) -> Vec<Vec<f64>> {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    (0..ASSIGNMENTS)
+        .map(|_| random_assignment(f, &mut rng))
+        .collect()
+}
+
+/// The next assignment of the cycle.
+fn next<'x>(xs: &'x [Vec<f64>], k: &mut usize) -> &'x [f64] {
+    *k = (*k + 1) % xs.len();
+    black_box(&xs[*k])
+}
+
 fn f64_features(c: &mut Criterion) {
     let (f, scenes) = setup();
-    let mut rng = ChaCha8Rng::seed_from_u64(1);
-    let x = random_assignment(&f, &mut rng);
+    let xs = assignments(&f, 1);
+    let x = &xs[0];
+    let mut k = 0;
     let all = f.all();
     let rows = f.row_count(&all);
     let dim = f.problem().dim();
@@ -39,13 +58,13 @@ fn f64_features(c: &mut Criterion) {
     // the projection binds its scene once, then evaluates many times
     let scene = f.bind(&scenes[0]);
     c.bench_function("pick_place: all rows", |b| {
-        b.iter(|| f.eval(&all, black_box(&x), &scene, &mut ws, &mut phi, None))
+        b.iter(|| f.eval(&all, next(&xs, &mut k), &scene, &mut ws, &mut phi, None))
     });
     c.bench_function("pick_place: all rows + jacobian", |b| {
         b.iter(|| {
             f.eval(
                 &all,
-                black_box(&x),
+                next(&xs, &mut k),
                 &scene,
                 &mut ws,
                 &mut phi,
@@ -63,7 +82,16 @@ fn f64_features(c: &mut Criterion) {
         let n = f.row_count(&[i]);
         let (mut p, mut j) = (vec![0.0; n], vec![0.0; n * dim]);
         c.bench_function(&format!("pick_place: {name} + jacobian"), |b| {
-            b.iter(|| f.eval(&[i], black_box(&x), &scene, &mut ws, &mut p, Some(&mut j)))
+            b.iter(|| {
+                f.eval(
+                    &[i],
+                    next(&xs, &mut k),
+                    &scene,
+                    &mut ws,
+                    &mut p,
+                    Some(&mut j),
+                )
+            })
         });
     }
     for problem in ["handover", "assembly"] {
@@ -82,16 +110,25 @@ fn f64_features(c: &mut Criterion) {
 /// projection's time per evaluation goes.
 fn per_constraint(c: &mut Criterion, problem: &str) {
     let (f, scenes) = setup_problem(&format!("problems/{problem}.cg"));
-    let mut rng = ChaCha8Rng::seed_from_u64(1);
-    let x = random_assignment(&f, &mut rng);
+    let xs = assignments(&f, 1);
+    let mut k = 0;
     let dim = f.problem().dim();
     let mut ws = f.workspace();
     let scene = f.bind(&scenes[0]);
-    for (i, k) in f.problem().constraints.iter().enumerate() {
+    for (i, constraint) in f.problem().constraints.iter().enumerate() {
         let n = f.row_count(&[i]);
         let (mut p, mut j) = (vec![0.0; n], vec![0.0; n * dim]);
-        c.bench_function(&format!("{problem}: {} + jacobian", k.name), |b| {
-            b.iter(|| f.eval(&[i], black_box(&x), &scene, &mut ws, &mut p, Some(&mut j)))
+        c.bench_function(&format!("{problem}: {} + jacobian", constraint.name), |b| {
+            b.iter(|| {
+                f.eval(
+                    &[i],
+                    next(&xs, &mut k),
+                    &scene,
+                    &mut ws,
+                    &mut p,
+                    Some(&mut j),
+                )
+            })
         });
     }
 }
