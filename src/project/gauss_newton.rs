@@ -3,6 +3,7 @@
 
 use super::linalg::{
     active_norm2, cholesky, cholesky_solve, normal_equations, Elimination, FactorPattern,
+    NormalLayout,
 };
 use super::{Manifold, Options, Residuals, RowGroup, Sparsity};
 
@@ -34,7 +35,7 @@ pub struct Workspace {
     /// layout with positions for columns), so the factorization needs no reordering.
     order: Vec<usize>,
     pos: Vec<usize>,
-    normal: Sparsity,
+    normal: NormalLayout,
     /// Lower triangle of the normal matrix and the gradient, in positions.
     h: Vec<f64>,
     g: Vec<f64>,
@@ -66,6 +67,7 @@ impl Workspace {
             .collect();
         let normal = Sparsity::new(n_x, n_rows, groups);
         let pattern = FactorPattern::of(&normal);
+        let normal = NormalLayout::new(normal);
         Workspace {
             n_x,
             n_rows,

@@ -5,13 +5,40 @@ use std::ops::Range;
 
 use super::sparsity::Sparsity;
 
+/// A Jacobian layout with, per group, where each entry of its dense block (a ≤ b over its
+/// columns) lands in the lower triangle of the n × n normal matrix: worked out once, so
+/// adding a block into the matrix is one indexed add per entry.
+#[derive(Debug, Clone, PartialEq)]
+pub struct NormalLayout {
+    sparsity: Sparsity,
+    /// Per group, row-major over its block's upper triangle.
+    targets: Vec<Vec<usize>>,
+}
+
+impl NormalLayout {
+    pub fn new(sparsity: Sparsity) -> NormalLayout {
+        let n = sparsity.n_x();
+        let targets = sparsity
+            .groups()
+            .iter()
+            .map(|g| {
+                let c = &g.columns;
+                (0..c.len())
+                    .flat_map(|a| (a..c.len()).map(move |b| c[a].max(c[b]) * n + c[a].min(c[b])))
+                    .collect()
+            })
+            .collect();
+        NormalLayout { sparsity, targets }
+    }
+}
+
 /// The lower triangle of `h = jᵀ j` (n × n; the strict upper triangle is left zero) and
 /// `g = jᵀ r`, over the rows where `active[row]` holds; `j` holds the entries in the layout
 /// `s`. Each group's rows are summed into a small dense block over its own columns first (a
 /// constraint involves few variables), which is then added into `h`. `scratch` holds at
 /// least w² + w values, w the widest group.
 pub fn normal_equations(
-    s: &Sparsity,
+    layout: &NormalLayout,
     j: &[f64],
     r: &[f64],
     active: &[bool],
@@ -19,10 +46,9 @@ pub fn normal_equations(
     g: &mut [f64],
     scratch: &mut [f64],
 ) {
-    let n = s.n_x();
     h.fill(0.0);
     g.fill(0.0);
-    for group in s.groups() {
+    for (group, targets) in layout.sparsity.groups().iter().zip(&layout.targets) {
         let w = group.width();
         let (gram, rest) = scratch.split_at_mut(w * w);
         let gl = &mut rest[..w];
@@ -52,10 +78,11 @@ pub fn normal_equations(
         if !any {
             continue;
         }
+        let mut t = targets.iter();
         for (a, &ga) in group.columns.iter().enumerate() {
             g[ga] += gl[a];
-            for (b, &gb) in group.columns.iter().enumerate().skip(a) {
-                h[ga.max(gb) * n + ga.min(gb)] += gram[a * w + b];
+            for (&v, &at) in gram[a * w + a..(a + 1) * w].iter().zip(t.by_ref()) {
+                h[at] += v;
             }
         }
     }
@@ -335,7 +362,7 @@ mod tests {
         let s = Sparsity::dense(3, n);
         let mut scratch = vec![0.0; n * n + n];
         normal_equations(
-            &s,
+            &NormalLayout::new(s),
             &m,
             &[1.0, 0.0, 0.0],
             &[true; 3],
@@ -377,7 +404,7 @@ mod tests {
         let s = Sparsity::dense(rows, n);
         let mut scratch = vec![0.0; n * n + n];
         normal_equations(
-            &s,
+            &NormalLayout::new(s),
             &m,
             &res,
             &vec![true; rows],
@@ -451,7 +478,15 @@ mod tests {
         let active = [true, false, true, true, true, false, true];
         let (mut h, mut g) = (vec![0.0; n * n], vec![0.0; n]);
         let mut scratch = vec![0.0; s.max_width().pow(2) + s.max_width()];
-        normal_equations(&s, &values, &r, &active, &mut h, &mut g, &mut scratch);
+        normal_equations(
+            &NormalLayout::new(s.clone()),
+            &values,
+            &r,
+            &active,
+            &mut h,
+            &mut g,
+            &mut scratch,
+        );
         let dx: Vec<f64> = (0..n).map(|c| c as f64 * 0.3 - 0.7).collect();
         let mut norm2 = 0.0;
         for k in (0..rows).filter(|&k| active[k]) {
@@ -482,7 +517,15 @@ mod tests {
         let r: Vec<f64> = (0..s.n_rows()).map(|k| (k % 3) as f64 - 1.0).collect();
         let (mut h, mut g) = (vec![0.0; n * n], vec![0.0; n]);
         let mut scratch = vec![0.0; 12];
-        normal_equations(&s, &values, &r, &[true; 7], &mut h, &mut g, &mut scratch);
+        normal_equations(
+            &NormalLayout::new(s.clone()),
+            &values,
+            &r,
+            &[true; 7],
+            &mut h,
+            &mut g,
+            &mut scratch,
+        );
         for a in 0..n {
             h[a * n + a] += 0.5;
         }
@@ -520,7 +563,15 @@ mod tests {
         let (mut h, mut g) = (vec![0.0; n * n], vec![0.0; n]);
         let mut scratch = vec![0.0; 12];
         let r: Vec<f64> = (0..rows).map(|k| (k % 3) as f64 - 1.0).collect();
-        normal_equations(&s, &values, &r, &[true; 7], &mut h, &mut g, &mut scratch);
+        normal_equations(
+            &NormalLayout::new(s.clone()),
+            &values,
+            &r,
+            &[true; 7],
+            &mut h,
+            &mut g,
+            &mut scratch,
+        );
         symmetric(&mut h, n);
         let mut l = vec![0.0; n * n];
         for a in 0..n {
