@@ -9,7 +9,7 @@ use std::path::Path;
 use candle_core::{DType, Device, Tensor, Var};
 use criterion::{criterion_group, criterion_main, Criterion};
 use dgcs::features::check::random_assignment;
-use dgcs::features::{Features, SceneBatch};
+use dgcs::features::{BoundScene, Features, SceneBatch, Workspace};
 use dgcs::geometry::distribution::SceneDistribution;
 use dgcs::geometry::scene::Scene;
 use rand::SeedableRng;
@@ -79,20 +79,8 @@ fn f64_features(c: &mut Criterion) {
             .iter()
             .position(|k| k.name == name)
             .expect("constraint");
-        let n = f.row_count(&[i]);
-        let (mut p, mut j) = (vec![0.0; n], vec![0.0; n * dim]);
-        c.bench_function(&format!("pick_place: {name} + jacobian"), |b| {
-            b.iter(|| {
-                f.eval(
-                    &[i],
-                    next(&xs, &mut k),
-                    &scene,
-                    &mut ws,
-                    &mut p,
-                    Some(&mut j),
-                )
-            })
-        });
+        let name = format!("pick_place: {name} + jacobian");
+        bench_with_jacobian(c, &name, &f, i, &xs, &scene, &mut ws);
     }
     for problem in ["handover", "assembly"] {
         per_constraint(c, problem);
@@ -111,26 +99,33 @@ fn f64_features(c: &mut Criterion) {
 fn per_constraint(c: &mut Criterion, problem: &str) {
     let (f, scenes) = setup_problem(&format!("problems/{problem}.cg"));
     let xs = assignments(&f, 1);
-    let mut k = 0;
-    let dim = f.problem().dim();
     let mut ws = f.workspace();
     let scene = f.bind(&scenes[0]);
     for (i, constraint) in f.problem().constraints.iter().enumerate() {
-        let n = f.row_count(&[i]);
-        let (mut p, mut j) = (vec![0.0; n], vec![0.0; n * dim]);
-        c.bench_function(&format!("{problem}: {} + jacobian", constraint.name), |b| {
-            b.iter(|| {
-                f.eval(
-                    &[i],
-                    next(&xs, &mut k),
-                    &scene,
-                    &mut ws,
-                    &mut p,
-                    Some(&mut j),
-                )
-            })
-        });
+        let name = format!("{problem}: {} + jacobian", constraint.name);
+        bench_with_jacobian(c, &name, &f, i, &xs, &scene, &mut ws);
     }
+}
+
+/// Constraint `constraint`'s rows with their Jacobian, over the cycle of assignments `xs`.
+fn bench_with_jacobian(
+    c: &mut Criterion,
+    name: &str,
+    f: &Features,
+    constraint: usize,
+    xs: &[Vec<f64>],
+    scene: &BoundScene,
+    ws: &mut Workspace,
+) {
+    let n = f.row_count(&[constraint]);
+    let (mut p, mut j) = (vec![0.0; n], vec![0.0; n * f.problem().dim()]);
+    let mut k = 0;
+    c.bench_function(name, |b| {
+        b.iter(|| {
+            let x = next(xs, &mut k);
+            f.eval(&[constraint], x, scene, ws, &mut p, Some(&mut j))
+        })
+    });
 }
 
 fn candle_features(c: &mut Criterion) {

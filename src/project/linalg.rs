@@ -468,6 +468,18 @@ mod tests {
         (s, values, 6)
     }
 
+    /// The normal equations of every row of `grouped()`, with residuals −1, 0, 1, −1, ….
+    fn grouped_normal(s: &Sparsity, values: &[f64]) -> (Vec<f64>, Vec<f64>) {
+        let n = s.n_x();
+        let r: Vec<f64> = (0..s.n_rows()).map(|k| (k % 3) as f64 - 1.0).collect();
+        let (mut h, mut g) = (vec![0.0; n * n], vec![0.0; n]);
+        let mut scratch = vec![0.0; 12];
+        let all = vec![true; s.n_rows()];
+        let layout = NormalLayout::new(s.clone());
+        normal_equations(&layout, values, &r, &all, &mut h, &mut g, &mut scratch);
+        (h, g)
+    }
+
     #[test]
     fn grouped_normal_equations_match_the_dense_ones_over_active_rows() {
         let (s, values, n) = grouped();
@@ -514,18 +526,7 @@ mod tests {
     #[test]
     fn the_factor_pattern_holds_every_nonzero_and_factors_like_the_dense_one() {
         let (s, values, n) = grouped();
-        let r: Vec<f64> = (0..s.n_rows()).map(|k| (k % 3) as f64 - 1.0).collect();
-        let (mut h, mut g) = (vec![0.0; n * n], vec![0.0; n]);
-        let mut scratch = vec![0.0; 12];
-        normal_equations(
-            &NormalLayout::new(s.clone()),
-            &values,
-            &r,
-            &[true; 7],
-            &mut h,
-            &mut g,
-            &mut scratch,
-        );
+        let (mut h, _) = grouped_normal(&s, &values);
         for a in 0..n {
             h[a * n + a] += 0.5;
         }
@@ -559,19 +560,7 @@ mod tests {
         assert_eq!(sorted, (0..n).collect::<Vec<_>>());
         let pos = e.positions();
         assert!((0..n).all(|c| e.order[pos[c]] == c));
-        let rows = s.n_rows();
-        let (mut h, mut g) = (vec![0.0; n * n], vec![0.0; n]);
-        let mut scratch = vec![0.0; 12];
-        let r: Vec<f64> = (0..rows).map(|k| (k % 3) as f64 - 1.0).collect();
-        normal_equations(
-            &NormalLayout::new(s.clone()),
-            &values,
-            &r,
-            &[true; 7],
-            &mut h,
-            &mut g,
-            &mut scratch,
-        );
+        let (mut h, g) = grouped_normal(&s, &values);
         symmetric(&mut h, n);
         let mut l = vec![0.0; n * n];
         for a in 0..n {
