@@ -238,6 +238,12 @@ fn ok(out: std::process::Output) -> std::process::Output {
     out
 }
 
+/// `compile FILE --library LIB --json`, parsed.
+fn compile_with_library(file: &str, lib: &str) -> serde_json::Value {
+    let out = ok(dgcs(&["compile", file, "--library", lib, "--json"]));
+    serde_json::from_slice(&out.stdout).unwrap()
+}
+
 /// Raw seeds of `sample --raw --json`, per variable name.
 fn raw_seeds(out: &std::process::Output) -> Vec<serde_json::Map<String, serde_json::Value>> {
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
@@ -307,15 +313,13 @@ fn library_round_trip_and_zero_shot_sampling() {
     assert_eq!(v["modules"].as_array().unwrap().len(), 7);
 
     // the compile report
-    let c = ok(dgcs(&["compile", renamed, "--library", &lib, "--json"]));
-    let v: serde_json::Value = serde_json::from_slice(&c.stdout).unwrap();
+    let v = compile_with_library(renamed, &lib);
     let reuse = v["reuse"].as_array().unwrap();
     assert_eq!(reuse.len(), 4);
     assert!(reuse
         .iter()
         .all(|r| r["module"].is_string() && r["difference"].is_null()));
-    let c = ok(dgcs(&["compile", partial, "--library", &lib, "--json"]));
-    let v: serde_json::Value = serde_json::from_slice(&c.stdout).unwrap();
+    let v = compile_with_library(partial, &lib);
     let uncovered: Vec<&str> = v["reuse"]
         .as_array()
         .unwrap()
@@ -342,14 +346,7 @@ fn library_round_trip_and_zero_shot_sampling() {
     // drop (a new kind, `above`, on p): the pick-and-place modules serve t, q1 and q2; p
     // needs training, and the report names the kind as the difference
     let drop = root().join("problems/gallery/drop.cg");
-    let c = ok(dgcs(&[
-        "compile",
-        drop.to_str().unwrap(),
-        "--library",
-        &lib,
-        "--json",
-    ]));
-    let v: serde_json::Value = serde_json::from_slice(&c.stdout).unwrap();
+    let v = compile_with_library(drop.to_str().unwrap(), &lib);
     let report: Vec<(&str, bool, &str)> = v["reuse"]
         .as_array()
         .unwrap()
@@ -381,14 +378,7 @@ fn library_round_trip_and_zero_shot_sampling() {
     // grasp and its arm modules; the first box's arm modules also avoid box_b at its start
     // (shown in depth), the second box's see box_a where pa put it (`obstacles(box_a at pa)`)
     let two = root().join("problems/gallery/two_boxes.cg");
-    let c = ok(dgcs(&[
-        "compile",
-        two.to_str().unwrap(),
-        "--library",
-        &lib,
-        "--json",
-    ]));
-    let v: serde_json::Value = serde_json::from_slice(&c.stdout).unwrap();
+    let v = compile_with_library(two.to_str().unwrap(), &lib);
     let covered: Vec<(String, serde_json::Value, serde_json::Value)> = v["reuse"]
         .as_array()
         .unwrap()
