@@ -47,8 +47,7 @@ fn load(name: &str, scenes: u64) -> Problem {
 
 /// `per_scene` Rand seeds for each scene.
 fn rand_seeds(p: &Problem, per_scene: usize) -> Vec<(usize, Vec<f64>)> {
-    let robots = load_robots(&p.plan.problem).expect("robots");
-    let seeder = RandSeeder::new(&p.plan.problem, &robots);
+    let seeder = RandSeeder::new(&p.features);
     let mut rng = ChaCha8Rng::seed_from_u64(1);
     let mut out = Vec::new();
     for (i, scene) in p.scenes.iter().enumerate() {

@@ -183,8 +183,7 @@ fn an_object_out_of_reach_reports_the_pick_constraint() {
     let mut scene = dist.generate(1_000_000).unwrap();
     // the box starts 3 m from the table centre, far beyond the arm
     scene.objects[0].start.translation.vector.x = 3.0;
-    let robots = load_robots(&plan.problem).unwrap();
-    let mut seeder: Box<dyn Seeder> = Box::new(dgcs::data::RandSeeder::new(&plan.problem, &robots));
+    let mut seeder: Box<dyn Seeder> = Box::new(dgcs::data::RandSeeder::new(&features));
     let mut rng = ChaCha8Rng::seed_from_u64(3);
     let report = solve(
         &features,

@@ -36,13 +36,12 @@ fn a_solution_seed_always_succeeds_and_a_nan_seed_never_does() {
     let plan = dgcs::compile_file(&pick_place()).unwrap();
     let features = Features::load(&plan.problem).unwrap();
     let dist = SceneDistribution::from_yaml_file(&plan.problem.scene).unwrap();
-    let robots = dgcs::data::load_robots(&plan.problem).unwrap();
     // find a scene Rand can solve, and keep its solution
     let mut rng = ChaCha8Rng::seed_from_u64(7);
     let (scene, solution) = (1_000_000..1_000_010)
         .find_map(|n| {
             let scene = dist.generate(n).unwrap();
-            let mut rand = RandSeeder::new(&plan.problem, &robots);
+            let mut rand = RandSeeder::new(&features);
             let report = solve(
                 &features,
                 &scene,

@@ -4,7 +4,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 use miette::{miette, IntoDiagnostic};
 use serde_json::json;
 
-use crate::data::{load_robots, Dataset, RandDataSeeder, RandSeeder, Seeder, EVALUATION_START};
+use crate::data::{Dataset, RandDataSeeder, RandSeeder, Seeder, EVALUATION_START};
 use crate::eval::compare::{compare_seeders, format_table, SeederResult};
 use crate::eval::plots::{success_bars, trials_histogram, PlotError};
 use crate::project::Options;
@@ -203,11 +203,9 @@ fn evaluate(
     args: &Args,
 ) -> miette::Result<Vec<SeederResult>> {
     let inst = super::Instance::load(file)?;
-    let problem = &inst.plan.problem;
     let scenes = (EVALUATION_START..EVALUATION_START + args.eval_scenes)
         .map(|n| inst.scene(n))
         .collect::<miette::Result<Vec<_>>>()?;
-    let robots = load_robots(problem)?;
     let dataset = Dataset::load(data_dir, &inst.plan)?;
     let training: Vec<Vec<f64>> = dataset.solutions.into_iter().map(|s| s.x).collect();
     // the zero-shot row chooses among modules of one signature by this data, as training
@@ -233,7 +231,7 @@ fn evaluate(
     let mut seeders: Vec<(String, Box<dyn Seeder + '_>)> = vec![
         ("deep".into(), Box::new(deep)),
         ("deep_staged".into(), Box::new(staged)),
-        ("rand".into(), Box::new(RandSeeder::new(problem, &robots))),
+        ("rand".into(), Box::new(RandSeeder::new(&inst.features))),
         ("rand_data".into(), Box::new(rand_data)),
     ];
     if let (Some(lib), Some(reuse)) = (&args.library, reuse_plan) {
@@ -249,7 +247,7 @@ fn evaluate(
                 lib.display()
             );
         } else {
-            let fallback = Box::new(RandSeeder::new(problem, &robots));
+            let fallback = Box::new(RandSeeder::new(&inst.features));
             let zero = ModelSeeder::from_library(
                 &inst.plan,
                 &reuse.reuse(),

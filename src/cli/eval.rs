@@ -3,7 +3,7 @@ use std::path::PathBuf;
 use indicatif::{ProgressBar, ProgressStyle};
 use miette::{miette, IntoDiagnostic};
 
-use crate::data::{load_robots, Dataset, RandSeeder, EVALUATION_START};
+use crate::data::{Dataset, RandSeeder, EVALUATION_START};
 use crate::eval::benchmark::{self, format_table, Inputs, Results, SeederKind, Spec};
 use crate::eval::plots::{cumulative_solved, mean_trials_histogram, PlotError};
 use crate::eval::units::{model_fingerprint, solutions_fingerprint};
@@ -79,7 +79,6 @@ pub fn run(args: Args) -> miette::Result<()> {
     let scenes = (args.first..end)
         .map(|n| inst.scene(n))
         .collect::<miette::Result<Vec<_>>>()?;
-    let robots = load_robots(&plan.problem)?;
     let sampler = match (&args.model, needs_model) {
         (Some(dir), true) => {
             let sampler = ModelSampler::load_for_plan(dir, plan)
@@ -109,7 +108,7 @@ pub fn run(args: Args) -> miette::Result<()> {
         plan_hash: plan.hash(),
         features: &inst.features,
         scenes: &scenes,
-        rand: RandSeeder::new(&plan.problem, &robots),
+        rand: RandSeeder::new(&inst.features),
         model: sampler.as_ref().map(|(s, fp)| (s, fp.clone())),
         training,
     };

@@ -71,10 +71,7 @@ pub enum SeederArg {
 /// The seeder named on the command line.
 fn seeder(args: &Args, inst: &Instance) -> miette::Result<Box<dyn Seeder>> {
     match args.seeder {
-        SeederArg::Rand => {
-            let robots = data::load_robots(&inst.plan.problem)?;
-            Ok(Box::new(RandSeeder::new(&inst.plan.problem, &robots)))
-        }
+        SeederArg::Rand => Ok(Box::new(RandSeeder::new(&inst.features))),
         SeederArg::Data => {
             let dir = args.data.as_ref().ok_or_else(|| {
                 miette!("--seeder data needs --data DIR (a dataset made by `dgcs data`)")
@@ -121,7 +118,6 @@ pub(crate) fn load_model_seeder(
         let reuse = super::library::ReusePlan::load(&inst.plan, lib, None, None)?;
         let base = match fallback {
             Some(Fallback::Rand) => {
-                let robots = data::load_robots(&inst.plan.problem)?;
                 let missing = reuse.uncovered();
                 if !missing.is_empty() {
                     eprintln!(
@@ -129,7 +125,7 @@ pub(crate) fn load_model_seeder(
                         missing.join(", ")
                     );
                 }
-                Some(Box::new(RandSeeder::new(&inst.plan.problem, &robots)) as Box<dyn Seeder>)
+                Some(Box::new(RandSeeder::new(&inst.features)) as Box<dyn Seeder>)
             }
             None => None,
         };

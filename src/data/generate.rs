@@ -297,7 +297,7 @@ impl<'a> SceneSolver<'a> {
         full.outputs = (0..problem.variables.len()).collect();
         SceneSolver {
             features,
-            seeder: RandSeeder::new(problem, robots),
+            seeder: RandSeeder::new(features),
             stages,
             full,
             culprits,

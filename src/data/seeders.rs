@@ -13,12 +13,9 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
 use crate::check::problem::{
-    BinOp, Cmp, ConstraintKind, Expr, Face, Func, PoseExpr, Problem, RobotId, Support, VarId,
-    VarType,
+    ConstraintKind, Face, PoseExpr, Problem, RobotId, Sense, Support, VarId, VarType,
 };
-use crate::features::expr::SceneRef;
-use crate::features::BoundScene;
-use crate::features::GRASP_FACE_MARGIN;
+use crate::features::{Features, GRASP_FACE_MARGIN};
 use crate::geometry::collision::{exact_signed_distance, link_shape, PlacedShape};
 use crate::geometry::robot::{se2_to_isometry, Gripper, Robot};
 use crate::geometry::scene::Scene;
@@ -76,6 +73,9 @@ pub const HELD_TRIES: usize = 64;
 /// Clearance Rand's references keep between two hands on one object, and of hands and
 /// held objects over the table top, metres.
 pub const CLEARANCE: f64 = 0.005;
+/// Height range above its lowest admissible height in which a pose held over a region
+/// (`above`) is drawn, metres.
+pub const OVER_SPREAD: f64 = 0.15;
 /// Half side of the cube around a coupled pose (`assembly`, `p == h`) in which its
 /// partner's reference position is drawn, metres.
 pub const NEAR_SPREAD: f64 = 0.08;
@@ -225,6 +225,14 @@ struct GraspRef {
     partner: Option<VarId>,
 }
 
+/// `above(object at v, region, clearance, margin)` on a held pose v.
+#[derive(Debug, Clone)]
+struct Over {
+    region: String,
+    clearance: f64,
+    margin: f64,
+}
+
 /// Where Rand draws one variable from.
 #[derive(Debug, Clone)]
 enum Draw {
@@ -246,13 +254,16 @@ enum Draw {
     /// A pose held by robot frames (`robot.frame(q) * t == v`): the first holder's reach
     /// cloud composed with a reference of its grasp, kept when every other holder (and
     /// the holders of coupled poses, `also`) reaches it, the object and the hand clear the
-    /// table, and the inequalities `checks` hold; near the coupled pose `near` if any.
+    /// table, and the inequality constraints `checks` hold (those whose last variable in
+    /// the draw's order it is); near the coupled pose `near` if any.
     Held {
         object: Option<String>,
         holders: Vec<Hold>,
         also: Vec<(usize, Mount)>,
         near: Option<VarId>,
         checks: Vec<usize>,
+        /// The region an `above` on it holds it over: its position is drawn there.
+        over: Option<Over>,
     },
     /// A grasp: one of the 24 axis-aligned rotations of the box in the tool frame that the
     /// hand's opening allows (and, with a partner, whose approach is opposite or
@@ -263,99 +274,6 @@ enum Draw {
     Base { area: Option<String> },
     /// Each coordinate uniform in [−1, 1].
     Vector(usize),
-}
-
-/// An algebraic inequality `lhs <= rhs` Rand checks on its references, resolved once.
-#[derive(Debug, Clone)]
-enum Term {
-    Const(f64),
-    Slice(usize, usize),
-    Scene(SceneRef),
-    Vector(Vec<Term>),
-    Neg(Box<Term>),
-    Binary(BinOp, Box<Term>, Box<Term>),
-    Call(Func, Vec<Term>),
-}
-
-impl Term {
-    fn new(problem: &Problem, e: &Expr) -> Option<Term> {
-        Some(match e {
-            Expr::Const { value } => Term::Const(*value),
-            Expr::Slice { var, start, len } => {
-                Term::Slice(problem.variables.get(*var)?.offset + start, *len)
-            }
-            Expr::SceneValue { entity, field } => {
-                Term::Scene(SceneRef::new(problem, *entity, *field))
-            }
-            Expr::Vector { items } => Term::Vector(
-                items
-                    .iter()
-                    .map(|i| Term::new(problem, i))
-                    .collect::<Option<_>>()?,
-            ),
-            Expr::Neg { a } => Term::Neg(Box::new(Term::new(problem, a)?)),
-            Expr::Binary { op, a, b } => Term::Binary(
-                *op,
-                Box::new(Term::new(problem, a)?),
-                Box::new(Term::new(problem, b)?),
-            ),
-            Expr::Call { func, args } => Term::Call(
-                *func,
-                args.iter()
-                    .map(|i| Term::new(problem, i))
-                    .collect::<Option<_>>()?,
-            ),
-            // a robot frame's coordinates need its kinematics: Rand does not check the row
-            Expr::PoseCoordinate { .. } => return None,
-        })
-    }
-
-    fn eval(&self, x: &[f64], scene: &BoundScene) -> Vec<f64> {
-        let zip = |a: Vec<f64>, b: Vec<f64>, f: &dyn Fn(f64, f64) -> f64| -> Vec<f64> {
-            let n = a.len().max(b.len());
-            (0..n)
-                .map(|i| f(a[i.min(a.len() - 1)], b[i.min(b.len() - 1)]))
-                .collect()
-        };
-        match self {
-            Term::Const(v) => vec![*v],
-            Term::Slice(at, len) => x[*at..*at + *len].to_vec(),
-            Term::Scene(s) => vec![s.value(scene)],
-            Term::Vector(items) => items.iter().flat_map(|i| i.eval(x, scene)).collect(),
-            Term::Neg(a) => a.eval(x, scene).into_iter().map(|v| -v).collect(),
-            Term::Binary(op, a, b) => {
-                let (a, b) = (a.eval(x, scene), b.eval(x, scene));
-                match op {
-                    BinOp::Add => zip(a, b, &|u, v| u + v),
-                    BinOp::Sub => zip(a, b, &|u, v| u - v),
-                    BinOp::Mul => zip(a, b, &|u, v| u * v),
-                    BinOp::Div => zip(a, b, &|u, v| u / v),
-                }
-            }
-            Term::Call(func, args) => {
-                let mut v: Vec<Vec<f64>> = args.iter().map(|a| a.eval(x, scene)).collect();
-                let first = v.first().cloned().unwrap_or_default();
-                let map = |f: fn(f64) -> f64| first.iter().map(|&u| f(u)).collect();
-                match func {
-                    Func::Sqrt => map(f64::sqrt),
-                    Func::Sin => map(f64::sin),
-                    Func::Cos => map(f64::cos),
-                    Func::Abs => map(f64::abs),
-                    Func::Norm => vec![first.iter().map(|u| u * u).sum::<f64>().sqrt()],
-                    Func::Min | Func::Max | Func::Dot if v.len() == 2 => {
-                        let b = v.pop().unwrap_or_default();
-                        let a = v.pop().unwrap_or_default();
-                        match func {
-                            Func::Min => zip(a, b, &f64::min),
-                            Func::Max => zip(a, b, &f64::max),
-                            _ => vec![a.iter().zip(&b).map(|(u, w)| u * w).sum()],
-                        }
-                    }
-                    _ => vec![f64::NAN],
-                }
-            }
-        }
-    }
 }
 
 /// (first hand's arm, second hand's arm, first grasp's rotation index).
@@ -374,10 +292,9 @@ pub struct RandSeeder {
     /// Rank of each variable in `order`.
     rank: Vec<usize>,
     arms: Arc<Vec<Arm>>,
-    /// Inequalities `lhs <= rhs` Rand checks (indexed by `Draw::Held::checks`).
-    checks: Arc<Vec<(Term, Term)>>,
-    /// The problem, to bind scenes for the checks' scene values.
-    problem: Arc<Problem>,
+    /// The problem's features: a held pose's checks are its inequality constraints
+    /// (`Draw::Held::checks`, indices into `problem.constraints`), by their one definition.
+    features: Arc<Features>,
     /// The 24 rotations that map the box axes onto the tool frame's axes.
     rotations: Arc<Vec<UnitQuaternion<f64>>>,
     /// Second grasps the hands allow, by (the first hand's arm, the second's, the first
@@ -425,8 +342,12 @@ fn hold_of(problem: &Problem, kind: &ConstraintKind) -> Option<HoldOf> {
 
 impl RandSeeder {
     /// Reads each variable's reference set from its type, the constraints that use it
-    /// and the robot models. `robots[i]` is the model of `problem.robots[i]`.
-    pub fn new(problem: &Problem, robots: &[Robot]) -> RandSeeder {
+    /// and the robot models of `features`, whose inequalities it checks its held poses on.
+    pub fn new(features: &Features) -> RandSeeder {
+        let problem = features.problem();
+        let robots: Vec<Robot> = (0..problem.robots.len())
+            .map(|r| features.robot(r).clone())
+            .collect();
         let name = |e: usize| {
             problem
                 .entities
@@ -604,7 +525,27 @@ impl RandSeeder {
                 also: Vec::new(),
                 near: None,
                 checks: Vec::new(),
+                over: None,
             };
+        }
+        // held over a region by `above`
+        for c in &problem.constraints {
+            if let ConstraintKind::Above {
+                pose,
+                region,
+                clearance,
+                margin,
+                ..
+            } = c.kind
+            {
+                if let Some((_, Draw::Held { over, .. })) = draws.get_mut(pose) {
+                    *over = Some(Over {
+                        region: name(region),
+                        clearance,
+                        margin,
+                    });
+                }
+            }
         }
         // coupled held poses: the later one is drawn near the earlier, which the later's
         // holders must reach as well
@@ -703,30 +644,24 @@ impl RandSeeder {
         for (i, &v) in order.iter().enumerate() {
             rank[v] = i;
         }
-        // inequalities on a held pose that the variables drawn before it settle
-        let mut checks = Vec::new();
-        for c in &problem.constraints {
-            let ConstraintKind::Algebraic {
-                lhs,
-                cmp: Cmp::Le,
-                rhs,
-            } = &c.kind
-            else {
-                continue;
-            };
-            let Some(&last) = c
-                .variables
-                .iter()
-                .max_by_key(|&&v| rank.get(v).copied().unwrap_or(0))
-            else {
-                continue;
-            };
-            let (Some(l), Some(r)) = (Term::new(problem, lhs), Term::new(problem, rhs)) else {
-                continue;
-            };
-            if let Some((_, Draw::Held { checks: list, .. })) = draws.get_mut(last) {
-                list.push(checks.len());
-                checks.push((l, r));
+        // inequality constraints that the variables drawn up to a held pose settle
+        let ineq = |ci: usize| {
+            let rows = features.rows(ci);
+            !rows.is_empty() && rows.iter().all(|r| r.sense == Sense::Ineq)
+        };
+        let checked: Vec<(usize, VarId)> = problem
+            .constraints
+            .iter()
+            .enumerate()
+            .filter(|&(ci, _)| ineq(ci))
+            .filter_map(|(ci, c)| {
+                let last = *c.variables.iter().max_by_key(|&&v| rank.get(v).copied())?;
+                matches!(draws.get(last), Some((_, Draw::Held { .. }))).then_some((ci, last))
+            })
+            .collect();
+        for (ci, v) in checked {
+            if let Some((_, Draw::Held { checks, .. })) = draws.get_mut(v) {
+                checks.push(ci);
             }
         }
         RandSeeder {
@@ -734,8 +669,7 @@ impl RandSeeder {
             order,
             rank,
             arms: Arc::new(arms),
-            checks: Arc::new(checks),
-            problem: Arc::new(problem.clone()),
+            features: Arc::new(features.clone()),
             rotations: Arc::new(box_rotations()),
             allowed: Arc::new(Mutex::new(HashMap::new())),
         }
@@ -780,13 +714,14 @@ impl RandSeeder {
                 also,
                 near,
                 checks,
+                over,
             } => {
                 let pose = self.draw_held(
                     v,
                     object.as_deref(),
                     holders,
                     also,
-                    *near,
+                    (*near, over.as_ref()),
                     checks,
                     scene,
                     rng,
@@ -1076,7 +1011,7 @@ impl RandSeeder {
         object: Option<&str>,
         holders: &[Hold],
         also: &[(usize, Mount)],
-        near: Option<VarId>,
+        (near, over): (Option<VarId>, Option<&Over>),
         checks: &[usize],
         scene: &Scene,
         rng: &mut ChaCha8Rng,
@@ -1095,7 +1030,9 @@ impl RandSeeder {
         });
         let mut best: Option<(usize, usize, Isometry3<f64>)> = None;
         let wanted = 3 + checks.len() + holders.len() - 1 + also.len();
-        let bound = BoundScene::new(&self.problem, scene);
+        let bound = self.features.bind(scene);
+        let mut ws = (!checks.is_empty()).then(|| self.features.workspace());
+        let mut phi = Vec::new();
         let mut passed = 0;
         for _ in 0..HELD_TRIES {
             let tool = match anchor {
@@ -1115,7 +1052,10 @@ impl RandSeeder {
                         .unwrap_or_else(|| UnitQuaternion::from_quaternion(random_unit(rng)));
                     Isometry3::from_parts(Translation3::from(p), rot)
                 }
-                None => self.tool_sample(src, scene, rng),
+                None => match over {
+                    Some(o) => self.tool_over(src, o, size, scene, rng),
+                    None => self.tool_sample(src, scene, rng),
+                },
             };
             let t = grasp.map_or_else(Isometry3::identity, |g| {
                 self.grasp_from(g, &options, scene, rng, x)
@@ -1136,11 +1076,12 @@ impl RandSeeder {
                 DENSITY_CAP,
             );
             score += (density >= REACH_DENSITY) as usize;
-            for &c in checks {
-                let (l, r) = &self.checks[c];
-                let (l, r) = (l.eval(x, &bound), r.eval(x, &bound));
-                let n = l.len().max(r.len());
-                score += (0..n).all(|i| l[i.min(l.len() - 1)] <= r[i.min(r.len() - 1)]) as usize;
+            if let Some(ws) = ws.as_mut() {
+                for &c in checks {
+                    phi.resize(self.features.rows(c).len(), 0.0);
+                    self.features.eval(&[c], x, &bound, ws, &mut phi, None);
+                    score += phi.iter().all(|&v| v <= 0.0) as usize;
+                }
             }
             let a1 = tool.rotation * self.arms[src.arm].hand.approach;
             let p = pose.translation.vector;
@@ -1169,6 +1110,37 @@ impl RandSeeder {
             }
         }
         best.map_or_else(Isometry3::identity, |b| b.2)
+    }
+
+    /// A world pose of the holder's frame over the region of `over`: its position uniform
+    /// where a box of `size` (its smallest side) still fits inside the region's edges, and
+    /// from `clearance` plus the box's half diagonal up to [`OVER_SPREAD`] higher; its
+    /// rotation one that the reach cloud has near there, approaching from above if it can.
+    fn tool_over(
+        &self,
+        hold: &Hold,
+        over: &Over,
+        size: Option<[f64; 3]>,
+        scene: &Scene,
+        rng: &mut ChaCha8Rng,
+    ) -> Isometry3<f64> {
+        let Some(r) = scene.region(&over.region) else {
+            return self.tool_sample(hold, scene, rng);
+        };
+        let size = size.unwrap_or([0.0; 3]);
+        let least = size.iter().fold(f64::INFINITY, |a, &b| a.min(b));
+        let half = |k: usize| (r.size[k] / 2.0 - over.margin - least / 2.0).max(0.0);
+        let diagonal = (size[0].powi(2) + size[1].powi(2) + size[2].powi(2)).sqrt() / 2.0;
+        let low = over.clearance + diagonal;
+        let p = Vector3::new(
+            r.center[0] + uniform(rng, -half(0), half(0)),
+            r.center[1] + uniform(rng, -half(1), half(1)),
+            uniform(rng, low, low + OVER_SPREAD),
+        );
+        match self.rotation_near(hold, scene, &p, -Vector3::z(), rng) {
+            Some(rot) => Isometry3::from_parts(Translation3::from(p), rot),
+            None => self.tool_sample(hold, scene, rng),
+        }
     }
 
     /// A world pose of the holder's frame drawn from its reach cloud.

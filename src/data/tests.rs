@@ -35,10 +35,18 @@ pub fn empty_scene(number: u64) -> Scene {
     }
 }
 
+fn panda_urdf() -> std::path::PathBuf {
+    std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("problems/panda/panda.urdf")
+}
+
 /// The Panda model shipped with the crate.
 fn arm() -> Robot {
-    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("problems/panda/panda.urdf");
-    Robot::from_urdf_file(&path).expect("panda.urdf loads")
+    Robot::from_urdf_file(&panda_urdf()).expect("panda.urdf loads")
+}
+
+/// The Rand seeder of `problem`, its features read from the shipped files.
+fn rand_for(problem: &Problem) -> RandSeeder {
+    RandSeeder::new(&crate::features::Features::load(problem).expect("features load"))
 }
 
 fn var(name: &str, ty: VarType, dim: usize, offset: usize) -> Variable {
@@ -51,7 +59,8 @@ fn var(name: &str, ty: VarType, dim: usize, offset: usize) -> Variable {
     }
 }
 
-/// p (SE3, placed on `goal`), t (SE3, grasp of `box`), q (joints of the arm).
+/// p (SE3, placed on `goal`), t (SE3, grasp of `box`), q (joints of the arm, picking the
+/// box at its start).
 pub fn small_problem(name: &str) -> Problem {
     let entity = |name: &str, kind| Entity {
         name: name.into(),
@@ -62,7 +71,14 @@ pub fn small_problem(name: &str) -> Problem {
         name: name.into(),
         source: "small.cg".into(),
         scene: "small.scene.yaml".into(),
-        robots: Vec::new(),
+        robots: vec![RobotDecl {
+            name: "panda".into(),
+            urdf: panda_urdf(),
+            mobile: false,
+            dof: 7,
+            frames: vec![("gripper".into(), "panda_hand_tcp".into())],
+            span: Span::default(),
+        }],
         entities: vec![
             entity("table", EntityKind::Table),
             entity("box", EntityKind::Object),
@@ -92,6 +108,23 @@ pub fn small_problem(name: &str) -> Problem {
                 variables: vec![1],
                 span: Span::default(),
             },
+            Constraint {
+                name: "picked".into(),
+                kind: ConstraintKind::Pose {
+                    lhs: PoseExpr::Compose {
+                        a: Box::new(PoseExpr::Frame {
+                            robot: 0,
+                            link: "panda_hand_tcp".into(),
+                            q: 2,
+                            base: None,
+                        }),
+                        b: Box::new(PoseExpr::Var { var: 1 }),
+                    },
+                    rhs: PoseExpr::Start { object: 1 },
+                },
+                variables: vec![2, 1],
+                span: Span::default(),
+            },
         ],
         samplers: Vec::new(),
     }
@@ -101,9 +134,8 @@ pub fn small_problem(name: &str) -> Problem {
 fn rand_draws_every_variable_from_its_reference_set() {
     let problem = small_problem("small");
     let scene = empty_scene(4);
-    let robot = arm();
-    let limits = robot.limits.clone();
-    let seeder = RandSeeder::new(&problem, &[robot]);
+    let limits = arm().limits;
+    let seeder = rand_for(&problem);
     let mut rng = ChaCha8Rng::seed_from_u64(9);
     let mut x = vec![0.0; problem.dim()];
     for _ in 0..200 {
@@ -115,9 +147,8 @@ fn rand_draws_every_variable_from_its_reference_set() {
         );
         assert_eq!(x[2], 0.03);
         assert!(x[4] == 0.0 && x[5] == 0.0);
-        // t: within the box's half sizes of the TCP, unit quaternion, and (no hand holds
-        // it in this problem, so nothing prefers one) one of the rotations that put the
-        // box's axes on the tool frame's axes
+        // t: within the box's half sizes of the TCP, unit quaternion, and one of the
+        // rotations that put the box's axes on the tool frame's axes
         assert!(x[7].abs() <= 0.02 && x[8].abs() <= 0.025 && x[9].abs() <= 0.03);
         let n: f64 = x[10..14].iter().map(|v| v * v).sum();
         assert!((n - 1.0).abs() < 1e-12);
@@ -141,7 +172,7 @@ fn rand_draws_every_variable_from_its_reference_set() {
 #[test]
 fn seed_variables_touches_only_the_listed_variables() {
     let problem = small_problem("small");
-    let seeder = RandSeeder::new(&problem, &[arm()]);
+    let seeder = rand_for(&problem);
     let mut rng = ChaCha8Rng::seed_from_u64(2);
     let mut x = vec![7.0; problem.dim()];
     seeder.seed_variables(&[2], &empty_scene(0), &mut rng, &mut x);

@@ -11,11 +11,11 @@ fn load(
 ) {
     let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
     let plan = crate::compile_file(&root.join(file)).expect("compiles");
-    let robots = load_robots(&plan.problem).expect("robots load");
     let dist =
         crate::geometry::distribution::SceneDistribution::from_yaml_file(&plan.problem.scene)
             .expect("scene distribution");
-    let seeder = RandSeeder::new(&plan.problem, &robots);
+    let features = crate::features::Features::load(&plan.problem).expect("features load");
+    let seeder = RandSeeder::new(&features);
     (plan, seeder, dist)
 }
 
@@ -145,7 +145,11 @@ fn an_inequality_on_a_held_pose_is_respected() {
     let Draw::Held { checks, .. } = &seeder.draws[h].1 else {
         panic!("h is held")
     };
-    assert_eq!(checks.len(), 1);
+    let names: Vec<&str> = checks
+        .iter()
+        .map(|&c| plan.problem.constraints[c].name.as_str())
+        .collect();
+    assert!(names.contains(&"in_the_air"), "{names:?}");
     let mut rng = ChaCha8Rng::seed_from_u64(2);
     let mut x = vec![0.0; plan.problem.dim()];
     for n in 0..20 {
@@ -284,4 +288,42 @@ fn a_side_face_placement_is_drawn_lying_on_that_face() {
             "{pose:?}"
         );
     }
+}
+
+/// drop's `release: above(box at p, goal, clearance = 10 cm, margin = 1 cm)` is checked on
+/// the held pose p by the features' own definition, so Rand's p lies over the goal.
+#[test]
+fn a_held_pose_meets_the_above_constraint_on_it() {
+    let (plan, seeder, dist) = load("problems/gallery/drop.cg");
+    let p = var(&plan, "p");
+    let release = plan
+        .problem
+        .constraints
+        .iter()
+        .position(|c| c.name == "release")
+        .expect("release");
+    let Draw::Held { checks, .. } = &seeder.draws[p].1 else {
+        panic!("p is held")
+    };
+    assert!(checks.contains(&release), "{checks:?}");
+    let features = crate::features::Features::load(&plan.problem).expect("features");
+    let mut ws = features.workspace();
+    let mut phi = vec![0.0; features.rows(release).len()];
+    let mut rng = ChaCha8Rng::seed_from_u64(4);
+    let mut x = vec![0.0; plan.problem.dim()];
+    let mut over = 0;
+    for n in 0..20 {
+        let scene = dist.generate(n).expect("scene");
+        seeder.draw(&scene, &mut rng, &mut x);
+        features.eval(
+            &[release],
+            &x,
+            &features.bind(&scene),
+            &mut ws,
+            &mut phi,
+            None,
+        );
+        over += phi.iter().all(|&v| v <= 0.0) as usize;
+    }
+    assert!(over >= 18, "{over} of 20 over the goal");
 }
