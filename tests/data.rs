@@ -294,8 +294,9 @@ fn the_tower_puts_box_a_on_box_b_where_it_was_moved() {
 /// one, one arm moving two boxes in sequence (the placed box_a an obstacle for box_b's
 /// pick and place), a box put on another (`place … on = base`), a tall box laid down on
 /// its side (`face = +x`), a box put on another that was just moved (`on = base at p`) and
-/// a box held over a region to be dropped (`above`). Each gets verified solutions on most
-/// of 10 scenes (400 scenes: 370, 363, 373, 348, 345 and 383 solved, docs/data.md and
+/// a box held over a region to be dropped (`above`) and a bar carried by two arms at once
+/// (two grasps of one object at the same poses). Each gets verified solutions on most of
+/// 10 scenes (400 scenes: 370, 363, 373, 348, 345, 383 and 393 solved, docs/data.md and
 /// docs/gallery.md).
 #[test]
 fn gallery_problems_get_verified_solutions() {
@@ -306,6 +307,7 @@ fn gallery_problems_get_verified_solutions() {
         "gallery/lay_down",
         "gallery/tower",
         "gallery/drop",
+        "gallery/carry",
     ] {
         let solved = verified_solutions(name);
         assert!(solved >= 7, "{name}: {solved} of 10");

@@ -44,6 +44,7 @@ fn every_shipped_problem_has_features_for_every_constraint() {
         "gallery/present",
         "gallery/tower",
         "gallery/drop",
+        "gallery/carry",
         "ur5e_pick_place",
     ] {
         let plan = dgcs::compile_file(Path::new(&problem(name))).unwrap();
