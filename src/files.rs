@@ -46,6 +46,20 @@ where
     Ok(write_atomic(path, bytes.get_ref())?)
 }
 
+/// `s` with every character but ASCII letters, digits and `_` replaced by `_`: a module name
+/// such as `q2|t,p` as a file name (`q2_t_p`).
+pub fn safe_stem(s: &str) -> String {
+    s.chars()
+        .map(|c| {
+            if c.is_ascii_alphanumeric() || c == '_' {
+                c
+            } else {
+                '_'
+            }
+        })
+        .collect()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

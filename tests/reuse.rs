@@ -305,6 +305,26 @@ fn library_round_trip_and_zero_shot_sampling() {
     ok(dgcs(&[
         "train", tb, "--data", &tb_data, "--out", &tb_model, "--steps", "2", "--quiet",
     ]));
+    // each module's image as it reads it: q3 and q4 draw box_a at the seed's pa
+    let views = p("tb_views");
+    ok(dgcs(&[
+        "sample", tb, "--model", &tb_model, "-n", "1", "--views", &views, "--raw", "--json",
+    ]));
+    let lit = |module: &str, channel: u32| -> usize {
+        let img = image::open(Path::new(&views).join(format!("{module}.png")))
+            .unwrap()
+            .to_luma8();
+        assert_eq!(img.dimensions(), (4 * 128, 64));
+        img.enumerate_pixels()
+            .filter(|(x, _, v)| x / 128 == channel && v.0[0] > 0)
+            .count()
+    };
+    assert!(
+        lit("q3_tb", 3) > lit("q1_ta", 3),
+        "box_a at pa in q3's obstacles"
+    );
+    assert_eq!(lit("q3_tb", 2), 0, "q3 reads no goal channel");
+    assert!(lit("q2_ta_pa", 2) > 0, "q2 reads goal(region_a)");
     let out = ok(dgcs(&["library", "add", &tb_model, "--library", &tb_lib]));
     let text = String::from_utf8_lossy(&out.stdout);
     assert_eq!(text.matches("kept").count(), 1, "{text}");

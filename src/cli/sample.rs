@@ -40,6 +40,11 @@ pub struct Args {
     /// Print the unprojected seeds and each constraint's violation instead of projecting.
     #[arg(long)]
     pub raw: bool,
+    /// Write each module's image as the module reads it into DIR/<module>.png (its
+    /// channels side by side, the others blank; objects its view places drawn at the first
+    /// raw seed's poses).
+    #[arg(long)]
+    pub views: Option<PathBuf>,
 }
 
 pub fn run(args: Args) -> miette::Result<()> {
@@ -48,8 +53,16 @@ pub fn run(args: Args) -> miette::Result<()> {
     }
     let inst = super::Instance::load(&args.file)?;
     let scene = inst.scene(args.scene)?;
-    if args.raw {
-        return raw(&args, &inst, &scene);
+    if args.raw || args.views.is_some() {
+        let sampler = raw_sampler(&args, &inst)?;
+        if let Some(dir) = &args.views {
+            let mut rng = ChaCha8Rng::seed_from_u64(args.seed);
+            let first = sampler.sample(&sampler.embed(&scene)?, 1, &mut rng)?;
+            write_views(&sampler, &scene, &first[0], dir)?;
+        }
+        if args.raw {
+            return raw(&args, &inst, &sampler, &scene);
+        }
     }
     // All n seeds come from one batched pass through the modules.
     let mut seeder = super::solve::load_model_seeder(
@@ -121,27 +134,10 @@ pub fn run(args: Args) -> miette::Result<()> {
 fn raw(
     args: &Args,
     inst: &super::Instance,
+    sampler: &crate::runtime::ModelSampler,
     scene: &crate::geometry::scene::Scene,
 ) -> miette::Result<()> {
     let plan = &inst.plan;
-    let sampler = match (&args.model, &args.library) {
-        (Some(dir), _) => crate::runtime::ModelSampler::load_for_plan(dir, plan)
-            .map_err(|e| miette!("{}: {e}", dir.display()))?,
-        (None, Some(lib)) => {
-            let reuse = super::library::ReusePlan::load(plan, lib, None, None)?;
-            let missing = reuse.uncovered();
-            if !missing.is_empty() {
-                return Err(miette!(
-                    "{}: --raw needs a module for every factor; none for {}",
-                    lib.display(),
-                    missing.join(", ")
-                ));
-            }
-            crate::runtime::ModelSampler::from_library(plan, &reuse.reuse())
-                .map_err(|e| miette!("{}: {e}", lib.display()))?
-        }
-        (None, None) => return Err(miette!("--model DIR or --library LIB is needed")),
-    };
     let t = std::time::Instant::now();
     let emb = sampler.embed(scene)?;
     let mut rng = ChaCha8Rng::seed_from_u64(args.seed);
@@ -187,6 +183,62 @@ fn raw(
     println!("{:<24} {:>14}", "constraint", "mean ‖φ‖²");
     for (&c, m) in all.iter().zip(&mean) {
         println!("{:<24} {:>14.5}", problem.constraints[c].name, m);
+    }
+    Ok(())
+}
+
+/// The model of `--model`, or of `--library` when it covers every factor.
+fn raw_sampler(
+    args: &Args,
+    inst: &super::Instance,
+) -> miette::Result<crate::runtime::ModelSampler> {
+    let plan = &inst.plan;
+    match (&args.model, &args.library) {
+        (Some(dir), _) => crate::runtime::ModelSampler::load_for_plan(dir, plan)
+            .map_err(|e| miette!("{}: {e}", dir.display())),
+        (None, Some(lib)) => {
+            let reuse = super::library::ReusePlan::load(plan, lib, None, None)?;
+            let missing = reuse.uncovered();
+            if !missing.is_empty() {
+                return Err(miette!(
+                    "{}: --raw and --views need a module for every factor; none for {}",
+                    lib.display(),
+                    missing.join(", ")
+                ));
+            }
+            crate::runtime::ModelSampler::from_library(plan, &reuse.reuse())
+                .map_err(|e| miette!("{}: {e}", lib.display()))
+        }
+        (None, None) => Err(miette!("--model DIR or --library LIB is needed")),
+    }
+}
+
+/// `--views`: one PNG per module that reads the image, as it reads it for the seed `x`.
+fn write_views(
+    sampler: &crate::runtime::ModelSampler,
+    scene: &crate::geometry::scene::Scene,
+    x: &[f64],
+    dir: &std::path::Path,
+) -> miette::Result<()> {
+    use crate::geometry::image::{keep_channels, render_sample, render_view, write_image_png};
+    std::fs::create_dir_all(dir).map_err(|e| miette!("cannot create {}: {e}", dir.display()))?;
+    for f in &sampler.spec().factors {
+        if f.channels.is_empty() {
+            continue;
+        }
+        let mut image = if f.view.per_sample() {
+            render_sample(scene, &f.view, x)
+        } else {
+            render_view(scene, &f.view)
+        };
+        keep_channels(&mut image, &f.channels);
+        let path = dir.join(format!("{}.png", crate::files::safe_stem(&f.name)));
+        write_image_png(&image, &path)?;
+        eprintln!(
+            "wrote {} (module {}: depth | start | goal | obstacles)",
+            path.display(),
+            f.name
+        );
     }
     Ok(())
 }

@@ -317,13 +317,19 @@ pub fn render_image(scene: &Scene) -> Vec<f32> {
 /// Writes the four channels side by side (depth, start, goal, obstacles; each 128 × 64)
 /// as an 8-bit grey PNG, through a temporary file renamed into place.
 pub fn write_channels_png(scene: &Scene, path: &Path) -> Result<(), ImageError> {
-    let image = render_image(scene);
+    write_image_png(&render_image(scene), path)
+}
+
+/// Writes a CHW image ([`IMAGE_LEN`] values in [0, 1]) as [`write_channels_png`] does.
+pub fn write_image_png(image: &[f32], path: &Path) -> Result<(), ImageError> {
     let width = CHANNELS * IMAGE_W;
     let mut grey = vec![0u8; width * IMAGE_H];
     for channel in 0..CHANNELS {
         for row in 0..IMAGE_H {
             for col in 0..IMAGE_W {
-                let v = image[index(channel, row, col)].clamp(0.0, 1.0);
+                let v = image
+                    .get(index(channel, row, col))
+                    .map_or(0.0, |v| v.clamp(0.0, 1.0));
                 grey[row * width + channel * IMAGE_W + col] = (v * 255.0).round() as u8;
             }
         }
@@ -338,6 +344,16 @@ pub fn write_channels_png(scene: &Scene, path: &Path) -> Result<(), ImageError> 
         path: path.to_path_buf(),
         source,
     })
+}
+
+/// `image` with the channels not in `keep` blanked: what a module that reads only `keep`
+/// sees of it.
+pub fn keep_channels(image: &mut [f32], keep: &[crate::check::problem::Channel]) {
+    for channel in 0..CHANNELS {
+        if !keep.iter().any(|&c| c as usize == channel) {
+            image[channel * IMAGE_H * IMAGE_W..(channel + 1) * IMAGE_H * IMAGE_W].fill(0.0);
+        }
+    }
 }
 
 #[cfg(test)]

@@ -489,8 +489,8 @@ fn write_entry(
 ) -> Result<PathBuf> {
     let base = format!(
         "{}-{}",
-        sanitize(&entry.provenance.problem),
-        sanitize(&entry.provenance.factor)
+        crate::files::safe_stem(&entry.provenance.problem),
+        crate::files::safe_stem(&entry.provenance.factor)
     );
     for k in 0.. {
         let dir = lib.join(if k == 0 {
@@ -512,18 +512,6 @@ fn write_entry(
         return Ok(dir);
     }
     unreachable!("the loop returns")
-}
-
-fn sanitize(s: &str) -> String {
-    s.chars()
-        .map(|c| {
-            if c.is_ascii_alphanumeric() || c == '_' {
-                c
-            } else {
-                '_'
-            }
-        })
-        .collect()
 }
 
 fn read_entry(dir: &Path) -> Result<ModuleEntry> {
