@@ -180,9 +180,133 @@ impl ImageView {
     }
 }
 
-/// The footprint of a box of full `size` at `pose`: its most vertical axis stands up, the
-/// other two span the rectangle, and its height is the top of the box. Exact for boxes
-/// resting on a face; a tilted box is drawn by the face most nearly under it.
+/// How far a box's axis may lean from vertical and still be drawn as resting on a face.
+const RESTING_TILT: f64 = 1e-6;
+
+/// What a box at a pose covers seen from above.
+enum Cover {
+    /// Resting on a face: that face's rectangle.
+    Resting(Footprint),
+    /// Tilted: the convex outline of its eight corners, standing as high as the highest.
+    Tilted(Outline),
+}
+
+/// A convex outline on the table (corners counter-clockwise) standing `height` above it.
+struct Outline {
+    corners: Vec<[f64; 2]>,
+    height: f64,
+}
+
+/// What a box of full `size` at `pose` covers seen from above: the rectangle of the face
+/// it rests on when an axis stands vertical (within [`RESTING_TILT`]), else the outline of
+/// its corners.
+fn box_cover(size: &[f64; 3], pose: &nalgebra::Isometry3<f64>) -> Cover {
+    let m = pose.rotation.to_rotation_matrix().into_inner();
+    let most_vertical = (0..3).map(|k| m[(2, k)].abs()).fold(0.0, f64::max);
+    if most_vertical >= 1.0 - RESTING_TILT {
+        return Cover::Resting(box_footprint(size, pose));
+    }
+    let mut points = Vec::with_capacity(8);
+    let mut height = f64::NEG_INFINITY;
+    for corner in 0..8 {
+        let local = nalgebra::Point3::from(nalgebra::Vector3::from_fn(|k, _| {
+            let sign = if corner >> k & 1 == 1 { 1.0 } else { -1.0 };
+            sign * size[k] / 2.0
+        }));
+        let w = pose * local;
+        points.push([w.x, w.y]);
+        height = height.max(w.z);
+    }
+    Cover::Tilted(Outline {
+        corners: convex_hull(points),
+        height,
+    })
+}
+
+/// The convex hull of `points`, counter-clockwise (Andrew's monotone chain).
+fn convex_hull(mut points: Vec<[f64; 2]>) -> Vec<[f64; 2]> {
+    points.sort_by(|a, b| a[0].total_cmp(&b[0]).then(a[1].total_cmp(&b[1])));
+    let cross = |o: [f64; 2], a: [f64; 2], b: [f64; 2]| {
+        (a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0])
+    };
+    let mut hull: Vec<[f64; 2]> = Vec::with_capacity(points.len() + 1);
+    for pass in 0..2 {
+        let start = hull.len();
+        let ordered: Box<dyn Iterator<Item = &[f64; 2]>> = if pass == 0 {
+            Box::new(points.iter())
+        } else {
+            Box::new(points.iter().rev())
+        };
+        for &p in ordered {
+            while hull.len() >= start + 2
+                && cross(hull[hull.len() - 2], hull[hull.len() - 1], p) <= 0.0
+            {
+                hull.pop();
+            }
+            hull.push(p);
+        }
+        hull.pop();
+    }
+    hull
+}
+
+/// Visits the pixels whose centres lie inside the outline.
+fn for_outline_pixels(table: &Table, o: &Outline, mut visit: impl FnMut(usize, usize)) {
+    if o.corners.len() < 3 {
+        return;
+    }
+    let (px, py) = pixel_size(table);
+    let lo = |k: usize| o.corners.iter().map(|c| c[k]).fold(f64::INFINITY, f64::min);
+    let hi = |k: usize| {
+        o.corners
+            .iter()
+            .map(|c| c[k])
+            .fold(f64::NEG_INFINITY, f64::max)
+    };
+    // pixel-index bounds of the outline's bounding box, clipped to the image
+    let col_lo = ((lo(0) + table.size[0] / 2.0) / px - 0.5).ceil().max(0.0);
+    let col_hi = ((hi(0) + table.size[0] / 2.0) / px - 0.5)
+        .floor()
+        .min(IMAGE_W as f64 - 1.0);
+    let row_lo = ((table.size[1] / 2.0 - hi(1)) / py - 0.5).ceil().max(0.0);
+    let row_hi = ((table.size[1] / 2.0 - lo(1)) / py - 0.5)
+        .floor()
+        .min(IMAGE_H as f64 - 1.0);
+    if col_lo > col_hi || row_lo > row_hi {
+        return;
+    }
+    for row in row_lo as usize..=row_hi as usize {
+        for col in col_lo as usize..=col_hi as usize {
+            let [x, y] = pixel_center(table, row, col);
+            let inside = (0..o.corners.len()).all(|k| {
+                let a = o.corners[k];
+                let b = o.corners[(k + 1) % o.corners.len()];
+                (b[0] - a[0]) * (y - a[1]) - (b[1] - a[1]) * (x - a[0]) >= 0.0
+            });
+            if inside {
+                visit(row, col);
+            }
+        }
+    }
+}
+
+/// Marks the obstacle mask under what `cover` covers and raises the depth channel there.
+fn paint_cover(out: &mut [f32], table: &Table, cover: &Cover) {
+    match cover {
+        Cover::Resting(f) => paint(out, table, f, OBSTACLES),
+        Cover::Tilted(o) => {
+            let depth = (o.height / MAX_HEIGHT).clamp(0.0, 1.0) as f32;
+            for_outline_pixels(table, o, |row, col| {
+                out[index(OBSTACLES, row, col)] = 1.0;
+                let d = &mut out[index(DEPTH, row, col)];
+                *d = d.max(depth);
+            });
+        }
+    }
+}
+
+/// The footprint of a box of full `size` at `pose` resting on a face: its most vertical
+/// axis stands up, the other two span the rectangle, and its height is the top of the box.
 fn box_footprint(size: &[f64; 3], pose: &nalgebra::Isometry3<f64>) -> Footprint {
     let r = pose.rotation.to_rotation_matrix();
     let m = r.matrix();
@@ -288,7 +412,7 @@ fn render_placed_into(
         let mut at = placed.iter().filter(|(n, _)| *n == object.name).peekable();
         if at.peek().is_some() {
             for (_, pose) in at {
-                paint(out, table, &box_footprint(&object.size, pose), OBSTACLES);
+                paint_cover(out, table, &box_cover(&object.size, pose));
             }
             continue;
         }
@@ -490,6 +614,38 @@ mod tests {
         let f = box_footprint(&size, &pose);
         assert!((f.half[0] - 0.02).abs() < 1e-12 && (f.half[1] - 0.08).abs() < 1e-12);
         assert!((f.height - 0.06).abs() < 1e-9, "{}", f.height);
+    }
+
+    /// A box tilted about x covers its corners' outline, wider than any of its faces.
+    #[test]
+    fn a_tilted_box_covers_the_outline_of_its_corners() {
+        let t = table();
+        let size = [0.06, 0.06, 0.06];
+        let pose = nalgebra::Isometry3::new(
+            nalgebra::Vector3::new(0.0, 0.0, 0.1),
+            nalgebra::Vector3::x() * std::f64::consts::FRAC_PI_4,
+        );
+        let Cover::Tilted(o) = box_cover(&size, &pose) else {
+            panic!("a box at 45° is tilted")
+        };
+        // seen from above: 6 cm along x, 6·√2 cm along y; its top corner 3·√2 cm up
+        assert_eq!(o.corners.len(), 4, "{:?}", o.corners);
+        assert!(
+            (o.height - (0.1 + 0.03 * 2f64.sqrt())).abs() < 1e-12,
+            "{}",
+            o.height
+        );
+        let mut n = 0;
+        for_outline_pixels(&t, &o, |_, _| n += 1);
+        let (px, py) = pixel_size(&t);
+        let expected = 0.06 * 0.06 * 2f64.sqrt() / (px * py);
+        assert!(
+            (n as f64 - expected).abs() < 0.25 * expected,
+            "{n} of {expected}"
+        );
+        // resting boxes keep their exact rectangle
+        let upright = nalgebra::Isometry3::translation(0.0, 0.0, 0.03);
+        assert!(matches!(box_cover(&size, &upright), Cover::Resting(_)));
     }
 
     #[test]
