@@ -19,6 +19,7 @@ use nalgebra::{
 use crate::check::problem::{
     Body, ConstraintKind, EntityKind, PoseExpr, Problem, RobotId, VarId, VarType,
 };
+use crate::geometry::image::convex_hull;
 use crate::geometry::robot::{se2_to_isometry, Gripper, Robot, ShapeGeometry};
 use crate::geometry::scene::{Rect, Scene};
 
@@ -377,37 +378,6 @@ fn box_silhouette(size: [f64; 3], pose: &Isometry3<f64>) -> Vec<[f64; 2]> {
         corners.push([p.x, p.y]);
     }
     convex_hull(corners)
-}
-
-/// Counter-clockwise convex hull (Andrew's monotone chain).
-fn convex_hull(mut pts: Vec<[f64; 2]>) -> Vec<[f64; 2]> {
-    pts.sort_by(|a, b| a[0].total_cmp(&b[0]).then(a[1].total_cmp(&b[1])));
-    pts.dedup();
-    if pts.len() < 3 {
-        return pts;
-    }
-    let cross = |o: [f64; 2], a: [f64; 2], b: [f64; 2]| {
-        (a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0])
-    };
-    let mut hull: Vec<[f64; 2]> = Vec::with_capacity(2 * pts.len());
-    for pass in 0..2 {
-        let start = hull.len();
-        let iter: Box<dyn Iterator<Item = &[f64; 2]>> = if pass == 0 {
-            Box::new(pts.iter())
-        } else {
-            Box::new(pts.iter().rev())
-        };
-        for &p in iter {
-            while hull.len() >= start + 2
-                && cross(hull[hull.len() - 2], hull[hull.len() - 1], p) <= 0.0
-            {
-                hull.pop();
-            }
-            hull.push(p);
-        }
-        hull.pop();
-    }
-    hull
 }
 
 fn rect_corners(r: &Rect) -> Vec<[f64; 2]> {

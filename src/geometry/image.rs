@@ -73,6 +73,35 @@ fn pixel_size(table: &Table) -> (f64, f64) {
     )
 }
 
+/// The rows and columns of the pixels whose centres may lie within `half` of `center`
+/// along x and y (table coordinates), clipped to the image; None when none do.
+fn pixel_bounds(
+    table: &Table,
+    center: [f64; 2],
+    half: [f64; 2],
+) -> Option<(
+    std::ops::RangeInclusive<usize>,
+    std::ops::RangeInclusive<usize>,
+)> {
+    let (px, py) = pixel_size(table);
+    let col_lo = ((center[0] - half[0] + table.size[0] / 2.0) / px - 0.5)
+        .ceil()
+        .max(0.0);
+    let col_hi = ((center[0] + half[0] + table.size[0] / 2.0) / px - 0.5)
+        .floor()
+        .min(IMAGE_W as f64 - 1.0);
+    let row_lo = ((table.size[1] / 2.0 - center[1] - half[1]) / py - 0.5)
+        .ceil()
+        .max(0.0);
+    let row_hi = ((table.size[1] / 2.0 - center[1] + half[1]) / py - 0.5)
+        .floor()
+        .min(IMAGE_H as f64 - 1.0);
+    (col_lo <= col_hi && row_lo <= row_hi).then_some((
+        row_lo as usize..=row_hi as usize,
+        col_lo as usize..=col_hi as usize,
+    ))
+}
+
 /// A footprint rectangle standing `height` above the table: centre, half sizes, yaw.
 struct Footprint {
     center: [f64; 2],
@@ -86,25 +115,11 @@ fn for_pixels(table: &Table, f: &Footprint, mut visit: impl FnMut(usize, usize))
     let (s, c) = f.yaw.sin_cos();
     let ex = f.half[0] * c.abs() + f.half[1] * s.abs();
     let ey = f.half[0] * s.abs() + f.half[1] * c.abs();
-    let (px, py) = pixel_size(table);
-    // pixel-index bounds of the footprint's bounding box, clipped to the image
-    let col_lo = ((f.center[0] - ex + table.size[0] / 2.0) / px - 0.5)
-        .ceil()
-        .max(0.0);
-    let col_hi = ((f.center[0] + ex + table.size[0] / 2.0) / px - 0.5)
-        .floor()
-        .min(IMAGE_W as f64 - 1.0);
-    let row_lo = ((table.size[1] / 2.0 - f.center[1] - ey) / py - 0.5)
-        .ceil()
-        .max(0.0);
-    let row_hi = ((table.size[1] / 2.0 - f.center[1] + ey) / py - 0.5)
-        .floor()
-        .min(IMAGE_H as f64 - 1.0);
-    if col_lo > col_hi || row_lo > row_hi {
+    let Some((rows, cols)) = pixel_bounds(table, f.center, [ex, ey]) else {
         return;
-    }
-    for row in row_lo as usize..=row_hi as usize {
-        for col in col_lo as usize..=col_hi as usize {
+    };
+    for row in rows {
+        for col in cols.clone() {
             let [x, y] = pixel_center(table, row, col);
             let (dx, dy) = (x - f.center[0], y - f.center[1]);
             // into the footprint's frame
@@ -223,21 +238,25 @@ fn box_cover(size: &[f64; 3], pose: &nalgebra::Isometry3<f64>) -> Cover {
     })
 }
 
-/// The convex hull of `points`, counter-clockwise (Andrew's monotone chain).
-fn convex_hull(mut points: Vec<[f64; 2]>) -> Vec<[f64; 2]> {
-    points.sort_by(|a, b| a[0].total_cmp(&b[0]).then(a[1].total_cmp(&b[1])));
+/// Counter-clockwise convex hull (Andrew's monotone chain).
+pub(crate) fn convex_hull(mut pts: Vec<[f64; 2]>) -> Vec<[f64; 2]> {
+    pts.sort_by(|a, b| a[0].total_cmp(&b[0]).then(a[1].total_cmp(&b[1])));
+    pts.dedup();
+    if pts.len() < 3 {
+        return pts;
+    }
     let cross = |o: [f64; 2], a: [f64; 2], b: [f64; 2]| {
         (a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0])
     };
-    let mut hull: Vec<[f64; 2]> = Vec::with_capacity(points.len() + 1);
+    let mut hull: Vec<[f64; 2]> = Vec::with_capacity(2 * pts.len());
     for pass in 0..2 {
         let start = hull.len();
-        let ordered: Box<dyn Iterator<Item = &[f64; 2]>> = if pass == 0 {
-            Box::new(points.iter())
+        let iter: Box<dyn Iterator<Item = &[f64; 2]>> = if pass == 0 {
+            Box::new(pts.iter())
         } else {
-            Box::new(points.iter().rev())
+            Box::new(pts.iter().rev())
         };
-        for &p in ordered {
+        for &p in iter {
             while hull.len() >= start + 2
                 && cross(hull[hull.len() - 2], hull[hull.len() - 1], p) <= 0.0
             {
@@ -255,7 +274,6 @@ fn for_outline_pixels(table: &Table, o: &Outline, mut visit: impl FnMut(usize, u
     if o.corners.len() < 3 {
         return;
     }
-    let (px, py) = pixel_size(table);
     let lo = |k: usize| o.corners.iter().map(|c| c[k]).fold(f64::INFINITY, f64::min);
     let hi = |k: usize| {
         o.corners
@@ -263,20 +281,13 @@ fn for_outline_pixels(table: &Table, o: &Outline, mut visit: impl FnMut(usize, u
             .map(|c| c[k])
             .fold(f64::NEG_INFINITY, f64::max)
     };
-    // pixel-index bounds of the outline's bounding box, clipped to the image
-    let col_lo = ((lo(0) + table.size[0] / 2.0) / px - 0.5).ceil().max(0.0);
-    let col_hi = ((hi(0) + table.size[0] / 2.0) / px - 0.5)
-        .floor()
-        .min(IMAGE_W as f64 - 1.0);
-    let row_lo = ((table.size[1] / 2.0 - hi(1)) / py - 0.5).ceil().max(0.0);
-    let row_hi = ((table.size[1] / 2.0 - lo(1)) / py - 0.5)
-        .floor()
-        .min(IMAGE_H as f64 - 1.0);
-    if col_lo > col_hi || row_lo > row_hi {
+    let center = [(lo(0) + hi(0)) / 2.0, (lo(1) + hi(1)) / 2.0];
+    let half = [(hi(0) - lo(0)) / 2.0, (hi(1) - lo(1)) / 2.0];
+    let Some((rows, cols)) = pixel_bounds(table, center, half) else {
         return;
-    }
-    for row in row_lo as usize..=row_hi as usize {
-        for col in col_lo as usize..=col_hi as usize {
+    };
+    for row in rows {
+        for col in cols.clone() {
             let [x, y] = pixel_center(table, row, col);
             let inside = (0..o.corners.len()).all(|k| {
                 let a = o.corners[k];
