@@ -37,6 +37,7 @@ fn pick_place() -> ModelSpec {
         constraints: vec![],
         targets: vec![],
         view: Default::default(),
+        relative: vec![],
     };
     use Channel::*;
     ModelSpec::new(

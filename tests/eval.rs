@@ -321,4 +321,20 @@ fn a_trained_deep_seeder_beats_rand_and_its_chain_report_reads() {
         assert!(largest > 0.0 && largest <= 1.0, "{m}");
         assert!(m["data_modes"].as_u64().unwrap() >= 1, "{m}");
     }
+    // projected success with 0 … 4 modules given the solution's values: the solutions
+    // themselves project to feasible, and the plain model does no better than they do
+    let exact = r["exact_upstream"].as_array().unwrap();
+    let success: Vec<f64> = exact
+        .iter()
+        .map(|e| e["success"].as_f64().unwrap())
+        .collect();
+    assert_eq!(success.len(), names.len() + 1, "{exact:?}");
+    assert_eq!(exact[0]["last_exact"], serde_json::Value::Null);
+    assert_eq!(exact[4]["last_exact"], "q2|t,p");
+    assert!(success[4] >= 0.99, "the data's own solutions: {success:?}");
+    assert!(
+        success.iter().all(|s| (0.0..=1.0).contains(s)),
+        "{success:?}"
+    );
+    assert!(success[0] <= success[4], "{success:?}");
 }

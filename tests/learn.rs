@@ -42,6 +42,7 @@ fn spec() -> ModelSpec {
                 constraints: vec![0],
                 targets: vec![],
                 view: Default::default(),
+                relative: vec![],
             },
             FactorSpec {
                 name: "b|a".into(),
@@ -51,6 +52,7 @@ fn spec() -> ModelSpec {
                 constraints: vec![1],
                 targets: vec![],
                 view: Default::default(),
+                relative: vec![],
             },
         ],
     )
@@ -879,4 +881,30 @@ fn placed_objects_make_training_images_per_solution() {
         assert_eq!(placed, *name == "q3|tb" || *name == "q4|tb,pb", "{name}");
         assert_eq!(a != b, placed, "{name}: rows of one scene");
     }
+}
+
+/// Handover's second grasp is generated relative to the first (both grasp the box); no other
+/// module of the shipped problems has a relative output except assembly's, whose two grasps
+/// are of different boxes and so stay absolute.
+#[test]
+fn a_second_grasp_of_one_object_is_generated_relative_to_the_first() {
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+    let relative_of = |file: &str| -> Vec<(String, Vec<(usize, usize)>)> {
+        let plan = dgcs::compile::compile_file(&root.join(file)).unwrap();
+        dgcs::learn::model_spec(&plan)
+            .factors
+            .iter()
+            .filter(|f| !f.relative.is_empty())
+            .map(|f| {
+                let r = f.relative.iter().map(|r| (r.output, r.given)).collect();
+                (f.name.clone(), r)
+            })
+            .collect()
+    };
+    assert_eq!(
+        relative_of("problems/handover.cg"),
+        vec![("tr|tl".to_string(), vec![(0, 0)])]
+    );
+    assert!(relative_of("problems/assembly.cg").is_empty());
+    assert!(relative_of("problems/pick_place.cg").is_empty());
 }

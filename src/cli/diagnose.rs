@@ -26,6 +26,10 @@ pub struct Args {
     /// Samples drawn per solution.
     #[arg(long, default_value_t = 32)]
     pub samples: usize,
+    /// Seeds projected per solution for each number of modules given the solution's values
+    /// (0 skips this part of the report).
+    #[arg(long, default_value_t = 8)]
+    pub projected: usize,
     /// Random seed of the noise.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
@@ -74,6 +78,7 @@ pub fn run(args: Args) -> miette::Result<()> {
         &inst.features,
         &pairs,
         args.samples,
+        args.projected,
         &mut rng,
         || bar.inc(1),
     )

@@ -267,6 +267,18 @@ fn signature(f: &super::spec::FactorSpec) -> String {
         let t: Vec<&str> = f.targets.iter().map(|t| t.name.as_str()).collect();
         s.push_str(&format!(", frame targets [{}]", t.join(",")));
     }
+    // an older model gives these outputs absolutely: the same slots, another meaning
+    if !f.relative.is_empty() {
+        let rel: Vec<String> = f
+            .relative
+            .iter()
+            .filter_map(|r| {
+                let (o, g) = (f.outputs.get(r.output)?, f.given.get(r.given)?);
+                Some(format!("{} to {}", o.name, g.name))
+            })
+            .collect();
+        s.push_str(&format!(", relative outputs [{}]", rel.join(",")));
+    }
     s.push(')');
     s
 }
@@ -327,6 +339,7 @@ mod tests {
                 min: vec![-1.0; 28],
                 max: vec![1.0; 28],
                 targets: Default::default(),
+                relative: Default::default(),
             },
             steps_done: vec![0; 4],
             problem: None,

@@ -20,6 +20,20 @@ pub fn canonicalize(x: &mut [f64], quaternion_offsets: &[usize]) {
     }
 }
 
+/// Δ = a · b⁻¹ of two SE3 values `[x, y, z, w, i, j, k]`, as the same layout.
+pub fn relative_pose(a: &[f64], b: &[f64]) -> Vec<f64> {
+    use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion};
+    let pose = |v: &[f64]| {
+        Isometry3::from_parts(
+            Translation3::new(v[0], v[1], v[2]),
+            UnitQuaternion::from_quaternion(Quaternion::new(v[3], v[4], v[5], v[6])),
+        )
+    };
+    let d = pose(a) * pose(b).inverse();
+    let (t, q) = (d.translation.vector, d.rotation);
+    vec![t.x, t.y, t.z, q.w, q.i, q.j, q.k]
+}
+
 /// Per-coordinate statistics of x over the training data: mean and standard deviation (the
 /// networks' scaling) and the range, which bounds the generators' outputs.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -31,6 +45,10 @@ pub struct Normalizer {
     /// The frame targets' scaling per factor (by name), fitted on the data's targets.
     #[serde(default)]
     pub targets: std::collections::BTreeMap<String, TargetScale>,
+    /// The scaling of the relative outputs Δ per factor (by name; 7 coordinates per
+    /// [`Relative`](super::spec::Relative), in the spec's order), fitted on the data's Δ.
+    #[serde(default, skip_serializing_if = "std::collections::BTreeMap::is_empty")]
+    pub relative: std::collections::BTreeMap<String, Normalizer>,
 }
 
 /// How a factor's frame targets enter the networks: positions standardized with the data's
@@ -98,7 +116,37 @@ impl Normalizer {
             min: f(&min),
             max: f(&max),
             targets: Default::default(),
+            relative: Default::default(),
         }
+    }
+
+    /// Fits the scaling of factor `f`'s relative outputs Δ = output · given⁻¹ on rows of x;
+    /// `None` when it has none. Δ's quaternion takes the sign that makes its largest
+    /// component positive, which is stable for the half turns between two grasps (qw ≈ 0).
+    pub fn fit_relative(f: &FactorSpec, rows: &[Vec<f64>]) -> Option<Self> {
+        if f.relative.is_empty() {
+            return None;
+        }
+        let deltas: Vec<Vec<f64>> = rows
+            .iter()
+            .map(|x| {
+                f.relative
+                    .iter()
+                    .flat_map(|r| {
+                        let (o, g) = (f.outputs[r.output].offset, f.given[r.given].offset);
+                        let mut d = relative_pose(&x[o..o + 7], &x[g..g + 7]);
+                        let big = (3..7)
+                            .max_by(|&a, &b| d[a].abs().total_cmp(&d[b].abs()))
+                            .unwrap_or(3);
+                        if d[big] < 0.0 {
+                            d[3..].iter_mut().for_each(|v| *v = -*v);
+                        }
+                        d
+                    })
+                    .collect()
+            })
+            .collect();
+        Some(Self::fit(&deltas, 7 * f.relative.len()))
     }
 
     /// The bounds of coordinate `i` in standardized units: the data's range widened by a
@@ -153,6 +201,9 @@ pub struct FactorCodec {
     given_std: Tensor,
     /// The frame targets' scaling (mean, std) [1, 12·k]; None when the factor reads none.
     target_scale: Option<(Tensor, Tensor)>,
+    /// Relative outputs: (first column of the output in the decoded row, offset in x of the
+    /// conditioning pose it is relative to).
+    relative: Vec<(usize, usize)>,
     x_dim: usize,
 }
 
@@ -169,7 +220,7 @@ impl FactorCodec {
                 .collect())
         };
         let range = |a: usize, n: usize, v: &[f32]| row(v[a..a + n].to_vec());
-        let bounded = |a: usize, n: usize| -> candle_core::Result<Decode> {
+        let bounded = |norm: &Normalizer, a: usize, n: usize| -> candle_core::Result<Decode> {
             let (lo, hi): (Vec<f32>, Vec<f32>) = (a..a + n).map(|i| norm.scaled_bounds(i)).unzip();
             Ok(Decode::Bounded {
                 mean: range(a, n, &norm.mean)?,
@@ -178,18 +229,63 @@ impl FactorCodec {
                 hi: row(hi)?,
             })
         };
+        let delta_scale = match f.relative.is_empty() {
+            true => None,
+            false => {
+                let d = norm.relative.get(&f.name).ok_or_else(|| {
+                    LearnError::Data(format!(
+                        "factor `{}` gives outputs relative to its conditioning but the model \
+                         has no scaling for them",
+                        f.name
+                    ))
+                })?;
+                if d.mean.len() != 7 * f.relative.len() {
+                    return Err(LearnError::Data(format!(
+                        "the relative-output scaling of factor `{}` has {} coordinates, its {} \
+                         relative outputs need {}",
+                        f.name,
+                        d.mean.len(),
+                        f.relative.len(),
+                        7 * f.relative.len()
+                    )));
+                }
+                Some(d)
+            }
+        };
         let mut pieces = Vec::new();
+        let mut relative = Vec::new();
         let mut at = 0;
-        for s in &f.outputs {
+        let mut col = 0;
+        for (i, s) in f.outputs.iter().enumerate() {
             let o = s.offset;
             let mut push = |len: usize, decode: Decode| {
                 pieces.push(Piece { at, len, decode });
                 at += len;
             };
-            match s.kind {
-                SlotKind::Vector => push(s.dim, bounded(o, s.dim)?),
-                SlotKind::Se3 => {
-                    push(3, bounded(o, 3)?);
+            let rel = f.relative.iter().position(|r| r.output == i);
+            match (s.kind, rel, delta_scale) {
+                (SlotKind::Se3, Some(k), Some(d)) => {
+                    let g = f.given.get(f.relative[k].given).ok_or_else(|| {
+                        LearnError::Data(format!(
+                            "factor `{}`: a relative output names conditioning variable {} of {}",
+                            f.name,
+                            f.relative[k].given,
+                            f.given.len()
+                        ))
+                    })?;
+                    relative.push((col, g.offset));
+                    push(3, bounded(d, 7 * k, 3)?);
+                    push(
+                        4,
+                        Decode::Quaternion {
+                            mean: range(7 * k + 3, 4, &d.mean)?,
+                            std: range(7 * k + 3, 4, &d.std)?,
+                        },
+                    );
+                }
+                (SlotKind::Vector, ..) => push(s.dim, bounded(norm, o, s.dim)?),
+                (SlotKind::Se3, ..) => {
+                    push(3, bounded(norm, o, 3)?);
                     push(
                         4,
                         Decode::Quaternion {
@@ -198,11 +294,12 @@ impl FactorCodec {
                         },
                     );
                 }
-                SlotKind::Se2 => {
-                    push(2, bounded(o, 2)?);
+                (SlotKind::Se2, ..) => {
+                    push(2, bounded(norm, o, 2)?);
                     push(2, Decode::Heading);
                 }
             }
+            col += s.dim;
         }
         let target_scale = if f.targets.is_empty() {
             None
@@ -229,6 +326,7 @@ impl FactorCodec {
         };
         Ok(Self {
             target_scale,
+            relative,
             outputs: f.outputs.clone(),
             given: f.given.clone(),
             pieces,
@@ -295,8 +393,32 @@ impl FactorCodec {
     }
 
     /// Generator output [B, out_gen_dim] → data units [B, out_dim]: bounded coordinates,
-    /// unit quaternions, headings in (−π, π].
-    pub fn decode(&self, y: &Tensor) -> candle_core::Result<Tensor> {
+    /// unit quaternions, headings in (−π, π]; a relative output Δ composed with its
+    /// conditioning pose, read from the rows `x` [B, x_dim] the outputs are for.
+    pub fn decode(&self, y: &Tensor, x: &Tensor) -> candle_core::Result<Tensor> {
+        let own = self.decode_own(y)?;
+        if self.relative.is_empty() {
+            return Ok(own);
+        }
+        let mut cols = Vec::new();
+        let mut at = 0;
+        for &(c, g) in &self.relative {
+            if c > at {
+                cols.push(own.narrow(1, at, c - at)?);
+            }
+            let (dp, dq) = (own.narrow(1, c, 3)?, own.narrow(1, c + 3, 4)?);
+            let (gp, gq) = (x.narrow(1, g, 3)?, x.narrow(1, g + 3, 4)?);
+            cols.push((dp + rotate(&dq, &gp)?)?);
+            cols.push(quaternion_product(&dq, &gq)?);
+            at = c + 7;
+        }
+        if at < own.dim(1)? {
+            cols.push(own.narrow(1, at, own.dim(1)? - at)?);
+        }
+        Tensor::cat(&cols, 1)
+    }
+
+    fn decode_own(&self, y: &Tensor) -> candle_core::Result<Tensor> {
         let parts = self
             .pieces
             .iter()
@@ -320,9 +442,27 @@ impl FactorCodec {
         Tensor::cat(&parts, 1)
     }
 
-    /// The generator output that decodes to `raw` (data units [B, out_dim]), the inverse of
-    /// [`decode`](Self::decode) for values inside the bounds (outside, the nearest inside).
-    pub fn encode(&self, raw: &Tensor) -> candle_core::Result<Tensor> {
+    /// The generator output that decodes to `raw` (data units [B, out_dim]) for the rows
+    /// `x`, the inverse of [`decode`](Self::decode) for values inside the bounds (outside,
+    /// the nearest inside).
+    pub fn encode(&self, raw: &Tensor, x: &Tensor) -> candle_core::Result<Tensor> {
+        let mut raw = raw.clone();
+        for &(c, g) in &self.relative {
+            let (p, q) = (raw.narrow(1, c, 3)?, raw.narrow(1, c + 3, 4)?);
+            let (gp, gq) = (x.narrow(1, g, 3)?, x.narrow(1, g + 3, 4)?);
+            let dq = quaternion_product(&q, &conjugate(&gq)?)?;
+            let dp = (p - rotate(&dq, &gp)?)?;
+            let w = raw.dim(1)?;
+            let mut cols = vec![raw.narrow(1, 0, c)?, dp, dq];
+            if c + 7 < w {
+                cols.push(raw.narrow(1, c + 7, w - c - 7)?);
+            }
+            raw = Tensor::cat(&cols, 1)?;
+        }
+        self.encode_own(&raw)
+    }
+
+    fn encode_own(&self, raw: &Tensor) -> candle_core::Result<Tensor> {
         let mut parts = Vec::new();
         let mut col = 0;
         for p in &self.pieces {
@@ -424,6 +564,29 @@ fn net_view(
     Tensor::cat(&parts, 1)
 }
 
+/// Hamilton products a ⊗ b of quaternions [B, 4] (w x y z).
+fn quaternion_product(a: &Tensor, b: &Tensor) -> candle_core::Result<Tensor> {
+    let c = |t: &Tensor, i: usize| t.narrow(1, i, 1);
+    let (aw, ax, ay, az) = (c(a, 0)?, c(a, 1)?, c(a, 2)?, c(a, 3)?);
+    let (bw, bx, by, bz) = (c(b, 0)?, c(b, 1)?, c(b, 2)?, c(b, 3)?);
+    let w = (((&aw * &bw)? - (&ax * &bx)?)? - ((&ay * &by)? + (&az * &bz)?)?)?;
+    let x = (((&aw * &bx)? + (&ax * &bw)?)? + ((&ay * &bz)? - (&az * &by)?)?)?;
+    let y = (((&aw * &by)? - (&ax * &bz)?)? + ((&ay * &bw)? + (&az * &bx)?)?)?;
+    let z = (((&aw * &bz)? + (&ax * &by)?)? - ((&ay * &bx)? - (&az * &bw)?)?)?;
+    Tensor::cat(&[w, x, y, z], 1)
+}
+
+fn conjugate(q: &Tensor) -> candle_core::Result<Tensor> {
+    Tensor::cat(&[q.narrow(1, 0, 1)?, q.narrow(1, 1, 3)?.neg()?], 1)
+}
+
+/// Vectors v [B, 3] rotated by quaternions q [B, 4].
+fn rotate(q: &Tensor, v: &Tensor) -> candle_core::Result<Tensor> {
+    let b = q.dim(0)?;
+    let m = rotation_matrix(q)?.reshape((b, 3, 3))?;
+    m.matmul(&v.unsqueeze(2)?)?.squeeze(2)
+}
+
 /// Row-major rotation matrices [B, 9] of quaternions [B, 4] (w x y z, normalized here).
 fn rotation_matrix(q: &Tensor) -> candle_core::Result<Tensor> {
     let n = (q.sqr()?.sum_keepdim(1)? + 1e-12)?.sqrt()?;
@@ -483,6 +646,11 @@ pub struct TrainSet {
 }
 
 impl TrainSet {
+    /// The solutions x, one row each (data units).
+    pub fn rows(&self) -> Result<Vec<Vec<f64>>> {
+        Ok(self.x.to_dtype(DType::F64)?.to_vec2::<f64>()?)
+    }
+
     /// `image_of(s, view, x)` renders scene `s` (CHW, 4×64×128) as `view` shows it and is
     /// called once per scene and distinct view of the factors with image channels, with
     /// `x = None`; for a view that draws objects at sampled poses
@@ -652,8 +820,10 @@ mod tests {
         let x = Tensor::from_vec(flat, (5, 28), &dev).unwrap();
         let f = &spec.factors[1]; // t | p
         let codec = FactorCodec::new(f, &norm, &dev).unwrap();
-        let y = codec.encode(&codec.raw_outputs_of(&x).unwrap()).unwrap();
-        let back = codec.decode(&y).unwrap();
+        let y = codec
+            .encode(&codec.raw_outputs_of(&x).unwrap(), &x)
+            .unwrap();
+        let back = codec.decode(&y, &x).unwrap();
         let want = x.narrow(1, 7, 7).unwrap();
         let err = (back - &want).unwrap().abs().unwrap().max_all().unwrap();
         assert!(err.to_scalar::<f32>().unwrap() < 1e-4);
@@ -715,6 +885,7 @@ mod tests {
             constraints: vec![],
             targets: vec![],
             view: Default::default(),
+            relative: vec![],
         }
     }
 
@@ -744,7 +915,12 @@ mod tests {
             assert!((v[3] - r[4].sin() as f32).abs() < 1e-5, "{v:?}");
         }
         let back = codec
-            .decode(&codec.encode(&codec.raw_outputs_of(&x).unwrap()).unwrap())
+            .decode(
+                &codec
+                    .encode(&codec.raw_outputs_of(&x).unwrap(), &x)
+                    .unwrap(),
+                &x,
+            )
             .unwrap()
             .to_vec2::<f32>()
             .unwrap();
@@ -788,7 +964,13 @@ mod tests {
             &dev,
         )
         .unwrap();
-        let out = codec.decode(&y).unwrap().to_vec2::<f32>().unwrap();
+        // the factor has no relative outputs: the rows decoded for are not read
+        let rows_for = |n: usize| Tensor::zeros((n, norm.mean.len()), DType::F32, &dev).unwrap();
+        let out = codec
+            .decode(&y, &rows_for(2))
+            .unwrap()
+            .to_vec2::<f32>()
+            .unwrap();
         for o in &out {
             for k in 0..2 {
                 let (lo, hi) = (norm.min[2 + k], norm.max[2 + k]);
@@ -801,12 +983,99 @@ mod tests {
         let (lo, hi) = norm.scaled_bounds(2);
         let y0 = lo + 0.3 * (hi - lo);
         let y = Tensor::from_vec(vec![y0, 0.0, 1.0, 0.0], (1, 4), &dev).unwrap();
-        let out = codec.decode(&y).unwrap().to_vec2::<f32>().unwrap();
+        let out = codec
+            .decode(&y, &rows_for(1))
+            .unwrap()
+            .to_vec2::<f32>()
+            .unwrap();
         let want = norm.mean[2] + norm.std[2] * y0;
         assert!(
             (out[0][0] - want).abs() < 1e-4 * norm.std[2],
             "{} vs {want}",
             out[0][0]
         );
+    }
+
+    /// A second grasp given relative to the first: one generator output Δ decodes to a
+    /// different second grasp for every first grasp, each at the same offset from it, and
+    /// encoding the data's second grasps gives that one Δ back on every row.
+    #[test]
+    fn a_relative_output_follows_its_conditioning_pose() {
+        use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
+        let dev = Device::Cpu;
+        let slot = |name: &str, offset| Slot {
+            name: name.into(),
+            offset,
+            dim: 7,
+            kind: SlotKind::Se3,
+        };
+        let f = FactorSpec {
+            name: "tr|tl".into(),
+            outputs: vec![slot("tr", 7)],
+            given: vec![slot("tl", 0)],
+            channels: vec![],
+            constraints: vec![],
+            targets: vec![],
+            view: Default::default(),
+            relative: vec![super::super::spec::Relative {
+                output: 0,
+                given: 0,
+            }],
+        };
+        let se3 = |p: &Isometry3<f64>| {
+            let (t, q) = (p.translation.vector, p.rotation);
+            vec![t.x, t.y, t.z, q.w, q.i, q.j, q.k]
+        };
+        // the right hand on the opposite face, fingers crossed: a half turn and a quarter turn
+        let delta = Isometry3::from_parts(
+            Translation3::new(0.0, 0.0, 0.05),
+            UnitQuaternion::from_euler_angles(
+                std::f64::consts::PI,
+                0.0,
+                std::f64::consts::FRAC_PI_2,
+            ),
+        );
+        let rows: Vec<Vec<f64>> = (0..6)
+            .map(|k| {
+                let yaw = k as f64 * std::f64::consts::FRAC_PI_2 + 0.05 * k as f64;
+                let tl = Isometry3::from_parts(
+                    Translation3::new(0.01 * k as f64, -0.02, 0.03),
+                    UnitQuaternion::from_axis_angle(&Vector3::z_axis(), yaw)
+                        * UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f64::consts::PI),
+                );
+                let mut x = se3(&tl);
+                x.extend(se3(&(delta * tl)));
+                canonicalize(&mut x, &[3, 10]);
+                x
+            })
+            .collect();
+        let mut norm = Normalizer::fit(&rows, 14);
+        let d = Normalizer::fit_relative(&f, &rows).expect("a relative output");
+        // Δ is the same on every row: its spread is the floor
+        assert!(
+            d.std.iter().all(|&s| (s - 1e-2).abs() < 1e-6),
+            "{:?}",
+            d.std
+        );
+        norm.relative.insert(f.name.clone(), d);
+        let codec = FactorCodec::new(&f, &norm, &dev).unwrap();
+        let flat: Vec<f32> = rows.iter().flatten().map(|&v| v as f32).collect();
+        let x = Tensor::from_vec(flat, (6, 14), &dev).unwrap();
+        let y = codec
+            .encode(&codec.raw_outputs_of(&x).unwrap(), &x)
+            .unwrap();
+        let y0 = y.narrow(0, 0, 1).unwrap().repeat((6, 1)).unwrap();
+        let out = codec.decode(&y0, &x).unwrap().to_vec2::<f32>().unwrap();
+        for (o, r) in out.iter().zip(&rows) {
+            for k in 0..3 {
+                assert!((o[k] as f64 - r[7 + k]).abs() < 1e-4, "{o:?} vs {r:?}");
+            }
+            // the same rotation (q or −q)
+            let dot: f64 = (0..4).map(|k| o[3 + k] as f64 * r[10 + k]).sum();
+            assert!(dot.abs() > 1.0 - 1e-5, "{o:?} vs {r:?}");
+        }
+        // without its scaling the codec refuses the factor
+        norm.relative.clear();
+        assert!(FactorCodec::new(&f, &norm, &dev).is_err());
     }
 }

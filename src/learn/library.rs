@@ -632,6 +632,7 @@ fn local_spec(f: &FactorSpec) -> FactorSpec {
         // placed objects keep the source problem's offsets: a record of what the module saw;
         // the serving problem's own view is the one rendered (`Reuse::spec_for`)
         view: f.view.clone(),
+        relative: f.relative.clone(),
     }
 }
 
@@ -648,12 +649,17 @@ fn local_normalizer(norm: &Normalizer, f: &FactorSpec) -> Normalizer {
     if let Some(t) = norm.targets.get(&f.name) {
         targets.insert(MODULE_KEY.to_string(), t.clone());
     }
+    let mut relative = BTreeMap::new();
+    if let Some(d) = norm.relative.get(&f.name) {
+        relative.insert(MODULE_KEY.to_string(), d.clone());
+    }
     Normalizer {
         mean: pick(&norm.mean),
         std: pick(&norm.std),
         min: pick(&norm.min),
         max: pick(&norm.max),
         targets,
+        relative,
     }
 }
 
@@ -687,6 +693,12 @@ impl Reuse {
                 .iter()
                 .map(|&j| problem_spec.targets[j].clone())
                 .collect(),
+            // the module's own: its weights give Δ of its outputs to its inputs, in its order
+            relative: if reads_all {
+                self.entry.spec.relative.clone()
+            } else {
+                Vec::new()
+            },
             ..problem_spec.clone()
         }
     }
@@ -716,6 +728,10 @@ impl Reuse {
         n.targets.clear();
         if let Some(t) = local.targets.get(MODULE_KEY) {
             n.targets.insert(spec.name.clone(), t.clone());
+        }
+        n.relative.clear();
+        if let Some(d) = local.relative.get(MODULE_KEY) {
+            n.relative.insert(spec.name.clone(), d.clone());
         }
         n
     }

@@ -39,6 +39,7 @@ pub fn model_spec(plan: &Plan) -> ModelSpec {
             FactorSpec {
                 name: FactorSpec::default_name(&outputs, &given),
                 targets: frame_targets(p, &f.outputs, &f.conditioning, &f.constraints),
+                relative: second_grasps(p, &f.outputs, &f.conditioning),
                 outputs,
                 given,
                 channels: f.channels.clone(),
@@ -106,6 +107,34 @@ fn frame_targets(
         }
     }
     out
+}
+
+/// The outputs that are a second grasp of an object whose first grasp is conditioning:
+/// each SE3 output `o` with `grasp(e, o)` is generated relative to the first SE3 conditioning
+/// variable `g` with `grasp(e, g)` ([`Relative`](super::spec::Relative)).
+fn second_grasps(p: &Problem, outputs: &[VarId], given: &[VarId]) -> Vec<super::spec::Relative> {
+    let object_of = |v: VarId| {
+        p.constraints.iter().find_map(|c| match c.kind {
+            ConstraintKind::Grasp { rel, object } if rel == v => Some(object),
+            _ => None,
+        })
+    };
+    let se3 = |v: VarId| matches!(p.variables[v].ty, VarType::Se3);
+    outputs
+        .iter()
+        .enumerate()
+        .filter(|(_, &o)| se3(o))
+        .filter_map(|(i, &o)| {
+            let object = object_of(o)?;
+            let g = given
+                .iter()
+                .position(|&g| se3(g) && object_of(g) == Some(object))?;
+            Some(super::spec::Relative {
+                output: i,
+                given: g,
+            })
+        })
+        .collect()
 }
 
 /// How many robot frames moved by joints `q` the expression holds.

@@ -68,6 +68,22 @@ pub struct FactorSpec {
     /// Which objects and regions its start and goal channels show.
     #[serde(default, skip_serializing_if = "ImageView::is_default")]
     pub view: ImageView,
+    /// SE3 outputs generated relative to an SE3 conditioning variable (see [`Relative`]).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub relative: Vec<Relative>,
+}
+
+/// An SE3 output that the generator gives relative to an SE3 conditioning variable: it
+/// outputs Δ = output · given⁻¹ and the codec composes output = Δ · given. Two grasps of one
+/// object keep a near-fixed relation (hands on opposite faces, fingers crossed): a constant
+/// Δ, where the output itself is a rotation-composition function of the given grasp that a
+/// generator smooths over (docs/learning.md, "The second grasp relative to the first").
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Relative {
+    /// Index into the factor's outputs.
+    pub output: usize,
+    /// Index into the factor's conditioning variables.
+    pub given: usize,
 }
 
 /// A pose equality attached to a factor that moves a robot frame by the factor's joints,
@@ -294,6 +310,7 @@ impl ModelSpec {
                 targets: vec![],
                 // one image for every variable: every object and region
                 view: ImageView::default(),
+                relative: vec![],
             }],
         }
     }
@@ -359,6 +376,7 @@ pub(crate) mod tests {
             constraints: c,
             targets: vec![],
             view: Default::default(),
+            relative: vec![],
         };
         use Channel::*;
         ModelSpec::new(
@@ -406,6 +424,7 @@ pub(crate) mod tests {
             constraints: vec![],
             targets: vec![],
             view: Default::default(),
+            relative: vec![],
         };
         let g = FactorSpec {
             name: "b".into(),
@@ -415,6 +434,7 @@ pub(crate) mod tests {
             constraints: vec![],
             targets: vec![],
             view: Default::default(),
+            relative: vec![],
         };
         let e = ModelSpec::new(4, vec![f, g]).unwrap_err();
         assert!(matches!(e, SpecError::GivenBeforeSampled { .. }), "{e}");

@@ -14,7 +14,7 @@ use rand_chacha::ChaCha8Rng;
 use super::checkpoint::{self, Manifest};
 use super::config::TrainConfig;
 use super::curves::{self, LossRow};
-use super::dataset::{FactorCodec, TargetScale, TrainSet};
+use super::dataset::{FactorCodec, Normalizer, TargetScale, TrainSet};
 use super::nets::{latent, FactorNets, ModuleSizes, ParamInit};
 use super::spec::{FactorSpec, ModelSpec, Variant};
 use super::wgan;
@@ -197,6 +197,10 @@ pub fn train(job: &TrainJob, data: &TrainSet) -> Result<TrainSummary> {
         .collect::<Result<Vec<_>>>()?;
     let mut normalizer = data.normalizer.clone();
     let reuse = |i: usize| job.reuse.get(i).and_then(Option::as_ref);
+    let rows = match spec.factors.iter().any(|f| !f.relative.is_empty()) {
+        true => data.rows()?,
+        false => Vec::new(),
+    };
     for (i, (f, t)) in spec.factors.iter().zip(&data_targets).enumerate() {
         if reuse(i).is_some() {
             continue;
@@ -205,6 +209,9 @@ pub fn train(job: &TrainJob, data: &TrainSet) -> Result<TrainSummary> {
             normalizer
                 .targets
                 .insert(f.name.clone(), TargetScale::fit(t)?);
+        }
+        if let Some(d) = Normalizer::fit_relative(f, &rows) {
+            normalizer.relative.insert(f.name.clone(), d);
         }
     }
 
@@ -511,7 +518,7 @@ impl Frozen {
                 given = codec.with_targets(given, &t)?;
             }
             let z = latent(rng, x.dim(0)?, nets.noise_dim, nets.noise_modes, x.device())?;
-            let raw = codec.decode(&nets.generate(&z, &given, emb.as_ref())?)?;
+            let raw = codec.decode(&nets.generate(&z, &given, emb.as_ref())?, &x)?;
             x = codec.insert(&x, &raw)?;
         }
         Ok(x.detach())
@@ -874,10 +881,12 @@ impl FactorTrainer<'_> {
     }
 
     /// Generator output for a batch: (fake as the critic reads it, fake in data units).
+    /// `x`: the rows the conditioning `given` was read from.
     fn fake(
         &self,
         rng: &mut ChaCha8Rng,
         given: &Tensor,
+        x: &Tensor,
         emb: Option<&Tensor>,
     ) -> Result<(Tensor, Tensor)> {
         let b = given.dim(0)?;
@@ -888,7 +897,7 @@ impl FactorTrainer<'_> {
             self.nets.noise_modes,
             given.device(),
         )?;
-        let raw = self.codec.decode(&self.nets.generate(&z, given, emb)?)?;
+        let raw = self.codec.decode(&self.nets.generate(&z, given, emb)?, x)?;
         Ok((self.codec.critic_view(&raw)?, raw))
     }
 
@@ -910,7 +919,7 @@ impl FactorTrainer<'_> {
             .to_dtype(DType::F32)?
             .detach();
         let given = self.codec.with_targets(self.codec.given_of(x)?, &wanted)?;
-        let (_, raw) = self.fake(rng, &given, emb)?;
+        let (_, raw) = self.fake(rng, &given, x, emb)?;
         let reached = src
             .frame_poses(&self.nets.spec, &self.codec.insert(x, &raw)?, &sc)?
             .to_dtype(DType::F32)?;
@@ -937,9 +946,10 @@ impl FactorTrainer<'_> {
         )?;
         let given_k = given.repeat((k, 1))?;
         let emb_k = emb.map(|e| e.repeat((k, 1))).transpose()?;
-        let raw = self
-            .codec
-            .decode(&self.nets.generate(&z, &given_k, emb_k.as_ref())?)?;
+        let raw = self.codec.decode(
+            &self.nets.generate(&z, &given_k, emb_k.as_ref())?,
+            &x.repeat((k, 1))?,
+        )?;
         let fakes = self.codec.critic_view(&raw)?;
         let real = self.codec.critic_input_of(x)?;
         Ok(wgan::cover_term(&real, &fakes, k)?)
@@ -965,7 +975,7 @@ impl FactorTrainer<'_> {
                 .map(|p| self.nets.generator.embed(p))
                 .transpose()?
                 .flatten();
-            let (fake, _) = self.fake(rng, &given, g_emb.as_ref())?;
+            let (fake, _) = self.fake(rng, &given, &batch.x, g_emb.as_ref())?;
             let fake = fake.detach();
             let d_emb = p.map(|p| self.nets.critic.embed(p)).transpose()?.flatten();
             let mix: Vec<f32> = (0..real.dim(0)?).map(|_| rng.random::<f32>()).collect();
@@ -996,7 +1006,7 @@ impl FactorTrainer<'_> {
             .map(|p| self.nets.critic.embed(p).map(|e| e.map(|e| e.detach())))
             .transpose()?
             .flatten();
-        let (fake, raw) = self.fake(rng, &given, g_emb.as_ref())?;
+        let (fake, raw) = self.fake(rng, &given, &batch.x, g_emb.as_ref())?;
         let analytic = match self.analytic {
             Some(a) if !self.nets.spec.constraints.is_empty() => {
                 let x_full = self.codec.insert(&batch.x, &raw)?;
@@ -1013,7 +1023,7 @@ impl FactorTrainer<'_> {
                 let x_chain =
                     frozen.upstream(i, &batch.x, (&batch.patches, &batch.scenes), self, rng)?;
                 let given_c = self.conditioning(&x_chain, None, &batch.scenes)?;
-                let (_, raw_c) = self.fake(rng, &given_c, g_emb.as_ref())?;
+                let (_, raw_c) = self.fake(rng, &given_c, &x_chain, g_emb.as_ref())?;
                 let x_full = self.codec.insert(&x_chain, &raw_c)?;
                 let v = a.violation(&self.nets.spec, &x_full, &batch.scenes)?;
                 Some(wgan::analytic_term(&v.to_dtype(DType::F32)?)?)
@@ -1035,7 +1045,11 @@ impl FactorTrainer<'_> {
                 }))
             },
         )?;
-        let cover = if c.cover > 0.0 {
+        // Not for a module with relative outputs: with the term, Handover's `tr|tl` kept its
+        // samples spread in rotation (analytic term 0.19 after 400 steps, 0.0005 without),
+        // and its Δ takes a few equivalent values, so there is no mode to lose
+        // (docs/learning.md, "The second grasp relative to the first").
+        let cover = if c.cover > 0.0 && self.nets.spec.relative.is_empty() {
             Some(self.cover_term(&batch.x, &given, g_emb.as_ref(), rng)?)
         } else {
             None

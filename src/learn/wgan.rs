@@ -137,6 +137,7 @@ mod tests {
             constraints: vec![],
             targets: vec![],
             view: Default::default(),
+            relative: vec![],
         }
     }
 

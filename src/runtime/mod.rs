@@ -232,7 +232,7 @@ impl ModelSampler {
                 .transpose()?
         };
         let z = latent(rng, n, nets.noise_dim, nets.noise_modes, &self.device)?;
-        let raw = codec.decode(&nets.generate(&z, &given, emb.as_ref())?)?;
+        let raw = codec.decode(&nets.generate(&z, &given, emb.as_ref())?, x)?;
         Ok(codec.insert(x, &raw)?)
     }
 

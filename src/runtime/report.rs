@@ -12,10 +12,11 @@ use serde::Serialize;
 
 use super::ModelSampler;
 use crate::check::problem::Sense;
-use crate::features::Features;
+use crate::features::{verdict, Features, Tolerances};
 use crate::geometry::scene::Scene;
 use crate::learn::spec::SlotKind;
 use crate::learn::Result;
+use crate::project::{FeatureResiduals, Manifold, Options, Projector};
 
 /// One constraint's mean squared violation ‖φ‖² (inequalities relu'd) over the samples.
 #[derive(Debug, Clone, Serialize)]
@@ -89,6 +90,24 @@ fn mode_counts(modes: impl Iterator<Item = [u8; 3]>) -> (Vec<([u8; 3], usize)>, 
     (counts, n)
 }
 
+/// Projected success when the first `exact_modules` modules (in sampling order) give the
+/// solution's own values and the rest sample given them. The module whose exact values add
+/// the most success is the one the learned seeds lose most by, whatever its constraints'
+/// violation says: a grasp between two valid ones violates little but leads the projection
+/// into a local minimum, while an arm's joints may violate much and project easily.
+#[derive(Debug, Clone, Serialize)]
+pub struct ExactUpstream {
+    pub exact_modules: usize,
+    /// The last module given exact values (`None` when every module samples).
+    pub last_exact: Option<String>,
+    /// Share of the projected seeds that pass the exact verdict.
+    pub success: f64,
+}
+
+/// A module is named as the largest loss only when its exact values add at least this much
+/// success.
+pub const GAIN_FLOOR: f64 = 0.05;
+
 /// The report over a set of (scene, solution) pairs.
 #[derive(Debug, Clone, Serialize)]
 pub struct ChainReport {
@@ -104,6 +123,11 @@ pub struct ChainReport {
     pub chain_error: f64,
     /// Rotation modes of each SE3 output, data against the module's samples.
     pub modes: Vec<ModeReport>,
+    /// Projected success with 0, 1, … all modules given the solution's values (empty when
+    /// no seeds were projected).
+    pub exact_upstream: Vec<ExactUpstream>,
+    /// The module whose exact values add the most success (at least [`GAIN_FLOOR`]).
+    pub largest_loss: Option<String>,
 }
 
 /// A module breaks the chain when its chain error exceeds BREAK_RATIO × data error + BREAK_FLOOR.
@@ -150,12 +174,14 @@ pub fn squared_violations(
         .collect()
 }
 
-/// Runs the report on `pairs` (scene, a solution of it), `samples` draws per solution.
+/// Runs the report on `pairs` (scene, a solution of it), `samples` draws per solution, and
+/// `projected` seeds per solution and number of exact modules for [`ExactUpstream`] (0: none).
 pub fn chain_report(
     sampler: &ModelSampler,
     features: &Features,
     pairs: &[(Scene, Vec<f64>)],
     samples: usize,
+    projected: usize,
     rng: &mut ChaCha8Rng,
     mut on_pair: impl FnMut(),
 ) -> Result<ChainReport> {
@@ -172,6 +198,7 @@ pub fn chain_report(
     let mut chain_total = 0.0;
     // per factor, its data-conditioned samples (rows of x) for the mode counts
     let mut alone_rows: Vec<Vec<Vec<f64>>> = vec![Vec::new(); nf];
+    let mut exact = ExactProjection::new(features, pairs, nf, projected);
     for (scene, x) in pairs {
         let emb = sampler.embed(scene)?;
         let row: Vec<f32> = x.iter().map(|&v| v as f32).collect();
@@ -191,6 +218,7 @@ pub fn chain_report(
         }
         let whole = violations(features, &all, &chain, scene)?;
         chain_total += whole.iter().flatten().sum::<f64>();
+        exact.run(sampler, &emb, scene, &data, rng)?;
         on_pair();
     }
     let n = (pairs.len() * samples).max(1) as f64;
@@ -254,6 +282,13 @@ pub fn chain_report(
             });
         }
     }
+    let exact_upstream = exact.finish(&spec.factors);
+    let largest_loss = exact_upstream
+        .windows(2)
+        .map(|w| (w[1].success - w[0].success, &w[1].last_exact))
+        .filter(|(gain, _)| *gain >= GAIN_FLOOR)
+        .max_by(|a, b| a.0.total_cmp(&b.0))
+        .and_then(|(_, name)| name.clone());
     Ok(ChainReport {
         solutions: pairs.len(),
         samples_per_solution: samples,
@@ -261,7 +296,87 @@ pub fn chain_report(
         first_break,
         chain_error: chain_total / n,
         modes,
+        exact_upstream,
+        largest_loss,
     })
+}
+
+/// Projects seeds whose first k modules hold a solution's values ([`ExactUpstream`]), for
+/// k = 0 … number of modules, and counts those that pass the verdict.
+struct ExactProjection<'a> {
+    features: &'a Features,
+    projected: usize,
+    /// feasible[k]: seeds with k exact modules that passed; `tried` per k alike.
+    feasible: Vec<usize>,
+    tried: usize,
+    projector: Option<(FeatureResiduals<'a>, Projector)>,
+}
+
+impl<'a> ExactProjection<'a> {
+    fn new(
+        features: &'a Features,
+        pairs: &[(Scene, Vec<f64>)],
+        modules: usize,
+        projected: usize,
+    ) -> Self {
+        let projector = pairs.first().filter(|_| projected > 0).map(|(scene, _)| {
+            let r = FeatureResiduals::new(features, &features.all(), scene);
+            let manifold = Manifold::of_problem(features.problem());
+            let p = Projector::for_residuals(Options::default(), manifold, &r);
+            (r, p)
+        });
+        Self {
+            features,
+            projected,
+            feasible: vec![0; modules + 1],
+            tried: 0,
+            projector,
+        }
+    }
+
+    /// One solution: `data` holds it in its rows (x, f32).
+    fn run(
+        &mut self,
+        sampler: &ModelSampler,
+        emb: &super::SceneEmbedding,
+        scene: &Scene,
+        data: &Tensor,
+        rng: &mut ChaCha8Rng,
+    ) -> Result<()> {
+        let Some((r, p)) = &mut self.projector else {
+            return Ok(());
+        };
+        r.set_scene(scene);
+        let x = data.narrow(0, 0, 1)?.repeat((self.projected, 1))?;
+        for (k, count) in self.feasible.iter_mut().enumerate() {
+            let seeds = sampler.complete(emb, x.clone(), k, rng)?;
+            for seed in seeds.to_dtype(DType::F64)?.to_vec2::<f64>()? {
+                let out = p.project(r, &seed);
+                if out.is_feasible()
+                    && verdict(self.features, out.x(), scene, Tolerances::default()).feasible
+                {
+                    *count += 1;
+                }
+            }
+        }
+        self.tried += x.dim(0)?;
+        Ok(())
+    }
+
+    fn finish(self, factors: &[crate::learn::spec::FactorSpec]) -> Vec<ExactUpstream> {
+        if self.tried == 0 {
+            return Vec::new();
+        }
+        self.feasible
+            .iter()
+            .enumerate()
+            .map(|(k, &c)| ExactUpstream {
+                exact_modules: k,
+                last_exact: k.checked_sub(1).map(|i| factors[i].name.clone()),
+                success: c as f64 / self.tried as f64,
+            })
+            .collect()
+    }
 }
 
 /// The report as a fixed-width table, constraints indented under their module.
@@ -296,6 +411,32 @@ pub fn format_report(r: &ChainReport) -> String {
         "\nwhole chain sample: mean squared violation {:.4}\n",
         r.chain_error
     ));
+    if !r.exact_upstream.is_empty() {
+        s.push_str(
+            "\nprojected success with the first modules given the solution's values \
+             (the others sample given them); the largest rise names the module the seeds \
+             lose most by\n",
+        );
+        let mut before: Option<f64> = None;
+        for e in &r.exact_upstream {
+            let name = e
+                .last_exact
+                .as_deref()
+                .unwrap_or("none (every module samples)");
+            let mark =
+                if r.largest_loss.as_deref() == e.last_exact.as_deref() && e.last_exact.is_some() {
+                    "  <- largest loss"
+                } else {
+                    ""
+                };
+            let gain = before.map_or(String::new(), |b| format!(" ({:+.3})", e.success - b));
+            s.push_str(&format!(
+                "  exact up to {:<24} {:>6.3}{gain}{mark}\n",
+                name, e.success
+            ));
+            before = Some(e.success);
+        }
+    }
     if !r.modes.is_empty() {
         s.push_str(&format!(
             "\nrotation modes of SE3 outputs: modes holding at least {:.0} % of the solutions; \
