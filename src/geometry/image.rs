@@ -340,7 +340,7 @@ fn box_footprint(size: &[f64; 3], pose: &nalgebra::Isometry3<f64>) -> Footprint 
 }
 
 /// The pose x[offset..offset + 7] (x y z qw qx qy qz, the quaternion normalized).
-fn pose_in(x: &[f64], offset: usize) -> Option<nalgebra::Isometry3<f64>> {
+pub(crate) fn pose_in(x: &[f64], offset: usize) -> Option<nalgebra::Isometry3<f64>> {
     let v = x.get(offset..offset + 7)?;
     let q = nalgebra::Quaternion::new(v[3], v[4], v[5], v[6]);
     if q.norm() <= 1e-12 || v.iter().any(|c| !c.is_finite()) {

@@ -20,18 +20,13 @@ pub fn canonicalize(x: &mut [f64], quaternion_offsets: &[usize]) {
     }
 }
 
-/// Δ = a · b⁻¹ of two SE3 values `[x, y, z, w, i, j, k]`, as the same layout.
-pub fn relative_pose(a: &[f64], b: &[f64]) -> Vec<f64> {
-    use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion};
-    let pose = |v: &[f64]| {
-        Isometry3::from_parts(
-            Translation3::new(v[0], v[1], v[2]),
-            UnitQuaternion::from_quaternion(Quaternion::new(v[3], v[4], v[5], v[6])),
-        )
-    };
-    let d = pose(a) * pose(b).inverse();
+/// Δ = a · b⁻¹ of the SE3 values at offsets `a` and `b` of x (x y z qw qx qy qz), in that
+/// layout; `None` when either is not a pose.
+fn relative_pose(x: &[f64], a: usize, b: usize) -> Option<Vec<f64>> {
+    use crate::geometry::image::pose_in;
+    let d = pose_in(x, a)? * pose_in(x, b)?.inverse();
     let (t, q) = (d.translation.vector, d.rotation);
-    vec![t.x, t.y, t.z, q.w, q.i, q.j, q.k]
+    Some(vec![t.x, t.y, t.z, q.w, q.i, q.j, q.k])
 }
 
 /// Per-coordinate statistics of x over the training data: mean and standard deviation (the
@@ -129,21 +124,20 @@ impl Normalizer {
         }
         let deltas: Vec<Vec<f64>> = rows
             .iter()
-            .map(|x| {
-                f.relative
-                    .iter()
-                    .flat_map(|r| {
-                        let (o, g) = (f.outputs[r.output].offset, f.given[r.given].offset);
-                        let mut d = relative_pose(&x[o..o + 7], &x[g..g + 7]);
-                        let big = (3..7)
-                            .max_by(|&a, &b| d[a].abs().total_cmp(&d[b].abs()))
-                            .unwrap_or(3);
-                        if d[big] < 0.0 {
-                            d[3..].iter_mut().for_each(|v| *v = -*v);
-                        }
-                        d
-                    })
-                    .collect()
+            .filter_map(|x| {
+                let mut row = Vec::with_capacity(7 * f.relative.len());
+                for r in &f.relative {
+                    let (o, g) = (f.outputs[r.output].offset, f.given[r.given].offset);
+                    let mut d = relative_pose(x, o, g)?;
+                    let big = (3..7)
+                        .max_by(|&a, &b| d[a].abs().total_cmp(&d[b].abs()))
+                        .unwrap_or(3);
+                    if d[big] < 0.0 {
+                        d[3..].iter_mut().for_each(|v| *v = -*v);
+                    }
+                    row.extend(d);
+                }
+                Some(row)
             })
             .collect();
         Some(Self::fit(&deltas, 7 * f.relative.len()))

@@ -12,11 +12,12 @@ use serde::Serialize;
 
 use super::ModelSampler;
 use crate::check::problem::Sense;
-use crate::features::{verdict, Features, Tolerances};
+use crate::data::{solve, SeedError, Seeder};
+use crate::features::{Features, Tolerances};
 use crate::geometry::scene::Scene;
 use crate::learn::spec::SlotKind;
 use crate::learn::Result;
-use crate::project::{FeatureResiduals, Manifold, Options, Projector};
+use crate::project::Options;
 
 /// One constraint's mean squared violation ‖φ‖² (inequalities relu'd) over the samples.
 #[derive(Debug, Clone, Serialize)]
@@ -198,7 +199,7 @@ pub fn chain_report(
     let mut chain_total = 0.0;
     // per factor, its data-conditioned samples (rows of x) for the mode counts
     let mut alone_rows: Vec<Vec<Vec<f64>>> = vec![Vec::new(); nf];
-    let mut exact = ExactProjection::new(features, pairs, nf, projected);
+    let mut exact = ExactProjection::new(features, nf, projected);
     for (scene, x) in pairs {
         let emb = sampler.embed(scene)?;
         let row: Vec<f32> = x.iter().map(|&v| v as f32).collect();
@@ -309,28 +310,34 @@ struct ExactProjection<'a> {
     /// feasible[k]: seeds with k exact modules that passed; `tried` per k alike.
     feasible: Vec<usize>,
     tried: usize,
-    projector: Option<(FeatureResiduals<'a>, Projector)>,
+}
+
+/// Hands out seeds drawn beforehand, in order (to run them through [`solve`]).
+struct Drawn(std::vec::IntoIter<Vec<f64>>);
+
+impl Seeder for Drawn {
+    fn seed(
+        &mut self,
+        _: &Scene,
+        _: &mut ChaCha8Rng,
+        out: &mut [f64],
+    ) -> std::result::Result<(), SeedError> {
+        let x = self.0.next().ok_or_else(|| SeedError {
+            seeder: "diagnose".into(),
+            message: "more trials than seeds drawn".into(),
+        })?;
+        out.copy_from_slice(&x);
+        Ok(())
+    }
 }
 
 impl<'a> ExactProjection<'a> {
-    fn new(
-        features: &'a Features,
-        pairs: &[(Scene, Vec<f64>)],
-        modules: usize,
-        projected: usize,
-    ) -> Self {
-        let projector = pairs.first().filter(|_| projected > 0).map(|(scene, _)| {
-            let r = FeatureResiduals::new(features, &features.all(), scene);
-            let manifold = Manifold::of_problem(features.problem());
-            let p = Projector::for_residuals(Options::default(), manifold, &r);
-            (r, p)
-        });
+    fn new(features: &'a Features, modules: usize, projected: usize) -> Self {
         Self {
             features,
             projected,
             feasible: vec![0; modules + 1],
             tried: 0,
-            projector,
         }
     }
 
@@ -343,23 +350,26 @@ impl<'a> ExactProjection<'a> {
         data: &Tensor,
         rng: &mut ChaCha8Rng,
     ) -> Result<()> {
-        let Some((r, p)) = &mut self.projector else {
+        if self.projected == 0 {
             return Ok(());
-        };
-        r.set_scene(scene);
+        }
         let x = data.narrow(0, 0, 1)?.repeat((self.projected, 1))?;
         for (k, count) in self.feasible.iter_mut().enumerate() {
             let seeds = sampler.complete(emb, x.clone(), k, rng)?;
-            for seed in seeds.to_dtype(DType::F64)?.to_vec2::<f64>()? {
-                let out = p.project(r, &seed);
-                if out.is_feasible()
-                    && verdict(self.features, out.x(), scene, Tolerances::default()).feasible
-                {
-                    *count += 1;
-                }
-            }
+            let mut drawn = Drawn(seeds.to_dtype(DType::F64)?.to_vec2::<f64>()?.into_iter());
+            let report = solve(
+                self.features,
+                scene,
+                &mut drawn,
+                self.projected,
+                rng,
+                Options::default(),
+                Tolerances::default(),
+            )
+            .map_err(|e| crate::learn::LearnError::Data(e.to_string()))?;
+            *count += report.feasible();
         }
-        self.tried += x.dim(0)?;
+        self.tried += self.projected;
         Ok(())
     }
 
