@@ -56,23 +56,32 @@ const SCENES: usize = 3;
 
 /// `dgcs eval --json` with the two baselines on 3 problems × 2 repetitions × 3 trials.
 fn eval_baselines(out: &Path) -> (Value, String) {
-    let run = dgcs(&[
+    eval_baselines_with(out, &[])
+}
+
+/// [`eval_baselines`] with more arguments.
+fn eval_baselines_with(out: &Path, more: &[&str]) -> (Value, String) {
+    let (scenes, trials) = (SCENES.to_string(), TRIALS.to_string());
+    let (file, data) = (pick_place(), training_data());
+    let mut args = vec![
         "eval",
-        path(&pick_place()),
+        path(&file),
         "--seeders",
         "rand,rand_data",
         "--data",
-        path(&training_data()),
+        path(&data),
         "--scenes",
-        &SCENES.to_string(),
+        &scenes,
         "--repeats",
         "2",
         "--trials",
-        &TRIALS.to_string(),
+        &trials,
         "--out",
         path(out),
         "--json",
-    ]);
+    ];
+    args.extend_from_slice(more);
+    let run = dgcs(&args);
     ok(&run);
     (
         serde_json::from_slice(&run.stdout).unwrap(),
@@ -165,6 +174,38 @@ fn eval_writes_consistent_results_and_reproduces_them() {
         rerun, results,
         "resumed from the journal alone, timings included"
     );
+}
+
+/// `--solvable REF`: the same summaries again over the problems REF holds a solution for.
+#[test]
+fn eval_summarizes_the_problems_with_a_known_solution_apart() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("a");
+    let (results, _) = eval_baselines(&out);
+    assert!(results.get("solvable").is_none(), "{results}");
+    let reference = dir.path().join("ref");
+    ok(&dgcs(&[
+        "data",
+        path(&pick_place()),
+        "--first",
+        "1000000",
+        "--scenes",
+        "2",
+        "--out",
+        path(&reference),
+    ]));
+    // the same directory: every unit is in the journal, only the summaries are new
+    let (with, _) = eval_baselines_with(&out, &["--solvable", path(&reference)]);
+    assert_eq!(with["seeders"], results["seeders"]);
+    let solvable = &with["solvable"];
+    let known = solvable["scenes"].as_u64().unwrap();
+    assert!(known <= 2, "{solvable}");
+    for name in ["rand", "rand_data"] {
+        let s = &solvable["seeders"][name];
+        let hist: Vec<u64> = serde_json::from_value(s["histogram"].clone()).unwrap();
+        assert_eq!(hist.iter().sum::<u64>(), known, "{name}: {s}");
+        assert!(s["solved"].as_f64().unwrap() <= known as f64, "{name}: {s}");
+    }
 }
 
 #[test]

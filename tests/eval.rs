@@ -171,11 +171,23 @@ fn the_demo_prints_the_seeders_and_writes_its_figures() {
             "{name}: mean trial {mean} ms"
         );
     }
+    // the evaluation scenes' known solutions: each seeder's mean over those it names
+    let solvable = &json["solvable"];
+    let known = solvable["scenes"].as_u64().unwrap();
+    assert!(known <= 2, "{solvable}");
+    for name in ["deep", "deep_staged", "rand", "rand_data"] {
+        let t = solvable["mean_trials"][name].as_f64();
+        match known {
+            0 => assert!(t.is_none(), "{solvable}"),
+            _ => assert!((1.0..=2.0).contains(&t.unwrap()), "{name}: {solvable}"),
+        }
+    }
     for file in [
         "trials_histogram.png",
         "success_rate.png",
         "model/manifest.json",
         "data/meta.json",
+        "eval_reference/meta.json",
     ] {
         assert!(out.path().join(file).is_file(), "{file} missing");
     }

@@ -114,7 +114,9 @@ pub fn run(args: Args) -> miette::Result<()> {
         &args,
     );
     let results = evaluate(&file, &data_dir, &model_dir, &fine_tuned_dir, &args)?;
-    let table = format_table(&results, args.eval_scenes as usize, args.trials);
+    let solvable = solvable_scenes(&file, &args)?;
+    let mut table = format_table(&results, args.eval_scenes as usize, args.trials);
+    table.push_str(&solvable_line(&results, &solvable));
     let figures = write_figures(&results, &args.out, args.trials);
     let warning = deep_warning(&results);
     if let Some(w) = &warning {
@@ -148,6 +150,14 @@ pub fn run(args: Args) -> miette::Result<()> {
             "evaluation_scenes": args.eval_scenes,
             "trials": args.trials,
             "seeders": seeders,
+            "solvable": {
+                "reference": solvable.1.display().to_string(),
+                "scenes": solvable.0.iter().filter(|&&k| k).count(),
+                "mean_trials": results
+                    .iter()
+                    .map(|r| (r.name.clone(), json!(mean_over(&r.trials_per_scene, &solvable.0))))
+                    .collect::<serde_json::Map<_, _>>(),
+            },
             "warnings": warning.iter().collect::<Vec<_>>(),
         });
         println!("{}", serde_json::to_string_pretty(&out).into_diagnostic()?);
@@ -162,6 +172,67 @@ pub fn run(args: Args) -> miette::Result<()> {
         }
     }
     Ok(())
+}
+
+/// Attempts per evaluation scene of the search for a known solution: far more than any
+/// seeder gets, so a scene it leaves unsolved is very likely infeasible.
+const SOLVABLE_ATTEMPTS: usize = 400;
+
+/// Which evaluation scenes have a known solution (in order), from a search written to
+/// `--out`/eval_reference (resumable like the rest).
+fn solvable_scenes(file: &Path, args: &Args) -> miette::Result<(Vec<bool>, PathBuf)> {
+    let dir = args.out.join("eval_reference");
+    super::data::run(super::data::Args {
+        file: file.to_path_buf(),
+        scenes: args.eval_scenes,
+        out: dir.clone(),
+        first: EVALUATION_START,
+        per_scene: 1,
+        reference: false,
+        max_attempts: Some(SOLVABLE_ATTEMPTS),
+        stage_backups: crate::data::DEFAULT_STAGE_BACKUPS,
+        stage_retries: None,
+        json: false,
+    })?;
+    let inst = super::Instance::load(file)?;
+    let (known, _) = super::eval::known_solvable(&dir, &inst.plan)?;
+    let solvable = (EVALUATION_START..EVALUATION_START + args.eval_scenes)
+        .map(|n| known.contains(&n))
+        .collect();
+    Ok((solvable, dir))
+}
+
+/// Mean of `trials` over the scenes marked in `keep`; NaN for none.
+fn mean_over(trials: &[usize], keep: &[bool]) -> f64 {
+    let kept: Vec<f64> = trials
+        .iter()
+        .zip(keep)
+        .filter(|(_, &k)| k)
+        .map(|(&t, _)| t as f64)
+        .collect();
+    kept.iter().sum::<f64>() / kept.len() as f64
+}
+
+/// The mean trials over the scenes with a known solution: the paper's evaluation problems
+/// are solved instances, and a scene no seeder can solve adds the cap to every mean.
+fn solvable_line(results: &[SeederResult], solvable: &(Vec<bool>, PathBuf)) -> String {
+    let n = solvable.0.iter().filter(|&&k| k).count();
+    let means: Vec<String> = results
+        .iter()
+        .map(|r| {
+            format!(
+                "{} {:.2}",
+                r.name,
+                mean_over(&r.trials_per_scene, &solvable.0)
+            )
+        })
+        .collect();
+    format!(
+        "\nmean trials over the {n} of {} scenes with a known solution ({}): {}\n",
+        solvable.0.len(),
+        solvable.1.display(),
+        means.join(", ")
+    )
 }
 
 /// Deep must never be silently worse than the baseline it is meant to beat.

@@ -42,6 +42,11 @@ pub struct Args {
     /// Training dataset (needed by the rand_data seeder).
     #[arg(long)]
     pub data: Option<PathBuf>,
+    /// Reference solutions of the evaluation problems (`dgcs data FILE --first 1000000
+    /// --scenes N`): the results are also summarized over the problems it solved, as in the
+    /// paper, whose evaluation problems are solved instances (`solvable` in results.json).
+    #[arg(long)]
+    pub solvable: Option<PathBuf>,
     /// Output directory: journal, results.json, figures (resumable).
     #[arg(long)]
     pub out: PathBuf,
@@ -103,6 +108,11 @@ pub fn run(args: Args) -> miette::Result<()> {
         }
         _ => None,
     };
+    let solvable = args
+        .solvable
+        .as_ref()
+        .map(|dir| known_solvable(dir, plan))
+        .transpose()?;
     let inputs = Inputs {
         problem: plan.problem.name.clone(),
         plan_hash: plan.hash(),
@@ -111,6 +121,7 @@ pub fn run(args: Args) -> miette::Result<()> {
         rand: RandSeeder::new(&inst.features),
         model: sampler.as_ref().map(|(s, fp)| (s, fp.clone())),
         training,
+        solvable,
     };
     let spec = Spec {
         first: args.first,
@@ -211,4 +222,18 @@ fn write_figures(results: &Results, out: &std::path::Path) -> Result<Vec<String>
         hist.display().to_string(),
         cumulative.display().to_string(),
     ])
+}
+
+/// The scene numbers the dataset in `dir` holds a solution for, and how to name it.
+pub fn known_solvable(
+    dir: &std::path::Path,
+    plan: &crate::graph::Plan,
+) -> miette::Result<(std::collections::BTreeSet<u64>, String)> {
+    let data = Dataset::load(dir, plan).map_err(|e| miette!("--solvable: {e}"))?;
+    let known = data
+        .solutions
+        .iter()
+        .map(|s| data.scenes[s.scene].number)
+        .collect();
+    Ok((known, dir.display().to_string()))
 }

@@ -10,7 +10,7 @@
 //! units were made from (plan, cap, model, training data); a rerun with other inputs is
 //! refused rather than mixed. `results.json` is written atomically once every unit is done.
 
-use std::collections::{BTreeMap, HashSet};
+use std::collections::{BTreeMap, BTreeSet, HashSet};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::AtomicBool;
 
@@ -102,6 +102,9 @@ pub struct Inputs<'a> {
     pub features: &'a Features,
     pub scenes: &'a [Scene],
     pub rand: RandSeeder,
+    /// Problems known to have a solution and where that is known from (`--solvable`): the
+    /// results are also summarized over those of `scenes`.
+    pub solvable: Option<(BTreeSet<u64>, String)>,
     /// The model and its fingerprint (`units::model_fingerprint`), for `deep`.
     pub model: Option<(&'a ModelSampler, String)>,
     /// Training solutions and their fingerprint, for `rand_data`.
@@ -204,6 +207,21 @@ pub struct Results {
     pub repeats: usize,
     pub trials: usize,
     pub machine: Machine,
+    pub seeders: BTreeMap<String, SeederSummary>,
+    /// The same summaries over the problems a reference dataset solved (`--solvable`).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub solvable: Option<Solvable>,
+}
+
+/// Results over the evaluation problems known to have a solution: the paper's protocol, whose
+/// evaluation problems come from a dataset of solved instances. A problem that no seeder can
+/// solve adds the cap to every seeder's mean trials and pulls their ratios towards 1.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Solvable {
+    /// Where the known solutions come from.
+    pub reference: String,
+    /// How many of the evaluated problems it solved.
+    pub scenes: usize,
     pub seeders: BTreeMap<String, SeederSummary>,
 }
 
@@ -379,17 +397,31 @@ pub fn run(
     let mut all = earlier;
     all.extend(finished);
     let numbers: Vec<u64> = inputs.scenes.iter().map(|s| s.number).collect();
-    let seeders = spec
-        .seeders
-        .iter()
-        .map(|k| {
-            let units: Vec<&Unit> = all.iter().filter(|u| u.seeder == k.name()).collect();
-            (
-                k.name().to_string(),
-                summarize(&units, &numbers, spec.repeats, spec.trials),
-            )
-        })
-        .collect();
+    let summaries = |numbers: &[u64]| -> BTreeMap<String, SeederSummary> {
+        spec.seeders
+            .iter()
+            .map(|k| {
+                let units: Vec<&Unit> = all.iter().filter(|u| u.seeder == k.name()).collect();
+                (
+                    k.name().to_string(),
+                    summarize(&units, numbers, spec.repeats, spec.trials),
+                )
+            })
+            .collect()
+    };
+    let seeders = summaries(&numbers);
+    let solvable = inputs.solvable.as_ref().map(|(known, reference)| {
+        let numbers: Vec<u64> = numbers
+            .iter()
+            .copied()
+            .filter(|n| known.contains(n))
+            .collect();
+        Solvable {
+            reference: reference.clone(),
+            scenes: numbers.len(),
+            seeders: summaries(&numbers),
+        }
+    });
     let results = Results {
         problem: inputs.problem.clone(),
         first: spec.first,
@@ -398,6 +430,7 @@ pub fn run(
         trials: spec.trials,
         machine: Machine::this(),
         seeders,
+        solvable,
     };
     let path = out.join(RESULTS_FILE);
     let text = serde_json::to_string_pretty(&results).expect("results serialize");
@@ -620,23 +653,35 @@ pub fn format_table(results: &Results) -> String {
         results.machine.threads,
         results.machine.cores,
     );
+    rows_of(&mut s, &results.seeders, results.scenes as usize);
+    s.push_str("\n(projection ms: median / 90th percentile)\n");
+    if let Some(k) = &results.solvable {
+        s.push_str(&format!(
+            "\nover the {} of these problems that {} solved:\n",
+            k.scenes, k.reference
+        ));
+        rows_of(&mut s, &k.seeders, k.scenes);
+    }
+    s
+}
+
+/// The table's header and one row per seeder, `scenes` problems.
+fn rows_of(s: &mut String, seeders: &BTreeMap<String, SeederSummary>, scenes: usize) {
     s.push_str(&format!(
         "{:<10} {:>12} {:>16} {:>14} {:>10} {:>15}\n",
         "seeder", "success rate", "mean trials", "solved", "wall s", "projection ms"
     ));
-    for (name, r) in &results.seeders {
+    for (name, r) in seeders {
         s.push_str(&format!(
             "{:<10} {:>12.3} {:>16} {:>14} {:>10.1} {:>15}\n",
             name,
             r.success_rate,
             format!("{:.2} ± {:.2}", r.mean_trials, r.mean_trials_std),
-            format!("{:.1}/{}", r.solved, results.scenes),
+            format!("{:.1}/{}", r.solved, scenes),
             r.wall_s,
             format!("{:.3} / {:.3}", r.projection_ms.median, r.projection_ms.p90),
         ));
     }
-    s.push_str("\n(projection ms: median / 90th percentile)\n");
-    s
 }
 
 #[cfg(test)]
