@@ -163,7 +163,8 @@ impl Manifest {
             };
             if !same {
                 return Err(mismatch(format!(
-                    "module {i}: the model's is {}, the problem's is {}",
+                    "module {i}: the model's is {}, the problem's is {}; weights trained for \
+                     another module cannot be converted: train again into a new --out",
                     signature(a),
                     signature(b)
                 )));
@@ -376,6 +377,7 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(e.contains("module 2") && e.contains("q1|t"), "{e}");
+        assert!(e.contains("train again into a new --out"), "{e}");
 
         let e = back
             .check_matches(dir.path(), "abc", &m.spec.joint())
