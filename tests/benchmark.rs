@@ -200,7 +200,13 @@ fn eval_summarizes_the_problems_with_a_known_solution_apart() {
     let solvable = &with["solvable"];
     let known = solvable["scenes"].as_u64().unwrap();
     assert!(known <= 2, "{solvable}");
-    for name in ["rand", "rand_data"] {
+    if known == 0 {
+        assert!(
+            solvable["seeders"].as_object().unwrap().is_empty(),
+            "{solvable}"
+        );
+    }
+    for name in ["rand", "rand_data"].into_iter().filter(|_| known > 0) {
         let s = &solvable["seeders"][name];
         let hist: Vec<u64> = serde_json::from_value(s["histogram"].clone()).unwrap();
         assert_eq!(hist.iter().sum::<u64>(), known, "{name}: {s}");

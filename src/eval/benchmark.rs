@@ -222,6 +222,7 @@ pub struct Solvable {
     pub reference: String,
     /// How many of the evaluated problems it solved.
     pub scenes: usize,
+    /// Empty when it solved none of them.
     pub seeders: BTreeMap<String, SeederSummary>,
 }
 
@@ -419,7 +420,11 @@ pub fn run(
         Solvable {
             reference: reference.clone(),
             scenes: numbers.len(),
-            seeders: summaries(&numbers),
+            // none known: no summaries, rather than means over nothing
+            seeders: match numbers.is_empty() {
+                true => BTreeMap::new(),
+                false => summaries(&numbers),
+            },
         }
     });
     let results = Results {
