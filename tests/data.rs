@@ -294,10 +294,11 @@ fn the_tower_puts_box_a_on_box_b_where_it_was_moved() {
 /// one, one arm moving two boxes in sequence (the placed box_a an obstacle for box_b's
 /// pick and place), a box put on another (`place … on = base`), a tall box laid down on
 /// its side (`face = +x`), a box put on another that was just moved (`on = base at p`) and
-/// a box held over a region to be dropped (`above`) and a bar carried by two arms at once
-/// (two grasps of one object at the same poses). Each gets verified solutions on most of
-/// 10 scenes (400 scenes: 370, 363, 373, 348, 345, 383 and 393 solved, docs/data.md and
-/// docs/gallery.md).
+/// a box held over a region to be dropped (`above`), a bar carried by two arms at once
+/// (two grasps of one object at the same poses) and a handover between two different arms
+/// (a UR5e to a Panda: each hand's geometry from its own URDF). Each gets verified
+/// solutions on most of 10 scenes (400 scenes: 370, 363, 373, 348, 345, 383, 393 and 391
+/// solved, docs/data.md and docs/gallery.md).
 #[test]
 fn gallery_problems_get_verified_solutions() {
     for name in [
@@ -308,6 +309,7 @@ fn gallery_problems_get_verified_solutions() {
         "gallery/tower",
         "gallery/drop",
         "gallery/carry",
+        "gallery/ur5e_to_panda",
     ] {
         let solved = verified_solutions(name);
         assert!(solved >= 7, "{name}: {solved} of 10");
@@ -500,7 +502,8 @@ fn sorted_lines(dir: &Path) -> Vec<String> {
 }
 
 /// With back-ups, a fixed scene range gives the same dataset in two runs, and a run
-/// interrupted after one scene and resumed gives that dataset too.
+/// interrupted after one scene and resumed gives that dataset too. Scenes 26-31: one of
+/// them (31) needs back-ups; the Rand references solve the first 20 at once.
 #[test]
 fn generation_with_back_ups_is_deterministic_and_resumes() {
     let (plan, features, dist) = load("handover");
@@ -513,7 +516,7 @@ fn generation_with_back_ups_is_deterministic_and_resumes() {
             stop_after,
             stop: &stop,
         };
-        generate(&plan, &dist, dir, 0..6, &opts, &progress, &stop).unwrap()
+        generate(&plan, &dist, dir, 26..32, &opts, &progress, &stop).unwrap()
     };
     let (a, b, c) = (
         tempfile::tempdir().unwrap(),

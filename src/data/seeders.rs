@@ -13,12 +13,12 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
 use crate::check::problem::{
-    ConstraintKind, Face, PoseExpr, Problem, RobotId, Sense, Support, VarId, VarType,
+    Body, ConstraintKind, Face, PoseExpr, Problem, RobotId, Sense, Support, VarId, VarType,
 };
 use crate::features::{Features, GRASP_FACE_MARGIN};
-use crate::geometry::collision::{exact_signed_distance, link_shape, PlacedShape};
+use crate::geometry::collision::{exact_signed_distance, link_shape, obstacle_shapes, PlacedShape};
 use crate::geometry::robot::{se2_to_isometry, Gripper, Robot};
-use crate::geometry::scene::Scene;
+use crate::geometry::scene::{Obstacle, Scene};
 
 /// Writes a seed for all of x into `out` (length `Problem::dim()`). A seeder that cannot
 /// (a learned model whose networks fail) returns an error, which stops the run: a failing
@@ -211,6 +211,9 @@ struct Hold {
     mount: Mount,
     grasp: Option<VarId>,
     at: At,
+    /// The obstacle groups a `collision_free` constraint keeps the robot at `q` clear of:
+    /// the hand must clear them where it holds.
+    obstacles: Vec<String>,
 }
 
 /// The reference of a grasp variable (`grasp(object, t)`).
@@ -279,8 +282,8 @@ enum Draw {
 /// (first hand's arm, second hand's arm, first grasp's rotation index).
 type SecondKey = (usize, usize, usize);
 
-/// What a holding pose equality reads: (robot, link, base, grasp, where).
-type HoldOf = (RobotId, String, Option<VarId>, Option<VarId>, At);
+/// What a holding pose equality reads: (robot, link, joints, base, grasp, where).
+type HoldOf = (RobotId, String, VarId, Option<VarId>, Option<VarId>, At);
 
 /// The *Rand* baseline.
 #[derive(Debug, Clone)]
@@ -311,15 +314,21 @@ fn hold_of(problem: &Problem, kind: &ConstraintKind) -> Option<HoldOf> {
     let se3 = |v: VarId| matches!(problem.variables.get(v).map(|v| v.ty), Some(VarType::Se3));
     let frame = |e: &PoseExpr| match e {
         PoseExpr::Frame {
-            robot, link, base, ..
-        } => Some((*robot, link.clone(), *base, None)),
+            robot,
+            link,
+            q,
+            base,
+        } => Some((*robot, link.clone(), *q, *base, None)),
         PoseExpr::Compose { a, b } => match (a.as_ref(), b.as_ref()) {
             (
                 PoseExpr::Frame {
-                    robot, link, base, ..
+                    robot,
+                    link,
+                    q,
+                    base,
                 },
                 PoseExpr::Var { var },
-            ) if se3(*var) => Some((*robot, link.clone(), *base, Some(*var))),
+            ) if se3(*var) => Some((*robot, link.clone(), *q, *base, Some(*var))),
             _ => None,
         },
         _ => None,
@@ -337,7 +346,35 @@ fn hold_of(problem: &Problem, kind: &ConstraintKind) -> Option<HoldOf> {
         (Some(f), Some(a)) => (f, a),
         _ => (frame(rhs)?, at(lhs)?),
     };
-    Some((f.0, f.1, f.2, f.3, a))
+    Some((f.0, f.1, f.2, f.3, f.4, a))
+}
+
+/// What reaching one hold adds to a grasp rotation's score; clearing the obstacles there
+/// adds 1, so reach counts first (a grasp has fewer holds than this).
+const HOLD_SCORE: usize = 16;
+
+/// The obstacle groups that some `collision_free` constraint keeps `robot` at joints `q`
+/// clear of.
+fn obstacles_of(problem: &Problem, robot: RobotId, q: VarId) -> Vec<String> {
+    let mut out: Vec<String> = Vec::new();
+    for c in &problem.constraints {
+        let ConstraintKind::CollisionFree { bodies, .. } = &c.kind else {
+            continue;
+        };
+        let mine = bodies
+            .iter()
+            .any(|b| matches!(b, Body::Robot { robot: r, q: bq, .. } if *r == robot && *bq == q));
+        for b in bodies.iter().filter(|_| mine) {
+            if let Body::Obstacles { entity } = b {
+                if let Some(e) = problem.entities.get(*entity) {
+                    if !out.contains(&e.name) {
+                        out.push(e.name.clone());
+                    }
+                }
+            }
+        }
+    }
+    out
 }
 
 impl RandSeeder {
@@ -388,7 +425,7 @@ impl RandSeeder {
         let mut arms: Vec<Arm> = Vec::new();
         let mut holds: Vec<Hold> = Vec::new();
         for c in &problem.constraints {
-            let Some((robot, link, base, grasp, at)) = hold_of(problem, &c.kind) else {
+            let Some((robot, link, q, base, grasp, at)) = hold_of(problem, &c.kind) else {
                 continue;
             };
             let (Some(model), decl) = (robots.get(robot), problem.robots.get(robot)) else {
@@ -420,6 +457,7 @@ impl RandSeeder {
                 mount,
                 grasp,
                 at,
+                obstacles: obstacles_of(problem, robot, q),
             });
         }
         // grasps, and which of them hold an object another hand already holds
@@ -833,8 +871,11 @@ impl RandSeeder {
         )
     }
 
-    /// The rotations of the box in the tool frame a grasp may take, and how many of its
-    /// holds (all but `skip`) each reaches; only the best-scoring ones are returned.
+    /// The rotations of the box in the tool frame a grasp may take, and their score: how
+    /// many of its holds (all but `skip`) each reaches ([`can_hold`](Self::can_hold)), then,
+    /// between rotations that reach as many, at how many of those the hand also clears the
+    /// obstacles its configuration must clear (`HOLD_SCORE` per hold reached, 1 per hold
+    /// clear). Only the best-scoring ones are returned.
     fn grasp_options(
         &self,
         g: &GraspRef,
@@ -886,11 +927,15 @@ impl RandSeeder {
                 .holds
                 .iter()
                 .filter(|h| !matches!(h.at, At::Var(w) if Some(w) == skip))
-                .filter(|h| {
-                    self.pose_at(&h.at, scene, x, trial)
-                        .is_some_and(|p| self.can_hold(h, &(p * t.inverse()), scene))
+                .filter_map(|h| {
+                    let tool = self.pose_at(&h.at, scene, x, trial)? * t.inverse();
+                    self.can_hold(h, &tool, scene).then(|| {
+                        let hand = &self.arms[h.arm].hand;
+                        let clear = hand_clears_obstacles(hand, &tool, scene, &h.obstacles);
+                        HOLD_SCORE + usize::from(clear)
+                    })
                 })
-                .count();
+                .sum();
             best = best.max(score);
             scored.push((r, score));
         }
@@ -1285,12 +1330,8 @@ impl RandSeeder {
                 }
             }
         }
-        let k = match scores[0].cmp(&scores[1]) {
-            std::cmp::Ordering::Greater => 0,
-            std::cmp::Ordering::Less => 1,
-            std::cmp::Ordering::Equal if holders.is_empty() => 0,
-            std::cmp::Ordering::Equal => rng.random_range(0..2),
-        };
+        // a tie says nothing about the faces: the one the place names
+        let k = usize::from(scores[1] > scores[0]);
         let offset = self.draws[v].0;
         write_pose(
             &Isometry3::from_parts(Translation3::from(p), faces[k]),
@@ -1457,6 +1498,51 @@ fn hand_clears_table(hand: &Gripper, tool: &Isometry3<f64>, scene: &Scene) -> bo
                     .half_extent(&(at.rotation.inverse() * Vector3::z()))
                 >= CLEARANCE
     })
+}
+
+/// Whether the hand at tool pose `tool` keeps [`CLEARANCE`] from every box of the obstacle
+/// groups `groups` (exact geometry; boxes beyond the hand's reach are skipped).
+fn hand_clears_obstacles(
+    hand: &Gripper,
+    tool: &Isometry3<f64>,
+    scene: &Scene,
+    groups: &[String],
+) -> bool {
+    let reach = hand
+        .shapes
+        .iter()
+        .map(|s| {
+            let c = s.origin.translation.vector;
+            c.norm()
+                + (0..3)
+                    .map(|k| s.geometry.half_extent(&Vector3::ith(k, 1.0)))
+                    .sum::<f64>()
+        })
+        .fold(0.0, f64::max);
+    let at = tool.translation.vector;
+    let near: Vec<Obstacle> = scene
+        .obstacles
+        .iter()
+        .filter(|(name, _)| groups.contains(name))
+        .flat_map(|(_, boxes)| boxes.iter())
+        .filter(|o| {
+            let half = Vector3::from(o.size).norm() / 2.0;
+            (Vector3::from(o.center) - at).norm() <= reach + half + CLEARANCE
+        })
+        .cloned()
+        .collect();
+    if near.is_empty() {
+        return true;
+    }
+    let shapes: Vec<PlacedShape> = hand
+        .shapes
+        .iter()
+        .map(|s| {
+            let (local, shape) = link_shape(s);
+            (tool * local, shape)
+        })
+        .collect();
+    exact_signed_distance(&shapes, &obstacle_shapes(&near)) > CLEARANCE
 }
 
 /// Whether two hands holding one box, at grasps `ta` and `tb` (the box in each tool

@@ -327,3 +327,47 @@ fn a_held_pose_meets_the_above_constraint_on_it() {
     }
     assert!(over >= 18, "{over} of 20 over the goal");
 }
+
+/// The box's axis the fingers close along, in its frame (0: x, 1: y, 2: z), for the grasp
+/// reference `t` (the box in the tool frame; the Panda's fingers lie along the tool's y).
+fn finger_axis(t: &Isometry3<f64>) -> usize {
+    let f = t.rotation.inverse() * Vector3::y();
+    (0..3)
+        .max_by(|&a, &b| f[a].abs().total_cmp(&f[b].abs()))
+        .unwrap()
+}
+
+#[test]
+fn a_grasp_whose_hand_would_hit_an_obstacle_at_the_pick_is_not_drawn() {
+    let (plan, seeder, dist) = load("problems/pick_place.cg");
+    let t = var(&plan, "t");
+    let mut scene = dist.generate(3).expect("scene");
+    let start = scene.object("box").unwrap().start;
+    let size = scene.object("box").unwrap().size;
+    let draw_axes = |scene: &Scene| {
+        let mut rng = ChaCha8Rng::seed_from_u64(11);
+        let mut x = vec![0.0; plan.problem.dim()];
+        let mut axes = [0usize; 3];
+        for _ in 0..40 {
+            seeder.draw(scene, &mut rng, &mut x);
+            axes[finger_axis(&read_pose(&x[seeder.draws[t].0..]).unwrap())] += 1;
+        }
+        axes
+    };
+    // nothing near the box: the fingers close along either horizontal axis
+    scene.obstacles[0].1.clear();
+    let free = draw_axes(&scene);
+    assert!(free[0] > 5 && free[1] > 5, "{free:?}");
+    // a tall block 4 cm beside the box's +x face: a hand whose fingers close along x
+    // (its body reaches 10 cm along them) would hit it, one closing along y clears it
+    let yaw = start.rotation.euler_angles().2;
+    let d = start.rotation * Vector3::x() * (size[0] / 2.0 + 0.04 + 0.03);
+    let c = start.translation.vector + d;
+    scene.obstacles[0].1.push(crate::geometry::scene::Obstacle {
+        center: [c.x, c.y, 0.1],
+        size: [0.06, 0.06, 0.2],
+        yaw,
+    });
+    let blocked = draw_axes(&scene);
+    assert_eq!(blocked, [0, 40, 0], "free: {free:?}");
+}
