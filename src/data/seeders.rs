@@ -13,7 +13,8 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
 use crate::check::problem::{
-    Body, ConstraintKind, Face, PoseExpr, Problem, RobotId, Sense, Support, VarId, VarType,
+    Body, ConstraintKind, EntityId, Face, PoseExpr, Problem, RobotId, Sense, Support, VarId,
+    VarType,
 };
 use crate::features::{Features, GRASP_FACE_MARGIN};
 use crate::geometry::collision::{exact_signed_distance, link_shape, obstacle_shapes, PlacedShape};
@@ -211,9 +212,9 @@ struct Hold {
     mount: Mount,
     grasp: Option<VarId>,
     at: At,
-    /// The obstacle groups a `collision_free` constraint keeps the robot at `q` clear of:
-    /// the hand must clear them where it holds.
-    obstacles: Vec<String>,
+    /// What a `collision_free` constraint keeps the robot at `q` clear of and stands still:
+    /// the hand must clear it where it holds.
+    obstacles: Fixed,
 }
 
 /// The reference of a grasp variable (`grasp(object, t)`).
@@ -353,10 +354,23 @@ fn hold_of(problem: &Problem, kind: &ConstraintKind) -> Option<HoldOf> {
 /// adds 1, so reach counts first (a grasp has fewer holds than this).
 const HOLD_SCORE: usize = 16;
 
-/// The obstacle groups that some `collision_free` constraint keeps `robot` at joints `q`
-/// clear of.
-fn obstacles_of(problem: &Problem, robot: RobotId, q: VarId) -> Vec<String> {
-    let mut out: Vec<String> = Vec::new();
+/// Scene bodies that do not move: obstacle groups, and objects at their start pose.
+#[derive(Debug, Clone, Default)]
+struct Fixed {
+    groups: Vec<String>,
+    objects: Vec<String>,
+}
+
+/// What some `collision_free` constraint keeps `robot` at joints `q` clear of and does not
+/// move: its obstacle groups, and the objects it names at their start (`box_b`).
+fn obstacles_of(problem: &Problem, robot: RobotId, q: VarId) -> Fixed {
+    let mut out = Fixed::default();
+    let name = |e: EntityId| problem.entities.get(e).map(|e| e.name.clone());
+    let push = |list: &mut Vec<String>, n: Option<String>| {
+        if let Some(n) = n.filter(|n| !list.contains(n)) {
+            list.push(n);
+        }
+    };
     for c in &problem.constraints {
         let ConstraintKind::CollisionFree { bodies, .. } = &c.kind else {
             continue;
@@ -365,12 +379,13 @@ fn obstacles_of(problem: &Problem, robot: RobotId, q: VarId) -> Vec<String> {
             .iter()
             .any(|b| matches!(b, Body::Robot { robot: r, q: bq, .. } if *r == robot && *bq == q));
         for b in bodies.iter().filter(|_| mine) {
-            if let Body::Obstacles { entity } = b {
-                if let Some(e) = problem.entities.get(*entity) {
-                    if !out.contains(&e.name) {
-                        out.push(e.name.clone());
-                    }
-                }
+            match b {
+                Body::Obstacles { entity } => push(&mut out.groups, name(*entity)),
+                Body::Object {
+                    object,
+                    pose: PoseExpr::Start { object: o },
+                } if o == object => push(&mut out.objects, name(*object)),
+                _ => {}
             }
         }
     }
@@ -1500,13 +1515,14 @@ fn hand_clears_table(hand: &Gripper, tool: &Isometry3<f64>, scene: &Scene) -> bo
     })
 }
 
-/// Whether the hand at tool pose `tool` keeps [`CLEARANCE`] from every box of the obstacle
-/// groups `groups` (exact geometry; boxes beyond the hand's reach are skipped).
+/// Whether the hand at tool pose `tool` keeps [`CLEARANCE`] from every box of `fixed`:
+/// the obstacle groups, and the objects at their start (exact geometry; boxes beyond the
+/// hand's reach are skipped).
 fn hand_clears_obstacles(
     hand: &Gripper,
     tool: &Isometry3<f64>,
     scene: &Scene,
-    groups: &[String],
+    fixed: &Fixed,
 ) -> bool {
     let reach = hand
         .shapes
@@ -1520,16 +1536,28 @@ fn hand_clears_obstacles(
         })
         .fold(0.0, f64::max);
     let at = tool.translation.vector;
+    let objects = scene
+        .objects
+        .iter()
+        .filter(|o| fixed.objects.contains(&o.name))
+        .map(|o| {
+            let p = o.start.translation.vector;
+            Obstacle {
+                center: [p.x, p.y, p.z],
+                size: o.size,
+                yaw: o.start.rotation.euler_angles().2,
+            }
+        });
     let near: Vec<Obstacle> = scene
         .obstacles
         .iter()
-        .filter(|(name, _)| groups.contains(name))
-        .flat_map(|(_, boxes)| boxes.iter())
+        .filter(|(name, _)| fixed.groups.contains(name))
+        .flat_map(|(_, boxes)| boxes.iter().cloned())
+        .chain(objects)
         .filter(|o| {
             let half = Vector3::from(o.size).norm() / 2.0;
             (Vector3::from(o.center) - at).norm() <= reach + half + CLEARANCE
         })
-        .cloned()
         .collect();
     if near.is_empty() {
         return true;

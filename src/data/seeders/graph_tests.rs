@@ -371,3 +371,35 @@ fn a_grasp_whose_hand_would_hit_an_obstacle_at_the_pick_is_not_drawn() {
     let blocked = draw_axes(&scene);
     assert_eq!(blocked, [0, 40, 0], "free: {free:?}");
 }
+
+/// An object the pick's `collision_free` names at its start (stack: `box_b`) blocks grasps
+/// like an obstacle does.
+#[test]
+fn a_grasp_whose_hand_would_hit_a_standing_object_is_not_drawn() {
+    let (plan, seeder, dist) = load("problems/gallery/stack.cg");
+    let t = var(&plan, "t");
+    let mut scene = dist.generate(3).expect("scene");
+    scene.obstacles[0].1.clear();
+    let a = scene.object("box_a").unwrap().clone();
+    // box_b 5 mm beside box_a's +x face, turned with it
+    let b = scene
+        .objects
+        .iter_mut()
+        .find(|o| o.name == "box_b")
+        .unwrap();
+    let d = a.start.rotation * Vector3::x() * (a.size[0] / 2.0 + 0.005 + b.size[0] / 2.0);
+    b.start = Isometry3::from_parts(
+        Translation3::from(
+            a.start.translation.vector + d + Vector3::z() * (b.size[2] - a.size[2]) / 2.0,
+        ),
+        a.start.rotation,
+    );
+    let mut rng = ChaCha8Rng::seed_from_u64(12);
+    let mut x = vec![0.0; plan.problem.dim()];
+    let mut axes = [0usize; 3];
+    for _ in 0..40 {
+        seeder.draw(&scene, &mut rng, &mut x);
+        axes[finger_axis(&read_pose(&x[seeder.draws[t].0..]).unwrap())] += 1;
+    }
+    assert_eq!(axes, [0, 40, 0]);
+}
