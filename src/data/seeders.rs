@@ -1345,8 +1345,12 @@ impl RandSeeder {
                 }
             }
         }
-        // a tie says nothing about the faces: the one the place names
-        let k = usize::from(scores[1] > scores[0]);
+        let k = match scores[0].cmp(&scores[1]) {
+            std::cmp::Ordering::Greater => 0,
+            std::cmp::Ordering::Less => 1,
+            std::cmp::Ordering::Equal if holders.is_empty() => 0,
+            std::cmp::Ordering::Equal => rng.random_range(0..2),
+        };
         let offset = self.draws[v].0;
         write_pose(
             &Isometry3::from_parts(Translation3::from(p), faces[k]),
