@@ -192,6 +192,9 @@ struct Arm {
     link: String,
     cloud: Cloud,
     hand: Gripper,
+    /// The hand's collision shapes in the tool frame and how far they reach from the tool
+    /// frame's origin: built once, for [`hand_clears_obstacles`].
+    hand_shapes: (Vec<PlacedShape>, f64),
 }
 
 /// Where a grasp holds its object.
@@ -457,6 +460,7 @@ impl RandSeeder {
                         robot,
                         link: link.clone(),
                         cloud: Cloud::new(model, li, mobile),
+                        hand_shapes: hand_shapes(&model.gripper(li)),
                         hand: model.gripper(li),
                     });
                     arms.len() - 1
@@ -945,7 +949,7 @@ impl RandSeeder {
                 .filter_map(|h| {
                     let tool = self.pose_at(&h.at, scene, x, trial)? * t.inverse();
                     self.can_hold(h, &tool, scene).then(|| {
-                        let hand = &self.arms[h.arm].hand;
+                        let hand = &self.arms[h.arm].hand_shapes;
                         let clear = hand_clears_obstacles(hand, &tool, scene, &h.obstacles);
                         HOLD_SCORE + usize::from(clear)
                     })
@@ -1519,26 +1523,31 @@ fn hand_clears_table(hand: &Gripper, tool: &Isometry3<f64>, scene: &Scene) -> bo
     })
 }
 
-/// Whether the hand at tool pose `tool` keeps [`CLEARANCE`] from every box of `fixed`:
-/// the obstacle groups, and the objects at their start (exact geometry; boxes beyond the
-/// hand's reach are skipped).
-fn hand_clears_obstacles(
-    hand: &Gripper,
-    tool: &Isometry3<f64>,
-    scene: &Scene,
-    fixed: &Fixed,
-) -> bool {
+/// A hand's collision shapes in its tool frame, and the largest distance any of them reaches
+/// from the tool frame's origin (a bound: centre distance plus the half extents' sum).
+fn hand_shapes(hand: &Gripper) -> (Vec<PlacedShape>, f64) {
     let reach = hand
         .shapes
         .iter()
         .map(|s| {
-            let c = s.origin.translation.vector;
-            c.norm()
+            s.origin.translation.vector.norm()
                 + (0..3)
                     .map(|k| s.geometry.half_extent(&Vector3::ith(k, 1.0)))
                     .sum::<f64>()
         })
         .fold(0.0, f64::max);
+    (hand.shapes.iter().map(link_shape).collect(), reach)
+}
+
+/// Whether the hand (its [`hand_shapes`]) at tool pose `tool` keeps [`CLEARANCE`] from every
+/// box of `fixed`: the obstacle groups, and the objects at their start (exact geometry; boxes
+/// beyond the hand's reach are skipped).
+fn hand_clears_obstacles(
+    (shapes, reach): &(Vec<PlacedShape>, f64),
+    tool: &Isometry3<f64>,
+    scene: &Scene,
+    fixed: &Fixed,
+) -> bool {
     let at = tool.translation.vector;
     let objects = scene
         .objects
@@ -1566,15 +1575,11 @@ fn hand_clears_obstacles(
     if near.is_empty() {
         return true;
     }
-    let shapes: Vec<PlacedShape> = hand
-        .shapes
+    let placed: Vec<PlacedShape> = shapes
         .iter()
-        .map(|s| {
-            let (local, shape) = link_shape(s);
-            (tool * local, shape)
-        })
+        .map(|(local, shape)| (tool * local, shape.clone()))
         .collect();
-    exact_signed_distance(&shapes, &obstacle_shapes(&near)) > CLEARANCE
+    exact_signed_distance(&placed, &obstacle_shapes(&near)) > CLEARANCE
 }
 
 /// Whether two hands holding one box, at grasps `ta` and `tb` (the box in each tool
