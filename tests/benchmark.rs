@@ -59,8 +59,8 @@ fn eval_baselines(out: &Path) -> (Value, String) {
     eval_baselines_with(out, &[])
 }
 
-/// [`eval_baselines`] with more arguments.
-fn eval_baselines_with(out: &Path, more: &[&str]) -> (Value, String) {
+/// The arguments of [`eval_baselines_with`], without `--json`.
+fn eval_baselines_args(out: &Path, more: &[&str]) -> Vec<String> {
     let (scenes, trials) = (SCENES.to_string(), TRIALS.to_string());
     let (file, data) = (pick_place(), training_data());
     let mut args = vec![
@@ -78,9 +78,15 @@ fn eval_baselines_with(out: &Path, more: &[&str]) -> (Value, String) {
         &trials,
         "--out",
         path(out),
-        "--json",
     ];
     args.extend_from_slice(more);
+    args.into_iter().map(String::from).collect()
+}
+
+/// [`eval_baselines`] with more arguments.
+fn eval_baselines_with(out: &Path, more: &[&str]) -> (Value, String) {
+    let args = eval_baselines_args(out, &[more, &["--json"]].concat());
+    let args: Vec<&str> = args.iter().map(String::as_str).collect();
     let run = dgcs(&args);
     ok(&run);
     (
@@ -248,6 +254,24 @@ fn a_killed_benchmark_resumes_from_its_journal() {
         .map(|l| serde_json::from_str(l).unwrap())
         .collect();
     assert_eq!(units[..5], original[..]);
+}
+
+/// `--grasp-check` is recorded in results.json, and a directory's units are never mixed
+/// with units drawn under the other protocol.
+#[test]
+fn the_grasp_check_is_recorded_and_keeps_its_units_apart() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("checked");
+    let (results, _) = eval_baselines_with(&out, &["--grasp-check"]);
+    assert_eq!(results["grasp_check"], true);
+    check_consistent(&results, SCENES, TRIALS, &["rand", "rand_data"]);
+    let plain = eval_baselines_args(&out, &[]);
+    fails_with(
+        &plain.iter().map(String::as_str).collect::<Vec<_>>(),
+        "made with --grasp-check, and this run is without it",
+    );
+    let (plain, _) = eval_baselines(&dir.path().join("plain"));
+    assert_eq!(plain["grasp_check"], false);
 }
 
 /// Words of `text` joined by single spaces (miette wraps long messages behind a `│`).

@@ -91,6 +91,69 @@ fn check_features_reports_small_errors_as_json() {
         .any(|c| c["name"] == "pick_free" && c["kind"] == "collision_free"));
 }
 
+/// `dgcs solve --json` reports every trial; `dgcs features --project` takes a solution
+/// moved off the manifold back onto it.
+#[test]
+fn a_moved_solution_projects_back_and_solve_reports_each_trial() {
+    let out = dgcs()
+        .args([
+            "solve",
+            &problem("pick_place"),
+            "--scene",
+            "2",
+            "--trials",
+            "10",
+            "--json",
+        ])
+        .output()
+        .unwrap();
+    let doc = json_of_success(&out);
+    let trials = doc["per_trial"].as_array().unwrap();
+    assert_eq!(trials.len(), 10);
+    let feasible = trials.iter().filter(|t| t["feasible"] == true).count();
+    assert_eq!(feasible as u64, doc["feasible"].as_u64().unwrap());
+    assert!(feasible > 0, "{doc}");
+    for t in trials {
+        let named = !t["violations"].as_array().unwrap().is_empty();
+        assert_eq!(named, t["feasible"] == false, "{t}");
+    }
+    let mut x = doc["solutions"][0].clone();
+    for v in x["q1"].as_array_mut().unwrap() {
+        *v = serde_json::json!(v.as_f64().unwrap() + 0.02);
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let file = dir.path().join("moved.json");
+    std::fs::write(&file, x.to_string()).unwrap();
+    let cg = problem("pick_place");
+    let features = |more: &[&str]| {
+        let mut args = vec!["features", cg.as_str(), "--scene", "2", "--json"];
+        args.extend_from_slice(more);
+        json_of_success(&dgcs().args(args).arg("--x").arg(&file).output().unwrap())
+    };
+    let moved = features(&[]);
+    assert_eq!(moved["feasible"], false);
+    assert!(moved.get("projected").is_none());
+    let back = features(&["--project"]);
+    assert_eq!(back["feasible"], true, "{back}");
+    assert_eq!(back["projected"]["converged"], true);
+    let q1 = back["projected"]["x"]["q1"].as_array().unwrap();
+    assert_eq!(q1.len(), 7);
+    assert!(back["projected"]["iterations"].as_u64().unwrap() > 0);
+    let checked = dgcs()
+        .args([
+            "solve",
+            &problem("pick_place"),
+            "--scene",
+            "2",
+            "--grasp-check",
+        ])
+        .output()
+        .unwrap();
+    let text = String::from_utf8_lossy(&checked.stdout);
+    assert!(checked.status.success(), "{text}");
+    assert!(text.contains("drawn seeds rejected"), "{text}");
+}
+
 #[test]
 fn features_prints_each_constraint_and_rejects_bad_assignments() {
     let dir = tempfile::tempdir().unwrap();

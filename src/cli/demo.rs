@@ -4,7 +4,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 use miette::{miette, IntoDiagnostic};
 use serde_json::json;
 
-use crate::data::{Dataset, RandDataSeeder, RandSeeder, Seeder, EVALUATION_START};
+use crate::data::{Dataset, GraspChecked, RandDataSeeder, RandSeeder, Seeder, EVALUATION_START};
 use crate::eval::compare::{compare_seeders, format_table, SeederResult};
 use crate::eval::plots::{success_bars, trials_histogram, PlotError};
 use crate::project::Options;
@@ -53,6 +53,10 @@ pub struct Args {
     /// --steps).
     #[arg(long, requires = "library")]
     pub fine_tune: Option<usize>,
+    /// Every seeder's seeds keep each hand clear of the fixed obstacles where it holds its
+    /// object (as `dgcs eval --grasp-check`). Off: the paper's protocol.
+    #[arg(long)]
+    pub grasp_check: bool,
 }
 
 /// The main job: a small dataset, a structured model trained with the analytic term, then
@@ -149,6 +153,7 @@ pub fn run(args: Args) -> miette::Result<()> {
             "steps": args.steps,
             "evaluation_scenes": args.eval_scenes,
             "trials": args.trials,
+            "grasp_check": args.grasp_check,
             "seeders": seeders,
             "solvable": {
                 "reference": solvable.1.display().to_string(),
@@ -331,6 +336,16 @@ fn evaluate(
         let tuned = ModelSeeder::load(fine_tuned_dir, &inst.plan, args.trials.max(1))
             .map_err(|e| miette!("{}: {e}", fine_tuned_dir.display()))?;
         seeders.push(("deep_fine_tuned".into(), Box::new(tuned)));
+    }
+    if args.grasp_check {
+        let check = RandSeeder::new(&inst.features);
+        seeders = seeders
+            .into_iter()
+            .map(|(name, s)| {
+                let checked = GraspChecked::new(s, check.clone());
+                (name, Box::new(checked) as Box<dyn Seeder + '_>)
+            })
+            .collect();
     }
     let total = args.eval_scenes * seeders.len() as u64;
     let bar = if args.json {

@@ -53,6 +53,10 @@ pub struct Args {
     /// Print results.json instead of the table.
     #[arg(long)]
     pub json: bool,
+    /// Every seeder's seeds keep each hand clear of the fixed obstacles where it holds its
+    /// object; a seed that fails is drawn again (up to 16 draws). Off: the paper's protocol.
+    #[arg(long)]
+    pub grasp_check: bool,
 }
 
 pub fn run(args: Args) -> miette::Result<()> {
@@ -130,6 +134,7 @@ pub fn run(args: Args) -> miette::Result<()> {
         trials: args.trials,
         seeders,
         stage: args.stage.budget(),
+        grasp_check: args.grasp_check,
     };
     let ctrl_c = super::CtrlC::install();
     let bar = Bar::new("(seeder, problem, repetition) units");

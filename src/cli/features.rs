@@ -5,6 +5,7 @@ use serde_json::{json, Map, Value};
 
 use crate::check::problem::{Problem, Sense};
 use crate::features::{verdict, Tolerances};
+use crate::project::{FeatureResiduals, Manifold, Options, Outcome, Projector};
 
 /// Arguments of `dgcs features`.
 #[derive(Debug, clap::Args)]
@@ -26,6 +27,11 @@ pub struct Args {
     /// Tolerance of inequality rows (m, rad) for the feasible column.
     #[arg(long, default_value_t = 1e-3)]
     pub ineq_tol: f64,
+    /// Project the assignment onto every constraint first (as `dgcs solve` projects a
+    /// seed) and report the projected point: whether a hand-made or edited solution lies
+    /// near the manifold.
+    #[arg(long)]
+    pub project: bool,
 }
 
 /// Reads an assignment file: a JSON object mapping every variable name to its values.
@@ -104,9 +110,12 @@ fn layout(ty: crate::check::problem::VarType) -> &'static str {
 
 pub fn run(args: Args) -> miette::Result<()> {
     let loaded = super::Instance::load(&args.file)?;
-    let x = read_assignment(&args.x, &loaded.plan.problem)?;
+    let problem = &loaded.plan.problem;
+    let seed = read_assignment(&args.x, problem)?;
     let scene = loaded.scene(args.scene)?;
     let f = &loaded.features;
+    let projected = args.project.then(|| project(f, &scene, &seed));
+    let x = projected.as_ref().map_or(seed, |p| p.x().to_vec());
     let tol = Tolerances {
         eq: args.eq_tol,
         ineq: args.ineq_tol,
@@ -114,7 +123,20 @@ pub fn run(args: Args) -> miette::Result<()> {
     let v = verdict(f, &x, &scene, tol);
     let mut ws = f.workspace();
     let mut out = Vec::new();
-    let mut text = format!(
+    let mut text = String::new();
+    if let Some(p) = &projected {
+        text.push_str(&format!(
+            "projected: {} after {} iterations ({:.3} ms); the table is of the projected point\n",
+            if p.is_feasible() {
+                "converged"
+            } else {
+                "not converged"
+            },
+            p.iterations(),
+            p.time().as_secs_f64() * 1e3
+        ));
+    }
+    text.push_str(&format!(
         "{} scene {}: {}\n{:<20} {:>6} {:>12}  {:<8} worst row\n",
         loaded.plan.problem.name,
         args.scene,
@@ -123,7 +145,7 @@ pub fn run(args: Args) -> miette::Result<()> {
         "rows",
         "violation",
         "feasible"
-    );
+    ));
     let bound = f.bind(&scene);
     for (c, cv) in v.constraints.iter().enumerate() {
         let rows = f.rows(c);
@@ -157,19 +179,53 @@ pub fn run(args: Args) -> miette::Result<()> {
         out.push(Value::Object(entry));
     }
     if args.json {
-        let doc = json!({
-            "problem": loaded.plan.problem.name,
+        let mut doc = json!({
+            "problem": problem.name,
             "scene": args.scene,
             "feasible": v.feasible,
             "tolerances": {"eq": tol.eq, "ineq": tol.ineq},
             "constraints": out,
         });
+        if let Some(p) = &projected {
+            let values: Map<String, Value> = problem
+                .variables
+                .iter()
+                .map(|v| {
+                    let xs = &x[v.offset..v.offset + v.dim];
+                    (
+                        v.name.clone(),
+                        Value::Array(xs.iter().map(|&a| finite(a)).collect()),
+                    )
+                })
+                .collect();
+            doc["projected"] = json!({
+                "converged": p.is_feasible(),
+                "iterations": p.iterations(),
+                "x": values,
+            });
+        }
         println!("{}", serde_json::to_string_pretty(&doc).into_diagnostic()?);
     } else {
         print!("{text}");
         println!("collision constraints are judged with the exact geometry; sphere rows are the features");
     }
     Ok(())
+}
+
+/// The assignment projected onto every constraint with the default options.
+fn project(
+    f: &crate::features::Features,
+    scene: &crate::geometry::scene::Scene,
+    seed: &[f64],
+) -> Outcome {
+    let all = f.all();
+    let mut residuals = FeatureResiduals::new(f, &all, scene);
+    let mut projector = Projector::for_residuals(
+        Options::default(),
+        Manifold::of_problem(f.problem()),
+        &residuals,
+    );
+    projector.project(&mut residuals, seed)
 }
 
 /// JSON has no infinities or NaN: those become null.

@@ -4,6 +4,7 @@ use miette::{miette, IntoDiagnostic};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
+use crate::data::{GraspChecked, RandSeeder, Seeder};
 use crate::features::Tolerances;
 use crate::project::Options;
 
@@ -45,6 +46,10 @@ pub struct Args {
     /// raw seed's poses).
     #[arg(long)]
     pub views: Option<PathBuf>,
+    /// Draw a seed again (up to 16 times) when a grasp would put its hand into a fixed
+    /// obstacle where it holds the object (not with --raw).
+    #[arg(long, conflicts_with = "raw")]
+    pub grasp_check: bool,
 }
 
 pub fn run(args: Args) -> miette::Result<()> {
@@ -73,16 +78,27 @@ pub fn run(args: Args) -> miette::Result<()> {
         args.n,
     )?;
     let mut rng = ChaCha8Rng::seed_from_u64(args.seed);
+    let mut checked = None;
+    let seeds: &mut dyn Seeder = if args.grasp_check {
+        checked.insert(GraspChecked::new(
+            &mut seeder,
+            RandSeeder::new(&inst.features),
+        ))
+    } else {
+        &mut seeder
+    };
     let report = crate::data::solve(
         &inst.features,
         &scene,
-        &mut seeder,
+        seeds,
         args.n,
         &mut rng,
         Options::default(),
         Tolerances::default(),
     )
     .into_diagnostic()?;
+    let rejected = checked.as_ref().map(|c| (c.rejected, c.drawn));
+    drop(checked);
     let network_ms = seeder.seeds.network_s * 1e3;
     let device = crate::learn::device_name(&crate::learn::device());
     let solutions: Vec<Vec<f64>> = report
@@ -99,6 +115,9 @@ pub fn run(args: Args) -> miette::Result<()> {
         let mut v = report.to_json(&inst.plan.problem);
         v["network_ms"] = serde_json::json!(network_ms);
         v["device"] = serde_json::json!(device);
+        if let Some((rejected, drawn)) = rejected {
+            v["grasp_check"] = serde_json::json!({"drawn": drawn, "rejected": rejected});
+        }
         let text = serde_json::to_string_pretty(&v)
             .map_err(|e| miette!("cannot serialize the result: {e}"))?;
         println!("{text}");
@@ -119,6 +138,9 @@ pub fn run(args: Args) -> miette::Result<()> {
             .map_or("none".to_string(), |t| t.to_string()),
         report.seed_error()
     );
+    if let Some((rejected, drawn)) = rejected {
+        println!("grasp check: {rejected} of {drawn} drawn seeds rejected");
+    }
     if let Some(png) = &args.png {
         println!(
             "drew {} feasible samples into {}",

@@ -4,7 +4,7 @@ use miette::{miette, IntoDiagnostic};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
-use crate::data::{self, Dataset, RandDataSeeder, RandSeeder, Seeder};
+use crate::data::{self, Dataset, GraspChecked, RandDataSeeder, RandSeeder, Seeder};
 use crate::features::Tolerances;
 use crate::project::{Method, Options};
 use crate::runtime::{ModelSampler, StagedSeeds};
@@ -52,6 +52,10 @@ pub struct Args {
     pub max_iterations: usize,
     #[command(flatten)]
     pub stage: super::StageArgs,
+    /// Draw a seed again (up to 16 times) when a grasp would put its hand into a fixed
+    /// obstacle where it holds the object.
+    #[arg(long)]
+    pub grasp_check: bool,
 }
 
 /// The seeders `dgcs solve` can run.
@@ -176,6 +180,12 @@ pub fn run(args: Args) -> miette::Result<()> {
         boxed = seeder(&args, &inst)?;
         boxed.as_mut()
     };
+    let mut checked = None;
+    let seeder: &mut dyn Seeder = if args.grasp_check {
+        checked.insert(GraspChecked::new(seeder, RandSeeder::new(&inst.features)))
+    } else {
+        seeder
+    };
     let mut rng = ChaCha8Rng::seed_from_u64(args.seed);
     let report = data::solve(
         &inst.features,
@@ -187,6 +197,8 @@ pub fn run(args: Args) -> miette::Result<()> {
         Tolerances::default(),
     )
     .into_diagnostic()?;
+    let rejected = checked.as_ref().map(|c| (c.rejected, c.drawn));
+    drop(checked);
     if args.json {
         let text = serde_json::to_string_pretty(&report.to_json(&inst.plan.problem))
             .map_err(|e| miette!("cannot serialize the result: {e}"))?;
@@ -235,6 +247,9 @@ pub fn run(args: Args) -> miette::Result<()> {
     );
     if let Some(s) = &staged {
         println!("staged seeds: {}", s.summary());
+    }
+    if let Some((rejected, drawn)) = rejected {
+        println!("grasp check: {rejected} of {drawn} drawn seeds rejected");
     }
     Ok(())
 }

@@ -13,7 +13,9 @@ pub use generate::{
     generate, Failures, GenerateError, GenerateOptions, Progress, SceneSolver, StageFailures,
     Summary, DEFAULT_STAGE_BACKUPS,
 };
-pub use seeders::{load_robots, RandDataSeeder, RandSeeder, SeedError, Seeder};
+pub use seeders::{
+    load_robots, GraspChecked, RandDataSeeder, RandSeeder, SeedError, Seeder, GRASP_CHECK_DRAWS,
+};
 pub use solve::{solve, SolveReport, Trial};
 
 #[cfg(test)]

@@ -966,6 +966,39 @@ impl RandSeeder {
         (list, best)
     }
 
+    /// Whether every grasp of `x` leaves its hand clear of the fixed bodies at each hold:
+    /// the hand at the tool pose that the grasp and the held pose imply keeps
+    /// [`CLEARANCE`] from what the holding configuration's `collision_free` keeps it clear of
+    /// and does not move. No solution that keeps these grasps and held poses exists
+    /// otherwise, whatever the joints.
+    pub fn grasps_clear(&self, scene: &Scene, x: &[f64]) -> bool {
+        self.draws.iter().all(|(o, d)| {
+            let Draw::Grasp(g) = d else { return true };
+            let Some(t) = read_pose(&x[*o..]) else {
+                return true;
+            };
+            g.holds.iter().all(|h| {
+                self.pose_at(&h.at, scene, x, None).is_none_or(|at| {
+                    let arm = &self.arms[h.arm];
+                    hand_clears_obstacles(
+                        &arm.hand_shapes,
+                        &(at * t.inverse()),
+                        scene,
+                        &h.obstacles,
+                    )
+                })
+            })
+        })
+    }
+
+    /// Whether the problem has a grasp held where [`grasps_clear`](Self::grasps_clear)
+    /// can judge it.
+    pub fn has_grasps(&self) -> bool {
+        self.draws
+            .iter()
+            .any(|(_, d)| matches!(d, Draw::Grasp(g) if !g.holds.is_empty()))
+    }
+
     /// The index of the rotation in `rotations` closest to `r`.
     fn snap(&self, r: &UnitQuaternion<f64>) -> usize {
         (0..self.rotations.len())
@@ -1444,6 +1477,75 @@ impl Seeder for RandSeeder {
         out: &mut [f64],
     ) -> Result<(), SeedError> {
         self.draw(scene, rng, out);
+        Ok(())
+    }
+}
+
+impl<S: Seeder + ?Sized> Seeder for Box<S> {
+    fn seed(
+        &mut self,
+        scene: &Scene,
+        rng: &mut ChaCha8Rng,
+        out: &mut [f64],
+    ) -> Result<(), SeedError> {
+        (**self).seed(scene, rng, out)
+    }
+}
+
+impl<S: Seeder + ?Sized> Seeder for &mut S {
+    fn seed(
+        &mut self,
+        scene: &Scene,
+        rng: &mut ChaCha8Rng,
+        out: &mut [f64],
+    ) -> Result<(), SeedError> {
+        (**self).seed(scene, rng, out)
+    }
+}
+
+/// Most draws [`GraspChecked`] makes for one seed; the last is handed out unchecked.
+pub const GRASP_CHECK_DRAWS: usize = 16;
+
+/// A seeder whose seeds keep every hand clear where it holds its object
+/// ([`RandSeeder::grasps_clear`]): a seed that fails is drawn again, up to
+/// [`GRASP_CHECK_DRAWS`] times. Projection moves a seed only locally, so a grasp whose hand
+/// sits in an obstacle at the pick does not become the other grasp of the box; this rejects
+/// such seeds before they cost a projection.
+pub struct GraspChecked<S> {
+    inner: S,
+    check: RandSeeder,
+    /// Seeds drawn from `inner`, and those of them rejected.
+    pub drawn: usize,
+    pub rejected: usize,
+}
+
+impl<S: Seeder> GraspChecked<S> {
+    /// `check` reads the holds of the problem (a [`RandSeeder`] of it).
+    pub fn new(inner: S, check: RandSeeder) -> Self {
+        Self {
+            inner,
+            check,
+            drawn: 0,
+            rejected: 0,
+        }
+    }
+}
+
+impl<S: Seeder> Seeder for GraspChecked<S> {
+    fn seed(
+        &mut self,
+        scene: &Scene,
+        rng: &mut ChaCha8Rng,
+        out: &mut [f64],
+    ) -> Result<(), SeedError> {
+        for draw in 1..=GRASP_CHECK_DRAWS {
+            self.inner.seed(scene, rng, out)?;
+            self.drawn += 1;
+            if draw == GRASP_CHECK_DRAWS || self.check.grasps_clear(scene, out) {
+                break;
+            }
+            self.rejected += 1;
+        }
         Ok(())
     }
 }

@@ -70,6 +70,24 @@ impl SolveReport {
             .filter_map(|t| t.solution.as_ref())
             .map(|x| named_values(problem, x))
             .collect();
+        let per_trial: Vec<Value> = self
+            .trials
+            .iter()
+            .map(|t| {
+                let violations: Vec<Value> = t
+                    .violations
+                    .iter()
+                    .map(|v| json!({"constraint": v.constraint, "amount": v.amount}))
+                    .collect();
+                json!({
+                    "feasible": t.solution.is_some(),
+                    "iterations": t.iterations,
+                    "projection_ms": t.projection_ms,
+                    "seed_error": t.seed_error,
+                    "violations": violations,
+                })
+            })
+            .collect();
         json!({
             "trials": self.trials.len(),
             "feasible": self.feasible(),
@@ -77,6 +95,7 @@ impl SolveReport {
             "solutions": solutions,
             "projection_ms": { "median": median, "p90": p90 },
             "seed_error": self.seed_error(),
+            "per_trial": per_trial,
         })
     }
 }

@@ -17,7 +17,7 @@ use std::sync::atomic::AtomicBool;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
-use crate::data::{solve, RandDataSeeder, RandSeeder, SeedError, Seeder};
+use crate::data::{solve, GraspChecked, RandDataSeeder, RandSeeder, SeedError, Seeder};
 use crate::features::{Features, Tolerances};
 use crate::geometry::scene::Scene;
 use crate::project::Options;
@@ -93,6 +93,8 @@ pub struct Spec {
     pub seeders: Vec<SeederKind>,
     /// How hard a `deep_staged` seed tries per stage.
     pub stage: StageBudget,
+    /// Every seeder's seeds pass the grasp check ([`GraspChecked`]).
+    pub grasp_check: bool,
 }
 
 /// What the seeders need. `scenes` are the problems `spec.first ..`, in order.
@@ -138,6 +140,9 @@ struct Header {
     problem: String,
     plan_hash: String,
     trials: usize,
+    /// Whether the seeds passed the grasp check (`--grasp-check`); absent in older headers.
+    #[serde(default)]
+    grasp_check: bool,
     /// Seeder name → fingerprint of its input (model or training data).
     sources: BTreeMap<String, String>,
 }
@@ -206,6 +211,8 @@ pub struct Results {
     pub scenes: u64,
     pub repeats: usize,
     pub trials: usize,
+    /// Whether every seeder's seeds passed the grasp check (`--grasp-check`).
+    pub grasp_check: bool,
     pub machine: Machine,
     pub seeders: BTreeMap<String, SeederSummary>,
     /// The same summaries over the problems a reference dataset solved (`--solvable`).
@@ -373,6 +380,13 @@ pub fn run(
                     &mut staged
                 }
             };
+            let mut checked;
+            let seeder: &mut dyn Seeder = if spec.grasp_check {
+                checked = GraspChecked::new(seeder, inputs.rand.clone());
+                &mut checked
+            } else {
+                seeder
+            };
             let result = run_unit(
                 inputs.features,
                 scene,
@@ -433,6 +447,7 @@ pub fn run(
         scenes: spec.scenes,
         repeats: spec.repeats,
         trials: spec.trials,
+        grasp_check: spec.grasp_check,
         machine: Machine::this(),
         seeders,
         solvable,
@@ -483,6 +498,14 @@ fn check_header(
                     found.trials, spec.trials
                 )));
             }
+            if found.grasp_check != spec.grasp_check {
+                let with = |on: bool| if on { "with" } else { "without" };
+                return Err(mismatch(format!(
+                    "these units were made {} --grasp-check, and this run is {} it",
+                    with(found.grasp_check),
+                    with(spec.grasp_check)
+                )));
+            }
             for (name, fp) in &sources {
                 if let Some(old) = found.sources.get(name) {
                     if old != fp {
@@ -505,6 +528,7 @@ fn check_header(
             problem: inputs.problem.clone(),
             plan_hash: inputs.plan_hash.clone(),
             trials: spec.trials,
+            grasp_check: spec.grasp_check,
             sources: BTreeMap::new(),
         },
         Err(e) => return Err(io(&path, e)),

@@ -403,3 +403,65 @@ fn a_grasp_whose_hand_would_hit_a_standing_object_is_not_drawn() {
     }
     assert_eq!(axes, [0, 40, 0]);
 }
+
+/// The grasp check rejects a seed whose grasp puts the hand into an obstacle at the pick and
+/// passes the same seed with the grasp turned a quarter about the box's vertical axis; the
+/// checked seeder draws again until a seed passes, and hands out its last draw unchecked.
+#[test]
+fn the_grasp_check_rejects_a_hand_in_an_obstacle_and_draws_again() {
+    let (plan, seeder, dist) = load("problems/pick_place.cg");
+    let t = seeder.draws[var(&plan, "t")].0;
+    let mut scene = dist.generate(3).expect("scene");
+    scene.obstacles[0].1.clear();
+    let start = scene.object("box").unwrap().start;
+    let size = scene.object("box").unwrap().size;
+    // the block of the test above: fingers closing along the box's x axis hit it
+    let c = start.translation.vector + start.rotation * Vector3::x() * (size[0] / 2.0 + 0.07);
+    scene.obstacles[0].1.push(crate::geometry::scene::Obstacle {
+        center: [c.x, c.y, 0.1],
+        size: [0.06, 0.06, 0.2],
+        yaw: start.rotation.euler_angles().2,
+    });
+    let mut rng = ChaCha8Rng::seed_from_u64(13);
+    let mut clear = vec![0.0; plan.problem.dim()];
+    seeder.draw(&scene, &mut rng, &mut clear);
+    assert_eq!(finger_axis(&read_pose(&clear[t..]).unwrap()), 1);
+    assert!(seeder.has_grasps());
+    assert!(seeder.grasps_clear(&scene, &clear));
+    let mut blocked = clear.clone();
+    let g = read_pose(&clear[t..]).unwrap();
+    let turned =
+        g * UnitQuaternion::from_axis_angle(&Vector3::z_axis(), std::f64::consts::FRAC_PI_2);
+    let q = turned.rotation.quaternion();
+    blocked[t + 3..t + 7].copy_from_slice(&[q.w, q.i, q.j, q.k]);
+    assert_eq!(finger_axis(&turned), 0);
+    assert!(!seeder.grasps_clear(&scene, &blocked));
+
+    /// Hands out its seeds in turn.
+    struct Fixed(Vec<Vec<f64>>, usize);
+    impl Seeder for Fixed {
+        fn seed(
+            &mut self,
+            _: &Scene,
+            _: &mut ChaCha8Rng,
+            out: &mut [f64],
+        ) -> Result<(), SeedError> {
+            out.copy_from_slice(&self.0[self.1 % self.0.len()]);
+            self.1 += 1;
+            Ok(())
+        }
+    }
+    let mut out = vec![0.0; plan.problem.dim()];
+    let inner = Fixed(vec![blocked.clone(), blocked.clone(), clear.clone()], 0);
+    let mut checked = GraspChecked::new(inner, seeder.clone());
+    checked.seed(&scene, &mut rng, &mut out).unwrap();
+    assert_eq!(out, clear);
+    assert_eq!((checked.drawn, checked.rejected), (3, 2));
+    let mut hopeless = GraspChecked::new(Fixed(vec![blocked.clone()], 0), seeder.clone());
+    hopeless.seed(&scene, &mut rng, &mut out).unwrap();
+    assert_eq!(out, blocked);
+    assert_eq!(
+        (hopeless.drawn, hopeless.rejected),
+        (GRASP_CHECK_DRAWS, GRASP_CHECK_DRAWS - 1)
+    );
+}
