@@ -46,6 +46,7 @@ fn every_shipped_problem_has_features_for_every_constraint() {
         "gallery/drop",
         "gallery/carry",
         "gallery/ur5e_to_panda",
+        "gallery/regrasp",
         "ur5e_pick_place",
     ] {
         let plan = dgcs::compile_file(Path::new(&problem(name))).unwrap();
