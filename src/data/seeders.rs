@@ -991,14 +991,6 @@ impl RandSeeder {
         })
     }
 
-    /// Whether the problem has a grasp held where [`grasps_clear`](Self::grasps_clear)
-    /// can judge it.
-    pub fn has_grasps(&self) -> bool {
-        self.draws
-            .iter()
-            .any(|(_, d)| matches!(d, Draw::Grasp(g) if !g.holds.is_empty()))
-    }
-
     /// The index of the rotation in `rotations` closest to `r`.
     fn snap(&self, r: &UnitQuaternion<f64>) -> usize {
         (0..self.rotations.len())

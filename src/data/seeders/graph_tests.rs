@@ -426,7 +426,6 @@ fn the_grasp_check_rejects_a_hand_in_an_obstacle_and_draws_again() {
     let mut clear = vec![0.0; plan.problem.dim()];
     seeder.draw(&scene, &mut rng, &mut clear);
     assert_eq!(finger_axis(&read_pose(&clear[t..]).unwrap()), 1);
-    assert!(seeder.has_grasps());
     assert!(seeder.grasps_clear(&scene, &clear));
     let mut blocked = clear.clone();
     let g = read_pose(&clear[t..]).unwrap();
