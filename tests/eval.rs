@@ -201,6 +201,52 @@ fn the_demo_prints_the_seeders_and_writes_its_figures() {
             );
         }
     }
+    assert_eq!(json["grasp_check"], false);
+    // the same model's seeds through the grasp check: the demo says so, and `sample`
+    // counts what it drew and rejected
+    let checked = dgcs_json(
+        &[
+            "demo",
+            "--json",
+            "--train-scenes",
+            "12",
+            "--steps",
+            "3",
+            "--eval-scenes",
+            "2",
+            "--trials",
+            "2",
+            "--grasp-check",
+        ],
+        out.path(),
+    );
+    assert_eq!(checked["grasp_check"], true);
+    let run = Command::new(env!("CARGO_BIN_EXE_dgcs"))
+        .args([
+            "sample",
+            "problems/pick_place.cg",
+            "-n",
+            "4",
+            "--json",
+            "--grasp-check",
+        ])
+        .arg("--model")
+        .arg(out.path().join("model"))
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .output()
+        .unwrap();
+    assert!(
+        run.status.success(),
+        "{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
+    let sample: serde_json::Value = serde_json::from_slice(&run.stdout).unwrap();
+    let (drawn, rejected) = (
+        sample["grasp_check"]["drawn"].as_u64().unwrap(),
+        sample["grasp_check"]["rejected"].as_u64().unwrap(),
+    );
+    assert!(drawn >= 4 && rejected < drawn, "{sample}");
+    assert_eq!(drawn - rejected, 4, "one kept draw per seed: {sample}");
 }
 
 /// Runs `dgcs ARGS` and returns its parsed JSON stdout (the command must succeed).
