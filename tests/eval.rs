@@ -129,21 +129,24 @@ fn a_failing_seeder_stops_the_comparison_with_its_error() {
 
 /// Runs a tiny `dgcs demo --json` in `out` and returns its JSON.
 fn tiny_demo(out: &std::path::Path) -> serde_json::Value {
-    dgcs_json(
-        &[
-            "demo",
-            "--json",
-            "--train-scenes",
-            "12",
-            "--steps",
-            "3",
-            "--eval-scenes",
-            "2",
-            "--trials",
-            "2",
-        ],
-        out,
-    )
+    tiny_demo_with(out, &[])
+}
+
+/// [`tiny_demo`] with more arguments.
+fn tiny_demo_with(out: &std::path::Path, more: &[&str]) -> serde_json::Value {
+    let base = [
+        "demo",
+        "--json",
+        "--train-scenes",
+        "12",
+        "--steps",
+        "3",
+        "--eval-scenes",
+        "2",
+        "--trials",
+        "2",
+    ];
+    dgcs_json(&[&base[..], more].concat(), out)
 }
 
 #[test]
@@ -204,22 +207,7 @@ fn the_demo_prints_the_seeders_and_writes_its_figures() {
     assert_eq!(json["grasp_check"], false);
     // the same model's seeds through the grasp check: the demo says so, and `sample`
     // counts what it drew and rejected
-    let checked = dgcs_json(
-        &[
-            "demo",
-            "--json",
-            "--train-scenes",
-            "12",
-            "--steps",
-            "3",
-            "--eval-scenes",
-            "2",
-            "--trials",
-            "2",
-            "--grasp-check",
-        ],
-        out.path(),
-    );
+    let checked = tiny_demo_with(out.path(), &["--grasp-check"]);
     assert_eq!(checked["grasp_check"], true);
     let run = Command::new(env!("CARGO_BIN_EXE_dgcs"))
         .args([
