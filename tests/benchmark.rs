@@ -435,7 +435,7 @@ fn a_tiny_ablation_runs_end_to_end_and_its_models_seed_the_benchmark() {
             "--model",
             path(&out.join("structured")),
             "--seeders",
-            "deep,deep_staged,rand",
+            "deep,deep_staged,deep_other_image,rand",
             "--scenes",
             "2",
             "--repeats",
@@ -450,6 +450,23 @@ fn a_tiny_ablation_runs_end_to_end_and_its_models_seed_the_benchmark() {
         serde_json::from_slice::<Value>(&run.stdout).unwrap()
     };
     let a = deep("e1");
-    check_consistent(&a, 2, 2, &["deep", "deep_staged", "rand"]);
+    let seeders = ["deep", "deep_other_image", "deep_staged", "rand"];
+    check_consistent(&a, 2, 2, &seeders);
     assert_eq!(without_timings(&deep("e2")), without_timings(&a));
+    // with one scene there is no other scene's image to show
+    fails_with(
+        &[
+            "eval",
+            path(&pick_place()),
+            "--model",
+            path(&out.join("structured")),
+            "--seeders",
+            "deep_other_image",
+            "--scenes",
+            "1",
+            "--out",
+            path(&dir.path().join("e3")),
+        ],
+        "--scenes must be at least 2",
+    );
 }

@@ -436,6 +436,21 @@ fn pick_place_plan_trains_with_its_features() {
     let sampler = ModelSampler::load_for_plan(dir.path(), &plan).unwrap();
     let emb = sampler.embed(&scenes[0]).unwrap();
     let xs = sampler.sample(&emb, 5, &mut rng).unwrap();
+    // the other-image ablation: the scene's own images give the same seeds, another
+    // scene's images other seeds, though the frame targets are the scene's
+    let seeds = |e: &dgcs::runtime::SceneEmbedding| {
+        sampler
+            .sample(e, 5, &mut ChaCha8Rng::seed_from_u64(9))
+            .unwrap()
+    };
+    let own = seeds(&sampler.embed(&scenes[0]).unwrap());
+    assert_eq!(
+        seeds(&sampler.embed_seen_as(&scenes[0], &scenes[0]).unwrap()),
+        own
+    );
+    let other = seeds(&sampler.embed_seen_as(&scenes[0], &scenes[1]).unwrap());
+    assert_ne!(other, own);
+    assert_ne!(other, seeds(&sampler.embed(&scenes[1]).unwrap()));
     for x in &xs {
         for q in [3, 10] {
             let n: f64 = x[q..q + 4].iter().map(|v| v * v).sum();

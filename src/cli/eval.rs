@@ -29,7 +29,7 @@ pub struct Args {
     /// Seeds per problem and repetition (also the cap of trials to solve).
     #[arg(long, default_value_t = 10)]
     pub trials: usize,
-    /// Comma-separated seeders: deep, deep_staged, rand, rand_data.
+    /// Comma-separated seeders: deep, deep_staged, deep_other_image, rand, rand_data.
     #[arg(
         long,
         value_enum,
@@ -71,7 +71,7 @@ pub fn run(args: Args) -> miette::Result<()> {
     let needs_model = seeders.iter().any(|k| k.needs_model());
     if needs_model && args.model.is_none() {
         return Err(miette!(
-            "a deep seeder needs a trained model: pass --model DIR (or leave deep and deep_staged out of --seeders)"
+            "a deep seeder needs a trained model: pass --model DIR (or leave deep, deep_staged and deep_other_image out of --seeders)"
         ));
     }
     if needs(SeederKind::RandData) && args.data.is_none() {

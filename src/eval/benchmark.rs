@@ -42,6 +42,11 @@ pub enum SeederKind {
     /// far before the next module reads it (`runtime::StagedSeeds`).
     #[value(name = "deep_staged")]
     DeepStaged,
+    /// The trained model conditioned on the images of the next evaluation scene (the last
+    /// takes the first's), with everything else from its own: an ablation that shows how
+    /// much the image informs the seeds.
+    #[value(name = "deep_other_image")]
+    DeepOtherImage,
     /// Random seeds around each variable's reference.
     Rand,
     /// Solutions of training problems (`--data`).
@@ -50,22 +55,27 @@ pub enum SeederKind {
 }
 
 impl SeederKind {
-    pub const ALL: [SeederKind; 4] = [
+    pub const ALL: [SeederKind; 5] = [
         SeederKind::Deep,
         SeederKind::DeepStaged,
+        SeederKind::DeepOtherImage,
         SeederKind::Rand,
         SeederKind::RandData,
     ];
 
     /// Whether it needs the trained model.
     pub fn needs_model(self) -> bool {
-        matches!(self, SeederKind::Deep | SeederKind::DeepStaged)
+        matches!(
+            self,
+            SeederKind::Deep | SeederKind::DeepStaged | SeederKind::DeepOtherImage
+        )
     }
 
     pub fn name(self) -> &'static str {
         match self {
             SeederKind::Deep => "deep",
             SeederKind::DeepStaged => "deep_staged",
+            SeederKind::DeepOtherImage => "deep_other_image",
             SeederKind::Rand => "rand",
             SeederKind::RandData => "rand_data",
         }
@@ -297,6 +307,12 @@ pub fn run(
             spec.scenes
         )));
     }
+    if spec.seeders.contains(&SeederKind::DeepOtherImage) && inputs.scenes.len() < 2 {
+        return Err(BenchError::Input(
+            "deep_other_image shows each scene another scene's images: --scenes must be at least 2"
+                .into(),
+        ));
+    }
     let mut sources = BTreeMap::new();
     for &kind in &spec.seeders {
         let source = match kind {
@@ -307,6 +323,10 @@ pub fn run(
                     m.1, spec.stage.retries, spec.stage.backups, spec.stage.candidates
                 )
             }),
+            SeederKind::DeepOtherImage => inputs
+                .model
+                .as_ref()
+                .map(|m| format!("{} images of the next scene", m.1)),
             SeederKind::RandData => inputs.training.as_ref().map(|t| t.1.clone()),
             SeederKind::Rand => continue,
         };
@@ -370,6 +390,12 @@ pub fn run(
                     let model = inputs.model.as_ref().expect("checked above").0;
                     // fresh per unit: its seeds depend on the unit's stream only
                     deep = ModelSeeds::new(model, spec.trials, false);
+                    &mut deep
+                }
+                SeederKind::DeepOtherImage => {
+                    let model = inputs.model.as_ref().expect("checked above").0;
+                    let other = &inputs.scenes[(i + 1) % inputs.scenes.len()];
+                    deep = ModelSeeds::new(model, spec.trials, false).with_images_of(other);
                     &mut deep
                 }
                 SeederKind::DeepStaged => {

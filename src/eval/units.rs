@@ -35,6 +35,7 @@ pub struct ModelSeeds<'a> {
     queue: Vec<Vec<f64>>,
     embedding: Option<crate::runtime::SceneEmbedding>,
     keep: bool,
+    image_of: Option<&'a Scene>,
     pub handed: Vec<Vec<f64>>,
 }
 
@@ -47,8 +48,16 @@ impl<'a> ModelSeeds<'a> {
             queue: Vec::new(),
             embedding: None,
             keep,
+            image_of: None,
             handed: Vec::new(),
         }
+    }
+
+    /// Seeds conditioned on the images of `other` instead of the scene's own (the frame
+    /// targets still come from the scene): the `deep_other_image` ablation.
+    pub fn with_images_of(mut self, other: &'a Scene) -> Self {
+        self.image_of = Some(other);
+        self
     }
 }
 
@@ -65,7 +74,11 @@ impl Seeder for ModelSeeds<'_> {
         };
         if self.queue.is_empty() {
             if self.embedding.is_none() {
-                self.embedding = Some(self.sampler.embed(scene).map_err(|e| fail(e.to_string()))?);
+                let embedding = match self.image_of {
+                    None => self.sampler.embed(scene),
+                    Some(other) => self.sampler.embed_seen_as(scene, other),
+                };
+                self.embedding = Some(embedding.map_err(|e| fail(e.to_string()))?);
             }
             let emb = self.embedding.as_ref().expect("embedded above");
             self.queue = self

@@ -37,9 +37,10 @@ pub struct ModelSampler {
     features: Option<Features>,
 }
 
-/// One scene's image embeddings, one per module (None for modules without channels), and
-/// the scene itself when the modules read frame targets from it.
-pub struct SceneEmbedding(Vec<Option<Tensor>>, Option<Scene>);
+/// One scene's image embeddings, one per module (None for modules without channels), the
+/// scene itself when the modules read frame targets from it, and the scene its images show
+/// when that is another one ([`ModelSampler::embed_seen_as`]).
+pub struct SceneEmbedding(Vec<Option<Tensor>>, Option<Scene>, Option<Scene>);
 
 impl ModelSampler {
     /// Loads `dir`, checking it was trained for `plan_hash` with the modules `spec` (the
@@ -240,7 +241,7 @@ impl ModelSampler {
     /// objects at poses that earlier modules sampled, so each row has its own image.
     fn embed_rows(&self, scene: &SceneEmbedding, x: &Tensor, i: usize) -> Result<Tensor> {
         let nets = &self.model.nets[i];
-        let Some(s) = &scene.1 else {
+        let Some(s) = scene.2.as_ref().or(scene.1.as_ref()) else {
             return Err(LearnError::Data(format!(
                 "module `{}` draws objects at sampled poses in its image: embed scenes with \
                  `embed`, not `embed_scene`",
@@ -275,6 +276,15 @@ impl ModelSampler {
         Ok(e)
     }
 
+    /// Embeds `scene` with the images of `image_scene`: the frame targets and everything
+    /// else come from `scene`. An ablation: how much the image informs the seeds.
+    pub fn embed_seen_as(&self, scene: &Scene, image_scene: &Scene) -> Result<SceneEmbedding> {
+        let mut e = self.embed(image_scene)?;
+        e.1 = Some(scene.clone());
+        e.2 = Some(image_scene.clone());
+        Ok(e)
+    }
+
     /// Embeds the image `image_of(view)` of each module's view, pooled once per view.
     fn embed_views(&self, image_of: impl Fn(&ImageView) -> Vec<f32>) -> Result<SceneEmbedding> {
         let patch = self.manifest.config.patch;
@@ -298,7 +308,7 @@ impl ModelSampler {
             };
             embs.push(n.generator.embed(&pooled[k].1)?);
         }
-        Ok(SceneEmbedding(embs, None))
+        Ok(SceneEmbedding(embs, None, None))
     }
 
     /// `n` seeds for one scene as a tensor [n, x_dim] (f32, data units).
