@@ -344,6 +344,9 @@ fn a_trained_deep_seeder_beats_rand_and_its_chain_report_reads() {
             let v = f[key].as_f64().unwrap();
             assert!(v.is_finite() && v >= 0.0, "{f}");
         }
+        // every module of pick-and-place sees the image, and its samples move with it
+        let e = f["image_effect"].as_f64().unwrap();
+        assert!(e.is_finite() && e > 0.0, "{f}");
     }
     let (d, c) = (
         factors[0]["data_conditioned"].as_f64().unwrap(),

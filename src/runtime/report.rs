@@ -5,8 +5,11 @@
 //! Per SE3 output it also counts the discrete rotation modes (which axis each local axis
 //! points along) of the data and of the module's samples: a GAN that drops modes (a grasp
 //! from one of a box's four sides only) leaves every scene that needs another one unsolved.
+//! And per module with image channels, how much its samples move when it is shown another
+//! scene's image: a module that does not read the image cannot avoid the obstacles.
 
 use candle_core::{DType, Tensor};
+use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 
@@ -34,7 +37,15 @@ pub struct FactorReport {
     pub data_conditioned: f64,
     pub chain_conditioned: f64,
     pub constraints: Vec<ConstraintReport>,
+    /// For a module with image channels, on the data's conditioning: the mean change of
+    /// its samples (outputs scaled by the data's spread) when shown the next solution's
+    /// scene image instead of its own, with the same noise, over the mean change between two
+    /// noise draws on its own image. Near 0: the module does not read the image.
+    pub image_effect: Option<f64>,
 }
+
+/// Below this [`FactorReport::image_effect`] a module is reported as not reading the image.
+pub const IMAGE_EFFECT_FLOOR: f64 = 0.1;
 
 /// An SE3 output's rotations over discrete modes: the signed axis each local axis is nearest
 /// to (one of 48), for the solutions and for the module's samples on each solution's
@@ -135,6 +146,50 @@ pub struct ChainReport {
 pub const BREAK_RATIO: f64 = 2.0;
 pub const BREAK_FLOOR: f64 = 0.01;
 
+/// Per factor, (coordinate of x, the data's standard deviation of it) for each coordinate
+/// of its outputs, over the solutions of `pairs` (1 where they do not vary).
+fn output_spread(
+    factors: &[crate::learn::spec::FactorSpec],
+    pairs: &[(Scene, Vec<f64>)],
+) -> Vec<Vec<(usize, f64)>> {
+    let n = pairs.len().max(1) as f64;
+    factors
+        .iter()
+        .map(|f| {
+            f.outputs
+                .iter()
+                .flat_map(|o| o.offset..o.offset + o.dim)
+                .map(|c| {
+                    let mean = pairs.iter().map(|(_, x)| x[c]).sum::<f64>() / n;
+                    let var = pairs
+                        .iter()
+                        .map(|(_, x)| (x[c] - mean).powi(2))
+                        .sum::<f64>()
+                        / n;
+                    (c, if var > 1e-12 { var.sqrt() } else { 1.0 })
+                })
+                .collect()
+        })
+        .collect()
+}
+
+/// Sum over rows of the distance between `a` and `b` [n, x_dim] in the coordinates
+/// `spread` lists, each divided by its spread.
+fn paired_change(a: &Tensor, b: &Tensor, spread: &[(usize, f64)]) -> Result<f64> {
+    let a = a.to_dtype(DType::F64)?.to_vec2::<f64>()?;
+    let b = b.to_dtype(DType::F64)?.to_vec2::<f64>()?;
+    Ok(a.iter()
+        .zip(&b)
+        .map(|(ra, rb)| {
+            spread
+                .iter()
+                .map(|&(c, s)| ((ra[c] - rb[c]) / s).powi(2))
+                .sum::<f64>()
+                .sqrt()
+        })
+        .sum())
+}
+
 /// Squared violation of each of `constraints` at each row of `x` [n, x_dim].
 fn violations(
     features: &Features,
@@ -200,7 +255,10 @@ pub fn chain_report(
     // per factor, its data-conditioned samples (rows of x) for the mode counts
     let mut alone_rows: Vec<Vec<Vec<f64>>> = vec![Vec::new(); nf];
     let mut exact = ExactProjection::new(features, nf, projected);
-    for (scene, x) in pairs {
+    let spread = output_spread(&spec.factors, pairs);
+    // per factor, (change with another image, change between noise draws), summed
+    let mut image: Vec<(f64, f64)> = vec![(0.0, 0.0); nf];
+    for (p, (scene, x)) in pairs.iter().enumerate() {
         let emb = sampler.embed(scene)?;
         let row: Vec<f32> = x.iter().map(|&v| v as f32).collect();
         let data = Tensor::from_vec(row, (1, x.len()), &dev)?.repeat((samples, 1))?;
@@ -215,6 +273,22 @@ pub fn chain_report(
             for (k, acc) in sums[i].iter_mut().enumerate() {
                 acc.0 += d.iter().map(|r| r[k]).sum::<f64>();
                 acc.1 += c.iter().map(|r| r[k]).sum::<f64>();
+            }
+        }
+        if pairs.len() > 1 {
+            let other = sampler.embed_seen_as(scene, &pairs[(p + 1) % pairs.len()].0)?;
+            for (i, f) in spec.factors.iter().enumerate() {
+                if f.channels.is_empty() {
+                    continue;
+                }
+                // its own noise streams, so the rest of the report draws as before
+                let noise =
+                    |k: u64| ChaCha8Rng::seed_from_u64((p as u64) << 20 | (i as u64) << 2 | k);
+                let own = sampler.run_module(&emb, &data, i, &mut noise(0))?;
+                let swapped = sampler.run_module(&other, &data, i, &mut noise(0))?;
+                let redrawn = sampler.run_module(&emb, &data, i, &mut noise(1))?;
+                image[i].0 += paired_change(&own, &swapped, &spread[i])?;
+                image[i].1 += paired_change(&own, &redrawn, &spread[i])?;
             }
         }
         let whole = violations(features, &all, &chain, scene)?;
@@ -237,11 +311,13 @@ pub fn chain_report(
                     chain_conditioned: ch / n,
                 })
                 .collect();
+            let (moved, noise) = image[i];
             FactorReport {
                 factor: f.name.clone(),
                 data_conditioned: constraints.iter().map(|c| c.data_conditioned).sum(),
                 chain_conditioned: constraints.iter().map(|c| c.chain_conditioned).sum(),
                 constraints,
+                image_effect: (!f.channels.is_empty() && noise > 0.0).then(|| moved / noise),
             }
         })
         .collect();
@@ -447,6 +523,26 @@ pub fn format_report(r: &ChainReport) -> String {
             before = Some(e.success);
         }
     }
+    let effects: Vec<(&str, f64)> = r
+        .factors
+        .iter()
+        .filter_map(|f| Some((f.factor.as_str(), f.image_effect?)))
+        .collect();
+    if !effects.is_empty() {
+        s.push_str(
+            "\nimage effect: how far each module's samples move when it is shown the next \
+             solution's scene image (same noise), over how far two noise draws on its own image \
+             lie apart; near 0, the module does not read the image\n",
+        );
+        for (name, e) in effects {
+            let mark = if e < IMAGE_EFFECT_FLOOR {
+                "  <- does not read the image"
+            } else {
+                ""
+            };
+            s.push_str(&format!("  {name:<26} {e:>6.3}{mark}\n"));
+        }
+    }
     if !r.modes.is_empty() {
         s.push_str(&format!(
             "\nrotation modes of SE3 outputs: modes holding at least {:.0} % of the solutions; \
@@ -479,6 +575,20 @@ mod tests {
 
     fn se3(q: UnitQuaternion<f64>) -> Vec<f64> {
         vec![0.1, 0.2, 0.3, q.w, q.i, q.j, q.k]
+    }
+
+    /// The change is the sum over rows of the scaled distance in the listed coordinates
+    /// only: 0 between a tensor and itself.
+    #[test]
+    fn paired_change_scales_each_coordinate_by_its_spread() {
+        let dev = candle_core::Device::Cpu;
+        let a = Tensor::new(&[[0.0f32, 1.0, 5.0], [2.0, 2.0, 5.0]], &dev).unwrap();
+        let b = Tensor::new(&[[3.0f32, 5.0, 9.0], [2.0, 2.0, -1.0]], &dev).unwrap();
+        let spread = [(0, 1.0), (1, 2.0)];
+        assert_eq!(paired_change(&a, &a, &spread).unwrap(), 0.0);
+        // row 0: (3, 4/2) → √13; row 1: 0 (its third coordinate is not listed)
+        let d = paired_change(&a, &b, &spread).unwrap();
+        assert!((d - 13f64.sqrt()).abs() < 1e-9, "{d}");
     }
 
     #[test]
