@@ -209,26 +209,20 @@ fn the_demo_prints_the_seeders_and_writes_its_figures() {
     // counts what it drew and rejected
     let checked = tiny_demo_with(out.path(), &["--grasp-check"]);
     assert_eq!(checked["grasp_check"], true);
-    let run = Command::new(env!("CARGO_BIN_EXE_dgcs"))
-        .args([
-            "sample",
-            "problems/pick_place.cg",
-            "-n",
-            "4",
-            "--json",
-            "--grasp-check",
-        ])
-        .arg("--model")
-        .arg(out.path().join("model"))
-        .current_dir(env!("CARGO_MANIFEST_DIR"))
-        .output()
-        .unwrap();
-    assert!(
-        run.status.success(),
-        "{}",
-        String::from_utf8_lossy(&run.stderr)
+    let sample = json_of(
+        Command::new(env!("CARGO_BIN_EXE_dgcs"))
+            .args([
+                "sample",
+                "problems/pick_place.cg",
+                "-n",
+                "4",
+                "--json",
+                "--grasp-check",
+            ])
+            .arg("--model")
+            .arg(out.path().join("model"))
+            .current_dir(env!("CARGO_MANIFEST_DIR")),
     );
-    let sample: serde_json::Value = serde_json::from_slice(&run.stdout).unwrap();
     let (drawn, rejected) = (
         sample["grasp_check"]["drawn"].as_u64().unwrap(),
         sample["grasp_check"]["rejected"].as_u64().unwrap(),
@@ -237,14 +231,19 @@ fn the_demo_prints_the_seeders_and_writes_its_figures() {
     assert_eq!(drawn - rejected, 4, "one kept draw per seed: {sample}");
 }
 
-/// Runs `dgcs ARGS` and returns its parsed JSON stdout (the command must succeed).
+/// Runs `dgcs ARGS --out OUT` and returns its parsed JSON stdout (see [`json_of`]).
 fn dgcs_json(args: &[&str], out: &std::path::Path) -> serde_json::Value {
-    let run = Command::new(env!("CARGO_BIN_EXE_dgcs"))
-        .args(args)
-        .arg("--out")
-        .arg(out)
-        .output()
-        .unwrap();
+    json_of(
+        Command::new(env!("CARGO_BIN_EXE_dgcs"))
+            .args(args)
+            .arg("--out")
+            .arg(out),
+    )
+}
+
+/// Runs `command`, which must succeed, and parses its stdout as JSON.
+fn json_of(command: &mut Command) -> serde_json::Value {
+    let run = command.output().unwrap();
     assert!(
         run.status.success(),
         "{}",
@@ -310,22 +309,16 @@ fn a_trained_deep_seeder_beats_rand_and_its_chain_report_reads() {
         .unwrap_or_else(|| panic!("no network call count in {text}"));
     assert!((4..4 * 8).contains(&calls), "{calls} calls: {text}");
 
-    let report = Command::new(env!("CARGO_BIN_EXE_dgcs"))
-        .arg("diagnose")
-        .arg(pick_place())
-        .arg("--model")
-        .arg(out.path().join("model"))
-        .arg("--data")
-        .arg(out.path().join("data"))
-        .args(["--solutions", "8", "--samples", "32", "--json"])
-        .output()
-        .unwrap();
-    assert!(
-        report.status.success(),
-        "{}",
-        String::from_utf8_lossy(&report.stderr)
+    let r = json_of(
+        Command::new(env!("CARGO_BIN_EXE_dgcs"))
+            .arg("diagnose")
+            .arg(pick_place())
+            .arg("--model")
+            .arg(out.path().join("model"))
+            .arg("--data")
+            .arg(out.path().join("data"))
+            .args(["--solutions", "8", "--samples", "32", "--json"]),
     );
-    let r: serde_json::Value = serde_json::from_slice(&report.stdout).unwrap();
     let factors = r["factors"].as_array().unwrap();
     let names: Vec<&str> = factors
         .iter()
