@@ -75,10 +75,12 @@ pub struct StagedSeeds<'a> {
     pub projection_s: f64,
     /// Most back-ups per seed.
     backups: usize,
-    /// Seeds walked together per scene, and those not handed out yet.
+    /// The most seeds walked together, those not handed out yet, and those walked on the
+    /// queue's scene so far.
     batch: usize,
     queue: Vec<Vec<f64>>,
     queue_scene: Option<u64>,
+    walked: usize,
     /// Per constraint: the modules whose outputs it reads.
     culprits: Culprits,
 }
@@ -129,6 +131,7 @@ impl<'a> StagedSeeds<'a> {
             batch: 1,
             queue: Vec::new(),
             queue_scene: None,
+            walked: 0,
             backed_up: 0,
             network_calls: 0,
             network_s: 0.0,
@@ -145,8 +148,11 @@ impl<'a> StagedSeeds<'a> {
         }
     }
 
-    /// Seeds walked through the stages together per scene (the seeds a caller will ask
-    /// for, e.g. its trials): one network call per stage serves them all.
+    /// The most seeds walked through the stages together (the seeds a caller will ask for,
+    /// e.g. its trials): one network call per stage serves a whole walk. The walks on a
+    /// scene grow 1, 1, 2, 4, … until `n` are walked (10 goes 1, 1, 2, 4, 2), so a caller
+    /// that stops at its first feasible seed pays for at most twice the seeds it used, not
+    /// for `n`.
     pub fn with_batch(mut self, n: usize) -> Self {
         self.batch = n.max(1);
         self
@@ -332,6 +338,15 @@ impl Stage<'_> {
     }
 }
 
+/// Seeds in the next walk on a scene where `walked` have been walked: as many again (one
+/// at first), but no more than the `batch` a caller asks for leaves (so a caller that
+/// takes all of them walks exactly `batch`), and at most `batch` once they are used up.
+fn walk_size(walked: usize, batch: usize) -> usize {
+    let batch = batch.max(1);
+    let left = batch.saturating_sub(walked);
+    walked.clamp(1, if left == 0 { batch } else { left })
+}
+
 fn rows_of(t: &Tensor) -> crate::learn::Result<Vec<Vec<f64>>> {
     Ok(t.to_dtype(DType::F64)?.to_vec2::<f64>()?)
 }
@@ -343,8 +358,14 @@ impl Seeder for StagedSeeds<'_> {
         rng: &mut ChaCha8Rng,
         out: &mut [f64],
     ) -> Result<(), SeedError> {
-        if self.queue_scene != Some(scene.number) || self.queue.is_empty() {
-            self.queue = self.draw(scene, self.batch, rng).map_err(|e| SeedError {
+        if self.queue_scene != Some(scene.number) {
+            self.walked = 0;
+            self.queue.clear();
+        }
+        if self.queue.is_empty() {
+            let n = walk_size(self.walked, self.batch);
+            self.walked += n;
+            self.queue = self.draw(scene, n, rng).map_err(|e| SeedError {
                 seeder: "deep_staged".into(),
                 message: e.to_string(),
             })?;
@@ -355,5 +376,35 @@ impl Seeder for StagedSeeds<'_> {
         super::check_finite("deep_staged", &x, scene)?;
         out.copy_from_slice(&x);
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::walk_size;
+
+    /// The walks a caller taking `taken` seeds on one scene triggers, in order.
+    fn walks(batch: usize, taken: usize) -> Vec<usize> {
+        let (mut walked, mut queued, mut sizes) = (0, 0, Vec::new());
+        for _ in 0..taken {
+            if queued == 0 {
+                let n = walk_size(walked, batch);
+                walked += n;
+                queued = n;
+                sizes.push(n);
+            }
+            queued -= 1;
+        }
+        sizes
+    }
+
+    #[test]
+    fn walks_double_until_the_batch_is_walked_and_never_overshoot_it() {
+        assert_eq!(walks(10, 1), vec![1]);
+        assert_eq!(walks(10, 3), vec![1, 1, 2]);
+        assert_eq!(walks(10, 10), vec![1, 1, 2, 4, 2]);
+        assert_eq!(walks(10, 11), vec![1, 1, 2, 4, 2, 10]);
+        assert_eq!(walks(1, 3), vec![1, 1, 1]);
+        assert_eq!(walks(0, 2), vec![1, 1]);
     }
 }
