@@ -489,6 +489,45 @@ fn library_round_trip_and_zero_shot_sampling() {
     assert_eq!(v["trials"], 2);
     assert!(String::from_utf8_lossy(&out.stderr).contains("seeded by Rand"));
 
+    // staged seeds from the library alone: the same refusal, then stages walked with Rand
+    // drawing the uncovered factor, and on the fully covered copy no fallback at all
+    let staged = [&solve[..2], &["--seeder", "staged"], &solve[4..]].concat();
+    let out = dgcs(&staged);
+    assert_eq!(out.status.code(), Some(1));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("q3|tr,h,q2") && err.contains("--fallback rand"),
+        "{err}"
+    );
+    let out = ok(dgcs(&[&staged[..], &["--fallback", "rand"]].concat()));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("seeded by Rand"));
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(text.contains("of 2 feasible"), "{text}");
+    let walked = |text: &str| -> usize {
+        let line = text
+            .lines()
+            .find_map(|l| l.strip_prefix("staged seeds: "))
+            .unwrap_or_else(|| panic!("{text}"));
+        line.split(' ').next().unwrap().parse().unwrap()
+    };
+    assert!(walked(&text) >= 2, "{text}");
+    let out = ok(dgcs(&[
+        "solve",
+        renamed,
+        "--seeder",
+        "staged",
+        "--library",
+        &lib,
+        "--trials",
+        "3",
+    ]));
+    assert!(!String::from_utf8_lossy(&out.stderr).contains("seeded by Rand"));
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        text.contains("of 3 feasible") && walked(&text) >= 3,
+        "{text}"
+    );
+
     // training with the library: nothing to train, or only the fine-tuning
     let train_with_library = |out: &str, fine_tune: &str| {
         let out = ok(dgcs(&[

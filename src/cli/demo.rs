@@ -295,15 +295,21 @@ fn evaluate(
         .ok_or_else(|| miette!("{}: the dataset holds no solutions", data_dir.display()))?;
     let deep = ModelSeeder::load(model_dir, &inst.plan, args.trials.max(1))
         .map_err(|e| miette!("{}: {e}", model_dir.display()))?;
+    // the library's modules and the fine-tuned model also seed staged (below)
+    let zero_model;
+    let tuned_model;
     let staged_model = ModelSampler::load_for_plan(model_dir, &inst.plan)
         .map_err(|e| miette!("{}: {e}", model_dir.display()))?;
-    let staged = StagedSeeds::new(
-        &staged_model,
-        &inst.features,
-        Options::default(),
-        StageBudget::default(),
-    )
-    .with_batch(args.trials);
+    let staged_seeds = |model| {
+        StagedSeeds::new(
+            model,
+            &inst.features,
+            Options::default(),
+            StageBudget::default(),
+        )
+        .with_batch(args.trials)
+    };
+    let staged = staged_seeds(&staged_model);
     let mut seeders: Vec<(String, Box<dyn Seeder + '_>)> = vec![
         ("deep".into(), Box::new(deep)),
         ("deep_staged".into(), Box::new(staged)),
@@ -332,10 +338,23 @@ fn evaluate(
             )
             .map_err(|e| miette!("{}: {e}", lib.display()))?;
             seeders.push(("deep_zero_shot".into(), Box::new(zero)));
+            zero_model = ModelSampler::from_library(&inst.plan, &reuse.reuse())
+                .map_err(|e| miette!("{}: {e}", lib.display()))?;
+            let mut zero = staged_seeds(&zero_model);
+            if !zero_model.complete_model() {
+                zero = zero.with_base(Box::new(RandSeeder::new(&inst.features)));
+            }
+            seeders.push(("deep_staged_zero_shot".into(), Box::new(zero)));
         }
         let tuned = ModelSeeder::load(fine_tuned_dir, &inst.plan, args.trials.max(1))
             .map_err(|e| miette!("{}: {e}", fine_tuned_dir.display()))?;
         seeders.push(("deep_fine_tuned".into(), Box::new(tuned)));
+        tuned_model = ModelSampler::load_for_plan(fine_tuned_dir, &inst.plan)
+            .map_err(|e| miette!("{}: {e}", fine_tuned_dir.display()))?;
+        seeders.push((
+            "deep_staged_fine_tuned".into(),
+            Box::new(staged_seeds(&tuned_model)),
+        ));
     }
     if args.grasp_check {
         let check = RandSeeder::new(&inst.features);

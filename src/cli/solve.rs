@@ -28,7 +28,8 @@ pub struct Args {
     /// Model directory (for --seeder model).
     #[arg(long)]
     pub model: Option<PathBuf>,
-    /// Library of trained modules (for --seeder model without --model: no training).
+    /// Library of trained modules (for --seeder model or staged without --model: no
+    /// training).
     #[arg(long, conflicts_with = "model")]
     pub library: Option<PathBuf>,
     /// With --library: seed the factors it does not cover with this baseline.
@@ -67,8 +68,9 @@ pub enum SeederArg {
     Data,
     /// The learned model from `--model`.
     Model,
-    /// The learned model from `--model`, each module's draw projected onto the constraints
-    /// attached so far before the next module reads it (the `deep_staged` of `dgcs eval`).
+    /// The learned model from `--model` (or `--library`), each module's draw projected onto
+    /// the constraints attached so far before the next module reads it (the `deep_staged`
+    /// of `dgcs eval`).
     Staged,
 }
 
@@ -143,6 +145,45 @@ pub(crate) fn load_model_seeder(
         .map_err(|e| miette!("{}: {e}", dir.display()))
 }
 
+/// The model staged seeds walk: a trained model (`--model DIR`) or library modules alone
+/// (`--library LIB`), with the seeder of the factors the library lacks (`--fallback rand`).
+fn staged_sampler(
+    args: &Args,
+    inst: &Instance,
+) -> miette::Result<(ModelSampler, Option<Box<dyn Seeder>>)> {
+    if let Some(lib) = &args.library {
+        let reuse = super::library::ReusePlan::load(&inst.plan, lib, None, None)?;
+        let missing = reuse.uncovered();
+        let base = match (missing.is_empty(), args.fallback) {
+            (true, _) => None,
+            (false, Some(Fallback::Rand)) => {
+                eprintln!(
+                    "no library module for {}: seeded by Rand (--fallback rand)",
+                    missing.join(", ")
+                );
+                Some(Box::new(RandSeeder::new(&inst.features)) as Box<dyn Seeder>)
+            }
+            (false, None) => {
+                return Err(miette!(
+                    "{}: no module for factor(s) {}: train them (`dgcs train --library`) or \
+                     seed them with `--fallback rand`",
+                    lib.display(),
+                    missing.join(", ")
+                ))
+            }
+        };
+        let sampler = ModelSampler::from_library(&inst.plan, &reuse.reuse())
+            .map_err(|e| miette!("{}: {e}", lib.display()))?;
+        return Ok((sampler, base));
+    }
+    let dir = args.model.as_ref().ok_or_else(|| {
+        miette!("--seeder staged needs --model DIR (a model made by `dgcs train`) or --library LIB")
+    })?;
+    let sampler = ModelSampler::load_for_plan(dir, &inst.plan)
+        .map_err(|e| miette!("--model {}: {e}", dir.display()))?;
+    Ok((sampler, None))
+}
+
 fn model_seeder(args: &Args, inst: &Instance) -> miette::Result<Box<dyn Seeder>> {
     let seeder = load_model_seeder(
         args.model.as_deref(),
@@ -167,15 +208,14 @@ pub fn run(args: Args) -> miette::Result<()> {
     let mut staged: Option<StagedSeeds> = None;
     let mut boxed;
     let seeder: &mut dyn Seeder = if args.seeder == SeederArg::Staged {
-        let dir = args.model.as_ref().ok_or_else(|| {
-            miette!("--seeder staged needs --model DIR (a model made by `dgcs train`)")
-        })?;
-        staged_model = ModelSampler::load_for_plan(dir, &inst.plan)
-            .map_err(|e| miette!("--model {}: {e}", dir.display()))?;
-        staged.insert(
-            StagedSeeds::new(&staged_model, &inst.features, options, args.stage.budget())
-                .with_batch(args.trials),
-        )
+        let base;
+        (staged_model, base) = staged_sampler(&args, &inst)?;
+        let seeds = StagedSeeds::new(&staged_model, &inst.features, options, args.stage.budget())
+            .with_batch(args.trials);
+        staged.insert(match base {
+            Some(b) => seeds.with_base(b),
+            None => seeds,
+        })
     } else {
         boxed = seeder(&args, &inst)?;
         boxed.as_mut()

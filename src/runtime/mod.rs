@@ -182,6 +182,11 @@ impl ModelSampler {
         self.codecs.iter().all(Option::is_some)
     }
 
+    /// Whether factor `i` has a module (else [`Self::run_module`] passes its values through).
+    pub fn has_module(&self, i: usize) -> bool {
+        self.codecs[i].is_some()
+    }
+
     pub fn x_dim(&self) -> usize {
         self.manifest.spec.x_dim
     }

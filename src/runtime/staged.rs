@@ -83,6 +83,10 @@ pub struct StagedSeeds<'a> {
     walked: usize,
     /// Per constraint: the modules whose outputs it reads.
     culprits: Culprits,
+    /// Per module: the columns of x it writes.
+    module_columns: Vec<Vec<std::ops::Range<usize>>>,
+    /// Draws the factors that no module samples (`--fallback rand`, zero-shot).
+    base: Option<Box<dyn Seeder + 'a>>,
 }
 
 impl<'a> StagedSeeds<'a> {
@@ -137,6 +141,8 @@ impl<'a> StagedSeeds<'a> {
             network_s: 0.0,
             projection_s: 0.0,
             culprits,
+            module_columns,
+            base: None,
             stages,
             retries: budget.retries,
             candidates: budget.candidates.max(1),
@@ -155,6 +161,14 @@ impl<'a> StagedSeeds<'a> {
     /// for `n`.
     pub fn with_batch(mut self, n: usize) -> Self {
         self.batch = n.max(1);
+        self
+    }
+
+    /// Seeds whose factors without a module (a library that does not cover the problem)
+    /// are drawn by `base`: each redraw of such a stage takes those factors' values from a
+    /// fresh `base` seed, in place of a network draw.
+    pub fn with_base(mut self, base: Box<dyn Seeder + 'a>) -> Self {
+        self.base = Some(base);
         self
     }
 
@@ -202,13 +216,14 @@ impl<'a> StagedSeeds<'a> {
             }
         }
         let emb = self.embedding.take().expect("embedded above");
-        let result = self.walk(&emb, n, rng);
+        let result = self.walk(scene, &emb, n, rng);
         self.embedding = Some(emb);
         result
     }
 
     fn walk(
         &mut self,
+        scene: &Scene,
         emb: &SceneEmbedding,
         n: usize,
         rng: &mut ChaCha8Rng,
@@ -219,6 +234,11 @@ impl<'a> StagedSeeds<'a> {
         let mut walks: Vec<Walk> = (0..n)
             .map(|_| Walk::new(dim, stages, self.backups))
             .collect();
+        if let Some(base) = &mut self.base {
+            for w in &mut walks {
+                base.seed(scene, rng, &mut w.x).map_err(base_error)?;
+            }
+        }
         // the earliest stage any unfinished seed stands at
         while let Some(i) = walks.iter().map(|w| w.stage).filter(|&i| i < stages).min() {
             let group: Vec<usize> = (0..n).filter(|&w| walks[w].stage == i).collect();
@@ -236,11 +256,30 @@ impl<'a> StagedSeeds<'a> {
                     rows.extend(walk.x.iter().map(|&v| v as f32));
                 }
             }
-            let before = Tensor::from_vec(rows, (group.len() * draws, dim), &device)?;
-            let t = std::time::Instant::now();
-            let drawn = rows_of(&self.sampler.run_module(emb, &before, i, rng)?)?;
-            self.network_s += t.elapsed().as_secs_f64();
-            self.network_calls += 1;
+            let drawn = match &mut self.base {
+                Some(base) if !self.sampler.has_module(i) => {
+                    // no module: the factor's values come from fresh base seeds
+                    let mut fresh = vec![0.0; dim];
+                    rows.chunks(dim)
+                        .map(|row| {
+                            let mut x: Vec<f64> = row.iter().map(|&v| f64::from(v)).collect();
+                            base.seed(scene, rng, &mut fresh).map_err(base_error)?;
+                            for c in &self.module_columns[i] {
+                                x[c.clone()].copy_from_slice(&fresh[c.clone()]);
+                            }
+                            Ok(x)
+                        })
+                        .collect::<crate::learn::Result<Vec<_>>>()?
+                }
+                _ => {
+                    let before = Tensor::from_vec(rows, (group.len() * draws, dim), &device)?;
+                    let t = std::time::Instant::now();
+                    let drawn = rows_of(&self.sampler.run_module(emb, &before, i, rng)?)?;
+                    self.network_s += t.elapsed().as_secs_f64();
+                    self.network_calls += 1;
+                    drawn
+                }
+            };
             for (&w, drawn) in group.iter().zip(drawn.chunks(draws)) {
                 let walk = &mut walks[w];
                 let Some(stage) = self.stages[i].as_mut() else {
@@ -345,6 +384,10 @@ fn walk_size(walked: usize, batch: usize) -> usize {
     let batch = batch.max(1);
     let left = batch.saturating_sub(walked);
     walked.clamp(1, if left == 0 { batch } else { left })
+}
+
+fn base_error(e: SeedError) -> crate::learn::LearnError {
+    crate::learn::LearnError::Data(e.to_string())
 }
 
 fn rows_of(t: &Tensor) -> crate::learn::Result<Vec<Vec<f64>>> {
