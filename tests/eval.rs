@@ -229,6 +229,47 @@ fn the_demo_prints_the_seeders_and_writes_its_figures() {
     );
     assert!(drawn >= 4 && rejected < drawn, "{sample}");
     assert_eq!(drawn - rejected, 4, "one kept draw per seed: {sample}");
+
+    // the same model's modules as a library: a demo on the same problem covers every factor,
+    // so it adds zero-shot and fine-tuned rows, plain and staged
+    let lib = out.path().join("lib");
+    let add = Command::new(env!("CARGO_BIN_EXE_dgcs"))
+        .arg("library")
+        .arg("add")
+        .arg(out.path().join("model"))
+        .arg("--library")
+        .arg(&lib)
+        .output()
+        .unwrap();
+    assert!(
+        add.status.success(),
+        "{}",
+        String::from_utf8_lossy(&add.stderr)
+    );
+    let reused = tiny_demo_with(
+        &out.path().join("reused"),
+        &["--library", lib.to_str().unwrap(), "--fine-tune", "2"],
+    );
+    for name in [
+        "deep_zero_shot",
+        "deep_staged_zero_shot",
+        "deep_fine_tuned",
+        "deep_staged_fine_tuned",
+    ] {
+        let s = &reused["seeders"][name];
+        let rate = s["success_rate"].as_f64().unwrap();
+        assert!((0.0..=1.0).contains(&rate), "{name}: {reused}");
+        assert!(
+            s["mean_trials"].as_f64().unwrap() >= 1.0,
+            "{name}: {reused}"
+        );
+    }
+    // staged seeds were projected stage by stage, zero-shot as from the trained model
+    let error = |name: &str| reused["seeders"][name]["seed_error"].as_f64().unwrap();
+    assert!(
+        error("deep_staged_zero_shot") < error("deep_zero_shot"),
+        "{reused}"
+    );
 }
 
 /// Runs `dgcs ARGS --out OUT` and returns its parsed JSON stdout (see [`json_of`]).
@@ -289,8 +330,9 @@ fn a_trained_deep_seeder_beats_rand_and_its_chain_report_reads() {
     );
     assert!(s("deep_staged", "success_rate") > rand, "{json}");
 
-    // the trials of one scene walk the stages together: one network call per stage step
-    // serves all 8 seeds, where seed-by-seed walks need at least 8 calls per module
+    // the trials of one scene walk the stages in growing batches (1, 1, 2, 4 for 8 trials):
+    // one network call per stage step serves a whole walk, so at least 4 calls per module
+    // and fewer than the 8 per module that seed-by-seed walks need
     let solve = Command::new(env!("CARGO_BIN_EXE_dgcs"))
         .arg("solve")
         .arg(pick_place())
@@ -307,7 +349,7 @@ fn a_trained_deep_seeder_beats_rand_and_its_chain_report_reads() {
         .and_then(|head| head.rsplit(' ').next())
         .and_then(|n| n.parse().ok())
         .unwrap_or_else(|| panic!("no network call count in {text}"));
-    assert!((4..4 * 8).contains(&calls), "{calls} calls: {text}");
+    assert!((4 * 4..4 * 8).contains(&calls), "{calls} calls: {text}");
 
     let r = json_of(
         Command::new(env!("CARGO_BIN_EXE_dgcs"))
