@@ -717,4 +717,40 @@ fn modules_of_one_signature_are_chosen_by_the_data_they_cover() {
         "--replace",
     ]));
     assert_eq!(listed(), 4);
+
+    // with data, a module alone in its signature gets its coverage too, and one whose
+    // training range misses the data is flagged
+    for r in report(&["--data", &data]) {
+        assert_eq!(r["coverage"].as_f64(), Some(1.0), "{r}");
+    }
+    let manifest = placement.join("module.json");
+    let mut e: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(&manifest).unwrap()).unwrap();
+    for key in ["mean", "min", "max"] {
+        let x = e["normalizer"][key][0].as_f64().unwrap();
+        e["normalizer"][key][0] = serde_json::json!(x + 1.0);
+    }
+    std::fs::write(&manifest, serde_json::to_vec(&e).unwrap()).unwrap();
+    assert_eq!(
+        p_row(&report(&["--data", &data]))["coverage"].as_f64(),
+        Some(0.0)
+    );
+    let text = ok(dgcs(&["compile", pp, "--library", &lib, "--data", &data]));
+    let text = String::from_utf8_lossy(&text.stdout);
+    let line = text
+        .lines()
+        .find(|l| l.trim_start().starts_with("p ") && l.contains("reuses"))
+        .unwrap_or_else(|| panic!("{text}"));
+    assert!(
+        line.contains("covers 0 % of the data") && line.contains("--fine-tune"),
+        "{line}"
+    );
+    let line = text
+        .lines()
+        .find(|l| l.trim_start().starts_with("t|p") && l.contains("reuses"))
+        .unwrap_or_else(|| panic!("{text}"));
+    assert!(
+        line.contains("covers 100 % of the data") && !line.contains("--fine-tune"),
+        "{line}"
+    );
 }

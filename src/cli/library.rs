@@ -285,10 +285,29 @@ fn placed_note(r: &Reuse) -> String {
     )
 }
 
-/// How the module `r` was chosen among those of its signature, for the report.
+/// Below this coverage of the new problem's data a reused module is flagged: most of the
+/// data lie outside what it was trained on.
+const LOW_COVERAGE: f64 = 0.5;
+
+/// How the module `r` was chosen among those of its signature, for the report, and with
+/// data how much of it the module's training range covers.
 fn choice(r: &Reuse, alternatives: &[Reuse]) -> String {
+    let low = match r.coverage {
+        Some(c) if c < LOW_COVERAGE => {
+            "; most of the data lie outside its training range (inputs from another layout \
+             or distribution, e.g. a robot standing elsewhere): fine-tune it (`dgcs train \
+             --library LIB --fine-tune N`)"
+        }
+        _ => "",
+    };
     if alternatives.is_empty() {
-        return String::new();
+        return match r.coverage {
+            Some(c) => format!(
+                "; its training range covers {:.0} % of the data{low}",
+                100.0 * c
+            ),
+            None => String::new(),
+        };
     }
     let name = |a: &Reuse| module_name(&a.entry_dir);
     match r.coverage {
@@ -298,7 +317,7 @@ fn choice(r: &Reuse, alternatives: &[Reuse]) -> String {
                 .map(|a| format!("{} {:.0} %", name(a), 100.0 * a.coverage.unwrap_or(0.0)))
                 .collect();
             format!(
-                "; its training range covers {:.0} % of the data, over {}",
+                "; its training range covers {:.0} % of the data, over {}{low}",
                 100.0 * c,
                 others.join(", ")
             )

@@ -215,7 +215,8 @@ impl Library {
     /// Matches every factor of `plan` against the library. Where several modules share the
     /// factor's signature, the one whose training range covers the most of `data` (solved
     /// instances of this problem, in its layout) serves it, ties and no data to the first
-    /// in directory order ([`Reuse::coverage`]). An entry whose stored spec does not fit the
+    /// in directory order ([`Reuse::coverage`]; with data every module gets its coverage,
+    /// also one alone in its signature). An entry whose stored spec does not fit the
     /// signature it claims (a hand-edited or corrupt `module.json`) is an error naming its
     /// file.
     pub fn match_plan(
@@ -232,7 +233,7 @@ impl Library {
                 for r in m.reuse.iter().chain(&m.alternatives) {
                     r.check_fits(spec)?;
                 }
-                if let (Some(rows), false) = (data, m.alternatives.is_empty()) {
+                if let Some(rows) = data {
                     let mut all: Vec<Reuse> = m.reuse.take().into_iter().collect();
                     all.append(&mut m.alternatives);
                     for r in &mut all {

@@ -1,0 +1,27 @@
+# Relay scene distribution (see docs/geometry.md for the schema): three fixed Pandas, one
+# 0.2 m beyond each short end of the table facing along it, and one 0.2 m beyond the near
+# long side facing across it; the box starts near the left end and must reach the goal
+# region near the right end. Lengths in metres, angles in degrees.
+table: {size: [1.0, 0.5], thickness: 0.05}
+clearance: 0.03
+robots:
+  left: {x: -0.7, y: 0.0, yaw_deg: 0}
+  middle: {x: 0.0, y: -0.45, yaw_deg: 90}
+  right: {x: 0.7, y: 0.0, yaw_deg: 180}
+objects:
+  box:
+    size: [[0.04, 0.06], [0.04, 0.06], [0.04, 0.06]]
+    x: [-0.38, -0.2]
+    y: [-0.12, 0.12]
+    yaw_deg: [-90, 90]
+regions:
+  goal:
+    center: [[0.24, 0.34], [-0.08, 0.08]]
+    size: [[0.12, 0.16], [0.12, 0.16]]
+obstacles:
+  obstacles:
+    count: [3, 5]
+    size: [[0.04, 0.10], [0.04, 0.10], [0.06, 0.20]]
+    x: [-0.44, 0.44]
+    y: [-0.2, 0.2]
+    yaw_deg: [-90, 90]
