@@ -297,9 +297,10 @@ fn the_tower_puts_box_a_on_box_b_where_it_was_moved() {
 /// a box held over a region to be dropped (`above`), a bar carried by two arms at once
 /// (two grasps of one object at the same poses), a handover between two different arms
 /// (a UR5e to a Panda: each hand's geometry from its own URDF) and a regrasp (one hand
-/// holding one object twice, at different times, through a station pose both grasps hold).
-/// Each gets verified solutions on most of 10 scenes (400 scenes: 370, 363, 373, 348, 345,
-/// 383, 393, 391 and 359 solved, docs/data.md and docs/gallery.md).
+/// holding one object twice, at different times, through a station pose both grasps hold)
+/// and a relay (three arms, two handovers in the air). Each gets verified solutions on most
+/// of 10 scenes (400 scenes: 370, 363, 373, 348, 345, 383, 393, 391, 359 and 380 solved,
+/// docs/data.md and docs/gallery.md).
 #[test]
 fn gallery_problems_get_verified_solutions() {
     for name in [
@@ -312,6 +313,7 @@ fn gallery_problems_get_verified_solutions() {
         "gallery/carry",
         "gallery/ur5e_to_panda",
         "gallery/regrasp",
+        "gallery/relay",
     ] {
         let solved = verified_solutions(name);
         assert!(solved >= 7, "{name}: {solved} of 10");

@@ -47,6 +47,7 @@ fn every_shipped_problem_has_features_for_every_constraint() {
         "gallery/carry",
         "gallery/ur5e_to_panda",
         "gallery/regrasp",
+        "gallery/relay",
         "ur5e_pick_place",
     ] {
         let plan = dgcs::compile_file(Path::new(&problem(name))).unwrap();
