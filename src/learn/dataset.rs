@@ -198,6 +198,9 @@ pub struct FactorCodec {
     /// Relative outputs: (first column of the output in the decoded row, offset in x of the
     /// conditioning pose it is relative to).
     relative: Vec<(usize, usize)>,
+    /// Per relative output: its first column in the critic's view and the scaling (mean,
+    /// std) [1, 3] of Δ's position, so the critic reads Δ itself.
+    relative_view: Vec<(usize, Tensor, Tensor)>,
     x_dim: usize,
 }
 
@@ -248,8 +251,10 @@ impl FactorCodec {
         };
         let mut pieces = Vec::new();
         let mut relative = Vec::new();
+        let mut relative_view = Vec::new();
         let mut at = 0;
         let mut col = 0;
+        let mut view_col = 0;
         for (i, s) in f.outputs.iter().enumerate() {
             let o = s.offset;
             let mut push = |len: usize, decode: Decode| {
@@ -268,6 +273,11 @@ impl FactorCodec {
                         ))
                     })?;
                     relative.push((col, g.offset));
+                    relative_view.push((
+                        view_col,
+                        range(7 * k, 3, &d.mean)?,
+                        range(7 * k, 3, &d.std)?,
+                    ));
                     push(3, bounded(d, 7 * k, 3)?);
                     push(
                         4,
@@ -294,6 +304,7 @@ impl FactorCodec {
                 }
             }
             col += s.dim;
+            view_col += s.net_dim();
         }
         let target_scale = if f.targets.is_empty() {
             None
@@ -321,6 +332,7 @@ impl FactorCodec {
         Ok(Self {
             target_scale,
             relative,
+            relative_view,
             outputs: f.outputs.clone(),
             given: f.given.clone(),
             pieces,
@@ -350,14 +362,40 @@ impl FactorCodec {
 
     /// The factor's outputs taken from x, as the critic reads them.
     pub fn critic_input_of(&self, x: &Tensor) -> candle_core::Result<Tensor> {
-        self.critic_view(&Self::gather(&self.outputs, x)?)
+        self.critic_view(&Self::gather(&self.outputs, x)?, x)
     }
 
-    /// Output values in data units as the critic reads them: scaled coordinates, each SE3
-    /// pose as scaled position and rotation matrix, each SE2 pose as scaled position and
-    /// (cos θ, sin θ) ([`Slot::net_dim`]).
-    pub fn critic_view(&self, raw: &Tensor) -> candle_core::Result<Tensor> {
-        net_view(&self.outputs, raw, &self.out_mean, &self.out_std)
+    /// Output values `raw` in data units, for the rows `x` [B, x_dim] their conditioning
+    /// comes from, as the critic reads them: scaled coordinates, each SE3 pose as scaled
+    /// position and rotation matrix, each SE2 pose as scaled position and (cos θ, sin θ)
+    /// ([`Slot::net_dim`]). A relative output is read as Δ = output · given⁻¹, which is what
+    /// the data hold near-fixed: as the absolute pose beside its conditioning, the critic
+    /// would have to compose the two rotations to tell a Δ between two valid ones (a
+    /// generator that averages them) from either.
+    pub fn critic_view(&self, raw: &Tensor, x: &Tensor) -> candle_core::Result<Tensor> {
+        let view = net_view(&self.outputs, raw, &self.out_mean, &self.out_std)?;
+        if self.relative.is_empty() {
+            return Ok(view);
+        }
+        let width = view.dim(1)?;
+        let mut cols = Vec::new();
+        let mut at = 0;
+        for (&(c, g), (v, mean, std)) in self.relative.iter().zip(&self.relative_view) {
+            if *v > at {
+                cols.push(view.narrow(1, at, v - at)?);
+            }
+            let (op, oq) = (raw.narrow(1, c, 3)?, raw.narrow(1, c + 3, 4)?);
+            let (gp, gq) = (x.narrow(1, g, 3)?, x.narrow(1, g + 3, 4)?);
+            let dq = quaternion_product(&oq, &conjugate(&gq)?)?;
+            let dp = (op - rotate(&dq, &gp)?)?;
+            cols.push(dp.broadcast_sub(mean)?.broadcast_div(std)?);
+            cols.push(rotation_matrix(&dq)?);
+            at = v + 12;
+        }
+        if at < width {
+            cols.push(view.narrow(1, at, width - at)?);
+        }
+        Tensor::cat(&cols, 1)
     }
 
     /// The factor's conditioning variables taken from x, as the networks read them
@@ -1067,6 +1105,20 @@ mod tests {
             // the same rotation (q or −q)
             let dot: f64 = (0..4).map(|k| o[3 + k] as f64 * r[10 + k]).sum();
             assert!(dot.abs() > 1.0 - 1e-5, "{o:?} vs {r:?}");
+        }
+        // the critic reads Δ: rows whose first grasps differ but whose relation is the same
+        // look the same to it, the position at the middle of its scaling and the rotation Δ's
+        let view = codec.critic_input_of(&x).unwrap().to_vec2::<f32>().unwrap();
+        assert_eq!(view[0].len(), 12);
+        let m = delta.rotation.to_rotation_matrix();
+        for v in &view {
+            for (a, b) in v.iter().zip(&view[0]) {
+                assert!((a - b).abs() < 1e-4, "{v:?} vs {:?}", view[0]);
+            }
+            assert!(v[..3].iter().all(|p| p.abs() < 1e-2), "{v:?}");
+            for (k, e) in v[3..].iter().enumerate() {
+                assert!((*e as f64 - m[(k / 3, k % 3)]).abs() < 1e-4, "{v:?}");
+            }
         }
         // without its scaling the codec refuses the factor
         norm.relative.clear();

@@ -898,7 +898,7 @@ impl FactorTrainer<'_> {
             given.device(),
         )?;
         let raw = self.codec.decode(&self.nets.generate(&z, given, emb)?, x)?;
-        Ok((self.codec.critic_view(&raw)?, raw))
+        Ok((self.codec.critic_view(&raw, x)?, raw))
     }
 
     /// The inverse-kinematics augmentation: the data rows' target joints moved at random,
@@ -946,11 +946,11 @@ impl FactorTrainer<'_> {
         )?;
         let given_k = given.repeat((k, 1))?;
         let emb_k = emb.map(|e| e.repeat((k, 1))).transpose()?;
-        let raw = self.codec.decode(
-            &self.nets.generate(&z, &given_k, emb_k.as_ref())?,
-            &x.repeat((k, 1))?,
-        )?;
-        let fakes = self.codec.critic_view(&raw)?;
+        let x_k = x.repeat((k, 1))?;
+        let raw = self
+            .codec
+            .decode(&self.nets.generate(&z, &given_k, emb_k.as_ref())?, &x_k)?;
+        let fakes = self.codec.critic_view(&raw, &x_k)?;
         let real = self.codec.critic_input_of(x)?;
         Ok(wgan::cover_term(&real, &fakes, k)?)
     }
