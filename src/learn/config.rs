@@ -64,6 +64,13 @@ pub struct TrainConfig {
     /// robot's base frame, so such a module does not depend on where the robot stands or
     /// where things lie in the world (module reuse across layouts, docs/reuse.md).
     pub arm_inputs: ArmInputs,
+    /// How the critic reads an output generated relative to a conditioning grasp (a second
+    /// grasp of one object): `absolute` as the grasp itself beside its conditioning, `delta`
+    /// as its relation to the conditioning grasp, Δ = output · given⁻¹. With `delta` the
+    /// critic sees the data's few relations as points, so a generator that averages two of
+    /// them is caught (the relay's third grasp); on Handover it spreads `tr | tl` between
+    /// its two and loses (docs/learning.md, "The critic reads the relative output").
+    pub relative_critic: RelativeCritic,
     /// Weight of the mode-covering term: for each data row of a generator update,
     /// `cover_samples` samples on that row's conditioning, and the squared distance (as the
     /// critic reads outputs) from the row to the nearest of them. A WGAN generator may give
@@ -103,6 +110,7 @@ impl Default for TrainConfig {
             ik_noise: 0.0,
             ik_updates: 0,
             arm_inputs: ArmInputs::Full,
+            relative_critic: RelativeCritic::Absolute,
             cover: 1.0,
             cover_samples: 8,
             batch_size: 128,
@@ -144,6 +152,15 @@ pub enum ArmInputs {
     #[default]
     Full,
     Targets,
+}
+
+/// See [`TrainConfig::relative_critic`].
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum RelativeCritic {
+    #[default]
+    Absolute,
+    Delta,
 }
 
 impl TrainConfig {
@@ -267,6 +284,18 @@ mod tests {
         assert_eq!(c.beta, 0.5);
         assert_eq!(c.steps, 10);
         assert_eq!(c.lambda, TrainConfig::default().lambda);
+    }
+
+    #[test]
+    fn relative_critic_reads_absolute_unless_asked_for_delta() {
+        assert_eq!(
+            TrainConfig::default().relative_critic,
+            RelativeCritic::Absolute
+        );
+        let c = TrainConfig::from_yaml("relative_critic: delta\n").unwrap();
+        assert_eq!(c.relative_critic, RelativeCritic::Delta);
+        let e = TrainConfig::from_yaml("relative_critic: both\n").unwrap_err();
+        assert!(matches!(e, ConfigError::Yaml(_)), "{e}");
     }
 
     #[test]

@@ -199,8 +199,10 @@ pub struct FactorCodec {
     /// conditioning pose it is relative to).
     relative: Vec<(usize, usize)>,
     /// Per relative output: its first column in the critic's view and the scaling (mean,
-    /// std) [1, 3] of Δ's position, so the critic reads Δ itself.
+    /// std) [1, 3] of Δ's position, for a critic that reads Δ itself.
     relative_view: Vec<(usize, Tensor, Tensor)>,
+    /// Whether the critic reads relative outputs as Δ ([`Self::with_delta_critic`]).
+    delta_critic: bool,
     x_dim: usize,
 }
 
@@ -333,6 +335,7 @@ impl FactorCodec {
             target_scale,
             relative,
             relative_view,
+            delta_critic: false,
             outputs: f.outputs.clone(),
             given: f.given.clone(),
             pieces,
@@ -360,6 +363,13 @@ impl FactorCodec {
         Self::gather(&self.outputs, x)
     }
 
+    /// A critic that reads each relative output as Δ = output · given⁻¹
+    /// ([`crate::learn::RelativeCritic::Delta`]) instead of the output itself.
+    pub fn with_delta_critic(mut self, on: bool) -> Self {
+        self.delta_critic = on;
+        self
+    }
+
     /// The factor's outputs taken from x, as the critic reads them.
     pub fn critic_input_of(&self, x: &Tensor) -> candle_core::Result<Tensor> {
         self.critic_view(&Self::gather(&self.outputs, x)?, x)
@@ -368,13 +378,13 @@ impl FactorCodec {
     /// Output values `raw` in data units, for the rows `x` [B, x_dim] their conditioning
     /// comes from, as the critic reads them: scaled coordinates, each SE3 pose as scaled
     /// position and rotation matrix, each SE2 pose as scaled position and (cos θ, sin θ)
-    /// ([`Slot::net_dim`]). A relative output is read as Δ = output · given⁻¹, which is what
-    /// the data hold near-fixed: as the absolute pose beside its conditioning, the critic
-    /// would have to compose the two rotations to tell a Δ between two valid ones (a
-    /// generator that averages them) from either.
+    /// ([`Slot::net_dim`]). With [`Self::with_delta_critic`] a relative output is read as
+    /// Δ = output · given⁻¹, which the data hold near-fixed: as the absolute pose beside its
+    /// conditioning, the critic would have to compose the two rotations to tell a Δ between
+    /// two valid ones (a generator that averages them) from either.
     pub fn critic_view(&self, raw: &Tensor, x: &Tensor) -> candle_core::Result<Tensor> {
         let view = net_view(&self.outputs, raw, &self.out_mean, &self.out_std)?;
-        if self.relative.is_empty() {
+        if self.relative.is_empty() || !self.delta_critic {
             return Ok(view);
         }
         let width = view.dim(1)?;
@@ -1106,8 +1116,17 @@ mod tests {
             let dot: f64 = (0..4).map(|k| o[3 + k] as f64 * r[10 + k]).sum();
             assert!(dot.abs() > 1.0 - 1e-5, "{o:?} vs {r:?}");
         }
-        // the critic reads Δ: rows whose first grasps differ but whose relation is the same
-        // look the same to it, the position at the middle of its scaling and the rotation Δ's
+        // by default the critic reads the grasp itself, which differs from row to row
+        let absolute = codec.critic_input_of(&x).unwrap().to_vec2::<f32>().unwrap();
+        let apart = absolute[0]
+            .iter()
+            .zip(&absolute[1])
+            .any(|(a, b)| (a - b).abs() > 0.1);
+        assert!(apart, "{absolute:?}");
+        // a critic that reads Δ: rows whose first grasps differ but whose relation is the
+        // same look the same to it, the position at the middle of its scaling and the
+        // rotation Δ's
+        let codec = codec.with_delta_critic(true);
         let view = codec.critic_input_of(&x).unwrap().to_vec2::<f32>().unwrap();
         assert_eq!(view[0].len(), 12);
         let m = delta.rotation.to_rotation_matrix();

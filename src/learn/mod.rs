@@ -22,7 +22,7 @@ pub mod wgan;
 
 use std::path::PathBuf;
 
-pub use config::TrainConfig;
+pub use config::{RelativeCritic, TrainConfig};
 pub use nets::ModuleSizes;
 pub use problem::{model_spec, module_sizes};
 pub use spec::{FactorSpec, ModelSpec, Slot, SlotKind, Variant};

@@ -613,7 +613,8 @@ impl Run<'_> {
             .manifest
             .normalizer_of(&nets.spec.name)
             .clone();
-        let codec = FactorCodec::new(&nets.spec, &normalizer, &device)?;
+        let codec = FactorCodec::new(&nets.spec, &normalizer, &device)?
+            .with_delta_critic(c.relative_critic == super::RelativeCritic::Delta);
         let gen_vars = self.model.vars(&format!("f{i}.gen."));
         let critic_vars = self.model.vars(&format!("f{i}.critic."));
         let mut opt_g = adam(gen_vars.clone(), c.lr_generator, c)?;
