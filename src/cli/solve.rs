@@ -111,6 +111,33 @@ pub enum Fallback {
     Rand,
 }
 
+/// The seeder of the factors `reuse` leaves uncovered: Rand with `--fallback rand` (and
+/// stderr says which factors), none when it covers them all, else an error naming them.
+fn library_fallback(
+    reuse: &super::library::ReusePlan,
+    fallback: Option<Fallback>,
+    inst: &Instance,
+    lib: &std::path::Path,
+) -> miette::Result<Option<Box<dyn Seeder>>> {
+    let missing = reuse.uncovered();
+    match (missing.is_empty(), fallback) {
+        (true, _) => Ok(None),
+        (false, Some(Fallback::Rand)) => {
+            eprintln!(
+                "no library module for {}: seeded by Rand (--fallback rand)",
+                missing.join(", ")
+            );
+            Ok(Some(Box::new(RandSeeder::new(&inst.features))))
+        }
+        (false, None) => Err(miette!(
+            "{}: no module for factor(s) {}: train them (`dgcs train --library`) or seed them \
+             with `--fallback rand`",
+            lib.display(),
+            missing.join(", ")
+        )),
+    }
+}
+
 /// The learned seeder: a trained model (`--model DIR`) or library modules alone
 /// (`--library LIB`, with `--fallback rand` for the factors it lacks).
 pub(crate) fn load_model_seeder(
@@ -122,19 +149,7 @@ pub(crate) fn load_model_seeder(
 ) -> miette::Result<crate::runtime::ModelSeeder> {
     if let Some(lib) = library {
         let reuse = super::library::ReusePlan::load(&inst.plan, lib, None, None)?;
-        let base = match fallback {
-            Some(Fallback::Rand) => {
-                let missing = reuse.uncovered();
-                if !missing.is_empty() {
-                    eprintln!(
-                        "no library module for {}: seeded by Rand (--fallback rand)",
-                        missing.join(", ")
-                    );
-                }
-                Some(Box::new(RandSeeder::new(&inst.features)) as Box<dyn Seeder>)
-            }
-            None => None,
-        };
+        let base = library_fallback(&reuse, fallback, inst, lib)?;
         return crate::runtime::ModelSeeder::from_library(&inst.plan, &reuse.reuse(), batch, base)
             .map_err(|e| miette!("{}: {e}", lib.display()));
     }
@@ -153,25 +168,7 @@ fn staged_sampler(
 ) -> miette::Result<(ModelSampler, Option<Box<dyn Seeder>>)> {
     if let Some(lib) = &args.library {
         let reuse = super::library::ReusePlan::load(&inst.plan, lib, None, None)?;
-        let missing = reuse.uncovered();
-        let base = match (missing.is_empty(), args.fallback) {
-            (true, _) => None,
-            (false, Some(Fallback::Rand)) => {
-                eprintln!(
-                    "no library module for {}: seeded by Rand (--fallback rand)",
-                    missing.join(", ")
-                );
-                Some(Box::new(RandSeeder::new(&inst.features)) as Box<dyn Seeder>)
-            }
-            (false, None) => {
-                return Err(miette!(
-                    "{}: no module for factor(s) {}: train them (`dgcs train --library`) or \
-                     seed them with `--fallback rand`",
-                    lib.display(),
-                    missing.join(", ")
-                ))
-            }
-        };
+        let base = library_fallback(&reuse, args.fallback, inst, lib)?;
         let sampler = ModelSampler::from_library(&inst.plan, &reuse.reuse())
             .map_err(|e| miette!("{}: {e}", lib.display()))?;
         return Ok((sampler, base));
