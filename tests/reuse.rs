@@ -731,11 +731,66 @@ fn modules_of_one_signature_are_chosen_by_the_data_they_cover() {
         e["normalizer"][key][0] = serde_json::json!(x + 1.0);
     }
     std::fs::write(&manifest, serde_json::to_vec(&e).unwrap()).unwrap();
+    // by default (--min-coverage 0.5) such a module is not reused: its factor needs
+    // training, and the difference says why and how to reuse it anyway
+    let refused = p_row(&report(&["--data", &data]));
+    assert!(refused["module"].is_null(), "{refused}");
+    let why = refused["difference"].as_str().unwrap();
+    assert!(
+        why.contains("pick_place-p")
+            && why.contains("covers 0 %")
+            && why.contains("--min-coverage 0"),
+        "{why}"
+    );
     assert_eq!(
-        p_row(&report(&["--data", &data]))["coverage"].as_f64(),
+        p_row(&report(&["--data", &data, "--min-coverage", "0"]))["coverage"].as_f64(),
         Some(0.0)
     );
-    let text = ok(dgcs(&["compile", pp, "--library", &lib, "--data", &data]));
+    let with_data = |min_coverage: &str| {
+        dgcs(&[
+            "compile",
+            pp,
+            "--library",
+            &lib,
+            "--data",
+            &data,
+            "--min-coverage",
+            min_coverage,
+        ])
+    };
+    let bad = with_data("1.5");
+    assert_eq!(bad.status.code(), Some(1));
+    assert!(
+        String::from_utf8_lossy(&bad.stderr).contains("fraction"),
+        "{bad:?}"
+    );
+    // training with the library trains the refused factor and reuses the other three
+    let model = p("m3");
+    let trained = ok(dgcs(&[
+        "train",
+        pp,
+        "--data",
+        &data,
+        "--out",
+        &model,
+        "--library",
+        &lib,
+        "--steps",
+        "2",
+        "--quiet",
+    ]));
+    let stderr = String::from_utf8_lossy(&trained.stderr);
+    assert!(stderr.contains("3 of 4 factors covered"), "{stderr}");
+    let m: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(Path::new(&model).join("manifest.json")).unwrap())
+            .unwrap();
+    let origins = m["origins"].as_array().unwrap();
+    assert_eq!(
+        origins.iter().filter(|o| o.is_null()).count(),
+        1,
+        "{origins:?}"
+    );
+    let text = ok(with_data("0"));
     let text = String::from_utf8_lossy(&text.stdout);
     let line = text
         .lines()

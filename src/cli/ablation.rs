@@ -87,6 +87,7 @@ pub fn run(args: Args) -> miette::Result<()> {
         let result = super::train::run(super::train::Args {
             library: None,
             fine_tune: 0,
+            min_coverage: super::library::MIN_COVERAGE,
             file: args.file.clone(),
             data: args.data.clone(),
             out: dir.to_path_buf(),

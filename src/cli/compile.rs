@@ -21,6 +21,10 @@ pub struct Args {
     /// factor's signature, the one whose training range covers the most of it is chosen.
     #[arg(long, requires = "library")]
     pub data: Option<PathBuf>,
+    /// With data: a library module whose training range covers less than this fraction of
+    /// the problem's data is not reused; its factor is trained (0: reuse every match).
+    #[arg(long, default_value_t = super::library::MIN_COVERAGE, value_parser = super::library::parse_min_coverage)]
+    pub min_coverage: f64,
 }
 
 pub fn run(args: Args) -> miette::Result<()> {
@@ -43,7 +47,9 @@ pub fn run(args: Args) -> miette::Result<()> {
     let reuse = args
         .library
         .as_deref()
-        .map(|lib| super::library::ReusePlan::load(&plan, lib, None, rows.as_deref()))
+        .map(|lib| {
+            super::library::ReusePlan::load(&plan, lib, None, rows.as_deref(), args.min_coverage)
+        })
         .transpose()?;
     if args.json {
         let mut json = plan.to_json();

@@ -53,6 +53,11 @@ pub struct Args {
     /// --steps).
     #[arg(long, requires = "library")]
     pub fine_tune: Option<usize>,
+    /// With --library: a module whose training range covers less than this fraction of the
+    /// training data is not reused; the fine-tuned model trains its factor and the
+    /// zero-shot rows seed it by Rand (0: reuse every match).
+    #[arg(long, default_value_t = super::library::MIN_COVERAGE, value_parser = super::library::parse_min_coverage, requires = "library")]
+    pub min_coverage: f64,
     /// Every seeder's seeds keep each hand clear of the fixed obstacles where it holds its
     /// object (as `dgcs eval --grasp-check`). Off: the paper's protocol.
     #[arg(long)]
@@ -93,6 +98,7 @@ pub fn run(args: Args) -> miette::Result<()> {
         super::train::run(super::train::Args {
             library,
             fine_tune,
+            min_coverage: args.min_coverage,
             file: file.clone(),
             data: data_dir.clone(),
             out: out.to_path_buf(),
@@ -289,7 +295,15 @@ fn evaluate(
     let reuse_plan = args
         .library
         .as_deref()
-        .map(|lib| super::library::ReusePlan::load(&inst.plan, lib, None, Some(&training)))
+        .map(|lib| {
+            super::library::ReusePlan::load(
+                &inst.plan,
+                lib,
+                None,
+                Some(&training),
+                args.min_coverage,
+            )
+        })
         .transpose()?;
     let rand_data = RandDataSeeder::new(training)
         .ok_or_else(|| miette!("{}: the dataset holds no solutions", data_dir.display()))?;

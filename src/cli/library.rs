@@ -140,12 +140,15 @@ pub(crate) struct ReusePlan {
 
 impl ReusePlan {
     /// `data`: solved instances of `plan`, by which the library chooses among modules of one
-    /// signature (their training range's coverage); without it the first one serves.
+    /// signature (their training range's coverage); without it the first one serves. With
+    /// data, a module whose training range covers less than `min_coverage` of them is not
+    /// reused: its factor needs training, and the report says why (docs/reuse.md).
     pub fn load(
         plan: &Plan,
         library: &Path,
         config: Option<&TrainConfig>,
         data: Option<&[Vec<f64>]>,
+        min_coverage: f64,
     ) -> miette::Result<Self> {
         if !library.is_dir() {
             return Err(miette!("{}: no such library directory", library.display()));
@@ -153,24 +156,37 @@ impl ReusePlan {
         let lib = Library::open(library)?;
         let robots = RobotIdentity::of_problem(&plan.problem)?;
         let mut matches = lib.match_plan(plan, &robots, data)?;
-        if let Some(c) = config {
-            for m in &mut matches {
-                // an alternative of the training's architecture serves before none
-                let fits = |u: &Reuse| architecture_difference(&u.entry.config, c).is_none();
-                if m.reuse.as_ref().is_some_and(|u| !fits(u)) {
-                    if let (Some(k), Some(chosen)) =
-                        (m.alternatives.iter().position(fits), m.reuse.as_mut())
-                    {
-                        std::mem::swap(chosen, &mut m.alternatives[k]);
-                    }
+        for m in &mut matches {
+            // the candidates, the most covering first (with data); the first that fits the
+            // training's architecture and covers enough serves, else the first one's
+            // reason is the factor's difference
+            let mut all: Vec<Reuse> = m.reuse.take().into_iter().collect();
+            all.append(&mut m.alternatives);
+            let refusal = |u: &Reuse| -> Option<String> {
+                if let Some(d) = config.and_then(|c| architecture_difference(&u.entry.config, c)) {
+                    return Some(d);
                 }
-                if let Some(d) = m
-                    .reuse
-                    .as_ref()
-                    .and_then(|u| architecture_difference(&u.entry.config, c))
-                {
-                    let dir = m.reuse.take().map(|u| u.entry_dir).unwrap_or_default();
-                    m.closest = Some((dir, d));
+                match u.coverage {
+                    Some(c) if c < min_coverage => Some(format!(
+                        "matches its signature, but its training range covers {:.0} % of this \
+                         problem's data, below \
+                         --min-coverage {:.0} % (--min-coverage 0 reuses it)",
+                        100.0 * c,
+                        100.0 * min_coverage
+                    )),
+                    _ => None,
+                }
+            };
+            match all.iter().position(|u| refusal(u).is_none()) {
+                Some(k) => {
+                    m.reuse = Some(all.remove(k));
+                    m.alternatives = all;
+                }
+                None => {
+                    if let Some(first) = all.first() {
+                        let why = refusal(first).unwrap_or_default();
+                        m.closest = Some((first.entry_dir.clone(), why));
+                    }
                 }
             }
         }
@@ -285,15 +301,24 @@ fn placed_note(r: &Reuse) -> String {
     )
 }
 
-/// Below this coverage of the new problem's data a reused module is flagged: most of the
-/// data lie outside what it was trained on.
-const LOW_COVERAGE: f64 = 0.5;
+/// The default `--min-coverage`: below this coverage of the new problem's data most of the
+/// data lie outside what a module was trained on, so it is trained anew (and flagged where
+/// a lower `--min-coverage` lets it serve).
+pub(crate) const MIN_COVERAGE: f64 = 0.5;
+
+/// Parses `--min-coverage`: a fraction in [0, 1].
+pub(crate) fn parse_min_coverage(s: &str) -> Result<f64, String> {
+    match s.parse::<f64>() {
+        Ok(c) if (0.0..=1.0).contains(&c) => Ok(c),
+        _ => Err(format!("`{s}` is not a fraction in [0, 1]")),
+    }
+}
 
 /// How the module `r` was chosen among those of its signature, for the report, and with
 /// data how much of it the module's training range covers.
 fn choice(r: &Reuse, alternatives: &[Reuse]) -> String {
     let low = match r.coverage {
-        Some(c) if c < LOW_COVERAGE => {
+        Some(c) if c < MIN_COVERAGE => {
             "; most of the data lie outside its training range (inputs from another layout \
              or distribution, e.g. a robot standing elsewhere): fine-tune it (`dgcs train \
              --library LIB --fine-tune N`)"

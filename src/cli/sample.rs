@@ -219,7 +219,7 @@ fn raw_sampler(
         (Some(dir), _) => crate::runtime::ModelSampler::load_for_plan(dir, plan)
             .map_err(|e| miette!("{}: {e}", dir.display())),
         (None, Some(lib)) => {
-            let reuse = super::library::ReusePlan::load(plan, lib, None, None)?;
+            let reuse = super::library::ReusePlan::load(plan, lib, None, None, 0.0)?;
             let missing = reuse.uncovered();
             if !missing.is_empty() {
                 return Err(miette!(

@@ -148,7 +148,7 @@ pub(crate) fn load_model_seeder(
     batch: usize,
 ) -> miette::Result<crate::runtime::ModelSeeder> {
     if let Some(lib) = library {
-        let reuse = super::library::ReusePlan::load(&inst.plan, lib, None, None)?;
+        let reuse = super::library::ReusePlan::load(&inst.plan, lib, None, None, 0.0)?;
         let base = library_fallback(&reuse, fallback, inst, lib)?;
         return crate::runtime::ModelSeeder::from_library(&inst.plan, &reuse.reuse(), batch, base)
             .map_err(|e| miette!("{}: {e}", lib.display()));
@@ -167,7 +167,7 @@ fn staged_sampler(
     inst: &Instance,
 ) -> miette::Result<(ModelSampler, Option<Box<dyn Seeder>>)> {
     if let Some(lib) = &args.library {
-        let reuse = super::library::ReusePlan::load(&inst.plan, lib, None, None)?;
+        let reuse = super::library::ReusePlan::load(&inst.plan, lib, None, None, 0.0)?;
         let base = library_fallback(&reuse, args.fallback, inst, lib)?;
         let sampler = ModelSampler::from_library(&inst.plan, &reuse.reuse())
             .map_err(|e| miette!("{}: {e}", lib.display()))?;

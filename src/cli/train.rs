@@ -38,6 +38,10 @@ pub struct Args {
     /// new data (0: use them as they are).
     #[arg(long, default_value_t = 0, requires = "library")]
     pub fine_tune: usize,
+    /// With data: a library module whose training range covers less than this fraction of
+    /// the problem's data is not reused; its factor is trained (0: reuse every match).
+    #[arg(long, default_value_t = super::library::MIN_COVERAGE, value_parser = super::library::parse_min_coverage, requires = "library")]
+    pub min_coverage: f64,
     /// No progress bar.
     #[arg(long)]
     pub quiet: bool,
@@ -67,7 +71,13 @@ pub fn run(args: Args) -> miette::Result<()> {
                 ));
             }
             let rows: Vec<Vec<f64>> = data.solutions.iter().map(|s| s.x.clone()).collect();
-            let r = super::library::ReusePlan::load(&plan, lib, Some(&config), Some(&rows))?;
+            let r = super::library::ReusePlan::load(
+                &plan,
+                lib,
+                Some(&config),
+                Some(&rows),
+                args.min_coverage,
+            )?;
             r.print(&mut std::io::stderr())
                 .map_err(|e| miette::miette!("cannot print: {e}"))?;
             let reuse = r.reuse();
