@@ -528,6 +528,60 @@ fn library_round_trip_and_zero_shot_sampling() {
         "{text}"
     );
 
+    // the benchmark on library modules alone: the same refusal, then Rand for the
+    // uncovered factor in both deep seeders; a rerun resumes every unit
+    let bench = p("bench");
+    let eval = |extra: &[&str]| {
+        let mut a = vec![
+            "eval",
+            partial,
+            "--library",
+            &lib,
+            "--scenes",
+            "2",
+            "--repeats",
+            "1",
+            "--trials",
+            "2",
+            "--seeders",
+            "deep,deep_staged",
+            "--out",
+            &bench,
+        ];
+        a.extend(extra);
+        dgcs(&a)
+    };
+    let out = eval(&[]);
+    assert_eq!(out.status.code(), Some(1));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("q3|tr,h,q2") && err.contains("--fallback rand"),
+        "{err}"
+    );
+    let out = ok(eval(&["--fallback", "rand", "--json"]));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("seeded by Rand"));
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    for name in ["deep", "deep_staged"] {
+        let r = &v["seeders"][name];
+        assert!(
+            (0.0..=1.0).contains(&r["success_rate"].as_f64().unwrap()),
+            "{r}"
+        );
+        assert_eq!(
+            r["histogram"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .map(|c| c.as_u64().unwrap())
+                .sum::<u64>(),
+            2,
+            "{r}"
+        );
+    }
+    let again = ok(eval(&["--fallback", "rand"]));
+    let err = String::from_utf8_lossy(&again.stderr);
+    assert!(err.contains("4 units done earlier, 0 run now"), "{err}");
+
     // training with the library: nothing to train, or only the fine-tuning
     let train_with_library = |out: &str, fine_tune: &str| {
         let out = ok(dgcs(&[

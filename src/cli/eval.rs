@@ -6,7 +6,7 @@ use miette::{miette, IntoDiagnostic};
 use crate::data::{Dataset, RandSeeder, EVALUATION_START};
 use crate::eval::benchmark::{self, format_table, Inputs, Results, SeederKind, Spec};
 use crate::eval::plots::{cumulative_solved, mean_trials_histogram, PlotError};
-use crate::eval::units::{model_fingerprint, solutions_fingerprint};
+use crate::eval::units::{library_fingerprint, model_fingerprint, solutions_fingerprint};
 use crate::runtime::ModelSampler;
 
 /// Arguments of `dgcs eval`.
@@ -15,8 +15,19 @@ pub struct Args {
     /// The .cg file.
     pub file: PathBuf,
     /// Trained model directory (needed by the deep seeder).
-    #[arg(long)]
+    #[arg(long, conflicts_with = "library")]
     pub model: Option<PathBuf>,
+    /// Library modules alone (zero-shot, docs/reuse.md) instead of --model: the deep
+    /// seeders run the modules the library has for this problem.
+    #[arg(long)]
+    pub library: Option<PathBuf>,
+    /// With --library: seed the factors it does not cover by Rand (else they are an error).
+    #[arg(long, value_enum, requires = "library")]
+    pub fallback: Option<super::solve::Fallback>,
+    /// With --library and --data: a module whose training range covers less than this
+    /// fraction of the data is not reused (docs/reuse.md).
+    #[arg(long, default_value_t = super::library::MIN_COVERAGE, value_parser = super::library::parse_min_coverage, requires = "library")]
+    pub min_coverage: f64,
     /// First evaluation problem (scene number, 1,000,000 or above).
     #[arg(long, default_value_t = EVALUATION_START)]
     pub first: u64,
@@ -69,9 +80,9 @@ pub fn run(args: Args) -> miette::Result<()> {
     }
     let needs = |k| seeders.contains(&k);
     let needs_model = seeders.iter().any(|k| k.needs_model());
-    if needs_model && args.model.is_none() {
+    if needs_model && args.model.is_none() && args.library.is_none() {
         return Err(miette!(
-            "a deep seeder needs a trained model: pass --model DIR (or leave deep, deep_staged and deep_other_image out of --seeders)"
+            "a deep seeder needs a trained model: pass --model DIR or --library LIB (or leave deep, deep_staged and deep_other_image out of --seeders)"
         ));
     }
     if needs(SeederKind::RandData) && args.data.is_none() {
@@ -88,19 +99,27 @@ pub fn run(args: Args) -> miette::Result<()> {
     let scenes = (args.first..end)
         .map(|n| inst.scene(n))
         .collect::<miette::Result<Vec<_>>>()?;
-    let sampler = match (&args.model, needs_model) {
-        (Some(dir), true) => {
+    let data = match &args.data {
+        Some(dir) if needs(SeederKind::RandData) || args.library.is_some() => {
+            let data = Dataset::load(dir, plan).map_err(|e| miette!("--data: {e}"))?;
+            let solutions: Vec<Vec<f64>> = data.solutions.into_iter().map(|s| s.x).collect();
+            Some(solutions)
+        }
+        _ => None,
+    };
+    let sampler = match (&args.model, &args.library, needs_model) {
+        (Some(dir), _, true) => {
             let sampler = ModelSampler::load_for_plan(dir, plan)
                 .map_err(|e| miette!("--model {}: {e}", dir.display()))?;
             let fp = model_fingerprint(dir).map_err(|e| miette!("--model: {e}"))?;
             Some((sampler, fp))
         }
+        (None, Some(lib), true) => Some(library_sampler(&args, lib, &inst, data.as_deref())?),
         _ => None,
     };
-    let training = match (&args.data, needs(SeederKind::RandData)) {
-        (Some(dir), true) => {
-            let data = Dataset::load(dir, plan).map_err(|e| miette!("--data: {e}"))?;
-            let solutions: Vec<Vec<f64>> = data.solutions.into_iter().map(|s| s.x).collect();
+    let training = match (data, needs(SeederKind::RandData)) {
+        (Some(solutions), true) => {
+            let dir = args.data.as_ref().expect("loaded above");
             if solutions.is_empty() {
                 return Err(miette!(
                     "--data {}: the dataset holds no solutions",
@@ -174,6 +193,30 @@ pub fn run(args: Args) -> miette::Result<()> {
         Err(e) => eprintln!("figures not written: {}", super::one_line(&e)),
     }
     Ok(())
+}
+
+/// The zero-shot model of `--library` and its fingerprint: the library's modules for the
+/// problem (chosen by `data` where given), the uncovered factors Rand's with `--fallback
+/// rand` and an error naming them without it.
+fn library_sampler(
+    args: &Args,
+    lib: &std::path::Path,
+    inst: &super::Instance,
+    data: Option<&[Vec<f64>]>,
+) -> miette::Result<(ModelSampler, String)> {
+    let reuse = super::library::ReusePlan::load(&inst.plan, lib, None, data, args.min_coverage)?;
+    if !args.json {
+        reuse
+            .print(&mut std::io::stderr())
+            .map_err(|e| miette!("cannot print: {e}"))?;
+    }
+    // the Rand seeder itself comes from the benchmark; this checks and says what it seeds
+    super::solve::library_fallback(&reuse, args.fallback, inst, lib)?;
+    let reuse = reuse.reuse();
+    let sampler = ModelSampler::from_library(&inst.plan, &reuse)
+        .map_err(|e| miette!("{}: {e}", lib.display()))?;
+    let fp = library_fingerprint(&reuse).map_err(|e| miette!("--library: {e}"))?;
+    Ok((sampler, format!("library {fp}")))
 }
 
 /// An indicatif bar over work units: done of all, rate and ETA.

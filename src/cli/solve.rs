@@ -113,7 +113,7 @@ pub enum Fallback {
 
 /// The seeder of the factors `reuse` leaves uncovered: Rand with `--fallback rand` (and
 /// stderr says which factors), none when it covers them all, else an error naming them.
-fn library_fallback(
+pub(crate) fn library_fallback(
     reuse: &super::library::ReusePlan,
     fallback: Option<Fallback>,
     inst: &Instance,

@@ -390,12 +390,18 @@ pub fn run(
                     let model = inputs.model.as_ref().expect("checked above").0;
                     // fresh per unit: its seeds depend on the unit's stream only
                     deep = ModelSeeds::new(model, spec.trials, false);
+                    if !model.complete_model() {
+                        deep = deep.with_base(Box::new(inputs.rand.clone()));
+                    }
                     &mut deep
                 }
                 SeederKind::DeepOtherImage => {
                     let model = inputs.model.as_ref().expect("checked above").0;
                     let other = &inputs.scenes[(i + 1) % inputs.scenes.len()];
                     deep = ModelSeeds::new(model, spec.trials, false).with_images_of(other);
+                    if !model.complete_model() {
+                        deep = deep.with_base(Box::new(inputs.rand.clone()));
+                    }
                     &mut deep
                 }
                 SeederKind::DeepStaged => {
@@ -403,6 +409,9 @@ pub fn run(
                     staged =
                         StagedSeeds::new(model, inputs.features, Options::default(), spec.stage)
                             .with_batch(spec.trials);
+                    if !model.complete_model() {
+                        staged = staged.with_base(Box::new(inputs.rand.clone()));
+                    }
                     &mut staged
                 }
             };

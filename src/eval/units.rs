@@ -36,6 +36,8 @@ pub struct ModelSeeds<'a> {
     embedding: Option<crate::runtime::SceneEmbedding>,
     keep: bool,
     image_of: Option<&'a Scene>,
+    /// Seeds the factors no module samples (library modules that do not cover the problem).
+    base: Option<Box<dyn Seeder + 'a>>,
     pub handed: Vec<Vec<f64>>,
 }
 
@@ -49,6 +51,7 @@ impl<'a> ModelSeeds<'a> {
             embedding: None,
             keep,
             image_of: None,
+            base: None,
             handed: Vec::new(),
         }
     }
@@ -57,6 +60,12 @@ impl<'a> ModelSeeds<'a> {
     /// targets still come from the scene): the `deep_other_image` ablation.
     pub fn with_images_of(mut self, other: &'a Scene) -> Self {
         self.image_of = Some(other);
+        self
+    }
+
+    /// Seeds whose factors without a module come from `base` (`--library`, `--fallback rand`).
+    pub fn with_base(mut self, base: Box<dyn Seeder + 'a>) -> Self {
+        self.base = Some(base);
         self
     }
 }
@@ -81,10 +90,13 @@ impl Seeder for ModelSeeds<'_> {
                 self.embedding = Some(embedding.map_err(|e| fail(e.to_string()))?);
             }
             let emb = self.embedding.as_ref().expect("embedded above");
-            self.queue = self
-                .sampler
-                .sample(emb, self.batch, rng)
-                .map_err(|e| fail(e.to_string()))?;
+            self.queue = match &mut self.base {
+                None => self.sampler.sample(emb, self.batch, rng),
+                Some(base) => self
+                    .sampler
+                    .sample_over(emb, self.batch, base.as_mut(), scene, rng),
+            }
+            .map_err(|e| fail(e.to_string()))?;
             self.queue.reverse();
         }
         let x = self.queue.pop().expect("refilled above");
@@ -110,6 +122,35 @@ pub fn model_fingerprint(dir: &Path) -> std::io::Result<String> {
         })?;
         h.update((bytes.len() as u64).to_le_bytes());
         h.update(&bytes);
+    }
+    Ok(hex(&h.finalize()))
+}
+
+/// Hex SHA-256 of the library modules a zero-shot model is made of (`dgcs eval
+/// --library`), factor by factor: each module's manifest and weights, or a mark for a
+/// factor Rand seeds. Units made with other modules are not mixed in.
+pub fn library_fingerprint(
+    reuse: &[Option<crate::learn::library::Reuse>],
+) -> std::io::Result<String> {
+    let mut h = Sha256::new();
+    for r in reuse {
+        match r {
+            None => h.update(b"rand"),
+            Some(r) => {
+                h.update(r.entry.signature_hash.as_bytes());
+                for name in [
+                    crate::learn::library::ENTRY_MANIFEST,
+                    crate::learn::library::ENTRY_WEIGHTS,
+                ] {
+                    let path = r.entry_dir.join(name);
+                    let bytes = std::fs::read(&path).map_err(|e| {
+                        std::io::Error::new(e.kind(), format!("{}: {e}", path.display()))
+                    })?;
+                    h.update((bytes.len() as u64).to_le_bytes());
+                    h.update(&bytes);
+                }
+            }
+        }
     }
     Ok(hex(&h.finalize()))
 }

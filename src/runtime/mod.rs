@@ -355,6 +355,33 @@ impl ModelSampler {
     }
 }
 
+impl ModelSampler {
+    /// `n` seeds for `scene` whose factors without a module (a library that does not cover
+    /// the problem) come from `base`: each row is a `base` seed that the modules complete.
+    pub fn sample_over(
+        &self,
+        emb: &SceneEmbedding,
+        n: usize,
+        base: &mut dyn crate::data::Seeder,
+        scene: &crate::geometry::scene::Scene,
+        rng: &mut ChaCha8Rng,
+    ) -> Result<Vec<Vec<f64>>> {
+        let dim = self.x_dim();
+        let mut rows = vec![0.0f32; n * dim];
+        let mut row = vec![0.0f64; dim];
+        for r in 0..n {
+            base.seed(scene, rng, &mut row)
+                .map_err(|e| LearnError::Data(e.to_string()))?;
+            for (o, v) in rows[r * dim..(r + 1) * dim].iter_mut().zip(&row) {
+                *o = *v as f32;
+            }
+        }
+        let x = Tensor::from_vec(rows, (n, dim), self.device())?;
+        let x = self.complete(emb, x, 0, rng)?;
+        Ok(x.to_dtype(DType::F64)?.to_vec2::<f64>()?)
+    }
+}
+
 /// Hands out model seeds one at a time (for seeders that ask for one x per call), sampling
 /// a batch per scene so the networks run batched and the image is embedded once per scene.
 pub struct BatchedSeeds {
@@ -406,19 +433,8 @@ impl BatchedSeeds {
             self.queue = match &mut self.base {
                 None => self.sampler.sample(emb, self.batch, rng)?,
                 Some(base) => {
-                    let dim = self.sampler.x_dim();
-                    let mut rows = vec![0.0f32; self.batch * dim];
-                    let mut row = vec![0.0f64; dim];
-                    for r in 0..self.batch {
-                        base.seed(scene, rng, &mut row)
-                            .map_err(|e| LearnError::Data(e.to_string()))?;
-                        for (o, v) in rows[r * dim..(r + 1) * dim].iter_mut().zip(&row) {
-                            *o = *v as f32;
-                        }
-                    }
-                    let x = Tensor::from_vec(rows, (self.batch, dim), self.sampler.device())?;
-                    let x = self.sampler.complete(emb, x, 0, rng)?;
-                    x.to_dtype(DType::F64)?.to_vec2::<f64>()?
+                    self.sampler
+                        .sample_over(emb, self.batch, base.as_mut(), scene, rng)?
                 }
             };
             self.queue.reverse();
