@@ -169,8 +169,8 @@ impl ReusePlan {
                 match u.coverage {
                     Some(c) if c < min_coverage => Some(format!(
                         "matches its signature, but its training range covers {:.0} % of this \
-                         problem's data, below \
-                         --min-coverage {:.0} % (--min-coverage 0 reuses it)",
+                         problem's data, below --min-coverage {:.0} % (--min-coverage 0 \
+                         reuses it)",
                         100.0 * c,
                         100.0 * min_coverage
                     )),
