@@ -48,6 +48,7 @@ fn every_shipped_problem_has_features_for_every_constraint() {
         "gallery/ur5e_to_panda",
         "gallery/regrasp",
         "gallery/relay",
+        "gallery/swap",
         "ur5e_pick_place",
     ] {
         let plan = dgcs::compile_file(Path::new(&problem(name))).unwrap();
