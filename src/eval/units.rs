@@ -117,13 +117,18 @@ pub fn model_fingerprint(dir: &Path) -> std::io::Result<String> {
         crate::learn::checkpoint::MANIFEST,
         crate::learn::checkpoint::WEIGHTS,
     ] {
-        let bytes = std::fs::read(dir.join(name)).map_err(|e| {
-            std::io::Error::new(e.kind(), format!("{}: {e}", dir.join(name).display()))
-        })?;
-        h.update((bytes.len() as u64).to_le_bytes());
-        h.update(&bytes);
+        hash_file(&mut h, &dir.join(name))?;
     }
     Ok(hex(&h.finalize()))
+}
+
+/// Adds the file's length and bytes to `h`; a read error names the file.
+fn hash_file(h: &mut Sha256, path: &Path) -> std::io::Result<()> {
+    let bytes = std::fs::read(path)
+        .map_err(|e| std::io::Error::new(e.kind(), format!("{}: {e}", path.display())))?;
+    h.update((bytes.len() as u64).to_le_bytes());
+    h.update(&bytes);
+    Ok(())
 }
 
 /// Hex SHA-256 of the library modules a zero-shot model is made of (`dgcs eval
@@ -142,12 +147,7 @@ pub fn library_fingerprint(
                     crate::learn::library::ENTRY_MANIFEST,
                     crate::learn::library::ENTRY_WEIGHTS,
                 ] {
-                    let path = r.entry_dir.join(name);
-                    let bytes = std::fs::read(&path).map_err(|e| {
-                        std::io::Error::new(e.kind(), format!("{}: {e}", path.display()))
-                    })?;
-                    h.update((bytes.len() as u64).to_le_bytes());
-                    h.update(&bytes);
+                    hash_file(&mut h, &r.entry_dir.join(name))?;
                 }
             }
         }
