@@ -923,3 +923,124 @@ fn a_second_grasp_of_one_object_is_generated_relative_to_the_first() {
     assert!(relative_of("problems/assembly.cg").is_empty());
     assert!(relative_of("problems/pick_place.cg").is_empty());
 }
+
+/// `relative_critic: auto`: a module whose sampled relations lie far from the data's (here
+/// after 5 steps, untrained) is trained again with the Δ critic, the closer kept, and the
+/// choice is recorded so that a rerun does not make it again; `absolute` makes no choice.
+#[test]
+fn the_critic_of_a_relative_module_is_chosen_by_the_relations_it_samples() {
+    use dgcs::learn::relation::SPREAD_LIMIT;
+    use dgcs::learn::spec::Relative;
+    use dgcs::learn::RelativeCritic;
+    use nalgebra::{Unit, UnitQuaternion, Vector3};
+    let se3 = |name: &str, offset| Slot {
+        name: name.into(),
+        offset,
+        dim: 7,
+        kind: SlotKind::Se3,
+    };
+    let factor = |name: &str, out: Slot, given: Vec<Slot>, relative| FactorSpec {
+        name: name.into(),
+        outputs: vec![out],
+        given,
+        channels: vec![],
+        constraints: vec![],
+        targets: vec![],
+        view: Default::default(),
+        relative,
+    };
+    let spec = ModelSpec::new(
+        14,
+        vec![
+            factor("ta", se3("ta", 0), vec![], vec![]),
+            factor(
+                "tb|ta",
+                se3("tb", 7),
+                vec![se3("ta", 0)],
+                vec![Relative {
+                    output: 0,
+                    given: 0,
+                }],
+            ),
+        ],
+    )
+    .unwrap();
+    // tb = Δ · ta with Δ one of two half turns, as two grasps of one box
+    let half = |y: f64| {
+        UnitQuaternion::from_axis_angle(
+            &Unit::new_normalize(Vector3::new(1.0, y, 0.0)),
+            std::f64::consts::PI,
+        )
+    };
+    let mut rng = ChaCha8Rng::seed_from_u64(3);
+    let sols: Vec<(usize, Vec<f64>)> = (0..64)
+        .map(|k| {
+            let ta = UnitQuaternion::from_euler_angles(
+                rng.random_range(-0.5..0.5),
+                rng.random_range(-0.5..0.5),
+                rng.random_range(-3.0..3.0),
+            );
+            let tb = half(if k % 2 == 0 { 1.0 } else { -1.0 }) * ta;
+            let q = |q: UnitQuaternion<f64>| [q.w, q.i, q.j, q.k];
+            let mut x = vec![0.0, 0.0, 0.1];
+            x.extend(q(ta));
+            x.extend([0.0, 0.0, 0.1]);
+            x.extend(q(tb));
+            (k % 4, x)
+        })
+        .collect();
+    let set = TrainSet::new(
+        &spec,
+        4,
+        |_, _, _| vec![0.0; 4 * 64 * 128],
+        &sols,
+        16,
+        &candle_core::Device::Cpu,
+    )
+    .unwrap();
+    let run = |dir: &std::path::Path, critic| {
+        let mut j = job(
+            dir,
+            TrainConfig {
+                relative_critic: critic,
+                ..config(5)
+            },
+            None,
+        );
+        j.spec = spec.clone();
+        train(&j, &set).unwrap()
+    };
+    let dir = tempfile::tempdir().unwrap();
+    let s = run(dir.path(), RelativeCritic::Auto);
+    assert_eq!(
+        s.steps_run,
+        5 + 5 + 5,
+        "the Δ module trains its 5 steps beside the model"
+    );
+    let choice = &s.manifest.critics["tb|ta"];
+    assert!(choice.absolute > SPREAD_LIMIT, "{choice:?}");
+    let delta = choice.delta.expect("the Δ critic was tried");
+    let kept = if delta < choice.absolute {
+        RelativeCritic::Delta
+    } else {
+        RelativeCritic::Absolute
+    };
+    assert_eq!(choice.critic, kept);
+    assert_eq!(s.manifest.critic_of("tb|ta"), kept);
+    assert!(
+        !s.manifest.critics.contains_key("ta"),
+        "only relative modules choose"
+    );
+    let saved = Manifest::load(dir.path()).unwrap().unwrap();
+    assert_eq!(saved.critics, s.manifest.critics);
+    // a rerun finds the choice made and trains nothing
+    let again = run(dir.path(), RelativeCritic::Auto);
+    assert_eq!(again.steps_run, 0);
+    assert_eq!(again.manifest.critics, s.manifest.critics);
+
+    let fixed = tempfile::tempdir().unwrap();
+    let s = run(fixed.path(), RelativeCritic::Absolute);
+    assert_eq!(s.steps_run, 10);
+    assert!(s.manifest.critics.is_empty());
+    assert_eq!(s.manifest.critic_of("tb|ta"), RelativeCritic::Absolute);
+}

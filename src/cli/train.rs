@@ -148,5 +148,8 @@ pub fn run(args: Args) -> miette::Result<()> {
         t.elapsed().as_secs_f64(),
         args.out.display()
     );
+    for (name, choice) in &summary.manifest.critics {
+        eprintln!("  {name:<14} {}", choice.describe());
+    }
     Ok(())
 }

@@ -8,7 +8,7 @@ use std::path::{Path, PathBuf};
 use candle_nn::VarMap;
 use serde::{Deserialize, Serialize};
 
-use super::config::TrainConfig;
+use super::config::{RelativeCritic, TrainConfig};
 use super::dataset::Normalizer;
 use super::library::ModuleOrigin;
 use super::nets::ModuleSizes;
@@ -52,9 +52,32 @@ pub struct Manifest {
     /// modules use `normalizer`.
     #[serde(default)]
     pub module_normalizers: BTreeMap<String, Normalizer>,
+    /// Per module trained with `relative_critic: auto` (by factor name): the critic kept
+    /// and the relation spreads that chose it (docs/learning.md).
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    pub critics: BTreeMap<String, super::relation::CriticChoice>,
 }
 
 impl Manifest {
+    /// The critic module `name` was trained with: the config's, or under `auto` the one
+    /// kept for it (absolute until chosen).
+    pub fn critic_of(&self, name: &str) -> RelativeCritic {
+        match self.config.relative_critic {
+            RelativeCritic::Auto => self
+                .critics
+                .get(name)
+                .map_or(RelativeCritic::Absolute, |c| c.critic),
+            fixed => fixed,
+        }
+    }
+
+    /// The config module `name` was trained with, its critic resolved ([`Self::critic_of`]).
+    pub fn config_of(&self, name: &str) -> TrainConfig {
+        let mut c = self.config.clone();
+        c.relative_critic = self.critic_of(name);
+        c
+    }
+
     /// Every module has run all its steps (chain fine-tuning included).
     pub fn finished(&self) -> bool {
         self.steps_done
@@ -191,6 +214,16 @@ impl Manifest {
         a.chain_steps = b.chain_steps;
         a.checkpoint_every = b.checkpoint_every;
         a.log_every = b.log_every;
+        // `auto` goes on from modules trained with `absolute` (it measures them and trains
+        // again only those it must), and a model without relative outputs trains the same
+        // under any of the three
+        let relative = self.spec.factors.iter().any(|f| !f.relative.is_empty());
+        if !relative
+            || (a.relative_critic, b.relative_critic)
+                == (RelativeCritic::Absolute, RelativeCritic::Auto)
+        {
+            a.relative_critic = b.relative_critic;
+        }
         if &a == b {
             return Ok(());
         }
@@ -347,6 +380,7 @@ mod tests {
             data: None,
             origins: Vec::new(),
             module_normalizers: BTreeMap::new(),
+            critics: BTreeMap::new(),
             spec,
             config,
         }

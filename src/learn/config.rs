@@ -69,7 +69,10 @@ pub struct TrainConfig {
     /// as its relation to the conditioning grasp, Δ = output · given⁻¹. With `delta` the
     /// critic sees the data's few relations as points, so a generator that averages two of
     /// them is caught (the relay's third grasp); on Handover it spreads `tr | tl` between
-    /// its two and loses (docs/learning.md, "The critic reads the relative output").
+    /// its two and loses (docs/learning.md, "The critic reads the relative output"). `auto`
+    /// (the default) trains with `absolute`, and trains again with `delta` only a module
+    /// whose sampled relations lie far from every relation in the data, keeping the closer
+    /// of the two ([`crate::learn::relation`]).
     pub relative_critic: RelativeCritic,
     /// Weight of the mode-covering term: for each data row of a generator update,
     /// `cover_samples` samples on that row's conditioning, and the squared distance (as the
@@ -110,7 +113,7 @@ impl Default for TrainConfig {
             ik_noise: 0.0,
             ik_updates: 0,
             arm_inputs: ArmInputs::Full,
-            relative_critic: RelativeCritic::Absolute,
+            relative_critic: RelativeCritic::Auto,
             cover: 1.0,
             cover_samples: 8,
             batch_size: 128,
@@ -159,6 +162,7 @@ pub enum ArmInputs {
 #[serde(rename_all = "snake_case")]
 pub enum RelativeCritic {
     #[default]
+    Auto,
     Absolute,
     Delta,
 }
@@ -287,13 +291,12 @@ mod tests {
     }
 
     #[test]
-    fn relative_critic_reads_absolute_unless_asked_for_delta() {
-        assert_eq!(
-            TrainConfig::default().relative_critic,
-            RelativeCritic::Absolute
-        );
+    fn relative_critic_is_chosen_unless_asked_for() {
+        assert_eq!(TrainConfig::default().relative_critic, RelativeCritic::Auto);
         let c = TrainConfig::from_yaml("relative_critic: delta\n").unwrap();
         assert_eq!(c.relative_critic, RelativeCritic::Delta);
+        let c = TrainConfig::from_yaml("relative_critic: absolute\n").unwrap();
+        assert_eq!(c.relative_critic, RelativeCritic::Absolute);
         let e = TrainConfig::from_yaml("relative_critic: both\n").unwrap_err();
         assert!(matches!(e, ConfigError::Yaml(_)), "{e}");
     }

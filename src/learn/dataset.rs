@@ -22,7 +22,7 @@ pub fn canonicalize(x: &mut [f64], quaternion_offsets: &[usize]) {
 
 /// Δ = a · b⁻¹ of the SE3 values at offsets `a` and `b` of x (x y z qw qx qy qz), in that
 /// layout; `None` when either is not a pose.
-fn relative_pose(x: &[f64], a: usize, b: usize) -> Option<Vec<f64>> {
+pub(super) fn relative_pose(x: &[f64], a: usize, b: usize) -> Option<Vec<f64>> {
     use crate::geometry::image::pose_in;
     let d = pose_in(x, a)? * pose_in(x, b)?.inverse();
     let (t, q) = (d.translation.vector, d.rotation);

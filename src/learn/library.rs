@@ -406,7 +406,7 @@ impl Library {
                 signature: sig.value.clone(),
                 spec: spec_local,
                 target_keys: keys,
-                config: m.config.clone(),
+                config: m.config_of(&f.name),
                 normalizer: norm,
                 provenance,
             };

@@ -15,6 +15,7 @@ pub mod dataset;
 pub mod library;
 pub mod nets;
 pub mod problem;
+pub mod relation;
 pub mod signature;
 pub mod spec;
 pub mod train;

@@ -12,10 +12,11 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
 use super::checkpoint::{self, Manifest};
-use super::config::TrainConfig;
+use super::config::{RelativeCritic, TrainConfig};
 use super::curves::{self, LossRow};
 use super::dataset::{FactorCodec, Normalizer, TargetScale, TrainSet};
 use super::nets::{latent, FactorNets, ModuleSizes, ParamInit};
+use super::relation::{self, CriticChoice};
 use super::spec::{FactorSpec, ModelSpec, Variant};
 use super::wgan;
 use super::{LearnError, Result};
@@ -120,15 +121,47 @@ impl Model {
 
     /// The variables under a name prefix (one optimizer per network).
     fn vars(&self, prefix: &str) -> Vec<candle_core::Var> {
-        let data = self.varmap.data().lock().expect("varmap lock");
-        let mut named: Vec<_> = data
-            .iter()
-            .filter(|(k, _)| k.starts_with(prefix))
-            .map(|(k, v)| (k.clone(), v.clone()))
-            .collect();
-        named.sort_by(|a, b| a.0.cmp(&b.0));
-        named.into_iter().map(|(_, v)| v).collect()
+        vars_of(&self.varmap, prefix)
     }
+}
+
+/// Whether module `f` still has its critic to choose: `relative_critic: auto`, relative
+/// outputs, trained here (a reused module keeps its own) and not chosen yet.
+fn chooses_critic(c: &TrainConfig, f: &FactorSpec, reused: bool, m: &Manifest) -> bool {
+    c.relative_critic == RelativeCritic::Auto
+        && !f.relative.is_empty()
+        && !reused
+        && !m.critics.contains_key(&f.name)
+}
+
+/// Copies the variables of `from` under `prefix` into those of the same names in `to`.
+fn copy_vars(from: &VarMap, to: &VarMap, prefix: &str) -> Result<()> {
+    let src = from.data().lock().expect("varmap lock");
+    let dst = to.data().lock().expect("varmap lock");
+    for (name, var) in src.iter().filter(|(k, _)| k.starts_with(prefix)) {
+        let target = dst.get(name).ok_or_else(|| {
+            LearnError::Data(format!("no variable `{name}` in the model to copy into"))
+        })?;
+        target.set(var.as_tensor())?;
+    }
+    Ok(())
+}
+
+/// The random stream of the samples that measure a relative module's spread.
+const SPREAD_STREAM: u64 = 0x5b2e_ad00 << 24;
+/// Data rows whose conditioning a relative module samples on to measure its spread.
+const SPREAD_ROWS: u32 = 256;
+
+/// The variables of `varmap` under a name prefix, in name order.
+fn vars_of(varmap: &VarMap, prefix: &str) -> Vec<candle_core::Var> {
+    let data = varmap.data().lock().expect("varmap lock");
+    let mut named: Vec<_> = data
+        .iter()
+        .filter(|(k, _)| k.starts_with(prefix))
+        .map(|(k, v)| (k.clone(), v.clone()))
+        .collect();
+    named.sort_by(|a, b| a.0.cmp(&b.0));
+    named.into_iter().map(|(_, v)| v).collect()
 }
 
 fn adam(vars: Vec<candle_core::Var>, lr: f64, c: &TrainConfig) -> Result<AdamW> {
@@ -197,7 +230,7 @@ pub fn train(job: &TrainJob, data: &TrainSet) -> Result<TrainSummary> {
         .collect::<Result<Vec<_>>>()?;
     let mut normalizer = data.normalizer.clone();
     let reuse = |i: usize| job.reuse.get(i).and_then(Option::as_ref);
-    let rows = match spec.factors.iter().any(|f| !f.relative.is_empty()) {
+    let rows_all = match spec.factors.iter().any(|f| !f.relative.is_empty()) {
         true => data.rows()?,
         false => Vec::new(),
     };
@@ -210,7 +243,7 @@ pub fn train(job: &TrainJob, data: &TrainSet) -> Result<TrainSummary> {
                 .targets
                 .insert(f.name.clone(), TargetScale::fit(t)?);
         }
-        if let Some(d) = Normalizer::fit_relative(f, &rows) {
+        if let Some(d) = Normalizer::fit_relative(f, &rows_all) {
             normalizer.relative.insert(f.name.clone(), d);
         }
     }
@@ -296,6 +329,7 @@ pub fn train(job: &TrainJob, data: &TrainSet) -> Result<TrainSummary> {
                     data: job.data_dir.clone(),
                     origins,
                     module_normalizers,
+                    critics: Default::default(),
                 }
             },
             false,
@@ -323,7 +357,10 @@ pub fn train(job: &TrainJob, data: &TrainSet) -> Result<TrainSummary> {
     let names: Vec<String> = spec.factors.iter().map(|f| f.name.clone()).collect();
     let phase1 = |i: usize| c.steps_of(&names[i]).min(targets[i]);
     let first: Vec<usize> = (0..model.nets.len())
-        .filter(|&i| manifest.steps_done[i] < phase1(i))
+        .filter(|&i| {
+            manifest.steps_done[i] < phase1(i)
+                || chooses_critic(c, &spec.factors[i], reuse(i).is_some(), &manifest)
+        })
         .collect();
     let chained: Vec<usize> = (0..model.nets.len())
         .filter(|&i| manifest.steps_done[i] < targets[i])
@@ -348,6 +385,8 @@ pub fn train(job: &TrainJob, data: &TrainSet) -> Result<TrainSummary> {
         weights: RwLock::new(()),
         targets: &targets,
         data_targets: &data_targets,
+        data_rows: &rows_all,
+        spec: &spec,
         halt: AtomicBool::new(false),
     };
     // Phase 1: every module on the data's marginals. Phase 2 (chain fine-tuning): the modules
@@ -543,6 +582,10 @@ struct Run<'a> {
     targets: &'a [usize],
     /// Each module's frame targets of every data row ([N, 12·targets]; None without).
     data_targets: &'a [Option<Tensor>],
+    /// Every data row (only when a module has relative outputs), for their relations.
+    data_rows: &'a [Vec<f64>],
+    /// The model's modules, to build a module afresh.
+    spec: &'a ModelSpec,
 }
 
 struct RunState {
@@ -614,29 +657,12 @@ impl Run<'_> {
             .normalizer_of(&nets.spec.name)
             .clone();
         let codec = FactorCodec::new(&nets.spec, &normalizer, &device)?
-            .with_delta_critic(c.relative_critic == super::RelativeCritic::Delta);
+            .with_delta_critic(self.critic_of(i) == RelativeCritic::Delta);
         let gen_vars = self.model.vars(&format!("f{i}.gen."));
         let critic_vars = self.model.vars(&format!("f{i}.critic."));
         let mut opt_g = adam(gen_vars.clone(), c.lr_generator, c)?;
         let mut opt_d = adam(critic_vars.clone(), c.lr_critic, c)?;
-        let factor = FactorTrainer {
-            index: i,
-            nets,
-            codec: &codec,
-            data: self.data,
-            config: c,
-            analytic: job.analytic,
-            chain: frozen
-                .filter(|_| nets.spec.is_conditional())
-                .map(|f| (f, i)),
-            data_targets: self.data_targets[i].as_ref(),
-            targets: job.targets,
-            scenes: job.scenes,
-            ik: match job.analytic {
-                Some(_) => IkJitter::new(&nets.spec, &normalizer, c.ik_noise, &device)?,
-                None => None,
-            },
-        };
+        let factor = self.trainer(i, nets, &codec, &normalizer, frozen)?;
         let mut step = self.lock_state().manifest.steps_done[i];
         while step < until {
             if self.halt.load(Ordering::SeqCst) {
@@ -690,7 +716,185 @@ impl Run<'_> {
                 });
             }
         }
+        if frozen.is_none() && step >= until && self.chooses_critic(i) {
+            return self.choose_critic(i, until, &factor, &normalizer);
+        }
         Ok(())
+    }
+
+    /// The trainer of module `i` with the networks `nets` and the codec `codec`.
+    fn trainer<'b>(
+        &'b self,
+        i: usize,
+        nets: &'b FactorNets,
+        codec: &'b FactorCodec,
+        normalizer: &Normalizer,
+        frozen: Option<&'b Frozen>,
+    ) -> Result<FactorTrainer<'b>> {
+        let (job, c) = (self.job, &self.job.config);
+        Ok(FactorTrainer {
+            index: i,
+            nets,
+            codec,
+            data: self.data,
+            config: c,
+            analytic: job.analytic,
+            chain: frozen
+                .filter(|_| nets.spec.is_conditional())
+                .map(|f| (f, i)),
+            data_targets: self.data_targets[i].as_ref(),
+            targets: job.targets,
+            scenes: job.scenes,
+            ik: match job.analytic {
+                Some(_) => IkJitter::new(&nets.spec, normalizer, c.ik_noise, &super::device())?,
+                None => None,
+            },
+        })
+    }
+
+    /// The critic module `i` trains with: a reused module's own, else the config's (under
+    /// `auto`, the one chosen for it, absolute until then).
+    fn critic_of(&self, i: usize) -> RelativeCritic {
+        match self.job.reuse.get(i).and_then(Option::as_ref) {
+            Some(r) => match r.entry.config.relative_critic {
+                RelativeCritic::Delta => RelativeCritic::Delta,
+                _ => RelativeCritic::Absolute,
+            },
+            None => self.lock_state().manifest.critic_of(&self.names[i]),
+        }
+    }
+
+    fn chooses_critic(&self, i: usize) -> bool {
+        let reused = self.job.reuse.get(i).is_some_and(Option::is_some);
+        chooses_critic(
+            &self.job.config,
+            &self.model.nets[i].spec,
+            reused,
+            &self.lock_state().manifest,
+        )
+    }
+
+    /// `relative_critic: auto` for module `i`, trained with the absolute critic: measures
+    /// how far its sampled relations lie from the data's and, above
+    /// [`relation::SPREAD_LIMIT`], trains a fresh module with the Δ critic beside the model,
+    /// keeping the closer of the two. An interrupted Δ run leaves the absolute module and
+    /// starts again on resume.
+    fn choose_critic(
+        &self,
+        i: usize,
+        until: usize,
+        absolute: &FactorTrainer,
+        normalizer: &Normalizer,
+    ) -> Result<()> {
+        let name = &self.names[i];
+        let (mut choice, try_delta) = CriticChoice::after_absolute(self.spread(i, absolute)?);
+        if try_delta {
+            // the module as a `relative_critic: delta` run would train it: the same initial
+            // weights and random streams, only the critic's view differs
+            let (device, c) = (super::device(), &self.job.config);
+            let fresh = Model::build(self.spec, c, &device)?;
+            let nets = &fresh.nets[i];
+            let codec = FactorCodec::new(&nets.spec, normalizer, &device)?.with_delta_critic(true);
+            let factor = self.trainer(i, nets, &codec, normalizer, None)?;
+            self.bar.inc_length(until as u64);
+            let Some(rows) = self.train_beside(i, until, &factor, &fresh.varmap)? else {
+                return Ok(());
+            };
+            if choice.with_delta(self.spread(i, &factor)?) {
+                let _exclusive = self.weights.write().expect("weights lock");
+                copy_vars(&fresh.varmap, &self.model.varmap, &format!("f{i}."))?;
+                let mut st = self.lock_state();
+                st.rows.retain(|r| r.factor != i);
+                st.last.retain(|r| r.factor != i);
+                st.last.extend(rows.last().cloned());
+                st.rows.extend(rows);
+            }
+        }
+        self.lock_state()
+            .manifest
+            .critics
+            .insert(name.clone(), choice);
+        self.checkpoint()
+    }
+
+    /// Trains module `i`'s fresh networks in `varmap` (not the model's) for `until` steps on
+    /// the streams of training proper, without checkpoints; their logged loss rows, or None
+    /// when another module failed.
+    fn train_beside(
+        &self,
+        i: usize,
+        until: usize,
+        factor: &FactorTrainer,
+        varmap: &VarMap,
+    ) -> Result<Option<Vec<LossRow>>> {
+        let c = &self.job.config;
+        let gen_vars = vars_of(varmap, &format!("f{i}.gen."));
+        let critic_vars = vars_of(varmap, &format!("f{i}.critic."));
+        let mut opt_g = adam(gen_vars.clone(), c.lr_generator, c)?;
+        let mut opt_d = adam(critic_vars.clone(), c.lr_critic, c)?;
+        let mut rows = Vec::new();
+        for step in 0..until {
+            if self.halt.load(Ordering::SeqCst) {
+                return Ok(None);
+            }
+            if self.job.stop.load(Ordering::SeqCst) {
+                return Err(LearnError::Interrupted {
+                    factor: self.names[i].clone(),
+                    step,
+                    dir: self.job.out.clone(),
+                });
+            }
+            let mut rng =
+                ChaCha8Rng::seed_from_u64(c.seed ^ ((i as u64 + 1) << 40) ^ (step as u64));
+            let mut opts = Optimizers {
+                gen: (&mut opt_g, &gen_vars),
+                critic: (&mut opt_d, &critic_vars),
+            };
+            let row = factor.step(i, step + 1, &mut rng, &mut opts)?;
+            if let Some((which, value)) = row.non_finite() {
+                self.halt.store(true, Ordering::SeqCst);
+                return Err(LearnError::NonFinite {
+                    factor: self.names[i].clone(),
+                    step: step + 1,
+                    which,
+                    value,
+                    dir: self.job.out.clone(),
+                });
+            }
+            if (step + 1).is_multiple_of(c.log_every) || step + 1 == until {
+                rows.push(row);
+            }
+            self.lock_state().steps_run += 1;
+            self.bar.inc(1);
+        }
+        Ok(Some(rows))
+    }
+
+    /// [`relation::relation_spread`] of module `i`'s samples on the conditioning of
+    /// [`SPREAD_ROWS`] data rows (a fixed draw), against every data row's relations.
+    fn spread(&self, i: usize, factor: &FactorTrainer) -> Result<f64> {
+        let n = self.data.len() as u32;
+        let mut rng = ChaCha8Rng::seed_from_u64(self.job.config.seed ^ SPREAD_STREAM ^ i as u64);
+        let rows: Vec<u32> = (0..SPREAD_ROWS).map(|_| rng.random_range(0..n)).collect();
+        let batch = self.data.batch(&rows)?;
+        let given = factor.conditioning(&batch.x, Some(&rows), &batch.scenes)?;
+        let emb = batch
+            .patches_of(i)
+            .map(|p| factor.nets.generator.embed(p))
+            .transpose()?
+            .flatten();
+        let (_, raw) = factor.fake(&mut rng, &given, &batch.x, emb.as_ref())?;
+        let x = factor
+            .codec
+            .insert(&batch.x, &raw)?
+            .to_dtype(DType::F64)?
+            .to_vec2::<f64>()?;
+        relation::relation_spread(&factor.nets.spec, &x, self.data_rows).ok_or_else(|| {
+            LearnError::Data(format!(
+                "factor `{}` has relative outputs but no data rows to measure them on",
+                self.names[i]
+            ))
+        })
     }
 
     fn lock_state(&self) -> std::sync::MutexGuard<'_, RunState> {

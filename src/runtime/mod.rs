@@ -148,6 +148,7 @@ impl ModelSampler {
             data: None,
             origins,
             module_normalizers,
+            critics: Default::default(),
         };
         let codecs = manifest
             .spec
