@@ -49,6 +49,7 @@ fn every_shipped_problem_has_features_for_every_constraint() {
         "gallery/regrasp",
         "gallery/relay",
         "gallery/swap",
+        "gallery/hand_back",
         "ur5e_pick_place",
     ] {
         let plan = dgcs::compile_file(Path::new(&problem(name))).unwrap();
