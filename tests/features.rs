@@ -50,6 +50,7 @@ fn every_shipped_problem_has_features_for_every_constraint() {
         "gallery/relay",
         "gallery/swap",
         "gallery/hand_back",
+        "gallery/side_by_side",
         "ur5e_pick_place",
     ] {
         let plan = dgcs::compile_file(Path::new(&problem(name))).unwrap();

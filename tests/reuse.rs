@@ -222,6 +222,52 @@ fn every_change_of_what_a_module_learns_breaks_its_signature() {
     }
 }
 
+/// The first difference reported between two signatures is the one that explains the
+/// others. side_by_side's left pick checks the arm against the other box and leaves the
+/// obstacles to the right arm's pick; fixed_handover's checks the obstacles. That is a
+/// constraint difference, and the renumbered entities of the image channels follow from it.
+#[test]
+fn the_first_difference_is_the_constraint_not_its_renumbered_channels() {
+    // the factor that samples `output`
+    let signature = |file: &str, output: &str| {
+        let plan = compile(&root().join(file));
+        let robots = RobotIdentity::of_problem(&plan.problem).unwrap();
+        let i = plan
+            .factors
+            .iter()
+            .position(|f| plan.problem.variables[f.outputs[0]].name == output)
+            .unwrap_or_else(|| panic!("{file}: no factor of {output}"));
+        factor_signature(&plan, &robots, i, &plan.factors[i].conditioning).value
+    };
+    let module = signature("problems/gallery/fixed_handover.cg", "q1");
+    let here = signature("problems/gallery/side_by_side.cg", "q1");
+    assert_ne!(module["channels"], here["channels"]);
+    let d = dgcs::learn::signature::first_difference(&module, &here).unwrap();
+    assert!(d.starts_with("constraints["), "{d}");
+    assert!(d.contains("\"obstacles\" in the module"), "{d}");
+    // equal signatures have no difference
+    assert_eq!(dgcs::learn::signature::first_difference(&here, &here), None);
+    // the closest of fixed_handover's modules to side_by_side's placement `pa` (which
+    // matches none of them) is fixed_handover's placement, not a grasp with fewer fields
+    let plan = compile(&root().join("problems/gallery/fixed_handover.cg"));
+    let robots = RobotIdentity::of_problem(&plan.problem).unwrap();
+    let pa = signature("problems/gallery/side_by_side.cg", "pa");
+    let closest = (0..plan.factors.len())
+        .min_by_key(|&i| {
+            let m = factor_signature(&plan, &robots, i, &plan.factors[i].conditioning).value;
+            dgcs::learn::signature::dissimilarity(&m, &pa)
+        })
+        .unwrap();
+    let name = &plan.problem.variables[plan.factors[closest].outputs[0]].name;
+    assert_eq!(name, "p");
+    // and what sets them apart is the constraint one has and the other lacks (the module's
+    // box_free; side_by_side checks its boxes when it samples pb), not the first entry that
+    // the missing one shifts
+    let p = factor_signature(&plan, &robots, closest, &plan.factors[closest].conditioning).value;
+    let d = dgcs::learn::signature::first_difference(&p, &pa).unwrap();
+    assert_eq!(d, "constraints: \"collision_free\" in the module, not here");
+}
+
 fn dgcs(args: &[&str]) -> std::process::Output {
     std::process::Command::new(env!("CARGO_BIN_EXE_dgcs"))
         .args(args)

@@ -300,7 +300,7 @@ impl Library {
         } else {
             self.entries
                 .iter()
-                .min_by_key(|(_, e)| signature::difference_count(&e.signature, &declared.value))
+                .min_by_key(|(_, e)| signature::dissimilarity(&e.signature, &declared.value))
                 .and_then(|(dir, e)| {
                     signature::first_difference(&e.signature, &declared.value)
                         .map(|d| (dir.clone(), d))

@@ -463,8 +463,44 @@ pub fn first_difference(a: &Value, b: &Value) -> Option<String> {
     diff(a, b, "")
 }
 
-/// How many leaves two signatures differ in (to find the closest module).
-pub fn difference_count(a: &Value, b: &Value) -> usize {
+/// How far a module's signature `a` lies from a factor's `b`, to name the closest module
+/// when none matches: first whether the outputs differ, then how many constraint kinds the
+/// two do not share (a placement module is closer to a placement factor than a grasp module
+/// that happens to have fewer fields), then how many leaves differ.
+pub fn dissimilarity(a: &Value, b: &Value) -> (bool, usize, usize) {
+    let kinds = |v: &Value| -> Vec<String> {
+        let mut k: Vec<String> = v["constraints"]
+            .as_array()
+            .map(|cs| cs.iter().map(|c| c["kind"].to_string()).collect())
+            .unwrap_or_default();
+        k.sort();
+        k
+    };
+    let (ka, kb) = (kinds(a), kinds(b));
+    let shared = {
+        let (mut i, mut j, mut n) = (0, 0, 0);
+        while i < ka.len() && j < kb.len() {
+            match ka[i].cmp(&kb[j]) {
+                std::cmp::Ordering::Less => i += 1,
+                std::cmp::Ordering::Greater => j += 1,
+                std::cmp::Ordering::Equal => {
+                    n += 1;
+                    i += 1;
+                    j += 1;
+                }
+            }
+        }
+        n
+    };
+    (
+        a["outputs"] != b["outputs"],
+        ka.len() + kb.len() - 2 * shared,
+        difference_count(a, b),
+    )
+}
+
+/// How many leaves two signatures differ in.
+fn difference_count(a: &Value, b: &Value) -> usize {
     match (a, b) {
         (Value::Object(x), Value::Object(y)) => {
             let keys: std::collections::BTreeSet<&String> = x.keys().chain(y.keys()).collect();
@@ -480,6 +516,21 @@ pub fn difference_count(a: &Value, b: &Value) -> usize {
             common + x.len().abs_diff(y.len())
         }
         _ => usize::from(a != b),
+    }
+}
+
+/// The order in which a signature's fields are compared, so that the first difference is the
+/// one that explains the others: a different kind says more than its fields, and the local
+/// entity and robot indices of `entities` and `channels` follow from the constraints, so a
+/// constraint that names one more body shows as itself, not as a renumbered channel.
+fn key_rank(key: &str) -> u8 {
+    match key {
+        "kind" => 0,
+        "outputs" => 1,
+        "given" => 2,
+        "robots" => 3,
+        "constraints" => 4,
+        _ => 5,
     }
 }
 
@@ -500,8 +551,7 @@ fn diff(a: &Value, b: &Value, path: &str) -> Option<String> {
             let mut keys: Vec<&String> = x.keys().chain(y.keys()).collect();
             keys.sort();
             keys.dedup();
-            // a different kind says more than the first of its differing fields
-            keys.sort_by_key(|k| k.as_str() != "kind");
+            keys.sort_by_key(|k| key_rank(k));
             for k in keys {
                 let sub = format!("{path}.{k}");
                 match (x.get(k), y.get(k)) {
@@ -524,6 +574,30 @@ fn diff(a: &Value, b: &Value, path: &str) -> Option<String> {
             None
         }
         (Value::Array(x), Value::Array(y)) => {
+            // one more entry (a constraint, a body) on one side: name it, rather than the
+            // first of the entries shifted by it
+            let only = |u: &[Value], v: &[Value]| u.iter().find(|e| !v.contains(e)).cloned();
+            if x.len() != y.len() {
+                // by value, else by kind (the entries' local indices may differ too)
+                let kinds = |u: &[Value]| u.iter().map(|e| e["kind"].clone()).collect::<Vec<_>>();
+                let (kx, ky) = (kinds(x), kinds(y));
+                let side = match (only(x, y), only(y, x)) {
+                    (Some(e), None) => Some((e, "in the module, not here")),
+                    (None, Some(e)) => Some((e, "here, not in the module")),
+                    _ => match (only(&kx, &ky), only(&ky, &kx)) {
+                        (Some(k), None) if !k.is_null() => Some((k, "in the module, not here")),
+                        (None, Some(k)) if !k.is_null() => Some((k, "here, not in the module")),
+                        _ => None,
+                    },
+                };
+                if let Some((e, side)) = side {
+                    return Some(format!(
+                        "{}: {} {side}",
+                        path.trim_start_matches('.'),
+                        short(&e)
+                    ));
+                }
+            }
             for (i, (p, q)) in x.iter().zip(y).enumerate() {
                 if let Some(d) = diff(p, q, &format!("{path}[{i}]")) {
                     return Some(d);
