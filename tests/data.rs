@@ -300,10 +300,12 @@ fn the_tower_puts_box_a_on_box_b_where_it_was_moved() {
 /// holding one object twice, at different times, through a station pose both grasps hold)
 /// a relay (three arms, two handovers in the air), a swap (two cubes exchange places
 /// through a buffer: placements at another object's start pose), a hand back (a box
-/// handed to a second arm and taken back with a new grasp) and two arms side by side (each
-/// moving its own box at the same time, coupled only by collision). Each gets verified
-/// solutions on most of 10 scenes (400 scenes: 370, 363, 373, 348, 345, 383, 393, 391, 359,
-/// 380, 388, 385 and 384 solved, docs/data.md and docs/gallery.md).
+/// handed to a second arm and taken back with a new grasp), two arms side by side (each
+/// moving its own box at the same time, coupled only by collision) and a fetch (one mobile
+/// arm at two base poses, picking at one end of a long table and placing at the other).
+/// Each gets verified solutions on most of 10 scenes (400 scenes: 370, 363, 373, 348, 345,
+/// 383, 393, 391, 359, 380, 388, 385, 384 and FETCH solved, docs/data.md and
+/// docs/gallery.md).
 #[test]
 fn gallery_problems_get_verified_solutions() {
     for name in [
@@ -320,6 +322,7 @@ fn gallery_problems_get_verified_solutions() {
         "gallery/swap",
         "gallery/hand_back",
         "gallery/side_by_side",
+        "gallery/fetch",
     ] {
         let solved = verified_solutions(name);
         assert!(solved >= 7, "{name}: {solved} of 10");

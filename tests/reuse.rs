@@ -409,6 +409,52 @@ fn library_round_trip_and_zero_shot_sampling() {
         ]
     );
 
+    // --measure-reuse: every matching module is tested against Rand in its place on
+    // scenes of the data (10 seeds each), and serves exactly where its rate beats Rand's by
+    // two standard errors; the JSON gives both rates, the report says why a module lost
+    let measured = |n: &str| {
+        let out = ok(dgcs(&[
+            "compile",
+            pp,
+            "--library",
+            &lib,
+            "--data",
+            &data,
+            "--measure-reuse",
+            n,
+            "--json",
+        ]));
+        serde_json::from_slice::<serde_json::Value>(&out.stdout).unwrap()["reuse"].clone()
+    };
+    let reuse = measured("3");
+    assert_eq!(reuse, measured("3"), "the test is seeded");
+    for r in reuse.as_array().unwrap() {
+        let m = &r["measured"];
+        let (with, rand) = (
+            m["with_module"].as_f64().unwrap(),
+            m["with_rand"].as_f64().unwrap(),
+        );
+        assert!(
+            (0.0..=1.0).contains(&with) && (0.0..=1.0).contains(&rand),
+            "{m}"
+        );
+        assert_eq!(
+            (m["scenes"].as_u64(), m["seeds"].as_u64()),
+            (Some(3), Some(10))
+        );
+        let n = 30.0;
+        let se = (with * (1.0 - with) / n + rand * (1.0 - rand) / n).sqrt();
+        let keeps = with > rand && with - rand >= 2.0 * se;
+        assert_eq!(r["module"].is_string(), keeps, "{r}");
+        if !keeps {
+            let why = r["difference"].as_str().unwrap();
+            assert!(why.contains("with Rand in its place") && why.contains("--measure-reuse"));
+        }
+    }
+    let out = dgcs(&["compile", pp, "--library", &lib, "--measure-reuse", "3"]);
+    assert_eq!(out.status.code(), Some(1));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("--measure-reuse needs"));
+
     // drop (a new kind, `above`, on p): the pick-and-place modules serve t, q1 and q2; p
     // needs training, and the report names the kind as the difference
     let drop = root().join("problems/gallery/drop.cg");

@@ -88,6 +88,7 @@ pub fn run(args: Args) -> miette::Result<()> {
             library: None,
             fine_tune: 0,
             min_coverage: super::library::MIN_COVERAGE,
+            measure_reuse: 0,
             file: args.file.clone(),
             data: args.data.clone(),
             out: dir.to_path_buf(),

@@ -25,32 +25,44 @@ pub struct Args {
     /// the problem's data is not reused; its factor is trained (0: reuse every match).
     #[arg(long, default_value_t = super::library::MIN_COVERAGE, value_parser = super::library::parse_min_coverage)]
     pub min_coverage: f64,
+    /// Decide each matching library module by a short zero-shot evaluation on this many
+    /// solved scenes of the data (10 seeds each): it serves where its seeds project more
+    /// often than with Rand in its place, beyond the test's noise. Replaces the
+    /// --min-coverage rule; 0: off.
+    #[arg(long, default_value_t = 0, requires = "library")]
+    pub measure_reuse: usize,
 }
 
 pub fn run(args: Args) -> miette::Result<()> {
-    let plan = crate::compile_file(&args.file).map_err(|e| crate::diagnostics::report(&e))?;
+    // with a library, the features and scenes too (`--measure-reuse` projects seeds)
+    let inst = match &args.library {
+        Some(_) => Some(super::Instance::load(&args.file)?),
+        None => None,
+    };
+    let plan = match &inst {
+        Some(i) => i.plan.clone(),
+        None => crate::compile_file(&args.file).map_err(|e| crate::diagnostics::report(&e))?,
+    };
     let config = match &args.config {
         Some(p) => crate::learn::TrainConfig::load(p)?,
         None => crate::learn::TrainConfig::default(),
     };
     let modules = crate::learn::module_sizes(&plan, &config);
-    let rows: Option<Vec<Vec<f64>>> = match &args.data {
-        Some(d) => Some(
-            crate::data::Dataset::load(d, &plan)?
-                .solutions
-                .into_iter()
-                .map(|s| s.x)
-                .collect(),
-        ),
+    let data = match &args.data {
+        Some(d) => Some(crate::data::Dataset::load(d, &plan)?),
         None => None,
     };
-    let reuse = args
-        .library
-        .as_deref()
-        .map(|lib| {
-            super::library::ReusePlan::load(&plan, lib, None, rows.as_deref(), args.min_coverage)
-        })
-        .transpose()?;
+    let reuse = match (&args.library, &inst) {
+        (Some(lib), Some(inst)) => Some(super::library::ReusePlan::choose(
+            inst,
+            lib,
+            None,
+            data.as_ref(),
+            args.min_coverage,
+            args.measure_reuse,
+        )?),
+        _ => None,
+    };
     if args.json {
         let mut json = plan.to_json();
         json["modules"] = serde_json::to_value(&modules)

@@ -58,6 +58,12 @@ pub struct Args {
     /// zero-shot rows seed it by Rand (0: reuse every match).
     #[arg(long, default_value_t = super::library::MIN_COVERAGE, value_parser = super::library::parse_min_coverage, requires = "library")]
     pub min_coverage: f64,
+    /// Decide each matching library module by a short zero-shot evaluation on this many
+    /// solved scenes of the data (10 seeds each): it serves where its seeds project more
+    /// often than with Rand in its place, beyond the test's noise. Replaces the
+    /// --min-coverage rule; 0: off.
+    #[arg(long, default_value_t = 0, requires = "library")]
+    pub measure_reuse: usize,
     /// Every seeder's seeds keep each hand clear of the fixed obstacles where it holds its
     /// object (as `dgcs eval --grasp-check`). Off: the paper's protocol.
     #[arg(long)]
@@ -99,6 +105,7 @@ pub fn run(args: Args) -> miette::Result<()> {
             library,
             fine_tune,
             min_coverage: args.min_coverage,
+            measure_reuse: args.measure_reuse,
             file: file.clone(),
             data: data_dir.clone(),
             out: out.to_path_buf(),
@@ -289,22 +296,23 @@ fn evaluate(
         .map(|n| inst.scene(n))
         .collect::<miette::Result<Vec<_>>>()?;
     let dataset = Dataset::load(data_dir, &inst.plan)?;
-    let training: Vec<Vec<f64>> = dataset.solutions.into_iter().map(|s| s.x).collect();
     // the zero-shot row chooses among modules of one signature by this data, as training
     // with the library does
     let reuse_plan = args
         .library
         .as_deref()
         .map(|lib| {
-            super::library::ReusePlan::load(
-                &inst.plan,
+            super::library::ReusePlan::choose(
+                &inst,
                 lib,
                 None,
-                Some(&training),
+                Some(&dataset),
                 args.min_coverage,
+                args.measure_reuse,
             )
         })
         .transpose()?;
+    let training: Vec<Vec<f64>> = dataset.solutions.into_iter().map(|s| s.x).collect();
     let rand_data = RandDataSeeder::new(training)
         .ok_or_else(|| miette!("{}: the dataset holds no solutions", data_dir.display()))?;
     let deep = ModelSeeder::load(model_dir, &inst.plan, args.trials.max(1))

@@ -28,6 +28,12 @@ pub struct Args {
     /// fraction of the data is not reused (docs/reuse.md).
     #[arg(long, default_value_t = super::library::MIN_COVERAGE, value_parser = super::library::parse_min_coverage, requires = "library")]
     pub min_coverage: f64,
+    /// Decide each matching library module by a short zero-shot evaluation on this many
+    /// solved scenes of the data (10 seeds each): it serves where its seeds project more
+    /// often than with Rand in its place, beyond the test's noise. Replaces the
+    /// --min-coverage rule; 0: off.
+    #[arg(long, default_value_t = 0, requires = "library")]
+    pub measure_reuse: usize,
     /// First evaluation problem (scene number, 1,000,000 or above).
     #[arg(long, default_value_t = EVALUATION_START)]
     pub first: u64,
@@ -99,11 +105,9 @@ pub fn run(args: Args) -> miette::Result<()> {
     let scenes = (args.first..end)
         .map(|n| inst.scene(n))
         .collect::<miette::Result<Vec<_>>>()?;
-    let data = match &args.data {
+    let dataset = match &args.data {
         Some(dir) if needs(SeederKind::RandData) || args.library.is_some() => {
-            let data = Dataset::load(dir, plan).map_err(|e| miette!("--data: {e}"))?;
-            let solutions: Vec<Vec<f64>> = data.solutions.into_iter().map(|s| s.x).collect();
-            Some(solutions)
+            Some(Dataset::load(dir, plan).map_err(|e| miette!("--data: {e}"))?)
         }
         _ => None,
     };
@@ -114,9 +118,11 @@ pub fn run(args: Args) -> miette::Result<()> {
             let fp = model_fingerprint(dir).map_err(|e| miette!("--model: {e}"))?;
             Some((sampler, fp))
         }
-        (None, Some(lib), true) => Some(library_sampler(&args, lib, &inst, data.as_deref())?),
+        (None, Some(lib), true) => Some(library_sampler(&args, lib, &inst, dataset.as_ref())?),
         _ => None,
     };
+    let data: Option<Vec<Vec<f64>>> =
+        dataset.map(|d| d.solutions.into_iter().map(|s| s.x).collect());
     let training = match (data, needs(SeederKind::RandData)) {
         (Some(solutions), true) => {
             let dir = args.data.as_ref().expect("loaded above");
@@ -202,9 +208,16 @@ fn library_sampler(
     args: &Args,
     lib: &std::path::Path,
     inst: &super::Instance,
-    data: Option<&[Vec<f64>]>,
+    data: Option<&Dataset>,
 ) -> miette::Result<(ModelSampler, String)> {
-    let reuse = super::library::ReusePlan::load(&inst.plan, lib, None, data, args.min_coverage)?;
+    let reuse = super::library::ReusePlan::choose(
+        inst,
+        lib,
+        None,
+        data,
+        args.min_coverage,
+        args.measure_reuse,
+    )?;
     if !args.json {
         reuse
             .print(&mut std::io::stderr())

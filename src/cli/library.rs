@@ -6,6 +6,9 @@ use std::path::{Path, PathBuf};
 use miette::miette;
 use serde_json::{json, Value};
 
+use crate::data::Dataset;
+use crate::eval::reuse_test::{choose_by_test, ReuseTest};
+use crate::geometry::scene::Scene;
 use crate::graph::Plan;
 use crate::learn::library::{architecture_difference, Added, FactorMatch, Library, Reuse};
 use crate::learn::signature::RobotIdentity;
@@ -136,6 +139,10 @@ fn list(library: &Path, as_json: bool) -> miette::Result<()> {
 /// difference is then the reason).
 pub(crate) struct ReusePlan {
     pub matches: Vec<FactorMatch>,
+    /// `--measure-reuse`: each tested module against Rand in its place, and on how many
+    /// scenes × seeds.
+    pub tests: Vec<ReuseTest>,
+    pub measured_on: Option<(usize, usize)>,
 }
 
 impl ReusePlan {
@@ -190,7 +197,72 @@ impl ReusePlan {
                 }
             }
         }
-        Ok(ReusePlan { matches })
+        Ok(ReusePlan {
+            matches,
+            tests: Vec::new(),
+            measured_on: None,
+        })
+    }
+
+    /// The library's modules for `plan`, chosen by coverage (`measure` 0) or by a short
+    /// zero-shot evaluation on `measure` scenes of `data` (`--measure-reuse`): every module
+    /// that matches (the most covering of its signature, whatever its coverage) is tested
+    /// against Rand in its place and serves only where it beats Rand beyond the test's
+    /// noise (docs/reuse.md).
+    pub fn choose(
+        inst: &super::Instance,
+        library: &Path,
+        config: Option<&TrainConfig>,
+        data: Option<&Dataset>,
+        min_coverage: f64,
+        measure: usize,
+    ) -> miette::Result<Self> {
+        let rows: Option<Vec<Vec<f64>>> =
+            data.map(|d| d.solutions.iter().map(|s| s.x.clone()).collect());
+        if measure == 0 {
+            return Self::load(&inst.plan, library, config, rows.as_deref(), min_coverage);
+        }
+        let data = data.ok_or_else(|| miette!("--measure-reuse needs the problem's --data"))?;
+        let mut plan = Self::load(&inst.plan, library, config, rows.as_deref(), 0.0)?;
+        let scenes = measurement_scenes(data, measure);
+        if scenes.is_empty() {
+            return Err(miette!(
+                "--measure-reuse: the dataset holds no solved scene"
+            ));
+        }
+        let (chosen, tests) = choose_by_test(
+            &inst.plan,
+            &inst.features,
+            plan.reuse(),
+            &scenes,
+            MEASURE_SEEDS,
+        )
+        .map_err(|e| miette!("--measure-reuse: {e}"))?;
+        for t in &tests {
+            let m = &mut plan.matches[t.factor];
+            if chosen[t.factor].is_none() {
+                let r = m.reuse.take().expect("a tested factor had a module");
+                m.closest = Some((
+                    r.entry_dir.clone(),
+                    format!(
+                        "matches its signature, but {} of the zero-shot seeds project with \
+                         it, {} with Rand in its place: not above Rand by two standard \
+                         errors (--measure-reuse)",
+                        percent(t.with_module),
+                        percent(t.with_rand)
+                    ),
+                ));
+                m.alternatives.insert(0, r);
+            }
+        }
+        plan.tests = tests;
+        plan.measured_on = Some((scenes.len(), MEASURE_SEEDS));
+        Ok(plan)
+    }
+
+    /// The test of factor `i`, where one ran.
+    fn test_of(&self, i: usize) -> Option<&ReuseTest> {
+        self.tests.iter().find(|t| t.factor == i)
     }
 
     pub fn reuse(&self) -> Vec<Option<Reuse>> {
@@ -215,7 +287,8 @@ impl ReusePlan {
         Value::Array(
             self.matches
                 .iter()
-                .map(|m| match &m.reuse {
+                .enumerate()
+                .map(|(i, m)| match &m.reuse {
                     Some(r) => json!({
                         "factor": m.name,
                         "module": module_name(&r.entry_dir),
@@ -224,6 +297,7 @@ impl ReusePlan {
                         "extra_bodies": r.extra_bodies,
                         "placed": r.placed,
                         "coverage": r.coverage,
+                        "measured": self.measured_json(i),
                         "alternatives": m.alternatives.iter().map(|a| json!({
                             "module": module_name(&a.entry_dir),
                             "source": source(a),
@@ -234,6 +308,7 @@ impl ReusePlan {
                         "factor": m.name,
                         "module": Value::Null,
                         "source": Value::Null,
+                        "measured": self.measured_json(i),
                         "difference": m.closest.as_ref().map(|(dir, d)| {
                             format!("closest {}: {d}", module_name(dir))
                         }).unwrap_or_else(|| "the library has no modules".into()),
@@ -243,15 +318,40 @@ impl ReusePlan {
         )
     }
 
+    /// `{"with_module", "with_rand", "scenes", "seeds"}` of factor `i`'s test, or null.
+    fn measured_json(&self, i: usize) -> Value {
+        match (self.test_of(i), self.measured_on) {
+            (Some(t), Some((scenes, seeds))) => json!({
+                "with_module": t.with_module,
+                "with_rand": t.with_rand,
+                "scenes": scenes,
+                "seeds": seeds,
+            }),
+            _ => Value::Null,
+        }
+    }
+
     /// One line per factor.
     pub fn print(&self, out: &mut dyn std::io::Write) -> std::io::Result<()> {
         writeln!(
             out,
-            "module reuse ({} of {} factors covered):",
+            "module reuse ({} of {} factors covered{}):",
             self.covered(),
-            self.matches.len()
+            self.matches.len(),
+            self.measured_on.map_or(String::new(), |(n, k)| format!(
+                "; each module tested on {n} scenes × {k} seeds of the data against Rand in \
+                 its place"
+            ))
         )?;
-        for m in &self.matches {
+        for (i, m) in self.matches.iter().enumerate() {
+            let tested = match (self.test_of(i), &m.reuse) {
+                (Some(t), Some(_)) => format!(
+                    "; measured: {} of the zero-shot seeds project with it, {} with Rand",
+                    percent(t.with_module),
+                    percent(t.with_rand)
+                ),
+                _ => String::new(),
+            };
             match &m.reuse {
                 Some(r) => writeln!(
                     out,
@@ -269,7 +369,11 @@ impl ReusePlan {
                         )
                     },
                     placed_note(r),
-                    choice(r, &m.alternatives)
+                    if self.measured_on.is_some() {
+                        tested
+                    } else {
+                        choice(r, &m.alternatives)
+                    }
                 )?,
                 None => writeln!(
                     out,
@@ -299,6 +403,26 @@ fn placed_note(r: &Reuse) -> String {
          the projection",
         each.join(", ")
     )
+}
+
+/// Seeds per scene of `--measure-reuse` (the benchmark's ten trials).
+pub(crate) const MEASURE_SEEDS: usize = 10;
+
+/// The first `n` scenes of `data` that have a solution (training scenes: the evaluation
+/// scenes stay unseen).
+fn measurement_scenes(data: &Dataset, n: usize) -> Vec<Scene> {
+    let mut solved: Vec<usize> = data.solutions.iter().map(|s| s.scene).collect();
+    solved.sort_unstable();
+    solved.dedup();
+    solved
+        .into_iter()
+        .take(n)
+        .map(|i| data.scenes[i].clone())
+        .collect()
+}
+
+fn percent(f: f64) -> String {
+    format!("{:.1} %", 100.0 * f)
 }
 
 /// The default `--min-coverage`: below this coverage of the new problem's data most of the

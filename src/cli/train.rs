@@ -42,6 +42,12 @@ pub struct Args {
     /// the problem's data is not reused; its factor is trained (0: reuse every match).
     #[arg(long, default_value_t = super::library::MIN_COVERAGE, value_parser = super::library::parse_min_coverage, requires = "library")]
     pub min_coverage: f64,
+    /// Decide each matching library module by a short zero-shot evaluation on this many
+    /// solved scenes of the data (10 seeds each): it serves where its seeds project more
+    /// often than with Rand in its place, beyond the test's noise. Replaces the
+    /// --min-coverage rule; 0: off.
+    #[arg(long, default_value_t = 0, requires = "library")]
+    pub measure_reuse: usize,
     /// No progress bar.
     #[arg(long)]
     pub quiet: bool,
@@ -70,13 +76,14 @@ pub fn run(args: Args) -> miette::Result<()> {
                     "--library reuses per-factor modules: it needs --variant structured"
                 ));
             }
-            let rows: Vec<Vec<f64>> = data.solutions.iter().map(|s| s.x.clone()).collect();
-            let r = super::library::ReusePlan::load(
-                &plan,
+            let inst = super::Instance::load(&args.file)?;
+            let r = super::library::ReusePlan::choose(
+                &inst,
                 lib,
                 Some(&config),
-                Some(&rows),
+                Some(&data),
                 args.min_coverage,
+                args.measure_reuse,
             )?;
             r.print(&mut std::io::stderr())
                 .map_err(|e| miette::miette!("cannot print: {e}"))?;

@@ -1,5 +1,6 @@
 //! Evaluation: the paper's metrics, the seeder comparison of `dgcs demo`, the benchmark of
-//! `dgcs eval` (§6.4) and the ablation of `dgcs ablation` (§6.3, Table 1).
+//! `dgcs eval` (§6.4), the ablation of `dgcs ablation` (§6.3, Table 1), and the test that
+//! decides whether a library module serves a new problem (`--measure-reuse`).
 
 pub mod ablation;
 pub mod benchmark;
@@ -7,4 +8,5 @@ pub mod compare;
 pub mod journal;
 pub mod metrics;
 pub mod plots;
+pub mod reuse_test;
 pub mod units;
