@@ -304,7 +304,7 @@ fn the_tower_puts_box_a_on_box_b_where_it_was_moved() {
 /// moving its own box at the same time, coupled only by collision) and a fetch (one mobile
 /// arm at two base poses, picking at one end of a long table and placing at the other).
 /// Each gets verified solutions on most of 10 scenes (400 scenes: 370, 363, 373, 348, 345,
-/// 383, 393, 391, 359, 380, 388, 385, 384 and FETCH solved, docs/data.md and
+/// 383, 393, 391, 359, 380, 388, 385, 384 and 389 solved, docs/data.md and
 /// docs/gallery.md).
 #[test]
 fn gallery_problems_get_verified_solutions() {

@@ -412,18 +412,10 @@ fn library_round_trip_and_zero_shot_sampling() {
     // --measure-reuse: every matching module is tested against Rand in its place on
     // scenes of the data (10 seeds each), and serves exactly where its rate beats Rand's by
     // two standard errors; the JSON gives both rates, the report says why a module lost
+    let with_lib = ["compile", pp, "--library", lib.as_str()];
     let measured = |n: &str| {
-        let out = ok(dgcs(&[
-            "compile",
-            pp,
-            "--library",
-            &lib,
-            "--data",
-            &data,
-            "--measure-reuse",
-            n,
-            "--json",
-        ]));
+        let more = ["--data", data.as_str(), "--measure-reuse", n, "--json"];
+        let out = ok(dgcs(&[&with_lib[..], &more[..]].concat()));
         serde_json::from_slice::<serde_json::Value>(&out.stdout).unwrap()["reuse"].clone()
     };
     let reuse = measured("3");
@@ -451,7 +443,7 @@ fn library_round_trip_and_zero_shot_sampling() {
             assert!(why.contains("with Rand in its place") && why.contains("--measure-reuse"));
         }
     }
-    let out = dgcs(&["compile", pp, "--library", &lib, "--measure-reuse", "3"]);
+    let out = dgcs(&[&with_lib[..], &["--measure-reuse", "3"]].concat());
     assert_eq!(out.status.code(), Some(1));
     assert!(String::from_utf8_lossy(&out.stderr).contains("--measure-reuse needs"));
 

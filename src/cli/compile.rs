@@ -34,10 +34,10 @@ pub struct Args {
 }
 
 pub fn run(args: Args) -> miette::Result<()> {
-    // with a library, the features and scenes too (`--measure-reuse` projects seeds)
-    let inst = match &args.library {
-        Some(_) => Some(super::Instance::load(&args.file)?),
-        None => None,
+    // `--measure-reuse` projects seeds: it needs the features and scenes too
+    let inst = match args.measure_reuse {
+        0 => None,
+        _ => Some(super::Instance::load(&args.file)?),
     };
     let plan = match &inst {
         Some(i) => i.plan.clone(),
@@ -52,6 +52,9 @@ pub fn run(args: Args) -> miette::Result<()> {
         Some(d) => Some(crate::data::Dataset::load(d, &plan)?),
         None => None,
     };
+    let rows: Option<Vec<Vec<f64>>> = data
+        .as_ref()
+        .map(|d| d.solutions.iter().map(|s| s.x.clone()).collect());
     let reuse = match (&args.library, &inst) {
         (Some(lib), Some(inst)) => Some(super::library::ReusePlan::choose(
             inst,
@@ -61,7 +64,14 @@ pub fn run(args: Args) -> miette::Result<()> {
             args.min_coverage,
             args.measure_reuse,
         )?),
-        _ => None,
+        (Some(lib), None) => Some(super::library::ReusePlan::load(
+            &plan,
+            lib,
+            None,
+            rows.as_deref(),
+            args.min_coverage,
+        )?),
+        (None, _) => None,
     };
     if args.json {
         let mut json = plan.to_json();
