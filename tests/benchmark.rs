@@ -428,24 +428,18 @@ fn a_tiny_ablation_runs_end_to_end_and_its_models_seed_the_benchmark() {
     assert_eq!(again["rows"], table["rows"]);
 
     // the structured model seeds the benchmark, the same way twice
+    let (problem, model) = (pick_place(), out.join("structured"));
+    let eval_model = |o: &str, more: &[&str]| {
+        let o = dir.path().join(o);
+        let mut args = vec!["eval", path(&problem), "--model", path(&model)];
+        args.extend(more);
+        let tiny = ["--scenes", "2", "--repeats", "2", "--trials", "2", "--json"];
+        args.extend(tiny);
+        args.extend(["--out", path(&o)]);
+        dgcs(&args)
+    };
     let deep = |o: &str| {
-        let run = dgcs(&[
-            "eval",
-            path(&pick_place()),
-            "--model",
-            path(&out.join("structured")),
-            "--seeders",
-            "deep,deep_staged,deep_other_image,rand",
-            "--scenes",
-            "2",
-            "--repeats",
-            "2",
-            "--trials",
-            "2",
-            "--out",
-            path(&dir.path().join(o)),
-            "--json",
-        ]);
+        let run = eval_model(o, &["--seeders", "deep,deep_staged,deep_other_image,rand"]);
         ok(&run);
         serde_json::from_slice::<Value>(&run.stdout).unwrap()
     };
@@ -453,6 +447,26 @@ fn a_tiny_ablation_runs_end_to_end_and_its_models_seed_the_benchmark() {
     let seeders = ["deep", "deep_other_image", "deep_staged", "rand"];
     check_consistent(&a, 2, 2, &seeders);
     assert_eq!(without_timings(&deep("e2")), without_timings(&a));
+    // one factor drawn by Rand instead of its module: a run of its own (another
+    // fingerprint, so it does not mix with the model's units), and an unknown factor is
+    // refused with the list of factors
+    let rand_t = |o: &str, factors: &str| {
+        eval_model(
+            o,
+            &["--rand-factors", factors, "--seeders", "deep,deep_staged"],
+        )
+    };
+    let r = rand_t("e1r", "t");
+    ok(&r);
+    let r: Value = serde_json::from_slice(&r.stdout).unwrap();
+    check_consistent(&r, 2, 2, &["deep", "deep_staged"]);
+    let wrong = rand_t("e1w", "nope");
+    assert_eq!(wrong.status.code(), Some(1));
+    let err = String::from_utf8_lossy(&wrong.stderr);
+    assert!(
+        err.contains("no factor `nope`") && err.contains("t|p"),
+        "{err}"
+    );
     // with one scene there is no other scene's image to show
     fails_with(
         &[

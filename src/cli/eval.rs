@@ -34,6 +34,11 @@ pub struct Args {
     /// --min-coverage rule; 0: off.
     #[arg(long, default_value_t = 0, requires = "library")]
     pub measure_reuse: usize,
+    /// Comma-separated factors (a module such as `tr|tl`, or the variable it samples) that
+    /// the deep seeders draw by Rand instead of the model: one module against Rand in its
+    /// place, e.g. `--rand-factors tl` (docs/learning.md).
+    #[arg(long, value_delimiter = ',')]
+    pub rand_factors: Vec<String>,
     /// First evaluation problem (scene number, 1,000,000 or above).
     #[arg(long, default_value_t = EVALUATION_START)]
     pub first: u64,
@@ -120,6 +125,19 @@ pub fn run(args: Args) -> miette::Result<()> {
         }
         (None, Some(lib), true) => Some(library_sampler(&args, lib, &inst, dataset.as_ref())?),
         _ => None,
+    };
+    // factors left to Rand: the units are another seeder's, so the fingerprint says so
+    let sampler = match (sampler, args.rand_factors.is_empty()) {
+        (Some((mut s, fp)), false) => {
+            s.drop_modules(&args.rand_factors)
+                .map_err(|e| miette!("--rand-factors: {e}"))?;
+            eprintln!(
+                "--rand-factors: {} drawn by Rand, the other factors by the model",
+                args.rand_factors.join(", ")
+            );
+            Some((s, format!("{fp} rand {}", args.rand_factors.join(","))))
+        }
+        (s, _) => s,
     };
     let data: Option<Vec<Vec<f64>>> =
         dataset.map(|d| d.solutions.into_iter().map(|s| s.x).collect());

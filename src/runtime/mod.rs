@@ -178,6 +178,27 @@ impl ModelSampler {
         })
     }
 
+    /// Leaves the factors `names` (a module's name such as `tr|tl`, or the variable it
+    /// samples, `tr`) to the fallback seeder: one learned module against Rand in its place
+    /// (`dgcs eval --rand-factors`). An unknown name is an error listing the factors.
+    pub fn drop_modules(&mut self, names: &[String]) -> Result<()> {
+        let factors = &self.manifest.spec.factors;
+        for n in names {
+            let i = factors
+                .iter()
+                .position(|f| &f.name == n || f.name.split('|').next() == Some(n.as_str()))
+                .ok_or_else(|| {
+                    let all: Vec<&str> = factors.iter().map(|f| f.name.as_str()).collect();
+                    LearnError::Data(format!(
+                        "no factor `{n}` in the model (its factors: {})",
+                        all.join(", ")
+                    ))
+                })?;
+            self.codecs[i] = None;
+        }
+        Ok(())
+    }
+
     /// Whether every factor has a module (else a fallback seeder fills the others).
     pub fn complete_model(&self) -> bool {
         self.codecs.iter().all(Option::is_some)
