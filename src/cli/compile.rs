@@ -34,15 +34,7 @@ pub struct Args {
 }
 
 pub fn run(args: Args) -> miette::Result<()> {
-    // `--measure-reuse` projects seeds: it needs the features and scenes too
-    let inst = match args.measure_reuse {
-        0 => None,
-        _ => Some(super::Instance::load(&args.file)?),
-    };
-    let plan = match &inst {
-        Some(i) => i.plan.clone(),
-        None => crate::compile_file(&args.file).map_err(|e| crate::diagnostics::report(&e))?,
-    };
+    let plan = crate::compile_file(&args.file).map_err(|e| crate::diagnostics::report(&e))?;
     let config = match &args.config {
         Some(p) => crate::learn::TrainConfig::load(p)?,
         None => crate::learn::TrainConfig::default(),
@@ -52,26 +44,26 @@ pub fn run(args: Args) -> miette::Result<()> {
         Some(d) => Some(crate::data::Dataset::load(d, &plan)?),
         None => None,
     };
-    let rows: Option<Vec<Vec<f64>>> = data
-        .as_ref()
-        .map(|d| d.solutions.iter().map(|s| s.x.clone()).collect());
-    let reuse = match (&args.library, &inst) {
-        (Some(lib), Some(inst)) => Some(super::library::ReusePlan::choose(
-            inst,
-            lib,
-            None,
-            data.as_ref(),
-            args.min_coverage,
-            args.measure_reuse,
-        )?),
-        (Some(lib), None) => Some(super::library::ReusePlan::load(
-            &plan,
-            lib,
-            None,
-            rows.as_deref(),
-            args.min_coverage,
-        )?),
-        (None, _) => None,
+    let reuse = match &args.library {
+        Some(lib) => {
+            // `--measure-reuse` projects seeds
+            let features = match args.measure_reuse {
+                0 => None,
+                _ => Some(
+                    crate::features::Features::load(&plan.problem)
+                        .map_err(|e| miette::miette!("{}: {e}", args.file.display()))?,
+                ),
+            };
+            Some(super::library::ReusePlan::choose(
+                (&plan, features.as_ref()),
+                lib,
+                None,
+                data.as_ref(),
+                args.min_coverage,
+                args.measure_reuse,
+            )?)
+        }
+        None => None,
     };
     if args.json {
         let mut json = plan.to_json();

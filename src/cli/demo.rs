@@ -303,7 +303,7 @@ fn evaluate(
         .as_deref()
         .map(|lib| {
             super::library::ReusePlan::choose(
-                &inst,
+                (&inst.plan, Some(&inst.features)),
                 lib,
                 None,
                 Some(&dataset),

@@ -229,7 +229,7 @@ fn library_sampler(
     data: Option<&Dataset>,
 ) -> miette::Result<(ModelSampler, String)> {
     let reuse = super::library::ReusePlan::choose(
-        inst,
+        (&inst.plan, Some(&inst.features)),
         lib,
         None,
         data,

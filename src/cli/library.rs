@@ -8,6 +8,7 @@ use serde_json::{json, Value};
 
 use crate::data::Dataset;
 use crate::eval::reuse_test::{choose_by_test, ReuseTest};
+use crate::features::Features;
 use crate::geometry::scene::Scene;
 use crate::graph::Plan;
 use crate::learn::library::{architecture_difference, Added, FactorMatch, Library, Reuse};
@@ -209,35 +210,35 @@ impl ReusePlan {
     /// that matches (the most covering of its signature, whatever its coverage) is tested
     /// against Rand in its place and serves only where it beats Rand beyond the test's
     /// noise (docs/reuse.md).
+    /// The test projects seeds, so `features` (the problem's) must be given when `measure`
+    /// is not 0; the scenes come from `data`.
     pub fn choose(
-        inst: &super::Instance,
+        problem: (&Plan, Option<&Features>),
         library: &Path,
         config: Option<&TrainConfig>,
         data: Option<&Dataset>,
         min_coverage: f64,
         measure: usize,
     ) -> miette::Result<Self> {
+        let (problem_plan, features) = problem;
         let rows: Option<Vec<Vec<f64>>> =
             data.map(|d| d.solutions.iter().map(|s| s.x.clone()).collect());
         if measure == 0 {
-            return Self::load(&inst.plan, library, config, rows.as_deref(), min_coverage);
+            return Self::load(problem_plan, library, config, rows.as_deref(), min_coverage);
         }
         let data = data.ok_or_else(|| miette!("--measure-reuse needs the problem's --data"))?;
-        let mut plan = Self::load(&inst.plan, library, config, rows.as_deref(), 0.0)?;
+        let features =
+            features.ok_or_else(|| miette!("--measure-reuse needs the problem's features"))?;
+        let mut plan = Self::load(problem_plan, library, config, rows.as_deref(), 0.0)?;
         let scenes = measurement_scenes(data, measure);
         if scenes.is_empty() {
             return Err(miette!(
                 "--measure-reuse: the dataset holds no solved scene"
             ));
         }
-        let (chosen, tests) = choose_by_test(
-            &inst.plan,
-            &inst.features,
-            plan.reuse(),
-            &scenes,
-            MEASURE_SEEDS,
-        )
-        .map_err(|e| miette!("--measure-reuse: {e}"))?;
+        let (chosen, tests) =
+            choose_by_test(problem_plan, features, plan.reuse(), &scenes, MEASURE_SEEDS)
+                .map_err(|e| miette!("--measure-reuse: {e}"))?;
         for t in &tests {
             let m = &mut plan.matches[t.factor];
             if chosen[t.factor].is_none() {

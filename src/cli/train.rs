@@ -67,6 +67,7 @@ pub fn run(args: Args) -> miette::Result<()> {
             .map_err(|e| miette::miette!("--steps: {e}"))?;
     }
     let data = crate::data::Dataset::load(&args.data, &plan)?;
+    let features = Features::load(&plan.problem)?;
     let mut spec = model_spec(&plan).with_arm_inputs(config.arm_inputs);
     let reuse = match &args.library {
         None => Vec::new(),
@@ -76,9 +77,8 @@ pub fn run(args: Args) -> miette::Result<()> {
                     "--library reuses per-factor modules: it needs --variant structured"
                 ));
             }
-            let inst = super::Instance::load(&args.file)?;
             let r = super::library::ReusePlan::choose(
-                &inst,
+                (&plan, Some(&features)),
                 lib,
                 Some(&config),
                 Some(&data),
@@ -112,7 +112,6 @@ pub fn run(args: Args) -> miette::Result<()> {
         &crate::learn::device(),
     )
     .map_err(|e| miette::miette!("{}: {e}", args.data.display()))?;
-    let features = Features::load(&plan.problem)?;
     let analytic = FeatureAnalytic {
         features: &features,
         scenes: &data.scenes,

@@ -468,33 +468,26 @@ pub fn first_difference(a: &Value, b: &Value) -> Option<String> {
 /// two do not share (a placement module is closer to a placement factor than a grasp module
 /// that happens to have fewer fields), then how many leaves differ.
 pub fn dissimilarity(a: &Value, b: &Value) -> (bool, usize, usize) {
-    let kinds = |v: &Value| -> Vec<String> {
-        let mut k: Vec<String> = v["constraints"]
+    let kinds = |v: &Value| -> Vec<Value> {
+        v["constraints"]
             .as_array()
-            .map(|cs| cs.iter().map(|c| c["kind"].to_string()).collect())
-            .unwrap_or_default();
-        k.sort();
-        k
+            .map(|cs| cs.iter().map(|c| c["kind"].clone()).collect())
+            .unwrap_or_default()
     };
-    let (ka, kb) = (kinds(a), kinds(b));
-    let shared = {
-        let (mut i, mut j, mut n) = (0, 0, 0);
-        while i < ka.len() && j < kb.len() {
-            match ka[i].cmp(&kb[j]) {
-                std::cmp::Ordering::Less => i += 1,
-                std::cmp::Ordering::Greater => j += 1,
-                std::cmp::Ordering::Equal => {
-                    n += 1;
-                    i += 1;
-                    j += 1;
-                }
+    // the kinds of one side left over when each of the other's is matched once
+    let (ka, mut unmatched) = (kinds(a), kinds(b));
+    let mut not_shared = 0;
+    for k in ka {
+        match unmatched.iter().position(|u| *u == k) {
+            Some(i) => {
+                unmatched.swap_remove(i);
             }
+            None => not_shared += 1,
         }
-        n
-    };
+    }
     (
         a["outputs"] != b["outputs"],
-        ka.len() + kb.len() - 2 * shared,
+        not_shared + unmatched.len(),
         difference_count(a, b),
     )
 }
@@ -532,6 +525,24 @@ fn key_rank(key: &str) -> u8 {
         "constraints" => 4,
         _ => 5,
     }
+}
+
+/// Where one array has an entry more (a constraint, a body), that entry and its side, so the
+/// report names it rather than the first of the entries it shifts: by value, else by kind
+/// (the entries' local indices may differ too). `None` for arrays of one length, or when
+/// both sides have entries the other lacks.
+fn extra_entry(x: &[Value], y: &[Value]) -> Option<(Value, &'static str)> {
+    if x.len() == y.len() {
+        return None;
+    }
+    let only = |u: &[Value], v: &[Value]| u.iter().find(|e| !v.contains(e)).cloned();
+    let one_side = |u: &[Value], v: &[Value]| match (only(u, v), only(v, u)) {
+        (Some(e), None) if !e.is_null() => Some((e, "in the module, not here")),
+        (None, Some(e)) if !e.is_null() => Some((e, "here, not in the module")),
+        _ => None,
+    };
+    let kinds = |u: &[Value]| u.iter().map(|e| e["kind"].clone()).collect::<Vec<_>>();
+    one_side(x, y).or_else(|| one_side(&kinds(x), &kinds(y)))
 }
 
 fn diff(a: &Value, b: &Value, path: &str) -> Option<String> {
@@ -574,29 +585,12 @@ fn diff(a: &Value, b: &Value, path: &str) -> Option<String> {
             None
         }
         (Value::Array(x), Value::Array(y)) => {
-            // one more entry (a constraint, a body) on one side: name it, rather than the
-            // first of the entries shifted by it
-            let only = |u: &[Value], v: &[Value]| u.iter().find(|e| !v.contains(e)).cloned();
-            if x.len() != y.len() {
-                // by value, else by kind (the entries' local indices may differ too)
-                let kinds = |u: &[Value]| u.iter().map(|e| e["kind"].clone()).collect::<Vec<_>>();
-                let (kx, ky) = (kinds(x), kinds(y));
-                let side = match (only(x, y), only(y, x)) {
-                    (Some(e), None) => Some((e, "in the module, not here")),
-                    (None, Some(e)) => Some((e, "here, not in the module")),
-                    _ => match (only(&kx, &ky), only(&ky, &kx)) {
-                        (Some(k), None) if !k.is_null() => Some((k, "in the module, not here")),
-                        (None, Some(k)) if !k.is_null() => Some((k, "here, not in the module")),
-                        _ => None,
-                    },
-                };
-                if let Some((e, side)) = side {
-                    return Some(format!(
-                        "{}: {} {side}",
-                        path.trim_start_matches('.'),
-                        short(&e)
-                    ));
-                }
+            if let Some((e, side)) = extra_entry(x, y) {
+                return Some(format!(
+                    "{}: {} {side}",
+                    path.trim_start_matches('.'),
+                    short(&e)
+                ));
             }
             for (i, (p, q)) in x.iter().zip(y).enumerate() {
                 if let Some(d) = diff(p, q, &format!("{path}[{i}]")) {
