@@ -318,6 +318,26 @@ fn a_trained_deep_seeder_beats_rand_and_its_chain_report_reads() {
     let s = |name: &str, key: &str| json["seeders"][name][key].as_f64().unwrap();
     let (deep, rand) = (s("deep", "success_rate"), s("rand", "success_rate"));
     assert!(deep > rand + 0.1, "deep {deep} vs rand {rand}");
+    // where the module choice left factors to Rand, the learned chain alone is a row of its
+    // own, and it too must beat Rand
+    let choice = &json["module_choice"];
+    let left: Vec<&str> = choice["rand_factors"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|f| f.as_str().unwrap())
+        .collect();
+    assert_eq!(choice["tests"].as_array().unwrap().len(), 4, "{choice}");
+    match left.is_empty() {
+        true => assert!(json["seeders"].get("deep_all_learned").is_none(), "{json}"),
+        false => {
+            let all = s("deep_all_learned", "success_rate");
+            assert!(
+                all > rand + 0.1,
+                "every learned module {all} vs rand {rand}"
+            );
+        }
+    }
     assert!(
         s("deep", "mean_trials") < s("rand", "mean_trials"),
         "{json}"
@@ -349,7 +369,12 @@ fn a_trained_deep_seeder_beats_rand_and_its_chain_report_reads() {
         .and_then(|head| head.rsplit(' ').next())
         .and_then(|n| n.parse().ok())
         .unwrap_or_else(|| panic!("no network call count in {text}"));
-    assert!((4 * 4..4 * 8).contains(&calls), "{calls} calls: {text}");
+    // (a factor left to Rand by the module choice makes no network call)
+    let modules = 4 - left.len();
+    assert!(
+        (4 * modules..8 * modules).contains(&calls),
+        "{calls} calls for {modules} modules: {text}"
+    );
 
     let r = json_of(
         Command::new(env!("CARGO_BIN_EXE_dgcs"))

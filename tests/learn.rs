@@ -17,6 +17,9 @@ use dgcs::runtime::ModelSampler;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
+mod common;
+use common::{dgcs, ok};
+
 const HASH: &str = "synthetic-1";
 
 fn slot(name: &str, offset: usize, dim: usize) -> Slot {
@@ -539,11 +542,14 @@ fn joint_variant_is_one_module_over_all_variables() {
         .all(|x| x.len() == 3 && x.iter().all(|v| v.is_finite())));
 }
 
-fn dgcs(args: &[&str]) -> std::process::Output {
-    std::process::Command::new(env!("CARGO_BIN_EXE_dgcs"))
-        .args(args)
-        .output()
-        .unwrap()
+/// The path of a shipped problem, `problems/<rel>`.
+fn problem(rel: &str) -> String {
+    format!("{}/problems/{rel}", env!("CARGO_MANIFEST_DIR"))
+}
+
+/// The path `name` inside the temporary directory `dir`.
+fn dir_in(dir: &tempfile::TempDir, name: &str) -> String {
+    dir.path().join(name).to_str().unwrap().to_string()
 }
 
 #[test]
@@ -735,20 +741,13 @@ fn frame_poses_are_forward_kinematics_in_the_robot_base() {
 #[test]
 fn a_gallery_problem_trains_and_samples_end_to_end() {
     let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
-    let cg = root.join("problems/gallery/two_boxes.cg");
-    let cg = cg.to_str().unwrap();
-    let dir = tempfile::tempdir().unwrap();
-    let data = dir.path().join("data");
-    let model = dir.path().join("model");
-    let (data, model) = (data.to_str().unwrap(), model.to_str().unwrap());
-    let ok = |out: std::process::Output| {
-        assert!(
-            out.status.success(),
-            "{}",
-            String::from_utf8_lossy(&out.stderr)
-        );
-        out
-    };
+    let (cg, dir) = (
+        problem("gallery/two_boxes.cg"),
+        tempfile::tempdir().unwrap(),
+    );
+    let cg = cg.as_str();
+    let (data, model) = (dir_in(&dir, "data"), dir_in(&dir, "model"));
+    let (data, model) = (data.as_str(), model.as_str());
     ok(dgcs(&["data", cg, "--scenes", "12", "--out", data]));
     let out = ok(dgcs(&[
         "train", cg, "--data", data, "--out", model, "--steps", "6", "--quiet",
@@ -769,7 +768,7 @@ fn a_gallery_problem_trains_and_samples_end_to_end() {
     // only in pa, run through q3 with the same noise, give different joints; the same pa
     // gives the same joints.
     let plan = dgcs::compile::compile_file(std::path::Path::new(cg)).unwrap();
-    let sampler = ModelSampler::load_for_plan(std::path::Path::new(model), &plan).unwrap();
+    let sampler = ModelSampler::load_learned(std::path::Path::new(model), &plan).unwrap();
     let dist = dgcs::geometry::distribution::SceneDistribution::from_yaml_file(&plan.problem.scene)
         .unwrap();
     let emb = sampler.embed(&dist.generate(1000002).unwrap()).unwrap();
@@ -1043,4 +1042,162 @@ fn the_critic_of_a_relative_module_is_chosen_by_the_relations_it_samples() {
     assert_eq!(s.steps_run, 10);
     assert!(s.manifest.critics.is_empty());
     assert_eq!(s.manifest.critic_of("tb|ta"), RelativeCritic::Absolute);
+}
+
+/// The module choice after training: each module tested in factor order against Rand in
+/// its place, kept unless Rand beats it beyond two standard errors; the choice lives in the
+/// manifest, a rerun keeps it, `--choose-modules 0` removes it, and a factor left to Rand
+/// is drawn by Rand in every seeder built on the model (never left at zero).
+#[test]
+fn the_module_choice_is_tested_recorded_and_applied() {
+    let (cg, dir) = (problem("pick_place.cg"), tempfile::tempdir().unwrap());
+    let cg = cg.as_str();
+    let (data, model_s) = (dir_in(&dir, "data"), dir_in(&dir, "model"));
+    let (data, model_s) = (data.as_str(), model_s.as_str());
+    let model = dir.path().join("model");
+    ok(dgcs(&["data", cg, "--scenes", "12", "--out", data]));
+    let train = |choose: &str| {
+        ok(dgcs(&[
+            "train",
+            cg,
+            "--data",
+            data,
+            "--out",
+            model_s,
+            "--steps",
+            "3",
+            "--quiet",
+            "--choose-modules",
+            choose,
+        ]))
+    };
+    let first = train("4");
+    let stderr = String::from_utf8_lossy(&first.stderr).to_string();
+    assert!(stderr.contains("choosing modules"), "{stderr}");
+    let manifest = || Manifest::load(&model).unwrap().unwrap();
+    let choice = manifest().choice.expect("a choice after training");
+    let names: Vec<String> = manifest()
+        .spec
+        .factors
+        .iter()
+        .map(|f| f.name.clone())
+        .collect();
+    assert_eq!(
+        (choice.first_scene, choice.scenes, choice.seeds),
+        (2_000_000, 4, 10)
+    );
+    assert_eq!(
+        choice.tests.iter().map(|t| &t.factor).collect::<Vec<_>>(),
+        names.iter().collect::<Vec<_>>()
+    );
+    let n = 40.0;
+    let mut current = choice.tests[0].with_module;
+    for t in &choice.tests {
+        for r in [t.with_module, t.with_rand] {
+            assert!((0.0..=1.0).contains(&r) && (r * n - (r * n).round()).abs() < 1e-9);
+        }
+        // each test starts from the choices before it
+        assert_eq!(t.with_module, current, "{choice:?}");
+        // the error is paired by scene: at most 1/√(n−1) for differences in [−1, 1] over
+        // n = 4 scenes
+        assert!((0.0..=1.0 / 3f64.sqrt() + 1e-9).contains(&t.se), "{t:?}");
+        let rand_wins =
+            t.with_rand - t.with_module > 0.0 && t.with_rand - t.with_module >= 2.0 * t.se;
+        assert_eq!(t.kept, !rand_wins, "{t:?}");
+        if !t.kept {
+            current = t.with_rand;
+        }
+    }
+    let dropped: Vec<&String> = choice
+        .tests
+        .iter()
+        .filter(|t| !t.kept)
+        .map(|t| &t.factor)
+        .collect();
+    assert_eq!(choice.rand_factors.iter().collect::<Vec<_>>(), dropped);
+    // a rerun finds the same test done and keeps it
+    let bytes = std::fs::read(model.join("manifest.json")).unwrap();
+    let again = train("4");
+    assert!(!String::from_utf8_lossy(&again.stderr).contains("choosing modules"));
+    assert_eq!(std::fs::read(model.join("manifest.json")).unwrap(), bytes);
+    // 0: every module samples
+    train("0");
+    assert!(manifest().choice.is_none());
+
+    // a factor left to Rand: the modules' own draw refuses, with Rand under them the
+    // factor takes Rand's values, and the other factors are the networks'
+    let mut m = manifest();
+    let var = &m.spec.factors[0].outputs[0];
+    let (offset, dim) = (var.offset, var.dim);
+    m.choice = Some(dgcs::learn::checkpoint::ModuleChoice {
+        rand_factors: vec![names[0].clone()],
+        ..choice
+    });
+    dgcs::learn::checkpoint::save_manifest(&model, &m).unwrap();
+    let plan = dgcs::compile::compile_file(std::path::Path::new(cg)).unwrap();
+    let dist = dgcs::geometry::distribution::SceneDistribution::from_yaml_file(&plan.problem.scene)
+        .unwrap();
+    let scene = dist.generate(1_000_000).unwrap();
+    let sampler = ModelSampler::load_for_plan(&model, &plan).unwrap();
+    assert_eq!(sampler.dropped_factors(), vec![names[0].clone()]);
+    let emb = sampler.embed(&scene).unwrap();
+    let e = sampler
+        .sample(&emb, 2, &mut ChaCha8Rng::seed_from_u64(1))
+        .unwrap_err();
+    assert!(e.to_string().contains(&names[0]), "{e}");
+    let features = dgcs::features::Features::load(&plan.problem).unwrap();
+    let mut rand = dgcs::data::RandSeeder::new(&features);
+    let seeds = sampler
+        .sample_over(
+            &emb,
+            4,
+            &mut rand,
+            &scene,
+            &mut ChaCha8Rng::seed_from_u64(1),
+        )
+        .unwrap();
+    let values: Vec<&[f64]> = seeds.iter().map(|x| &x[offset..offset + dim]).collect();
+    assert!(
+        values.iter().all(|v| v.iter().any(|c| *c != 0.0)),
+        "{values:?}"
+    );
+    assert_ne!(values[0], values[1], "Rand draws each seed's own value");
+    let learned = ModelSampler::load_learned(&model, &plan).unwrap();
+    assert!(learned.complete_model());
+    // the evaluation says which factors Rand draws, and --all-modules is another seeder
+    let eval = |more: &[&str]| {
+        let out_dir = dir.path().join(format!("ev{}", more.len()));
+        let o = ok(dgcs(
+            &[
+                &[
+                    "eval",
+                    cg,
+                    "--model",
+                    model_s,
+                    "--scenes",
+                    "2",
+                    "--repeats",
+                    "1",
+                    "--seeders",
+                    "deep",
+                    "--out",
+                    out_dir.to_str().unwrap(),
+                ][..],
+                more,
+            ]
+            .concat(),
+        ));
+        String::from_utf8_lossy(&o.stderr).to_string()
+    };
+    assert!(eval(&[]).contains(&format!("{} drawn by Rand", names[0])));
+    assert!(!eval(&["--all-modules"]).contains("drawn by Rand"));
+    let results = |d: &str| -> serde_json::Value {
+        serde_json::from_slice(&std::fs::read(dir.path().join(d).join("results.json")).unwrap())
+            .unwrap()
+    };
+    assert_eq!(
+        results("ev0")["rand_factors"],
+        serde_json::json!([names[0]])
+    );
+    assert!(results("ev1").get("rand_factors").is_none());
 }

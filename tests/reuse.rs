@@ -6,6 +6,9 @@ use std::path::{Path, PathBuf};
 
 use dgcs::learn::signature::{factor_signature, given_orders, RobotIdentity};
 
+mod common;
+use common::{dgcs, ok};
+
 fn root() -> &'static Path {
     Path::new(env!("CARGO_MANIFEST_DIR"))
 }
@@ -268,22 +271,6 @@ fn the_first_difference_is_the_constraint_not_its_renumbered_channels() {
     assert_eq!(d, "constraints: \"collision_free\" in the module, not here");
 }
 
-fn dgcs(args: &[&str]) -> std::process::Output {
-    std::process::Command::new(env!("CARGO_BIN_EXE_dgcs"))
-        .args(args)
-        .output()
-        .expect("dgcs runs")
-}
-
-fn ok(out: std::process::Output) -> std::process::Output {
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    out
-}
-
 /// `compile FILE --library LIB --json`, parsed.
 fn compile_with_library(file: &str, lib: &str) -> serde_json::Value {
     let out = ok(dgcs(&["compile", file, "--library", lib, "--json"]));
@@ -411,7 +398,8 @@ fn library_round_trip_and_zero_shot_sampling() {
 
     // --measure-reuse: every matching module is tested against Rand in its place on
     // scenes of the data (10 seeds each), and serves exactly where its rate beats Rand's by
-    // two standard errors; the JSON gives both rates, the report says why a module lost
+    // two standard errors; the JSON gives both rates and the error, the report says why a
+    // module lost
     let with_lib = ["compile", pp, "--library", lib.as_str()];
     let measured = |n: &str| {
         let more = ["--data", data.as_str(), "--measure-reuse", n, "--json"];
@@ -434,8 +422,10 @@ fn library_round_trip_and_zero_shot_sampling() {
             (m["scenes"].as_u64(), m["seeds"].as_u64()),
             (Some(3), Some(10))
         );
-        let n = 30.0;
-        let se = (with * (1.0 - with) / n + rand * (1.0 - rand) / n).sqrt();
+        // the standard error of the difference is paired by scene: at most 1/√(n−1) for
+        // differences in [−1, 1] over n = 3 scenes
+        let se = m["se"].as_f64().unwrap();
+        assert!((0.0..=1.0 / 2f64.sqrt() + 1e-9).contains(&se), "{m}");
         let keeps = with > rand && with - rand >= 2.0 * se;
         assert_eq!(r["module"].is_string(), keeps, "{r}");
         if !keeps {

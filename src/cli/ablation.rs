@@ -89,6 +89,8 @@ pub fn run(args: Args) -> miette::Result<()> {
             fine_tune: 0,
             min_coverage: super::library::MIN_COVERAGE,
             measure_reuse: 0,
+            // Table 1 compares the learned variants themselves
+            choose_modules: 0,
             file: args.file.clone(),
             data: args.data.clone(),
             out: dir.to_path_buf(),

@@ -64,6 +64,10 @@ pub struct Args {
     /// --min-coverage rule; 0: off.
     #[arg(long, default_value_t = 0, requires = "library")]
     pub measure_reuse: usize,
+    /// Held-out scenes of the module choice after training (`dgcs train --choose-modules`):
+    /// modules that Rand beats in their place are left to Rand. 0: every module samples.
+    #[arg(long, default_value_t = super::train::CHOICE_SCENES)]
+    pub choose_modules: usize,
     /// Every seeder's seeds keep each hand clear of the fixed obstacles where it holds its
     /// object (as `dgcs eval --grasp-check`). Off: the paper's protocol.
     #[arg(long)]
@@ -106,6 +110,7 @@ pub fn run(args: Args) -> miette::Result<()> {
             fine_tune,
             min_coverage: args.min_coverage,
             measure_reuse: args.measure_reuse,
+            choose_modules: args.choose_modules,
             file: file.clone(),
             data: data_dir.clone(),
             out: out.to_path_buf(),
@@ -139,6 +144,7 @@ pub fn run(args: Args) -> miette::Result<()> {
     if let Some(w) = &warning {
         eprintln!("warning: {w}");
     }
+    let choice = crate::learn::checkpoint::Manifest::load(&model_dir)?.and_then(|m| m.choice);
     if args.json {
         let seeders: serde_json::Map<String, serde_json::Value> = results
             .iter()
@@ -167,6 +173,7 @@ pub fn run(args: Args) -> miette::Result<()> {
             "evaluation_scenes": args.eval_scenes,
             "trials": args.trials,
             "grasp_check": args.grasp_check,
+            "module_choice": choice,
             "seeders": seeders,
             "solvable": {
                 "reference": solvable.1.display().to_string(),
@@ -181,6 +188,14 @@ pub fn run(args: Args) -> miette::Result<()> {
         println!("{}", serde_json::to_string_pretty(&out).into_diagnostic()?);
     } else {
         println!("{table}");
+        if let Some(c) = choice.as_ref().filter(|c| !c.rand_factors.is_empty()) {
+            println!(
+                "module choice: Rand draws {} in deep and deep_staged (tested on {} held-out \
+                 scenes); deep_all_learned runs every learned module",
+                c.rand_factors.join(", "),
+                c.scenes
+            );
+        }
         for (name, t) in &train_s {
             println!("training time of {name}: {t:.0} s");
         }
@@ -338,6 +353,15 @@ fn evaluate(
         ("rand".into(), Box::new(RandSeeder::new(&inst.features))),
         ("rand_data".into(), Box::new(rand_data)),
     ];
+    // where the module choice left factors to Rand, the learned chain alone beside it
+    if !staged_model.complete_model() {
+        let all = ModelSampler::load_learned(model_dir, &inst.plan)
+            .map_err(|e| miette!("{}: {e}", model_dir.display()))?;
+        let all = ModelSeeder {
+            seeds: crate::runtime::BatchedSeeds::new(all, args.trials.max(1)),
+        };
+        seeders.insert(2, ("deep_all_learned".into(), Box::new(all)));
+    }
     if let (Some(lib), Some(reuse)) = (&args.library, reuse_plan) {
         if !args.json {
             reuse

@@ -44,7 +44,7 @@ pub fn run(args: Args) -> miette::Result<()> {
         return Err(miette!("--solutions and --samples must be at least 1"));
     }
     let inst = super::Instance::load(&args.file)?;
-    let sampler = ModelSampler::load_for_plan(&args.model, &inst.plan)?;
+    let sampler = ModelSampler::load_learned(&args.model, &inst.plan)?;
     let data = crate::data::Dataset::load(&args.data, &inst.plan)?;
     let pairs: Vec<_> = data
         .solutions

@@ -39,6 +39,10 @@ pub struct Args {
     /// place, e.g. `--rand-factors tl` (docs/learning.md).
     #[arg(long, value_delimiter = ',')]
     pub rand_factors: Vec<String>,
+    /// With --model: every learned module samples, whatever the model's module choice left
+    /// to Rand (`dgcs train --choose-modules`).
+    #[arg(long)]
+    pub all_modules: bool,
     /// First evaluation problem (scene number, 1,000,000 or above).
     #[arg(long, default_value_t = EVALUATION_START)]
     pub first: u64,
@@ -118,26 +122,37 @@ pub fn run(args: Args) -> miette::Result<()> {
     };
     let sampler = match (&args.model, &args.library, needs_model) {
         (Some(dir), _, true) => {
-            let sampler = ModelSampler::load_for_plan(dir, plan)
-                .map_err(|e| miette!("--model {}: {e}", dir.display()))?;
+            let sampler = match args.all_modules {
+                true => ModelSampler::load_learned(dir, plan),
+                false => ModelSampler::load_for_plan(dir, plan),
+            }
+            .map_err(|e| miette!("--model {}: {e}", dir.display()))?;
             let fp = model_fingerprint(dir).map_err(|e| miette!("--model: {e}"))?;
             Some((sampler, fp))
         }
         (None, Some(lib), true) => Some(library_sampler(&args, lib, &inst, dataset.as_ref())?),
         _ => None,
     };
-    // factors left to Rand: the units are another seeder's, so the fingerprint says so
-    let sampler = match (sampler, args.rand_factors.is_empty()) {
-        (Some((mut s, fp)), false) => {
+    // factors left to Rand (the model's choice, --rand-factors): the units are another
+    // seeder's, so the fingerprint says so
+    let sampler = match sampler {
+        Some((mut s, fp)) => {
             s.drop_modules(&args.rand_factors)
                 .map_err(|e| miette!("--rand-factors: {e}"))?;
-            eprintln!(
-                "--rand-factors: {} drawn by Rand, the other factors by the model",
-                args.rand_factors.join(", ")
-            );
-            Some((s, format!("{fp} rand {}", args.rand_factors.join(","))))
+            let dropped = s.dropped_factors();
+            match dropped.is_empty() {
+                true => Some((s, fp)),
+                false => {
+                    eprintln!(
+                        "{} drawn by Rand (the model's module choice and --rand-factors), \
+                         the other factors by the model",
+                        dropped.join(", ")
+                    );
+                    Some((s, format!("{fp} rand {}", dropped.join(","))))
+                }
+            }
         }
-        (s, _) => s,
+        None => None,
     };
     let data: Option<Vec<Vec<f64>>> =
         dataset.map(|d| d.solutions.into_iter().map(|s| s.x).collect());

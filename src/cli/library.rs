@@ -7,7 +7,7 @@ use miette::miette;
 use serde_json::{json, Value};
 
 use crate::data::Dataset;
-use crate::eval::reuse_test::{choose_by_test, ReuseTest};
+use crate::eval::module_test::{choose_by_test, ReuseTest};
 use crate::features::Features;
 use crate::geometry::scene::Scene;
 use crate::graph::Plan;
@@ -319,12 +319,13 @@ impl ReusePlan {
         )
     }
 
-    /// `{"with_module", "with_rand", "scenes", "seeds"}` of factor `i`'s test, or null.
+    /// `{"with_module", "with_rand", "se", "scenes", "seeds"}` of factor `i`'s test, or null.
     fn measured_json(&self, i: usize) -> Value {
         match (self.test_of(i), self.measured_on) {
             (Some(t), Some((scenes, seeds))) => json!({
                 "with_module": t.with_module,
                 "with_rand": t.with_rand,
+                "se": t.se,
                 "scenes": scenes,
                 "seeds": seeds,
             }),

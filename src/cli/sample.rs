@@ -216,7 +216,7 @@ fn raw_sampler(
 ) -> miette::Result<crate::runtime::ModelSampler> {
     let plan = &inst.plan;
     match (&args.model, &args.library) {
-        (Some(dir), _) => crate::runtime::ModelSampler::load_for_plan(dir, plan)
+        (Some(dir), _) => crate::runtime::ModelSampler::load_learned(dir, plan)
             .map_err(|e| miette!("{}: {e}", dir.display())),
         (None, Some(lib)) => {
             let reuse = super::library::ReusePlan::load(plan, lib, None, None, 0.0)?;

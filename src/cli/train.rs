@@ -2,11 +2,15 @@ use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 
+use crate::data::CHOICE_START;
+use crate::eval::module_test::choose_modules as choose_modules_by_test;
 use crate::features::Features;
+use crate::geometry::distribution::SceneDistribution;
 use crate::learn::dataset::TrainSet;
 use crate::learn::problem::{FeatureAnalytic, FeatureTargets};
 use crate::learn::train::{train, TrainJob};
 use crate::learn::{model_spec, TrainConfig, Variant};
+use crate::runtime::ModelSampler;
 
 /// Arguments of `dgcs train`.
 #[derive(Debug, clap::Args)]
@@ -48,10 +52,23 @@ pub struct Args {
     /// --min-coverage rule; 0: off.
     #[arg(long, default_value_t = 0, requires = "library")]
     pub measure_reuse: usize,
+    /// After training, test each module in factor order against Rand in its place on this
+    /// many held-out scenes (10 seeds each, numbers from 2,000,000 on) and leave to Rand
+    /// those that Rand beats beyond the test's noise; the choice is kept in the model and
+    /// every seeder applies it (docs/learning.md, "The module choice"). 0: every module
+    /// samples.
+    #[arg(long, default_value_t = CHOICE_SCENES)]
+    pub choose_modules: usize,
     /// No progress bar.
     #[arg(long)]
     pub quiet: bool,
 }
+
+/// Held-out scenes of the module choice by default.
+pub const CHOICE_SCENES: usize = 200;
+
+/// Seeds per scene and arm of the module choice.
+pub const CHOICE_SEEDS: usize = 10;
 
 pub fn run(args: Args) -> miette::Result<()> {
     let variant = args.variant;
@@ -156,6 +173,95 @@ pub fn run(args: Args) -> miette::Result<()> {
     );
     for (name, choice) in &summary.manifest.critics {
         eprintln!("  {name:<14} {}", choice.describe());
+    }
+    // an interrupted training resumes before its modules are chosen
+    let stopped = job.stop.load(Ordering::SeqCst);
+    if variant == Variant::Structured && summary.manifest.finished() && !stopped {
+        choose_modules(&args, &plan, &features, summary.manifest, &job.stop)?;
+    }
+    Ok(())
+}
+
+/// The module choice after training (`--choose-modules`), written into the model's
+/// manifest; a choice already made with the same test is kept.
+fn choose_modules(
+    args: &Args,
+    plan: &crate::graph::Plan,
+    features: &Features,
+    mut manifest: crate::learn::checkpoint::Manifest,
+    stop: &AtomicBool,
+) -> miette::Result<()> {
+    let n = args.choose_modules;
+    let same_test = |c: &crate::learn::checkpoint::ModuleChoice| {
+        c.first_scene == CHOICE_START && c.scenes == n && c.seeds == CHOICE_SEEDS
+    };
+    match &manifest.choice {
+        Some(c) if same_test(c) => {}
+        _ if n == 0 => {
+            if manifest.choice.take().is_some() {
+                crate::learn::checkpoint::save_manifest(&args.out, &manifest)?;
+            }
+            return Ok(());
+        }
+        _ => {
+            let t = std::time::Instant::now();
+            eprintln!(
+                "choosing modules: each against Rand in its place on {n} held-out scenes \
+                 ({CHOICE_SEEDS} seeds each)"
+            );
+            let distribution = SceneDistribution::from_yaml_file(&plan.problem.scene)?;
+            let scenes = (CHOICE_START..CHOICE_START + n as u64)
+                .map(|k| distribution.generate(k))
+                .collect::<Result<Vec<_>, _>>()?;
+            let mut sampler = ModelSampler::load_learned(&args.out, plan)
+                .map_err(|e| miette::miette!("{}: {e}", args.out.display()))?;
+            let bar = match args.quiet {
+                true => indicatif::ProgressBar::hidden(),
+                false => indicatif::ProgressBar::new(manifest.spec.factors.len() as u64 + 1),
+            };
+            bar.set_style(
+                indicatif::ProgressStyle::with_template(
+                    "{elapsed_precise} [{bar:30}] {pos}/{len} test runs (eta {eta})",
+                )
+                .expect("valid template")
+                .progress_chars("=> "),
+            );
+            let before_run = || {
+                bar.inc(1);
+                match stop.load(Ordering::SeqCst) {
+                    true => Err(crate::data::SeedError {
+                        seeder: "module choice".into(),
+                        message: "interrupted; the model is saved, and the same command \
+                                  chooses its modules"
+                            .into(),
+                    }),
+                    false => Ok(()),
+                }
+            };
+            let choice = choose_modules_by_test(
+                &mut sampler,
+                features,
+                &scenes,
+                CHOICE_SEEDS,
+                CHOICE_START,
+                &before_run,
+            )
+            .map_err(|e| miette::miette!("the module choice: {e}"))?;
+            bar.finish_and_clear();
+            manifest.choice = Some(choice);
+            crate::learn::checkpoint::save_manifest(&args.out, &manifest)?;
+            eprintln!("module choice ({:.1} s):", t.elapsed().as_secs_f64());
+        }
+    }
+    let choice = manifest.choice.as_ref().expect("set above");
+    for line in choice.describe() {
+        eprintln!("  {line}");
+    }
+    if !choice.rand_factors.is_empty() {
+        eprintln!(
+            "  Rand draws {} (`dgcs train --choose-modules 0` keeps every module)",
+            choice.rand_factors.join(", ")
+        );
     }
     Ok(())
 }

@@ -18,6 +18,10 @@ use crate::graph::Plan;
 /// First scene number of the evaluation split; training scenes are numbered below it.
 pub const EVALUATION_START: u64 = 1_000_000;
 
+/// First scene number of the module choice's test (`dgcs train --choose-modules`): held out
+/// from training and from evaluation.
+pub const CHOICE_START: u64 = 2_000_000;
+
 pub const FORMAT: &str = "dgcs-dataset";
 pub const VERSION: u32 = 1;
 pub const META_FILE: &str = "meta.json";

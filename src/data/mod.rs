@@ -8,7 +8,9 @@ pub mod seeders;
 pub mod solve;
 
 pub use backup::{Backups, Culprits};
-pub use dataset::{DataError, Dataset, DatasetWriter, Meta, Record, Solution, EVALUATION_START};
+pub use dataset::{
+    DataError, Dataset, DatasetWriter, Meta, Record, Solution, CHOICE_START, EVALUATION_START,
+};
 pub use generate::{
     generate, Failures, GenerateError, GenerateOptions, Progress, SceneSolver, StageFailures,
     Summary, DEFAULT_STAGE_BACKUPS,

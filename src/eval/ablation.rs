@@ -344,7 +344,7 @@ pub fn run(
                 return Ok(None);
             }
             let dir = out.join(VARIANTS[v].name);
-            ModelSampler::load_for_plan(&dir, plan)
+            ModelSampler::load_learned(&dir, plan)
                 .map(Some)
                 .map_err(|e| AblationError::Run(format!("{}: {e}", dir.display())))
         })

@@ -228,6 +228,10 @@ pub struct Results {
     /// The same summaries over the problems a reference dataset solved (`--solvable`).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub solvable: Option<Solvable>,
+    /// The factors the deep seeders leave to Rand (the model's module choice and
+    /// `--rand-factors`), by module name.
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub rand_factors: Vec<String>,
 }
 
 /// Results over the evaluation problems known to have a solution: the paper's protocol, whose
@@ -486,6 +490,11 @@ pub fn run(
         machine: Machine::this(),
         seeders,
         solvable,
+        rand_factors: inputs
+            .model
+            .as_ref()
+            .map(|(m, _)| m.dropped_factors())
+            .unwrap_or_default(),
     };
     let path = out.join(RESULTS_FILE);
     let text = serde_json::to_string_pretty(&results).expect("results serialize");

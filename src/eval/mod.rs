@@ -7,6 +7,6 @@ pub mod benchmark;
 pub mod compare;
 pub mod journal;
 pub mod metrics;
+pub mod module_test;
 pub mod plots;
-pub mod reuse_test;
 pub mod units;

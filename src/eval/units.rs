@@ -51,7 +51,7 @@ impl<'a> ModelSeeds<'a> {
             embedding: None,
             keep,
             image_of: None,
-            base: None,
+            base: sampler.rand_base(),
             handed: Vec::new(),
         }
     }

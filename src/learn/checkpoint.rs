@@ -56,6 +56,55 @@ pub struct Manifest {
     /// and the relation spreads that chose it (docs/learning.md).
     #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
     pub critics: BTreeMap<String, super::relation::CriticChoice>,
+    /// Which learned modules sample and which factors Rand draws instead, as tested after
+    /// training (`dgcs train --choose-modules`; absent: every module samples).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub choice: Option<ModuleChoice>,
+}
+
+/// The module choice of a trained model: each module, in factor order, against Rand in its
+/// place on held-out scenes; a module that Rand beats beyond the test's noise is left to
+/// Rand (docs/learning.md, "The module choice").
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ModuleChoice {
+    /// First scene number of the test (held out from training and evaluation).
+    pub first_scene: u64,
+    pub scenes: usize,
+    /// Seeds per scene and arm.
+    pub seeds: usize,
+    pub tests: Vec<ModuleChoiceTest>,
+    /// The factors Rand draws, by module name.
+    pub rand_factors: Vec<String>,
+}
+
+/// One module's test: the fraction of seeds that project with it and with Rand in its place.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ModuleChoiceTest {
+    pub factor: String,
+    pub with_module: f64,
+    pub with_rand: f64,
+    /// Standard error of the difference, paired by scene.
+    pub se: f64,
+    pub kept: bool,
+}
+
+impl ModuleChoice {
+    /// One line per tested module.
+    pub fn describe(&self) -> Vec<String> {
+        self.tests
+            .iter()
+            .map(|t| {
+                format!(
+                    "{:<14} {:.3} with the module, {:.3} with Rand (± {:.3}): {}",
+                    t.factor,
+                    t.with_module,
+                    t.with_rand,
+                    t.se,
+                    if t.kept { "kept" } else { "left to Rand" }
+                )
+            })
+            .collect()
+    }
 }
 
 impl Manifest {
@@ -334,6 +383,12 @@ pub fn save(dir: &Path, varmap: &VarMap, manifest: &Manifest) -> Result<()> {
     write_atomic(&dir.join(MANIFEST), &json)
 }
 
+/// Rewrites the manifest of `dir` alone (the weights unchanged), atomically.
+pub fn save_manifest(dir: &Path, manifest: &Manifest) -> Result<()> {
+    let json = serde_json::to_vec_pretty(manifest).expect("manifest serializes");
+    write_atomic(&dir.join(MANIFEST), &json)
+}
+
 /// Loads the weights of `dir` into an already built `varmap` (names and shapes must match).
 pub fn load_weights(dir: &Path, varmap: &mut VarMap) -> Result<()> {
     let weights = dir.join(WEIGHTS);
@@ -381,6 +436,7 @@ mod tests {
             origins: Vec::new(),
             module_normalizers: BTreeMap::new(),
             critics: BTreeMap::new(),
+            choice: None,
             spec,
             config,
         }

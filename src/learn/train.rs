@@ -330,6 +330,7 @@ pub fn train(job: &TrainJob, data: &TrainSet) -> Result<TrainSummary> {
                     origins,
                     module_normalizers,
                     critics: Default::default(),
+                    choice: None,
                 }
             },
             false,
@@ -370,6 +371,11 @@ pub fn train(job: &TrainJob, data: &TrainSet) -> Result<TrainSummary> {
         .iter()
         .enumerate()
         .any(|(i, &s)| s > c.steps_of(&names[i]));
+    let mut manifest = manifest;
+    if already < total {
+        // modules that train further must be chosen again
+        manifest.choice = None;
+    }
     let run = Run {
         job,
         data,

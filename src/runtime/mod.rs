@@ -35,6 +35,11 @@ pub struct ModelSampler {
     device: Device,
     /// The problem's features, for modules that read frame targets.
     features: Option<Features>,
+    /// Per factor: its module is left out and Rand draws the factor instead (the manifest's
+    /// module choice, `dgcs train --choose-modules`, or `--rand-factors`).
+    dropped: Vec<bool>,
+    /// Rand on the problem's features, the base of the dropped factors' draws.
+    rand: Option<crate::data::RandSeeder>,
 }
 
 /// One scene's image embeddings, one per module (None for modules without channels), the
@@ -57,19 +62,28 @@ impl ModelSampler {
         Self::from_manifest(dir, manifest)
     }
 
-    /// Loads `dir` for `plan`, with the plan's features for the modules' frame targets.
+    /// Loads `dir` for `plan` as its module choice says: the modules it left to Rand
+    /// (`dgcs train --choose-modules`) are dropped, and Rand draws their factors.
     pub fn load_for_plan(dir: &Path, plan: &crate::graph::Plan) -> Result<Self> {
+        let mut s = Self::load_learned(dir, plan)?;
+        let names = s
+            .manifest
+            .choice
+            .as_ref()
+            .map(|c| c.rand_factors.clone())
+            .unwrap_or_default();
+        s.drop_modules(&names)?;
+        Ok(s)
+    }
+
+    /// Loads `dir` for `plan` with every learned module, whatever its module choice says,
+    /// and the plan's features (frame targets, and Rand for factors dropped later).
+    pub fn load_learned(dir: &Path, plan: &crate::graph::Plan) -> Result<Self> {
         let mut s = Self::load(dir, &plan.hash(), &crate::learn::model_spec(plan))?;
-        if s.manifest
-            .spec
-            .factors
-            .iter()
-            .any(|f| !f.targets.is_empty())
-        {
-            let features = Features::load(&plan.problem)
-                .map_err(|e| LearnError::Data(format!("features of the problem: {e}")))?;
-            s.features = Some(features);
-        }
+        let features = Features::load(&plan.problem)
+            .map_err(|e| LearnError::Data(format!("features of the problem: {e}")))?;
+        s.rand = Some(crate::data::RandSeeder::new(&features));
+        s.features = Some(features);
         Ok(s)
     }
 
@@ -84,11 +98,13 @@ impl ModelSampler {
             .map(|f| FactorCodec::new(f, manifest.normalizer_of(&f.name), &device).map(Some))
             .collect::<Result<Vec<_>>>()?;
         Ok(Self {
+            dropped: vec![false; codecs.len()],
             model,
             codecs,
             manifest,
             device,
             features: None,
+            rand: None,
         })
     }
 
@@ -149,6 +165,7 @@ impl ModelSampler {
             origins,
             module_normalizers,
             critics: Default::default(),
+            choice: None,
         };
         let codecs = manifest
             .spec
@@ -170,6 +187,8 @@ impl ModelSampler {
             None
         };
         Ok(Self {
+            dropped: vec![false; codecs.len()],
+            rand: features.as_ref().map(crate::data::RandSeeder::new),
             model,
             codecs,
             manifest,
@@ -179,8 +198,8 @@ impl ModelSampler {
     }
 
     /// Leaves the factors `names` (a module's name such as `tr|tl`, or the variable it
-    /// samples, `tr`) to the fallback seeder: one learned module against Rand in its place
-    /// (`dgcs eval --rand-factors`). An unknown name is an error listing the factors.
+    /// samples, `tr`) to Rand: one learned module against Rand in its place (`dgcs eval
+    /// --rand-factors`, the module choice). An unknown name is an error listing the factors.
     pub fn drop_modules(&mut self, names: &[String]) -> Result<()> {
         let factors = &self.manifest.spec.factors;
         for n in names {
@@ -194,19 +213,45 @@ impl ModelSampler {
                         all.join(", ")
                     ))
                 })?;
-            self.codecs[i] = None;
+            self.dropped[i] = true;
         }
         Ok(())
     }
 
+    /// Drops (`true`) or restores factor `i`'s module (the module choice tries each).
+    pub fn set_dropped(&mut self, i: usize, dropped: bool) {
+        self.dropped[i] = dropped;
+    }
+
+    /// The factors whose learned module is dropped, by module name.
+    pub fn dropped_factors(&self) -> Vec<String> {
+        let factors = &self.manifest.spec.factors;
+        (0..factors.len())
+            .filter(|&i| self.dropped[i])
+            .map(|i| factors[i].name.clone())
+            .collect()
+    }
+
+    /// Rand for the factors whose module is dropped, when any is: the base every seeder
+    /// built on this sampler starts from unless it is given another.
+    pub fn rand_base<'a>(&self) -> Option<Box<dyn crate::data::Seeder + 'a>> {
+        match self.dropped.iter().any(|&d| d) {
+            true => self
+                .rand
+                .clone()
+                .map(|r| Box::new(r) as Box<dyn crate::data::Seeder>),
+            false => None,
+        }
+    }
+
     /// Whether every factor has a module (else a fallback seeder fills the others).
     pub fn complete_model(&self) -> bool {
-        self.codecs.iter().all(Option::is_some)
+        (0..self.codecs.len()).all(|i| self.has_module(i))
     }
 
     /// Whether factor `i` has a module (else [`Self::run_module`] passes its values through).
     pub fn has_module(&self, i: usize) -> bool {
-        self.codecs[i].is_some()
+        self.codecs[i].is_some() && !self.dropped[i]
     }
 
     pub fn x_dim(&self) -> usize {
@@ -233,7 +278,7 @@ impl ModelSampler {
         rng: &mut ChaCha8Rng,
     ) -> Result<Tensor> {
         let nets = &self.model.nets[i];
-        let Some(codec) = &self.codecs[i] else {
+        let (Some(codec), false) = (&self.codecs[i], self.dropped[i]) else {
             return Ok(x.clone());
         };
         let n = x.dim(0)?;
@@ -345,6 +390,18 @@ impl ModelSampler {
         n: usize,
         rng: &mut ChaCha8Rng,
     ) -> Result<Tensor> {
+        // a factor without a module would keep its zeros: such seeds need a base seeder
+        if !self.complete_model() {
+            let missing: Vec<&str> = (0..self.codecs.len())
+                .filter(|&i| !self.has_module(i))
+                .map(|i| self.manifest.spec.factors[i].name.as_str())
+                .collect();
+            return Err(LearnError::Data(format!(
+                "no module samples {} (left to Rand, or not in the library): draw those \
+                 factors with a base seeder (`sample_over`)",
+                missing.join(", ")
+            )));
+        }
         let x = Tensor::zeros((n, self.x_dim()), DType::F32, &self.device)?;
         self.complete(scene, x, 0, rng)
     }
@@ -421,12 +478,12 @@ pub struct BatchedSeeds {
 impl BatchedSeeds {
     pub fn new(sampler: ModelSampler, batch: usize) -> Self {
         Self {
+            base: sampler.rand_base(),
             sampler,
             batch: batch.max(1),
             scene: None,
             embedding: None,
             queue: Vec::new(),
-            base: None,
             network_s: 0.0,
         }
     }

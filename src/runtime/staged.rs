@@ -142,7 +142,7 @@ impl<'a> StagedSeeds<'a> {
             projection_s: 0.0,
             culprits,
             module_columns,
-            base: None,
+            base: sampler.rand_base(),
             stages,
             retries: budget.retries,
             candidates: budget.candidates.max(1),
