@@ -156,8 +156,20 @@ pub(crate) fn load_model_seeder(
     let dir = model.ok_or_else(|| {
         miette!("--seeder model needs --model DIR (a model made by `dgcs train`) or --library LIB")
     })?;
-    crate::runtime::ModelSeeder::load(dir, &inst.plan, batch)
-        .map_err(|e| miette!("{}: {e}", dir.display()))
+    let seeder = crate::runtime::ModelSeeder::load(dir, &inst.plan, batch)
+        .map_err(|e| miette!("{}: {e}", dir.display()))?;
+    say_rand_factors(&seeder.rand_factors());
+    Ok(seeder)
+}
+
+/// Names on stderr the factors a model's module choice leaves to Rand.
+fn say_rand_factors(factors: &[String]) {
+    if !factors.is_empty() {
+        eprintln!(
+            "the model's module choice leaves {} to Rand (docs/learning.md, \"The module choice\")",
+            factors.join(", ")
+        );
+    }
 }
 
 /// The model staged seeds walk: a trained model (`--model DIR`) or library modules alone
@@ -178,6 +190,7 @@ fn staged_sampler(
     })?;
     let sampler = ModelSampler::load_for_plan(dir, &inst.plan)
         .map_err(|e| miette!("--model {}: {e}", dir.display()))?;
+    say_rand_factors(&sampler.dropped_factors());
     Ok((sampler, None))
 }
 

@@ -211,8 +211,14 @@ fn choose_modules(
             );
             let distribution = SceneDistribution::from_yaml_file(&plan.problem.scene)?;
             let scenes = (CHOICE_START..CHOICE_START + n as u64)
-                .map(|k| distribution.generate(k))
-                .collect::<Result<Vec<_>, _>>()?;
+                .map(|k| {
+                    let scene = distribution.generate(k)?;
+                    features
+                        .check_scene(&scene)
+                        .map_err(|e| miette::miette!("{}: {e}", plan.problem.scene.display()))?;
+                    Ok(scene)
+                })
+                .collect::<miette::Result<Vec<_>>>()?;
             let mut sampler = ModelSampler::load_learned(&args.out, plan)
                 .map_err(|e| miette::miette!("{}: {e}", args.out.display()))?;
             let bar = match args.quiet {

@@ -540,6 +540,11 @@ impl ModelSeeder {
         })
     }
 
+    /// The factors the model's module choice leaves to Rand, by module name.
+    pub fn rand_factors(&self) -> Vec<String> {
+        self.seeds.sampler.dropped_factors()
+    }
+
     /// Library modules alone (zero-shot); factors without a module are seeded by
     /// `fallback`, and without one they are an error that names them.
     pub fn from_library(
