@@ -379,8 +379,7 @@ pub fn save(dir: &Path, varmap: &VarMap, manifest: &Manifest) -> Result<()> {
     let tmp = crate::files::tmp_sibling(&weights);
     varmap.save(&tmp)?;
     std::fs::rename(&tmp, &weights).map_err(io_err(&weights))?;
-    let json = serde_json::to_vec_pretty(manifest).expect("manifest serializes");
-    write_atomic(&dir.join(MANIFEST), &json)
+    save_manifest(dir, manifest)
 }
 
 /// Rewrites the manifest of `dir` alone (the weights unchanged), atomically.
