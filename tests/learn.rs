@@ -1200,4 +1200,16 @@ fn the_module_choice_is_tested_recorded_and_applied() {
         serde_json::json!([names[0]])
     );
     assert!(results("ev1").get("rand_factors").is_none());
+    // a choice naming a factor the model lacks is an error naming the manifest
+    m.choice.as_mut().unwrap().rand_factors = vec!["nope".into()];
+    dgcs::learn::checkpoint::save_manifest(&model, &m).unwrap();
+    let out = dgcs(&[
+        "solve", cg, "--scene", "1000000", "--seeder", "model", "--model", model_s,
+    ]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "{err}");
+    assert!(
+        err.contains("manifest.json") && err.contains("module choice") && err.contains("nope"),
+        "{err}"
+    );
 }

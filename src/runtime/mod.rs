@@ -72,7 +72,10 @@ impl ModelSampler {
             .as_ref()
             .map(|c| c.rand_factors.clone())
             .unwrap_or_default();
-        s.drop_modules(&names)?;
+        s.drop_modules(&names).map_err(|e| LearnError::Manifest {
+            path: dir.join(checkpoint::MANIFEST),
+            message: format!("its module choice: {e}"),
+        })?;
         Ok(s)
     }
 
@@ -200,7 +203,7 @@ impl ModelSampler {
     /// Leaves the factors `names` (a module's name such as `tr|tl`, or the variable it
     /// samples, `tr`) to Rand: one learned module against Rand in its place (`dgcs eval
     /// --rand-factors`, the module choice). An unknown name is an error listing the factors.
-    pub fn drop_modules(&mut self, names: &[String]) -> Result<()> {
+    pub fn drop_modules(&mut self, names: &[String]) -> std::result::Result<(), String> {
         let factors = &self.manifest.spec.factors;
         for n in names {
             let i = factors
@@ -208,10 +211,10 @@ impl ModelSampler {
                 .position(|f| &f.name == n || f.name.split('|').next() == Some(n.as_str()))
                 .ok_or_else(|| {
                     let all: Vec<&str> = factors.iter().map(|f| f.name.as_str()).collect();
-                    LearnError::Data(format!(
+                    format!(
                         "no factor `{n}` in the model (its factors: {})",
                         all.join(", ")
-                    ))
+                    )
                 })?;
             self.dropped[i] = true;
         }
