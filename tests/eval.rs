@@ -145,6 +145,9 @@ fn tiny_demo_with(out: &std::path::Path, more: &[&str]) -> serde_json::Value {
         "2",
         "--trials",
         "2",
+        // the module choice on a few scenes: `cargo test` builds the crate unoptimized
+        "--choose-modules",
+        "2",
     ];
     dgcs_json(&[&base[..], more].concat(), out)
 }
@@ -312,6 +315,8 @@ fn a_trained_deep_seeder_beats_rand_and_its_chain_report_reads() {
             "8",
             "--trials",
             "5",
+            "--choose-modules",
+            "10",
         ],
         out.path(),
     );

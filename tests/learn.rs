@@ -750,7 +750,18 @@ fn a_gallery_problem_trains_and_samples_end_to_end() {
     let (data, model) = (data.as_str(), model.as_str());
     ok(dgcs(&["data", cg, "--scenes", "12", "--out", data]));
     let out = ok(dgcs(&[
-        "train", cg, "--data", data, "--out", model, "--steps", "6", "--quiet",
+        "train",
+        cg,
+        "--data",
+        data,
+        "--out",
+        model,
+        "--steps",
+        "6",
+        "--quiet",
+        // the module choice has its own test
+        "--choose-modules",
+        "0",
     ]));
     assert!(String::from_utf8_lossy(&out.stderr).contains("on cpu"));
     let manifest: serde_json::Value =

@@ -314,8 +314,20 @@ fn library_round_trip_and_zero_shot_sampling() {
     let p = |name: &str| dir.path().join(name).to_str().unwrap().to_string();
     let (data, model, lib) = (p("data"), p("model"), p("lib"));
     ok(dgcs(&["data", pp, "--scenes", "8", "--out", &data]));
+    // the module choice is off in this file's trainings: they compare learned modules with
+    // their library copies (the choice has its own test, tests/learn.rs)
     ok(dgcs(&[
-        "train", pp, "--data", &data, "--out", &model, "--steps", "3", "--quiet",
+        "train",
+        pp,
+        "--data",
+        &data,
+        "--out",
+        &model,
+        "--steps",
+        "3",
+        "--quiet",
+        "--choose-modules",
+        "0",
     ]));
     ok(dgcs(&["library", "add", &model, "--library", &lib]));
     let again = ok(dgcs(&["library", "add", &model, "--library", &lib]));
@@ -336,7 +348,17 @@ fn library_round_trip_and_zero_shot_sampling() {
     let (tb_data, tb_model, tb_lib) = (p("tb_data"), p("tb_model"), p("tb_lib"));
     ok(dgcs(&["data", tb, "--scenes", "6", "--out", &tb_data]));
     ok(dgcs(&[
-        "train", tb, "--data", &tb_data, "--out", &tb_model, "--steps", "2", "--quiet",
+        "train",
+        tb,
+        "--data",
+        &tb_data,
+        "--out",
+        &tb_model,
+        "--steps",
+        "2",
+        "--quiet",
+        "--choose-modules",
+        "0",
     ]));
     // each module's image as it reads it: q3 and q4 draw box_a at the seed's pa
     let views = p("tb_views");
@@ -668,6 +690,8 @@ fn library_round_trip_and_zero_shot_sampling() {
             "--steps",
             "3",
             "--quiet",
+            "--choose-modules",
+            "0",
             "--library",
             &lib,
             "--fine-tune",
@@ -775,6 +799,8 @@ fn modules_of_one_signature_are_chosen_by_the_data_they_cover() {
             "--steps",
             "2",
             "--quiet",
+            "--choose-modules",
+            "0",
         ]));
     }
     let count = |out: &std::process::Output, word: &str| {
@@ -906,6 +932,8 @@ fn modules_of_one_signature_are_chosen_by_the_data_they_cover() {
         "--steps",
         "2",
         "--quiet",
+        "--choose-modules",
+        "0",
     ]));
     let stderr = String::from_utf8_lossy(&trained.stderr);
     assert!(stderr.contains("3 of 4 factors covered"), "{stderr}");
