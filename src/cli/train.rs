@@ -221,19 +221,14 @@ fn choose_modules(
                 .collect::<miette::Result<Vec<_>>>()?;
             let mut sampler = ModelSampler::load_learned(&args.out, plan)
                 .map_err(|e| miette::miette!("{}: {e}", args.out.display()))?;
-            let bar = match args.quiet {
-                true => indicatif::ProgressBar::hidden(),
-                false => indicatif::ProgressBar::new(manifest.spec.factors.len() as u64 + 1),
-            };
-            bar.set_style(
-                indicatif::ProgressStyle::with_template(
-                    "{elapsed_precise} [{bar:30}] {pos}/{len} test runs (eta {eta})",
-                )
-                .expect("valid template")
-                .progress_chars("=> "),
-            );
+            let bar = super::eval::Bar::new("test runs of the module choice");
+            if args.quiet {
+                bar.0
+                    .set_draw_target(indicatif::ProgressDrawTarget::hidden());
+            }
+            bar.start(manifest.spec.factors.len() as u64 + 1, 0);
             let before_run = || {
-                bar.inc(1);
+                bar.0.inc(1);
                 match stop.load(Ordering::SeqCst) {
                     true => Err(crate::data::SeedError {
                         seeder: "module choice".into(),
@@ -253,7 +248,7 @@ fn choose_modules(
                 &before_run,
             )
             .map_err(|e| miette::miette!("the module choice: {e}"))?;
-            bar.finish_and_clear();
+            bar.0.finish_and_clear();
             manifest.choice = Some(choice);
             crate::learn::checkpoint::save_manifest(&args.out, &manifest)?;
             eprintln!("module choice ({:.1} s):", t.elapsed().as_secs_f64());
