@@ -212,6 +212,25 @@ fn eval_summarizes_the_problems_with_a_known_solution_apart() {
             "{solvable}"
         );
     }
+    // the floor over all problems: known ones at the first trial, the rest at the cap
+    let (n, cap) = (
+        with["scenes"].as_f64().unwrap(),
+        with["trials"].as_f64().unwrap(),
+    );
+    let fewest = solvable["fewest_mean_trials"].as_f64().unwrap();
+    let expected = (known as f64 + cap * (n - known as f64)) / n;
+    assert!((fewest - expected).abs() < 1e-12, "{solvable}");
+    for name in ["rand", "rand_data"] {
+        let all = &with["seeders"][name];
+        let on_known = solvable["seeders"]
+            .get(name)
+            .map_or(0.0, |s| s["solved"].as_f64().unwrap());
+        // a seeder that solved only known problems cannot average fewer trials
+        if all["solved"].as_f64().unwrap() == on_known {
+            let mean = all["mean_trials"].as_f64().unwrap();
+            assert!(mean >= fewest - 1e-12, "{name} below the floor: {with}");
+        }
+    }
     for name in ["rand", "rand_data"].into_iter().filter(|_| known > 0) {
         let s = &solvable["seeders"][name];
         let hist: Vec<u64> = serde_json::from_value(s["histogram"].clone()).unwrap();

@@ -243,6 +243,11 @@ pub struct Solvable {
     pub reference: String,
     /// How many of the evaluated problems it solved.
     pub scenes: usize,
+    /// The fewest mean trials any seeder can reach over all the evaluated problems while
+    /// the others stay unsolved: each known one solved at its first trial, each other one
+    /// at the cap. With the summaries over all problems, it says how far a ratio of mean
+    /// trials can fall there at all.
+    pub fewest_mean_trials: f64,
     /// Empty when it solved none of them.
     pub seeders: BTreeMap<String, SeederSummary>,
 }
@@ -470,9 +475,12 @@ pub fn run(
             .copied()
             .filter(|n| known.contains(n))
             .collect();
+        let all = spec.scenes.max(1) as f64;
+        let known = numbers.len() as f64;
         Solvable {
             reference: reference.clone(),
             scenes: numbers.len(),
+            fewest_mean_trials: (known + spec.trials as f64 * (all - known)) / all,
             // none known: no summaries, rather than means over nothing
             seeders: match numbers.is_empty() {
                 true => BTreeMap::new(),
@@ -734,6 +742,12 @@ pub fn format_table(results: &Results) -> String {
             k.scenes, k.reference
         ));
         rows_of(&mut s, &k.seeders, k.scenes);
+        s.push_str(&format!(
+            "(over all {} problems no seeder can average fewer than {:.2} trials while the other {} stay unsolved)\n",
+            results.scenes,
+            k.fewest_mean_trials,
+            results.scenes as usize - k.scenes,
+        ));
     }
     s
 }

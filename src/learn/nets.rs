@@ -10,6 +10,7 @@
 
 use candle_core::{DType, Device, Tensor, D};
 use candle_nn::{Linear, Module, VarBuilder, VarMap};
+use rand::seq::SliceRandom;
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::StandardNormal;
@@ -369,6 +370,38 @@ pub fn latent(
     })
 }
 
+/// Latent rows for drawing seeds. Each row is distributed as `latent`'s, but the rows of
+/// one call are spread: the categories are dealt without replacement (successive random
+/// permutations of the `modes`), and rows 2k and 2k + 1 take opposite Gaussian parts
+/// (antithetic pairs). The seeds of one problem are drawn in one call, so its next seed
+/// does not retry the noise its previous one failed with; each seed alone is still a
+/// draw from the generator (docs/learning.md, "Spread latent draws").
+pub fn latent_spread(
+    rng: &mut ChaCha8Rng,
+    rows: usize,
+    noise_dim: usize,
+    modes: usize,
+    device: &Device,
+) -> candle_core::Result<Tensor> {
+    let mut deck: Vec<usize> = Vec::new();
+    let dealt = |_, rng: &mut ChaCha8Rng| {
+        if deck.is_empty() {
+            deck.extend(0..modes);
+            deck.shuffle(rng);
+        }
+        deck.pop().expect("dealt above")
+    };
+    let mut v = latent_values(rng, rows, noise_dim, modes, dealt);
+    let cols = noise_dim + modes;
+    for pair in v.chunks_exact_mut(2 * cols) {
+        let (first, second) = pair.split_at_mut(cols);
+        for (b, a) in second[..noise_dim].iter_mut().zip(&first[..noise_dim]) {
+            *b = -*a;
+        }
+    }
+    Tensor::from_vec(v, (rows, cols), device)
+}
+
 /// `blocks` × `rows` latent rows for the mode-covering term: block j (rows j·rows ..) holds
 /// fresh Gaussian parts and the category j mod `modes` (none when `modes` is 0), so every
 /// row of a batch is tried with every category.
@@ -392,8 +425,20 @@ fn latent_rows(
     noise_dim: usize,
     modes: usize,
     device: &Device,
-    mut category: impl FnMut(usize, &mut ChaCha8Rng) -> usize,
+    category: impl FnMut(usize, &mut ChaCha8Rng) -> usize,
 ) -> candle_core::Result<Tensor> {
+    let v = latent_values(rng, rows, noise_dim, modes, category);
+    Tensor::from_vec(v, (rows, noise_dim + modes), device)
+}
+
+/// The values of [`latent_rows`], row-major on the host.
+fn latent_values(
+    rng: &mut ChaCha8Rng,
+    rows: usize,
+    noise_dim: usize,
+    modes: usize,
+    mut category: impl FnMut(usize, &mut ChaCha8Rng) -> usize,
+) -> Vec<f32> {
     let cols = noise_dim + modes;
     let mut v = vec![0f32; rows * cols];
     for (i, row) in v.chunks_exact_mut(cols).enumerate() {
@@ -404,7 +449,7 @@ fn latent_rows(
             row[noise_dim + category(i, rng)] = 1.0;
         }
     }
-    Tensor::from_vec(v, (rows, cols), device)
+    v
 }
 
 /// One factor's networks on fresh CPU weights drawn from `rng`, in their own `VarMap`
@@ -434,6 +479,76 @@ mod tests {
     use super::*;
     use crate::learn::spec::tests::pick_place;
     use rand::SeedableRng;
+
+    /// The category of each row of a latent tensor (its one-hot part).
+    fn categories(z: &Tensor, noise_dim: usize) -> Vec<usize> {
+        let rows = z.to_vec2::<f32>().unwrap();
+        rows.iter()
+            .map(|r| {
+                let hot: Vec<usize> = (noise_dim..r.len()).filter(|&j| r[j] == 1.0).collect();
+                assert_eq!(hot.len(), 1, "one category per row: {r:?}");
+                assert!(r[noise_dim..].iter().all(|&v| v == 0.0 || v == 1.0));
+                hot[0] - noise_dim
+            })
+            .collect()
+    }
+
+    #[test]
+    fn spread_latent_deals_every_category_before_repeating_one() {
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        let (noise_dim, modes) = (5, 8);
+        let mut firsts = std::collections::BTreeSet::new();
+        for _ in 0..20 {
+            let z = latent_spread(&mut rng, 20, noise_dim, modes, &Device::Cpu).unwrap();
+            let c = categories(&z, noise_dim);
+            for block in c.chunks(modes) {
+                let distinct: std::collections::BTreeSet<_> = block.iter().collect();
+                assert_eq!(distinct.len(), block.len(), "a repeat within a deal: {c:?}");
+            }
+            firsts.insert(c[0]);
+            let v = z.to_vec2::<f32>().unwrap();
+            assert!(v
+                .iter()
+                .all(|r| r[..noise_dim].iter().all(|x| x.is_finite())));
+        }
+        // The deal is shuffled: the first seed's category varies from call to call.
+        assert!(firsts.len() >= 4, "first categories {firsts:?}");
+        // The iid draw does repeat within 8 rows (a check that the test can tell them apart).
+        let iid = latent(&mut rng, 8, noise_dim, modes, &Device::Cpu).unwrap();
+        let c = categories(&iid, noise_dim);
+        assert!(c.iter().collect::<std::collections::BTreeSet<_>>().len() < 8);
+        // Without categories the rows are noise alone.
+        let plain = latent_spread(&mut rng, 3, noise_dim, 0, &Device::Cpu).unwrap();
+        assert_eq!(plain.dims(), &[3, noise_dim]);
+    }
+
+    #[test]
+    fn spread_latent_pairs_opposite_noise_and_keeps_each_row_standard_normal() {
+        let mut rng = ChaCha8Rng::seed_from_u64(4);
+        let (noise_dim, modes, rows) = (6, 4, 7);
+        let (mut sum, mut sq, mut n) = (0.0f64, 0.0f64, 0usize);
+        for _ in 0..400 {
+            let z = latent_spread(&mut rng, rows, noise_dim, modes, &Device::Cpu).unwrap();
+            let v = z.to_vec2::<f32>().unwrap();
+            for (k, pair) in v.chunks_exact(2).enumerate() {
+                for (j, (a, b)) in pair[0][..noise_dim].iter().zip(&pair[1]).enumerate() {
+                    assert_eq!(*b, -a, "pair {k}, coordinate {j}");
+                }
+            }
+            // the odd last row has a fresh draw of its own, not its neighbour's
+            assert_ne!(v[rows - 1][..noise_dim], v[rows - 2][..noise_dim]);
+            // the first row of each call alone: standard normal
+            for &x in &v[0][..noise_dim] {
+                sum += f64::from(x);
+                sq += f64::from(x) * f64::from(x);
+                n += 1;
+            }
+        }
+        let mean = sum / n as f64;
+        let var = sq / n as f64 - mean * mean;
+        assert!(mean.abs() < 0.1, "mean {mean}");
+        assert!((var - 1.0).abs() < 0.1, "variance {var}");
+    }
 
     #[test]
     fn pool_averages_each_patch() {

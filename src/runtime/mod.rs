@@ -16,7 +16,7 @@ use crate::learn::checkpoint::{self, Manifest};
 use crate::learn::dataset::FactorCodec;
 use crate::learn::dataset::Normalizer;
 use crate::learn::library::{self, architecture_difference, Reuse};
-use crate::learn::nets::{latent, pool};
+use crate::learn::nets::{latent_spread, pool};
 use crate::learn::train::FrameTargets;
 use crate::learn::train::Model;
 use crate::learn::{LearnError, ModelSpec, Result};
@@ -307,7 +307,7 @@ impl ModelSampler {
                 .map(|e| e.broadcast_as((n, e.dim(1)?)))
                 .transpose()?
         };
-        let z = latent(rng, n, nets.noise_dim, nets.noise_modes, &self.device)?;
+        let z = latent_spread(rng, n, nets.noise_dim, nets.noise_modes, &self.device)?;
         let raw = codec.decode(&nets.generate(&z, &given, emb.as_ref())?, x)?;
         Ok(codec.insert(x, &raw)?)
     }
