@@ -145,7 +145,7 @@ fn tiny_demo_with(out: &std::path::Path, more: &[&str]) -> serde_json::Value {
         "2",
         "--trials",
         "2",
-        // the module choice on a few scenes: `cargo test` builds the crate unoptimized
+        // the module choice on a few scenes, to keep the test short
         "--choose-modules",
         "2",
     ];

@@ -1056,7 +1056,7 @@ fn the_critic_of_a_relative_module_is_chosen_by_the_relations_it_samples() {
 }
 
 /// The module choice after training: each module tested in factor order against Rand in
-/// its place, kept unless Rand beats it beyond two standard errors; the choice lives in the
+/// its place, kept unless Rand's rate is above its own; the choice lives in the
 /// manifest, a rerun keeps it, `--choose-modules 0` removes it, and a factor left to Rand
 /// is drawn by Rand in every seeder built on the model (never left at zero).
 #[test]
@@ -1094,8 +1094,13 @@ fn the_module_choice_is_tested_recorded_and_applied() {
         .map(|f| f.name.clone())
         .collect();
     assert_eq!(
-        (choice.first_scene, choice.scenes, choice.seeds),
-        (2_000_000, 4, 10)
+        (
+            choice.rule.as_str(),
+            choice.first_scene,
+            choice.scenes,
+            choice.seeds
+        ),
+        ("rand_ahead", 2_000_000, 4, 10)
     );
     assert_eq!(
         choice.tests.iter().map(|t| &t.factor).collect::<Vec<_>>(),
@@ -1112,9 +1117,7 @@ fn the_module_choice_is_tested_recorded_and_applied() {
         // the error is paired by scene: at most 1/√(n−1) for differences in [−1, 1] over
         // n = 4 scenes
         assert!((0.0..=1.0 / 3f64.sqrt() + 1e-9).contains(&t.se), "{t:?}");
-        let rand_wins =
-            t.with_rand - t.with_module > 0.0 && t.with_rand - t.with_module >= 2.0 * t.se;
-        assert_eq!(t.kept, !rand_wins, "{t:?}");
+        assert_eq!(t.kept, t.with_rand <= t.with_module, "{t:?}");
         if !t.kept {
             current = t.with_rand;
         }
@@ -1130,6 +1133,13 @@ fn the_module_choice_is_tested_recorded_and_applied() {
     let bytes = std::fs::read(model.join("manifest.json")).unwrap();
     let again = train("4");
     assert!(!String::from_utf8_lossy(&again.stderr).contains("choosing modules"));
+    assert_eq!(std::fs::read(model.join("manifest.json")).unwrap(), bytes);
+    // a choice made before the rule was recorded (two standard errors) is made again
+    let mut old = manifest();
+    old.choice.as_mut().unwrap().rule.clear();
+    dgcs::learn::checkpoint::save_manifest(&model, &old).unwrap();
+    let retested = train("4");
+    assert!(String::from_utf8_lossy(&retested.stderr).contains("choosing modules"));
     assert_eq!(std::fs::read(model.join("manifest.json")).unwrap(), bytes);
     // 0: every module samples
     train("0");

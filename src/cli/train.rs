@@ -54,7 +54,7 @@ pub struct Args {
     pub measure_reuse: usize,
     /// After training, test each module in factor order against Rand in its place on this
     /// many held-out scenes (10 seeds each, numbers from 2,000,000 on) and leave to Rand
-    /// those that Rand beats beyond the test's noise; the choice is kept in the model and
+    /// those that Rand is ahead of; the choice is kept in the model and
     /// every seeder applies it (docs/learning.md, "The module choice"). 0: every module
     /// samples.
     #[arg(long, default_value_t = CHOICE_SCENES)]
@@ -193,7 +193,10 @@ fn choose_modules(
 ) -> miette::Result<()> {
     let n = args.choose_modules;
     let same_test = |c: &crate::learn::checkpoint::ModuleChoice| {
-        c.first_scene == CHOICE_START && c.scenes == n && c.seeds == CHOICE_SEEDS
+        c.rule == crate::learn::checkpoint::CHOICE_RULE
+            && c.first_scene == CHOICE_START
+            && c.scenes == n
+            && c.seeds == CHOICE_SEEDS
     };
     match &manifest.choice {
         Some(c) if same_test(c) => {}

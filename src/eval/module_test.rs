@@ -68,11 +68,13 @@ impl ReuseTest {
         lift > 0.0 && lift >= 2.0 * self.se
     }
 
-    /// Rand in the module's place projects more often than the module, by at least two
-    /// standard errors: a module trained for the problem is kept unless this holds.
+    /// Rand in the module's place projects more often than the module: a module trained for
+    /// the problem goes whenever the test puts Rand ahead, by any margin. Whichever arm the
+    /// test puts ahead is the better bet, and keeping a module on a tie within the noise is
+    /// not free: Assembly's `tb`, kept on 0.458 against 0.478 ± 0.015, cost 0.04 in success
+    /// rate on 300 × 10 evaluation problems (docs/learning.md, "The module choice").
     pub fn loses(&self) -> bool {
-        let loss = self.with_rand - self.with_module;
-        loss > 0.0 && loss >= 2.0 * self.se
+        self.with_rand > self.with_module
     }
 }
 
@@ -158,8 +160,7 @@ fn choose_in_order(
 }
 
 /// The module choice of a model just trained: each learned module, in factor order, is left
-/// to Rand when Rand in its place projects more often beyond the test's noise
-/// ([`ReuseTest::loses`]). `sampler` must hold every learned module; `scenes` are held out
+/// to Rand when Rand in its place projects more often ([`ReuseTest::loses`]). `sampler` must hold every learned module; `scenes` are held out
 /// from training and evaluation. `before_run()` is called before each of the test's runs
 /// (one more than the modules) and may stop the test with an error (Ctrl-C). The sampler is
 /// left with the choice applied.
@@ -188,6 +189,7 @@ pub fn choose_modules(
     }
     let name = |i: usize| sampler.spec().factors[i].name.clone();
     Ok(ModuleChoice {
+        rule: crate::learn::checkpoint::CHOICE_RULE.into(),
         first_scene,
         scenes: scenes.len(),
         seeds,
@@ -272,14 +274,22 @@ mod tests {
     }
 
     #[test]
-    fn a_trained_module_goes_only_when_rand_beats_it_beyond_the_noise() {
+    fn a_trained_module_goes_whenever_rand_is_ahead() {
         // the learned pick grasp that Rand's scene-aware grasp beats on most scenes
         assert!(test(&[(6, 8, 60), (0, 0, 10), (9, 9, 30)]).loses());
-        // within the noise: the module stays, though Rand is a little better on average
-        assert!(!test(&[(2, 7, 20), (7, 2, 19), (5, 5, 1)]).loses());
+        // within the noise it goes too: Rand is the better bet
+        let close = test(&[(2, 7, 20), (7, 2, 19), (5, 5, 1)]);
+        assert!(
+            close.with_rand - close.with_module < 2.0 * close.se,
+            "{close:?}"
+        );
+        assert!(close.loses());
+        // an exact tie keeps it
         assert!(!test(&[(5, 5, 40)]).loses());
-        // a module that beats Rand never goes
+        assert!(!test(&[(2, 7, 20), (7, 2, 20)]).loses());
+        // a module ahead of Rand never goes, by however little
         assert!(!test(&[(9, 3, 40)]).loses());
+        assert!(!test(&[(7, 2, 20), (2, 7, 19), (5, 5, 1)]).loses());
         // keeping and losing never both hold
         for scenes in [[(2, 9, 40)], [(9, 2, 40)], [(5, 5, 40)]] {
             let t = test(&scenes);

@@ -63,10 +63,14 @@ pub struct Manifest {
 }
 
 /// The module choice of a trained model: each module, in factor order, against Rand in its
-/// place on held-out scenes; a module that Rand beats beyond the test's noise is left to
-/// Rand (docs/learning.md, "The module choice").
+/// place on held-out scenes; a module that the test puts behind Rand is left to Rand
+/// (docs/learning.md, "The module choice").
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ModuleChoice {
+    /// The rule that decided, [`CHOICE_RULE`]; empty in choices made before the rule was
+    /// recorded (Rand ahead by two standard errors), which `dgcs train` makes again.
+    #[serde(default)]
+    pub rule: String,
     /// First scene number of the test (held out from training and evaluation).
     pub first_scene: u64,
     pub scenes: usize,
@@ -76,6 +80,9 @@ pub struct ModuleChoice {
     /// The factors Rand draws, by module name.
     pub rand_factors: Vec<String>,
 }
+
+/// The module choice's rule: a module goes when Rand's rate in its place is above its own.
+pub const CHOICE_RULE: &str = "rand_ahead";
 
 /// One module's test: the fraction of seeds that project with it and with Rand in its place.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
