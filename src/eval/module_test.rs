@@ -72,7 +72,7 @@ impl ReuseTest {
     /// the problem goes whenever the test puts Rand ahead, by any margin. Whichever arm the
     /// test puts ahead is the better bet, and keeping a module on a tie within the noise is
     /// not free: Assembly's `tb`, kept on 0.458 against 0.478 ± 0.015, cost 0.04 in success
-    /// rate on 300 × 10 evaluation problems (docs/learning.md, "The module choice").
+    /// rate on 300 × 10 evaluation problems (docs/learning.md, "The choice's rule").
     pub fn loses(&self) -> bool {
         self.with_rand > self.with_module
     }
@@ -160,8 +160,8 @@ fn choose_in_order(
 }
 
 /// The module choice of a model just trained: each learned module, in factor order, is left
-/// to Rand when Rand in its place projects more often ([`ReuseTest::loses`]). `sampler` must hold every learned module; `scenes` are held out
-/// from training and evaluation. `before_run()` is called before each of the test's runs
+/// to Rand when Rand in its place projects more often ([`ReuseTest::loses`]). `sampler` must
+/// hold every learned module; `scenes` are held out from training and evaluation. `before_run()` is called before each of the test's runs
 /// (one more than the modules) and may stop the test with an error (Ctrl-C). The sampler is
 /// left with the choice applied.
 pub fn choose_modules(
