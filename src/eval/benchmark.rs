@@ -475,12 +475,11 @@ pub fn run(
             .copied()
             .filter(|n| known.contains(n))
             .collect();
-        let all = spec.scenes.max(1) as f64;
-        let known = numbers.len() as f64;
+        let (all, solved) = (spec.scenes.max(1) as f64, numbers.len() as f64);
         Solvable {
             reference: reference.clone(),
             scenes: numbers.len(),
-            fewest_mean_trials: (known + spec.trials as f64 * (all - known)) / all,
+            fewest_mean_trials: (solved + spec.trials as f64 * (all - solved)) / all,
             // none known: no summaries, rather than means over nothing
             seeders: match numbers.is_empty() {
                 true => BTreeMap::new(),
