@@ -1,6 +1,6 @@
 //! The training target of docs/learning.md at full size: 4000 pick-and-place training scenes
 //! (`dgcs data`), then the structured model with the analytic term and the default config
-//! (`dgcs train`), timed, with the process's peak resident memory. About 8 minutes on the
+//! (`dgcs train`), timed, with the process's peak resident memory. About 4 minutes on the
 //! 2-core machine: `cargo bench --bench train_4000`. `DGCS_BENCH_DIR=DIR` keeps the dataset
 //! and model there (reused when present: data and training resume) instead of a temporary
 //! directory.

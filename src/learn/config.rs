@@ -39,7 +39,9 @@ pub struct TrainConfig {
     pub embedding: usize,
     /// Negative slope of the leaky ReLU (critics stay piecewise linear).
     pub leaky_slope: f64,
-    /// Generator updates per factor on the data's marginals (phase 1).
+    /// Generator updates per factor on the data's marginals (phase 1). 400, the demo's
+    /// budget, at every data size: at 4000 scenes, 1500 updates gave modules whose chained
+    /// seeds project less often (docs/learning.md, "Fewer steps at full size").
     pub steps: usize,
     /// Phase-1 updates of particular factors, by module name as `dgcs compile` prints it
     /// (`tl`, `tr|h,tl`), in place of `steps`: a module whose outputs take a few discrete
@@ -107,7 +109,7 @@ impl Default for TrainConfig {
             patch: 4,
             embedding: 128,
             leaky_slope: 0.2,
-            steps: 1500,
+            steps: 400,
             factor_steps: Default::default(),
             chain_steps: 0,
             ik_noise: 0.0,
