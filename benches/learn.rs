@@ -86,6 +86,7 @@ fn job(out: &std::path::Path, config: TrainConfig) -> TrainJob<'static> {
         plan_hash: "bench".into(),
         reuse: Vec::new(),
         fine_tune: 0,
+        rand: None,
         problem: None,
         data_dir: None,
         out: out.to_owned(),

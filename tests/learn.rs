@@ -172,6 +172,7 @@ fn job<'a>(out: &std::path::Path, c: TrainConfig, a: Option<&'a dyn Analytic>) -
         plan_hash: HASH.into(),
         reuse: Vec::new(),
         fine_tune: 0,
+        rand: None,
         problem: None,
         data_dir: None,
         out: out.to_owned(),
@@ -426,6 +427,7 @@ fn pick_place_plan_trains_with_its_features() {
         plan_hash: plan.hash(),
         reuse: Vec::new(),
         fine_tune: 0,
+        rand: None,
         problem: None,
         data_dir: None,
         out: dir.path().to_owned(),
@@ -1233,4 +1235,96 @@ fn the_module_choice_is_tested_recorded_and_applied() {
         err.contains("manifest.json") && err.contains("module choice") && err.contains("nope"),
         "{err}"
     );
+}
+
+/// Chain fine-tuning reads its upstream as the run time does: after phase 1 and its module
+/// choice, the factors left to Rand are drawn by Rand in the chain phase (recorded in the
+/// manifest), and the modules are chosen again.
+#[test]
+fn chain_fine_tuning_draws_the_factors_left_to_rand_by_rand() {
+    let (cg, dir) = (problem("pick_place.cg"), tempfile::tempdir().unwrap());
+    let cg = cg.as_str();
+    let data = dir_in(&dir, "data");
+    ok(dgcs(&["data", cg, "--scenes", "12", "--out", &data]));
+    let config = dir.path().join("chain.yaml");
+    std::fs::write(&config, "chain_steps: 2\n").unwrap();
+    let train = |out: &str, chain: bool| {
+        let mut args = vec![
+            "train",
+            cg,
+            "--data",
+            &data,
+            "--out",
+            out,
+            "--steps",
+            "3",
+            "--quiet",
+            "--choose-modules",
+            "4",
+        ];
+        if chain {
+            args.extend(["--config", config.to_str().unwrap()]);
+        }
+        String::from_utf8_lossy(&ok(dgcs(&args)).stderr).to_string()
+    };
+    let (a, b) = (dir_in(&dir, "a"), dir_in(&dir, "b"));
+    train(&a, false);
+    let manifest = |d: &str| Manifest::load(std::path::Path::new(d)).unwrap().unwrap();
+    let names: Vec<String> = manifest(&a)
+        .spec
+        .factors
+        .iter()
+        .map(|f| f.name.clone())
+        .collect();
+    // the same phase 1 in two copies, one with `p` left to Rand, one with every module
+    copy_dir(&a, &b);
+    for (d, rand) in [(&a, vec![names[0].clone()]), (&b, vec![])] {
+        let mut m = manifest(d);
+        m.choice.as_mut().unwrap().rand_factors = rand;
+        dgcs::learn::checkpoint::save_manifest(std::path::Path::new(d), &m).unwrap();
+    }
+    let stderr = train(&a, true);
+    assert!(
+        stderr.contains(&format!("chain fine-tuning drew {} by Rand", names[0])),
+        "{stderr}"
+    );
+    assert!(
+        stderr.contains("choosing modules"),
+        "chosen again: {stderr}"
+    );
+    train(&b, true);
+    let (ma, mb) = (manifest(&a), manifest(&b));
+    assert_eq!(ma.chain_rand, vec![names[0].clone()]);
+    assert!(mb.chain_rand.is_empty());
+    // `p` has no conditioning, so only its three successors run the chain steps
+    assert_eq!(ma.steps_done, vec![3, 5, 5, 5]);
+    assert_eq!(mb.steps_done, ma.steps_done);
+    assert!(ma.choice.is_some() && mb.choice.is_some());
+    // `t|p` reads p: Rand's p or the module's give it other chain terms
+    let chain_terms = |d: &str| -> Vec<String> {
+        std::fs::read_to_string(std::path::Path::new(d).join("losses.csv"))
+            .unwrap()
+            .lines()
+            .filter(|l| l.starts_with("1,4,") || l.starts_with("1,5,"))
+            .map(|l| l.rsplit(',').nth(2).unwrap().to_string())
+            .collect()
+    };
+    let (ca, cb) = (chain_terms(&a), chain_terms(&b));
+    assert!(!ca.is_empty() && ca.iter().all(|c| c != "0"), "{ca:?}");
+    assert_ne!(ca, cb);
+    // done: a rerun trains nothing and keeps the choice
+    let bytes = std::fs::read(std::path::Path::new(&a).join("manifest.json")).unwrap();
+    assert!(train(&a, true).contains("0 steps run"));
+    assert_eq!(
+        std::fs::read(std::path::Path::new(&a).join("manifest.json")).unwrap(),
+        bytes
+    );
+}
+
+fn copy_dir(from: &str, to: &str) {
+    std::fs::create_dir_all(to).unwrap();
+    for e in std::fs::read_dir(from).unwrap() {
+        let e = e.unwrap();
+        std::fs::copy(e.path(), std::path::Path::new(to).join(e.file_name())).unwrap();
+    }
 }

@@ -143,24 +143,56 @@ pub fn run(args: Args) -> miette::Result<()> {
         // at the end, just not on Ctrl-C.
         let _ = ctrlc::set_handler(move || stop.store(true, Ordering::SeqCst));
     }
-    let job = TrainJob {
-        spec,
+    let rand = crate::data::RandSeeder::new(&features);
+    let job = |config: TrainConfig| TrainJob {
+        spec: spec.clone(),
         variant,
         config,
         analytic: (!args.no_analytic).then_some(&analytic as &dyn crate::learn::train::Analytic),
         targets: Some(&targets),
         scenes: &data.scenes,
         plan_hash: plan.hash(),
-        reuse,
+        reuse: reuse.clone(),
         fine_tune: args.fine_tune,
+        rand: Some(&rand),
         problem: Some(std::fs::canonicalize(&args.file).unwrap_or(args.file.clone())),
         data_dir: Some(std::fs::canonicalize(&args.data).unwrap_or(args.data.clone())),
         out: args.out.clone(),
         progress: !args.quiet,
-        stop,
+        stop: stop.clone(),
     };
+    // Chain fine-tuning reads its upstream as the run time will: phase 1 is trained and its
+    // modules chosen first, so the factors left to Rand are drawn by Rand in the chain phase,
+    // which is then chosen again (docs/learning.md, "Chain fine-tuning").
+    let chosen_first = variant == Variant::Structured
+        && config.chain_steps > 0
+        && !args.no_analytic
+        && args.choose_modules > 0
+        && !crate::learn::checkpoint::Manifest::load(&args.out)?.is_some_and(|m| m.chain_began());
+    if chosen_first {
+        let phase1 = TrainConfig {
+            chain_steps: 0,
+            ..config.clone()
+        };
+        if !train_and_choose(&args, &plan, &features, &set, &job(phase1))? {
+            return Ok(());
+        }
+    }
+    train_and_choose(&args, &plan, &features, &set, &job(config))?;
+    Ok(())
+}
+
+/// Trains, prints what it did and, once every module is trained, chooses the modules.
+/// Returns whether it got that far (false: interrupted).
+fn train_and_choose(
+    args: &Args,
+    plan: &crate::graph::Plan,
+    features: &Features,
+    set: &TrainSet,
+    job: &TrainJob,
+) -> miette::Result<bool> {
     let t = std::time::Instant::now();
-    let summary = train(&job, &set)?;
+    let summary = train(job, set)?;
     eprintln!(
         "trained {} module(s) of {} on {} ({} steps run{}, {:.1} s); model in {}",
         summary.manifest.spec.factors.len(),
@@ -174,12 +206,19 @@ pub fn run(args: Args) -> miette::Result<()> {
     for (name, choice) in &summary.manifest.critics {
         eprintln!("  {name:<14} {}", choice.describe());
     }
+    if !summary.manifest.chain_rand.is_empty() {
+        eprintln!(
+            "  chain fine-tuning drew {} by Rand, as the module choice does",
+            summary.manifest.chain_rand.join(", ")
+        );
+    }
     // an interrupted training resumes before its modules are chosen
     let stopped = job.stop.load(Ordering::SeqCst);
-    if variant == Variant::Structured && summary.manifest.finished() && !stopped {
-        choose_modules(&args, &plan, &features, summary.manifest, &job.stop)?;
+    if job.variant == Variant::Structured && summary.manifest.finished() && !stopped {
+        choose_modules(args, plan, features, summary.manifest, &job.stop)?;
+        return Ok(!job.stop.load(Ordering::SeqCst));
     }
-    Ok(())
+    Ok(false)
 }
 
 /// The module choice after training (`--choose-modules`), written into the model's

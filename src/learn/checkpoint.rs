@@ -60,6 +60,10 @@ pub struct Manifest {
     /// training (`dgcs train --choose-modules`; absent: every module samples).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub choice: Option<ModuleChoice>,
+    /// The factors Rand drew upstream in chain fine-tuning, as at run time: the module
+    /// choice made before it (empty: every earlier module sampled; docs/learning.md).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub chain_rand: Vec<String>,
 }
 
 /// The module choice of a trained model: each module, in factor order, against Rand in its
@@ -140,6 +144,18 @@ impl Manifest {
             .iter()
             .zip(self.step_targets())
             .all(|(&s, t)| s >= t)
+    }
+
+    /// Whether chain fine-tuning has begun: a module trained here has run more updates than
+    /// its phase 1.
+    pub fn chain_began(&self) -> bool {
+        self.spec.factors.iter().enumerate().any(|(i, f)| {
+            self.origins.get(i).and_then(Option::as_ref).is_none()
+                && self
+                    .steps_done
+                    .get(i)
+                    .is_some_and(|&s| s > self.config.steps_of(&f.name))
+        })
     }
 
     /// Generator updates each module is to get: a reused module only its fine-tuning.
@@ -443,6 +459,7 @@ mod tests {
             module_normalizers: BTreeMap::new(),
             critics: BTreeMap::new(),
             choice: None,
+            chain_rand: Vec::new(),
             spec,
             config,
         }

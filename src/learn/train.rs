@@ -73,6 +73,10 @@ pub struct TrainJob<'a> {
     /// `fine_tune` generator updates on this data.
     pub reuse: Vec<Option<super::library::Reuse>>,
     pub fine_tune: usize,
+    /// Draws the factors that the module choice leaves to Rand, where chain fine-tuning
+    /// samples a module's upstream conditioning as the run time does (None: the phase-1
+    /// modules sample every earlier factor).
+    pub rand: Option<&'a crate::data::RandSeeder>,
     /// Recorded in the manifest (for `dgcs library add`).
     pub problem: Option<PathBuf>,
     pub data_dir: Option<PathBuf>,
@@ -331,6 +335,7 @@ pub fn train(job: &TrainJob, data: &TrainSet) -> Result<TrainSummary> {
                     module_normalizers,
                     critics: Default::default(),
                     choice: None,
+                    chain_rand: Vec::new(),
                 }
             },
             false,
@@ -366,12 +371,16 @@ pub fn train(job: &TrainJob, data: &TrainSet) -> Result<TrainSummary> {
     let chained: Vec<usize> = (0..model.nets.len())
         .filter(|&i| manifest.steps_done[i] < targets[i])
         .collect();
-    let in_chain_phase = manifest
-        .steps_done
-        .iter()
-        .enumerate()
-        .any(|(i, &s)| s > c.steps_of(&names[i]));
+    let in_chain_phase = manifest.chain_began();
     let mut manifest = manifest;
+    if !in_chain_phase {
+        // chain fine-tuning draws upstream as the run time does: Rand where the choice made
+        // after phase 1 leaves a factor to it (a choice exists only once phase 1 is done)
+        manifest.chain_rand = match (&manifest.choice, job.rand) {
+            (Some(choice), Some(_)) if !chained.is_empty() => choice.rand_factors.clone(),
+            _ => Vec::new(),
+        };
+    }
     if already < total {
         // modules that train further must be chosen again
         manifest.choice = None;
@@ -486,6 +495,9 @@ pub const PHASE1_WEIGHTS: &str = "phase1.safetensors";
 pub struct Frozen {
     model: Model,
     codecs: Vec<FactorCodec>,
+    /// Per module: Rand draws its variables instead (`Manifest::chain_rand`).
+    by_rand: Vec<bool>,
+    rand: Option<crate::data::RandSeeder>,
 }
 
 impl Frozen {
@@ -531,9 +543,25 @@ impl Frozen {
             .iter()
             .map(|f| FactorCodec::new(f, manifest.normalizer_of(&f.name), &device))
             .collect::<Result<Vec<_>>>()?;
+        let by_rand: Vec<bool> = spec
+            .factors
+            .iter()
+            .map(|f| manifest.chain_rand.contains(&f.name))
+            .collect();
+        let rand = match by_rand.iter().any(|&b| b) {
+            true => Some(run.job.rand.cloned().ok_or_else(|| {
+                LearnError::Data(format!(
+                    "chain fine-tuning draws {} by Rand, but the training job has no Rand seeder",
+                    manifest.chain_rand.join(", ")
+                ))
+            })?),
+            false => None,
+        };
         Ok(Self {
             model: copy,
             codecs,
+            by_rand,
+            rand,
         })
     }
 
@@ -549,7 +577,12 @@ impl Frozen {
     ) -> Result<Tensor> {
         let (patches, scenes) = batch;
         let mut x = x.clone();
+        let drawn = self.rand_rows(i, &x, scenes, trainer, rng)?;
         for (k, (nets, codec)) in self.model.nets.iter().zip(&self.codecs).take(i).enumerate() {
+            if let (true, Some(d)) = (self.by_rand[k], &drawn) {
+                x = codec.insert(&x, &codec.raw_outputs_of(d)?)?;
+                continue;
+            }
             let emb = patches
                 .get(k)
                 .and_then(Option::as_ref)
@@ -567,6 +600,34 @@ impl Frozen {
             x = codec.insert(&x, &raw)?;
         }
         Ok(x.detach())
+    }
+
+    /// A Rand draw [B, x_dim] on each row's scene when a module before `i` is left to Rand.
+    fn rand_rows(
+        &self,
+        i: usize,
+        x: &Tensor,
+        scenes: &[usize],
+        trainer: &FactorTrainer,
+        rng: &mut ChaCha8Rng,
+    ) -> Result<Option<Tensor>> {
+        let Some(rand) = self
+            .rand
+            .as_ref()
+            .filter(|_| self.by_rand[..i].contains(&true))
+        else {
+            return Ok(None);
+        };
+        let (b, dim) = x.dims2()?;
+        let mut rows = vec![0.0f32; b * dim];
+        let mut row = vec![0.0f64; dim];
+        for (r, &s) in scenes.iter().enumerate() {
+            rand.draw(&trainer.scenes[s], rng, &mut row);
+            for (o, v) in rows[r * dim..(r + 1) * dim].iter_mut().zip(&row) {
+                *o = *v as f32;
+            }
+        }
+        Ok(Some(Tensor::from_vec(rows, (b, dim), x.device())?))
     }
 }
 

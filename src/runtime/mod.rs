@@ -169,6 +169,7 @@ impl ModelSampler {
             module_normalizers,
             critics: Default::default(),
             choice: None,
+            chain_rand: Vec::new(),
         };
         let codecs = manifest
             .spec
