@@ -534,6 +534,71 @@ fn library_round_trip_and_zero_shot_sampling() {
         .unwrap_or_else(|| panic!("{text}"));
     assert!(q3.contains("image: + box_a at pa (placed)"), "{q3}");
 
+    // training with the library: fine-tuned, the modules that match only without box_a
+    // (placed) are trained here; used as they are (--fine-tune 0), they serve
+    let tb_data = p("tb_data");
+    ok(dgcs(&[
+        "data",
+        two.to_str().unwrap(),
+        "--scenes",
+        "6",
+        "--out",
+        &tb_data,
+    ]));
+    let origins = |fine_tune: &str| {
+        let out = p(&format!("tb_model_{fine_tune}"));
+        let o = ok(dgcs(&[
+            "train",
+            two.to_str().unwrap(),
+            "--data",
+            &tb_data,
+            "--out",
+            &out,
+            "--steps",
+            "3",
+            "--quiet",
+            "--choose-modules",
+            "0",
+            "--library",
+            &lib,
+            "--min-coverage",
+            "0",
+            "--fine-tune",
+            fine_tune,
+        ]));
+        let m = dgcs::learn::checkpoint::Manifest::load(Path::new(&out))
+            .unwrap()
+            .unwrap();
+        let reused: Vec<String> = m
+            .spec
+            .factors
+            .iter()
+            .zip(&m.origins)
+            .filter(|(_, o)| o.is_some())
+            .map(|(f, _)| f.name.clone())
+            .collect();
+        (reused, String::from_utf8_lossy(&o.stderr).to_string())
+    };
+    let (tuned, report) = origins("2");
+    assert_eq!(
+        tuned,
+        ["pa", "ta|pa", "tb|pb", "q1|ta", "q2|ta,pa"],
+        "{report}"
+    );
+    let q3 = report
+        .lines()
+        .find(|l| l.trim_start().starts_with("q3|tb"))
+        .unwrap_or_else(|| panic!("{report}"));
+    assert!(
+        q3.contains("needs training") && q3.contains("matches without box_a at pa (placed)"),
+        "{q3}"
+    );
+    let (as_they_are, _) = origins("0");
+    assert_eq!(
+        as_they_are,
+        ["pa", "ta|pa", "tb|pb", "q1|ta", "q2|ta,pa", "q3|tb", "q4|tb,pb"]
+    );
+
     // zero-shot on the renamed copy = the original model, variable by variable
     let args = [
         "--scene", "1000001", "-n", "6", "--raw", "--json", "--seed", "3",

@@ -261,6 +261,28 @@ impl ReusePlan {
         Ok(plan)
     }
 
+    /// For a training that fine-tunes (`--fine-tune` > 0): the factors whose module matches
+    /// only without the objects their image draws at sampled poses (`placed`) are trained
+    /// here instead. On two_boxes such modules, fine-tuned, made the chain worse than modules
+    /// trained on the problem, while fine-tuned exact matches did not (docs/reuse.md,
+    /// "Fine-tuning across placed objects").
+    pub fn train_placed_anew(&mut self) {
+        for m in &mut self.matches {
+            if let Some(r) = m.reuse.take_if(|r| !r.placed.is_empty()) {
+                m.closest = Some((
+                    r.entry_dir.clone(),
+                    format!(
+                        "matches without {} (placed), which the module was trained without; \
+                         fine-tuned across that difference such modules served worse than \
+                         ones trained here, so it is trained here (--fine-tune 0 reuses it)",
+                        r.placed.join(", ")
+                    ),
+                ));
+                m.alternatives.insert(0, r);
+            }
+        }
+    }
+
     /// The test of factor `i`, where one ran.
     fn test_of(&self, i: usize) -> Option<&ReuseTest> {
         self.tests.iter().find(|t| t.factor == i)

@@ -94,7 +94,7 @@ pub fn run(args: Args) -> miette::Result<()> {
                     "--library reuses per-factor modules: it needs --variant structured"
                 ));
             }
-            let r = super::library::ReusePlan::choose(
+            let mut r = super::library::ReusePlan::choose(
                 (&plan, Some(&features)),
                 lib,
                 Some(&config),
@@ -102,6 +102,9 @@ pub fn run(args: Args) -> miette::Result<()> {
                 args.min_coverage,
                 args.measure_reuse,
             )?;
+            if args.fine_tune > 0 {
+                r.train_placed_anew();
+            }
             r.print(&mut std::io::stderr())
                 .map_err(|e| miette::miette!("cannot print: {e}"))?;
             let reuse = r.reuse();
