@@ -301,10 +301,11 @@ fn the_tower_puts_box_a_on_box_b_where_it_was_moved() {
 /// a relay (three arms, two handovers in the air), a swap (two cubes exchange places
 /// through a buffer: placements at another object's start pose), a hand back (a box
 /// handed to a second arm and taken back with a new grasp), two arms side by side (each
-/// moving its own box at the same time, coupled only by collision) and a fetch (one mobile
-/// arm at two base poses, picking at one end of a long table and placing at the other).
+/// moving its own box at the same time, coupled only by collision), a fetch (one mobile
+/// arm at two base poses, picking at one end of a long table and placing at the other) and
+/// a turn (put down a quarter turn from the start: an orientation tied to the start pose).
 /// Each gets verified solutions on most of 10 scenes (400 scenes: 370, 363, 373, 348, 345,
-/// 383, 393, 391, 359, 380, 388, 385, 384 and 389 solved, docs/data.md and
+/// 383, 393, 391, 359, 380, 388, 385, 384, 389 and 383 solved, docs/data.md and
 /// docs/gallery.md).
 #[test]
 fn gallery_problems_get_verified_solutions() {
@@ -323,6 +324,7 @@ fn gallery_problems_get_verified_solutions() {
         "gallery/hand_back",
         "gallery/side_by_side",
         "gallery/fetch",
+        "gallery/turn",
     ] {
         let solved = verified_solutions(name);
         assert!(solved >= 7, "{name}: {solved} of 10");

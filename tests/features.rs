@@ -52,6 +52,7 @@ fn every_shipped_problem_has_features_for_every_constraint() {
         "gallery/hand_back",
         "gallery/side_by_side",
         "gallery/fetch",
+        "gallery/turn",
         "ur5e_pick_place",
     ] {
         let plan = dgcs::compile_file(Path::new(&problem(name))).unwrap();

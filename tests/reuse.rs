@@ -269,6 +269,12 @@ fn the_first_difference_is_the_constraint_not_its_renumbered_channels() {
     let p = factor_signature(&plan, &robots, closest, &plan.factors[closest].conditioning).value;
     let d = dgcs::learn::signature::first_difference(&p, &pa).unwrap();
     assert_eq!(d, "constraints: \"collision_free\" in the module, not here");
+    // a constraint more, named by its kind rather than its expression tree: turn's
+    // placement adds a quarter turn from the start to pick-and-place's
+    let module = signature("problems/pick_place.cg", "p");
+    let here = signature("problems/gallery/turn.cg", "p");
+    let d = dgcs::learn::signature::first_difference(&module, &here).unwrap();
+    assert_eq!(d, "constraints: \"algebraic\" (eq) here, not in the module");
 }
 
 /// `compile FILE --library LIB --json`, parsed.

@@ -586,11 +586,14 @@ fn diff(a: &Value, b: &Value, path: &str) -> Option<String> {
         }
         (Value::Array(x), Value::Array(y)) => {
             if let Some((e, side)) = extra_entry(x, y) {
-                return Some(format!(
-                    "{}: {} {side}",
-                    path.trim_start_matches('.'),
-                    short(&e)
-                ));
+                // an entry with a kind (a constraint, a body) by its kind: its canonical
+                // form is an expression tree no reader wants in a one-line report
+                let what = match (e.get("kind"), e.get("cmp")) {
+                    (Some(k), Some(c)) => format!("{k} ({})", c.as_str().unwrap_or_default()),
+                    (Some(k), None) => k.to_string(),
+                    _ => short(&e),
+                };
+                return Some(format!("{}: {what} {side}", path.trim_start_matches('.')));
             }
             for (i, (p, q)) in x.iter().zip(y).enumerate() {
                 if let Some(d) = diff(p, q, &format!("{path}[{i}]")) {
