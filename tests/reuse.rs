@@ -551,27 +551,38 @@ fn library_round_trip_and_zero_shot_sampling() {
         "--out",
         &tb_data,
     ]));
+    // `dgcs train` with the library: 3 steps, no module choice
+    let train_with_library =
+        |problem: &str, data: &str, out: &str, fine_tune: &str, more: &[&str]| {
+            let mut args = vec![
+                "train",
+                problem,
+                "--data",
+                data,
+                "--out",
+                out,
+                "--steps",
+                "3",
+                "--quiet",
+                "--choose-modules",
+                "0",
+                "--library",
+                &lib,
+                "--fine-tune",
+                fine_tune,
+            ];
+            args.extend(more);
+            ok(dgcs(&args))
+        };
     let origins = |fine_tune: &str| {
         let out = p(&format!("tb_model_{fine_tune}"));
-        let o = ok(dgcs(&[
-            "train",
+        let o = train_with_library(
             two.to_str().unwrap(),
-            "--data",
             &tb_data,
-            "--out",
             &out,
-            "--steps",
-            "3",
-            "--quiet",
-            "--choose-modules",
-            "0",
-            "--library",
-            &lib,
-            "--min-coverage",
-            "0",
-            "--fine-tune",
             fine_tune,
-        ]));
+            &["--min-coverage", "0"],
+        );
         let m = dgcs::learn::checkpoint::Manifest::load(Path::new(&out))
             .unwrap()
             .unwrap();
@@ -751,24 +762,8 @@ fn library_round_trip_and_zero_shot_sampling() {
 
     // training with the library: nothing to train, or only the fine-tuning
     let train_with_library = |out: &str, fine_tune: &str| {
-        let out = ok(dgcs(&[
-            "train",
-            pp,
-            "--data",
-            &data,
-            "--out",
-            out,
-            "--steps",
-            "3",
-            "--quiet",
-            "--choose-modules",
-            "0",
-            "--library",
-            &lib,
-            "--fine-tune",
-            fine_tune,
-        ]));
-        String::from_utf8_lossy(&out.stderr).to_string()
+        let o = train_with_library(pp, &data, out, fine_tune, &[]);
+        String::from_utf8_lossy(&o.stderr).to_string()
     };
     assert!(train_with_library(&p("reused"), "0").contains("0 steps run"));
     assert!(train_with_library(&p("tuned"), "2").contains("8 steps run"));
